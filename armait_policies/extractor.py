@@ -1,0 +1,380 @@
+"""``MaitExtractor``: the MAIT embedding (eq. 1), a token encoder and the UAV decoder, as an SB3 features extractor.
+
+Observations (docs/conventions.md): a ``Dict`` with ``nodes``, ``node_mask``, ``uavs`` and optionally ``depot``,
+``step`` and ``action_mask``; or a plain ``Box`` of shape (tokens, features) as highway-env's Kinematics observation
+(row 0 the ego vehicle = the one agent token, column 0 the presence flag = the padding mask, columns 1-2 x and y).
+
+Encoding modes (one flag, ``encoding``):
+
+- ``"full"``: Algorithm 2 as written: every token (depot, nodes with all features, UAVs), each with ``p_t``, goes
+  through the encoder at every step; the decoder reads the encoded UAV and stop tokens.
+- ``"per_step"``: the encoder sees the instance (depot and the static node features) and runs at every step; the
+  step index, the dynamic node features and the UAV tokens enter through the decoder.
+- ``"cached"``: the same function as ``"per_step"``, but the encoder runs once per distinct instance: duplicates in
+  a batch are encoded once (by the bytes of their static inputs), and outside autograd the encodings are kept in a
+  small LRU cache keyed by those bytes and the parameters' identities and in-place versions, so an optimizer step or
+  ``load_state_dict`` invalidates it.
+
+After the encoder (all modes) the stop tokens get a residual MLP, and the UAV tokens pass ``n_decoder_layers``
+pre-RMSNorm decoder layers: multi-head attention from each UAV over [stops ; UAVs] (context and fleet coordination),
+then an MLP. ``forward`` returns the pooled vector ``[mean of real stops ; mean of UAVs]`` (``features_dim = 2 d``)
+for a value head; :meth:`MaitExtractor.encode` returns the token tensors for the action heads.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from typing import Any, NamedTuple
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
+from torch.nn import functional as F
+
+from armait_policies.attention import MLP, RMS_EPS
+from armait_policies.embedding import MaitEmbedding
+from armait_policies.encoders import build_encoder
+from armait_policies.heads import masked_mean
+
+ENCODINGS = ("full", "per_step", "cached")
+DICT_KEYS = ("nodes", "node_mask", "uavs")
+OPTIONAL_KEYS = ("depot", "step", "action_mask")
+DEFAULT_MAX_STEPS = 1024
+
+
+class MaitTokens(NamedTuple):
+    """The extractor's token outputs.
+
+    :param stops: (B, K, d) stop tokens: the depot (if the observation has one) then the nodes
+    :param stop_mask: (B, K) bool, True for real stops
+    :param agents: (B, M, d) decoded agent (UAV / ego vehicle) tokens
+    :param pooled: (B, 2 d) value-head features
+    """
+
+    stops: th.Tensor
+    stop_mask: th.Tensor
+    agents: th.Tensor
+    pooled: th.Tensor
+
+
+class ParsedObservation(NamedTuple):
+    nodes: th.Tensor  # (B, N, F_node)
+    node_mask: th.Tensor  # (B, N) bool
+    node_positions: th.Tensor  # (B, N, 2) in [0, 1]
+    agents: th.Tensor  # (B, M, F_agent)
+    agent_positions: th.Tensor  # (B, M, 2)
+    depot: th.Tensor | None  # (B, 2)
+    step: th.Tensor | None  # (B, 1)
+
+
+class DecoderLayer(nn.Module):
+    """Pre-RMSNorm layer updating the agent tokens only: attention over [stops ; agents], then an MLP.
+
+    :param d_model: token width
+    :param n_heads: attention heads
+    """
+
+    def __init__(self, d_model: int, n_heads: int) -> None:
+        super().__init__()
+        self.n_heads = n_heads
+        self.query_norm = nn.RMSNorm(d_model, eps=RMS_EPS)
+        self.context_norm = nn.RMSNorm(d_model, eps=RMS_EPS)
+        self.query = nn.Linear(d_model, d_model, bias=False)
+        self.key_value = nn.Linear(d_model, 2 * d_model, bias=False)
+        self.out = nn.Linear(d_model, d_model, bias=False)
+        self.mlp_norm = nn.RMSNorm(d_model, eps=RMS_EPS)
+        self.mlp = MLP(d_model)
+
+    def forward(self, agents: th.Tensor, stops: th.Tensor, stop_mask: th.Tensor) -> th.Tensor:
+        batch, n_agents, d_model = agents.shape
+        head_dim = d_model // self.n_heads
+        context = self.context_norm(th.cat([stops, agents], dim=1))
+        # The agents are always real keys, so no row is fully masked.
+        key_mask = th.cat([stop_mask, th.ones_like(stop_mask[:, :n_agents])], dim=1)[:, None, None, :]
+        q = self.query(self.query_norm(agents)).view(batch, n_agents, self.n_heads, head_dim).transpose(1, 2)
+        k, v = self.key_value(context).view(batch, -1, 2, self.n_heads, head_dim).permute(2, 0, 3, 1, 4)
+        z = F.scaled_dot_product_attention(q, k, v, attn_mask=key_mask)
+        agents = agents + self.out(z.transpose(1, 2).reshape(batch, n_agents, d_model))
+        return agents + self.mlp(self.mlp_norm(agents))
+
+
+class MaitExtractor(BaseFeaturesExtractor):
+    """MAIT token extractor (paper Sec. III-B, Algorithm 2) for armait's Dict observations and token ``Box`` ones.
+
+    :param observation_space: a ``Dict`` following docs/conventions.md, or a ``Box`` of shape (tokens, features)
+    :param d_model: token width d
+    :param n_heads: attention heads (encoder and decoder)
+    :param n_layers: encoder layers
+    :param attention_ratio: share of attention layers in the encoder (the rest are Mamba-2 layers)
+    :param encoder: encoder name for :func:`armait_policies.encoders.build_encoder`
+    :param order: scan order of the Mamba layers ("hilbert", "none", "random")
+    :param bidirectional: scan forward and backward and sum
+    :param encoding: "full", "per_step" or "cached" (see the module docstring)
+    :param static_node_features: leading static node features; default: 2 (the position) for a Dict space, all
+        features for a Box space. The envs expose theirs as ``N_STATIC_NODE_FEATURES``.
+    :param n_decoder_layers: decoder layers over the agent tokens
+    :param max_steps: rows of the temporal table; default: the ``step`` space's upper bound + 1 if finite, else 1024
+    :param box_position_range: (low, high) range of the x and y columns of a ``Box`` observation, mapped to [0, 1]
+        for the scan order (highway-env's normalised Kinematics features lie in [-1, 1])
+    :param cache_size: instances kept by the ``cached`` mode's LRU cache
+    :param encoder_kwargs: extra keyword arguments for ``build_encoder``
+    """
+
+    def __init__(
+        self,
+        observation_space: gym.Space,
+        d_model: int = 128,
+        n_heads: int = 8,
+        n_layers: int = 6,
+        attention_ratio: float = 0.5,
+        encoder: str = "mait",
+        order: str = "hilbert",
+        bidirectional: bool = False,
+        encoding: str = "cached",
+        static_node_features: int | None = None,
+        n_decoder_layers: int = 2,
+        max_steps: int | None = None,
+        box_position_range: tuple[float, float] = (-1.0, 1.0),
+        cache_size: int = 64,
+        encoder_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        super().__init__(observation_space, features_dim=2 * d_model)
+        if encoding not in ENCODINGS:
+            raise ValueError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
+        if d_model % n_heads != 0:
+            raise ValueError(f"d_model={d_model} must be divisible by n_heads={n_heads}")
+        if n_decoder_layers < 0:
+            raise ValueError(f"n_decoder_layers must be >= 0, got {n_decoder_layers}")
+        if cache_size < 1:
+            raise ValueError(f"cache_size must be >= 1, got {cache_size}")
+        low, high = box_position_range
+        if not high > low:
+            raise ValueError(f"box_position_range must be (low, high) with high > low, got {box_position_range}")
+        self.box_position_range = (float(low), float(high))
+        self.encoding = encoding
+        self.cache_size = cache_size
+        self.is_box = isinstance(observation_space, spaces.Box)
+        node_features, agent_features, n_agents, has_depot, step_space = self._check_space(observation_space)
+        self.has_depot = has_depot
+        self.n_agents = n_agents
+        if static_node_features is None:
+            static_node_features = node_features if self.is_box else min(2, node_features)
+        if max_steps is None:
+            max_steps = DEFAULT_MAX_STEPS
+            if step_space is not None and np.isfinite(step_space.high).all():
+                max_steps = int(step_space.high.max()) + 1
+        self.embedding = MaitEmbedding(
+            node_features=node_features,
+            uav_features=agent_features,
+            d_model=d_model,
+            n_uavs=n_agents,
+            static_node_features=static_node_features,
+            max_steps=max_steps,
+            depot_features=2 if has_depot else 0,
+        )
+        self.encoder = build_encoder(
+            encoder,
+            d_model=d_model,
+            n_heads=n_heads,
+            n_layers=n_layers,
+            attention_ratio=attention_ratio,
+            order=order,
+            bidirectional=bidirectional,
+            **(encoder_kwargs or {}),
+        )
+        self.stop_norm = nn.RMSNorm(d_model, eps=RMS_EPS)
+        self.stop_mlp = MLP(d_model)
+        self.decoder = nn.ModuleList(DecoderLayer(d_model, n_heads) for _ in range(n_decoder_layers))
+        self._cache: OrderedDict[bytes, th.Tensor] = OrderedDict()
+        self._cache_fingerprint: tuple | None = None
+
+    @staticmethod
+    def _check_space(space: gym.Space) -> tuple[int, int, int, bool, spaces.Box | None]:
+        """Validate the observation space; return (F_node, F_agent, n_agents, has_depot, step space)."""
+        if isinstance(space, spaces.Box):
+            if len(space.shape) != 2 or space.shape[0] < 1 or space.shape[1] < 3:
+                raise ValueError(
+                    f"observation_space Box must have shape (tokens >= 1, features >= 3) (presence, x, y, ...), "
+                    f"got {space.shape}"
+                )
+            return space.shape[1], space.shape[1], 1, False, None
+        if not isinstance(space, spaces.Dict):
+            raise ValueError(f"observation_space must be a Dict or a 2-D Box, got {type(space).__name__}")
+        missing = [key for key in DICT_KEYS if key not in space.spaces]
+        if missing:
+            raise ValueError(f"observation_space is missing key(s) {missing} (see docs/conventions.md)")
+        unknown = sorted(set(space.spaces) - set(DICT_KEYS) - set(OPTIONAL_KEYS))
+        if unknown:
+            raise ValueError(f"observation_space has unknown key(s) {unknown}")
+        nodes, node_mask, uavs = (space[key].shape for key in DICT_KEYS)
+        if len(nodes) != 2 or nodes[1] < 2:
+            raise ValueError(f"observation_space['nodes'] must have shape (max_nodes, F_node >= 2), got {nodes}")
+        if node_mask != nodes[:1]:
+            raise ValueError(f"observation_space['node_mask'] must have shape {nodes[:1]}, got {node_mask}")
+        if len(uavs) != 2 or uavs[1] < 2:
+            raise ValueError(f"observation_space['uavs'] must have shape (n_uavs, F_uav >= 2), got {uavs}")
+        has_depot = "depot" in space.spaces
+        if has_depot and space["depot"].shape != (2,):
+            raise ValueError(f"observation_space['depot'] must have shape (2,), got {space['depot'].shape}")
+        step_space = space.spaces.get("step")
+        if step_space is not None and step_space.shape != (1,):
+            raise ValueError(f"observation_space['step'] must have shape (1,), got {step_space.shape}")
+        if "action_mask" in space.spaces:
+            expected = (uavs[0], nodes[0] + int(has_depot))
+            if space["action_mask"].shape != expected:
+                raise ValueError(
+                    f"observation_space['action_mask'] must have shape {expected}, got {space['action_mask'].shape}"
+                )
+        return nodes[1], uavs[1], uavs[0], has_depot, step_space
+
+    def parse(self, observations: th.Tensor | dict[str, th.Tensor]) -> ParsedObservation:
+        """Split a (preprocessed) observation batch into node, agent, depot and step tensors.
+
+        :param observations: a dict of tensors (Dict space) or a (B, tokens, features) tensor (Box space)
+        :return: the parsed observation
+        """
+        if self.is_box:
+            assert isinstance(observations, th.Tensor)
+            low, high = self.box_position_range
+            positions = ((observations[..., 1:3] - low) / (high - low)).clamp(0.0, 1.0)
+            return ParsedObservation(
+                nodes=observations[:, 1:],
+                node_mask=observations[:, 1:, 0] > 0.5,
+                node_positions=positions[:, 1:],
+                agents=observations[:, :1],
+                agent_positions=positions[:, :1],
+                depot=None,
+                step=None,
+            )
+        assert isinstance(observations, dict)
+        nodes = observations["nodes"]
+        return ParsedObservation(
+            nodes=nodes,
+            node_mask=observations["node_mask"] > 0.5,
+            node_positions=nodes[..., 0:2],
+            agents=observations["uavs"],
+            agent_positions=observations["uavs"][..., 0:2],
+            depot=observations.get("depot"),
+            step=observations.get("step"),
+        )
+
+    def forward(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
+        """
+        :param observations: preprocessed observation batch
+        :return: (B, 2 d) pooled features
+        """
+        return self.encode(observations).pooled
+
+    def encode(self, observations: th.Tensor | dict[str, th.Tensor]) -> MaitTokens:
+        """Embed (eq. 1), encode and decode an observation batch.
+
+        :param observations: preprocessed observation batch
+        :return: the token outputs
+        """
+        obs = self.parse(observations)
+        batch = obs.nodes.shape[0]
+        emb = self.embedding
+        temporal = emb.temporal_encoding(obs.step, batch)
+        dynamic = emb.dynamic_nodes(obs.nodes)
+        stops, stop_mask, stop_positions = emb.static_nodes(obs.nodes), obs.node_mask, obs.node_positions
+        if obs.depot is not None:
+            stops = th.cat([emb.depot_token(obs.depot), stops], dim=1)
+            stop_mask = th.cat([th.ones_like(stop_mask[:, :1]), stop_mask], dim=1)
+            stop_positions = th.cat([obs.depot.unsqueeze(1), stop_positions], dim=1)
+        agents = emb.uavs(obs.agents)
+        if temporal is not None:
+            agents = agents + temporal
+
+        if self.encoding == "full":
+            if dynamic is not None:
+                stops = stops + _pad_front(dynamic, stops.shape[1])
+            if temporal is not None:
+                stops = stops + temporal
+            n_stops = stops.shape[1]
+            encoded = self.encoder(
+                th.cat([stops, agents], dim=1),
+                th.cat([stop_mask, th.ones_like(agents[..., 0], dtype=th.bool)], dim=1),
+                th.cat([stop_positions, obs.agent_positions], dim=1),
+            )
+            stops, agents = encoded[:, :n_stops], encoded[:, n_stops:]
+        else:
+            stops = self._encode_instances(obs, stops, stop_mask, stop_positions)
+            # The state that changes within an episode enters after the (cacheable) encoder.
+            if dynamic is not None:
+                stops = stops + _pad_front(dynamic, stops.shape[1])
+            if temporal is not None:
+                stops = stops + temporal
+
+        stops = stops + self.stop_mlp(self.stop_norm(stops))
+        for layer in self.decoder:
+            agents = layer(agents, stops, stop_mask)
+        pooled = th.cat([masked_mean(stops, stop_mask), agents.mean(dim=1)], dim=-1)
+        return MaitTokens(stops=stops, stop_mask=stop_mask, agents=agents, pooled=pooled)
+
+    def _encode_instances(
+        self, obs: ParsedObservation, stops: th.Tensor, stop_mask: th.Tensor, stop_positions: th.Tensor
+    ) -> th.Tensor:
+        """Encoder outputs of the static stop tokens; in ``cached`` mode once per distinct instance."""
+        if self.encoding == "per_step":
+            return self.encoder(stops, stop_mask, stop_positions)
+        keys = self._instance_keys(obs)
+        first_row: dict[bytes, int] = {}
+        for row, key in enumerate(keys):
+            first_row.setdefault(key, row)
+        use_cache = not th.is_grad_enabled()
+        if use_cache:
+            fingerprint = self._parameter_fingerprint()
+            if fingerprint != self._cache_fingerprint:
+                self._cache.clear()
+                self._cache_fingerprint = fingerprint
+        encoded: dict[bytes, th.Tensor] = {}
+        if use_cache:
+            for key in first_row:
+                if key in self._cache:
+                    self._cache.move_to_end(key)
+                    encoded[key] = self._cache[key]
+        todo = [key for key in first_row if key not in encoded]
+        if todo:
+            rows = th.tensor([first_row[key] for key in todo], device=stops.device)
+            fresh = self.encoder(stops[rows], stop_mask[rows], stop_positions[rows])
+            for key, tokens in zip(todo, fresh, strict=True):
+                encoded[key] = tokens
+                if use_cache:
+                    self._cache[key] = tokens
+                    if len(self._cache) > self.cache_size:
+                        self._cache.popitem(last=False)
+        return th.stack([encoded[key] for key in keys])
+
+    def _instance_keys(self, obs: ParsedObservation) -> list[bytes]:
+        """One byte string per batch row identifying its instance: static node features, node mask, depot."""
+        parts = [obs.nodes[..., : self.embedding.static_node_features].flatten(1), obs.node_mask.flatten(1)]
+        if obs.depot is not None:
+            parts.append(obs.depot)
+        flat = th.cat([part.to(th.float32) for part in parts], dim=1).detach().cpu().numpy()
+        return [row.tobytes() for row in flat]
+
+    def _parameter_fingerprint(self) -> tuple:
+        """Identity and in-place version of every parameter: any optimizer step or weight load changes it."""
+        return tuple((p.data_ptr(), p._version, p.dtype, p.device) for p in self.parameters())
+
+    def clear_cache(self) -> None:
+        """Drop the ``cached`` mode's stored encodings."""
+        self._cache.clear()
+        self._cache_fingerprint = None
+
+
+def _pad_front(dynamic: th.Tensor, n_stops: int) -> th.Tensor:
+    """Zero-pad node-aligned features (B, N, d) in front so they line up with the stops (depot first)."""
+    return F.pad(dynamic, (0, 0, n_stops - dynamic.shape[1], 0))
+
+
+def token_width(extractor: MaitExtractor) -> int:
+    """Width d of the extractor's tokens."""
+    return extractor.features_dim // 2
+
+
+__all__ = ["MaitExtractor", "MaitTokens", "token_width", "ENCODINGS", "math"]

@@ -1,0 +1,222 @@
+"""MAIT trajectory output layer (paper Sec. III-B, eqs. 14-16).
+
+Discrete head (eqs. 14-15): :class:`PointerHead` scores every candidate stop for every UAV and
+:class:`ConflictMaskedPointerDistribution` turns the scores into the joint distribution of one decision step, in
+which UAVs choose in index order and a node stop taken by an earlier UAV is masked for the later ones (the depot,
+stop 0, can be shared). The continuous head (eq. 16) is SB3's
+:class:`~stable_baselines3.common.distributions.SquashedDiagGaussianDistribution` over a linear map of the UAV
+tokens; the policy builds it (see :class:`armait_policies.policies.MaitPolicy`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TypeVar
+
+import torch as th
+from stable_baselines3.common.distributions import Distribution
+from torch import nn
+from torch.nn import functional as F
+
+#: Logit given to masked stops: finite, so entropies stay free of ``0 * inf``; its probability underflows to 0.
+MASKED_LOGIT = -1e8
+#: Index of the depot stop: the one stop several UAVs may take in the same step.
+DEPOT_STOP = 0
+
+SelfConflictMaskedPointerDistribution = TypeVar(
+    "SelfConflictMaskedPointerDistribution", bound="ConflictMaskedPointerDistribution"
+)
+
+
+def masked_mean(tokens: th.Tensor, mask: th.Tensor) -> th.Tensor:
+    """Mean over the real tokens of each row.
+
+    :param tokens: (B, L, d)
+    :param mask: (B, L) bool, True for real tokens
+    :return: (B, d); zeros for a row without real tokens
+    """
+    weights = mask.to(tokens.dtype).unsqueeze(-1)
+    return (tokens * weights).sum(1) / weights.sum(1).clamp_min(1.0)
+
+
+class PointerHead(nn.Module):
+    """Pointer logits of the discrete head (eq. 14 before the softmax), Attention-Model style.
+
+    ``u_{m,k} = C tanh(q_m . k_k / sqrt(d))`` with the query ``q_m = W_q [h_m ; g]`` from UAV token ``h_m`` and the
+    graph context ``g`` (the mean of the real stop tokens), and the key ``k_k = W_k s_k`` from stop token ``s_k``.
+    ``C`` is the tanh clipping of Kool et al. (2019) (10 there); ``C = 0`` turns clipping off.
+
+    :param d_model: token width d
+    :param tanh_clipping: C
+    """
+
+    def __init__(self, d_model: int, tanh_clipping: float = 10.0) -> None:
+        super().__init__()
+        if tanh_clipping < 0:
+            raise ValueError(f"tanh_clipping must be >= 0, got {tanh_clipping}")
+        self.tanh_clipping = tanh_clipping
+        self.query = nn.Linear(2 * d_model, d_model, bias=False)
+        self.key = nn.Linear(d_model, d_model, bias=False)
+
+    def forward(self, agents: th.Tensor, stops: th.Tensor, stop_mask: th.Tensor) -> th.Tensor:
+        """
+        :param agents: UAV tokens (B, M, d)
+        :param stops: stop tokens (B, K, d), stop 0 the depot
+        :param stop_mask: (B, K) bool, True for real stops
+        :return: logits (B, M, K), unmasked
+        """
+        context = masked_mean(stops, stop_mask).unsqueeze(1).expand(-1, agents.shape[1], -1)
+        query = self.query(th.cat([agents, context], dim=-1))
+        key = self.key(stops)
+        scores = query @ key.transpose(1, 2) / math.sqrt(query.shape[-1])  # scaled dot product
+        if self.tanh_clipping > 0:
+            scores = self.tanh_clipping * th.tanh(scores)
+        return scores
+
+
+class ConflictMaskedPointerDistribution(Distribution):
+    """Joint distribution of all UAVs' next stops in one step (eqs. 14-15), with in-step conflict masking.
+
+    UAV m chooses from ``softmax(u_m)`` under the mask ``M_m(a_<m) = mask_m AND NOT taken(a_<m)``, where
+    ``taken`` holds the node stops (not the depot) chosen by UAVs 0..m-1. If that leaves UAV m nothing (only possible
+    when the env's mask allows no depot), it falls back to ``mask_m`` and the env resolves the conflict. The logits do
+    not depend on earlier choices, only the masks do, so one encoder pass serves every UAV.
+
+    - ``log_prob(a) = sum_m log pi_m(a_m | a_<m)`` (chain rule).
+    - ``entropy()`` is the chain-rule estimator ``sum_m H(pi_m(. | a_<m))`` at the joint action most recently passed
+      to :meth:`log_prob` or produced by :meth:`sample` / :meth:`mode` (a fresh sample if there is none). For
+      ``a ~ pi`` it is an unbiased estimate of the joint entropy, ``E_a[sum_m H(pi_m(.|a_<m))] = H(A)``; PPO's
+      ``evaluate_actions`` evaluates it at the buffer's (behaviour-policy) actions, as usual for such estimators.
+
+    :param n_agents: M, the number of UAVs
+    :param n_stops: K, the number of stops per UAV (depot + node slots)
+    """
+
+    def __init__(self, n_agents: int, n_stops: int) -> None:
+        super().__init__()
+        self.n_agents = n_agents
+        self.n_stops = n_stops
+        self.logits: th.Tensor | None = None
+        self.mask: th.Tensor | None = None
+        self._actions: th.Tensor | None = None
+
+    def proba_distribution_net(self, latent_dim: int, tanh_clipping: float = 10.0) -> PointerHead:
+        """The layer that produces this distribution's logits from UAV and stop tokens.
+
+        :param latent_dim: token width d
+        :param tanh_clipping: C of :class:`PointerHead`
+        :return: the pointer head
+        """
+        return PointerHead(latent_dim, tanh_clipping)
+
+    def proba_distribution(
+        self: SelfConflictMaskedPointerDistribution, logits: th.Tensor, mask: th.Tensor
+    ) -> SelfConflictMaskedPointerDistribution:
+        """Set the logits and the env's mask.
+
+        :param logits: (B, M, K) pointer logits
+        :param mask: (B, M, K), nonzero where UAV m may choose stop k
+        :return: self
+        """
+        if logits.shape[1:] != (self.n_agents, self.n_stops):
+            raise ValueError(f"logits must have shape (B, {self.n_agents}, {self.n_stops}), got {tuple(logits.shape)}")
+        if mask.shape != logits.shape:
+            raise ValueError(f"mask must have the logits' shape {tuple(logits.shape)}, got {tuple(mask.shape)}")
+        self.logits = logits
+        self.mask = mask.bool()
+        self._actions = None
+        self.distribution = []  # the joint has no single torch distribution; see _step_logits
+        return self
+
+    def _step_logits(self, agent: int, taken: th.Tensor) -> th.Tensor:
+        """Masked logits of UAV ``agent`` given the node stops ``taken`` (B, K) by the UAVs before it."""
+        assert self.logits is not None and self.mask is not None, "call proba_distribution() first"
+        allowed = self.mask[:, agent]
+        free = allowed & ~taken
+        allowed = th.where(free.any(dim=-1, keepdim=True), free, allowed)  # fallback: see the class docstring
+        return th.where(allowed, self.logits[:, agent], th.full_like(self.logits[:, agent], MASKED_LOGIT))
+
+    def conditional_logits(self, actions: th.Tensor) -> th.Tensor:
+        """Masked logits of every UAV given the earlier UAVs' entries of ``actions``.
+
+        :param actions: joint actions (B, M)
+        :return: (B, M, K); row m is the logits of ``pi_m(. | a_<m)``
+        """
+        assert self.logits is not None
+        actions = actions.reshape(-1, self.n_agents).long()
+        chosen = F.one_hot(actions, self.n_stops).bool()
+        chosen[..., DEPOT_STOP] = False  # the depot can be shared
+        taken = th.zeros_like(chosen[:, 0])
+        rows = []
+        for agent in range(self.n_agents):
+            rows.append(self._step_logits(agent, taken))
+            taken = taken | chosen[:, agent]
+        return th.stack(rows, dim=1)
+
+    def _decode(self, deterministic: bool) -> th.Tensor:
+        assert self.logits is not None
+        taken = th.zeros_like(self.logits[:, 0], dtype=th.bool)
+        choices = []
+        for agent in range(self.n_agents):
+            logits = self._step_logits(agent, taken)
+            if deterministic:
+                choice = logits.argmax(dim=-1)  # eq. 15
+            else:
+                choice = th.distributions.Categorical(logits=logits).sample()
+            choices.append(choice)
+            taken = taken | F.one_hot(choice, self.n_stops).bool()
+            taken[:, DEPOT_STOP] = False
+        self._actions = th.stack(choices, dim=1)
+        return self._actions
+
+    def log_prob(self, actions: th.Tensor) -> th.Tensor:
+        """
+        :param actions: joint actions (B, M), one stop index per UAV
+        :return: (B,) log-probability of the joint action
+        """
+        actions = actions.reshape(-1, self.n_agents).long()
+        self._actions = actions
+        log_probs = th.log_softmax(self.conditional_logits(actions), dim=-1)
+        return log_probs.gather(-1, actions.unsqueeze(-1)).squeeze(-1).sum(dim=1)
+
+    def entropy(self) -> th.Tensor:
+        """
+        :return: (B,) chain-rule entropy estimate at the current joint action (see the class docstring)
+        """
+        actions = self._actions if self._actions is not None else self._decode(deterministic=False)
+        logits = self.conditional_logits(actions)
+        log_probs = th.log_softmax(logits, dim=-1)
+        terms = log_probs.exp() * log_probs
+        terms = th.where(logits > MASKED_LOGIT, terms, th.zeros_like(terms))  # masked stops contribute 0
+        return -terms.sum(dim=(1, 2))
+
+    def sample(self) -> th.Tensor:
+        """
+        :return: (B, M) joint action sampled UAV by UAV under the conflict masks
+        """
+        return self._decode(deterministic=False)
+
+    def mode(self) -> th.Tensor:
+        """
+        :return: (B, M) greedy joint action: each UAV in turn takes its most probable free stop (eq. 15)
+        """
+        return self._decode(deterministic=True)
+
+    def actions_from_params(self, logits: th.Tensor, mask: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        """
+        :param logits: (B, M, K)
+        :param mask: (B, M, K)
+        :param deterministic: greedy instead of sampled
+        :return: (B, M) joint actions
+        """
+        self.proba_distribution(logits, mask)
+        return self.get_actions(deterministic=deterministic)
+
+    def log_prob_from_params(self, logits: th.Tensor, mask: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """
+        :param logits: (B, M, K)
+        :param mask: (B, M, K)
+        :return: sampled joint actions (B, M) and their log-probabilities (B,)
+        """
+        actions = self.actions_from_params(logits, mask)
+        return actions, self.log_prob(actions)

@@ -1,0 +1,144 @@
+"""Mamba-2 token mixer (paper Section III-B, eqs. 6-13) and the MAIT Mamba layer.
+
+The block follows the Mamba-2 parameterisation: one input projection to (z, x, B, C, dt); a short causal
+depthwise convolution + SiLU over (x, B, C); the selective SSM with a scalar ``A = -exp(A_log)`` per head and
+``dt = softplus(dt + dt_bias)``; a skip ``D x``; a gated RMSNorm ``RMSNorm(y * SiLU(z))``; an output projection.
+The SSM is discretised as in Mamba-2: ``exp(dt A)`` is the state decay of eq. (7) and ``dt B`` stands in for the
+zero-order-hold ``B_bar`` of eq. (8) (their first-order agreement for small ``dt A``), and the chunked scan of
+``armait_policies.ssd`` evaluates eqs. (9)-(13).
+
+Padded tokens contribute nothing to the state: their (x, B, C) are zeroed before the convolution and their ``dt``
+is zero, so they neither decay nor feed the state (exact for padding anywhere in the sequence).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from armait_policies.attention import RMS_EPS, ResidualBlock, TokenContext, masked_fill_padding
+from armait_policies.ssd import ssd
+
+DT_MIN, DT_MAX, DT_FLOOR = 1e-3, 1e-1, 1e-4
+A_INIT_RANGE = (1.0, 16.0)
+
+
+def _cuda_chunk_scan():
+    """The fused Triton SSD of ``mamba_ssm``, or None when the package (or its dependencies) is missing."""
+    try:
+        from mamba_ssm.ops.triton.ssd_combined import mamba_chunk_scan_combined
+    except Exception:  # an absent or half-built mamba_ssm raises ImportError, RuntimeError, ...
+        return None
+    return mamba_chunk_scan_combined
+
+
+class Mamba2Mixer(nn.Module):
+    """Mamba-2 mixer over a sequence in scan order.
+
+    :param d_model: token width D
+    :param n_heads: SSM heads H; the head dimension is ``expand * d_model / n_heads``
+    :param d_state: state size N per head
+    :param d_conv: kernel width of the causal depthwise convolution
+    :param expand: inner width ``d_inner = expand * d_model``
+    :param chunk_size: chunk length of the SSD scan
+    :param use_cuda_kernel: use ``mamba_ssm``'s Triton scan for CUDA tensors (ValueError if it cannot be imported);
+        the pure-PyTorch scan is the reference and always serves CPU tensors
+    """
+
+    def __init__(
+        self,
+        d_model: int,
+        n_heads: int,
+        d_state: int = 32,
+        d_conv: int = 4,
+        expand: int = 2,
+        chunk_size: int = 64,
+        use_cuda_kernel: bool = False,
+    ) -> None:
+        super().__init__()
+        d_inner = expand * d_model
+        if d_inner % n_heads:
+            raise ValueError(f"expand * d_model ({d_inner}) must be divisible by n_heads ({n_heads})")
+        self.d_inner, self.n_heads, self.d_state, self.chunk_size = d_inner, n_heads, d_state, chunk_size
+        self.head_dim = d_inner // n_heads
+        self.cuda_scan = _cuda_chunk_scan() if use_cuda_kernel else None
+        if use_cuda_kernel and self.cuda_scan is None:
+            raise ValueError("use_cuda_kernel=True but mamba_ssm.ops.triton.ssd_combined cannot be imported")
+
+        conv_dim = d_inner + 2 * d_state  # x, then B and C shared by all heads (one group)
+        self.in_proj = nn.Linear(d_model, d_inner + conv_dim + n_heads, bias=False)  # [z, x, B, C, dt]
+        self.conv1d = nn.Conv1d(conv_dim, conv_dim, d_conv, groups=conv_dim, padding=d_conv - 1)
+        # dt = softplus(dt_bias) at init is log-uniform in [DT_MIN, DT_MAX]: invert the softplus.
+        dt = torch.exp(torch.rand(n_heads) * (math.log(DT_MAX) - math.log(DT_MIN)) + math.log(DT_MIN))
+        dt = dt.clamp(min=DT_FLOOR)
+        self.dt_bias = nn.Parameter(dt + torch.log(-torch.expm1(-dt)))
+        self.A_log = nn.Parameter(torch.log(torch.empty(n_heads).uniform_(*A_INIT_RANGE)))
+        self.D = nn.Parameter(torch.ones(n_heads))
+        self.norm = nn.RMSNorm(d_inner, eps=RMS_EPS)  # gated: RMSNorm(y * SiLU(z)) * w
+        self.out_proj = nn.Linear(d_inner, d_model, bias=False)
+
+    def forward(self, u: Tensor, ctx: TokenContext) -> Tensor:
+        batch, length, _ = u.shape
+        z, xbc, dt = self.in_proj(u).split([self.d_inner, self.d_inner + 2 * self.d_state, self.n_heads], dim=-1)
+        xbc = masked_fill_padding(xbc, ctx.mask)  # padding must not enter a real token's conv window
+        xbc = F.silu(self.conv1d(xbc.transpose(1, 2))[..., :length].transpose(1, 2))
+        x, B, C = xbc.split([self.d_inner, self.d_state, self.d_state], dim=-1)
+        x = x.reshape(batch, length, self.n_heads, self.head_dim)
+        B, C = B.unsqueeze(2), C.unsqueeze(2)  # (b, L, 1, N): one group
+
+        dt = F.softplus(dt.float() + self.dt_bias.float())  # (b, L, H), in float32 before any cumulative sum
+        dt = masked_fill_padding(dt, ctx.mask)  # dt = 0: padded tokens neither decay nor feed the state
+        A = -torch.exp(self.A_log.float())  # eq. (7): one scalar decay rate per head
+        if self.cuda_scan is not None and u.is_cuda:
+            y = self.cuda_scan(x, dt.to(x.dtype), A, B, C, self.chunk_size)
+        else:
+            # eqs. (9)-(13): h_t = exp(dt_t A) h_{t-1} + dt_t x_t B_t^T, y_t = h_t C_t.
+            y = ssd(x * dt.unsqueeze(-1), dt * A, B, C, self.chunk_size)
+        y = y + self.D[:, None] * x  # skip connection D x
+        y = y.reshape(batch, length, self.d_inner)
+        return self.out_proj(self.norm(y * F.silu(z)))
+
+
+class BidirectionalMixer(nn.Module):
+    """Sum of a forward scan and a scan over the reversed sequence (separate parameters, Vision-Mamba style).
+
+    Reversing puts the padding (sorted last) first; it stays exact because padded tokens are zeroed before the
+    convolution and have ``dt = 0``, so the state is still zero when the first real token arrives.
+
+    :param forward_mixer: mixer for the sequence in scan order
+    :param backward_mixer: mixer for the reversed sequence
+    """
+
+    def __init__(self, forward_mixer: nn.Module, backward_mixer: nn.Module) -> None:
+        super().__init__()
+        self.forward_mixer = forward_mixer
+        self.backward_mixer = backward_mixer
+
+    def forward(self, x: Tensor, ctx: TokenContext) -> Tensor:
+        reversed_ctx = TokenContext(mask=ctx.mask.flip(1), positions=ctx.positions.flip(1))
+        backward = self.backward_mixer(x.flip(1), reversed_ctx).flip(1)
+        return self.forward_mixer(x, ctx) + backward
+
+
+def mamba_layer(
+    d_model: int,
+    n_heads: int,
+    *,
+    bidirectional: bool = False,
+    mlp_ratio: int = 4,
+    d_state: int = 32,
+    d_conv: int = 4,
+    expand: int = 2,
+    chunk_size: int = 64,
+    use_cuda_kernel: bool = False,
+) -> ResidualBlock:
+    """One MAIT Mamba layer: pre-RMSNorm Mamba-2 mixer + residual, RMSNorm + MLP + residual."""
+
+    def make() -> Mamba2Mixer:
+        return Mamba2Mixer(d_model, n_heads, d_state, d_conv, expand, chunk_size, use_cuda_kernel)
+
+    mixer = BidirectionalMixer(make(), make()) if bidirectional else make()
+    return ResidualBlock(mixer, d_model, mlp_ratio)

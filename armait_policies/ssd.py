@@ -1,0 +1,99 @@
+"""Chunked state-space-duality (SSD) scan of Mamba-2 in pure PyTorch.
+
+The scan computes, per batch element and head, the discrete recurrence of the paper's eqs. (9)-(10) with a scalar
+decay per head (the Mamba-2 restriction of eq. (7)):
+
+    h_t = exp(a_t) h_{t-1} + x_t B_t^T,        y_t = h_t C_t,
+
+with h_t of shape (headdim, d_state) and h_0 = 0. Unrolled, y = (L o C B^T) x with the 1-semiseparable mask
+L[t, s] = exp(a_{s+1} + ... + a_t) for t >= s: the global convolution of eqs. (12)-(13). The chunked algorithm
+(Dao & Gu 2024, the functional form of Mamba's ``ssd_minimal``) splits the sequence into chunks of ``chunk_size``
+tokens, evaluates the quadratic form inside each chunk, and passes states between chunks, so the cost is linear
+in the length for a fixed chunk size and no matrix larger than (chunk_size x chunk_size) per chunk is built.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+
+def segsum(a: Tensor) -> Tensor:
+    """Stable segment sum: ``out[..., i, j] = a[..., j+1] + ... + a[..., i]`` for ``i >= j``, ``-inf`` above.
+
+    Summing the masked increments directly avoids the catastrophic cancellation of ``cumsum[i] - cumsum[j]``.
+
+    :param a: tensor of shape (..., T)
+    :return: tensor of shape (..., T, T)
+    """
+    length = a.shape[-1]
+    lower_strict = torch.ones(length, length, dtype=torch.bool, device=a.device).tril(-1)
+    increments = a.unsqueeze(-1).expand(*a.shape, length).masked_fill(~lower_strict, 0.0)
+    sums = increments.cumsum(dim=-2)
+    lower = torch.ones(length, length, dtype=torch.bool, device=a.device).tril(0)
+    return sums.masked_fill(~lower, float("-inf"))
+
+
+def _to_chunks(t: Tensor, n_chunks: int, chunk_size: int) -> Tensor:
+    """(b, T, h, ...) -> (b, h, c, Q, ...): heads first so the per-chunk products are batched matmuls."""
+    t = t.reshape(t.shape[0], n_chunks, chunk_size, *t.shape[2:])
+    return t.movedim(3, 1)
+
+
+def ssd(x: Tensor, a: Tensor, B: Tensor, C: Tensor, chunk_size: int = 64) -> Tensor:
+    """Chunked SSD scan.
+
+    :param x: inputs (batch, length, heads, headdim), already discretised (Mamba-2 passes ``x * dt``)
+    :param a: log-decays (batch, length, heads), ``dt * A`` (<= 0 for a stable system)
+    :param B: input matrices (batch, length, heads or 1, d_state); a size-1 head axis is shared by all heads
+    :param C: output matrices, same shape as ``B``
+    :param chunk_size: tokens per chunk; any length works (the last chunk is padded with ``x = 0, a = 0``,
+        which leaves the outputs on real positions unchanged because the scan is causal)
+    :return: y (batch, length, heads, headdim) in the dtype of ``x``
+    """
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+    if x.dim() != 4 or a.shape != x.shape[:3]:
+        raise ValueError(f"x must be (batch, length, heads, headdim) and a (batch, length, heads); got {x.shape}, {a.shape}")
+    if B.shape != C.shape or B.shape[:2] != x.shape[:2] or B.shape[2] not in (1, x.shape[2]):
+        raise ValueError(f"B and C must be (batch, length, heads or 1, d_state); got {B.shape}, {C.shape}")
+    batch, length, _, _ = x.shape
+    out_dtype = x.dtype
+    # Half precision would overflow exp() and lose the cumulative decays: compute in at least float32.
+    work_dtype = torch.promote_types(x.dtype, torch.float32)
+    x, a, B, C = (t.to(work_dtype) for t in (x, a, B, C))
+
+    pad = (-length) % chunk_size
+    if pad:
+        x = F.pad(x, (0, 0, 0, 0, 0, pad))
+        a = F.pad(a, (0, 0, 0, pad))
+        B = F.pad(B, (0, 0, 0, 0, 0, pad))
+        C = F.pad(C, (0, 0, 0, 0, 0, pad))
+    n_chunks = (length + pad) // chunk_size
+    x, B, C = (_to_chunks(t, n_chunks, chunk_size) for t in (x, B, C))  # (b, h, c, Q, p|n)
+    a = _to_chunks(a, n_chunks, chunk_size)  # (b, h, c, Q)
+    a_cumsum = a.cumsum(dim=-1)
+
+    # 1. Intra-chunk outputs: the quadratic (attention-like) form with the decay mask inside each chunk.
+    decay_mask = torch.exp(segsum(a))  # (b, h, c, Q, Q)
+    scores = C @ B.transpose(-1, -2)  # (b, h|1, c, Q, Q): shared by all heads when B, C have one head
+    y = (scores * decay_mask) @ x  # (b, h, c, Q, p)
+
+    # 2. State at the end of each chunk from its own inputs: sum_s exp(a_{s+1} + ... + a_Q) B_s x_s^T.
+    decay_to_end = torch.exp(a_cumsum[..., -1:] - a_cumsum)  # (b, h, c, Q), each term <= 1
+    chunk_states = (B * decay_to_end.unsqueeze(-1)).transpose(-1, -2) @ x  # (b, h, c, n, p)
+
+    # 3. Inter-chunk recurrence S_k = exp(sum of chunk k's a) S_{k-1} + chunk_states_k, as one (c x c) masked
+    # matmul over the chunk index; it is quadratic only in the number of chunks (length / chunk_size).
+    chunk_decay = torch.exp(segsum(a_cumsum[..., -1]))  # (b, h, c, c): [r, j] = exp(A_{j+1} + ... + A_r)
+    n_state, head_dim = chunk_states.shape[-2:]
+    end_states = chunk_decay @ chunk_states.flatten(-2)  # row r: state at the end of chunk r
+    # Chunk r starts from the end state of chunk r - 1 (zero for the first chunk).
+    states_in = F.pad(end_states[..., :-1, :], (0, 0, 1, 0)).unflatten(-1, (n_state, head_dim))
+
+    # 4. Contribution of the entering state to each position: exp(a_1 + ... + a_t) C_t^T S.
+    y = y + (C @ states_in) * torch.exp(a_cumsum).unsqueeze(-1)
+
+    y = y.movedim(1, 3).reshape(batch, n_chunks * chunk_size, *y.shape[1:2], y.shape[-1])
+    return y[:, :length].to(out_dtype)

@@ -1,0 +1,378 @@
+"""``armait/UavDataCollection-v0``: discrete multi-UAV routing for WPT-assisted IoT data collection (paper Sec. V)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+
+from envs.params import Param, check_keys, check_params, param_defaults
+from envs.wpt_model import WptEnergyModel
+
+INSTANCE_KEYS = ("depot_xy", "devices_xy", "data_mb")
+OPTION_KEYS = ("instance",)
+WH_PER_J = 1.0 / 3600.0
+
+
+class UavDataCollectionEnv(gym.Env):
+    """M UAVs leave one depot (the data centre), charge IoT devices by wireless power transfer, collect their data and
+    fly back, minimising the total UAV energy under storage and battery limits.
+
+    **Instance.** ``n_devices`` devices uniform in an ``area_m`` square, data per device U[data_mb_low, data_mb_high]
+    MB, the depot at the centre; ``reset(options={"instance": {...}})`` takes an explicit instance instead
+    (``depot_xy`` (2,), ``devices_xy`` (N, 2) in metres, ``data_mb`` (N,), any N <= ``max_devices``).
+
+    **Decisions.** Each step, every active UAV picks its next stop: action ``MultiDiscrete([max_devices + 1] *
+    n_uavs)``, 0 = depot (ends that UAV's route), i + 1 = device i. UAVs act in index order within a step.
+
+    **Assumptions** (the source paper's equations are not public; see docs/envs.md):
+
+    - Energy follows :class:`envs.wpt_model.WptEnergyModel`: flight at P_F and speed v (plus one climb to height H
+      after take-off and one descent before landing), hover while charging and collecting, the UAV's WPT transmit
+      power counted while it charges the device, the data-collection power while it receives.
+    - The mask allows an unvisited device only if its data fits the remaining storage and the battery covers flying
+      there, hovering there and flying back (including the descent). The depot is always allowed; a UAV that is
+      back has only the depot allowed, and its action is ignored.
+    - Conflicts: if two UAVs pick the same device in one step, the lower-indexed UAV takes it and the other waits in
+      place for that step at no energy cost (``info["conflicts"]``).
+    - An action the mask forbids (or out of range) is replaced by "return to depot" and counted in
+      ``info["invalid_actions"]``; it is never executed.
+    - The episode ends when every device is collected (active UAVs then fly home in the same step) or every UAV is
+      back. It needs at most ``n_devices + n_uavs`` steps, so it is never truncated.
+    - Each uncollected device costs ``uncollected_penalty_j`` (default: twice the energy of flying from the depot to
+      the farthest corner and back, plus the hover energy of the largest data volume, so skipping a reachable device
+      never pays) in the reward only; ``info["energy_j"]`` is the physical energy.
+    - Reward per step: ``-(energy of the step + penalties) / reward_scale_j``.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    #: Leading node features that never change within an episode: x, y, data.
+    N_STATIC_NODE_FEATURES = 3
+
+    PARAMS: tuple[Param, ...] = (
+        Param("n_devices", 500, "", "IoT devices in a random instance (paper Table IV)", low=1, integer=True),
+        Param("n_uavs", 4, "", "UAVs, all starting at the depot (Table IV)", low=1, integer=True),
+        Param("max_devices", None, "", "token slots (>= n_devices), so one policy serves several N", low=1,
+              integer=True, optional=True),
+        Param("area_m", 1000.0, "m", "side of the square area (Sec. V-A)", low=0.0, low_open=True),
+        Param("data_mb_low", 0.2, "MB", "smallest data volume per device (Sec. V-A)", low=0.0, low_open=True),
+        Param("data_mb_high", 1.5, "MB", "largest data volume per device (Sec. V-A)", low=0.0, low_open=True),
+        Param("storage_mb", 150.0, "MB", "UAV data storage C_max (Table IV)", low=0.0, low_open=True),
+        Param("speed_mps", 10.0, "m/s", "UAV cruise speed v (Table IV)", low=0.0, low_open=True),
+        Param("height_m", 20.0, "m", "flight height H^F (Table IV)", low=0.0),
+        Param("flight_power_w", 75.0, "W", "flight power P^F (Table IV)", low=0.0),
+        Param("hover_power_w", 50.0, "W", "hover power P^H (Table IV)", low=0.0),
+        Param("battery_mah", 2550.0, "mAh", "battery capacity E_max (Table IV)", low=0.0, low_open=True),
+        Param("battery_v", 11.1, "V", "battery voltage (assumption: 3S LiPo nominal)", low=0.0, low_open=True),
+        Param("upload_rate_kbps", 1024.0, "KB/s", "device-to-UAV data rate R_ij (Table IV)", low=0.0, low_open=True),
+        Param("collection_power_w", 0.5, "W", "UAV data-collection power P^C (Table IV)", low=0.0),
+        Param("device_tx_power_w", 0.5, "W", "device transmit power P^T while uploading (Table IV)", low=0.0),
+        Param("harvested_power_w", 50.0, "W", "power the device harvests by WPT (Table IV)", low=0.0, low_open=True),
+        Param("wpt_power_w", 50.0, "W", "UAV's WPT transmit power while charging (Table IV's 50 W)", low=0.0),
+        Param("uncollected_penalty_j", None, "J", "reward penalty per uncollected device (None: derived)", low=0.0,
+              optional=True),
+        Param("reward_scale_j", 1000.0, "J", "reward = -energy / reward_scale_j", low=0.0, low_open=True),
+    )
+
+    def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
+        unknown = sorted(set(kwargs) - {p.name for p in self.PARAMS})
+        if unknown:
+            raise ValueError(f"unknown UavDataCollectionEnv parameter(s) {unknown}")
+        config = {**param_defaults(self.PARAMS), **kwargs}
+        check_params(self.PARAMS, config)
+        if config["max_devices"] is None:
+            config["max_devices"] = config["n_devices"]
+        if config["max_devices"] < config["n_devices"]:
+            raise ValueError(f"max_devices must be >= n_devices={config['n_devices']}, got {config['max_devices']}")
+        if config["data_mb_high"] < config["data_mb_low"]:
+            raise ValueError(f"data_mb_high must be >= data_mb_low={config['data_mb_low']}, got {config['data_mb_high']}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.config = config
+        self.render_mode = render_mode
+        self.n_uavs = int(config["n_uavs"])
+        self.max_devices = int(config["max_devices"])
+        self.area_m = float(config["area_m"])
+        self.model = WptEnergyModel(**{name: float(config[name]) for name in WptEnergyModel.__dataclass_fields__})
+        self.battery_j = self.model.battery_j
+        penalty = config["uncollected_penalty_j"]
+        if penalty is None:
+            farthest = np.sqrt(2.0) * self.area_m
+            penalty = 2.0 * float(self.model.flight_j(2.0 * farthest) + 2.0 * self.model.climb_j)
+            penalty += 2.0 * float(self.model.hover_j(config["data_mb_high"]))
+        self.uncollected_penalty_j = float(penalty)
+        self.reward_scale_j = float(config["reward_scale_j"])
+
+        m, n = self.n_uavs, self.max_devices
+        self.observation_space = spaces.Dict(
+            {
+                "nodes": spaces.Box(0.0, 1.0, shape=(n, 4), dtype=np.float32),
+                "node_mask": spaces.Box(0.0, 1.0, shape=(n,), dtype=np.float32),
+                "uavs": spaces.Box(0.0, 1.0, shape=(m, 5), dtype=np.float32),
+                "depot": spaces.Box(0.0, 1.0, shape=(2,), dtype=np.float32),
+                "step": spaces.Box(0.0, float(n + m + 1), shape=(1,), dtype=np.float32),
+                "action_mask": spaces.Box(0.0, 1.0, shape=(m, n + 1), dtype=np.float32),
+            }
+        )
+        self.action_space = spaces.MultiDiscrete([n + 1] * m)
+        self._instance: dict[str, np.ndarray] | None = None
+
+    # ------------------------------------------------------------------ instances
+    def sample_instance(self, seed: int | None = None) -> dict[str, np.ndarray]:
+        """The instance that ``reset(seed=seed)`` draws (positions in metres, data in MB)."""
+        return self._draw_instance(seeding.np_random(seed)[0])
+
+    def _draw_instance(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        n = int(self.config["n_devices"])
+        devices_xy = rng.uniform(0.0, self.area_m, size=(n, 2))
+        data_mb = rng.uniform(self.config["data_mb_low"], self.config["data_mb_high"], size=n)
+        depot_xy = np.full(2, self.area_m / 2.0)
+        return {"depot_xy": depot_xy, "devices_xy": devices_xy, "data_mb": data_mb}
+
+    def validate_instance(self, instance: Any) -> dict[str, np.ndarray]:
+        """Check an explicit instance and return float64 copies of its arrays.
+
+        :raises ValueError: naming the key and the problem.
+        """
+        if not isinstance(instance, dict):
+            raise ValueError(f"instance must be a dict with keys {list(INSTANCE_KEYS)}, got {type(instance).__name__}")
+        check_keys("instance", instance, INSTANCE_KEYS)
+        missing = [key for key in INSTANCE_KEYS if key not in instance]
+        if missing:
+            raise ValueError(f"instance is missing key(s) {missing}")
+        arrays = {}
+        for key in INSTANCE_KEYS:
+            try:
+                arrays[key] = np.array(instance[key], dtype=np.float64)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"instance[{key!r}] must be numeric, got {instance[key]!r}") from exc
+            if not np.all(np.isfinite(arrays[key])):
+                raise ValueError(f"instance[{key!r}] must be finite")
+        depot, xy, data = arrays["depot_xy"], arrays["devices_xy"], arrays["data_mb"]
+        if depot.shape != (2,):
+            raise ValueError(f"instance['depot_xy'] must have shape (2,), got {depot.shape}")
+        if xy.ndim != 2 or xy.shape[1] != 2 or not 1 <= xy.shape[0] <= self.max_devices:
+            raise ValueError(f"instance['devices_xy'] must have shape (N, 2) with 1 <= N <= {self.max_devices}, "
+                             f"got {xy.shape}")
+        if data.shape != (xy.shape[0],):
+            raise ValueError(f"instance['data_mb'] must have shape ({xy.shape[0]},), got {data.shape}")
+        if np.any(data <= 0):
+            raise ValueError(f"instance['data_mb'] must be > 0, got min {data.min():g}")
+        for key in ("depot_xy", "devices_xy"):
+            if np.any(arrays[key] < 0) or np.any(arrays[key] > self.area_m):
+                raise ValueError(f"instance[{key!r}] must lie in [0, area_m={self.area_m:g}]")
+        return arrays
+
+    # ------------------------------------------------------------------ gym API
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        super().reset(seed=seed)
+        options = options or {}
+        check_keys("option", options, OPTION_KEYS)
+        if options.get("instance") is not None:
+            instance = self.validate_instance(options["instance"])
+        else:
+            instance = self._draw_instance(self.np_random)
+        self._load(instance)
+        return self._observation(), {"n_devices": self.n_devices}
+
+    def _load(self, instance: dict[str, np.ndarray]) -> None:
+        self._instance = instance
+        self.depot_xy = instance["depot_xy"]
+        self.devices_xy = instance["devices_xy"]
+        self.data_mb = instance["data_mb"]
+        self.n_devices = n = len(self.data_mb)
+        model = self.model
+        self._hover_j = model.hover_j(self.data_mb)
+        # Energy to fly from device i home, descent included: part of every battery check.
+        self._home_j = model.flight_j(np.linalg.norm(self.devices_xy - self.depot_xy, axis=1)) + model.climb_j
+        self.collected = np.zeros(n, dtype=bool)
+        self.uav_xy = np.tile(self.depot_xy, (self.n_uavs, 1))
+        self.airborne = np.zeros(self.n_uavs, dtype=bool)
+        self.active = np.ones(self.n_uavs, dtype=bool)
+        self.storage_mb = np.full(self.n_uavs, float(self.config["storage_mb"]))
+        self.battery_left_j = np.full(self.n_uavs, self.battery_j)
+        self.routes: list[list[int]] = [[] for _ in range(self.n_uavs)]
+        self.route_length_m = np.zeros(self.n_uavs)
+        self.energy_flight_j = 0.0
+        self.energy_hover_j = 0.0
+        self.invalid_actions = 0
+        self.conflicts = 0
+        self.step_index = 0
+
+        self._nodes = np.zeros((self.max_devices, 4), dtype=np.float32)
+        self._nodes[:n, 0:2] = self.devices_xy / self.area_m
+        self._nodes[:n, 2] = self.data_mb / float(self.config["data_mb_high"])
+        self._node_mask = np.zeros(self.max_devices, dtype=np.float32)
+        self._node_mask[:n] = 1.0
+        self._depot_obs = (self.depot_xy / self.area_m).astype(np.float32)
+        self._mask = self._compute_mask()
+
+    def _compute_mask(self) -> np.ndarray:
+        """Allowed stops per UAV, shape (n_uavs, max_devices + 1): O(N x M) vectorised."""
+        n = self.n_devices
+        mask = np.zeros((self.n_uavs, self.max_devices + 1), dtype=bool)
+        mask[:, 0] = True
+        dist = np.linalg.norm(self.devices_xy[None, :, :] - self.uav_xy[:, None, :], axis=2)
+        outbound = self.model.flight_j(dist) + np.where(self.airborne, 0.0, self.model.climb_j)[:, None]
+        need = outbound + self._hover_j[None, :] + self._home_j[None, :]
+        feasible = (
+            (~self.collected)[None, :]
+            & (self.data_mb[None, :] <= self.storage_mb[:, None])
+            & (need <= self.battery_left_j[:, None])
+            & self.active[:, None]
+        )
+        mask[:, 1 : n + 1] = feasible
+        return mask
+
+    def action_masks(self) -> np.ndarray:
+        """Flattened boolean mask (sb3-contrib ``MaskablePPO`` convention for MultiDiscrete)."""
+        return self._mask.reshape(-1).copy()
+
+    def _fly(self, uav: int, target_xy: np.ndarray, landing: bool) -> float:
+        if landing and not self.airborne[uav]:
+            return 0.0  # never took off: it is already on the depot
+        distance = float(np.hypot(*(target_xy - self.uav_xy[uav])))
+        climb = self.model.climb_j
+        energy = float(self.model.flight_j(distance)) + (0.0 if self.airborne[uav] else climb) + (climb if landing else 0.0)
+        self.route_length_m[uav] += distance
+        self.uav_xy[uav] = target_xy
+        self.battery_left_j[uav] -= energy
+        self.energy_flight_j += energy
+        self.airborne[uav] = not landing
+        return energy
+
+    def _return_home(self, uav: int) -> float:
+        energy = self._fly(uav, self.depot_xy, landing=True)
+        self.active[uav] = False
+        return energy
+
+    def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        if self._instance is None:
+            raise RuntimeError("call reset() before step()")
+        action = np.asarray(action).reshape(-1)
+        if action.shape != (self.n_uavs,):
+            raise ValueError(f"action must have {self.n_uavs} entries (one per UAV), got shape {np.shape(action)}")
+        step_energy = 0.0
+        claimed: set[int] = set()
+        for uav in range(self.n_uavs):
+            stop = int(action[uav])
+            if not self.active[uav]:
+                self.invalid_actions += stop != 0
+                continue
+            if not (0 <= stop <= self.max_devices and self._mask[uav, stop]):
+                self.invalid_actions += 1
+                stop = 0
+            if stop in claimed:
+                self.conflicts += 1
+                continue
+            if stop == 0:
+                step_energy += self._return_home(uav)
+                continue
+            device = stop - 1
+            claimed.add(stop)
+            step_energy += self._fly(uav, self.devices_xy[device], landing=False)
+            hover = float(self._hover_j[device])
+            self.battery_left_j[uav] -= hover
+            self.energy_hover_j += hover
+            step_energy += hover
+            self.storage_mb[uav] -= self.data_mb[device]
+            self.collected[device] = True
+            self.routes[uav].append(device)
+
+        all_collected = bool(self.collected.all())
+        if all_collected:
+            for uav in np.flatnonzero(self.active):
+                step_energy += self._return_home(int(uav))
+        terminated = all_collected or not self.active.any()
+        self.step_index += 1
+        self._mask = self._compute_mask()
+
+        penalty = 0.0
+        info: dict[str, Any] = {
+            "energy_step_j": step_energy,
+            "invalid_actions": self.invalid_actions,
+            "conflicts": self.conflicts,
+        }
+        if terminated:
+            uncollected = int((~self.collected).sum())
+            penalty = uncollected * self.uncollected_penalty_j
+            info.update(self.episode_summary())
+        reward = -(step_energy + penalty) / self.reward_scale_j
+        return self._observation(), float(reward), terminated, False, info
+
+    def episode_summary(self) -> dict[str, Any]:
+        """Energy and feasibility figures of the episode so far (the final ``info``)."""
+        energy = self.energy_flight_j + self.energy_hover_j
+        uncollected = int((~self.collected).sum())
+        return {
+            "energy_j": energy,
+            "energy_wh": energy * WH_PER_J,
+            "energy_flight_j": self.energy_flight_j,
+            "energy_hover_j": self.energy_hover_j,
+            "uncollected": uncollected,
+            "penalty_j": uncollected * self.uncollected_penalty_j,
+            "invalid_actions": self.invalid_actions,
+            "conflicts": self.conflicts,
+            "route_lengths_m": self.route_length_m.tolist(),
+            "routes": [list(route) for route in self.routes],
+            "battery_left_j": self.battery_left_j.tolist(),
+            "storage_left_mb": self.storage_mb.tolist(),
+        }
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        nodes = self._nodes.copy()
+        nodes[: self.n_devices, 3] = self.collected
+        uavs = np.empty((self.n_uavs, 5), dtype=np.float32)
+        uavs[:, 0:2] = self.uav_xy / self.area_m
+        uavs[:, 2] = self.storage_mb / float(self.config["storage_mb"])
+        uavs[:, 3] = np.clip(self.battery_left_j / self.battery_j, 0.0, 1.0)
+        uavs[:, 4] = self.active
+        return {
+            "nodes": nodes,
+            "node_mask": self._node_mask.copy(),
+            "uavs": uavs,
+            "depot": self._depot_obs.copy(),
+            "step": np.array([self.step_index], dtype=np.float32),
+            "action_mask": self._mask.astype(np.float32),
+        }
+
+    # ------------------------------------------------------------------ helpers
+    def replay_routes(
+        self, routes: list[list[int]], instance: dict[str, np.ndarray] | None = None, seed: int | None = None
+    ) -> dict[str, Any]:
+        """Fly planned routes (device indices per UAV, depot excluded) and return the final ``info``.
+
+        Each UAV takes its next planned device every step and returns when its route is done; a planned visit the mask
+        forbids is counted in ``invalid_actions`` and sends that UAV home (the rest of its route stays uncollected).
+        """
+        if len(routes) > self.n_uavs:
+            raise ValueError(f"routes must have at most n_uavs={self.n_uavs} entries, got {len(routes)}")
+        options = None if instance is None else {"instance": instance}
+        self.reset(seed=seed, options=options)
+        queues = [list(route) for route in routes] + [[] for _ in range(self.n_uavs - len(routes))]
+        for route in queues:
+            for device in route:
+                if not 0 <= int(device) < self.n_devices:
+                    raise ValueError(f"route entry must be a device index in [0, {self.n_devices}), got {device}")
+        terminated, info = False, {}
+        while not terminated:
+            action = np.array([queue.pop(0) + 1 if queue and self.active[k] else 0 for k, queue in enumerate(queues)])
+            _, _, terminated, _, info = self.step(action)
+            for k in range(self.n_uavs):
+                if not self.active[k]:
+                    queues[k].clear()
+        return info
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode != "rgb_array":
+            return None
+        from envs.plotting import plot_routes, figure_to_rgb
+
+        figure = plot_routes(self._instance, self.routes, title=f"step {self.step_index}", uav_xy=self.uav_xy)
+        return figure_to_rgb(figure)

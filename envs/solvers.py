@@ -1,0 +1,178 @@
+"""Classical route solvers for ``armait/UavDataCollection-v0`` behind the :class:`envs.baselines.RouteSolver` interface.
+
+- :class:`PyVrpSolver`: hybrid genetic search (PyVRP), the near-optimal anchor. Energy is PyVRP's duration: edge
+  duration = flight energy, client service duration = hover energy, shift duration = battery, unit duration cost.
+- :class:`GreedySolver`: every UAV in turn flies to its nearest feasible device.
+- :class:`SweepSolver`: cluster first (angular sectors around the depot with equal data), route second (nearest
+  neighbour inside each sector).
+
+The greedy and sweep solvers drive a private copy of the environment, so feasibility comes from the env's own mask.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from envs.baselines import RouteSolver
+from envs.data_collection import UavDataCollectionEnv
+
+#: PyVRP works in integers: energies in millijoules, data in kilobytes-ish (1e-3 MB) units.
+ENERGY_UNIT_J = 1e-3
+DATA_UNIT_MB = 1e-3
+
+
+def _private_env(env: UavDataCollectionEnv) -> UavDataCollectionEnv:
+    return UavDataCollectionEnv(**env.config)
+
+
+def _drive(
+    env: UavDataCollectionEnv,
+    instance: dict[str, np.ndarray],
+    choose: Callable[[UavDataCollectionEnv, int, np.ndarray], int],
+) -> list[list[int]]:
+    """Fly a private env copy, asking ``choose(env, uav, allowed_devices)`` for each active UAV's next device."""
+    sim = _private_env(env)
+    sim.reset(options={"instance": instance})
+    terminated = False
+    while not terminated:
+        action = np.zeros(sim.n_uavs, dtype=np.int64)
+        taken: set[int] = set()
+        for uav in np.flatnonzero(sim.active):
+            allowed = np.flatnonzero(sim._mask[uav, 1 : sim.n_devices + 1])
+            allowed = allowed[~np.isin(allowed, list(taken))] if taken else allowed
+            if len(allowed):
+                device = int(choose(sim, int(uav), allowed))
+                if device >= 0:
+                    taken.add(device)
+                    action[uav] = device + 1
+        _, _, terminated, _, _ = sim.step(action)
+    return [list(route) for route in sim.routes]
+
+
+class GreedySolver(RouteSolver):
+    """Nearest feasible neighbour: each step, each UAV (in index order) takes the closest device it can still serve
+    and return from; a UAV with nothing feasible flies home."""
+
+    name = "greedy"
+
+    def solve(self, instance, env, seed=None):
+        def nearest(sim: UavDataCollectionEnv, uav: int, allowed: np.ndarray) -> int:
+            dist = np.linalg.norm(sim.devices_xy[allowed] - sim.uav_xy[uav], axis=1)
+            return int(allowed[np.argmin(dist)])
+
+        return _drive(env, env.validate_instance(instance), nearest)
+
+
+class SweepSolver(RouteSolver):
+    """Cluster first, route second: sort devices by polar angle around the depot, cut the circle into one sector per
+    UAV holding equal data, and let each UAV visit its own sector's devices in nearest-neighbour order while the mask
+    allows (devices it cannot serve stay uncollected).
+
+    :param start_angle: angle (rad) of the first sector boundary.
+    """
+
+    name = "sweep"
+
+    def __init__(self, start_angle: float = 0.0) -> None:
+        self.start_angle = float(start_angle)
+
+    def sectors(self, instance: dict[str, np.ndarray], n_uavs: int) -> np.ndarray:
+        """Sector (UAV) index of every device."""
+        offset = instance["devices_xy"] - instance["depot_xy"]
+        angle = np.mod(np.arctan2(offset[:, 1], offset[:, 0]) - self.start_angle, 2 * np.pi)
+        order = np.argsort(angle, kind="stable")
+        cumulative = np.cumsum(instance["data_mb"][order])
+        share = cumulative / cumulative[-1]
+        sector = np.empty(len(order), dtype=np.int64)
+        sector[order] = np.minimum((share * n_uavs - 1e-12).astype(np.int64), n_uavs - 1)
+        return sector
+
+    def solve(self, instance, env, seed=None):
+        instance = env.validate_instance(instance)
+        sector = self.sectors(instance, env.n_uavs)
+
+        def nearest_in_sector(sim: UavDataCollectionEnv, uav: int, allowed: np.ndarray) -> int:
+            own = allowed[sector[allowed] == uav]
+            if not len(own):
+                return -1
+            dist = np.linalg.norm(sim.devices_xy[own] - sim.uav_xy[uav], axis=1)
+            return int(own[np.argmin(dist)])
+
+        return _drive(env, instance, nearest_in_sector)
+
+
+class PyVrpSolver(RouteSolver):
+    """Energy-minimising routes by PyVRP's hybrid genetic search under the storage and battery limits.
+
+    Every device is an optional client whose prize is the env's uncollected penalty, so an infeasible instance still
+    yields the best partial plan. Durations are rounded up and limits down, so a PyVRP-feasible plan is feasible in the
+    env's float arithmetic.
+
+    :param time_limit_s: wall-clock budget of the search.
+    :param no_improvement: also stop after this many iterations without improvement (``None``: time limit only).
+    """
+
+    name = "pyvrp"
+
+    def __init__(self, time_limit_s: float = 2.0, no_improvement: int | None = None) -> None:
+        if not time_limit_s > 0:
+            raise ValueError(f"time_limit_s must be > 0, got {time_limit_s!r}")
+        self.time_limit_s = float(time_limit_s)
+        self.no_improvement = no_improvement
+        self.last_energy_j: float | None = None
+
+    def problem_data(self, instance: dict[str, np.ndarray], env: UavDataCollectionEnv):
+        """The PyVRP ``ProblemData`` of an instance: location 0 is the depot, location i + 1 is device i."""
+        import pyvrp
+
+        model = env.model
+        xy = np.vstack([instance["depot_xy"], instance["devices_xy"]])
+        n_locations = len(xy)
+        distance = np.linalg.norm(xy[:, None, :] - xy[None, :, :], axis=2)
+        energy = model.flight_j(distance)
+        # Take-off climb on edges leaving the depot, landing descent on edges entering it.
+        energy[0, 1:] += model.climb_j
+        energy[1:, 0] += model.climb_j
+        energy_matrix = np.ceil(energy / ENERGY_UNIT_J).astype(np.int64)
+        np.fill_diagonal(energy_matrix, 0)
+        hover = np.ceil(model.hover_j(instance["data_mb"]) / ENERGY_UNIT_J).astype(np.int64)
+        demand = np.ceil(instance["data_mb"] / DATA_UNIT_MB).astype(np.int64)
+        prize = int(math.ceil(env.uncollected_penalty_j / ENERGY_UNIT_J))
+        locations = [pyvrp.Location(float(x), float(y)) for x, y in xy]
+        clients = [
+            pyvrp.Client(i + 1, delivery=[int(demand[i])], service_duration=int(hover[i]), prize=prize, required=False)
+            for i in range(n_locations - 1)
+        ]
+        vehicle = pyvrp.VehicleType(
+            num_available=env.n_uavs,
+            capacity=[int(math.floor(float(env.config["storage_mb"]) / DATA_UNIT_MB))],
+            shift_duration=int(math.floor(env.battery_j / ENERGY_UNIT_J)),
+            unit_distance_cost=0,
+            unit_duration_cost=1,
+        )
+        return pyvrp.ProblemData(
+            locations, clients, [pyvrp.Depot(0)], [vehicle], [np.zeros_like(energy_matrix)], [energy_matrix]
+        )
+
+    def solve(self, instance, env, seed=None):
+        import pyvrp
+        from pyvrp.stop import MaxRuntime, MultipleCriteria, NoImprovement
+
+        instance = env.validate_instance(instance)
+        stop = MaxRuntime(self.time_limit_s)
+        if self.no_improvement is not None:
+            stop = MultipleCriteria([stop, NoImprovement(self.no_improvement)])
+        result = pyvrp.solve(self.problem_data(instance, env), stop, seed=0 if seed is None else int(seed))
+        routes = [[activity.idx for activity in route if activity.is_client()] for route in result.best.routes()]
+        self.last_energy_j = sum(route.duration() for route in result.best.routes()) * ENERGY_UNIT_J
+        return routes
+
+
+SOLVERS: dict[str, Callable[[], RouteSolver]] = {
+    "pyvrp": PyVrpSolver,
+    "greedy": GreedySolver,
+    "sweep": SweepSolver,
+}

@@ -1,0 +1,203 @@
+"""Literal-only rl-zoo hyperparameter files: a safety check, a loader and an atomic writer.
+
+rl-zoo3 passes the string values of ``policy_kwargs``, ``replay_buffer_class``, ``replay_buffer_kwargs``,
+``monitor_kwargs`` and ``normalize`` to ``eval()``, and imports any dotted class path it finds under ``policy``,
+``env_wrapper``, ``vec_env_wrapper``, ``callback`` and ``replay_buffer_class``. A YAML file written by a tool (the
+agentic planner) must therefore hold plain literals only. :func:`check_literal` enforces that before rl-zoo sees the
+file and names the offending key when it refuses.
+
+What passes:
+
+- values of type ``str``, ``int``, ``float``, ``bool``, ``None``, and lists, tuples and string-keyed mappings of them;
+- in an eval()'d key, a string that is a Python literal or a ``dict(key=literal, ...)`` call of literals, such as
+  ``"dict(n_layers=10, attention_ratio=0.7, net_arch=dict(pi=[64], vf=[64]))"``; names (``nn.ReLU``), attribute
+  access, any other call and any operator except a leading sign are refused;
+- in a class-path key, an SB3 policy alias (no dot) or a dotted path to a CamelCase name inside one of
+  :data:`TRUSTED_PACKAGES`.
+"""
+
+from __future__ import annotations
+
+import ast
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+#: Keys whose string values rl-zoo3 passes to ``eval()`` (``ExperimentManager._preprocess_hyperparams``).
+EVALUATED_KEYS = frozenset({"policy_kwargs", "replay_buffer_class", "replay_buffer_kwargs", "monitor_kwargs", "normalize"})
+
+#: Keys whose dotted string values rl-zoo3 imports (``get_class_by_name``, ``get_wrapper_class``, callbacks).
+CLASS_PATH_KEYS = frozenset({"policy", "env_wrapper", "vec_env_wrapper", "callback", "replay_buffer_class"})
+
+#: Top-level packages a class path in a hyperparameter file may point into.
+TRUSTED_PACKAGES = frozenset(
+    {"stable_baselines3", "sb3_contrib", "rl_zoo3", "sb3_tgrpo", "armait_policies", "envs", "gymnasium", "highway_env"}
+)
+
+_SCALAR_TYPES = (str, int, float, bool, type(None))
+
+
+def _literal_value(node: ast.expr, where: str) -> Any:
+    """Evaluate the AST of a literal or a ``dict(k=literal, ...)`` call; raise ``ValueError`` for anything else."""
+    if isinstance(node, ast.Constant):
+        if type(node.value) not in _SCALAR_TYPES:
+            raise ValueError(f"{where}: {node.value!r} is not a plain literal")
+        return node.value
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
+        if isinstance(node.operand, ast.Constant) and type(node.operand.value) in (int, float):
+            return -node.operand.value if isinstance(node.op, ast.USub) else node.operand.value
+        raise ValueError(f"{where}: only a number may carry a sign, got {ast.unparse(node)!r}")
+    if isinstance(node, ast.List):
+        return [_literal_value(item, where) for item in node.elts]
+    if isinstance(node, ast.Tuple):
+        return tuple(_literal_value(item, where) for item in node.elts)
+    if isinstance(node, ast.Dict):
+        if any(key is None for key in node.keys):
+            raise ValueError(f"{where}: '**' unpacking is not a plain literal")
+        mapping = {}
+        for key_node, value_node in zip(node.keys, node.values, strict=True):
+            key = _literal_value(key_node, where)
+            if type(key) not in _SCALAR_TYPES:
+                raise ValueError(f"{where}: dict key {ast.unparse(key_node)!r} must be a scalar literal")
+            mapping[key] = _literal_value(value_node, f"{where}.{key}")
+        return mapping
+    if isinstance(node, ast.Call):
+        if not (isinstance(node.func, ast.Name) and node.func.id == "dict" and not node.args):
+            raise ValueError(f"{where}: calls {ast.unparse(node.func)!r}; only dict(key=literal, ...) is allowed")
+        if any(keyword.arg is None for keyword in node.keywords):
+            raise ValueError(f"{where}: '**' unpacking is not a plain literal")
+        return {keyword.arg: _literal_value(keyword.value, f"{where}.{keyword.arg}") for keyword in node.keywords}
+    raise ValueError(f"{where}: {ast.unparse(node)!r} is not a plain literal")
+
+
+def parse_literal(text: str, where: str = "") -> Any:
+    """The value of a string that rl-zoo would eval(), computed without eval().
+
+    :param text: a Python literal or a ``dict(key=literal, ...)`` expression.
+    :param where: the key path, for the error message.
+    :return: the value ``eval(text)`` would give.
+    :raises ValueError: naming ``where`` when ``text`` is anything else.
+    """
+    try:
+        tree = ast.parse(text, mode="eval")
+    except SyntaxError as error:
+        raise ValueError(f"{where}: {text!r} is not a Python literal ({error.msg})") from None
+    return _literal_value(tree.body, where)
+
+
+def _check_class_path(path: str, where: str) -> None:
+    if "." not in path:
+        return  # an SB3 policy alias such as "MlpPolicy", resolved by the algorithm, never imported
+    package, name = path.split(".", 1)[0], path.rsplit(".", 1)[1]
+    if package not in TRUSTED_PACKAGES:
+        raise ValueError(f"{where}: class path {path!r} is outside the trusted packages {sorted(TRUSTED_PACKAGES)}")
+    if not name[:1].isupper():
+        # rl-zoo calls what it imports; a lower-case name is a function or a module, never a policy or wrapper class
+        raise ValueError(f"{where}: {path!r} does not name a class (CamelCase)")
+
+
+def _check_class_paths(value: Any, where: str) -> None:
+    """A class-path key holds a path, a ``{path: kwargs}`` mapping, or a list of either (rl-zoo wrapper syntax)."""
+    if isinstance(value, str):
+        _check_class_path(value, where)
+    elif isinstance(value, Mapping):
+        for path, kwargs in value.items():
+            _check_class_path(str(path), where)
+            _check_value(kwargs, f"{where}.{path}")
+    elif isinstance(value, (list, tuple)):
+        for index, item in enumerate(value):
+            _check_class_paths(item, f"{where}[{index}]")
+    elif value is not None:
+        raise ValueError(f"{where}: expected a class path, got {type(value).__name__} {value!r}")
+
+
+def _check_value(value: Any, where: str) -> None:
+    if isinstance(value, Mapping):
+        for key, item in value.items():
+            if not isinstance(key, str):
+                raise ValueError(f"{where}: mapping key {key!r} must be a string")
+            key_where = f"{where}.{key}" if where else key
+            if key in CLASS_PATH_KEYS:
+                _check_class_paths(item, key_where)
+            if key in EVALUATED_KEYS and isinstance(item, str):
+                parse_literal(item, key_where)
+            else:
+                _check_value(item, key_where)
+    elif isinstance(value, (list, tuple)):
+        for index, item in enumerate(value):
+            _check_value(item, f"{where}[{index}]")
+    elif type(value) not in _SCALAR_TYPES:
+        raise ValueError(f"{where}: {type(value).__name__} {value!r} is not a plain literal")
+
+
+def check_literal(config: Mapping, where: str = "") -> None:
+    """Refuse a hyperparameter mapping that is not made of plain literals.
+
+    The rules apply to the special keys at any depth, so the same check serves a whole file (env id -> section)
+    and a single section.
+
+    :param config: a whole hyperparameter file or one env's section.
+    :param where: prefix for error messages (a file name or an env id).
+    :raises ValueError: naming the dotted key path of the first value that is not a plain literal.
+    """
+    if not isinstance(config, Mapping):
+        raise ValueError(f"{where or 'config'}: expected a mapping, got {type(config).__name__}")
+    _check_value(config, where)
+
+
+def load_hyperparams(path: str | os.PathLike) -> dict[str, Any]:
+    """Read an rl-zoo YAML hyperparameter file and check it holds literals only.
+
+    The values are returned exactly as written (a ``"dict(...)"`` string stays a string), so
+    ``dump_hyperparams(p, load_hyperparams(p))`` preserves the file's meaning.
+
+    :param path: the YAML file.
+    :return: the mapping of env id (or ``default``/``atari``) to its section.
+    :raises ValueError: when the file is not a mapping or holds a non-literal value.
+    """
+    path = Path(path)
+    with path.open() as stream:
+        config = yaml.safe_load(stream)
+    if config is None:
+        config = {}
+    check_literal(config, where=path.name)
+    return config
+
+
+def dump_hyperparams(path: str | os.PathLike, config: Mapping) -> None:
+    """Write a literal-only hyperparameter mapping as YAML, atomically.
+
+    The text goes to a temporary file in the target folder, is flushed to disk and then renamed over ``path``, so
+    a reader (or a training run started meanwhile) sees either the old file or the new one, never a partial one.
+
+    :param path: the YAML file to write; its folder is created if needed.
+    :param config: the mapping to write; checked with :func:`check_literal` first.
+    :raises ValueError: when ``config`` holds a non-literal value (nothing is written).
+    """
+    path = Path(path)
+    check_literal(config, where=path.name)
+    text = yaml.safe_dump(_plain(config), sort_keys=False, default_flow_style=False)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    descriptor, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(descriptor, "w") as stream:
+            stream.write(text)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def _plain(value: Any) -> Any:
+    """Mappings to dicts and tuples to lists, which is what ``yaml.safe_load`` gives back."""
+    if isinstance(value, Mapping):
+        return {key: _plain(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(item) for item in value]
+    return value

@@ -1,0 +1,90 @@
+"""Classical solvers: replayed routes are feasible and the env's energy equals an independent float64 pricing."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from envs.data_collection import UavDataCollectionEnv
+from envs.solvers import SOLVERS, GreedySolver, PyVrpSolver, SweepSolver
+
+
+def naive_route_energy(instance: dict[str, np.ndarray], routes: list[list[int]]) -> float:
+    """Paper-default constants, written out: 7.5 J/m flight, 150 J per climb or descent, WPT hover per device."""
+    total = 0.0
+    for route in routes:
+        if not route:
+            continue
+        stops = [instance["depot_xy"], *[instance["devices_xy"][i] for i in route], instance["depot_xy"]]
+        length = sum(math.dist(a, b) for a, b in zip(stops[:-1], stops[1:], strict=True))
+        total += 7.5 * length + 2 * 150.0
+        for i in route:
+            t_col = float(instance["data_mb"][i])  # 1024 KB per MB at 1024 KB/s
+            t_ch = 0.5 * t_col / 50.0
+            total += 50.0 * (t_col + t_ch) + 50.0 * t_ch + 0.5 * t_col
+    return total
+
+
+@pytest.fixture(scope="module")
+def env_and_instance():
+    env = UavDataCollectionEnv(n_devices=40, n_uavs=3, storage_mb=20.0)
+    return env, env.sample_instance(11)
+
+
+@pytest.mark.parametrize("name", sorted(SOLVERS))
+def test_routes_are_feasible_and_priced_like_the_model(name, env_and_instance):
+    env, instance = env_and_instance
+    solver = SOLVERS[name]() if name != "pyvrp" else PyVrpSolver(time_limit_s=0.5)
+    routes = solver.solve(instance, env, seed=0)
+    info = env.replay_routes(routes, instance=instance)
+    assert info["invalid_actions"] == 0 and info["conflicts"] == 0
+    assert info["routes"] == [list(r) for r in routes] + [[]] * (env.n_uavs - len(routes))
+    assert info["uncollected"] == 0  # 40 devices of <= 1.5 MB fit 3 x 20 MB with ample battery
+    assert info["energy_j"] == pytest.approx(naive_route_energy(instance, routes), rel=1e-12)
+
+
+def test_pyvrp_energy_matches_its_own_objective(env_and_instance):
+    env, instance = env_and_instance
+    solver = PyVrpSolver(time_limit_s=0.5)
+    info = solver.evaluate(env, instance, seed=1)
+    # PyVRP rounds every duration up to a millijoule: at most one unit per edge and per service.
+    slack = (2 * 40 + env.n_uavs) * 1e-3
+    assert solver.last_energy_j == pytest.approx(info["energy_j"], abs=slack)
+    assert solver.last_energy_j >= info["energy_j"]
+
+
+def test_pyvrp_beats_greedy_and_sweep(env_and_instance):
+    env, instance = env_and_instance
+    pyvrp_energy = PyVrpSolver(time_limit_s=1.0).evaluate(env, instance, seed=0)["energy_j"]
+    for solver in (GreedySolver(), SweepSolver()):
+        assert pyvrp_energy <= solver.evaluate(env, instance)["energy_j"]
+
+
+def test_tight_battery_leaves_devices_uncollected_but_feasible():
+    env = UavDataCollectionEnv(n_devices=30, n_uavs=2, battery_mah=40.0)
+    instance = env.sample_instance(5)
+    for solver in (PyVrpSolver(time_limit_s=0.3), GreedySolver(), SweepSolver()):
+        info = solver.evaluate(env, instance, seed=0)
+        assert info["invalid_actions"] == 0
+        assert 0 < info["uncollected"] < 30
+        assert (np.array(info["battery_left_j"]) >= 0).all()
+
+
+def test_sweep_sectors_hold_equal_data():
+    env = UavDataCollectionEnv(n_devices=400, n_uavs=4)
+    instance = env.sample_instance(2)
+    sector = SweepSolver().sectors(instance, 4)
+    shares = np.array([instance["data_mb"][sector == k].sum() for k in range(4)]) / instance["data_mb"].sum()
+    np.testing.assert_allclose(shares, 0.25, atol=0.01)
+
+
+def test_solver_rejects_bad_instance_and_time_limit():
+    env = UavDataCollectionEnv(n_devices=3, n_uavs=1)
+    with pytest.raises(ValueError, match="time_limit_s must be > 0, got 0"):
+        PyVrpSolver(time_limit_s=0)
+    with pytest.raises(ValueError, match="instance is missing key"):
+        GreedySolver().solve({"depot_xy": [0, 0]}, env)
+    with pytest.raises(ValueError, match="route entry must be a device index"):
+        env.replay_routes([[7]], instance=env.sample_instance(0))
