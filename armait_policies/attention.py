@@ -40,7 +40,9 @@ class MLP(nn.Module):
 
     def __init__(self, d_model: int, mlp_ratio: int = 4) -> None:
         super().__init__()
-        self.net = nn.Sequential(nn.Linear(d_model, mlp_ratio * d_model), nn.GELU(), nn.Linear(mlp_ratio * d_model, d_model))
+        self.net = nn.Sequential(
+            nn.Linear(d_model, mlp_ratio * d_model), nn.GELU(), nn.Linear(mlp_ratio * d_model, d_model)
+        )
 
     def forward(self, x: Tensor) -> Tensor:
         return self.net(x)
@@ -108,4 +110,3 @@ def attention_layer(d_model: int, n_heads: int, mlp_ratio: int = 4) -> ResidualB
 def masked_fill_padding(x: Tensor, mask: Tensor) -> Tensor:
     """Zero the rows of ``x`` (B, L, ...) at padded tokens."""
     return x.masked_fill(~mask.view(*mask.shape, *([1] * (x.dim() - 2))), 0.0)
-

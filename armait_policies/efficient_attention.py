@@ -78,8 +78,8 @@ def orthogonal_gaussian_features(n_features: int, dim: int, generator: torch.Gen
     """
     blocks = []
     for _ in range(math.ceil(n_features / dim)):
-        q, _ = torch.linalg.qr(torch.randn(dim, dim, generator=generator, dtype=torch.float64))
-        blocks.append(q.T)
+        q, r = torch.linalg.qr(torch.randn(dim, dim, generator=generator, dtype=torch.float64))
+        blocks.append((q * torch.sign(torch.diagonal(r))).T)  # sign fix: Haar-distributed (isotropic) rows
     directions = torch.cat(blocks)[:n_features]
     norms = torch.randn(n_features, dim, generator=generator, dtype=torch.float64).norm(dim=1, keepdim=True)
     return (directions * norms).float()

@@ -28,7 +28,8 @@ ENCODER_KWARGS: dict[str, int | bool | None] = {
     "d_state": 32,  # "mait": SSM state size per head
     "d_conv": 4,  # "mait": causal conv kernel width
     "expand": 2,  # "mait": d_inner / d_model
-    "chunk_size": 64,  # "mait": SSD chunk length
+    "mamba_headdim": 64,  # "mait": channels per SSM head (expand * d_model must be divisible by it)
+    "chunk_size": 32,  # "mait": SSD chunk length
     "use_cuda_kernel": False,  # "mait": mamba_ssm's Triton scan for CUDA tensors
     "linformer_k": 64,  # "linformer": projected length k
     "max_tokens": 2048,  # "linformer": longest sequence the projection covers
@@ -112,7 +113,9 @@ class TokenEncoder(nn.Module):
             positions, mask, self.order, features=h, tie_projection=self.tie_projection, generator=generator
         )
         x = masked_fill_padding(h.gather(1, perm.unsqueeze(-1).expand_as(h)), mask.gather(1, perm))
-        ctx = TokenContext(mask=mask.gather(1, perm), positions=positions.gather(1, perm.unsqueeze(-1).expand(-1, -1, 2)))
+        ctx = TokenContext(
+            mask=mask.gather(1, perm), positions=positions.gather(1, perm.unsqueeze(-1).expand(-1, -1, 2))
+        )
         if self.knn is not None:
             ctx.neighbours, ctx.neighbour_mask = knn_graph(ctx.positions, ctx.mask, self.knn)
         for layer in self.layers:
@@ -131,7 +134,18 @@ def _encoder_options(encoder_kwargs: dict) -> dict:
     if unknown:
         raise ValueError(f"unknown encoder_kwargs {unknown}; accepted: {sorted(ENCODER_KWARGS)}")
     options = {**ENCODER_KWARGS, **encoder_kwargs}
-    for name in ("mlp_ratio", "d_state", "d_conv", "expand", "chunk_size", "linformer_k", "max_tokens", "knn"):
+    ints = (
+        "mlp_ratio",
+        "d_state",
+        "d_conv",
+        "expand",
+        "mamba_headdim",
+        "chunk_size",
+        "linformer_k",
+        "max_tokens",
+        "knn",
+    )
+    for name in ints:
         _check_int(name, options[name])
     _check_int("seed", options["seed"], minimum=0)
     if options["performer_features"] is not None:
@@ -156,7 +170,7 @@ def build_encoder(
 
     :param encoder: one of ``ENCODERS``
     :param d_model: token width (divisible by ``n_heads``)
-    :param n_heads: attention heads; for ``"mait"`` also the Mamba heads (head dim ``expand * d_model / n_heads``)
+    :param n_heads: attention heads (the Mamba layers have ``expand * d_model / mamba_headdim`` SSM heads)
     :param n_layers: number of layers (for ``"pointer"``: stacked LSTM layers)
     :param attention_ratio: ``"mait"`` only: fraction of attention layers (``layer_layout``); 0 is pure Mamba,
         1 is a pure Transformer
@@ -193,9 +207,7 @@ def build_encoder(
         return TokenEncoder(layers, ["linformer"] * n_layers, d_model, order, opts["seed"])
     if encoder == "performer":
         generator = torch.Generator().manual_seed(opts["seed"])  # one seeded draw of random features per layer
-        layers = [
-            performer_layer(d_model, n_heads, opts["performer_features"], generator, mlp_ratio) for _ in layout
-        ]
+        layers = [performer_layer(d_model, n_heads, opts["performer_features"], generator, mlp_ratio) for _ in layout]
         return TokenEncoder(layers, ["performer"] * n_layers, d_model, order, opts["seed"])
 
     def make(kind: str) -> nn.Module:
@@ -203,12 +215,12 @@ def build_encoder(
             return attention_layer(d_model, n_heads, mlp_ratio)
         return mamba_layer(
             d_model,
-            n_heads,
             bidirectional=bidirectional,
             mlp_ratio=mlp_ratio,
             d_state=opts["d_state"],
             d_conv=opts["d_conv"],
             expand=opts["expand"],
+            headdim=opts["mamba_headdim"],
             chunk_size=opts["chunk_size"],
             use_cuda_kernel=opts["use_cuda_kernel"],
         )

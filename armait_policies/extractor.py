@@ -15,15 +15,14 @@ Encoding modes (one flag, ``encoding``):
   small LRU cache keyed by those bytes and the parameters' identities and in-place versions, so an optimizer step or
   ``load_state_dict`` invalidates it.
 
-After the encoder (all modes) the stop tokens get a residual MLP, and the UAV tokens pass ``n_decoder_layers``
-pre-RMSNorm decoder layers: multi-head attention from each UAV over [stops ; UAVs] (context and fleet coordination),
-then an MLP. ``forward`` returns the pooled vector ``[mean of real stops ; mean of UAVs]`` (``features_dim = 2 d``)
-for a value head; :meth:`MaitExtractor.encode` returns the token tensors for the action heads.
+After the encoder (all modes) the UAV tokens pass ``n_decoder_layers`` pre-RMSNorm decoder layers: multi-head
+attention from each UAV over [stops ; UAVs] (context and fleet coordination), then an MLP. ``forward`` returns the
+pooled vector ``[mean of real stops ; mean of UAVs]`` (``features_dim = 2 d``) for a value head;
+:meth:`MaitExtractor.encode` returns the token tensors for the action heads.
 """
 
 from __future__ import annotations
 
-import math
 from collections import OrderedDict
 from typing import Any, NamedTuple
 
@@ -155,6 +154,7 @@ class MaitExtractor(BaseFeaturesExtractor):
         if not high > low:
             raise ValueError(f"box_position_range must be (low, high) with high > low, got {box_position_range}")
         self.box_position_range = (float(low), float(high))
+        self.d_model = d_model
         self.encoding = encoding
         self.cache_size = cache_size
         self.is_box = isinstance(observation_space, spaces.Box)
@@ -186,11 +186,13 @@ class MaitExtractor(BaseFeaturesExtractor):
             bidirectional=bidirectional,
             **(encoder_kwargs or {}),
         )
-        self.stop_norm = nn.RMSNorm(d_model, eps=RMS_EPS)
-        self.stop_mlp = MLP(d_model)
         self.decoder = nn.ModuleList(DecoderLayer(d_model, n_heads) for _ in range(n_decoder_layers))
         self._cache: OrderedDict[bytes, th.Tensor] = OrderedDict()
         self._cache_fingerprint: tuple | None = None
+        # Walking the module tree costs about a millisecond per call, so the parameter list is kept and refreshed
+        # whenever parameters may be replaced: _apply (to(), cuda(), half()) and load_state_dict(assign=True).
+        self._watched_parameters = list(self.parameters())
+        self.register_load_state_dict_post_hook(self._on_load_state_dict)
 
     @staticmethod
     def _check_space(space: gym.Space) -> tuple[int, int, int, bool, spaces.Box | None]:
@@ -309,7 +311,6 @@ class MaitExtractor(BaseFeaturesExtractor):
             if temporal is not None:
                 stops = stops + temporal
 
-        stops = stops + self.stop_mlp(self.stop_norm(stops))
         for layer in self.decoder:
             agents = layer(agents, stops, stop_mask)
         pooled = th.cat([masked_mean(stops, stop_mask), agents.mean(dim=1)], dim=-1)
@@ -358,23 +359,28 @@ class MaitExtractor(BaseFeaturesExtractor):
         return [row.tobytes() for row in flat]
 
     def _parameter_fingerprint(self) -> tuple:
-        """Identity and in-place version of every parameter: any optimizer step or weight load changes it."""
-        return tuple((p.data_ptr(), p._version, p.dtype, p.device) for p in self.parameters())
+        """Storage and in-place version of every parameter: an optimizer step, a weight load or a move changes it."""
+        return tuple((p.data_ptr(), p._version) for p in self._watched_parameters)
 
     def clear_cache(self) -> None:
-        """Drop the ``cached`` mode's stored encodings."""
+        """Drop the ``cached`` mode's stored encodings and re-read the parameter list.
+
+        Call it after assigning a new ``nn.Parameter`` object to a submodule by hand; optimizer steps, ``to()`` and
+        ``load_state_dict`` are detected on their own.
+        """
         self._cache.clear()
         self._cache_fingerprint = None
+        self._watched_parameters = list(self.parameters())
+
+    def _on_load_state_dict(self, module: nn.Module, incompatible_keys: Any) -> None:
+        self.clear_cache()
+
+    def _apply(self, fn: Any, recurse: bool = True) -> MaitExtractor:
+        result = super()._apply(fn, recurse)
+        self.clear_cache()
+        return result
 
 
 def _pad_front(dynamic: th.Tensor, n_stops: int) -> th.Tensor:
     """Zero-pad node-aligned features (B, N, d) in front so they line up with the stops (depot first)."""
     return F.pad(dynamic, (0, 0, n_stops - dynamic.shape[1], 0))
-
-
-def token_width(extractor: MaitExtractor) -> int:
-    """Width d of the extractor's tokens."""
-    return extractor.features_dim // 2
-
-
-__all__ = ["MaitExtractor", "MaitTokens", "token_width", "ENCODINGS", "math"]

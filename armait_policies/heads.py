@@ -159,10 +159,8 @@ class ConflictMaskedPointerDistribution(Distribution):
         choices = []
         for agent in range(self.n_agents):
             logits = self._step_logits(agent, taken)
-            if deterministic:
-                choice = logits.argmax(dim=-1)  # eq. 15
-            else:
-                choice = th.distributions.Categorical(logits=logits).sample()
+            # Greedy is eq. 15's argmax; sampling draws from the masked softmax.
+            choice = logits.argmax(dim=-1) if deterministic else th.distributions.Categorical(logits=logits).sample()
             choices.append(choice)
             taken = taken | F.one_hot(choice, self.n_stops).bool()
             taken[:, DEPOT_STOP] = False

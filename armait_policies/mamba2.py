@@ -20,10 +20,11 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from armait_policies.attention import RMS_EPS, ResidualBlock, TokenContext, masked_fill_padding
-from armait_policies.ssd import ssd
+from armait_policies.ssd import ssd_with_state
 
 DT_MIN, DT_MAX, DT_FLOOR = 1e-3, 1e-1, 1e-4
 A_INIT_RANGE = (1.0, 16.0)
+SEGMENT_ROWS = 4096  # batch x tokens per streamed segment of the mixer
 
 
 def _cuda_chunk_scan():
@@ -39,10 +40,10 @@ class Mamba2Mixer(nn.Module):
     """Mamba-2 mixer over a sequence in scan order.
 
     :param d_model: token width D
-    :param n_heads: SSM heads H; the head dimension is ``expand * d_model / n_heads``
     :param d_state: state size N per head
     :param d_conv: kernel width of the causal depthwise convolution
     :param expand: inner width ``d_inner = expand * d_model``
+    :param headdim: channels P per SSM head; there are ``H = d_inner / headdim`` heads
     :param chunk_size: chunk length of the SSD scan
     :param use_cuda_kernel: use ``mamba_ssm``'s Triton scan for CUDA tensors (ValueError if it cannot be imported);
         the pure-PyTorch scan is the reference and always serves CPU tensors
@@ -51,19 +52,20 @@ class Mamba2Mixer(nn.Module):
     def __init__(
         self,
         d_model: int,
-        n_heads: int,
         d_state: int = 32,
         d_conv: int = 4,
         expand: int = 2,
-        chunk_size: int = 64,
+        headdim: int = 64,
+        chunk_size: int = 32,
         use_cuda_kernel: bool = False,
     ) -> None:
         super().__init__()
         d_inner = expand * d_model
-        if d_inner % n_heads:
-            raise ValueError(f"expand * d_model ({d_inner}) must be divisible by n_heads ({n_heads})")
+        if d_inner % headdim:
+            raise ValueError(f"expand * d_model ({d_inner}) must be divisible by mamba_headdim ({headdim})")
+        n_heads = d_inner // headdim
         self.d_inner, self.n_heads, self.d_state, self.chunk_size = d_inner, n_heads, d_state, chunk_size
-        self.head_dim = d_inner // n_heads
+        self.head_dim = headdim
         self.cuda_scan = _cuda_chunk_scan() if use_cuda_kernel else None
         if use_cuda_kernel and self.cuda_scan is None:
             raise ValueError("use_cuda_kernel=True but mamba_ssm.ops.triton.ssd_combined cannot be imported")
@@ -81,25 +83,48 @@ class Mamba2Mixer(nn.Module):
         self.out_proj = nn.Linear(d_inner, d_model, bias=False)
 
     def forward(self, u: Tensor, ctx: TokenContext) -> Tensor:
+        # Stream the sequence in segments of about SEGMENT_ROWS (batch x tokens) rows, carrying the conv inputs and
+        # the SSM state across segments: the result is the same as one pass, but each segment's activations stay
+        # in cache, which keeps the time linear in the length once one pass would no longer fit.
+        batch, length, _ = u.shape
+        segment = max(self.chunk_size, SEGMENT_ROWS // batch // self.chunk_size * self.chunk_size)
+        conv_inputs = u.new_zeros(batch, self.conv1d.kernel_size[0] - 1, self.conv1d.in_channels)
+        state = None
+        outputs = []
+        for start in range(0, length, segment):
+            part = slice(start, start + segment)
+            out, conv_inputs, state = self._mix(u[:, part], ctx.mask[:, part], conv_inputs, state)
+            outputs.append(out)
+        return torch.cat(outputs, dim=1) if len(outputs) > 1 else outputs[0]
+
+    def _mix(
+        self, u: Tensor, mask: Tensor, conv_inputs: Tensor, state: Tensor | None
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """One segment: returns its output, the last ``d_conv - 1`` conv inputs and the SSM state at its end."""
         batch, length, _ = u.shape
         z, xbc, dt = self.in_proj(u).split([self.d_inner, self.d_inner + 2 * self.d_state, self.n_heads], dim=-1)
-        xbc = masked_fill_padding(xbc, ctx.mask)  # padding must not enter a real token's conv window
-        xbc = F.silu(self.conv1d(xbc.transpose(1, 2))[..., :length].transpose(1, 2))
-        x, B, C = xbc.split([self.d_inner, self.d_state, self.d_state], dim=-1)
+        xbc = torch.cat([conv_inputs, masked_fill_padding(xbc, mask)], dim=1)  # padding never enters a conv window
+        conv_inputs = xbc[:, xbc.shape[1] - conv_inputs.shape[1] :]
+        xbc = F.silu(F.conv1d(xbc.transpose(1, 2), self.conv1d.weight, self.conv1d.bias, groups=xbc.shape[-1]))
+        x, B, C = xbc.transpose(1, 2).split([self.d_inner, self.d_state, self.d_state], dim=-1)
         x = x.reshape(batch, length, self.n_heads, self.head_dim)
         B, C = B.unsqueeze(2), C.unsqueeze(2)  # (b, L, 1, N): one group
 
-        dt = F.softplus(dt.float() + self.dt_bias.float())  # (b, L, H), in float32 before any cumulative sum
-        dt = masked_fill_padding(dt, ctx.mask)  # dt = 0: padded tokens neither decay nor feed the state
-        A = -torch.exp(self.A_log.float())  # eq. (7): one scalar decay rate per head
+        # dt and A in at least float32 before any cumulative sum: half precision would turn exp(A_log) into inf.
+        work_dtype = torch.promote_types(u.dtype, torch.float32)
+        dt = F.softplus(dt.to(work_dtype) + self.dt_bias.to(work_dtype))  # (b, L, H)
+        dt = masked_fill_padding(dt, mask)  # dt = 0: padded tokens neither decay nor feed the state
+        A = -torch.exp(self.A_log.to(work_dtype))  # eq. (7): one scalar decay rate per head
         if self.cuda_scan is not None and u.is_cuda:
-            y = self.cuda_scan(x, dt.to(x.dtype), A, B, C, self.chunk_size)
+            y, state = self.cuda_scan(
+                x, dt.to(x.dtype), A, B, C, self.chunk_size, initial_states=state, return_final_states=True
+            )
         else:
             # eqs. (9)-(13): h_t = exp(dt_t A) h_{t-1} + dt_t x_t B_t^T, y_t = h_t C_t.
-            y = ssd(x * dt.unsqueeze(-1), dt * A, B, C, self.chunk_size)
+            y, state = ssd_with_state(x * dt.unsqueeze(-1), dt * A, B, C, self.chunk_size, state)
         y = y + self.D[:, None] * x  # skip connection D x
         y = y.reshape(batch, length, self.d_inner)
-        return self.out_proj(self.norm(y * F.silu(z)))
+        return self.out_proj(self.norm(y * F.silu(z))), conv_inputs, state
 
 
 class BidirectionalMixer(nn.Module):
@@ -125,20 +150,20 @@ class BidirectionalMixer(nn.Module):
 
 def mamba_layer(
     d_model: int,
-    n_heads: int,
     *,
     bidirectional: bool = False,
     mlp_ratio: int = 4,
     d_state: int = 32,
     d_conv: int = 4,
     expand: int = 2,
-    chunk_size: int = 64,
+    headdim: int = 64,
+    chunk_size: int = 32,
     use_cuda_kernel: bool = False,
 ) -> ResidualBlock:
     """One MAIT Mamba layer: pre-RMSNorm Mamba-2 mixer + residual, RMSNorm + MLP + residual."""
 
     def make() -> Mamba2Mixer:
-        return Mamba2Mixer(d_model, n_heads, d_state, d_conv, expand, chunk_size, use_cuda_kernel)
+        return Mamba2Mixer(d_model, d_state, d_conv, expand, headdim, chunk_size, use_cuda_kernel)
 
     mixer = BidirectionalMixer(make(), make()) if bidirectional else make()
     return ResidualBlock(mixer, d_model, mlp_ratio)

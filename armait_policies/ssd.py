@@ -41,16 +41,57 @@ def _to_chunks(t: Tensor, n_chunks: int, chunk_size: int) -> Tensor:
     return t.movedim(3, 1)
 
 
-def ssd(x: Tensor, a: Tensor, B: Tensor, C: Tensor, chunk_size: int = 64) -> Tensor:
-    """Chunked SSD scan.
+SEGMENT_ELEMENTS = 1 << 18  # per-segment budget for the (chunk x chunk) decay tensors: 1 MiB in float32 (cache-sized)
+
+
+def _ssd_segment(x: Tensor, a: Tensor, B: Tensor, C: Tensor, state: Tensor) -> tuple[Tensor, Tensor]:
+    """Chunked SSD over consecutive chunks, starting from ``state``.
+
+    :param x: (b, h, c, Q, p);  ``a``: (b, h, c, Q);  ``B``, ``C``: (b, h or 1, c, Q, n);  ``state``: (b, h, n, p)
+    :return: outputs (b, h, c, Q, p) and the state after the last chunk (b, h, n, p)
+    """
+    a_cumsum = a.cumsum(dim=-1)
+
+    # 1. Intra-chunk outputs: the quadratic (attention-like) form with the decay mask inside each chunk.
+    decay_mask = torch.exp(segsum(a))  # (b, h, c, Q, Q)
+    scores = C @ B.transpose(-1, -2)  # (b, h|1, c, Q, Q): shared by all heads when B, C have one head
+    y = (scores * decay_mask) @ x  # (b, h, c, Q, p)
+
+    # 2. State at the end of each chunk from its own inputs: sum_s exp(a_{s+1} + ... + a_Q) B_s x_s^T.
+    decay_to_end = torch.exp(a_cumsum[..., -1:] - a_cumsum)  # (b, h, c, Q), each term <= 1
+    chunk_states = (B * decay_to_end.unsqueeze(-1)).transpose(-1, -2) @ x  # (b, h, c, n, p)
+
+    # 3. Inter-chunk recurrence S_r = exp(A_r) S_{r-1} + chunk_states_r (A_r: chunk r's total log-decay), as a
+    # (c x c) masked matmul plus the decayed incoming state.
+    chunk_totals = a_cumsum[..., -1]  # (b, h, c)
+    chunk_decay = torch.exp(segsum(chunk_totals))  # [r, j] = exp(A_{j+1} + ... + A_r)
+    state_decay = torch.exp(chunk_totals.cumsum(dim=-1)).unsqueeze(-1)  # exp(A_0 + ... + A_r)
+    end_states = chunk_decay @ chunk_states.flatten(-2) + state_decay * state.flatten(-2).unsqueeze(2)
+    end_states = end_states.unflatten(-1, state.shape[-2:])  # row r: state at the end of chunk r
+    states_in = torch.cat([state.unsqueeze(2), end_states[:, :, :-1]], dim=2)  # chunk r starts from row r - 1
+
+    # 4. Contribution of the entering state to each position: exp(a_1 + ... + a_t) C_t^T S.
+    y = y + (C @ states_in) * torch.exp(a_cumsum).unsqueeze(-1)
+    return y, end_states[:, :, -1]
+
+
+def ssd_with_state(
+    x: Tensor, a: Tensor, B: Tensor, C: Tensor, chunk_size: int = 32, initial_state: Tensor | None = None
+) -> tuple[Tensor, Tensor]:
+    """Chunked SSD scan from a given state, also returning the final state (to continue the scan later).
+
+    Long sequences are processed in segments of whole chunks, the state carried from one segment to the next, so
+    the (chunk x chunk) intermediates stay cache-sized (``SEGMENT_ELEMENTS``) and the cost stays linear in the
+    length: the dense inter-chunk step is quadratic only in the chunks of one segment.
 
     :param x: inputs (batch, length, heads, headdim), already discretised (Mamba-2 passes ``x * dt``)
     :param a: log-decays (batch, length, heads), ``dt * A`` (<= 0 for a stable system)
     :param B: input matrices (batch, length, heads or 1, d_state); a size-1 head axis is shared by all heads
     :param C: output matrices, same shape as ``B``
     :param chunk_size: tokens per chunk; any length works (the last chunk is padded with ``x = 0, a = 0``,
-        which leaves the outputs on real positions unchanged because the scan is causal)
-    :return: y (batch, length, heads, headdim) in the dtype of ``x``
+        which changes neither the outputs on real positions nor the final state)
+    :param initial_state: h_0 (batch, heads, headdim, d_state); zeros when None
+    :return: y (batch, length, heads, headdim) in the dtype of ``x``, and h_T (batch, heads, headdim, d_state)
     """
     if chunk_size < 1:
         raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
@@ -58,7 +99,10 @@ def ssd(x: Tensor, a: Tensor, B: Tensor, C: Tensor, chunk_size: int = 64) -> Ten
         raise ValueError(f"x must be (batch, length, heads, headdim) and a (batch, length, heads); got {x.shape}, {a.shape}")
     if B.shape != C.shape or B.shape[:2] != x.shape[:2] or B.shape[2] not in (1, x.shape[2]):
         raise ValueError(f"B and C must be (batch, length, heads or 1, d_state); got {B.shape}, {C.shape}")
-    batch, length, _, _ = x.shape
+    batch, length, n_heads, head_dim = x.shape
+    state_shape = (batch, n_heads, head_dim, B.shape[-1])
+    if initial_state is not None and tuple(initial_state.shape) != state_shape:
+        raise ValueError(f"initial_state must have shape {state_shape}, got {tuple(initial_state.shape)}")
     out_dtype = x.dtype
     # Half precision would overflow exp() and lose the cumulative decays: compute in at least float32.
     work_dtype = torch.promote_types(x.dtype, torch.float32)
@@ -73,27 +117,32 @@ def ssd(x: Tensor, a: Tensor, B: Tensor, C: Tensor, chunk_size: int = 64) -> Ten
     n_chunks = (length + pad) // chunk_size
     x, B, C = (_to_chunks(t, n_chunks, chunk_size) for t in (x, B, C))  # (b, h, c, Q, p|n)
     a = _to_chunks(a, n_chunks, chunk_size)  # (b, h, c, Q)
-    a_cumsum = a.cumsum(dim=-1)
 
-    # 1. Intra-chunk outputs: the quadratic (attention-like) form with the decay mask inside each chunk.
-    decay_mask = torch.exp(segsum(a))  # (b, h, c, Q, Q)
-    scores = C @ B.transpose(-1, -2)  # (b, h|1, c, Q, Q): shared by all heads when B, C have one head
-    y = (scores * decay_mask) @ x  # (b, h, c, Q, p)
+    per_chunk = batch * n_heads * chunk_size * chunk_size
+    segment = max(1, SEGMENT_ELEMENTS // per_chunk)
+    # Internally the state is kept as h^T (b, h, n, p), the layout of the chunk products.
+    if initial_state is None:
+        state = x.new_zeros(batch, n_heads, B.shape[-1], head_dim)
+    else:
+        state = initial_state.to(work_dtype).transpose(-1, -2)
+    outputs = []
+    for start in range(0, n_chunks, segment):
+        part = slice(start, start + segment)
+        y, state = _ssd_segment(x[:, :, part], a[:, :, part], B[:, :, part], C[:, :, part], state)
+        outputs.append(y)
+    y = torch.cat(outputs, dim=2) if len(outputs) > 1 else outputs[0]
+    y = y.movedim(1, 3).reshape(batch, n_chunks * chunk_size, n_heads, head_dim)
+    return y[:, :length].to(out_dtype), state.transpose(-1, -2).to(out_dtype)
 
-    # 2. State at the end of each chunk from its own inputs: sum_s exp(a_{s+1} + ... + a_Q) B_s x_s^T.
-    decay_to_end = torch.exp(a_cumsum[..., -1:] - a_cumsum)  # (b, h, c, Q), each term <= 1
-    chunk_states = (B * decay_to_end.unsqueeze(-1)).transpose(-1, -2) @ x  # (b, h, c, n, p)
 
-    # 3. Inter-chunk recurrence S_k = exp(sum of chunk k's a) S_{k-1} + chunk_states_k, as one (c x c) masked
-    # matmul over the chunk index; it is quadratic only in the number of chunks (length / chunk_size).
-    chunk_decay = torch.exp(segsum(a_cumsum[..., -1]))  # (b, h, c, c): [r, j] = exp(A_{j+1} + ... + A_r)
-    n_state, head_dim = chunk_states.shape[-2:]
-    end_states = chunk_decay @ chunk_states.flatten(-2)  # row r: state at the end of chunk r
-    # Chunk r starts from the end state of chunk r - 1 (zero for the first chunk).
-    states_in = F.pad(end_states[..., :-1, :], (0, 0, 1, 0)).unflatten(-1, (n_state, head_dim))
+def ssd(x: Tensor, a: Tensor, B: Tensor, C: Tensor, chunk_size: int = 32) -> Tensor:
+    """Chunked SSD scan from a zero state: ``ssd_with_state`` without the state (Mamba's ``ssd_minimal`` form).
 
-    # 4. Contribution of the entering state to each position: exp(a_1 + ... + a_t) C_t^T S.
-    y = y + (C @ states_in) * torch.exp(a_cumsum).unsqueeze(-1)
-
-    y = y.movedim(1, 3).reshape(batch, n_chunks * chunk_size, *y.shape[1:2], y.shape[-1])
-    return y[:, :length].to(out_dtype)
+    :param x: inputs (batch, length, heads, headdim), already discretised (Mamba-2 passes ``x * dt``)
+    :param a: log-decays (batch, length, heads), ``dt * A``
+    :param B: input matrices (batch, length, heads or 1, d_state)
+    :param C: output matrices, same shape as ``B``
+    :param chunk_size: tokens per chunk (any length works)
+    :return: y (batch, length, heads, headdim)
+    """
+    return ssd_with_state(x, a, B, C, chunk_size)[0]

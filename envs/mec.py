@@ -30,8 +30,8 @@ from envs.mec_model import (
 from envs.params import Param, check_keys, check_params
 
 INSTANCE_KEYS = ("ue_xy", "uav_xy", "task_kb", "task_cycles")
-BOUNDARY_TOLERANCE_M = 1e-6
-"""Moves that overshoot the area by less than this (float noise of cos/sin) are applied and clipped to the area."""
+BOUNDARY_TOLERANCE_M = 1e-3
+"""Moves overshooting the area by less than this (float32 action rounding is ~4e-6 m) are applied, then clipped."""
 
 
 class UavMecEnv(gym.Env):
@@ -57,12 +57,15 @@ class UavMecEnv(gym.Env):
     1. 1 KB = 8 * 1024 bits; D ~ U[task_kb_low, task_kb_high] KB and F ~ U[task_cycles_low, task_cycles_high]
        cycles, continuous, i.i.d. over UEs and slots, one task per UE per slot (eq. 1).
     2. UEs are static and uniform over the area; UAV take-off points are uniform over the area. Both are redrawn
-       each episode from the reset seed; an explicit instance fixes them (and the task trace).
+       each episode from the reset seed. ``reset(options={"instance": {...}})`` fixes them and the task trace:
+       ``ue_xy`` (N, 2) and ``uav_xy`` (M, 2) in metres, ``task_kb`` and ``task_cycles`` (n_slots, N), with any
+       1 <= N <= ``max_ues`` (``n_ues`` is the N of random instances; ``env.n_ues`` is the current episode's).
     3. Headings are in [-pi, pi] (the paper writes [0, 2 pi], the same directions). Actions outside the Box are
        clipped to it; a non-finite action raises ``ValueError``.
     4. A move that would leave [0, X^max] x [0, Y^max] (eqs. 7-8) is not applied: the UAV hovers for that slot,
        the violation is counted, and eq. (40)'s penalty p is charged once in any slot with a violation (the
-       paper only gives p; rejecting the move follows its TCCN companion paper).
+       paper only gives p; rejecting the move follows its TCCN companion paper). Overshoots below 1 mm (float32
+       rounding of the action) are applied and clipped onto the boundary.
     5. Fixed altitude Z; coverage radius R^max = Z tan(theta^max) (eq. 11); no UAV-UAV collision constraint
        (the TMC paper's 2-D model has none).
     6. Offloading uses the deadline-tight UAV CPU share f^C = F / (T^max - D / r) (eq. 27); result download and
@@ -72,7 +75,8 @@ class UavMecEnv(gym.Env):
        v = d / T^max; it is clipped at 0 and never constrains flight (with the defaults it cannot run out:
        about 10 kJ of 1e6 J over 60 slots).
     8. Rewards: eq. (40) is z(t) = -sum_i E_i(t) - p; we return z(t) / reward_scale. By default reward_scale is
-       n_ues times the mean local energy of one task, so an all-local slot scores about -1.
+       the episode's N times the mean local energy of one task (22,220 J at the defaults), so an all-local slot
+       scores about -1.
     9. Fixed horizon: the episode ends with ``terminated=True`` after ``n_slots`` slots (``truncated`` is never
        set). The final observation shows D = F = 0 (no task follows).
     10. Energy scale: with the paper's F range local execution dominates (0.8 J to 800 J per task, against about
@@ -85,16 +89,18 @@ class UavMecEnv(gym.Env):
     ``episode_n_local``, ``episode_boundary_violations``, ``episode_energy_per_ue_slot_j`` and
     ``episode_all_local_energy_j`` (what the same task trace costs with no offloading).
 
+    The scalar constructor arguments are declared, with units, ranges and sources, in :attr:`PARAMS`
+    (the table in ``docs/mec.md``); defaults are the paper's values.
+
     :param matching: association solver, a key of :data:`envs.mec_matching.MATCHINGS`: ``"greedy"`` (Algorithm 3,
         default), ``"min_cost"`` (exact MILP) or ``"local"`` (no offloading).
-    :param kwargs_from_PARAMS: every scalar in :attr:`PARAMS`, with the paper's values as defaults.
     """
 
     metadata = {"render_modes": []}
 
     N_STATIC_NODE_FEATURES = 2
     PARAMS: tuple[Param, ...] = (
-        Param("n_ues", 100, "", "number of UEs N (Table I; the text also uses 200)", low=1, integer=True),
+        Param("n_ues", 100, "", "UEs N of a random instance (Table I; the text also uses 200)", low=1, integer=True),
         Param("n_uavs", 4, "", "number of UAVs M (Table I)", low=1, integer=True),
         Param("n_slots", 60, "", "slots per episode T (Table I)", low=1, integer=True),
         Param("area_width", 400.0, "m", "area side X^max (Sec. IV)", low=0.0, low_open=True),
@@ -102,7 +108,9 @@ class UavMecEnv(gym.Env):
         Param("v_max", 30, "", "offloaded tasks per UAV per slot V^max (Table I, eq. 3)", low=0, integer=True),
         Param("d_max", 30.0, "m", "flight distance per slot d^max (Table I)", low=0.0, low_open=True),
         Param("t_max", 1.0, "s", "slot length and task deadline T^max (Table I, eq. 22)", low=0.0, low_open=True),
-        Param("theta_max", math.pi / 4, "rad", "coverage half-angle theta^max (Table I, eq. 11)", 0.0, math.pi / 2, True),
+        Param(
+            "theta_max", math.pi / 4, "rad", "coverage half-angle theta^max (Table I, eq. 11)", 0.0, math.pi / 2, True
+        ),
         Param("altitude", 75.0, "m", "UAV altitude Z (Table I)", low=0.0, low_open=True),
         Param("g0", 1.42e-4, "", "channel power gain g0 (Table I, eq. 13)", low=0.0, low_open=True),
         Param("antenna_gain", 2.2846, "", "G0 of alpha = g0 G0 / sigma^2 (TMC eq. 13)", low=0.0, low_open=True),
@@ -121,7 +129,7 @@ class UavMecEnv(gym.Env):
             "reward_scale",
             None,
             "J",
-            "energy per reward unit; None = n_ues x mean local task energy",
+            "energy per reward unit; None = episode's N x mean local task energy",
             low=0.0,
             low_open=True,
             optional=True,
@@ -200,8 +208,8 @@ class UavMecEnv(gym.Env):
         self.task_cycles_range = (float(task_cycles_low), float(task_cycles_high))
         self.boundary_penalty = float(boundary_penalty)
         self.mean_local_energy = expected_local_energy(task_cycles_low, task_cycles_high, kappa, t_max, cpu_exponent)
-        derived_scale = self.n_ues * self.mean_local_energy
-        self.reward_scale = float(reward_scale) if reward_scale is not None else (derived_scale or 1.0)
+        self._reward_scale = reward_scale
+        self.reward_scale = self._episode_reward_scale()
         self.uav_energy_max = float(uav_energy_max)
         self._propulsion = {
             "blade_profile_power": blade_profile_power,
@@ -223,6 +231,8 @@ class UavMecEnv(gym.Env):
             high=np.tile(np.array([np.pi, self.d_max], dtype=np.float32), (self.n_uavs, 1)),
             dtype=np.float32,
         )
+        self._action_low = np.array([-np.pi, 0.0])
+        self._action_high = np.array([np.pi, self.d_max])
         node_high = np.tile(np.array([1.0, 1.0, np.inf, np.inf, 1.0], dtype=np.float32), (self.max_ues, 1))
         self.observation_space = spaces.Dict(
             {
@@ -232,11 +242,15 @@ class UavMecEnv(gym.Env):
                 "step": spaces.Box(0.0, float(self.n_slots), shape=(1,), dtype=np.float32),
             }
         )
-        self._node_mask = np.zeros(self.max_ues, dtype=np.float32)
-        self._node_mask[: self.n_ues] = 1.0
         self._instance: dict[str, np.ndarray] | None = None
         self._t = 0
         self.last_assignment = np.full(self.n_ues, -1, dtype=np.int64)
+
+    def _episode_reward_scale(self) -> float:
+        """``reward_scale`` if given, else the episode's N times the mean local energy of one task."""
+        if self._reward_scale is not None:
+            return float(self._reward_scale)
+        return self.n_ues * self.mean_local_energy or 1.0
 
     @property
     def config(self) -> dict[str, Any]:
@@ -272,36 +286,39 @@ class UavMecEnv(gym.Env):
         return self._draw_instance(rng)
 
     def _draw_instance(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        n_ues = int(self._config["n_ues"])
         return {
-            "ue_xy": rng.uniform(0.0, self.area, size=(self.n_ues, 2)),
+            "ue_xy": rng.uniform(0.0, self.area, size=(n_ues, 2)),
             "uav_xy": rng.uniform(0.0, self.area, size=(self.n_uavs, 2)),
-            "task_kb": rng.uniform(*self.task_kb_range, size=(self.n_slots, self.n_ues)),
-            "task_cycles": rng.uniform(*self.task_cycles_range, size=(self.n_slots, self.n_ues)),
+            "task_kb": rng.uniform(*self.task_kb_range, size=(self.n_slots, n_ues)),
+            "task_cycles": rng.uniform(*self.task_cycles_range, size=(self.n_slots, n_ues)),
         }
 
     def _validated_instance(self, instance: Any) -> dict[str, np.ndarray]:
         if not isinstance(instance, Mapping):
             raise ValueError(f"options['instance'] must be a mapping, got {type(instance).__name__}")
         check_keys("instance", instance.keys(), INSTANCE_KEYS)
-        shapes = {
-            "ue_xy": (self.n_ues, 2),
-            "uav_xy": (self.n_uavs, 2),
-            "task_kb": (self.n_slots, self.n_ues),
-            "task_cycles": (self.n_slots, self.n_ues),
-        }
+        missing = [key for key in INSTANCE_KEYS if key not in instance]
+        if missing:
+            raise ValueError(f"instance is missing key(s) {missing}; required: {list(INSTANCE_KEYS)}")
         validated = {}
-        for key, shape in shapes.items():
-            if key not in instance:
-                raise ValueError(f"instance is missing key {key!r}; required: {list(INSTANCE_KEYS)}")
+        for key in INSTANCE_KEYS:
             try:
-                array = np.array(instance[key], dtype=np.float64)
+                validated[key] = np.array(instance[key], dtype=np.float64)
             except (TypeError, ValueError) as error:
                 raise ValueError(f"instance[{key!r}] must be a numeric array: {error}") from None
-            if array.shape != shape:
-                raise ValueError(f"instance[{key!r}] must have shape {shape}, got {array.shape}")
-            if not np.all(np.isfinite(array)):
+            if not np.all(np.isfinite(validated[key])):
                 raise ValueError(f"instance[{key!r}] must be finite")
-            validated[key] = array
+        n_ues = validated["ue_xy"].shape[0] if validated["ue_xy"].ndim == 2 else 0
+        if validated["ue_xy"].shape != (n_ues, 2) or not 1 <= n_ues <= self.max_ues:
+            raise ValueError(
+                f"instance['ue_xy'] must have shape (N, 2) with 1 <= N <= max_ues={self.max_ues}, "
+                f"got {validated['ue_xy'].shape}"
+            )
+        shapes = {"uav_xy": (self.n_uavs, 2), "task_kb": (self.n_slots, n_ues), "task_cycles": (self.n_slots, n_ues)}
+        for key, shape in shapes.items():
+            if validated[key].shape != shape:
+                raise ValueError(f"instance[{key!r}] must have shape {shape}, got {validated[key].shape}")
         for key in ("ue_xy", "uav_xy"):
             outside = np.any((validated[key] < 0.0) | (validated[key] > self.area), axis=1)
             if outside.any():
@@ -326,6 +343,8 @@ class UavMecEnv(gym.Env):
         else:
             self._instance = self._draw_instance(self.np_random)
         self._ue_xy = self._instance["ue_xy"]
+        self.n_ues = len(self._ue_xy)
+        self.reward_scale = self._episode_reward_scale()
         self._uav_xy = self._instance["uav_xy"].copy()
         self._task_bits = self._instance["task_kb"] * BITS_PER_KB
         self._uav_energy = np.full(self.n_uavs, self.uav_energy_max)
@@ -333,6 +352,8 @@ class UavMecEnv(gym.Env):
         self._covered = (horizontal_distance(self._ue_xy, self._uav_xy) <= self.coverage_radius).any(axis=1)
         self._static_nodes = np.zeros((self.max_ues, 5), dtype=np.float32)
         self._static_nodes[: self.n_ues, :2] = self._ue_xy / self.area
+        self._node_mask = np.zeros(self.max_ues, dtype=np.float32)
+        self._node_mask[: self.n_ues] = 1.0
         self._totals = dict.fromkeys(("energy_j", "energy_local_j", "energy_offload_j", "all_local_energy_j"), 0.0)
         self._totals.update(dict.fromkeys(("n_offloaded", "n_local", "boundary_violations"), 0))
         self.last_assignment = np.full(self.n_ues, -1, dtype=np.int64)
@@ -361,10 +382,9 @@ class UavMecEnv(gym.Env):
             raise ValueError(f"action must have shape ({self.n_uavs}, 2), got {action.shape}")
         if not np.all(np.isfinite(action)):
             raise ValueError(f"action must be finite, got {action.tolist()}")
-        heading = np.clip(action[:, 0], -np.pi, np.pi)
-        distance = np.clip(action[:, 1], 0.0, self.d_max)
-        target = self._uav_xy + distance[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=1)
-        inside = np.all((target >= -BOUNDARY_TOLERANCE_M) & (target <= self.area + BOUNDARY_TOLERANCE_M), axis=1)
+        heading, distance = np.clip(action, self._action_low, self._action_high).T
+        target = self._uav_xy + distance[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=1)  # eqs. (5)-(6)
+        inside = ((target >= -BOUNDARY_TOLERANCE_M) & (target <= self.area + BOUNDARY_TOLERANCE_M)).all(axis=1)
         self._uav_xy = np.where(inside[:, None], np.clip(target, 0.0, self.area), self._uav_xy)
         speed = np.where(inside, distance, 0.0) / self.t_max  # v_j = d_j / T^max, eq. (9)
         power = propulsion_power(speed, **self._propulsion)  # eq. (51)

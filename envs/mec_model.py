@@ -31,9 +31,7 @@ def horizontal_distance(ue_xy: np.ndarray, uav_xy: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("nmk,nmk->nm", delta, delta))
 
 
-def uplink_rate(
-    distance: np.ndarray, altitude: float, bandwidth: float, tx_power: float, alpha: float
-) -> np.ndarray:
+def uplink_rate(distance: np.ndarray, altitude: float, bandwidth: float, tx_power: float, alpha: float) -> np.ndarray:
     """r_ij = B log2(1 + alpha P^Tr / (Z^2 + R_ij^2)) in bit/s, eq. (13) (own OFDM channel, no interference)."""
     return bandwidth * np.log2(1.0 + alpha * tx_power / (altitude**2 + distance**2))
 

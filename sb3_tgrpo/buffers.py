@@ -223,9 +223,7 @@ class GroupRolloutBuffer(BaseBuffer):
         valid = self.valid[: self.pos]
         self.returns = discounted_returns(rewards, valid, self.gamma)
         if self.process:
-            advantages, self.group_std = process_advantages(
-                rewards, valid, self.group_size, self.gamma, self.std_delta
-            )
+            advantages, self.group_std = process_advantages(rewards, valid, self.group_size, self.gamma, self.std_delta)
         else:
             per_trajectory, self.group_std = group_relative_advantages(self.returns, self.group_size, self.std_delta)
             advantages = np.broadcast_to(per_trajectory, valid.shape)  # outcome supervision: every step gets A^(j)

@@ -22,9 +22,23 @@ from stable_baselines3.common.distributions import (
 )
 from torch.distributions import Bernoulli, Normal, kl_divergence
 
-# sb3-contrib's masked distributions keep their masks inside the logits (masked entries at -1e8, probability 0).
+# sb3-contrib's masked distributions keep their masks inside the logits (masked entries at -1e8, probability 0);
+# MaskableBernoulliDistribution is a MaskableMultiCategoricalDistribution with two outcomes per bit.
 _CATEGORICAL = (CategoricalDistribution, MaskableCategoricalDistribution)
 _MULTI_CATEGORICAL = (MultiCategoricalDistribution, MaskableMultiCategoricalDistribution)
+
+
+def _components(dist: Distribution) -> list[th.distributions.Categorical]:
+    """The per-dimension categoricals of a multi-categorical (sb3-contrib names the list ``distributions``)."""
+    return dist.distributions if isinstance(dist, MaskableMultiCategoricalDistribution) else dist.distribution
+
+
+def has_analytic_kl(dist: Distribution | None) -> bool:
+    """Whether :func:`analytic_kl` knows ``dist``'s class (otherwise the k3 estimator is used).
+
+    :param dist: a policy's ``action_dist`` (``None`` if the policy has none).
+    """
+    return isinstance(dist, (DiagGaussianDistribution, *_CATEGORICAL, *_MULTI_CATEGORICAL, BernoulliDistribution))
 
 
 def distribution_params(dist: Distribution) -> th.Tensor | None:
@@ -39,7 +53,7 @@ def distribution_params(dist: Distribution) -> th.Tensor | None:
     if isinstance(dist, _CATEGORICAL):
         return dist.distribution.logits.detach()  # torch normalises logits to log-probabilities
     if isinstance(dist, _MULTI_CATEGORICAL):
-        return th.cat([component.logits for component in dist.distribution], dim=-1).detach()
+        return th.cat([component.logits for component in _components(dist)], dim=-1).detach()
     if isinstance(dist, BernoulliDistribution):
         return dist.distribution.logits.detach()
     return None
@@ -65,11 +79,9 @@ def analytic_kl(old_params: th.Tensor, dist: Distribution) -> th.Tensor | None:
     if isinstance(dist, _CATEGORICAL):
         return _categorical_kl(old_params, dist.distribution.logits)
     if isinstance(dist, _MULTI_CATEGORICAL):
-        sizes = [component.logits.shape[-1] for component in dist.distribution]
-        old_components = th.split(old_params, sizes, dim=-1)
-        return sum(
-            _categorical_kl(old, new.logits) for old, new in zip(old_components, dist.distribution, strict=True)
-        )
+        new_components = _components(dist)
+        old_components = th.split(old_params, [component.logits.shape[-1] for component in new_components], dim=-1)
+        return sum(_categorical_kl(old, new.logits) for old, new in zip(old_components, new_components, strict=True))
     if isinstance(dist, BernoulliDistribution):
         return kl_divergence(Bernoulli(logits=old_params), dist.distribution).sum(dim=-1)
     return None

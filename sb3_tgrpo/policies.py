@@ -145,7 +145,11 @@ class CriticFreePolicy(ActorCriticPolicy):
             self.action_net = self.action_dist.proba_distribution_net(latent_dim=latent_dim_pi)
         if self.ortho_init:
             # The gains of SB3's ActorCriticPolicy (sqrt(2) for hidden layers, 0.01 for the action head).
-            for module, gain in ((self.features_extractor, 2**0.5), (self.mlp_extractor, 2**0.5), (self.action_net, 0.01)):
+            for module, gain in (
+                (self.features_extractor, 2**0.5),
+                (self.mlp_extractor, 2**0.5),
+                (self.action_net, 0.01),
+            ):
                 module.apply(functools.partial(self.init_weights, gain=gain))
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
 

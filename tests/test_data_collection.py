@@ -244,3 +244,18 @@ def test_render_rgb_array():
     env.reset(seed=0)
     frame = env.render()
     assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+
+
+def test_maskable_ppo_never_takes_a_forbidden_action():
+    from sb3_contrib import MaskablePPO
+    from stable_baselines3.common.monitor import Monitor
+
+    env = Monitor(UavDataCollectionEnv(n_devices=12, n_uavs=2))
+    model = MaskablePPO("MultiInputPolicy", env, n_steps=64, batch_size=32, n_epochs=1, seed=0)
+    model.learn(128)
+    obs, _ = env.reset(seed=3)
+    done, info = False, {}
+    while not done:
+        action, _ = model.predict(obs, action_masks=env.unwrapped.action_masks())
+        obs, _, done, _, info = env.step(action)
+    assert info["invalid_actions"] == 0

@@ -28,7 +28,9 @@ from typing import Any
 import yaml
 
 #: Keys whose string values rl-zoo3 passes to ``eval()`` (``ExperimentManager._preprocess_hyperparams``).
-EVALUATED_KEYS = frozenset({"policy_kwargs", "replay_buffer_class", "replay_buffer_kwargs", "monitor_kwargs", "normalize"})
+EVALUATED_KEYS = frozenset(
+    {"policy_kwargs", "replay_buffer_class", "replay_buffer_kwargs", "monitor_kwargs", "normalize"}
+)
 
 #: Keys whose dotted string values rl-zoo3 imports (``get_class_by_name``, ``get_wrapper_class``, callbacks).
 CLASS_PATH_KEYS = frozenset({"policy", "env_wrapper", "vec_env_wrapper", "callback", "replay_buffer_class"})

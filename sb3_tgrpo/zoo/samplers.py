@@ -67,8 +67,9 @@ def convert_tgrpo_params(params: dict[str, Any]) -> dict[str, Any]:
     :return: ``learning_rate``, ``group_size``, ``clip_range``, ``kl_coef`` and ``policy_kwargs``.
     :raises ValueError: naming a missing parameter.
     """
-    missing = sorted({"attention_ratio", "n_layers", "d_model", "learning_rate", "group_size", "clip_range", "kl_coef"}
-                     - set(params))
+    missing = sorted(
+        {"attention_ratio", "n_layers", "d_model", "learning_rate", "group_size", "clip_range", "kl_coef"} - set(params)
+    )
     if missing:
         raise ValueError(f"trial parameters lack {missing}; is this a tgrpo study? got {sorted(params)}")
     return {

@@ -17,6 +17,7 @@ import json
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
+from importlib.util import find_spec
 from pathlib import Path
 from typing import Any
 
@@ -85,7 +86,7 @@ def make_storage(url: str | Path, options: StudyOptions | None = None) -> BaseSt
     scheme = text.split(":", 1)[0].split("+", 1)[0]
     if "://" in text and scheme in _RDB_SCHEMES:
         return RDBStorage(
-            text,
+            _with_postgres_driver(text),
             # a long study holds connections for hours; re-check them before use instead of failing a trial
             engine_kwargs={"pool_pre_ping": True} if scheme != "sqlite" else None,
             heartbeat_interval=options.heartbeat_interval,
@@ -95,6 +96,13 @@ def make_storage(url: str | Path, options: StudyOptions | None = None) -> BaseSt
     raise ValueError(
         f"storage must be a journal file ending in '.log' or an RDB URL ({', '.join(_RDB_SCHEMES)}), got {text!r}"
     )
+
+
+def _with_postgres_driver(url: str) -> str:
+    """``postgresql://`` with the installed driver: SQLAlchemy 2.1 defaults to psycopg 3, armait ships psycopg2."""
+    if url.startswith("postgresql://") and find_spec("psycopg") is None and find_spec("psycopg2") is not None:
+        return "postgresql+psycopg2://" + url[len("postgresql://") :]
+    return url
 
 
 def run_study(
@@ -138,7 +146,7 @@ def write_report(study: optuna.Study, out_dir: str | Path, stem: str) -> dict[st
     out_dir.mkdir(parents=True, exist_ok=True)
     trials = study.get_trials(deepcopy=False)
     complete = [trial for trial in trials if trial.state == TrialState.COMPLETE]
-    best = max(complete, key=lambda trial: trial.value) if complete else None
+    best = study.best_trial if complete else None
     summary: dict[str, Any] = {
         "study_name": study.study_name,
         "direction": study.direction.name.lower(),
@@ -162,13 +170,24 @@ def write_report(study: optuna.Study, out_dir: str | Path, stem: str) -> dict[st
 def _markdown(summary: dict[str, Any], paths: dict[str, Path]) -> str:
     lines = [f"# Study `{summary['study_name']}`", ""]
     states = ", ".join(f"{count} {name.lower()}" for name, count in summary["states"].items() if count)
-    lines += [f"{summary['n_trials']} trials ({states or 'none'}); objective: {summary['direction']} mean eval reward.", ""]
+    lines += [
+        f"{summary['n_trials']} trials ({states or 'none'}); objective: {summary['direction']} mean eval reward.",
+        "",
+    ]
     best = summary["best_trial"]
     if best is None:
         lines += ["No trial has completed yet.", ""]
     else:
-        lines += [f"Best trial: #{best['number']}, objective {best['value']:.6g}.", "", "| parameter | value |", "|---|---|"]
-        lines += [f"| {name} | {value} |" for name, value in best["params"].items()]
+        lines += [
+            f"Best trial: #{best['number']}, objective {best['value']:.6g}.",
+            "",
+            "| parameter | value |",
+            "|---|---|",
+        ]
+        lines += [
+            f"| {name} | {value:.6g} |" if isinstance(value, float) else f"| {name} | {value} |"
+            for name, value in best["params"].items()
+        ]
         lines.append("")
     if "png" in paths:
         lines += [f"![objective vs attention_ratio]({paths['png'].name})", ""]
@@ -191,7 +210,11 @@ def plot_objective_vs_ratio(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    points = [(round(trial.params["attention_ratio"], 1), trial.value) for trial in complete if "attention_ratio" in trial.params]
+    points = [
+        (round(trial.params["attention_ratio"], 1), trial.value)
+        for trial in complete
+        if "attention_ratio" in trial.params
+    ]
     ratios = np.array([ratio for ratio, _ in points])
     values = np.array([value for _, value in points], dtype=float)
     figure, axes = plt.subplots(figsize=(6, 4))
@@ -199,8 +222,15 @@ def plot_objective_vs_ratio(
     grid = np.unique(ratios)
     axes.plot(grid, [values[ratios == ratio].mean() for ratio in grid], "-o", lw=1.2, ms=3, label="mean per ratio")
     if best is not None and "attention_ratio" in best.params:
-        axes.scatter([best.params["attention_ratio"]], [best.value], marker="*", s=160, c="red", zorder=5,
-                     label=f"best (#{best.number})")
+        axes.scatter(
+            [best.params["attention_ratio"]],
+            [best.value],
+            marker="*",
+            s=160,
+            c="red",
+            zorder=5,
+            label=f"best (#{best.number})",
+        )
     axes.set_xlim(-0.05, 1.05)
     axes.set_xlabel("attention_ratio (share of attention layers; 0 = all Mamba-2)")
     axes.set_ylabel("objective (mean eval reward)")

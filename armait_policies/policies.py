@@ -1,0 +1,367 @@
+"""``MaitPolicy``: the MAIT actor-critic policy for SB3 on-policy algorithms (PPO, A2C) and T-GRPO.
+
+The action head is chosen from the action space:
+
+- ``MultiDiscrete([K] * M)`` (the discrete env): the pointer head with in-step conflict masking (eqs. 14-15),
+  :class:`~armait_policies.heads.ConflictMaskedPointerDistribution`; the mask is the observation's ``action_mask``
+  (all real stops when absent), so ``predict()`` respects it with no extra argument.
+- ``Box`` (the continuous env, shape (M, K); or (K,) for one agent): eq. 16, ``Tanh(W h) S``. The mean ``W h`` of a
+  pre-tanh Gaussian with a learned, state-independent log-std (one per action component, shared by the agents) feeds
+  SB3's ``SquashedDiagGaussianDistribution``; the policy is ``squash_output=True``, so its actions lie in [-1, 1]
+  and SB3's ``unscale_action`` maps them affinely onto ``[low, high]`` (this is ``S``). After ``sample()`` /
+  ``mode()`` the distribution's ``gaussian_actions`` hold the pre-tanh values.
+- ``Discrete(n)`` (one agent, e.g. highway-env): a categorical head ``softmax(W h_agent)`` on the agent token.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.distributions import (
+    CategoricalDistribution,
+    Distribution,
+    SquashedDiagGaussianDistribution,
+)
+from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
+from stable_baselines3.common.preprocessing import preprocess_obs
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+
+from armait_policies.extractor import ENCODINGS, MaitExtractor, MaitTokens
+from armait_policies.heads import ConflictMaskedPointerDistribution
+
+
+class MaitPolicy(ActorCriticPolicy):
+    """MAIT policy (paper Sec. III-B): MAIT extractor, a pointer / squashed-Gaussian / categorical head and an
+    optional value MLP on the pooled features.
+
+    :param observation_space: a ``Dict`` following docs/conventions.md, or a ``Box`` (tokens, features)
+    :param action_space: ``MultiDiscrete``, ``Box`` or ``Discrete`` (see the module docstring)
+    :param lr_schedule: learning-rate schedule
+    :param d_model: token width d
+    :param n_heads: attention heads
+    :param n_layers: encoder layers
+    :param attention_ratio: share of attention layers (0: pure Mamba-2, 1: pure Transformer)
+    :param encoder: "mait", "transformer", "linformer", "performer", "gnn" or "pointer"
+    :param order: scan order for the Mamba layers: "hilbert", "none" or "random"
+    :param bidirectional: bidirectional Mamba scan
+    :param encoding: "cached", "per_step", "full" or "auto" ("cached" for Dict observations, "full" for Box ones);
+        see :mod:`armait_policies.extractor`
+    :param static_node_features: leading static node features (the envs' ``N_STATIC_NODE_FEATURES``; default: 2 for
+        Dict observations, all features for Box ones)
+    :param n_decoder_layers: decoder layers over the agent tokens
+    :param max_steps: rows of the temporal table (default: from the ``step`` space)
+    :param tanh_clipping: C of the pointer logits (eq. 14)
+    :param encoder_kwargs: extra options for ``build_encoder``
+    :param extractor_kwargs: extra options for :class:`MaitExtractor` (``box_position_range``, ``cache_size``)
+    :param with_critic: build a value network; False (T-GRPO) builds none and every value output is zero
+    :param net_arch: hidden sizes of the value MLP (a list, or a dict whose ``vf`` entry is used)
+    :param activation_fn: activation of the value MLP
+    :param ortho_init: orthogonal init of the value MLP (gain sqrt 2, output 1) and the action output layer (0.01)
+    :param use_sde: accepted because SB3 always passes it; True raises ``ValueError``
+    :param log_std_init: initial log-std of the continuous head
+    :param normalize_images: unused (no image keys); kept for SB3
+    :param optimizer_class: optimizer
+    :param optimizer_kwargs: optimizer keyword arguments (default for Adam: ``eps=1e-5``)
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        lr_schedule: Schedule,
+        d_model: int = 128,
+        n_heads: int = 8,
+        n_layers: int = 6,
+        attention_ratio: float = 0.5,
+        encoder: str = "mait",
+        order: str = "hilbert",
+        bidirectional: bool = False,
+        encoding: str = "auto",
+        static_node_features: int | None = None,
+        n_decoder_layers: int = 2,
+        max_steps: int | None = None,
+        tanh_clipping: float = 10.0,
+        encoder_kwargs: dict[str, Any] | None = None,
+        extractor_kwargs: dict[str, Any] | None = None,
+        with_critic: bool = True,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.Tanh,
+        ortho_init: bool = True,
+        use_sde: bool = False,
+        log_std_init: float = 0.0,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        if use_sde:
+            raise ValueError("use_sde must be False for MaitPolicy (no gSDE head), got use_sde=True")
+        if encoding != "auto" and encoding not in ENCODINGS:
+            raise ValueError(f"encoding must be 'auto' or one of {ENCODINGS}, got {encoding!r}")
+        if optimizer_kwargs is None:
+            optimizer_kwargs = {"eps": 1e-5} if optimizer_class == th.optim.Adam else {}
+        resolved_encoding = encoding
+        if encoding == "auto":
+            resolved_encoding = "full" if isinstance(observation_space, spaces.Box) else "cached"
+        features_extractor_kwargs = dict(
+            d_model=d_model,
+            n_heads=n_heads,
+            n_layers=n_layers,
+            attention_ratio=attention_ratio,
+            encoder=encoder,
+            order=order,
+            bidirectional=bidirectional,
+            encoding=resolved_encoding,
+            static_node_features=static_node_features,
+            n_decoder_layers=n_decoder_layers,
+            max_steps=max_steps,
+            encoder_kwargs=encoder_kwargs,
+            **(extractor_kwargs or {}),
+        )
+        # ActorCriticPolicy.__init__ would build an MLP extractor and SB3's own heads (and forbids squash_output
+        # without gSDE), so the base policy is initialised directly and the MAIT parts are built here.
+        BasePolicy.__init__(
+            self,
+            observation_space,
+            action_space,
+            features_extractor_class=MaitExtractor,
+            features_extractor_kwargs=features_extractor_kwargs,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            squash_output=isinstance(action_space, spaces.Box),
+            normalize_images=normalize_images,
+        )
+        self.d_model = d_model
+        self.n_heads = n_heads
+        self.n_layers = n_layers
+        self.attention_ratio = attention_ratio
+        self.encoder = encoder
+        self.order = order
+        self.bidirectional = bidirectional
+        self.encoding = encoding
+        self.static_node_features = static_node_features
+        self.n_decoder_layers = n_decoder_layers
+        self.max_steps = max_steps
+        self.tanh_clipping = tanh_clipping
+        self.encoder_kwargs = encoder_kwargs
+        self.extractor_kwargs = extractor_kwargs
+        self.with_critic = with_critic
+        self.net_arch = net_arch
+        self.activation_fn = activation_fn
+        self.ortho_init = ortho_init
+        self.use_sde = False
+        self.dist_kwargs = None
+        self.log_std_init = log_std_init
+        self.share_features_extractor = True
+
+        self.features_extractor: MaitExtractor = self.make_features_extractor()  # type: ignore[assignment]
+        self.features_dim = self.features_extractor.features_dim
+        self.pi_features_extractor = self.features_extractor
+        self.vf_features_extractor = self.features_extractor
+        self.action_dist = self._make_action_dist()
+        self._build(lr_schedule)
+
+    # ------------------------------------------------------------------ construction
+    def _make_action_dist(self) -> Distribution:
+        space = self.action_space
+        extractor = self.features_extractor
+        n_agents = extractor.n_agents
+        if isinstance(space, spaces.MultiDiscrete):
+            if extractor.is_box:
+                raise ValueError("a MultiDiscrete action_space needs a Dict observation_space with nodes and uavs")
+            nodes_space = self.observation_space["nodes"]  # type: ignore[index]
+            n_stops = nodes_space.shape[0] + int(extractor.has_depot)
+            if space.nvec.shape != (n_agents,) or np.any(space.nvec != n_stops):
+                raise ValueError(
+                    f"action_space must be MultiDiscrete([{n_stops}] * {n_agents}) (depot + nodes per UAV), "
+                    f"got nvec={space.nvec.tolist()}"
+                )
+            return ConflictMaskedPointerDistribution(n_agents, n_stops)
+        if isinstance(space, spaces.Box):
+            action_dim = int(np.prod(space.shape))
+            if action_dim % n_agents:
+                raise ValueError(f"Box action_space shape {space.shape} does not split over {n_agents} agent tokens")
+            if not (np.isfinite(space.low).all() and np.isfinite(space.high).all()):
+                raise ValueError("Box action_space must have finite low and high (they define the scale S of eq. 16)")
+            return SquashedDiagGaussianDistribution(action_dim)
+        if isinstance(space, spaces.Discrete):
+            if n_agents != 1:
+                raise ValueError(f"a Discrete action_space needs exactly one agent token, got {n_agents}")
+            return CategoricalDistribution(int(space.n))
+        raise ValueError(
+            f"action_space must be MultiDiscrete, Box or Discrete for MaitPolicy, got {type(space).__name__}"
+        )
+
+    def _value_arch(self) -> list[int]:
+        if self.net_arch is None:
+            return [64]
+        if isinstance(self.net_arch, dict):
+            return list(self.net_arch.get("vf", []))
+        return list(self.net_arch)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        """Create the action head, the value network (if any) and the optimizer.
+
+        :param lr_schedule: learning-rate schedule; ``lr_schedule(1)`` is the initial rate
+        """
+        d_model = self.features_extractor.d_model
+        if isinstance(self.action_dist, ConflictMaskedPointerDistribution):
+            self.action_net: nn.Module = self.action_dist.proba_distribution_net(d_model, self.tanh_clipping)
+            output_layers: list[nn.Module] = [self.action_net.query]
+        elif isinstance(self.action_dist, SquashedDiagGaussianDistribution):
+            per_agent = self.action_dist.action_dim // self.features_extractor.n_agents
+            self.action_net = nn.Linear(d_model, per_agent)  # W of eq. 16, shared by the agents
+            # Only the Gaussian head has ``log_std``: PPO logs ``train/std`` whenever the attribute exists.
+            self.log_std = nn.Parameter(th.full((per_agent,), float(self.log_std_init)))
+            output_layers = [self.action_net]
+        else:
+            self.action_net = nn.Linear(d_model, self.action_dist.action_dim)
+            output_layers = [self.action_net]
+
+        self.value_net: nn.Module | None = None
+        if self.with_critic:
+            layers: list[nn.Module] = []
+            width = self.features_dim
+            for hidden in self._value_arch():
+                layers += [nn.Linear(width, hidden), self.activation_fn()]
+                width = hidden
+            layers.append(nn.Linear(width, 1))
+            self.value_net = nn.Sequential(*layers)
+            if self.ortho_init:
+                for layer in self.value_net[:-1]:
+                    layer.apply(lambda module: self.init_weights(module, gain=np.sqrt(2)))
+                self.init_weights(self.value_net[-1], gain=1.0)
+        if self.ortho_init:
+            for layer in output_layers:
+                self.init_weights(layer, gain=0.01)
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = BasePolicy._get_constructor_parameters(self)
+        data.update(
+            dict(
+                lr_schedule=self._dummy_schedule,
+                d_model=self.d_model,
+                n_heads=self.n_heads,
+                n_layers=self.n_layers,
+                attention_ratio=self.attention_ratio,
+                encoder=self.encoder,
+                order=self.order,
+                bidirectional=self.bidirectional,
+                encoding=self.encoding,
+                static_node_features=self.static_node_features,
+                n_decoder_layers=self.n_decoder_layers,
+                max_steps=self.max_steps,
+                tanh_clipping=self.tanh_clipping,
+                encoder_kwargs=self.encoder_kwargs,
+                extractor_kwargs=self.extractor_kwargs,
+                with_critic=self.with_critic,
+                net_arch=self.net_arch,
+                activation_fn=self.activation_fn,
+                ortho_init=self.ortho_init,
+                use_sde=False,
+                log_std_init=self.log_std_init,
+                optimizer_class=self.optimizer_class,
+                optimizer_kwargs=self.optimizer_kwargs,
+            )
+        )
+        return data
+
+    def set_training_mode(self, mode: bool) -> None:
+        """Put the policy in training or evaluation mode; a no-op when it already is in ``mode``.
+
+        SB3 calls this on every ``predict()``; walking the ~2000 submodules of a 15-layer MAIT each time costs about a
+        millisecond per decision step, so the walk happens only when the mode changes.
+
+        :param mode: True for training mode
+        """
+        if self.training != mode:
+            super().set_training_mode(mode)
+
+    def reset_noise(self, n_envs: int = 1) -> None:
+        raise ValueError("reset_noise() needs gSDE, which MaitPolicy does not use (use_sde=False)")
+
+    # ------------------------------------------------------------------ forward passes
+    def encode(self, obs: PyTorchObs) -> MaitTokens:
+        """Preprocess an observation batch and run the MAIT extractor.
+
+        :param obs: observation batch (tensors)
+        :return: the extractor's token outputs
+        """
+        preprocessed = preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
+        return self.features_extractor.encode(preprocessed)  # type: ignore[arg-type]
+
+    def _distribution_from_tokens(self, tokens: MaitTokens, obs: PyTorchObs) -> Distribution:
+        if isinstance(self.action_dist, ConflictMaskedPointerDistribution):
+            logits = self.action_net(tokens.agents, tokens.stops, tokens.stop_mask)
+            mask = tokens.stop_mask.unsqueeze(1).expand_as(logits)
+            if isinstance(obs, dict) and "action_mask" in obs:
+                mask = mask & (obs["action_mask"] > 0.5)
+            return self.action_dist.proba_distribution(logits, mask)
+        if isinstance(self.action_dist, SquashedDiagGaussianDistribution):
+            mean = self.action_net(tokens.agents).flatten(1)  # (B, M * K): W h per agent, eq. 16 before the tanh
+            log_std = self.log_std.repeat(tokens.agents.shape[1])
+            return self.action_dist.proba_distribution(mean, log_std)
+        assert isinstance(self.action_dist, CategoricalDistribution)
+        return self.action_dist.proba_distribution(action_logits=self.action_net(tokens.agents[:, 0]))
+
+    def _values(self, tokens: MaitTokens) -> th.Tensor:
+        if self.value_net is None:
+            return th.zeros((tokens.pooled.shape[0], 1), device=tokens.pooled.device, dtype=tokens.pooled.dtype)
+        return self.value_net(tokens.pooled)
+
+    def _log_prob(self, distribution: Distribution, actions: th.Tensor, from_sample: bool = False) -> th.Tensor:
+        if isinstance(distribution, SquashedDiagGaussianDistribution):
+            flat = actions.reshape(actions.shape[0], -1)
+            # Right after sampling, the stored pre-tanh values avoid atanh's error near +-1.
+            return distribution.log_prob(flat, distribution.gaussian_actions if from_sample else None)
+        if isinstance(distribution, CategoricalDistribution):
+            return distribution.log_prob(actions.reshape(-1).long())
+        return distribution.log_prob(actions)
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """
+        :param obs: observation batch
+        :param deterministic: greedy / mean actions instead of samples
+        :return: actions (in [-1, 1] for a Box space), values (zeros without a critic) and log-probabilities
+        """
+        tokens = self.encode(obs)
+        distribution = self._distribution_from_tokens(tokens, obs)
+        actions = distribution.get_actions(deterministic=deterministic)
+        log_prob = self._log_prob(distribution, actions, from_sample=True)
+        actions = actions.reshape((-1, *self.action_space.shape))  # type: ignore[misc]
+        return actions, self._values(tokens), log_prob
+
+    def evaluate_actions(self, obs: PyTorchObs, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
+        """
+        :param obs: observation batch
+        :param actions: actions as stored by the rollout buffer
+        :return: values, log-probabilities and entropies (None for the squashed Gaussian, as in SB3)
+        """
+        tokens = self.encode(obs)
+        distribution = self._distribution_from_tokens(tokens, obs)
+        log_prob = self._log_prob(distribution, actions)
+        return self._values(tokens), log_prob, distribution.entropy()
+
+    def get_distribution(self, obs: PyTorchObs) -> Distribution:
+        """
+        :param obs: observation batch
+        :return: the action distribution
+        """
+        return self._distribution_from_tokens(self.encode(obs), obs)
+
+    def predict_values(self, obs: PyTorchObs) -> th.Tensor:
+        """
+        :param obs: observation batch
+        :return: (B, 1) values; zeros without a critic
+        """
+        if self.value_net is None:
+            first = next(iter(obs.values())) if isinstance(obs, dict) else obs
+            return th.zeros((first.shape[0], 1), device=self.device)
+        return self._values(self.encode(obs))
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        return self.get_distribution(observation).get_actions(deterministic=deterministic)

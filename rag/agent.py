@@ -1,0 +1,317 @@
+"""Algorithm 1 (paper Sec. III-A) as a Haystack ``Agent`` over the knowledge base.
+
+:func:`plan_mission` runs the whole workflow, every step observable in the trace:
+
+1. receive and validate the mission; rewrite it into a structured query (:mod:`rag.mission`);
+2. clarify: read the scenario card, list the missing critical parameters and ask the user for them (or raise
+   :class:`MissingParameters` when nobody can answer); range-check every stated value against the env;
+3. run the Agent with the tools ``search_knowledge``, ``list_tools``, ``ask_user`` and ``submit_spec`` (the exit
+   tool). ``submit_spec`` is the self-verification: a rejected spec is an error the generator sees, and the next
+   round rewrites the query from the findings and retrieves again, for a bounded number of rounds;
+4. return the accepted :class:`rag.spec.TaskSpec` with the trace.
+
+The generator is the offline planner (:mod:`rag.planner`) or an OpenAI-compatible endpoint that falls back to it
+(:mod:`rag.llm`).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from haystack.components.agents import Agent
+from haystack.dataclasses import ChatMessage
+from haystack.tools import Tool
+
+from rag import cards
+from rag.knowledge_base import LIBRARIES, KnowledgeBase
+from rag.llm import LLMConfig, build_chat_generator
+from rag.mission import SCENARIOS, MissionError, parse_mission, rewrite, to_number
+from rag.session import AskFn, Question, Session
+from rag.spec import TaskSpec, rules_of, verify_spec
+
+#: Tool calls one agent run may make: each round needs about 12 (searches, list_tools, submit).
+MAX_AGENT_STEPS = 40
+SYSTEM_PROMPT = """You are the task-analysis agent of ARMAIT (Agentic RAG for multi-UAV trajectory planning).
+Turn the user's mission into a design spec for a MAIT policy trained with T-GRPO on one of the project's
+environments. Use the tools: search_knowledge (libraries: knowledge, tools, algorithms) to retrieve the scenario
+model, the constraints, the MAIT architecture rule and the T-GRPO rules; list_tools for the environments' parameters;
+ask_user only when a critical value is missing; then call submit_spec with the complete spec as JSON. submit_spec
+verifies the spec; if it reports findings, retrieve what they point to and submit a corrected spec. The spec's JSON
+schema is:
+{schema}"""
+
+
+class MissingParameters(MissionError):
+    """Critical parameters are missing and nobody can be asked (``--non-interactive``).
+
+    :param questions: one :class:`rag.session.Question` per missing parameter.
+    """
+
+    def __init__(self, questions: list[Question]) -> None:
+        self.questions = questions
+        listing = "; ".join(f"{q.name}: {q.prompt}" for q in questions)
+        super().__init__(f"missing critical parameter(s) {[q.name for q in questions]}: {listing}")
+
+
+class PlanningError(RuntimeError):
+    """No spec passed self-verification within the round budget; the message lists the last findings."""
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """An accepted spec and the trace of how it was reached."""
+
+    spec: TaskSpec
+    trace: dict[str, Any]
+
+
+def _param_question(param: Any, env_id: str) -> Question:
+    def parse(raw: str) -> int | float:
+        try:
+            value = to_number(raw)
+        except ValueError:
+            raise ValueError(f"{param.name} must be a number, got {raw!r}") from None
+        if param.integer and value.is_integer():
+            value = int(value)
+        param.check(value)
+        return value
+
+    return Question(param.name, f"{param.describe()} [{env_id}; the default is the paper's value]", parse)
+
+
+def _choice_question(name: str, choices: tuple[str, ...], prompt: str) -> Question:
+    def parse(raw: str) -> str:
+        value = raw.strip().lower().replace(" ", "_")
+        if value not in choices:
+            raise ValueError(f"{name} must be one of {list(choices)}, got {raw!r}")
+        return value
+
+    return Question(name, f"{prompt} (one of {', '.join(choices)})", parse)
+
+
+def _answer(questions: list[Question], ask: AskFn | None) -> dict[str, Any]:
+    if not questions:
+        return {}
+    if ask is None:
+        raise MissingParameters(questions)
+    raw = ask(questions)
+    return {question.name: question.parse(str(raw[question.name])) for question in questions}
+
+
+def _resolve_choices(query: Any, overrides: dict[str, Any], ask: AskFn | None) -> dict[str, Any]:
+    """Scenario and objective: from the mission, ``overrides``, or the user."""
+    choices = {
+        "scenario": query.scenario or overrides.pop("scenario", None),
+        "objective": query.objective or overrides.pop("objective", None),
+    }
+    questions = []
+    if choices["scenario"] is None:
+        questions.append(_choice_question("scenario", SCENARIOS, "Which scenario is this mission"))
+    if choices["objective"] is None:
+        questions.append(_choice_question("objective", ("energy",), "What should the UAVs optimise"))
+    choices.update(_answer(questions, ask))
+    if choices["scenario"] not in SCENARIOS:
+        raise MissionError(f"scenario must be one of {list(SCENARIOS)}, got {choices['scenario']!r}")
+    if choices["objective"] != "energy":
+        raise MissionError(
+            f"objective {choices['objective']!r} is not supported: the registered environments minimise energy"
+        )
+    return choices
+
+
+def clarify(
+    mission: str,
+    kb: KnowledgeBase,
+    overrides: Mapping[str, Any] | None = None,
+    ask: AskFn | None = None,
+    max_rounds: int = 3,
+) -> Session:
+    """Algorithm 1, lines 1-5: parse, rewrite, consult the scenario card and complete the critical parameters.
+
+    :param mission: the plain-language mission.
+    :param kb: the knowledge base (the scenario cards are read from it).
+    :param overrides: values given outside the mission (``--set name=value``): env parameters, ``scenario``,
+        ``objective``.
+    :param ask: the user prompt; ``None`` raises :class:`MissingParameters` instead of asking.
+    :param max_rounds: the round budget of the agent.
+    :raises MissionError: on a bad mission, an unsupported objective or a value out of range (naming it).
+    """
+    if not 1 <= max_rounds <= 10:
+        raise ValueError(f"max_rounds must be in [1, 10], got {max_rounds}")
+    query = parse_mission(mission)
+    overrides = dict(overrides or {})
+    choices = _resolve_choices(query, overrides, ask)
+    query.scenario, query.objective = choices["scenario"], choices["objective"]
+    rewritten = rewrite(query)
+    rules = kb.rules()
+    scenario_rules = rules_of(rules, "scenario", query.scenario)
+    if not scenario_rules:
+        raise MissionError(f"the knowledge base has no scenario card for {query.scenario!r}; re-ingest it")
+    scenario = scenario_rules[0]
+    try:
+        card = cards.env_card(scenario["env_id"])
+    except ValueError as error:
+        raise MissionError(f"scenario {query.scenario!r} needs {scenario['env_id']}: {error}") from error
+    params = card.param_map
+    unknown = sorted(set(overrides) - set(params))
+    if unknown:
+        raise MissionError(f"unknown parameter(s) {unknown} for {card.env_id}; known: {sorted(params)}")
+    given: dict[str, Any] = {}
+    for field_name, env_param in scenario["mission_fields"].items():
+        if field_name in query.values and env_param in params:
+            given[env_param] = query.values[field_name]
+    given.update(overrides)
+    missing = [name for name in scenario["critical"] if name not in given]
+    given.update(_answer([_param_question(params[name], card.env_id) for name in missing], ask))
+    try:
+        for name, value in given.items():
+            if params[name].integer and float(value).is_integer():
+                given[name] = int(value)
+            elif not params[name].integer:
+                given[name] = float(value)
+            params[name].check(given[name])
+        cards.instantiate(card, given).close()
+    except ValueError as error:
+        raise MissionError(f"{card.env_id} rejects the mission's parameters: {error}") from error
+    session = Session(
+        query=query,
+        rewritten=rewritten,
+        scenario=query.scenario,
+        env_id=card.env_id,
+        env_kwargs=given,
+        rules=rules,
+        max_rounds=max_rounds,
+        ask=ask,
+    )
+    session.record("receive", mission=query.mission)
+    session.record("rewrite", structured_query=query.to_dict(), rewritten_query=rewritten)
+    session.record(
+        "clarify",
+        scenario_card=[doc_id for doc_id, rule in rules if rule is scenario],
+        critical=list(scenario["critical"]),
+        missing=missing,
+        env_kwargs=dict(given),
+    )
+    return session
+
+
+def build_tools(session: Session, kb: KnowledgeBase) -> list[Tool]:
+    """The agent's four tools, bound to this run's session and knowledge base."""
+
+    def search_knowledge(query: str, library: str = "knowledge", top_k: int = 5) -> str:
+        documents = kb.search(query, library=library, top_k=int(top_k))
+        session.add_search(query, library, documents)
+        return json.dumps([{"id": d.id, "content": d.content} for d in documents])
+
+    def list_tools() -> str:
+        session.tools_listed = True
+        texts = [card.text() for card in cards.env_cards()]
+        session.record("list_tools", env_ids=[card.env_id for card in cards.env_cards()])
+        return "\n\n".join(texts)
+
+    def ask_user(question: str, parameter: str = "") -> str:
+        name = parameter or "question"
+        if session.ask is None:
+            session.record("ask_user", question=question, answer=None)
+            return "No user is available (non-interactive run): use the documented defaults."
+        answer = session.ask([Question(name, question, str)])[name]
+        session.record("ask_user", question=question, answer=answer)
+        return str(answer)
+
+    def submit_spec(spec: dict[str, Any]) -> dict[str, Any]:
+        parsed, findings = verify_spec(spec, session.rules)
+        blocking = [finding for finding in findings if finding.blocking]
+        session.add_submission(findings, parsed if not blocking else None)
+        if blocking:
+            # An error keeps the agent running and shows the generator what to fix (Haystack: errored exit tools
+            # do not exit).
+            raise ValueError("spec rejected by self-verification: " + json.dumps([f.to_dict() for f in blocking]))
+        return {"spec": parsed.model_dump(mode="json")}
+
+    string = {"type": "string"}
+    return [
+        Tool(
+            name="search_knowledge",
+            description="Hybrid search of the UAV knowledge base. library: knowledge (system models, rules), tools "
+            "(environment cards), algorithms (trainers and solvers).",
+            parameters={
+                "type": "object",
+                "properties": {
+                    "query": string,
+                    "library": {"type": "string", "enum": list(LIBRARIES)},
+                    "top_k": {"type": "integer", "minimum": 1, "maximum": 20},
+                },
+                "required": ["query"],
+            },
+            function=search_knowledge,
+        ),
+        Tool(
+            name="list_tools",
+            description="List the environment tool cards: parameters, ranges, spaces.",
+            parameters={"type": "object", "properties": {}},
+            function=list_tools,
+        ),
+        Tool(
+            name="ask_user",
+            description="Ask the user for a missing value.",
+            parameters={
+                "type": "object",
+                "properties": {"question": string, "parameter": string},
+                "required": ["question"],
+            },
+            function=ask_user,
+        ),
+        Tool(
+            name="submit_spec",
+            description="Submit the design spec (JSON object); it is verified before acceptance.",
+            parameters={"type": "object", "properties": {"spec": {"type": "object"}}, "required": ["spec"]},
+            function=submit_spec,
+            outputs_to_state={"spec": {"source": "spec"}},
+        ),
+    ]
+
+
+def _user_message(session: Session) -> str:
+    return (
+        f"Mission: {session.query.mission}\nRewritten query: {session.rewritten}\nScenario: {session.scenario}; "
+        f"environment: {session.env_id}\nParameters already fixed (env_kwargs): {json.dumps(session.env_kwargs)}\n"
+        f"Structured query: {json.dumps(session.query.to_dict())}"
+    )
+
+
+def plan_mission(
+    mission: str,
+    kb: KnowledgeBase,
+    *,
+    overrides: Mapping[str, Any] | None = None,
+    ask: AskFn | None = None,
+    llm: LLMConfig | None = None,
+    max_rounds: int = 3,
+) -> PlanResult:
+    """Run Algorithm 1 on ``mission`` and return the accepted spec with its trace.
+
+    :raises MissionError: bad mission or parameter (:class:`MissingParameters` when values are missing and ``ask``
+        is ``None``).
+    :raises PlanningError: when no spec passes self-verification within ``max_rounds``.
+    """
+    session = clarify(mission, kb, overrides=overrides, ask=ask, max_rounds=max_rounds)
+    schema = json.dumps(TaskSpec.model_json_schema(), separators=(",", ":"))
+    agent = Agent(
+        chat_generator=build_chat_generator(session, llm),
+        tools=build_tools(session, kb),
+        system_prompt=SYSTEM_PROMPT.format(schema=schema),
+        exit_conditions=["submit_spec"],
+        state_schema={"spec": {"type": dict}},
+        max_agent_steps=MAX_AGENT_STEPS,
+    )
+    result = agent.run(messages=[ChatMessage.from_user(_user_message(session))])
+    session.record("exit", exit_reason=result.get("exit_reason"), agent_steps=result.get("step_count"))
+    if session.accepted is None:
+        last = (
+            [finding.message for finding in session.submissions[-1]] if session.submissions else ["no spec submitted"]
+        )
+        raise PlanningError(f"no spec passed self-verification in {len(session.submissions)} round(s): {last}")
+    return PlanResult(spec=session.accepted, trace=session.summary())

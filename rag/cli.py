@@ -1,0 +1,192 @@
+"""``armait plan "<mission>" -o DIR``: write ``spec.yaml``, ``hyperparams.yml`` and ``trace.json``.
+
+Exit status: 0 on success; 2 on bad input (an empty, garbage or overlong mission, a value out of range, missing
+critical parameters under ``--non-interactive``, an output folder that would be overwritten without ``--force``);
+1 when planning itself fails (no spec passed verification, the Qdrant folder is locked by another process). The
+three files are written into a temporary folder next to DIR and moved into place only when all three are complete.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from rag.mission import MissionError, to_number, validate_mission
+from rag.session import Question
+
+OUTPUT_FILES = ("spec.yaml", "hyperparams.yml", "trace.json")
+MAX_ATTEMPTS = 3
+
+
+def _parse_sets(items: list[str]) -> dict[str, Any]:
+    values: dict[str, Any] = {}
+    for item in items:
+        name, sep, raw = item.partition("=")
+        if not sep or not name.strip() or not raw.strip():
+            raise ValueError(f"--set expects NAME=VALUE, got {item!r}")
+        name = name.strip()
+        try:
+            values[name] = to_number(raw)
+        except ValueError:
+            if name not in ("scenario", "objective"):
+                raise ValueError(f"--set {name} must be a number, got {raw!r}") from None
+            values[name] = raw.strip().lower()
+    return values
+
+
+def prompt_user(questions: list[Question]) -> dict[str, str]:
+    """Ask each question on the terminal until the answer parses (at most three tries each).
+
+    :raises MissionError: when a question gets no valid answer or input ends.
+    """
+    answers = {}
+    print("The mission needs more information (Algorithm 1, task clarification):", file=sys.stderr)
+    for question in questions:
+        for _ in range(MAX_ATTEMPTS):
+            try:
+                raw = input(f"{question.name} - {question.prompt}\n> ")
+            except EOFError:
+                raise MissionError(f"no answer for {question.name}: input ended") from None
+            try:
+                question.parse(raw)
+            except ValueError as error:
+                print(f"  invalid: {error}", file=sys.stderr)
+                continue
+            answers[question.name] = raw
+            break
+        else:
+            raise MissionError(f"no valid value for {question.name} after {MAX_ATTEMPTS} tries")
+    return answers
+
+
+def _check_output(folder: Path, force: bool) -> None:
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"output {str(folder)!r} exists and is not a folder")
+    clashes = [name for name in OUTPUT_FILES if (folder / name).exists()]
+    if clashes and not force:
+        raise ValueError(f"output folder {str(folder)!r} already holds {clashes}; pass --force to overwrite")
+
+
+def write_outputs(folder: Path, texts: dict[str, str]) -> None:
+    """Write every file into a temporary sibling folder, then move them into ``folder`` (each move is atomic)."""
+    folder = folder.resolve()
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
+    try:
+        for name, text in texts.items():
+            (staging / name).write_text(text, encoding="utf-8")
+        if not folder.exists():
+            os.rename(staging, folder)
+            return
+        for name in texts:
+            os.replace(staging / name, folder / name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def render_outputs(result: Any) -> dict[str, str]:
+    """The three files' text; the hyperparameter file is checked to hold literals and to round-trip through YAML."""
+    from rag.spec import hyperparams
+    from sb3_tgrpo.zoo.hyperparams import check_literal
+
+    config = hyperparams(result.spec)
+    check_literal(config, where="hyperparams.yml")
+    text = yaml.safe_dump(config, sort_keys=False, default_flow_style=False)
+    if yaml.safe_load(text) != config:
+        raise RuntimeError("hyperparams.yml does not read back as written")
+    spec_text = yaml.safe_dump(result.spec.model_dump(mode="json"), sort_keys=False, allow_unicode=True)
+    return {"spec.yaml": spec_text, "hyperparams.yml": text, "trace.json": json.dumps(result.trace, indent=2) + "\n"}
+
+
+def _fail(code: int, message: str) -> int:
+    print(f"armait plan: error: {message}", file=sys.stderr)
+    return code
+
+
+def run_plan(args: argparse.Namespace) -> int:
+    """Handler of ``armait plan``; returns the exit status."""
+    mission = sys.stdin.read() if args.mission == "-" else args.mission
+    try:
+        validate_mission(mission)
+        if not 1 <= args.max_rounds <= 10:
+            raise ValueError(f"--max-rounds must be in [1, 10], got {args.max_rounds}")
+        overrides = _parse_sets(args.set or [])
+        output = Path(args.output)
+        _check_output(output, args.force)
+        from rag.llm import LLMConfig
+
+        llm = LLMConfig.from_env(args.llm_url, args.llm_model, timeout_s=args.llm_timeout, seed=args.seed)
+    except ValueError as error:
+        return _fail(2, str(error))
+    from rag.agent import MissingParameters, PlanningError, plan_mission
+    from rag.knowledge_base import KnowledgeBase
+
+    try:
+        with KnowledgeBase(path=args.qdrant_path, url=args.qdrant_url, collection=args.collection) as kb:
+            kb.ingest()
+            result = plan_mission(
+                mission,
+                kb,
+                overrides=overrides,
+                llm=llm,
+                max_rounds=args.max_rounds,
+                ask=None if args.non_interactive else prompt_user,
+            )
+    except MissingParameters as error:
+        listing = "\n".join(f"  {q.name}: {q.prompt}" for q in error.questions)
+        names = " ".join(f"--set {q.name}=VALUE" for q in error.questions)
+        return _fail(2, f"missing critical parameters (--non-interactive):\n{listing}\nsupply them with {names}")
+    except MissionError as error:
+        return _fail(2, str(error))
+    except PlanningError as error:
+        return _fail(1, str(error))
+    except RuntimeError as error:
+        # Qdrant local mode: another process holds the folder's lock.
+        return _fail(1, f"{error} (close the other armait process, or use --qdrant-url with a Qdrant server)")
+    write_outputs(output, render_outputs(result))
+    spec = result.spec
+    print(
+        f"{spec.env_id}: {spec.model.n_layers} layers at {spec.model.attention_ratio} attention, "
+        f"{spec.model.head} head, T-GRPO G={spec.training.group_size}; "
+        f"{result.trace['rounds']} round(s); wrote {', '.join(OUTPUT_FILES)} to {output}"
+    )
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``plan`` subcommand to an ``argparse`` subparsers object."""
+    parser = subparsers.add_parser(
+        "plan",
+        help="turn a plain-language UAV mission into a spec and rl-zoo YAML",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("mission", help="the mission text ('-' reads it from stdin)")
+    parser.add_argument("-o", "--output", required=True, help="folder for spec.yaml, hyperparams.yml, trace.json")
+    parser.add_argument("--non-interactive", action="store_true", help="never prompt: exit 2 listing what is missing")
+    parser.add_argument(
+        "--set",
+        action="append",
+        metavar="NAME=VALUE",
+        help="an env parameter (or scenario/objective) not stated in the mission; repeatable",
+    )
+    parser.add_argument("--force", action="store_true", help="overwrite existing output files")
+    parser.add_argument("--qdrant-path", default=None, help="local Qdrant folder (default: the user cache dir)")
+    parser.add_argument("--qdrant-url", default=None, help="a Qdrant server instead of local mode")
+    parser.add_argument("--collection", default="armait_knowledge", help="Qdrant collection name")
+    parser.add_argument("--llm-url", default=None, help="OpenAI-compatible base URL (or ARMAIT_LLM_URL)")
+    parser.add_argument("--llm-model", default=None, help="model name at that endpoint (or ARMAIT_LLM_MODEL)")
+    parser.add_argument("--llm-timeout", type=float, default=60.0, help="seconds per LLM request")
+    parser.add_argument("--max-rounds", type=int, default=3, help="rounds of rewrite, retrieve, generate, verify")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="sampling seed sent to the LLM (the planner is deterministic)"
+    )
+    parser.set_defaults(handler=run_plan)

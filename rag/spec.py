@@ -1,0 +1,352 @@
+"""The design specification the agent produces (:class:`TaskSpec`), its self-verification, and the rl-zoo file.
+
+:func:`verify_spec` is Algorithm 1's self-verification: the schema (pydantic), the env parameters against the env's
+declared ranges and its own constructor checks, the constraints against the scenario card and the env, the output
+head against the action space, and the architecture rule against the node count. Each failure is a
+:class:`Finding` with a query hint, which the next round of rewriting and retrieval uses.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, model_validator
+
+from rag import cards
+
+Number = StrictInt | StrictFloat
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class StateSpace(_Strict):
+    description: str = Field(min_length=1)
+    observation: dict[str, list[int]]
+
+
+class ActionSpace(_Strict):
+    type: Literal["discrete", "continuous"]
+    description: str = Field(min_length=1)
+    space: str = Field(min_length=1)
+    masked: bool
+
+
+class Constraint(_Strict):
+    name: str = Field(min_length=1)
+    text: str = Field(min_length=1)
+    env_param: str | None = None
+    value: Number | None = None
+
+
+class ModelSpec(_Strict):
+    policy: Literal["MaitPolicy"] = "MaitPolicy"
+    head: Literal["discrete_masked", "continuous_tanh"]
+    n_layers: StrictInt = Field(ge=1, le=64)
+    attention_ratio: Number = Field(ge=0.0, le=1.0)
+    d_model: StrictInt = Field(ge=8, le=4096)
+    n_heads: StrictInt = Field(ge=1, le=64)
+    encoder: Literal["mait"] = "mait"
+    order: Literal["hilbert", "none", "random"] = "hilbert"
+    encoding: Literal["full", "per_step", "cached"] = "cached"
+    static_node_features: StrictInt | None = Field(default=None, ge=0)
+
+    @model_validator(mode="after")
+    def _heads_divide_width(self) -> ModelSpec:
+        if self.d_model % self.n_heads:
+            raise ValueError(f"d_model={self.d_model} must be divisible by n_heads={self.n_heads}")
+        return self
+
+
+class TrainingSpec(_Strict):
+    algorithm: Literal["tgrpo"] = "tgrpo"
+    action_type: Literal["discrete", "continuous"]
+    group_size: StrictInt = Field(ge=2, le=1024)
+    n_envs: StrictInt = Field(ge=2)
+    n_timesteps: StrictInt = Field(ge=1)
+    learning_rate: Number = Field(gt=0.0, le=1.0)
+    n_epochs: StrictInt = Field(ge=1)
+    batch_size: StrictInt = Field(ge=1)
+    gamma: Number = Field(ge=0.0, le=1.0)
+    clip_range: Number = Field(gt=0.0, le=1.0)
+    kl_coef: Number = Field(ge=0.0)
+    n_steps: StrictInt = Field(ge=1)
+
+    @model_validator(mode="after")
+    def _whole_groups(self) -> TrainingSpec:
+        if self.n_envs % self.group_size:
+            raise ValueError(f"n_envs={self.n_envs} must be a multiple of group_size={self.group_size}")
+        return self
+
+
+class TaskSpec(_Strict):
+    """A validated design: env, spaces, reward, constraints, MAIT architecture and T-GRPO training."""
+
+    mission: str = Field(min_length=1)
+    query: str = Field(min_length=1)
+    scenario: Literal["data_collection", "mec"]
+    objective: Literal["energy"]
+    env_id: str
+    env_kwargs: dict[str, Number]
+    n_nodes: StrictInt = Field(ge=1)
+    state_space: StateSpace
+    action_space: ActionSpace
+    reward: str = Field(min_length=1)
+    constraints: list[Constraint] = Field(min_length=1)
+    model: ModelSpec
+    training: TrainingSpec
+    sources: list[str]
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One self-verification result.
+
+    :param code: short machine-readable kind (``schema``, ``env_param``, ``constraint``, ``architecture``, ...).
+    :param message: what is wrong, naming the field and the value.
+    :param hint: words for the next round's rewritten query.
+    :param blocking: ``False`` for a note that does not reject the spec.
+    """
+
+    code: str
+    message: str
+    hint: str = ""
+    blocking: bool = True
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def rules_of(rules: list[tuple[str, dict[str, Any]]], kind: str, scenario: str | None = None) -> list[dict[str, Any]]:
+    """The rules of one kind (and scenario, for scenario-specific kinds)."""
+    return [
+        rule for _, rule in rules if rule["kind"] == kind and (scenario is None or rule.get("scenario") == scenario)
+    ]
+
+
+def pick_architecture(rules: list[dict[str, Any]], n_nodes: int) -> dict[str, Any] | None:
+    """The architecture rule whose node range holds ``n_nodes``."""
+    for block in rules:
+        for rule in block.get("rules", []):
+            if rule.get("min_nodes", 0) <= n_nodes <= rule.get("max_nodes", float("inf")):
+                return rule
+    return None
+
+
+def pick_by_action(rules: list[dict[str, Any]], action_type: str) -> dict[str, Any] | None:
+    """The ``heads``/``training`` rule for an action type."""
+    return next(
+        (rule for block in rules for rule in block.get("rules", []) if rule["action_type"] == action_type), None
+    )
+
+
+def _check_env(spec: TaskSpec, card: cards.EnvCard) -> list[Finding]:
+    findings = []
+    params = card.param_map
+    for name, value in spec.env_kwargs.items():
+        if name not in params:
+            findings.append(
+                Finding(
+                    "env_param",
+                    f"env_kwargs.{name}={value!r} is not a parameter of {card.env_id}",
+                    f"{card.env_id} parameters",
+                )
+            )
+            continue
+        try:
+            params[name].check(value)
+        except ValueError as error:
+            findings.append(Finding("env_param", f"env_kwargs: {error}", f"{name} range {card.env_id}"))
+    if not findings:
+        try:
+            env = cards.instantiate(card, spec.env_kwargs)
+        except ValueError as error:
+            return [Finding("env_param", f"{card.env_id} rejects env_kwargs: {error}", f"{card.env_id} parameters")]
+        try:
+            if cards.action_type_of(env.action_space) != spec.action_space.type:
+                findings.append(
+                    Finding(
+                        "action_space",
+                        f"action_space.type={spec.action_space.type!r} but {card.env_id} is {card.action_type}",
+                        "action space",
+                    )
+                )
+        finally:
+            env.close()
+    if spec.action_space.masked != card.masked:
+        findings.append(
+            Finding(
+                "action_space",
+                f"action_space.masked={spec.action_space.masked} but {card.env_id} "
+                f"{'has' if card.masked else 'has no'} action mask",
+                "action mask",
+            )
+        )
+    if spec.training.action_type != card.action_type:
+        findings.append(
+            Finding(
+                "training",
+                f"training.action_type={spec.training.action_type!r} but {card.env_id} is {card.action_type}",
+                f"T-GRPO {card.action_type} group size",
+            )
+        )
+    return findings
+
+
+def _check_scenario(spec: TaskSpec, rules: list[tuple[str, dict[str, Any]]], card: cards.EnvCard) -> list[Finding]:
+    findings = []
+    scenario_rules = rules_of(rules, "scenario", spec.scenario)
+    if not scenario_rules:
+        return [
+            Finding("scenario", f"no scenario card for scenario={spec.scenario!r}", f"{spec.scenario} system model")
+        ]
+    scenario = scenario_rules[0]
+    if spec.env_id != scenario["env_id"]:
+        findings.append(
+            Finding(
+                "env_id",
+                f"env_id={spec.env_id!r} but scenario {spec.scenario} uses {scenario['env_id']!r}",
+                f"{spec.scenario} environment tool card",
+            )
+        )
+    for name in scenario["critical"]:
+        if name not in spec.env_kwargs:
+            findings.append(Finding("critical", f"critical parameter {name} missing from env_kwargs", name))
+    given = {constraint.name: constraint for constraint in spec.constraints}
+    for block in rules_of(rules, "constraints", spec.scenario):
+        for required in block["constraints"]:
+            if required["name"] not in given:
+                findings.append(
+                    Finding(
+                        "constraint",
+                        f"constraint {required['name']!r} ({required['text']}) is missing",
+                        f"{spec.scenario} {required['name'].replace('_', ' ')} constraint",
+                    )
+                )
+    for constraint in spec.constraints:
+        if constraint.env_param is not None and constraint.env_param not in card.param_map:
+            findings.append(
+                Finding(
+                    "constraint",
+                    f"constraint {constraint.name!r} refers to env_param="
+                    f"{constraint.env_param!r}, which {card.env_id} does not have",
+                    f"{card.env_id} parameters",
+                )
+            )
+    return findings
+
+
+def _check_model(spec: TaskSpec, rules: list[tuple[str, dict[str, Any]]]) -> list[Finding]:
+    findings = []
+    architecture = pick_architecture(rules_of(rules, "architecture"), spec.n_nodes)
+    if architecture is None:
+        findings.append(
+            Finding(
+                "architecture",
+                f"no architecture rule covers n_nodes={spec.n_nodes}",
+                "MAIT architecture rule attention Mamba layers node count",
+            )
+        )
+    elif (spec.model.n_layers, spec.model.attention_ratio) != (
+        architecture["n_layers"],
+        architecture["attention_ratio"],
+    ):
+        findings.append(
+            Finding(
+                "architecture",
+                f"model has n_layers={spec.model.n_layers}, attention_ratio="
+                f"{spec.model.attention_ratio} but the rule for {spec.n_nodes} nodes is "
+                f"{architecture['n_layers']} layers at {architecture['attention_ratio']} attention",
+                "MAIT architecture rule attention Mamba layers node count",
+            )
+        )
+    head = pick_by_action(rules_of(rules, "heads"), spec.action_space.type)
+    if head is not None and spec.model.head != head["head"]:
+        findings.append(
+            Finding(
+                "head",
+                f"model.head={spec.model.head!r} but a {spec.action_space.type} action space needs {head['head']!r}",
+                "MAIT output head mask matrix",
+            )
+        )
+    training = pick_by_action(rules_of(rules, "training"), spec.training.action_type)
+    if training is not None and spec.training.group_size != training["group_size"]:
+        findings.append(
+            Finding(
+                "training",
+                f"group_size={spec.training.group_size} differs from the recommended "
+                f"{training['group_size']} for {spec.training.action_type} T-GRPO",
+                "T-GRPO group size",
+                blocking=False,
+            )
+        )
+    return findings
+
+
+def verify_spec(
+    candidate: Mapping[str, Any], rules: list[tuple[str, dict[str, Any]]]
+) -> tuple[TaskSpec | None, list[Finding]]:
+    """Validate a candidate spec (a plain mapping, e.g. an LLM's JSON) and check it against the env and the rules.
+
+    :param candidate: the spec as data; it is validated, never executed.
+    :param rules: ``(document id, rule)`` pairs of the knowledge base (:meth:`rag.knowledge_base.KnowledgeBase.rules`).
+    :return: the parsed spec (``None`` when the schema fails) and every finding; the spec is accepted when no
+        finding is blocking.
+    """
+    from pydantic import ValidationError
+
+    try:
+        spec = TaskSpec.model_validate(dict(candidate))
+    except ValidationError as error:
+        findings = [
+            Finding(
+                "schema", f"{'.'.join(str(part) for part in item['loc']) or 'spec'}: {item['msg']}", "TaskSpec schema"
+            )
+            for item in error.errors()
+        ]
+        return None, findings
+    try:
+        card = cards.env_card(spec.env_id)
+    except ValueError as error:
+        return spec, [Finding("env_id", str(error), f"{spec.scenario} environment tool card")]
+    findings = _check_env(spec, card) + _check_scenario(spec, rules, card) + _check_model(spec, rules)
+    return spec, findings
+
+
+def hyperparams(spec: TaskSpec) -> dict[str, Any]:
+    """The rl-zoo hyperparameter mapping for ``python train.py --algo tgrpo -conf hyperparams.yml``.
+
+    Plain literals only (no ``eval``-able strings); floats stay floats so PyYAML writes ``1.0e-05``-style values that
+    ``yaml.safe_load`` reads back as floats.
+    """
+    model, training = spec.model, spec.training
+    policy_kwargs = {
+        "n_layers": model.n_layers,
+        "attention_ratio": float(model.attention_ratio),
+        "d_model": model.d_model,
+        "n_heads": model.n_heads,
+        "encoder": model.encoder,
+        "order": model.order,
+        "encoding": model.encoding,
+    }
+    if model.static_node_features is not None:
+        policy_kwargs["static_node_features"] = model.static_node_features
+    section = {
+        "n_envs": training.n_envs,
+        "n_timesteps": training.n_timesteps,
+        "policy": model.policy,
+        "policy_kwargs": policy_kwargs,
+        "env_kwargs": dict(spec.env_kwargs),
+        "group_size": training.group_size,
+        "learning_rate": float(training.learning_rate),
+        "n_steps": training.n_steps,
+        "batch_size": training.batch_size,
+        "n_epochs": training.n_epochs,
+        "gamma": float(training.gamma),
+        "clip_range": float(training.clip_range),
+        "kl_coef": float(training.kl_coef),
+    }
+    return {spec.env_id: section}

@@ -1,0 +1,141 @@
+"""``armait tune`` and ``armait enjoy``: the subcommands this package adds to the ``armait`` command line.
+
+``armait_cli.py`` calls :func:`register` with its subparsers; each subcommand sets ``handler(args) -> int``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+
+from sb3_tgrpo.zoo.registry import DEFAULT_ALGO, DEFAULT_ENV
+
+
+def _add_tune_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--env", required=True, help="env id with a section in the config (e.g. armait/UavMec-v0)")
+    parser.add_argument("--algo", default=DEFAULT_ALGO, help="algorithm key (default: tgrpo)")
+    parser.add_argument("--n-trials", type=int, default=20, help="trials for this worker")
+    parser.add_argument("--max-total-trials", type=int, default=None, help="trial budget of the whole study")
+    parser.add_argument("-n", "--n-timesteps", type=int, default=-1, help="training steps per trial (default: YAML)")
+    parser.add_argument("--n-evaluations", type=int, default=None, help="evaluations per trial (pruning points)")
+    parser.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation")
+    parser.add_argument(
+        "--storage",
+        default=None,
+        help="journal file ending in .log (default: <log-folder>/optuna/<study>.log) or an RDB URL "
+        "(postgresql://user@host/db) for workers on several machines",
+    )
+    parser.add_argument("--study-name", default=None, help="study name (default: <algo>-<env>); workers share it")
+    parser.add_argument("--sampler", default="tpe", choices=["random", "tpe"])
+    parser.add_argument("--pruner", default="median", choices=["halving", "median", "none"])
+    parser.add_argument("--n-startup-trials", type=int, default=10, help="random trials before TPE takes over")
+    parser.add_argument("--n-jobs", type=int, default=1, help="threads in this worker")
+    parser.add_argument("--seed", type=int, default=-1, help="sampler seed; give each worker its own (-1: random)")
+    parser.add_argument("--heartbeat-interval", type=int, default=60, help="RDB storages: seconds between heartbeats")
+    parser.add_argument("--grace-period", type=int, default=None, help="RDB: seconds until a silent trial fails")
+    parser.add_argument("--max-retry", type=int, default=3, help="RDB: re-runs of a stale trial's parameters")
+    parser.add_argument("-f", "--log-folder", default="logs", help="log folder")
+    parser.add_argument("-conf", "--conf-file", default=None, help="hyperparameter file (default: zoo_configs)")
+    parser.add_argument("-params", "--hyperparams", nargs="+", default=None, help="overrides, e.g. n_envs:8")
+    parser.add_argument("--env-kwargs", nargs="+", default=None, help="env constructor overrides, e.g. n_ues:50")
+    parser.add_argument("--device", default="auto", help="torch device")
+    parser.add_argument("--num-threads", type=int, default=-1, help="torch threads (1 is fastest on busy CPUs)")
+    parser.add_argument("--verbose", type=int, default=1)
+
+
+def tune_argv(args: argparse.Namespace) -> list[str]:
+    """The ``train.py`` command line that runs the study ``args`` describes."""
+    argv = ["--algo", args.algo, "--env", args.env, "-optimize", "--no-optim-plots"]
+    argv += ["--n-trials", str(args.n_trials), "-n", str(args.n_timesteps), "--eval-episodes", str(args.eval_episodes)]
+    argv += ["--sampler", args.sampler, "--pruner", args.pruner, "--n-startup-trials", str(args.n_startup_trials)]
+    argv += ["--n-jobs", str(args.n_jobs), "--seed", str(args.seed), "-f", args.log_folder, "--device", args.device]
+    argv += ["--verbose", str(args.verbose), "--num-threads", str(args.num_threads)]
+    optional = {
+        "--max-total-trials": args.max_total_trials,
+        "--n-evaluations": args.n_evaluations,
+        "--storage": args.storage,
+        "--study-name": args.study_name,
+        "--conf-file": args.conf_file,
+    }
+    for flag, value in optional.items():
+        if value is not None:
+            argv += [flag, str(value)]
+    for flag, values in {"--hyperparams": args.hyperparams, "--env-kwargs": args.env_kwargs}.items():
+        if values:
+            argv += [flag, *values]
+    return argv
+
+
+def tune_handler(args: argparse.Namespace) -> int:
+    """Run (or join) an Optuna study over the layer ratio and write its report."""
+    from sb3_tgrpo.zoo.experiment import run_train
+    from sb3_tgrpo.zoo.tune import StudyOptions
+
+    options = StudyOptions(args.heartbeat_interval, args.grace_period, None if args.max_retry < 0 else args.max_retry)
+    return run_train(tune_argv(args), study_options=options)
+
+
+def _add_enjoy_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--env", default=DEFAULT_ENV, help="env id of the run")
+    parser.add_argument("--algo", default=DEFAULT_ALGO, help="algorithm key of the run")
+    parser.add_argument("-f", "--log-folder", default="logs", help="train.py's log folder")
+    parser.add_argument("--exp-id", type=int, default=0, help="run number (0: the latest)")
+    parser.add_argument("--load-best", action="store_true", help="load best_model.zip instead of the final model")
+    parser.add_argument("--seed", type=int, default=0, help="reset seed: it fixes the instance")
+    parser.add_argument("--stochastic", action="store_true", help="sample actions instead of the mode")
+    parser.add_argument("--out", default=None, help="PNG path (default: <run>/trajectory_seed<seed>.png)")
+
+
+def enjoy_handler(args: argparse.Namespace) -> int:
+    """Replay one episode of a trained agent and save the trajectory plot."""
+    from sb3_tgrpo.zoo.enjoy import enjoy
+
+    enjoy(
+        args.algo,
+        args.env,
+        log_folder=args.log_folder,
+        exp_id=args.exp_id,
+        load_best=args.load_best,
+        seed=args.seed,
+        deterministic=not args.stochastic,
+        out=args.out,
+    )
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``tune`` and ``enjoy`` to the ``armait`` command line.
+
+    :param subparsers: the object ``ArgumentParser.add_subparsers()`` returned.
+    """
+    tune = subparsers.add_parser(
+        "tune",
+        help="Optuna study over MAIT's attention:Mamba layer ratio (rl-zoo -optimize)",
+        description="Run or join an Optuna study (T-GRPO sampler: attention_ratio, n_layers, d_model, learning rate, "
+        "group_size, clip range, KL coefficient) and write a report with the best trial and a PNG of the "
+        "objective against attention_ratio.",
+    )
+    _add_tune_arguments(tune)
+    tune.set_defaults(handler=tune_handler)
+    enjoy = subparsers.add_parser("enjoy", help="replay a trained agent and save a trajectory plot (PNG)")
+    _add_enjoy_arguments(enjoy)
+    enjoy.set_defaults(handler=enjoy_handler)
+
+
+def enjoy_main(argv: Sequence[str] | None = None) -> int:
+    """``enjoy.py``'s entry point: the ``armait enjoy`` arguments, without the subcommand."""
+    parser = argparse.ArgumentParser(prog="enjoy.py", description=enjoy_handler.__doc__)
+    _add_enjoy_arguments(parser)
+    return enjoy_handler(parser.parse_args(argv))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m sb3_tgrpo.zoo.cli {tune,enjoy} ...``: the two subcommands without the rest of ``armait``."""
+    parser = argparse.ArgumentParser(prog="python -m sb3_tgrpo.zoo.cli")
+    register(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    return int(args.handler(args))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,235 @@
+"""rl-zoo3's trainer with armait's defaults, literal-only configs, resumable studies and heartbeat storages.
+
+:class:`ArmaitExperimentManager` is rl-zoo3's ``ExperimentManager`` with these changes:
+
+- the hyperparameter section a run uses is checked with :func:`~sb3_tgrpo.zoo.hyperparams.check_literal` before
+  rl-zoo eval()s its strings;
+- ``--trial-id`` loads every trial id, 0 included (rl-zoo tests ``if self.trial_id:`` and so skips trial 0), and
+  takes the default storage and study name when they are not given;
+- the YAML's ``env_kwargs`` also build the evaluation env (rl-zoo gives it the env's defaults);
+- a trial's sampled ``policy_kwargs`` are merged over the YAML's instead of replacing them (rl-zoo's update is
+  shallow, which would drop e.g. MAIT's encoder settings);
+- studies default to a journal file under ``logs/optuna/``, RDB URLs get heartbeats with retries of stale trials,
+  and the report (:func:`~sb3_tgrpo.zoo.tune.write_report`) has the best trial and a PNG against attention_ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import sys
+from collections import OrderedDict
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import optuna
+import yaml
+from gymnasium import spaces
+from rl_zoo3.exp_manager import ExperimentManager
+from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_tgrpo.zoo.hyperparams import check_literal, parse_literal
+from sb3_tgrpo.zoo.registry import DEFAULT_ALGO, DEFAULT_ENV, ZOO_CONFIG_DIR, register_zoo
+from sb3_tgrpo.zoo.tune import (
+    StudyOptions,
+    default_journal_path,
+    default_study_name,
+    make_storage,
+    run_study,
+    write_report,
+)
+
+
+def merge_policy_kwargs(base: Mapping[str, Any] | str | None, update: dict[str, Any]) -> dict[str, Any]:
+    """``update`` with its ``policy_kwargs`` laid over ``base`` (the YAML's), key by key.
+
+    :param base: the configured ``policy_kwargs``: a mapping, a literal ``"dict(...)"`` string, or ``None``.
+    :param update: sampled or converted hyperparameters.
+    :return: a copy of ``update`` whose ``policy_kwargs`` keeps the configured keys it does not set.
+    """
+    if "policy_kwargs" not in update or not base:
+        return dict(update)
+    configured = parse_literal(base, "policy_kwargs") if isinstance(base, str) else dict(base)
+    return {**update, "policy_kwargs": {**configured, **update["policy_kwargs"]}}
+
+
+class ArmaitExperimentManager(ExperimentManager):
+    """rl-zoo3's experiment manager for armait (see the module docstring for what changes).
+
+    :param args: the parsed ``train.py`` arguments, then rl-zoo3's ``ExperimentManager`` arguments.
+    :param study_options: heartbeat and retry settings of RDB study storages.
+    """
+
+    def __init__(self, *args: Any, study_options: StudyOptions | None = None, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.study_options = study_options or StudyOptions()
+
+    @property
+    def resolved_study_name(self) -> str:
+        """``--study-name``, or ``<algo>-<env>`` so that re-running the same command resumes the study."""
+        return self.study_name or default_study_name(self.algo, self.env_name.gym_id)
+
+    @property
+    def resolved_storage(self) -> str:
+        """``--storage``, or the study's journal file under the log folder."""
+        return self.storage or str(default_journal_path(self.log_folder, self.resolved_study_name))
+
+    def _config_section(self) -> tuple[str, Any]:
+        with open(self.config) as stream:
+            config = yaml.safe_load(stream) or {}
+        for key in (self.env_name.gym_id, "atari" if self._is_atari else None, "default"):
+            if key is not None and key in config:
+                return key, config[key]
+        raise ValueError(f"Hyperparameters not found for {self.algo}-{self.env_name.gym_id} in {self.config}")
+
+    def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        """rl-zoo's reader, after the literal-only check, with ``--trial-id`` handled for every id."""
+        if self.config.endswith((".yml", ".yaml")):
+            key, section = self._config_section()
+            check_literal(section, where=f"{Path(self.config).name}:{key}")
+        trial_id, self.trial_id = self.trial_id, None
+        try:
+            hyperparams, saved = super().read_hyperparameters()
+        finally:
+            self.trial_id = trial_id
+        if trial_id is None:
+            return hyperparams, saved
+        print(f"Loading trial {trial_id} of study {self.resolved_study_name!r} from {self.resolved_storage}")
+        trial_hyperparams = self.load_trial(self.resolved_storage, self.resolved_study_name, trial_id)
+        hyperparams.update(merge_policy_kwargs(hyperparams.get("policy_kwargs"), trial_hyperparams))
+        # the command line still has the last word, as in rl-zoo
+        hyperparams.update(self.custom_hyperparams or {})
+        return hyperparams, OrderedDict((key, hyperparams[key]) for key in sorted(hyperparams))
+
+    def _preprocess_hyperparams(self, hyperparams: dict[str, Any]) -> tuple[dict[str, Any], Any, Any, Any]:
+        """rl-zoo's preprocessing, then the YAML's ``env_kwargs`` for the evaluation env too.
+
+        rl-zoo binds the eval env's kwargs before it reads the YAML, so without ``--env-kwargs`` the evaluation env
+        would be built with the env's defaults (e.g. N = 500 devices for a policy trained on 100 tokens).
+        """
+        processed = super()._preprocess_hyperparams(hyperparams)
+        if self._eval_env_kwargs_args is None:
+            self.eval_env_kwargs = self.env_kwargs
+        return processed
+
+    def _preprocess_action_noise(
+        self, hyperparams: dict[str, Any], saved_hyperparams: dict[str, Any], env: VecEnv
+    ) -> dict[str, Any]:
+        """rl-zoo's action noise, shaped like the whole action: rl-zoo sizes it by ``shape[0]``, which breaks on
+        the MEC env's (n_uavs, 2) Box."""
+        noise_std = hyperparams.get("noise_std")
+        hyperparams = super()._preprocess_action_noise(hyperparams, saved_hyperparams, env)
+        noise = hyperparams.get("action_noise")
+        shape = env.action_space.shape if isinstance(env.action_space, spaces.Box) else ()
+        if noise is not None and len(shape) > 1:
+            hyperparams["action_noise"] = type(noise)(mean=np.zeros(shape), sigma=noise_std * np.ones(shape))
+        return hyperparams
+
+    def _save_config(self, saved_hyperparams: dict[str, Any]) -> None:
+        """rl-zoo's ``config.yml``, written as a plain mapping so ``yaml.safe_load`` (and ``armait enjoy``) reads it."""
+        super()._save_config(dict(saved_hyperparams))
+
+    def load_trial(
+        self, storage: str, study_name: str, trial_id: int | None = None, convert: bool = True
+    ) -> dict[str, Any]:
+        """The hyperparameters of trial ``trial_id`` (by trial number; ``None``: the best trial)."""
+        study = optuna.load_study(storage=make_storage(storage, self.study_options), study_name=study_name)
+        if trial_id is None:
+            trial = study.best_trial
+        else:
+            numbers = {trial.number: trial for trial in study.get_trials(deepcopy=False)}
+            if trial_id not in numbers:
+                raise ValueError(f"trial_id {trial_id} is not in study {study_name!r} (trials 0..{len(numbers) - 1})")
+            trial = numbers[trial_id]
+        return HYPERPARAMS_CONVERTER[self.algo](trial.params) if convert else dict(trial.params)
+
+    @contextmanager
+    def _sampler_keeping_policy_kwargs(self) -> Iterator[None]:
+        sampler = HYPERPARAMS_SAMPLER[self.algo]
+        base = self._hyperparams.get("policy_kwargs")
+
+        def sample_merged(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
+            return merge_policy_kwargs(base, sampler(trial, n_actions, n_envs, additional_args))
+
+        HYPERPARAMS_SAMPLER[self.algo] = sample_merged
+        try:
+            yield
+        finally:
+            HYPERPARAMS_SAMPLER[self.algo] = sampler
+
+    def hyperparameters_optimization(self) -> None:
+        """Join (or create) the study, run this worker's trials and write the report."""
+        storage_url = self.resolved_storage
+        study = optuna.create_study(
+            sampler=self._create_sampler(self.sampler),
+            pruner=self._create_pruner(self.pruner),
+            storage=make_storage(storage_url, self.study_options),
+            study_name=self.resolved_study_name,
+            load_if_exists=True,
+            direction="maximize",
+        )
+        if "command" not in study.user_attrs:
+            study.set_user_attr("command", " ".join(sys.orig_argv))
+            for key in sorted(self._hyperparams):
+                study.set_user_attr(key, str(self._hyperparams[key]))
+        print(f"Study {study.study_name!r} in {storage_url}, sampler {self.sampler}, pruner {self.pruner}")
+        try:
+            with self._sampler_keeping_policy_kwargs():
+                run_study(study, self.objective, self.n_trials, self.max_total_trials, self.n_jobs)
+        except KeyboardInterrupt:
+            pass
+        paths = write_report(study, Path(self.log_folder) / self.algo, stem=f"report_{study.study_name}")
+        print(f"Report: {paths['md']}" + (f", plot: {paths['png']}" if "png" in paths else ""))
+
+
+def with_defaults(argv: Sequence[str]) -> list[str]:
+    """Add armait's defaults to a ``train.py`` command line: ``--algo tgrpo``, ``--env
+    armait/UavDataCollection-v0`` and ``--conf-file zoo_configs/<algo>.yml``, each only when it is absent.
+
+    :param argv: the arguments (without the program name).
+    :return: the arguments with the defaults appended.
+    """
+    parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    parser.add_argument("--algo")
+    parser.add_argument("--env")
+    parser.add_argument("-conf", "--conf-file")
+    known, _ = parser.parse_known_args(argv)
+    argv = list(argv)
+    if known.algo is None:
+        argv += ["--algo", DEFAULT_ALGO]
+    if known.env is None:
+        argv += ["--env", DEFAULT_ENV]
+    if known.conf_file is None:
+        algo = known.algo or DEFAULT_ALGO
+        config = ZOO_CONFIG_DIR / f"{algo}.yml"
+        if config.is_file():
+            argv += ["--conf-file", str(config)]
+    return argv
+
+
+def run_train(argv: Sequence[str] | None = None, study_options: StudyOptions | None = None) -> int:
+    """Run rl-zoo3's ``train`` with tgrpo registered and :class:`ArmaitExperimentManager`.
+
+    :param argv: ``train.py`` arguments (default: ``sys.argv[1:]``), see ``python train.py --help``.
+    :param study_options: heartbeat settings for ``-optimize`` with an RDB ``--storage``.
+    :return: the exit status (0).
+    """
+    import rl_zoo3.train
+
+    register_zoo()
+    argv = with_defaults(sys.argv[1:] if argv is None else argv)
+    manager: Callable[..., ArmaitExperimentManager] = functools.partial(
+        ArmaitExperimentManager, study_options=study_options
+    )
+    saved_manager, saved_argv = rl_zoo3.train.ExperimentManager, sys.argv
+    rl_zoo3.train.ExperimentManager = manager  # train() builds its manager through this module global
+    sys.argv = [saved_argv[0] if saved_argv else "train.py", *argv]  # train() parses sys.argv
+    try:
+        rl_zoo3.train.train()
+    finally:
+        rl_zoo3.train.ExperimentManager, sys.argv = saved_manager, saved_argv
+    return 0

@@ -1,0 +1,431 @@
+"""Knowledge base, agent (Algorithm 1), OpenAI-compatible path and the ``plan`` command, over a real local Qdrant.
+
+The embedding model is loaded once per session and the knowledge base is ingested once into a temporary folder;
+each test opens it briefly (local Qdrant locks the folder while a client holds it).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("HAYSTACK_TELEMETRY_ENABLED", "False")
+
+import argparse
+import copy
+import http.server
+import json
+import socket
+import threading
+
+import pytest
+import yaml
+from haystack import Document
+from haystack.dataclasses import ChatMessage, ToolCall
+
+from rag import planner
+from rag.agent import MissingParameters, plan_mission
+from rag.cli import register
+from rag.examples import CASE_1_MEC, CASE_2_DATA_COLLECTION, PAPER_EXAMPLE
+from rag.knowledge_base import KnowledgeBase, default_embedders, parse_rules
+from rag.llm import LLMConfig, LLMReplyError, usable_reply
+from rag.spec import hyperparams, verify_spec
+
+
+@pytest.fixture(scope="session")
+def kb_path(tmp_path_factory):
+    path = tmp_path_factory.mktemp("qdrant")
+    with KnowledgeBase(path=path, embedders=default_embedders()) as kb:
+        kb.ingest()
+    return path
+
+
+@pytest.fixture
+def kb(kb_path):
+    with KnowledgeBase(path=kb_path) as knowledge_base:
+        yield knowledge_base
+
+
+def _plan_args(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers(dest="command", required=True))
+    return parser.parse_args(["plan", *argv])
+
+
+# ------------------------------------------------------------------ knowledge base
+def test_ingesting_twice_gives_the_same_collection(kb):
+    before = kb.snapshot()
+    report = kb.ingest()
+    assert report.written == () and report.deleted == ()
+    assert report.unchanged == len(before)
+    assert kb.snapshot() == before
+    ids = set(before)
+    assert {"tool:armait/UavDataCollection-v0", "tool:armait/UavMec-v0", "algorithm:tgrpo"} <= ids
+    assert any(doc_id.startswith("mait_architecture#") for doc_id in ids)
+
+
+def test_ingestion_rewrites_only_changed_documents_and_deletes_stale_ones(tmp_path):
+    docs = [Document(id=f"d{i}", content=f"UAV note number {i}", meta={"library": "knowledge"}) for i in range(3)]
+    with KnowledgeBase(path=tmp_path, collection="tiny") as kb:
+        assert kb.ingest(docs).written == ("d0", "d1", "d2")
+        first = kb.snapshot()
+        changed = [docs[0], Document(id="d1", content="UAV note, revised", meta={"library": "knowledge"})]
+        report = kb.ingest(changed)
+        assert report.written == ("d1",) and report.deleted == ("d2",) and report.unchanged == 1
+        second = kb.snapshot()
+    assert second["d0"] == first["d0"] and second["d1"] != first["d1"] and "d2" not in second
+
+
+def test_hybrid_search_finds_the_right_sections(kb):
+    ids = [d.id for d in kb.search("storage and battery constraints of IoT data collection UAVs", "knowledge")]
+    assert ids[0] == "case_data_collection#energy-and-resource-constraints-of-the-data-collection-uavs"
+    tools = kb.search("continuous heading and distance action for edge computing", library="tools", top_k=1)
+    assert tools[0].id == "tool:armait/UavMec-v0"
+    assert all(d.meta["library"] == "algorithms" for d in kb.search("route solver", library="algorithms"))
+    with pytest.raises(ValueError, match="library"):
+        kb.search("anything", library="web")
+
+
+def test_tool_cards_come_from_env_params(kb):
+    from envs.data_collection import UavDataCollectionEnv
+
+    card = next(d for d in kb.store.filter_documents() if d.id == "tool:armait/UavDataCollection-v0")
+    for param in UavDataCollectionEnv.PARAMS:
+        assert param.describe() in card.content
+    assert "MultiDiscrete" in card.content and "action mask" in card.content
+
+
+# ------------------------------------------------------------------ Algorithm 1
+def test_case_study_1_yields_the_papers_continuous_spec(kb):
+    result = plan_mission(CASE_1_MEC, kb)
+    spec = result.spec
+    assert spec.env_id == "armait/UavMec-v0" and spec.scenario == "mec"
+    assert spec.action_space.type == "continuous" and spec.model.head == "continuous_tanh"
+    assert (spec.model.n_layers, spec.model.attention_ratio, spec.training.group_size) == (10, 0.7, 4)
+    assert spec.env_kwargs["n_ues"] == 200 and spec.env_kwargs["n_uavs"] == 4 and spec.env_kwargs["n_slots"] == 60
+    assert spec.env_kwargs["area_width"] == spec.env_kwargs["area_height"] == 400.0
+    assert spec.env_kwargs["task_cycles_high"] == 2e10
+    assert {c.name for c in spec.constraints} >= {
+        "binary_offloading",
+        "max_offloaded_tasks",
+        "coverage",
+        "qos_deadline",
+    }
+    assert "mait_architecture#architecture-rule-attention-heavy-for-small-node-sets-mamba-heavy-for-large-ones" in (
+        spec.sources
+    )
+    assert result.trace["rounds"] == 1 and result.trace["accepted"]
+
+
+def test_case_study_2_yields_the_papers_discrete_masked_spec(kb):
+    spec = plan_mission(CASE_2_DATA_COLLECTION, kb).spec
+    assert spec.env_id == "armait/UavDataCollection-v0"
+    assert spec.action_space.type == "discrete" and spec.action_space.masked and spec.model.head == "discrete_masked"
+    assert (spec.model.n_layers, spec.model.attention_ratio, spec.training.group_size) == (15, 0.3, 8)
+    assert spec.env_kwargs == {
+        "n_uavs": 4,
+        "n_devices": 500,
+        "area_m": 1000.0,
+        "storage_mb": 150.0,
+        "battery_mah": 2550.0,
+        "speed_mps": 10.0,
+        "height_m": 20.0,
+        "data_mb_low": 0.2,
+        "data_mb_high": 1.5,
+    }
+    assert {c.name for c in spec.constraints} >= {"battery_energy", "storage_capacity"}
+    assert spec.training.n_envs % spec.training.group_size == 0
+    assert spec.training.n_steps >= 500 + 4  # one episode takes at most n_devices + n_uavs steps
+
+
+def test_paper_example_asks_for_missing_parameters(kb):
+    with pytest.raises(MissingParameters) as raised:
+        plan_mission(PAPER_EXAMPLE, kb)
+    assert [q.name for q in raised.value.questions] == ["area_m", "storage_mb", "battery_mah"]
+
+    asked = []
+
+    def ask(questions):
+        asked.extend(q.name for q in questions)
+        return {"area_m": "1000", "storage_mb": "150", "battery_mah": "2550"}
+
+    spec = plan_mission(PAPER_EXAMPLE, kb, ask=ask).spec
+    assert asked == ["area_m", "storage_mb", "battery_mah"]
+    assert spec.env_kwargs["n_uavs"] == 10 and spec.env_kwargs["n_devices"] == 100
+    # 100 devices is a small node set: attention-heavy; discrete routing: G = 8.
+    assert (spec.model.n_layers, spec.model.attention_ratio, spec.training.group_size) == (10, 0.7, 8)
+
+
+def test_verification_failure_triggers_another_round(kb, monkeypatch):
+    real_draft = planner.draft_spec
+    calls = []
+
+    def draft_without_resources(session):
+        draft = real_draft(session)
+        calls.append(session.round)
+        if len(calls) == 1:  # the first draft forgets the resource constraints (the paper's own example)
+            draft["constraints"] = [
+                c for c in draft["constraints"] if c["env_param"] not in ("battery_mah", "storage_mb")
+            ]
+        return draft
+
+    monkeypatch.setattr(planner, "draft_spec", draft_without_resources)
+    result = plan_mission(CASE_2_DATA_COLLECTION, kb)
+    trace = result.trace
+    assert calls == [1, 2] and trace["rounds"] == 2
+    assert {f["code"] for f in trace["findings"][0]} == {"constraint"}
+    assert any("battery energy constraint" in q for q in trace["rewritten_queries"])
+    assert any(s["round"] == 2 for s in trace["retrieved_ids"])
+    assert {c.name for c in result.spec.constraints} >= {"battery_energy", "storage_capacity"}
+
+
+def test_verifier_names_each_problem(kb):
+    good = plan_mission(CASE_2_DATA_COLLECTION, kb).spec.model_dump(mode="json")
+    rules = kb.rules()
+    assert verify_spec(good, rules)[1] == []
+    cases = {
+        "env_param": lambda s: s["env_kwargs"].update(battery_mah=-5.0),
+        "architecture": lambda s: s["model"].update(n_layers=6),
+        "head": lambda s: s["model"].update(head="continuous_tanh"),
+        "schema": lambda s: s["model"].update(n_heads=7),
+    }
+    for code, mutate in cases.items():
+        bad = copy.deepcopy(good)
+        mutate(bad)
+        codes = {finding.code for finding in verify_spec(bad, rules)[1]}
+        assert code in codes, (code, codes)
+    unknown = copy.deepcopy(good)
+    unknown["env_kwargs"]["wings"] = 2
+    assert any("wings" in f.message for f in verify_spec(unknown, rules)[1])
+
+
+def test_hyperparams_are_literal_and_round_trip(kb, tmp_path):
+    from sb3_tgrpo.zoo.hyperparams import check_literal, load_hyperparams
+
+    spec = plan_mission(CASE_1_MEC, kb).spec
+    config = hyperparams(spec)
+    check_literal(config)
+    path = tmp_path / "hyperparams.yml"
+    path.write_text(yaml.safe_dump(config, sort_keys=False))
+    assert load_hyperparams(path) == config == yaml.safe_load(path.read_text())
+    section = config["armait/UavMec-v0"]
+    assert section["policy"] == "MaitPolicy" and section["group_size"] == 4
+    assert isinstance(section["learning_rate"], float) and isinstance(section["env_kwargs"]["task_cycles_high"], float)
+    assert section["policy_kwargs"]["n_layers"] == 10 and section["policy_kwargs"]["attention_ratio"] == 0.7
+
+
+# ------------------------------------------------------------------ OpenAI-compatible endpoint
+class _FakeOpenAI:
+    """A scripted OpenAI-compatible ``/v1/chat/completions`` server on 127.0.0.1."""
+
+    def __init__(self, replies):
+        self.replies, self.requests = list(replies), []
+        fake = self
+
+        class Handler(http.server.BaseHTTPRequestHandler):
+            def do_POST(self):  # noqa: N802 - http.server's naming
+                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
+                fake.requests.append((self.path, body))
+                message = fake.replies.pop(0) if fake.replies else {"role": "assistant", "content": "done"}
+                payload = json.dumps(
+                    {
+                        "id": f"chatcmpl-{len(fake.requests)}",
+                        "object": "chat.completion",
+                        "created": 0,
+                        "model": body["model"],
+                        "choices": [
+                            {
+                                "index": 0,
+                                "message": message,
+                                "finish_reason": "tool_calls" if message.get("tool_calls") else "stop",
+                            }
+                        ],
+                        "usage": {"prompt_tokens": 1, "completion_tokens": 1, "total_tokens": 2},
+                    }
+                ).encode()
+                self.send_response(200)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(payload)))
+                self.end_headers()
+                self.wfile.write(payload)
+
+            def log_message(self, *args):
+                pass
+
+        self.server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+
+    @property
+    def url(self):
+        return f"http://127.0.0.1:{self.server.server_address[1]}/v1"
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.server.shutdown()
+        self.server.server_close()
+
+
+def _tool_message(call_id, name, arguments):
+    raw = arguments if isinstance(arguments, str) else json.dumps(arguments)
+    return {
+        "role": "assistant",
+        "content": None,
+        "tool_calls": [{"id": call_id, "type": "function", "function": {"name": name, "arguments": raw}}],
+    }
+
+
+def test_llm_tool_calls_drive_the_agent_and_get_verification_feedback(kb):
+    good = plan_mission(CASE_2_DATA_COLLECTION, kb).spec.model_dump(mode="json")
+    good["training"]["learning_rate"] = 0.001  # the LLM's own choice, which must survive into the result
+    bad = copy.deepcopy(good)
+    bad["model"]["n_layers"] = 4
+    script = [
+        _tool_message("c1", "search_knowledge", {"query": "storage and battery constraints", "library": "knowledge"}),
+        _tool_message("c2", "submit_spec", {"spec": bad}),
+        _tool_message("c3", "submit_spec", {"spec": good}),
+    ]
+    with _FakeOpenAI(script) as server:
+        result = plan_mission(CASE_2_DATA_COLLECTION, kb, llm=LLMConfig(url=server.url, model="fake-r1"))
+    assert result.spec.training.learning_rate == 0.001
+    assert result.trace["rounds"] == 2 and result.trace["findings"][0][0]["code"] == "architecture"
+    steps = result.trace["steps"]
+    assert not any(s["step"] == "llm_failure" for s in steps)
+    assert [s.get("generator") for s in steps if s["step"] == "generate"] == ["llm:fake-r1"] * 3
+    path, first = server.requests[0]
+    assert path == "/v1/chat/completions" and first["model"] == "fake-r1"
+    assert {tool["function"]["name"] for tool in first["tools"]} == {
+        "search_knowledge",
+        "list_tools",
+        "ask_user",
+        "submit_spec",
+    }
+    third = server.requests[2][1]["messages"]  # the rejection reached the LLM as a tool result
+    assert any(m["role"] == "tool" and "self-verification" in m["content"] for m in third)
+
+
+def test_malformed_tool_arguments_fall_back_to_the_offline_planner(kb):
+    with _FakeOpenAI([_tool_message("c1", "submit_spec", '{"spec": {not json')]) as server:
+        result = plan_mission(CASE_1_MEC, kb, llm=LLMConfig(url=server.url, model="fake"))
+    failures = [s for s in result.trace["steps"] if s["step"] == "llm_failure"]
+    assert len(failures) == 1 and "not valid JSON" in failures[0]["error"]
+    assert len(server.requests) == 1  # not retried within the run
+    assert (result.spec.model.n_layers, result.spec.training.group_size) == (10, 4)
+
+
+def test_dead_endpoint_falls_back_to_the_offline_planner(kb):
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    result = plan_mission(CASE_1_MEC, kb, llm=LLMConfig(url=f"http://127.0.0.1:{port}/v1", model="m", timeout_s=5))
+    failures = [s for s in result.trace["steps"] if s["step"] == "llm_failure"]
+    assert failures and "Connection" in failures[0]["error"]
+    assert result.spec.env_id == "armait/UavMec-v0"
+
+
+def test_reply_guard():
+    tools = {"search_knowledge", "submit_spec"}
+    text_spec = usable_reply(ChatMessage.from_assistant(text='Here it is: {"scenario": "mec"} done'), tools)
+    assert text_spec.tool_calls[0].tool_name == "submit_spec"
+    assert text_spec.tool_calls[0].arguments == {"spec": {"scenario": "mec"}}
+    with pytest.raises(LLMReplyError, match="unknown tool"):
+        usable_reply(ChatMessage.from_assistant(tool_calls=[ToolCall("rm_rf", {}, id="x")]), tools)
+    with pytest.raises(LLMReplyError, match="neither"):
+        usable_reply(ChatMessage.from_assistant(text="I think 10 layers."), tools)
+    with pytest.raises(ValueError, match="http"):
+        LLMConfig(url="ftp://x", model="m")
+
+
+# ------------------------------------------------------------------ the plan command
+def test_plan_command_writes_the_three_files(kb_path, tmp_path):
+    out = tmp_path / "plan"
+    args = _plan_args(CASE_2_DATA_COLLECTION, "-o", str(out), "--qdrant-path", str(kb_path), "--non-interactive")
+    assert args.handler(args) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["hyperparams.yml", "spec.yaml", "trace.json"]
+    config = yaml.safe_load((out / "hyperparams.yml").read_text())
+    assert config["armait/UavDataCollection-v0"]["policy_kwargs"]["n_layers"] == 15
+    assert yaml.safe_load((out / "spec.yaml").read_text())["model"]["attention_ratio"] == 0.3
+    trace = json.loads((out / "trace.json").read_text())
+    assert trace["rewritten_queries"] and trace["retrieved_ids"] and trace["steps"][0]["step"] == "receive"
+    assert args.handler(args) == 2  # would overwrite without --force
+
+
+def test_plan_command_non_interactive_lists_missing_parameters(kb_path, tmp_path, capsys):
+    out = tmp_path / "plan"
+    args = _plan_args(PAPER_EXAMPLE, "-o", str(out), "--qdrant-path", str(kb_path), "--non-interactive")
+    assert args.handler(args) == 2
+    err = capsys.readouterr().err
+    assert "area_m" in err and "storage_mb" in err and "battery_mah" in err and "--set" in err
+    assert not out.exists()
+    args = _plan_args(
+        PAPER_EXAMPLE,
+        "-o",
+        str(out),
+        "--qdrant-path",
+        str(kb_path),
+        "--non-interactive",
+        "--set",
+        "area_m=800",
+        "--set",
+        "storage_mb=200",
+        "--set",
+        "battery_mah=3000",
+    )
+    assert args.handler(args) == 0
+    assert yaml.safe_load((out / "spec.yaml").read_text())["env_kwargs"]["area_m"] == 800.0
+
+
+def test_plan_command_prompts_interactively(kb_path, tmp_path, monkeypatch):
+    answers = iter(["a lot", "1000", "-3", "150", "2550"])  # two invalid answers are asked again
+    prompts = []
+    monkeypatch.setattr("builtins.input", lambda prompt: prompts.append(prompt) or next(answers))
+    out = tmp_path / "plan"
+    args = _plan_args(PAPER_EXAMPLE, "-o", str(out), "--qdrant-path", str(kb_path))
+    assert args.handler(args) == 0
+    assert len(prompts) == 5 and prompts[0].startswith("area_m")
+    spec = yaml.safe_load((out / "spec.yaml").read_text())
+    assert spec["env_kwargs"] == {
+        "n_uavs": 10,
+        "n_devices": 100,
+        "area_m": 1000.0,
+        "storage_mb": 150.0,
+        "battery_mah": 2550.0,
+    }
+
+
+@pytest.mark.parametrize(
+    ("mission", "message"),
+    [("", "empty"), ("qwe!! 12 ## 77 %%", "task description"), ("UAV " * (1 << 18), "characters long")],
+)
+def test_plan_command_refuses_bad_missions(kb_path, tmp_path, capsys, mission, message):
+    out = tmp_path / "plan"
+    args = _plan_args(mission, "-o", str(out), "--qdrant-path", str(kb_path), "--non-interactive")
+    assert args.handler(args) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_plan_command_refuses_out_of_range_values(kb_path, tmp_path, capsys):
+    mission = CASE_2_DATA_COLLECTION.replace("2550 mAh", "0 mAh")
+    args = _plan_args(mission, "-o", str(tmp_path / "plan"), "--qdrant-path", str(kb_path), "--non-interactive")
+    assert args.handler(args) == 2
+    assert "battery_mah must be > 0" in capsys.readouterr().err
+
+
+def test_knowledge_files_cite_sources_and_hold_valid_rules():
+    from rag.knowledge_base import markdown_documents
+
+    documents = markdown_documents()
+    assert all(doc.meta["sources"] for doc in documents)
+    kinds = {rule["kind"] for doc in documents for rule in parse_rules(doc.content)}
+    assert kinds == {
+        "scenario",
+        "spaces",
+        "constraints",
+        "architecture",
+        "heads",
+        "training",
+        "hyperparameters",
+        "policy_defaults",
+    }

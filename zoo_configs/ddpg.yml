@@ -1,0 +1,21 @@
+# DDPG baseline, rl-zoo format. Box actions only: the continuous MEC env (Case 1).
+armait/UavMec-v0:
+  n_envs: 1
+  n_timesteps: !!float 5e5
+  policy: MultiInputPolicy
+  learning_rate: !!float 1e-3
+  buffer_size: 300000
+  batch_size: 256
+  learning_starts: 1000
+  gamma: 0.99
+  tau: 0.005
+  train_freq: 1
+  gradient_steps: 1
+  noise_type: normal
+  noise_std: 0.1
+  policy_kwargs:
+    net_arch: [256, 256]
+  env_kwargs:
+    n_ues: 100
+    n_uavs: 4
+    n_slots: 60

@@ -1,0 +1,91 @@
+# PPO baselines, rl-zoo format. The same MAIT encoder as T-GRPO, with a critic, so a comparison isolates the
+# algorithm. PPO does not read the action mask: a masked choice on the discrete env becomes "return to depot".
+armait/UavMec-v0:
+  n_envs: 8
+  n_timesteps: !!float 1e6
+  policy: armait_policies.policies.MaitPolicy
+  n_steps: 240
+  batch_size: 480
+  n_epochs: 4
+  learning_rate: !!float 1e-4
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.0
+  policy_kwargs:
+    n_layers: 10
+    attention_ratio: 0.7
+    d_model: 128
+    n_heads: 8
+  env_kwargs:
+    n_ues: 100
+    n_uavs: 4
+    n_slots: 60
+
+armait/UavDataCollection-v0:
+  n_envs: 16
+  n_timesteps: !!float 2e6
+  policy: armait_policies.policies.MaitPolicy
+  n_steps: 128
+  batch_size: 512
+  n_epochs: 4
+  learning_rate: !!float 1e-4
+  gamma: 1.0
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.01
+  policy_kwargs:
+    n_layers: 15
+    attention_ratio: 0.3
+    d_model: 128
+    n_heads: 8
+  env_kwargs:
+    n_devices: 100
+    max_devices: 100
+    n_uavs: 4
+
+armait/UavDataCollection500-v0:
+  n_envs: 8
+  n_timesteps: !!float 4e6
+  policy: armait_policies.policies.MaitPolicy
+  n_steps: 512
+  batch_size: 1024
+  n_epochs: 4
+  learning_rate: !!float 1e-4
+  gamma: 1.0
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.01
+  policy_kwargs:
+    n_layers: 15
+    attention_ratio: 0.3
+    d_model: 128
+    n_heads: 8
+  env_kwargs:
+    n_devices: 500
+    max_devices: 500
+    n_uavs: 4
+
+highway-fast-v0:
+  n_envs: 8
+  n_timesteps: !!float 2e5
+  policy: MlpPolicy
+  n_steps: 128
+  batch_size: 64
+  n_epochs: 10
+  learning_rate: !!float 5e-4
+  gamma: 0.8
+  gae_lambda: 0.95
+  clip_range: 0.2
+  policy_kwargs:
+    net_arch:
+      pi: [256, 256]
+      vf: [256, 256]
+  env_kwargs:
+    config:
+      observation:
+        type: Kinematics
+        vehicles_count: 10
+        features: [presence, x, y, vx, vy]
+        normalize: true
+        absolute: false
