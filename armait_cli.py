@@ -1,4 +1,4 @@
-"""The ``armait`` command line: ``demo``, ``plan``, ``tune`` and ``enjoy``, each from the module that owns it."""
+"""The ``armait`` command line: ``demo``, ``plan``, ``solve``, ``tune`` and ``enjoy``, each from its own module."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import importlib
 import sys
 
 #: Modules that contribute subcommands through ``register(subparsers)``; heavy imports happen in the handlers.
-COMMAND_MODULES = ("envs.cli", "rag.cli", "sb3_tgrpo.zoo.cli")
+COMMAND_MODULES = ("envs.cli", "rag.cli", "sb3_tgrpo.zoo.cli", "sb3_tgrpo.zoo.pipeline")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -187,6 +187,8 @@ def build_encoder(
     if d_model % n_heads:
         raise ValueError(f"d_model ({d_model}) must be divisible by n_heads ({n_heads})")
     layout = layer_layout(n_layers, attention_ratio if encoder == "mait" else 1.0)
+    if encoder != "mait":
+        layer_layout(n_layers, attention_ratio)  # ignored by the other encoders, but still validated
     if order not in ORDERS:
         raise ValueError(f"order must be one of {ORDERS}, got {order!r}")
     if not isinstance(bidirectional, bool):
@@ -200,14 +202,19 @@ def build_encoder(
         layers: list[nn.Module] = [PointerLSTMEncoder(d_model, n_layers, bidirectional)]
         return TokenEncoder(layers, ["lstm"] * n_layers, d_model, order, opts["seed"])
     if encoder == "gnn":
-        layers = [gnn_layer(d_model, mlp_ratio) for _ in layout]
+        layers = [gnn_layer(d_model, mlp_ratio) for _ in range(n_layers)]
         return TokenEncoder(layers, ["gnn"] * n_layers, d_model, order, opts["seed"], knn=opts["knn"])
     if encoder == "linformer":
-        layers = [linformer_layer(d_model, n_heads, opts["linformer_k"], opts["max_tokens"], mlp_ratio) for _ in layout]
+        layers = [
+            linformer_layer(d_model, n_heads, opts["linformer_k"], opts["max_tokens"], mlp_ratio)
+            for _ in range(n_layers)
+        ]
         return TokenEncoder(layers, ["linformer"] * n_layers, d_model, order, opts["seed"])
     if encoder == "performer":
         generator = torch.Generator().manual_seed(opts["seed"])  # one seeded draw of random features per layer
-        layers = [performer_layer(d_model, n_heads, opts["performer_features"], generator, mlp_ratio) for _ in layout]
+        layers = [
+            performer_layer(d_model, n_heads, opts["performer_features"], generator, mlp_ratio) for _ in range(n_layers)
+        ]
         return TokenEncoder(layers, ["performer"] * n_layers, d_model, order, opts["seed"])
 
     def make(kind: str) -> nn.Module:

@@ -6,11 +6,11 @@ Observations (docs/conventions.md): a ``Dict`` with ``nodes``, ``node_mask``, ``
 
 Encoding modes (one flag, ``encoding``):
 
-- ``"full"``: Algorithm 2 as written: every token (depot, nodes with all features, UAVs), each with ``p_t``, goes
+- ``"per_step"``: Algorithm 2 as written: every token (depot, nodes with all features, UAVs), each with ``p_t``, goes
   through the encoder at every step; the decoder reads the encoded UAV and stop tokens.
-- ``"per_step"``: the encoder sees the instance (depot and the static node features) and runs at every step; the
+- ``"uncached"``: the encoder sees the instance (depot and the static node features) and runs at every step; the
   step index, the dynamic node features and the UAV tokens enter through the decoder.
-- ``"cached"``: the same function as ``"per_step"``, but the encoder runs once per distinct instance: duplicates in
+- ``"cached"``: the same function as ``"uncached"``, but the encoder runs once per distinct instance: duplicates in
   a batch are encoded once (by the bytes of their static inputs), and outside autograd the encodings are kept in a
   small LRU cache keyed by those bytes and the parameters' identities and in-place versions, so an optimizer step or
   ``load_state_dict`` invalidates it.
@@ -39,7 +39,7 @@ from armait_policies.embedding import MaitEmbedding
 from armait_policies.encoders import build_encoder
 from armait_policies.heads import masked_mean
 
-ENCODINGS = ("full", "per_step", "cached")
+ENCODINGS = ("per_step", "uncached", "cached")
 DICT_KEYS = ("nodes", "node_mask", "uavs")
 OPTIONAL_KEYS = ("depot", "step", "action_mask")
 DEFAULT_MAX_STEPS = 1024
@@ -112,7 +112,7 @@ class MaitExtractor(BaseFeaturesExtractor):
     :param encoder: encoder name for :func:`armait_policies.encoders.build_encoder`
     :param order: scan order of the Mamba layers ("hilbert", "none", "random")
     :param bidirectional: scan forward and backward and sum
-    :param encoding: "full", "per_step" or "cached" (see the module docstring)
+    :param encoding: "per_step", "uncached" or "cached" (see the module docstring)
     :param static_node_features: leading static node features; default: 2 (the position) for a Dict space, all
         features for a Box space. The envs expose theirs as ``N_STATIC_NODE_FEATURES``.
     :param n_decoder_layers: decoder layers over the agent tokens
@@ -291,7 +291,7 @@ class MaitExtractor(BaseFeaturesExtractor):
         if temporal is not None:
             agents = agents + temporal
 
-        if self.encoding == "full":
+        if self.encoding == "per_step":
             if dynamic is not None:
                 stops = stops + _pad_front(dynamic, stops.shape[1])
             if temporal is not None:
@@ -320,7 +320,7 @@ class MaitExtractor(BaseFeaturesExtractor):
         self, obs: ParsedObservation, stops: th.Tensor, stop_mask: th.Tensor, stop_positions: th.Tensor
     ) -> th.Tensor:
         """Encoder outputs of the static stop tokens; in ``cached`` mode once per distinct instance."""
-        if self.encoding == "per_step":
+        if self.encoding == "uncached":
             return self.encoder(stops, stop_mask, stop_positions)
         keys = self._instance_keys(obs)
         first_row: dict[bytes, int] = {}

@@ -24,7 +24,7 @@ from armait_policies.ssd import ssd_with_state
 
 DT_MIN, DT_MAX, DT_FLOOR = 1e-3, 1e-1, 1e-4
 A_INIT_RANGE = (1.0, 16.0)
-SEGMENT_ROWS = 4096  # batch x tokens per streamed segment of the mixer
+SEGMENT_ROWS = 2048  # batch x tokens per streamed segment of the mixer
 
 
 def _cuda_chunk_scan():
@@ -72,7 +72,9 @@ class Mamba2Mixer(nn.Module):
 
         conv_dim = d_inner + 2 * d_state  # x, then B and C shared by all heads (one group)
         self.in_proj = nn.Linear(d_model, d_inner + conv_dim + n_heads, bias=False)  # [z, x, B, C, dt]
-        self.conv1d = nn.Conv1d(conv_dim, conv_dim, d_conv, groups=conv_dim, padding=d_conv - 1)
+        # Only its weight and bias are used: forward prepends the previous d_conv - 1 inputs (zeros at the start),
+        # which makes the convolution causal and lets the sequence be streamed in segments.
+        self.conv1d = nn.Conv1d(conv_dim, conv_dim, d_conv, groups=conv_dim)
         # dt = softplus(dt_bias) at init is log-uniform in [DT_MIN, DT_MAX]: invert the softplus.
         dt = torch.exp(torch.rand(n_heads) * (math.log(DT_MAX) - math.log(DT_MIN)) + math.log(DT_MIN))
         dt = dt.clamp(min=DT_FLOOR)
@@ -97,9 +99,7 @@ class Mamba2Mixer(nn.Module):
             outputs.append(out)
         return torch.cat(outputs, dim=1) if len(outputs) > 1 else outputs[0]
 
-    def _mix(
-        self, u: Tensor, mask: Tensor, conv_inputs: Tensor, state: Tensor | None
-    ) -> tuple[Tensor, Tensor, Tensor]:
+    def _mix(self, u: Tensor, mask: Tensor, conv_inputs: Tensor, state: Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
         """One segment: returns its output, the last ``d_conv - 1`` conv inputs and the SSM state at its end."""
         batch, length, _ = u.shape
         z, xbc, dt = self.in_proj(u).split([self.d_inner, self.d_inner + 2 * self.d_state, self.n_heads], dim=-1)

@@ -48,7 +48,7 @@ class MaitPolicy(ActorCriticPolicy):
     :param encoder: "mait", "transformer", "linformer", "performer", "gnn" or "pointer"
     :param order: scan order for the Mamba layers: "hilbert", "none" or "random"
     :param bidirectional: bidirectional Mamba scan
-    :param encoding: "cached", "per_step", "full" or "auto" ("cached" for Dict observations, "full" for Box ones);
+    :param encoding: "cached", "uncached", "per_step" or "auto" ("cached" for Dict observations, "per_step" for Box ones);
         see :mod:`armait_policies.extractor`
     :param static_node_features: leading static node features (the envs' ``N_STATIC_NODE_FEATURES``; default: 2 for
         Dict observations, all features for Box ones)
@@ -105,7 +105,7 @@ class MaitPolicy(ActorCriticPolicy):
             optimizer_kwargs = {"eps": 1e-5} if optimizer_class == th.optim.Adam else {}
         resolved_encoding = encoding
         if encoding == "auto":
-            resolved_encoding = "full" if isinstance(observation_space, spaces.Box) else "cached"
+            resolved_encoding = "per_step" if isinstance(observation_space, spaces.Box) else "cached"
         features_extractor_kwargs = dict(
             d_model=d_model,
             n_heads=n_heads,

@@ -96,7 +96,9 @@ def ssd_with_state(
     if chunk_size < 1:
         raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
     if x.dim() != 4 or a.shape != x.shape[:3]:
-        raise ValueError(f"x must be (batch, length, heads, headdim) and a (batch, length, heads); got {x.shape}, {a.shape}")
+        raise ValueError(
+            f"x must be (batch, length, heads, headdim) and a (batch, length, heads); got {x.shape}, {a.shape}"
+        )
     if B.shape != C.shape or B.shape[:2] != x.shape[:2] or B.shape[2] not in (1, x.shape[2]):
         raise ValueError(f"B and C must be (batch, length, heads or 1, d_state); got {B.shape}, {C.shape}")
     batch, length, n_heads, head_dim = x.shape

@@ -28,11 +28,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 TGRPO_SETTINGS: dict[str, dict[str, Any]] = {
     "CartPole-v1": dict(
         n_envs=8, group_size=4, n_steps=500, learning_rate=3e-4, n_epochs=10, batch_size=256, clip_range=0.2,
-        kl_coef=0.04, gamma=0.99,
+        kl_coef=0.2, gamma=0.99,
     ),
+    # Pendulum: a fixed 200-step episode where per-step rewards matter: process supervision, large learning rate.
     "Pendulum-v1": dict(
-        n_envs=16, group_size=8, n_steps=200, learning_rate=1e-3, n_epochs=10, batch_size=256, clip_range=0.2,
-        kl_coef=0.0, gamma=0.99,
+        n_envs=16, group_size=8, n_steps=200, learning_rate=3e-3, n_epochs=10, batch_size=256, clip_range=0.2,
+        kl_coef=0.0, gamma=0.99, process=True,
     ),
 }  # fmt: skip
 
@@ -139,7 +140,11 @@ def summarise(results: list[dict[str, Any]]) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quick", action="store_true", help="2 seeds and 10k steps per run")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="2 seeds, 10k steps and 5 eval episodes per run (overrides --seeds, --steps, --eval-episodes)",
+    )
     parser.add_argument("--seeds", type=int, default=5, help="seeds per (env, algorithm)")
     parser.add_argument("--steps", type=int, default=100_000, help="env steps per run")
     parser.add_argument("--envs", nargs="+", default=["CartPole-v1", "Pendulum-v1"], choices=sorted(TGRPO_SETTINGS))

@@ -1,4 +1,4 @@
-"""Wall time of one full greedy episode under MaitPolicy, per encoding mode (``cached``, ``per_step``, ``full``).
+"""Wall time of one full greedy episode under MaitPolicy, per encoding mode (``cached``, ``uncached``, ``per_step``).
 
 - ``--env data_collection`` (default): ``armait/UavDataCollection-v0`` at the paper's N = 500 devices, M = 4 UAVs
   with the 15-layer hybrid at attention ratio 0.3 (d = 128, 8 heads). The policy is untrained, and an untrained
@@ -32,7 +32,7 @@ from armait_policies import MaitPolicy
 from envs.data_collection import UavDataCollectionEnv
 from envs.mec import UavMecEnv
 
-MODES = ("cached", "per_step", "full")
+MODES = ("cached", "uncached", "per_step")
 Observation = dict[str, np.ndarray]
 
 

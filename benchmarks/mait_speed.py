@@ -10,8 +10,9 @@ Every (configuration, N) runs in its own subprocess, so its peak memory is its o
 model and the input, runs one warm-up forward at N = 64, reads ``resource.getrusage(RUSAGE_SELF).ru_maxrss`` (the
 RSS high-water mark), runs the timed forwards at N under ``torch.inference_mode``, and reads it again; the
 difference is the forward's extra peak RSS (activations and workspace; ``tracemalloc`` does not see torch's
-allocations). Times are the median of the timed runs (wall clock). Configurations are run one after the other for
-each N, so the ratios at one N are measured close together in time.
+allocations). Times are the median of the timed runs, as wall-clock time and as process CPU time (all threads);
+on a machine shared with other jobs the CPU time is the steadier of the two, best with ``--threads 1``.
+Configurations are run one after the other for each N, so the ratios at one N are measured close together in time.
 """
 
 from __future__ import annotations
@@ -81,14 +82,15 @@ def worker(name: str, scope: str, args: dict, n_tokens: int, batch: int, d_model
         forward(*inputs(64))
         batch_inputs = inputs(n_tokens)
         rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-        times = []
+        wall, cpu = [], []
         for _ in range(repeats):
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), time.process_time()
             forward(*batch_inputs)
-            times.append(time.perf_counter() - start)
+            wall.append(time.perf_counter() - start)
+            cpu.append(time.process_time() - start_cpu)
         rss_after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    print(json.dumps({"name": name, "n": n_tokens, "ms": 1e3 * statistics.median(times),
-                      "peak_mib": (rss_after - rss_before) / 1024.0, "runs": repeats}))  # fmt: skip
+    result = {"name": name, "n": n_tokens, "runs": repeats, "peak_mib": (rss_after - rss_before) / 1024.0}
+    print(json.dumps({**result, "wall_ms": 1e3 * statistics.median(wall), "cpu_ms": 1e3 * statistics.median(cpu)}))
 
 
 def run_config(name: str, n_tokens: int, opts: argparse.Namespace, configs: dict) -> dict:
@@ -103,21 +105,35 @@ def run_config(name: str, n_tokens: int, opts: argparse.Namespace, configs: dict
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def table(results: dict, names: list[str], sizes: tuple[int, ...], reference: str) -> str:
-    """Markdown table: ms (peak MiB) per configuration, and each one's speed-up over ``reference``."""
-    header = "| N | " + " | ".join(names) + " | " + " | ".join(f"{reference} / {n}" for n in names if n != reference)
-    lines = [header + " |", "|" + "---|" * (1 + 2 * len(names) - 1)]
+def table(results: dict, names: list[str], sizes: tuple[int, ...], metric: str, reference: str | None = None) -> str:
+    """Markdown table of one metric per configuration and, for times, each one's speed-up over ``reference``."""
+    others = [n for n in names if reference is not None and n != reference]
+    header = ["N", *names, *(f"{reference} / {n}" for n in others)]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for n in sizes:
-        cells = [f"{results[(c, n)]['ms']:.1f} ({results[(c, n)]['peak_mib']:.0f})" for c in names]
-        ratios = [f"{results[(reference, n)]['ms'] / results[(c, n)]['ms']:.2f}x" for c in names if c != reference]
+        cells = [f"{results[(c, n)][metric]:.1f}" for c in names]
+        ratios = [f"{results[(reference, n)][metric] / results[(c, n)][metric]:.2f}x" for c in others]
         lines.append(f"| {n} | " + " | ".join(cells + ratios) + " |")
     return "\n".join(lines)
+
+
+def report_targets(results: dict, sizes: tuple[int, ...], metric: str) -> None:
+    mamba = {n: results[("mamba layer", n)][metric] for n in sizes}
+    if 1024 in mamba and 8192 in mamba:
+        growth = mamba[8192] / mamba[1024]
+        print(f"- Mamba layer t(8192) / t(1024) = {growth:.2f} (target <= 10: {'met' if growth <= 10 else 'MISSED'})")
+    if 8192 in mamba:
+        speedup = results[("attention layer", 8192)][metric] / mamba[8192]
+        print(
+            f"- attention / Mamba layer at N=8192 = {speedup:.2f}x (target >= 5: {'met' if speedup >= 5 else 'MISSED'})"
+        )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="N in {128, 1024} for layers, {128} for stacks")
     parser.add_argument("--tune", action="store_true", help="also time Mamba layers with chunk sizes 16 and 64")
+    parser.add_argument("--scope", choices=("all", "layer", "encoder"), default="all", help="which tables to run")
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--d-model", type=int, default=128)
     parser.add_argument("--repeats", type=int, default=5, help="timed runs per configuration (N < 8192)")
@@ -132,8 +148,8 @@ def main() -> None:
         return
 
     configs = {**CONFIGS, **(TUNING if opts.tune else {})}
-    layer_names = [n for n, (scope, _) in configs.items() if scope == "layer"]
-    encoder_names = [n for n, (scope, _) in configs.items() if scope == "encoder"]
+    layer_names = [n for n, (scope, _) in configs.items() if scope == "layer" and opts.scope != "encoder"]
+    encoder_names = [n for n, (scope, _) in configs.items() if scope == "encoder" and opts.scope != "layer"]
     layer_sizes, encoder_sizes = (
         (QUICK_LAYER_SIZES, QUICK_ENCODER_SIZES) if opts.quick else (LAYER_SIZES, ENCODER_SIZES)
     )
@@ -142,22 +158,22 @@ def main() -> None:
         for n in sizes:
             for name in names:
                 results[(name, n)] = run_config(name, n, opts, configs)
-                print(f"  {name:>20} N={n:>5}: {results[(name, n)]['ms']:9.1f} ms", file=sys.stderr, flush=True)
+                done = results[(name, n)]
+                progress = f"  {name:>20} N={n:>5}: {done['wall_ms']:9.1f} ms wall, {done['cpu_ms']:9.1f} ms CPU"
+                print(progress, file=sys.stderr, flush=True)
 
-    print(f"d_model={opts.d_model}, batch={opts.batch}, threads={opts.threads}; cells: median ms (extra peak MiB)\n")
-    print("One layer:\n")
-    print(table(results, layer_names, layer_sizes, "attention layer"))
-    print("\n10-layer encoders:\n")
-    print(table(results, encoder_names, encoder_sizes, "transformer x10"))
-    mamba = {n: results[("mamba layer", n)]["ms"] for n in layer_sizes}
-    if 1024 in mamba and 8192 in mamba:
-        growth = mamba[8192] / mamba[1024]
-        print(f"\nMamba layer t(8192) / t(1024) = {growth:.2f} (target <= 10: {'met' if growth <= 10 else 'MISSED'})")
-    if 8192 in mamba:
-        speedup = results[("attention layer", 8192)]["ms"] / mamba[8192]
-        print(
-            f"Attention / Mamba layer at N=8192 = {speedup:.2f}x (target >= 5: {'met' if speedup >= 5 else 'MISSED'})"
-        )
+    print(f"d_model={opts.d_model}, batch={opts.batch}, threads={opts.threads}, median of the timed runs\n")
+    metrics = (("wall_ms", "wall-clock ms"), ("cpu_ms", "process CPU ms"), ("peak_mib", "extra peak RSS, MiB"))
+    for title, names, sizes, reference in (
+        ("One layer", layer_names, layer_sizes, "attention layer"),
+        ("10-layer encoders", encoder_names, encoder_sizes, "transformer x10"),
+    ):
+        for metric, label in metrics if names else ():
+            print(f"{title}, {label}:\n")
+            print(table(results, names, sizes, metric, None if metric == "peak_mib" else reference) + "\n")
+    for metric, label in metrics[:2] if layer_names else ():
+        print(f"Targets ({label}):")
+        report_targets(results, layer_sizes, metric)
     if opts.json:
         opts.json.write_text(json.dumps([{**r, "name": k[0]} for k, r in results.items()], indent=1))
 

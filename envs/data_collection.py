@@ -56,8 +56,15 @@ class UavDataCollectionEnv(gym.Env):
     PARAMS: tuple[Param, ...] = (
         Param("n_devices", 500, "", "IoT devices in a random instance (paper Table IV)", low=1, integer=True),
         Param("n_uavs", 4, "", "UAVs, all starting at the depot (Table IV)", low=1, integer=True),
-        Param("max_devices", None, "", "token slots (>= n_devices), so one policy serves several N", low=1,
-              integer=True, optional=True),
+        Param(
+            "max_devices",
+            None,
+            "",
+            "token slots (>= n_devices), so one policy serves several N",
+            low=1,
+            integer=True,
+            optional=True,
+        ),
         Param("area_m", 1000.0, "m", "side of the square area (Sec. V-A)", low=0.0, low_open=True),
         Param("data_mb_low", 0.2, "MB", "smallest data volume per device (Sec. V-A)", low=0.0, low_open=True),
         Param("data_mb_high", 1.5, "MB", "largest data volume per device (Sec. V-A)", low=0.0, low_open=True),
@@ -73,8 +80,14 @@ class UavDataCollectionEnv(gym.Env):
         Param("device_tx_power_w", 0.5, "W", "device transmit power P^T while uploading (Table IV)", low=0.0),
         Param("harvested_power_w", 50.0, "W", "power the device harvests by WPT (Table IV)", low=0.0, low_open=True),
         Param("wpt_power_w", 50.0, "W", "UAV's WPT transmit power while charging (Table IV's 50 W)", low=0.0),
-        Param("uncollected_penalty_j", None, "J", "reward penalty per uncollected device (None: derived)", low=0.0,
-              optional=True),
+        Param(
+            "uncollected_penalty_j",
+            None,
+            "J",
+            "reward penalty per uncollected device (None: derived)",
+            low=0.0,
+            optional=True,
+        ),
         Param("reward_scale_j", 1000.0, "J", "reward = -energy / reward_scale_j", low=0.0, low_open=True),
     )
 
@@ -89,7 +102,9 @@ class UavDataCollectionEnv(gym.Env):
         if config["max_devices"] < config["n_devices"]:
             raise ValueError(f"max_devices must be >= n_devices={config['n_devices']}, got {config['max_devices']}")
         if config["data_mb_high"] < config["data_mb_low"]:
-            raise ValueError(f"data_mb_high must be >= data_mb_low={config['data_mb_low']}, got {config['data_mb_high']}")
+            raise ValueError(
+                f"data_mb_high must be >= data_mb_low={config['data_mb_low']}, got {config['data_mb_high']}"
+            )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.config = config
@@ -156,8 +171,9 @@ class UavDataCollectionEnv(gym.Env):
         if depot.shape != (2,):
             raise ValueError(f"instance['depot_xy'] must have shape (2,), got {depot.shape}")
         if xy.ndim != 2 or xy.shape[1] != 2 or not 1 <= xy.shape[0] <= self.max_devices:
-            raise ValueError(f"instance['devices_xy'] must have shape (N, 2) with 1 <= N <= {self.max_devices}, "
-                             f"got {xy.shape}")
+            raise ValueError(
+                f"instance['devices_xy'] must have shape (N, 2) with 1 <= N <= {self.max_devices}, got {xy.shape}"
+            )
         if data.shape != (xy.shape[0],):
             raise ValueError(f"instance['data_mb'] must have shape ({xy.shape[0]},), got {data.shape}")
         if np.any(data <= 0):
@@ -239,7 +255,9 @@ class UavDataCollectionEnv(gym.Env):
             return 0.0  # never took off: it is already on the depot
         distance = float(np.hypot(*(target_xy - self.uav_xy[uav])))
         climb = self.model.climb_j
-        energy = float(self.model.flight_j(distance)) + (0.0 if self.airborne[uav] else climb) + (climb if landing else 0.0)
+        energy = (
+            float(self.model.flight_j(distance)) + (0.0 if self.airborne[uav] else climb) + (climb if landing else 0.0)
+        )
         self.route_length_m[uav] += distance
         self.uav_xy[uav] = target_xy
         self.battery_left_j[uav] -= energy
@@ -372,7 +390,7 @@ class UavDataCollectionEnv(gym.Env):
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
             return None
-        from envs.plotting import plot_routes, figure_to_rgb
+        from envs.plotting import figure_to_rgb, plot_routes
 
         figure = plot_routes(self._instance, self.routes, title=f"step {self.step_index}", uav_xy=self.uav_xy)
         return figure_to_rgb(figure)

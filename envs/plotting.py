@@ -34,8 +34,15 @@ def plot_routes(
         path = np.vstack([depot, xy[route], depot])
         axes.plot(path[:, 0], path[:, 1], "-", lw=1.2, color=colours(k % 10), label=f"UAV {k} ({len(route)})")
     axes.scatter(xy[visited, 0], xy[visited, 1], s=6 + 10 * data[visited], c="black", zorder=3)
-    axes.scatter(xy[~visited, 0], xy[~visited, 1], s=6 + 10 * data[~visited], facecolors="none", edgecolors="red",
-                 zorder=3, label=f"uncollected ({int((~visited).sum())})")
+    axes.scatter(
+        xy[~visited, 0],
+        xy[~visited, 1],
+        s=6 + 10 * data[~visited],
+        facecolors="none",
+        edgecolors="red",
+        zorder=3,
+        label=f"uncollected ({int((~visited).sum())})",
+    )
     axes.scatter([depot[0]], [depot[1]], marker="s", s=80, c="gold", edgecolors="black", zorder=4, label="depot")
     if uav_xy is not None:
         axes.scatter(uav_xy[:, 0], uav_xy[:, 1], marker="^", s=60, c="blue", zorder=5, label="UAVs")

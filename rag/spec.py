@@ -51,7 +51,7 @@ class ModelSpec(_Strict):
     n_heads: StrictInt = Field(ge=1, le=64)
     encoder: Literal["mait"] = "mait"
     order: Literal["hilbert", "none", "random"] = "hilbert"
-    encoding: Literal["full", "per_step", "cached"] = "cached"
+    encoding: Literal["per_step", "uncached", "cached"] = "cached"
     static_node_features: StrictInt | None = Field(default=None, ge=0)
 
     @model_validator(mode="after")

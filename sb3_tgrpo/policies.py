@@ -120,7 +120,6 @@ class CriticFreePolicy(ActorCriticPolicy):
 
     def _make_action_dist(self) -> Distribution:
         if isinstance(self.action_space, spaces.Box):
-            self._squash_output = True
             return SquashedDiagGaussianDistribution(get_action_dim(self.action_space))
         if self.uses_action_mask:
             mask_shape = self.observation_space[ACTION_MASK_KEY].shape
@@ -134,6 +133,8 @@ class CriticFreePolicy(ActorCriticPolicy):
         return make_proba_distribution(self.action_space)
 
     def _build(self, lr_schedule: Schedule) -> None:
+        # ActorCriticPolicy only allows squash_output with gSDE; here every Box policy is a squashed Gaussian.
+        self._squash_output = isinstance(self.action_space, spaces.Box)
         self.action_dist = self._make_action_dist()
         self._build_mlp_extractor()
         latent_dim_pi = self.mlp_extractor.latent_dim_pi

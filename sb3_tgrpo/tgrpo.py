@@ -184,7 +184,11 @@ class TGRPO(OnPolicyAlgorithm):
             ("target_kl", self.target_kl, self.target_kl is None or self.target_kl > 0.0),
             ("loss_aggregation", self.loss_aggregation, self.loss_aggregation in LOSS_AGGREGATIONS),
             ("kl_estimator", self.kl_estimator, self.kl_estimator in KL_ESTIMATORS),
-            ("fixed_start", self.fixed_start, self.fixed_start is None or isinstance(self.fixed_start, int)),
+            (
+                "fixed_start",
+                self.fixed_start,
+                self.fixed_start is None or isinstance(self.fixed_start, (int, np.integer)),
+            ),
         ]
         if not callable(self.clip_range):
             checks.append(("clip_range", self.clip_range, self.clip_range > 0.0))

@@ -159,8 +159,9 @@ def naive_mask(env: UavDataCollectionEnv) -> np.ndarray:
     p_depot=st.floats(0.0, 0.3),
 )
 def test_invariants_under_random_masked_play(seed, n_devices, n_uavs, storage, battery_mah, p_depot):
-    env = UavDataCollectionEnv(n_devices=n_devices, n_uavs=n_uavs, storage_mb=storage, battery_mah=battery_mah,
-                               area_m=300.0)
+    env = UavDataCollectionEnv(
+        n_devices=n_devices, n_uavs=n_uavs, storage_mb=storage, battery_mah=battery_mah, area_m=300.0
+    )
     rng = np.random.default_rng(seed)
     obs, _ = env.reset(seed=seed)
     done, info, total_reward = False, {}, 0.0
@@ -208,7 +209,10 @@ def test_bad_configuration_names_parameter_and_value(kwargs, fragment):
         ({"seed": 3}, "unknown option key(s) ['seed']"),
         ({"instance": {"depot_xy": [0, 0], "devices_xy": [[1, 1]]}}, "missing key(s) ['data_mb']"),
         ({"instance": {"depot_xy": [0, 0], "devices_xy": [[1, 1]], "data_mb": [1.0], "x": 1}}, "['x']"),
-        ({"instance": {"depot_xy": [0, 0, 0], "devices_xy": [[1, 1]], "data_mb": [1.0]}}, "'depot_xy'] must have shape"),
+        (
+            {"instance": {"depot_xy": [0, 0, 0], "devices_xy": [[1, 1]], "data_mb": [1.0]}},
+            "'depot_xy'] must have shape",
+        ),
         ({"instance": {"depot_xy": [0, 0], "devices_xy": [1, 1], "data_mb": [1.0]}}, "'devices_xy'] must have shape"),
         ({"instance": {"depot_xy": [0, 0], "devices_xy": [[1, 1]], "data_mb": [1.0, 2.0]}}, "'data_mb'] must have"),
         ({"instance": {"depot_xy": [0, 0], "devices_xy": [[1, 1]], "data_mb": [-1.0]}}, "'data_mb'] must be > 0"),

@@ -8,6 +8,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from armait_policies import mamba2
 from armait_policies.attention import RMS_EPS, TokenContext, attention_layer
 from armait_policies.efficient_attention import LinformerSelfAttention, PerformerSelfAttention
 from armait_policies.encoders import ENCODERS, build_encoder, layer_layout
@@ -67,6 +68,7 @@ def test_layout_bad_arguments(n_layers, ratio):
         ({"encoder": "lstm"}, "encoder"),
         ({"n_layers": 0}, "n_layers"),
         ({"attention_ratio": 1.2}, "attention_ratio"),
+        ({"encoder": "transformer", "attention_ratio": -1.0}, "attention_ratio"),
         ({"d_model": 30, "n_heads": 4}, "n_heads"),
         ({"d_model": 0}, "d_model"),
         ({"order": "zorder"}, "order"),
@@ -181,7 +183,10 @@ def naive_mamba_mixer(m: Mamba2Mixer, u: torch.Tensor, mask: torch.Tensor) -> to
     return rms_norm(gated, m.norm.weight) @ m.out_proj.weight.T
 
 
-def test_mamba_mixer_matches_naive_block():
+@pytest.mark.parametrize("segment_rows", [None, 16])
+def test_mamba_mixer_matches_naive_block(segment_rows, monkeypatch):
+    if segment_rows is not None:  # stream in 8-token segments (batch 2): conv inputs and state carried across
+        monkeypatch.setattr(mamba2, "SEGMENT_ROWS", segment_rows)
     torch.manual_seed(1)
     mixer = Mamba2Mixer(D_MODEL, d_state=8, d_conv=4, expand=2, headdim=16, chunk_size=8).double()
     u = torch.randn(2, 21, D_MODEL, dtype=torch.float64)

@@ -21,15 +21,6 @@ SMALL = dict(
 )
 
 
-@pytest.fixture(autouse=True, scope="module")
-def single_thread():
-    # These tiny models run slower with several threads on a shared CPU (oversubscription); restored afterwards.
-    previous = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(previous)
-
-
 def lr(_: float) -> float:
     return 3e-4
 
@@ -204,7 +195,7 @@ def test_gaussian_actions_are_stored_after_sampling():
 
 
 # ---------------------------------------------------------------------------------------------------- invariances
-@pytest.mark.parametrize("encoding", ["cached", "per_step", "full"])
+@pytest.mark.parametrize("encoding", ["cached", "uncached", "per_step"])
 def test_padding_invariance(encoding):
     small_space, small_actions = discrete_space(max_nodes=8)
     big_space, big_actions = discrete_space(max_nodes=13)
@@ -223,7 +214,7 @@ def test_padding_invariance(encoding):
         th.testing.assert_close(big.predict_values(big_obs), small.predict_values(small_obs), atol=1e-4, rtol=0)
 
 
-@pytest.mark.parametrize("encoding", ["cached", "full"])
+@pytest.mark.parametrize("encoding", ["cached", "per_step"])
 def test_row_order_invariance_with_hilbert_order(encoding):
     obs_space, action_space = discrete_space(max_nodes=9)
     policy = make_policy(obs_space, action_space, encoding=encoding, order="hilbert")
@@ -249,21 +240,21 @@ def test_row_order_invariance_with_hilbert_order(encoding):
 
 def test_per_step_and_cached_give_the_same_distribution():
     obs_space, action_space = discrete_space(max_nodes=10)
-    per_step = make_policy(obs_space, action_space, encoding="per_step", static_node_features=3)
+    uncached = make_policy(obs_space, action_space, encoding="uncached", static_node_features=3)
     cached = make_policy(obs_space, action_space, seed=1, encoding="cached", static_node_features=3)
-    cached.load_state_dict(per_step.state_dict())
+    cached.load_state_dict(uncached.state_dict())
     obs = discrete_obs(n_real=8, max_nodes=10, batch=3, seed=4)
     # Rows 0 and 2 share the instance (static features) but not the state, so the batch holds two instances.
     for key in ("nodes", "node_mask", "depot"):
         obs[key][2] = obs[key][0]
     obs["nodes"][2, :, 3] = 1.0 - obs["nodes"][0, :, 3]
     obs_t = to_tensor(obs)
-    reference = pointer_logits(per_step, obs_t)
+    reference = pointer_logits(uncached, obs_t)
     for _ in range(2):  # the second call is served from the cache
         th.testing.assert_close(pointer_logits(cached, obs_t), reference, atol=1e-5, rtol=0)
     assert len(cached.features_extractor._cache) == 2
     # With gradients on (training), duplicates are still encoded once, and the result is the same.
-    values_ps, log_prob_ps, entropy_ps = per_step.evaluate_actions(obs_t, th.zeros(3, 3))
+    values_ps, log_prob_ps, entropy_ps = uncached.evaluate_actions(obs_t, th.zeros(3, 3))
     values_c, log_prob_c, entropy_c = cached.evaluate_actions(obs_t, th.zeros(3, 3))
     th.testing.assert_close(log_prob_c, log_prob_ps, atol=1e-5, rtol=0)
     th.testing.assert_close(entropy_c, entropy_ps, atol=1e-5, rtol=0)
@@ -271,10 +262,10 @@ def test_per_step_and_cached_give_the_same_distribution():
     # An optimizer step changes the weights in place: the cache must not serve stale encodings.
     (-log_prob_c.mean()).backward()
     cached.optimizer.step()
-    per_step.load_state_dict(cached.state_dict())
-    th.testing.assert_close(pointer_logits(cached, obs_t), pointer_logits(per_step, obs_t), atol=1e-5, rtol=0)
+    uncached.load_state_dict(cached.state_dict())
+    th.testing.assert_close(pointer_logits(cached, obs_t), pointer_logits(uncached, obs_t), atol=1e-5, rtol=0)
     # Replacing the parameter objects (assign=True) is detected as well.
-    fresh = make_policy(obs_space, action_space, seed=7, encoding="per_step", static_node_features=3)
+    fresh = make_policy(obs_space, action_space, seed=7, encoding="uncached", static_node_features=3)
     cached.load_state_dict(fresh.state_dict(), assign=True)
     th.testing.assert_close(pointer_logits(cached, obs_t), pointer_logits(fresh, obs_t), atol=1e-5, rtol=0)
 
@@ -297,7 +288,7 @@ def test_without_critic_there_are_no_value_parameters_and_values_are_zero():
 
 def test_policy_save_load_gives_identical_deterministic_actions(tmp_path):
     obs_space, action_space = discrete_space(max_nodes=7)
-    policy = make_policy(obs_space, action_space, encoding="per_step", encoder="transformer", with_critic=False)
+    policy = make_policy(obs_space, action_space, encoding="uncached", encoder="transformer", with_critic=False)
     path = tmp_path / "policy.pt"
     policy.save(path)
     loaded = MaitPolicy.load(path)
@@ -306,7 +297,7 @@ def test_policy_save_load_gives_identical_deterministic_actions(tmp_path):
     np.testing.assert_array_equal(
         loaded.predict(obs, deterministic=True)[0], policy.predict(obs, deterministic=True)[0]
     )
-    assert loaded.encoding == "per_step" and loaded.value_net is None
+    assert loaded.encoding == "uncached" and loaded.value_net is None
 
 
 def test_bad_arguments_raise_value_errors():
@@ -352,7 +343,7 @@ def test_a2c_runs_on_the_continuous_env():
 def test_ppo_runs_on_a_highway_like_box_observation(continuous):
     env = HighwayLike(continuous=continuous)
     model = PPO(MaitPolicy, env, n_steps=32, batch_size=16, n_epochs=1, policy_kwargs=SMALL, seed=0)
-    assert model.policy.features_extractor.encoding == "full"
+    assert model.policy.features_extractor.encoding == "per_step"
     model.learn(64)
     obs, _ = env.reset(seed=0)
     action, _ = model.predict(obs, deterministic=True)

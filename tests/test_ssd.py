@@ -8,20 +8,25 @@ import pytest
 import torch
 
 import armait_policies.ssd as ssd_module
-from armait_policies.ssd import segsum, ssd
+from armait_policies.ssd import segsum, ssd, ssd_with_state
 
 
-def naive_scan(x: torch.Tensor, a: torch.Tensor, B: torch.Tensor, C: torch.Tensor) -> torch.Tensor:
-    """Token-by-token recurrence, written independently of the chunked algorithm."""
+def naive_scan_with_state(x, a, B, C, state=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Token-by-token recurrence, written independently of the chunked algorithm; returns (y, final state)."""
     batch, length, heads, head_dim = x.shape
     B = B.expand(batch, length, heads, B.shape[-1])
     C = C.expand(batch, length, heads, C.shape[-1])
-    state = x.new_zeros(batch, heads, head_dim, B.shape[-1])
+    if state is None:
+        state = x.new_zeros(batch, heads, head_dim, B.shape[-1])
     ys = []
     for t in range(length):
         state = torch.exp(a[:, t])[..., None, None] * state + x[:, t, :, :, None] * B[:, t, :, None, :]
         ys.append(torch.einsum("bhpn,bhn->bhp", state, C[:, t]))
-    return torch.stack(ys, dim=1)
+    return torch.stack(ys, dim=1), state
+
+
+def naive_scan(x, a, B, C) -> torch.Tensor:
+    return naive_scan_with_state(x, a, B, C)[0]
 
 
 def random_inputs(length: int, dtype: torch.dtype, bc_heads: int = 3, seed: int = 0, batch: int = 2, heads: int = 3):
@@ -111,6 +116,24 @@ def test_gradients_match_recurrence(bc_heads, segment_budget):
     for got, want in zip(grads, expected, strict=True):
         assert torch.isfinite(got).all()
         torch.testing.assert_close(got, want, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("bc_heads", [1, 3])
+def test_initial_and_final_state(bc_heads, segment_budget):
+    x, a, B, C = random_inputs(29, torch.float64, bc_heads)
+    h0 = torch.randn(2, 3, 4, 5, dtype=torch.float64)
+    y, h_end = ssd_with_state(x, a, B, C, 8, h0)
+    y_ref, h_ref = naive_scan_with_state(x, a, B, C, h0)
+    torch.testing.assert_close(y, y_ref, rtol=0, atol=1e-9)
+    torch.testing.assert_close(h_end, h_ref, rtol=0, atol=1e-9)
+    # Continuing from the final state of a prefix is the same as scanning the whole sequence.
+    y1, h1 = ssd_with_state(x[:, :13], a[:, :13], B[:, :13], C[:, :13], 8)
+    y2, h2 = ssd_with_state(x[:, 13:], a[:, 13:], B[:, 13:], C[:, 13:], 8, h1)
+    y_all, h_all = ssd_with_state(x, a, B, C, 8)
+    torch.testing.assert_close(torch.cat([y1, y2], dim=1), y_all, rtol=0, atol=1e-9)
+    torch.testing.assert_close(h2, h_all, rtol=0, atol=1e-9)
+    with pytest.raises(ValueError, match="initial_state"):
+        ssd_with_state(x, a, B, C, 8, h0[:, :2])
 
 
 def test_half_precision_inputs_computed_in_float32():

@@ -10,6 +10,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -78,3 +79,53 @@ def masked_toy_reference_rewards(n_episodes: int = 200) -> tuple[float, float]:
         best.append(total_best)
         uniform.append(total_uniform)
     return float(np.mean(best)), float(np.mean(uniform))
+
+
+# Pendulum: process supervision (per-step rewards matter on a fixed 200-step episode) and a large learning rate.
+PENDULUM = dict(n_envs=16, group_size=8, learning_rate=3e-3, kl_coef=0.0, process=True)
+PENDULUM_LEVEL = -600.0
+MASKED_TOY_STEPS = 30_000
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """Small MLPs train faster on one thread, and a shared machine is not oversubscribed."""
+    previous = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(previous)
+
+
+def _evaluate(model: TGRPO, env_id, n_episodes: int = 20) -> float:
+    mean_return, _ = evaluate_policy(model, make_vec_env(env_id, n_envs=1, seed=1234), n_eval_episodes=n_episodes)
+    return float(mean_return)
+
+
+@pytest.mark.slow
+def test_cartpole_reaches_450_within_100k_steps() -> None:
+    env = make_vec_env("CartPole-v1", n_envs=8, seed=0)
+    model = TGRPO("MlpPolicy", env, group_size=4, n_steps=500, kl_coef=0.2, seed=0)
+    model.learn(100_000)
+    assert model.num_timesteps <= 100_000 + 8 * 500  # the last round may run past the budget
+    assert _evaluate(model, "CartPole-v1") >= 450.0
+
+
+@pytest.mark.slow
+def test_pendulum_learns_with_process_supervision() -> None:
+    # A uniformly random policy scores about -1200; PPO (rl-zoo3 settings, no gSDE) reaches about -200 at 100k.
+    env = make_vec_env("Pendulum-v1", n_envs=PENDULUM["n_envs"], seed=0)
+    kwargs = {key: value for key, value in PENDULUM.items() if key != "n_envs"}
+    model = TGRPO("MlpPolicy", env, n_steps=200, seed=0, **kwargs)
+    model.learn(100_000)
+    assert _evaluate(model, "Pendulum-v1") >= PENDULUM_LEVEL
+
+
+@pytest.mark.slow
+def test_masked_multidiscrete_toy_learns() -> None:
+    best, uniform = masked_toy_reference_rewards()
+    env = make_vec_env(MaskedAssignmentEnv, n_envs=16, seed=0)
+    model = TGRPO("MultiInputPolicy", env, group_size=8, n_steps=8, learning_rate=1e-3, seed=0)
+    model.learn(MASKED_TOY_STEPS)
+    score = _evaluate(model, MaskedAssignmentEnv, n_episodes=100)
+    # stated level: at least 80% of the way from the uniform legal policy to the best one
+    assert score >= uniform + 0.8 * (best - uniform), (score, uniform, best)

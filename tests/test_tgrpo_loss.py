@@ -14,6 +14,8 @@ from test_tgrpo_learning import MaskedAssignmentEnv
 from sb3_tgrpo import TGRPO
 from sb3_tgrpo.kl import distribution_params, has_analytic_kl
 
+pytestmark = pytest.mark.filterwarnings("ignore:n_steps=.*max_episode_steps")
+
 GAMMA, DELTA, CLIP, KL_COEF = 0.97, 1e-6, 0.2, 0.3
 
 

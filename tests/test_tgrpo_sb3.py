@@ -256,6 +256,31 @@ def test_save_load_gives_identical_deterministic_actions(tmp_path, env_id, polic
     assert loaded.num_timesteps >= steps + 4 * n_steps
 
 
+def test_schedules_and_target_kl() -> None:
+    class CountRounds(BaseCallback):
+        rounds = 0
+
+        def _on_step(self) -> bool:
+            return True
+
+        def _on_rollout_end(self) -> None:
+            self.rounds += 1
+
+    env = make_vec_env("CartPole-v1", n_envs=4, seed=0)
+    model = TGRPO(
+        "MlpPolicy", env, group_size=2, n_steps=50, n_epochs=10, batch_size=None, target_kl=1e-9,
+        learning_rate=lambda progress: 1e-3 * progress, clip_range=lambda progress: 0.1 + 0.1 * progress,
+    )  # fmt: skip
+    counter = CountRounds()
+    model.learn(400, callback=counter)
+    # the first epoch of a round has ratio 1 (KL 0); the second exceeds 1.5 * target_kl and stops the round
+    assert model._n_updates == 2 * counter.rounds
+    logged = model.logger.name_to_value  # the last round's train/ values (dumped at the next iteration)
+    progress = model._current_progress_remaining
+    assert logged["train/learning_rate"] == pytest.approx(1e-3 * progress)
+    assert logged["train/clip_range"] == pytest.approx(0.1 + 0.1 * progress)
+
+
 def test_same_seed_same_training() -> None:
     def run() -> list[np.ndarray]:
         model = TGRPO("MlpPolicy", make_vec_env("CartPole-v1", n_envs=4, seed=0), group_size=2, seed=11, **SMALL)
@@ -340,7 +365,8 @@ def test_table_iii_baselines_run_with_the_mait_extractor(algo: str) -> None:
     env = gym.make("armait/UavMec-v0", n_ues=6, n_uavs=2, n_slots=5)
     mait = {**MAIT_SMALL, "static_node_features": env.unwrapped.N_STATIC_NODE_FEATURES}
     if algo in ("A2C", "PPO"):  # actor-critic: the whole MAIT policy, with its critic
-        model = getattr(stable_baselines3, algo)(MaitPolicy, env, n_steps=8, policy_kwargs=mait, seed=0)
+        extra = dict(batch_size=8) if algo == "PPO" else {}
+        model = getattr(stable_baselines3, algo)(MaitPolicy, env, n_steps=8, policy_kwargs=mait, seed=0, **extra)
     else:  # off-policy: SB3's actor and Q networks on top of the MAIT features extractor
         policy_kwargs = dict(features_extractor_class=MaitExtractor, features_extractor_kwargs=mait, net_arch=[32])
         model = getattr(stable_baselines3, algo)(

@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-import torch as th
 import yaml
 
 from sb3_tgrpo.zoo.enjoy import read_run_config
@@ -48,14 +46,6 @@ def _zoo_pairs() -> list:
     return pairs
 
 
-@pytest.fixture
-def one_thread() -> Iterator[None]:
-    """train.py's --num-threads 1 sets torch's global thread count; give the rest of the session its own back."""
-    threads = th.get_num_threads()
-    yield
-    th.set_num_threads(threads)
-
-
 def train(algo: str, env_id: str, log_folder: Path, *extra: str) -> Path:
     """Run train.py in-process with small overrides and return the run folder."""
     from sb3_tgrpo.zoo.experiment import run_train
@@ -72,7 +62,7 @@ def train(algo: str, env_id: str, log_folder: Path, *extra: str) -> Path:
 
 
 @pytest.mark.parametrize(("algo", "env_id"), _zoo_pairs())
-def test_short_train(tmp_path: Path, one_thread: None, algo: str, env_id: str) -> None:
+def test_short_train(tmp_path: Path, algo: str, env_id: str) -> None:
     from huggingface_sb3 import EnvironmentName
     from rl_zoo3.utils import ALGOS
 
@@ -87,7 +77,7 @@ def test_short_train(tmp_path: Path, one_thread: None, algo: str, env_id: str) -
     assert (run / "evaluations.npz").is_file()  # rl-zoo's EvalCallback ran through model.predict
 
 
-def test_default_config_then_enjoy(tmp_path: Path, one_thread: None) -> None:
+def test_default_config_then_enjoy(tmp_path: Path) -> None:
     """`python train.py --algo tgrpo --env armait/UavDataCollection-v0` takes tgrpo.yml by itself; then enjoy."""
     from sb3_tgrpo.zoo.enjoy import enjoy
     from sb3_tgrpo.zoo.experiment import run_train
@@ -113,7 +103,7 @@ def test_default_config_then_enjoy(tmp_path: Path, one_thread: None) -> None:
     assert png == run / "trajectory_seed1.png" and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_enjoy_plots_the_continuous_env(tmp_path: Path, one_thread: None) -> None:
+def test_enjoy_plots_the_continuous_env(tmp_path: Path) -> None:
     from sb3_tgrpo.zoo.cli import enjoy_main
 
     run = train("a2c", "armait/UavMec-v0", tmp_path)
@@ -143,7 +133,7 @@ def test_unsafe_config_is_refused_before_rl_zoo_evals_it(tmp_path: Path) -> None
     assert not marker.exists()
 
 
-def test_yaml_env_kwargs_reach_the_eval_env(tmp_path: Path, one_thread: None) -> None:
+def test_yaml_env_kwargs_reach_the_eval_env(tmp_path: Path) -> None:
     """Without --env-kwargs rl-zoo would evaluate on the env's defaults (500 devices vs 8 tokens: a shape error)."""
     from sb3_tgrpo.zoo.experiment import run_train
     from sb3_tgrpo.zoo.hyperparams import dump_hyperparams

@@ -14,12 +14,10 @@ import subprocess
 import sys
 import time
 import uuid
-from collections.abc import Iterator
 from pathlib import Path
 
 import optuna
 import pytest
-import torch as th
 from optuna.trial import TrialState
 
 from sb3_tgrpo.zoo.hyperparams import dump_hyperparams
@@ -41,13 +39,6 @@ def _postgres_reason() -> str | None:
     return None
 
 
-@pytest.fixture
-def one_thread() -> Iterator[None]:
-    threads = th.get_num_threads()
-    yield
-    th.set_num_threads(threads)
-
-
 def _study(storage: str, name: str) -> optuna.Study:
     return optuna.load_study(study_name=name, storage=make_storage(storage))
 
@@ -59,7 +50,7 @@ def _states(study: optuna.Study) -> dict[TrialState, list[optuna.trial.FrozenTri
     return grouped
 
 
-def test_three_trial_study_report_and_trial_id_zero(tmp_path: Path, one_thread: None) -> None:
+def test_three_trial_study_report_and_trial_id_zero(tmp_path: Path) -> None:
     from sb3_tgrpo.zoo.cli import main
     from sb3_tgrpo.zoo.enjoy import read_run_config
     from sb3_tgrpo.zoo.experiment import run_train

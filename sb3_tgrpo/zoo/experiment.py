@@ -130,7 +130,8 @@ class ArmaitExperimentManager(ExperimentManager):
         return hyperparams
 
     def _save_config(self, saved_hyperparams: dict[str, Any]) -> None:
-        """rl-zoo's ``config.yml``, written as a plain mapping so ``yaml.safe_load`` (and ``armait enjoy``) reads it."""
+        """rl-zoo's ``config.yml`` as a plain mapping (rl-zoo would tag it as an OrderedDict), which
+        :func:`~sb3_tgrpo.zoo.enjoy.read_run_config` reads without constructing Python objects."""
         super()._save_config(dict(saved_hyperparams))
 
     def load_trial(

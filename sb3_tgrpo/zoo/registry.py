@@ -9,8 +9,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from gymnasium.envs.registration import register, registry
-
 #: ``train.py``'s defaults when ``--algo`` / ``--env`` are not given.
 DEFAULT_ALGO = "tgrpo"
 DEFAULT_ENV = "armait/UavDataCollection-v0"
@@ -18,24 +16,13 @@ DEFAULT_ENV = "armait/UavDataCollection-v0"
 #: The repository's rl-zoo hyperparameter files (``<algo>.yml``), the default ``--conf-file`` of ``train.py``.
 ZOO_CONFIG_DIR = Path(__file__).resolve().parents[2] / "zoo_configs"
 
-#: Case 2 at the paper's scale (Table IV: N = 500 IoT devices). rl-zoo keys hyperparameters by env id, so the two
-#: scales of the data-collection env that ``zoo_configs`` tunes separately are two ids of one entry point.
-DATA_COLLECTION_500_ID = "armait/UavDataCollection500-v0"
-DATA_COLLECTION_500_KWARGS = {"n_devices": 500, "max_devices": 500}
-
 
 def register_envs() -> None:
-    """Register the armait envs (by importing :mod:`envs`), the N = 500 alias and highway-env's envs."""
-    import envs
-
-    if DATA_COLLECTION_500_ID not in registry:
-        register(
-            id=DATA_COLLECTION_500_ID,
-            entry_point=envs.ENV_IDS["armait/UavDataCollection-v0"],
-            kwargs=dict(DATA_COLLECTION_500_KWARGS),
-        )
+    """Register the armait envs (importing :mod:`envs` registers them, the N = 500 alias included) and highway-env's."""
     # rl_zoo3.import_envs imports highway_env when it is installed (and patches np.float for it)
     import rl_zoo3.import_envs  # noqa: F401
+
+    import envs  # noqa: F401
 
 
 def register_algos() -> None:

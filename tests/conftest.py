@@ -1,0 +1,22 @@
+"""Suite-wide test settings."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+
+os.environ.setdefault("HAYSTACK_TELEMETRY_ENABLED", "False")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import pytest  # noqa: E402
+import torch as th  # noqa: E402
+
+
+@pytest.fixture(autouse=True)
+def torch_single_thread() -> Iterator[None]:
+    """One torch thread per test: the suite's models are tiny, and several threads on a 2-core machine only
+    oversubscribe it. Restored afterwards, so a test that sets its own count (train.py's --num-threads) cannot leak."""
+    previous = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(previous)
