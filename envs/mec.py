@@ -96,7 +96,7 @@ class UavMecEnv(gym.Env):
         default), ``"min_cost"`` (exact MILP) or ``"local"`` (no offloading).
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     N_STATIC_NODE_FEATURES = 2
     PARAMS: tuple[Param, ...] = (
@@ -183,8 +183,12 @@ class UavMecEnv(gym.Env):
         rotor_radius: float = 0.4,
         max_ues: int | None = None,
         matching: str = "greedy",
+        render_mode: str | None = None,
     ) -> None:
-        config = {name: value for name, value in locals().items() if name not in ("self", "__class__")}
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.render_mode = render_mode
+        config = {name: value for name, value in locals().items() if name not in ("self", "__class__", "render_mode")}
         check_params(self.PARAMS, config)
         for low, high in (("task_kb_low", "task_kb_high"), ("task_cycles_low", "task_cycles_high")):
             if config[low] > config[high]:
@@ -278,6 +282,15 @@ class UavMecEnv(gym.Env):
     def slot(self) -> int:
         """Index of the next slot to be played (0-based)."""
         return self._t
+
+    def render(self) -> np.ndarray | None:
+        """``rgb_array``: the UEs (filled when covered), the UAVs and their coverage discs."""
+        if self.render_mode != "rgb_array" or self._instance is None:
+            return None
+        from envs.plotting import figure_to_rgb, plot_coverage
+
+        figure = plot_coverage(self._ue_xy, self._uav_xy, self.coverage_radius, self.area, title=f"slot {self._t}")
+        return figure_to_rgb(figure)
 
     def sample_instance(self, seed: int) -> dict[str, np.ndarray]:
         """The instance that ``reset(seed=seed)`` draws: ``ue_xy`` (N, 2), ``uav_xy`` (M, 2) in metres, ``task_kb``

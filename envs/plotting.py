@@ -55,6 +55,41 @@ def plot_routes(
     return figure
 
 
+def plot_coverage(ue_xy: np.ndarray, uav_xy: np.ndarray, radius: float, area: np.ndarray, title: str = "") -> Figure:
+    """Draw the MEC env's UEs (filled when some UAV covers them), the UAVs and their coverage discs.
+
+    :param ue_xy: UE positions (N, 2) in metres.
+    :param uav_xy: UAV positions (M, 2) in metres.
+    :param radius: coverage radius Z tan(theta_max) in metres.
+    :param area: area width and height in metres.
+    :param title: figure title.
+    """
+    covered = (np.linalg.norm(ue_xy[:, None, :] - uav_xy[None, :, :], axis=2) <= radius).any(axis=1)
+    figure, axes = plt.subplots(figsize=(6, 6))
+    colours = plt.get_cmap("tab10")
+    for k, (x, y) in enumerate(uav_xy):
+        axes.add_patch(plt.Circle((x, y), radius, color=colours(k % 10), alpha=0.15))
+        axes.scatter([x], [y], marker="^", s=70, color=colours(k % 10), edgecolors="black", zorder=4)
+    axes.scatter(ue_xy[covered, 0], ue_xy[covered, 1], s=10, c="black", label=f"covered ({int(covered.sum())})")
+    axes.scatter(
+        ue_xy[~covered, 0],
+        ue_xy[~covered, 1],
+        s=10,
+        facecolors="none",
+        edgecolors="red",
+        label=f"not covered ({int((~covered).sum())})",
+    )
+    axes.set_xlim(0, area[0])
+    axes.set_ylim(0, area[1])
+    axes.set_aspect("equal")
+    axes.set_xlabel("x (m)")
+    axes.set_ylabel("y (m)")
+    axes.set_title(title)
+    axes.legend(loc="upper right", fontsize=7)
+    figure.tight_layout()
+    return figure
+
+
 def figure_to_rgb(figure: Figure) -> np.ndarray:
     """Render a figure to an (H, W, 3) uint8 array and close it."""
     figure.canvas.draw()

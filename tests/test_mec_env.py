@@ -295,9 +295,21 @@ def test_instances_with_fewer_ues_pad_up_to_max_ues():
 
 def test_params_match_the_constructor_and_the_docs():
     signature = inspect.signature(UavMecEnv.__init__).parameters
-    assert [p.name for p in UavMecEnv.PARAMS] == [name for name in signature if name not in ("self", "matching")]
+    assert [p.name for p in UavMecEnv.PARAMS] == [
+        name for name in signature if name not in ("self", "matching", "render_mode")
+    ]
     table = (Path(__file__).resolve().parents[1] / "docs" / "mec.md").read_text()
     for param in UavMecEnv.PARAMS:
         assert signature[param.name].default == param.default
         default = "None" if param.default is None else f"{param.default:g}"
         assert f"| `{param.name}` | {default} |" in table, param.name
+
+
+def test_render_rgb_array_and_bad_render_mode():
+
+    env = UavMecEnv(n_ues=10, n_uavs=2, render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+    with pytest.raises(ValueError, match="render_mode must be one of"):
+        UavMecEnv(render_mode="human")

@@ -130,6 +130,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     demo.add_argument("--instances", type=int, default=5, help="held-out instances for the comparison")
     demo.add_argument("--time-limit", type=float, default=2.0, help="PyVRP search seconds per instance")
     demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--threads", type=int, default=1, help="torch threads")
+    demo.add_argument("--threads", type=int, default=-1, help="torch threads (-1: torch default)")
     demo.add_argument("--out", default="demo_out", help="output folder")
     demo.set_defaults(handler=run_demo)
