@@ -48,8 +48,8 @@ class MaitPolicy(ActorCriticPolicy):
     :param encoder: "mait", "transformer", "linformer", "performer", "gnn" or "pointer"
     :param order: scan order for the Mamba layers: "hilbert", "none" or "random"
     :param bidirectional: bidirectional Mamba scan
-    :param encoding: "cached", "uncached", "per_step" or "auto" ("cached" for Dict observations, "per_step" for Box ones);
-        see :mod:`armait_policies.extractor`
+    :param encoding: "cached", "uncached", "per_step" or "auto" ("cached" for Dict observations, "per_step" for Box
+        ones); see :mod:`armait_policies.extractor`
     :param static_node_features: leading static node features (the envs' ``N_STATIC_NODE_FEATURES``; default: 2 for
         Dict observations, all features for Box ones)
     :param n_decoder_layers: decoder layers over the agent tokens

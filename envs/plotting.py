@@ -10,6 +10,17 @@ import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 
+def finish_axes(figure: Figure, axes: plt.Axes, title: str, equal: bool = True) -> None:
+    """The common frame of every armait map: metres on both axes, a title and a small legend."""
+    if equal:
+        axes.set_aspect("equal")
+    axes.set_xlabel("x (m)")
+    axes.set_ylabel("y (m)")
+    axes.set_title(title)
+    axes.legend(loc="upper right", fontsize=7)
+    figure.tight_layout()
+
+
 def plot_routes(
     instance: dict[str, np.ndarray],
     routes: list[list[int]],
@@ -46,12 +57,7 @@ def plot_routes(
     axes.scatter([depot[0]], [depot[1]], marker="s", s=80, c="gold", edgecolors="black", zorder=4, label="depot")
     if uav_xy is not None:
         axes.scatter(uav_xy[:, 0], uav_xy[:, 1], marker="^", s=60, c="blue", zorder=5, label="UAVs")
-    axes.set_aspect("equal")
-    axes.set_xlabel("x (m)")
-    axes.set_ylabel("y (m)")
-    axes.set_title(title)
-    axes.legend(loc="upper right", fontsize=7)
-    figure.tight_layout()
+    finish_axes(figure, axes, title)
     return figure
 
 
@@ -81,12 +87,7 @@ def plot_coverage(ue_xy: np.ndarray, uav_xy: np.ndarray, radius: float, area: np
     )
     axes.set_xlim(0, area[0])
     axes.set_ylim(0, area[1])
-    axes.set_aspect("equal")
-    axes.set_xlabel("x (m)")
-    axes.set_ylabel("y (m)")
-    axes.set_title(title)
-    axes.legend(loc="upper right", fontsize=7)
-    figure.tight_layout()
+    finish_axes(figure, axes, title)
     return figure
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 
 import gymnasium as gym
 import numpy as np
@@ -299,20 +298,14 @@ def test_buffer_is_exported_and_used() -> None:
 # --- the armait case-study envs and the MAIT policy ---------------------------------------------------------------
 
 ARMAIT_ENVS = {
-    "armait/UavDataCollection-v0": ("envs.data_collection", dict(n_devices=6, n_uavs=2)),
-    "armait/UavMec-v0": ("envs.mec", dict(n_ues=6, n_uavs=2, n_slots=5)),
+    "armait/UavDataCollection-v0": dict(n_devices=6, n_uavs=2),
+    "armait/UavMec-v0": dict(n_ues=6, n_uavs=2, n_slots=5),
 }
-
-
-def _require(module: str) -> None:
-    if importlib.util.find_spec(module) is None:
-        pytest.skip(f"{module} does not exist yet (written by another helper); the lead re-enables this check")
 
 
 @pytest.mark.parametrize("env_id", list(ARMAIT_ENVS))
 def test_armait_envs_share_group_starts(env_id: str) -> None:
-    module, env_kwargs = ARMAIT_ENVS[env_id]
-    _require(module)
+    env_kwargs = ARMAIT_ENVS[env_id]
     import envs  # noqa: F401  (registers the armait/ ids)
 
     env = make_vec_env(env_id, n_envs=4, seed=0, env_kwargs=env_kwargs)
@@ -327,9 +320,7 @@ def test_armait_envs_share_group_starts(env_id: str) -> None:
 
 @pytest.mark.parametrize("env_id", list(ARMAIT_ENVS))
 def test_mait_policy_alias_is_critic_free(tmp_path, env_id: str) -> None:
-    module, env_kwargs = ARMAIT_ENVS[env_id]
-    _require(module)
-    _require("armait_policies.policies")
+    env_kwargs = ARMAIT_ENVS[env_id]
     import envs  # noqa: F401
 
     env = make_vec_env(env_id, n_envs=4, seed=0, env_kwargs=env_kwargs)
@@ -355,8 +346,6 @@ MAIT_SMALL = dict(
 @pytest.mark.parametrize("algo", ["A2C", "PPO", "SAC", "DDPG"])
 def test_table_iii_baselines_run_with_the_mait_extractor(algo: str) -> None:
     """The paper's Table III baselines on the continuous case-study env, each with MAIT features (docs/tgrpo.md)."""
-    _require("envs.mec")
-    _require("armait_policies.policies")
     import stable_baselines3
 
     import envs  # noqa: F401

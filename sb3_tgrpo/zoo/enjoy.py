@@ -154,17 +154,14 @@ def plot_episode(episode: Episode, out: str | Path) -> Path:
     :return: ``out``.
     :raises ValueError: when the episode has neither routes nor positions to draw.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from envs.plotting import finish_axes, plot_routes  # selects the Agg backend
 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     title = f"{episode.env_id}, seed {episode.seed}: return {episode.episode_return:.4g}"
     if "routes" in episode.final_info and episode.instance is not None:
-        from envs.plotting import plot_routes
-
         figure = plot_routes(episode.instance, episode.final_info["routes"], title=title)
     elif episode.path is not None:
         figure, axes = plt.subplots(figsize=(6, 6))
@@ -178,13 +175,7 @@ def plot_episode(episode: Episode, out: str | Path) -> Path:
             axes.plot(xy[:, 0], xy[:, 1], "-", lw=1.2, color=colours(agent % 10), label=f"{agent_name} {agent}")
             axes.scatter(xy[:1, 0], xy[:1, 1], marker="o", s=30, color=colours(agent % 10))
             axes.scatter(xy[-1:, 0], xy[-1:, 1], marker="^", s=50, color=colours(agent % 10))
-        if episode.instance is not None:
-            axes.set_aspect("equal")
-        axes.set_xlabel("x (m)")
-        axes.set_ylabel("y (m)")
-        axes.set_title(title)
-        axes.legend(loc="upper right", fontsize=7)
-        figure.tight_layout()
+        finish_axes(figure, axes, title, equal=episode.instance is not None)
     else:
         raise ValueError(f"{episode.env_id}: the episode has no routes and no positions to plot")
     figure.savefig(out, dpi=120)
