@@ -9,7 +9,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
 
-from envs.params import Param, check_keys, check_params, param_defaults
+from envs.params import Param, check_keys, check_params, instance_arrays, param_defaults
 from envs.wpt_model import WptEnergyModel
 
 INSTANCE_KEYS = ("depot_xy", "devices_xy", "data_mb")
@@ -153,20 +153,7 @@ class UavDataCollectionEnv(gym.Env):
 
         :raises ValueError: naming the key and the problem.
         """
-        if not isinstance(instance, dict):
-            raise ValueError(f"instance must be a dict with keys {list(INSTANCE_KEYS)}, got {type(instance).__name__}")
-        check_keys("instance", instance, INSTANCE_KEYS)
-        missing = [key for key in INSTANCE_KEYS if key not in instance]
-        if missing:
-            raise ValueError(f"instance is missing key(s) {missing}")
-        arrays = {}
-        for key in INSTANCE_KEYS:
-            try:
-                arrays[key] = np.array(instance[key], dtype=np.float64)
-            except (TypeError, ValueError) as exc:
-                raise ValueError(f"instance[{key!r}] must be numeric, got {instance[key]!r}") from exc
-            if not np.all(np.isfinite(arrays[key])):
-                raise ValueError(f"instance[{key!r}] must be finite")
+        arrays = instance_arrays(instance, INSTANCE_KEYS)
         depot, xy, data = arrays["depot_xy"], arrays["devices_xy"], arrays["data_mb"]
         if depot.shape != (2,):
             raise ValueError(f"instance['depot_xy'] must have shape (2,), got {depot.shape}")

@@ -9,7 +9,6 @@ in :mod:`envs.mec_model`, the association solvers in :mod:`envs.mec_matching`.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -27,7 +26,7 @@ from envs.mec_model import (
     propulsion_power,
     slot_costs,
 )
-from envs.params import Param, check_keys, check_params
+from envs.params import Param, check_keys, check_params, instance_arrays
 
 INSTANCE_KEYS = ("ue_xy", "uav_xy", "task_kb", "task_cycles")
 BOUNDARY_TOLERANCE_M = 1e-3
@@ -308,20 +307,7 @@ class UavMecEnv(gym.Env):
         }
 
     def _validated_instance(self, instance: Any) -> dict[str, np.ndarray]:
-        if not isinstance(instance, Mapping):
-            raise ValueError(f"options['instance'] must be a mapping, got {type(instance).__name__}")
-        check_keys("instance", instance.keys(), INSTANCE_KEYS)
-        missing = [key for key in INSTANCE_KEYS if key not in instance]
-        if missing:
-            raise ValueError(f"instance is missing key(s) {missing}; required: {list(INSTANCE_KEYS)}")
-        validated = {}
-        for key in INSTANCE_KEYS:
-            try:
-                validated[key] = np.array(instance[key], dtype=np.float64)
-            except (TypeError, ValueError) as error:
-                raise ValueError(f"instance[{key!r}] must be a numeric array: {error}") from None
-            if not np.all(np.isfinite(validated[key])):
-                raise ValueError(f"instance[{key!r}] must be finite")
+        validated = instance_arrays(instance, INSTANCE_KEYS)
         n_ues = validated["ue_xy"].shape[0] if validated["ue_xy"].ndim == 2 else 0
         if validated["ue_xy"].shape != (n_ues, 2) or not 1 <= n_ues <= self.max_ues:
             raise ValueError(

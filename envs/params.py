@@ -12,6 +12,8 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class Param:
@@ -83,3 +85,27 @@ def check_keys(kind: str, given: Iterable[str], allowed: Iterable[str]) -> None:
     unknown = sorted(set(given) - set(allowed))
     if unknown:
         raise ValueError(f"unknown {kind} key(s) {unknown}; allowed: {sorted(allowed)}")
+
+
+def instance_arrays(instance: Any, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """The float64 arrays of an explicit instance mapping holding exactly ``keys``, each finite.
+
+    Shapes and ranges are the env's to check; this is the part every env shares.
+
+    :raises ValueError: naming the key and the problem.
+    """
+    if not isinstance(instance, Mapping):
+        raise ValueError(f"instance must be a mapping with keys {list(keys)}, got {type(instance).__name__}")
+    check_keys("instance", instance.keys(), keys)
+    missing = [key for key in keys if key not in instance]
+    if missing:
+        raise ValueError(f"instance is missing key(s) {missing}; required: {list(keys)}")
+    arrays = {}
+    for key in keys:
+        try:
+            arrays[key] = np.array(instance[key], dtype=np.float64)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"instance[{key!r}] must be a numeric array: {error}") from None
+        if not np.all(np.isfinite(arrays[key])):
+            raise ValueError(f"instance[{key!r}] must be finite")
+    return arrays

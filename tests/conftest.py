@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import os
+import tempfile
 from collections.abc import Iterator
 
 os.environ.setdefault("HAYSTACK_TELEMETRY_ENABLED", "False")
 os.environ.setdefault("MPLBACKEND", "Agg")
+# SB3's default logger makes a fresh /tmp/SB3-<time> folder per learn() call; keep the suite's in one folder.
+os.environ.setdefault("SB3_LOGDIR", tempfile.mkdtemp(prefix="armait-tests-sb3-"))
 
 import pytest  # noqa: E402
 import torch as th  # noqa: E402

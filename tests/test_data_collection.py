@@ -217,8 +217,8 @@ def test_bad_configuration_names_parameter_and_value(kwargs, fragment):
         ({"instance": {"depot_xy": [0, 0], "devices_xy": [[1, 1]], "data_mb": [1.0, 2.0]}}, "'data_mb'] must have"),
         ({"instance": {"depot_xy": [0, 0], "devices_xy": [[1, 1]], "data_mb": [-1.0]}}, "'data_mb'] must be > 0"),
         ({"instance": {"depot_xy": [0, 0], "devices_xy": [[1, 5000]], "data_mb": [1.0]}}, "must lie in [0, area_m"),
-        ({"instance": {"depot_xy": [0, 0], "devices_xy": [["a", 1]], "data_mb": [1.0]}}, "must be numeric"),
-        ({"instance": "nope"}, "instance must be a dict"),
+        ({"instance": {"depot_xy": [0, 0], "devices_xy": [["a", 1]], "data_mb": [1.0]}}, "must be a numeric array"),
+        ({"instance": "nope"}, "instance must be a mapping"),
     ],
 )
 def test_bad_reset_options_raise(options, fragment):
