@@ -6,6 +6,7 @@ import argparse
 import csv
 import io
 import os
+import statistics
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -35,26 +36,43 @@ def save_route_plot(path: Path, instance: dict[str, Any], info: dict[str, Any], 
     atomic_write_bytes(path, buffer.getvalue())
 
 
-def energy_rows_table(rows: list[dict[str, Any]], label: str = "solver") -> str:
-    """A Markdown table of per-planner energy results (keys as in the env's final ``info``)."""
+#: Columns of the data-collection energy table: (row key, header, format).
+ROUTE_COLUMNS = (
+    ("energy_wh", "energy (Wh)", "{:.2f}"),
+    ("flight_wh", "flight (Wh)", "{:.2f}"),
+    ("hover_wh", "hover (Wh)", "{:.2f}"),
+    ("uncollected", "uncollected", "{:g}"),
+    ("solve_time_s", "solve time (s)", "{:.2f}"),
+)
+
+
+def route_row(name: str, infos: list[dict[str, Any]], label: str = "solver") -> dict[str, Any]:
+    """Mean figures of a data-collection planner over episodes (final ``info`` dicts)."""
+    return {
+        label: name,
+        "energy_wh": statistics.mean(info["energy_wh"] for info in infos),
+        "flight_wh": statistics.mean(info["energy_flight_j"] for info in infos) / 3600.0,
+        "hover_wh": statistics.mean(info["energy_hover_j"] for info in infos) / 3600.0,
+        "uncollected": statistics.mean(info["uncollected"] for info in infos),
+        "solve_time_s": statistics.mean(info["solve_time_s"] for info in infos),
+    }
+
+
+def write_tables(
+    out: Path, rows: list[dict[str, Any]], columns: tuple[tuple[str, str, str], ...], label: str = "solver"
+) -> str:
+    """Write ``energy.md`` (Markdown) and ``energy.csv`` into ``out``; return the Markdown table."""
     lines = [
-        f"| {label} | energy (Wh) | flight (Wh) | hover (Wh) | uncollected | solve time (s) |",
-        "|---|---|---|---|---|---|",
+        "| " + " | ".join([label, *(header for _, header, _ in columns)]) + " |",
+        "|" + "---|" * (len(columns) + 1),
     ]
     for row in rows:
-        lines.append(
-            f"| {row[label]} | {row['energy_wh']:.2f} | {row['energy_flight_j'] / 3600:.2f} | "
-            f"{row['energy_hover_j'] / 3600:.2f} | {row['uncollected']:g} | {row['solve_time_s']:.2f} |"
-        )
-    return "\n".join(lines) + "\n"
-
-
-def write_energy_tables(out: Path, rows: list[dict[str, Any]], label: str = "solver") -> str:
-    """Write ``energy.md`` and ``energy.csv`` into ``out``; return the Markdown table."""
-    table = energy_rows_table(rows, label=label)
+        cells = [str(row[label]), *(fmt.format(row[key]) for key, _, fmt in columns)]
+        lines.append("| " + " | ".join(cells) + " |")
+    table = "\n".join(lines) + "\n"
     atomic_write_bytes(out / "energy.md", table.encode())
     buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
+    writer = csv.DictWriter(buffer, fieldnames=[label, *(key for key, _, _ in columns)])
     writer.writeheader()
     writer.writerows(rows)
     atomic_write_bytes(out / "energy.csv", buffer.getvalue().encode())
@@ -82,24 +100,9 @@ def run_solve(args: argparse.Namespace) -> int:
     for name, factory in SOLVERS.items():
         solver = PyVrpSolver(time_limit_s=args.time_limit) if name == "pyvrp" else factory()
         info = solver.evaluate(env, instance, seed=args.seed)
-        rows.append(
-            {
-                "solver": name,
-                **{
-                    k: info[k]
-                    for k in (
-                        "energy_wh",
-                        "energy_j",
-                        "energy_flight_j",
-                        "energy_hover_j",
-                        "uncollected",
-                        "solve_time_s",
-                    )
-                },
-            }
-        )
+        rows.append(route_row(name, [info]))
         save_route_plot(out / f"routes_{name}.png", instance, info, name)
-    print(write_energy_tables(out, rows))
+    print(write_tables(out, rows, ROUTE_COLUMNS))
     print(f"wrote {out}/routes_*.png, {out}/energy.md, {out}/energy.csv")
     return 0
 

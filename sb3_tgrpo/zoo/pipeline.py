@@ -2,8 +2,10 @@
 
 1. **Plan** (paper Algorithm 1): the agentic RAG planner turns the mission text into a spec and rl-zoo YAML.
 2. **Train** (Algorithms 2-3): rl-zoo's trainer runs T-GRPO with the planned MAIT architecture on that YAML.
-3. **Compare**: the trained planner and the classical solvers (PyVRP, sweep, greedy) fly the same held-out
-   instances; the env scores all of them. Route plots (PNG) and an energy table (Markdown, CSV) land in ``--out``.
+3. **Compare**: the trained planner and the classical baselines fly the same held-out instances and the env scores
+   all of them: PyVRP, sweep and greedy routes for data collection (with one route plot per planner, PNG), the
+   all-local, random, k-means-hover and greedy-move baselines for MEC. The table lands in ``--out`` as Markdown
+   and CSV.
 """
 
 from __future__ import annotations
@@ -19,15 +21,18 @@ DEFAULT_MISSION = (
 )
 
 
-def plan(mission: str, out: Path, seed: int) -> tuple[Any, Path]:
-    """Run the offline agentic planner; write spec.yaml, hyperparams.yml and trace.json to ``out``."""
+def plan(mission: str, out: Path, qdrant_path: str | None = None) -> tuple[Any, Path]:
+    """Run the offline agentic planner; write spec.yaml, hyperparams.yml and trace.json to ``out``.
+
+    :param qdrant_path: the knowledge base's Qdrant folder (default: under the user's cache directory).
+    """
     from rag.agent import plan_mission
     from rag.cli import render_outputs, write_outputs
     from rag.knowledge_base import KnowledgeBase
     from rag.mission import validate_mission
 
     validate_mission(mission)
-    with KnowledgeBase() as kb:
+    with KnowledgeBase(path=qdrant_path) as kb:
         kb.ingest()
         result = plan_mission(mission, kb, ask=None)
     write_outputs(out, render_outputs(result))
@@ -60,38 +65,56 @@ def fly_policy(model: Any, env: Any, instance: dict[str, Any]) -> dict[str, Any]
     return {**info, "solve_time_s": time.perf_counter() - start}
 
 
+#: Columns of the MEC comparison table: (row key, header, format).
+MEC_COLUMNS = (
+    ("energy_j", "episode UE energy (J)", "{:.0f}"),
+    ("offloaded", "offloaded tasks", "{:.1f}"),
+    ("boundary_violations", "boundary violations", "{:.1f}"),
+    ("solve_time_s", "time (s)", "{:.2f}"),
+)
+
+
+def mec_row(name: str, infos: list[dict[str, Any]]) -> dict[str, Any]:
+    """Mean figures of an MEC planner over episodes (final ``info`` dicts)."""
+    return {
+        "planner": name,
+        "energy_j": statistics.mean(info["episode_energy_j"] for info in infos),
+        "offloaded": statistics.mean(info["episode_n_offloaded"] for info in infos),
+        "boundary_violations": statistics.mean(info["episode_boundary_violations"] for info in infos),
+        "solve_time_s": statistics.mean(info["solve_time_s"] for info in infos),
+    }
+
+
 def compare(model_path: Path, spec: Any, out: Path, n_instances: int, seed: int, time_limit: float) -> str:
-    """Fly the trained model and the classical solvers on held-out instances; write plots and tables."""
+    """Fly the trained model and the classical baselines on held-out instances; write the table (and, for the
+    data-collection env, one route plot per planner)."""
     import gymnasium as gym
 
-    from envs.cli import save_route_plot, write_energy_tables
+    from envs.cli import ROUTE_COLUMNS, route_row, save_route_plot, write_tables
+    from envs.mec_baselines import MEC_BASELINES
     from envs.solvers import SOLVERS, PyVrpSolver
     from sb3_tgrpo import TGRPO
 
     env = gym.make(spec.env_id, **spec.env_kwargs).unwrapped
     model = TGRPO.load(model_path, device="cpu")
     instances = [env.sample_instance(seed + 10_000 + k) for k in range(n_instances)]
+    routing = hasattr(env, "replay_routes")
     planners: dict[str, Any] = {"mait+tgrpo": None}
-    for name, factory in SOLVERS.items():
-        planners[name] = PyVrpSolver(time_limit_s=time_limit) if name == "pyvrp" else factory()
+    if routing:
+        for name, factory in SOLVERS.items():
+            planners[name] = PyVrpSolver(time_limit_s=time_limit) if name == "pyvrp" else factory()
+    else:
+        planners.update({name: factory() for name, factory in MEC_BASELINES.items()})
     rows = []
-    for name, solver in planners.items():
+    for name, planner in planners.items():
         infos = [
-            fly_policy(model, env, instance) if solver is None else solver.evaluate(env, instance, seed=seed)
+            fly_policy(model, env, instance) if planner is None else planner.evaluate(env, instance, seed=seed)
             for instance in instances
         ]
-        save_route_plot(out / f"routes_{name}.png", instances[0], infos[0], name)
-        rows.append(
-            {
-                "planner": name,
-                "energy_wh": statistics.mean(info["energy_wh"] for info in infos),
-                "energy_flight_j": statistics.mean(info["energy_flight_j"] for info in infos),
-                "energy_hover_j": statistics.mean(info["energy_hover_j"] for info in infos),
-                "uncollected": statistics.mean(info["uncollected"] for info in infos),
-                "solve_time_s": statistics.mean(info["solve_time_s"] for info in infos),
-            }
-        )
-    return write_energy_tables(out, rows, label="planner")
+        if routing:
+            save_route_plot(out / f"routes_{name}.png", instances[0], infos[0], name)
+        rows.append(route_row(name, infos, label="planner") if routing else mec_row(name, infos))
+    return write_tables(out, rows, ROUTE_COLUMNS if routing else MEC_COLUMNS, label="planner")
 
 
 def run_demo(args: argparse.Namespace) -> int:
@@ -106,7 +129,7 @@ def run_demo(args: argparse.Namespace) -> int:
         return 2
     out = Path(args.out)
     try:
-        spec, hyperparams = plan(args.mission, out / "plan", args.seed)
+        spec, hyperparams = plan(args.mission, out / "plan", args.qdrant_path)
     except (MissionError, ValueError) as error:
         print(f"armait demo: {error}")
         return 2
@@ -118,7 +141,7 @@ def run_demo(args: argparse.Namespace) -> int:
     model_path = train(spec.env_id, hyperparams, out / "logs", args.timesteps, args.seed, args.threads)
     print(f"[3/3] compare on {args.instances} held-out instances", flush=True)
     print(compare(model_path, spec, out, args.instances, args.seed, args.time_limit))
-    print(f"wrote {out}/plan/, {out}/logs/, {out}/routes_*.png, {out}/energy.md, {out}/energy.csv")
+    print(f"wrote {out}/plan/, {out}/logs/, {out}/energy.md, {out}/energy.csv (and route plots for routing missions)")
     return 0
 
 
@@ -132,4 +155,5 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--threads", type=int, default=-1, help="torch threads (-1: torch default)")
     demo.add_argument("--out", default="demo_out", help="output folder")
+    demo.add_argument("--qdrant-path", default=None, help="knowledge-base folder (default: the user cache dir)")
     demo.set_defaults(handler=run_demo)

@@ -1,0 +1,35 @@
+"""The main job end to end: ``armait demo`` plans, trains through rl-zoo and compares, on a tiny mission."""
+
+from __future__ import annotations
+
+import csv
+
+from armait_cli import main
+
+MISSION = (
+    "Dispatch 2 UAVs to collect data from 8 IoT devices in a 300 x 300 m area, 20 MB storage per UAV, "
+    "2550 mAh battery, minimising total energy consumption"
+)
+
+
+def test_demo_plans_trains_and_compares(tmp_path):
+    out = tmp_path / "demo"
+    argv = ["demo", "--mission", MISSION, "--timesteps", "64", "--instances", "1", "--time-limit", "0.1"]
+    argv += ["--out", str(out), "--qdrant-path", str(tmp_path / "qdrant"), "--threads", "1"]
+    assert main(argv) == 0
+    assert {p.name for p in (out / "plan").iterdir()} == {"spec.yaml", "hyperparams.yml", "trace.json"}
+    with (out / "energy.csv").open() as stream:
+        rows = list(csv.DictReader(stream))
+    assert [row["planner"] for row in rows] == ["mait+tgrpo", "pyvrp", "greedy", "sweep"]
+    pyvrp, learned = float(rows[1]["energy_wh"]), float(rows[0]["energy_wh"])
+    assert pyvrp > 0 and learned > 0
+    for row in rows:
+        assert (out / f"routes_{row['planner']}.png").stat().st_size > 0
+
+
+def test_demo_rejects_bad_arguments_and_missions(tmp_path, capsys):
+    assert main(["demo", "--timesteps", "0", "--out", str(tmp_path / "x")]) == 2
+    assert "--timesteps" in capsys.readouterr().out
+    assert main(["demo", "--mission", "asdf qwerty", "--out", str(tmp_path / "y")]) == 2
+    assert "mission" in capsys.readouterr().out
+    assert not (tmp_path / "y").exists()
