@@ -88,14 +88,13 @@ def test_build_encoder_bad_arguments(kwargs, field):
 
 
 def test_cuda_kernel_request_without_mamba_ssm():
-    pytest.importorskip("torch")
     try:
         import mamba_ssm.ops.triton.ssd_combined  # noqa: F401
     except Exception:
         with pytest.raises(ValueError, match="use_cuda_kernel"):
             build_encoder("mait", d_model=D_MODEL, n_heads=4, use_cuda_kernel=True)
     else:
-        pytest.skip("mamba_ssm is installed")
+        pytest.skip(reason="mamba_ssm is installed here, so the missing-package error cannot occur")
 
 
 def test_forward_checks_shapes():
