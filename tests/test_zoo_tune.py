@@ -176,6 +176,9 @@ def test_sigkilled_worker_loses_no_completed_trial(tmp_path: Path, backend: str)
         before = _states(_study(storage, name))
         completed = {trial.number: trial.value for trial in before[TrialState.COMPLETE]}
         (killed,) = before[TrialState.RUNNING]
+        # Let the killed trial's last heartbeat age past the 2 s grace period, so the survivor's first stale check
+        # sees it whatever the machine's speed (a fast start could otherwise look at it while it is still fresh).
+        time.sleep(3.0)
 
         survivor = subprocess.run(_worker(tmp_path, storage, name, 2, seed=2), cwd=REPO, timeout=300)
         assert survivor.returncode == 0
