@@ -18,7 +18,7 @@ from pathlib import Path
 import gymnasium as gym
 
 import envs  # noqa: F401
-from envs.solvers import SOLVERS, PyVrpSolver
+from envs.solvers import make_solvers
 
 
 def summarise(values: list[float]) -> str:
@@ -41,8 +41,7 @@ def discrete_table(sizes: list[int], n_instances: int, quick: bool) -> list[str]
     for n_devices in sizes:
         env = gym.make("armait/UavDataCollection-v0", n_devices=n_devices, n_uavs=4)
         instances = [env.unwrapped.sample_instance(seed) for seed in range(n_instances)]
-        for name, factory in SOLVERS.items():
-            solver = PyVrpSolver(time_limit_s=pyvrp_budget(n_devices, quick)) if name == "pyvrp" else factory()
+        for name, solver in make_solvers(pyvrp_budget(n_devices, quick)).items():
             infos = [solver.evaluate(env, instance, seed=seed) for seed, instance in enumerate(instances)]
             lines.append(
                 f"| {n_devices} | {name} | {summarise([i['energy_wh'] for i in infos])} | "

@@ -84,7 +84,7 @@ def run_solve(args: argparse.Namespace) -> int:
     import gymnasium as gym
 
     import envs  # noqa: F401
-    from envs.solvers import SOLVERS, PyVrpSolver
+    from envs.solvers import make_solvers
 
     if not args.time_limit > 0:
         print(f"armait solve: --time-limit must be > 0, got {args.time_limit}")
@@ -97,8 +97,7 @@ def run_solve(args: argparse.Namespace) -> int:
     instance = env.unwrapped.sample_instance(args.seed)
     out = Path(args.out)
     rows = []
-    for name, factory in SOLVERS.items():
-        solver = PyVrpSolver(time_limit_s=args.time_limit) if name == "pyvrp" else factory()
+    for name, solver in make_solvers(args.time_limit).items():
         info = solver.evaluate(env, instance, seed=args.seed)
         rows.append(route_row(name, [info]))
         save_route_plot(out / f"routes_{name}.png", instance, info, name)

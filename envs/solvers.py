@@ -176,3 +176,8 @@ SOLVERS: dict[str, Callable[[], RouteSolver]] = {
     "greedy": GreedySolver,
     "sweep": SweepSolver,
 }
+
+
+def make_solvers(time_limit_s: float) -> dict[str, RouteSolver]:
+    """One instance of every solver in :data:`SOLVERS`, PyVRP with a search budget of ``time_limit_s`` seconds."""
+    return {name: PyVrpSolver(time_limit_s) if name == "pyvrp" else factory() for name, factory in SOLVERS.items()}

@@ -33,3 +33,13 @@ def test_demo_rejects_bad_arguments_and_missions(tmp_path, capsys):
     assert main(["demo", "--mission", "asdf qwerty", "--out", str(tmp_path / "y")]) == 2
     assert "mission" in capsys.readouterr().out
     assert not (tmp_path / "y").exists()
+
+
+def test_solve_writes_plots_and_table_and_rejects_bad_input(tmp_path):
+    out = tmp_path / "solve"
+    assert main(["solve", "--n-devices", "12", "--n-uavs", "2", "--time-limit", "0.1", "--out", str(out)]) == 0
+    with (out / "energy.csv").open() as stream:
+        assert [row["solver"] for row in csv.DictReader(stream)] == ["pyvrp", "greedy", "sweep"]
+    assert all((out / f"routes_{name}.png").is_file() for name in ("pyvrp", "greedy", "sweep"))
+    assert main(["solve", "--n-devices", "0", "--out", str(tmp_path / "bad")]) == 2
+    assert not (tmp_path / "bad").exists()

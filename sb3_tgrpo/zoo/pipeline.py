@@ -15,6 +15,8 @@ import statistics
 from pathlib import Path
 from typing import Any
 
+from envs.baselines import Baseline, PolicyBaseline
+
 DEFAULT_MISSION = (
     "Dispatch 4 UAVs to collect data from 50 IoT devices in a 1000 x 1000 m area, 150 MB storage per UAV, "
     "2550 mAh battery, minimising total energy consumption"
@@ -52,17 +54,19 @@ def train(env_id: str, hyperparams: Path, log_folder: Path, timesteps: int, seed
     return find_run(log_folder, "tgrpo", env_id) / f"{EnvironmentName(env_id)}.zip"
 
 
-def fly_policy(model: Any, env: Any, instance: dict[str, Any]) -> dict[str, Any]:
-    """One deterministic episode of a trained model on an explicit instance; the final ``info``."""
-    import time
+class TrainedPlanner(PolicyBaseline):
+    """A trained SB3 model behind the baselines' interface, so the env scores it exactly as it scores them.
 
-    obs, _ = env.reset(options={"instance": instance})
-    start, done, info = time.perf_counter(), False, {}
-    while not done:
-        action, _ = model.predict(obs, deterministic=True)
-        obs, _, terminated, truncated, info = env.step(action)
-        done = terminated or truncated
-    return {**info, "solve_time_s": time.perf_counter() - start}
+    :param model: the loaded algorithm; it acts with its distribution's mode.
+    """
+
+    name = "mait+tgrpo"
+
+    def __init__(self, model: Any) -> None:
+        self.model = model
+
+    def act(self, obs: dict[str, Any], env: Any) -> Any:
+        return self.model.predict(obs, deterministic=True)[0]
 
 
 #: Columns of the MEC comparison table: (row key, header, format).
@@ -92,25 +96,22 @@ def compare(model_path: Path, spec: Any, out: Path, n_instances: int, seed: int,
 
     from envs.cli import ROUTE_COLUMNS, route_row, save_route_plot, write_tables
     from envs.mec_baselines import MEC_BASELINES
-    from envs.solvers import SOLVERS, PyVrpSolver
+    from envs.solvers import make_solvers
     from sb3_tgrpo import TGRPO
 
     env = gym.make(spec.env_id, **spec.env_kwargs).unwrapped
     model = TGRPO.load(model_path, device="cpu")
+
     instances = [env.sample_instance(seed + 10_000 + k) for k in range(n_instances)]
     routing = hasattr(env, "replay_routes")
-    planners: dict[str, Any] = {"mait+tgrpo": None}
+    planners: dict[str, Baseline] = {"mait+tgrpo": TrainedPlanner(model)}
     if routing:
-        for name, factory in SOLVERS.items():
-            planners[name] = PyVrpSolver(time_limit_s=time_limit) if name == "pyvrp" else factory()
+        planners.update(make_solvers(time_limit))
     else:
         planners.update({name: factory() for name, factory in MEC_BASELINES.items()})
     rows = []
     for name, planner in planners.items():
-        infos = [
-            fly_policy(model, env, instance) if planner is None else planner.evaluate(env, instance, seed=seed)
-            for instance in instances
-        ]
+        infos = [planner.evaluate(env, instance, seed=seed) for instance in instances]
         if routing:
             save_route_plot(out / f"routes_{name}.png", instances[0], infos[0], name)
         rows.append(route_row(name, infos, label="planner") if routing else mec_row(name, infos))
