@@ -7,7 +7,7 @@ import importlib
 import sys
 
 #: Modules that contribute subcommands through ``register(subparsers)``; heavy imports happen in the handlers.
-COMMAND_MODULES = ("envs.cli", "rag.cli", "sb3_tgrpo.zoo.cli", "sb3_tgrpo.zoo.pipeline")
+COMMAND_MODULES = ("armait.solve", "armait.training", "rag.cli", "sb3_tgrpo.zoo.cli", "sb3_tgrpo.zoo.pipeline")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -15,8 +15,11 @@ Encoding modes (one flag, ``encoding``):
   small LRU cache keyed by those bytes and the parameters' identities and in-place versions, so an optimizer step or
   ``load_state_dict`` invalidates it.
 
-After the encoder (all modes) the UAV tokens pass ``n_decoder_layers`` pre-RMSNorm decoder layers: multi-head
-attention from each UAV over [stops ; UAVs] (context and fleet coordination), then an MLP. ``forward`` returns the
+With ``locate_agents`` each agent token also gets the token of the stop it stands on (the nearest real stop to its
+position: the depot, or the device it just served), the "last node" context of the Attention Model's decoder that a
+construction policy needs to know where its tour is. After the encoder (all modes) the UAV tokens pass
+``n_decoder_layers`` pre-RMSNorm decoder layers: multi-head attention from each UAV over [stops ; UAVs] (context and
+fleet coordination), then an MLP. ``forward`` returns the
 pooled vector ``[mean of real stops ; mean of UAVs]`` (``features_dim = 2 d``) for a value head;
 :meth:`MaitExtractor.encode` returns the token tensors for the action heads.
 """
@@ -37,9 +40,11 @@ from torch.nn import functional as F
 from armait_policies.attention import MLP, RMS_EPS
 from armait_policies.embedding import MaitEmbedding
 from armait_policies.encoders import build_encoder
+from armait_policies.grouped import InstanceGroups, head_matmul
 from armait_policies.heads import masked_mean
 
 ENCODINGS = ("per_step", "uncached", "cached")
+NODE_STATES = ("features", "mask")
 DICT_KEYS = ("nodes", "node_mask", "uavs")
 OPTIONAL_KEYS = ("depot", "step", "action_mask")
 DEFAULT_MAX_STEPS = 1024
@@ -48,16 +53,19 @@ DEFAULT_MAX_STEPS = 1024
 class MaitTokens(NamedTuple):
     """The extractor's token outputs.
 
-    :param stops: (B, K, d) stop tokens: the depot (if the observation has one) then the nodes
-    :param stop_mask: (B, K) bool, True for real stops
+    :param stops: (B, K, d) stop tokens: the depot (if the observation has one) then the nodes; with ``groups``
+        (``node_state="mask"``) one row per distinct instance, (U, K, d)
+    :param stop_mask: (B, K) bool, True for real stops; (U, K) with ``groups``
     :param agents: (B, M, d) decoded agent (UAV / ego vehicle) tokens
     :param pooled: (B, 2 d) value-head features
+    :param groups: the map from batch rows to the instances of ``stops`` (``node_state="mask"`` only)
     """
 
     stops: th.Tensor
     stop_mask: th.Tensor
     agents: th.Tensor
     pooled: th.Tensor
+    groups: InstanceGroups | None = None
 
 
 class ParsedObservation(NamedTuple):
@@ -100,6 +108,36 @@ class DecoderLayer(nn.Module):
         agents = agents + self.out(z.transpose(1, 2).reshape(batch, n_agents, d_model))
         return agents + self.mlp(self.mlp_norm(agents))
 
+    def forward_grouped(
+        self, agents: th.Tensor, stops: th.Tensor, groups: InstanceGroups, key_mask: th.Tensor
+    ) -> th.Tensor:
+        """The same layer with per-instance stop tokens: their keys and values are computed once per instance.
+
+        :param agents: (B, M, d) agent tokens
+        :param stops: (U, K, d) stop tokens of the distinct instances
+        :param groups: the instance of each row
+        :param key_mask: (B, M, K) bool, the stops each agent may attend to
+        :return: (B, M, d) updated agent tokens
+        """
+        batch, n_agents, d_model = agents.shape
+        n_heads, head_dim = self.n_heads, d_model // self.n_heads
+        q = self.query(self.query_norm(agents)).view(batch, n_agents, n_heads, head_dim).transpose(1, 2)
+        stop_k, stop_v = (
+            self.key_value(self.context_norm(stops)).unflatten(-1, (2, n_heads, head_dim)).permute(2, 0, 3, 1, 4)
+        )  # (U, H, K, hd) each
+        agent_k, agent_v = (
+            self.key_value(self.context_norm(agents)).unflatten(-1, (2, n_heads, head_dim)).permute(2, 0, 3, 1, 4)
+        )  # (B, H, M, hd) each
+        scale = head_dim**-0.5
+        stop_scores = groups.apply(lambda rows, keys: head_matmul(rows, keys.transpose(-1, -2)), q, stop_k) * scale
+        stop_scores = stop_scores.masked_fill(~key_mask.unsqueeze(1), float("-inf"))
+        weights = th.softmax(th.cat([stop_scores, q @ agent_k.transpose(-1, -2) * scale], dim=-1), dim=-1)
+        n_stops = stops.shape[1]
+        z = groups.apply(head_matmul, weights[..., :n_stops], stop_v)
+        z = z + weights[..., n_stops:] @ agent_v
+        agents = agents + self.out(z.transpose(1, 2).reshape(batch, n_agents, d_model))
+        return agents + self.mlp(self.mlp_norm(agents))
+
 
 class MaitExtractor(BaseFeaturesExtractor):
     """MAIT token extractor (paper Sec. III-B, Algorithm 2) for armait's Dict observations and token ``Box`` ones.
@@ -120,6 +158,11 @@ class MaitExtractor(BaseFeaturesExtractor):
     :param box_position_range: (low, high) range of the x and y columns of a ``Box`` observation, mapped to [0, 1]
         for the scan order (highway-env's normalised Kinematics features lie in [-1, 1])
     :param cache_size: instances kept by the ``cached`` mode's LRU cache
+    :param locate_agents: add to each agent token the token of the stop it stands on (see the module docstring)
+    :param node_state: ``"features"``: the dynamic node features are added to the encoded stop tokens; ``"mask"``
+        (the Attention Model's decoder, ``cached`` encoding only): the stop tokens stay the instance's encodings,
+        the node state reaches the decoder through the observation's ``action_mask`` (which stops each agent's
+        attention and pointer may see), and their keys and values are computed once per distinct instance
     :param encoder_kwargs: extra keyword arguments for ``build_encoder``
     """
 
@@ -138,12 +181,18 @@ class MaitExtractor(BaseFeaturesExtractor):
         n_decoder_layers: int = 2,
         max_steps: int | None = None,
         box_position_range: tuple[float, float] = (-1.0, 1.0),
-        cache_size: int = 64,
+        cache_size: int = 256,
+        locate_agents: bool = False,
+        node_state: str = "features",
         encoder_kwargs: dict[str, Any] | None = None,
     ) -> None:
         super().__init__(observation_space, features_dim=2 * d_model)
         if encoding not in ENCODINGS:
             raise ValueError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
+        if node_state not in NODE_STATES:
+            raise ValueError(f"node_state must be one of {NODE_STATES}, got {node_state!r}")
+        if node_state == "mask" and encoding != "cached":
+            raise ValueError(f"node_state='mask' needs encoding='cached', got encoding={encoding!r}")
         if d_model % n_heads != 0:
             raise ValueError(f"d_model={d_model} must be divisible by n_heads={n_heads}")
         if n_decoder_layers < 0:
@@ -157,6 +206,8 @@ class MaitExtractor(BaseFeaturesExtractor):
         self.d_model = d_model
         self.encoding = encoding
         self.cache_size = cache_size
+        self.locate_agents = bool(locate_agents)
+        self.node_state = node_state
         self.is_box = isinstance(observation_space, spaces.Box)
         node_features, agent_features, n_agents, has_depot, step_space = self._check_space(observation_space)
         self.has_depot = has_depot
@@ -281,17 +332,18 @@ class MaitExtractor(BaseFeaturesExtractor):
         batch = obs.nodes.shape[0]
         emb = self.embedding
         temporal = emb.temporal_encoding(obs.step, batch)
-        dynamic = emb.dynamic_nodes(obs.nodes)
-        stops, stop_mask, stop_positions = emb.static_nodes(obs.nodes), obs.node_mask, obs.node_positions
+        dynamic = emb.dynamic_nodes(obs.nodes) if self.node_state == "features" else None
+        stop_mask, stop_positions = obs.node_mask, obs.node_positions
         if obs.depot is not None:
-            stops = th.cat([emb.depot_token(obs.depot), stops], dim=1)
             stop_mask = th.cat([th.ones_like(stop_mask[:, :1]), stop_mask], dim=1)
             stop_positions = th.cat([obs.depot.unsqueeze(1), stop_positions], dim=1)
+        stops = self._static_stop_tokens(obs) if self.encoding != "cached" else None
         agents = emb.uavs(obs.agents)
         if temporal is not None:
             agents = agents + temporal
 
         if self.encoding == "per_step":
+            assert stops is not None
             if dynamic is not None:
                 stops = stops + _pad_front(dynamic, stops.shape[1])
             if temporal is not None:
@@ -303,25 +355,72 @@ class MaitExtractor(BaseFeaturesExtractor):
                 th.cat([stop_positions, obs.agent_positions], dim=1),
             )
             stops, agents = encoded[:, :n_stops], encoded[:, n_stops:]
+        elif self.node_state == "mask":
+            assert isinstance(observations, dict)
+            return self._decode_per_instance(observations, obs, stop_mask, stop_positions, agents)
         else:
-            stops = self._encode_instances(obs, stops, stop_mask, stop_positions)
+            unique, index = self._encode_instances(obs, stops, stop_mask, stop_positions)
+            stops = unique[index]
             # The state that changes within an episode enters after the (cacheable) encoder.
             if dynamic is not None:
                 stops = stops + _pad_front(dynamic, stops.shape[1])
             if temporal is not None:
                 stops = stops + temporal
 
+        if self.locate_agents:
+            agents = agents + _tokens_under_agents(stops, stop_mask, stop_positions, obs.agent_positions)
         for layer in self.decoder:
             agents = layer(agents, stops, stop_mask)
         pooled = th.cat([masked_mean(stops, stop_mask), agents.mean(dim=1)], dim=-1)
         return MaitTokens(stops=stops, stop_mask=stop_mask, agents=agents, pooled=pooled)
 
+    def _decode_per_instance(
+        self,
+        observations: dict[str, th.Tensor],
+        obs: ParsedObservation,
+        stop_mask: th.Tensor,
+        stop_positions: th.Tensor,
+        agents: th.Tensor,
+    ) -> MaitTokens:
+        """``node_state="mask"``: decode the agents against the per-instance stop encodings."""
+        unique, index = self._encode_instances(obs, None, stop_mask, stop_positions)
+        groups = InstanceGroups(index, unique.shape[0])
+        unique_mask = th.zeros(unique.shape[:2], dtype=th.bool, device=unique.device)
+        unique_mask[index] = stop_mask
+        key_mask = stop_mask.unsqueeze(1).expand(-1, agents.shape[1], -1)
+        if "action_mask" in observations:
+            allowed = observations["action_mask"] > 0.5
+            key_mask = key_mask & allowed.reshape(key_mask.shape)
+        if self.locate_agents:
+            distance = th.cdist(obs.agent_positions, stop_positions).masked_fill(~stop_mask.unsqueeze(1), float("inf"))
+            agents = agents + unique[index.unsqueeze(1), distance.argmin(dim=-1)]
+        for layer in self.decoder:
+            agents = layer.forward_grouped(agents, unique, groups, key_mask)
+        pooled = th.cat([groups.per_row(masked_mean(unique, unique_mask)), agents.mean(dim=1)], dim=-1)
+        return MaitTokens(stops=unique, stop_mask=unique_mask, agents=agents, pooled=pooled, groups=groups)
+
+    def _static_stop_tokens(self, obs: ParsedObservation, rows: th.Tensor | None = None) -> th.Tensor:
+        """Embedded static stop tokens (depot first, if any) of all rows or of ``rows``: (B or len(rows), K, d)."""
+        nodes, depot = obs.nodes, obs.depot
+        if rows is not None:
+            nodes = nodes[rows]
+            depot = None if depot is None else depot[rows]
+        stops = self.embedding.static_nodes(nodes)
+        if depot is not None:
+            stops = th.cat([self.embedding.depot_token(depot), stops], dim=1)
+        return stops
+
     def _encode_instances(
-        self, obs: ParsedObservation, stops: th.Tensor, stop_mask: th.Tensor, stop_positions: th.Tensor
-    ) -> th.Tensor:
-        """Encoder outputs of the static stop tokens; in ``cached`` mode once per distinct instance."""
+        self, obs: ParsedObservation, stops: th.Tensor | None, stop_mask: th.Tensor, stop_positions: th.Tensor
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """Encoder outputs of the static stop tokens, in ``cached`` mode once per distinct instance (then only
+        those rows are embedded, and ``stops`` may be None).
+
+        :return: the encodings (U, K, d) and the instance of each row (B,) (``uncached``: U = B, one per row)
+        """
         if self.encoding == "uncached":
-            return self.encoder(stops, stop_mask, stop_positions)
+            assert stops is not None
+            return self.encoder(stops, stop_mask, stop_positions), th.arange(stops.shape[0], device=stops.device)
         keys = self._instance_keys(obs)
         first_row: dict[bytes, int] = {}
         for row, key in enumerate(keys):
@@ -340,15 +439,17 @@ class MaitExtractor(BaseFeaturesExtractor):
                     encoded[key] = self._cache[key]
         todo = [key for key in first_row if key not in encoded]
         if todo:
-            rows = th.tensor([first_row[key] for key in todo], device=stops.device)
-            fresh = self.encoder(stops[rows], stop_mask[rows], stop_positions[rows])
+            rows = th.tensor([first_row[key] for key in todo], device=stop_mask.device)
+            fresh = self.encoder(self._static_stop_tokens(obs, rows), stop_mask[rows], stop_positions[rows])
             for key, tokens in zip(todo, fresh, strict=True):
                 encoded[key] = tokens
                 if use_cache:
                     self._cache[key] = tokens
                     if len(self._cache) > self.cache_size:
                         self._cache.popitem(last=False)
-        return th.stack([encoded[key] for key in keys])
+        slot = {key: position for position, key in enumerate(first_row)}
+        index = th.tensor([slot[key] for key in keys], dtype=th.long, device=stop_mask.device)
+        return th.stack([encoded[key] for key in first_row]), index
 
     def _instance_keys(self, obs: ParsedObservation) -> list[bytes]:
         """One byte string per batch row identifying its instance: static node features, node mask, depot."""
@@ -379,6 +480,16 @@ class MaitExtractor(BaseFeaturesExtractor):
         result = super()._apply(fn, recurse)
         self.clear_cache()
         return result
+
+
+def _tokens_under_agents(
+    stops: th.Tensor, stop_mask: th.Tensor, stop_positions: th.Tensor, agent_positions: th.Tensor
+) -> th.Tensor:
+    """The token of the real stop nearest to each agent: (B, M, d) from stops (B, K, d) and positions in [0, 1]."""
+    distance = th.cdist(agent_positions, stop_positions)  # (B, M, K)
+    distance = distance.masked_fill(~stop_mask.unsqueeze(1), float("inf"))
+    nearest = distance.argmin(dim=-1)  # (B, M)
+    return stops.gather(1, nearest.unsqueeze(-1).expand(-1, -1, stops.shape[-1]))
 
 
 def _pad_front(dynamic: th.Tensor, n_stops: int) -> th.Tensor:

@@ -18,6 +18,8 @@ from stable_baselines3.common.distributions import Distribution
 from torch import nn
 from torch.nn import functional as F
 
+from armait_policies.grouped import InstanceGroups
+
 #: Logit given to masked stops: finite, so entropies stay free of ``0 * inf``; its probability underflows to 0.
 MASKED_LOGIT = -1e8
 #: Index of the depot stop: the one stop several UAVs may take in the same step.
@@ -58,17 +60,29 @@ class PointerHead(nn.Module):
         self.query = nn.Linear(2 * d_model, d_model, bias=False)
         self.key = nn.Linear(d_model, d_model, bias=False)
 
-    def forward(self, agents: th.Tensor, stops: th.Tensor, stop_mask: th.Tensor) -> th.Tensor:
+    def forward(
+        self, agents: th.Tensor, stops: th.Tensor, stop_mask: th.Tensor, groups: InstanceGroups | None = None
+    ) -> th.Tensor:
         """
         :param agents: UAV tokens (B, M, d)
-        :param stops: stop tokens (B, K, d), stop 0 the depot
-        :param stop_mask: (B, K) bool, True for real stops
+        :param stops: stop tokens (B, K, d), stop 0 the depot; with ``groups``, per instance (U, K, d)
+        :param stop_mask: (B, K) bool, True for real stops; (U, K) with ``groups``
+        :param groups: the instance of each row when ``stops`` holds one row per instance (keys computed once each)
         :return: logits (B, M, K), unmasked
         """
-        context = masked_mean(stops, stop_mask).unsqueeze(1).expand(-1, agents.shape[1], -1)
+        graph = masked_mean(stops, stop_mask)
+        if groups is not None:
+            graph = groups.per_row(graph)
+        context = graph.unsqueeze(1).expand(-1, agents.shape[1], -1)
         query = self.query(th.cat([agents, context], dim=-1))
         key = self.key(stops)
-        scores = query @ key.transpose(1, 2) / math.sqrt(query.shape[-1])  # scaled dot product
+        if groups is None:
+            scores = query @ key.transpose(1, 2)
+        else:
+            scores = groups.apply(
+                lambda rows, keys: (rows.flatten(0, 1) @ keys.T).view(*rows.shape[:2], -1), query, key
+            )
+        scores = scores / math.sqrt(query.shape[-1])  # scaled dot product
         if self.tanh_clipping > 0:
             scores = self.tanh_clipping * th.tanh(scores)
         return scores

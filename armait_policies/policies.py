@@ -10,7 +10,10 @@ The action head is chosen from the action space:
   SB3's ``SquashedDiagGaussianDistribution``; the policy is ``squash_output=True``, so its actions lie in [-1, 1]
   and SB3's ``unscale_action`` maps them affinely onto ``[low, high]`` (this is ``S``). After ``sample()`` /
   ``mode()`` the distribution's ``gaussian_actions`` hold the pre-tanh values.
-- ``Discrete(n)`` (one agent, e.g. highway-env): a categorical head ``softmax(W h_agent)`` on the agent token.
+- ``Discrete(K)`` with a Dict observation (one agent token, e.g. the data-collection env's sequential mode): the
+  pointer head of the one agent over the K stops, masked by ``action_mask`` (shape (1, K)).
+- ``Discrete(n)`` with a token Box (one agent, e.g. highway-env): a categorical head ``softmax(W h_agent)`` on the
+  agent token.
 """
 
 from __future__ import annotations
@@ -56,7 +59,8 @@ class MaitPolicy(ActorCriticPolicy):
     :param max_steps: rows of the temporal table (default: from the ``step`` space)
     :param tanh_clipping: C of the pointer logits (eq. 14)
     :param encoder_kwargs: extra options for ``build_encoder``
-    :param extractor_kwargs: extra options for :class:`MaitExtractor` (``box_position_range``, ``cache_size``)
+    :param extractor_kwargs: extra options for :class:`MaitExtractor` (``box_position_range``, ``cache_size``,
+        ``locate_agents``, ``node_state``)
     :param with_critic: build a value network; False (T-GRPO) builds none and every value output is zero
     :param net_arch: hidden sizes of the value MLP (a list, or a dict whose ``vf`` entry is used)
     :param activation_fn: activation of the value MLP
@@ -169,12 +173,18 @@ class MaitPolicy(ActorCriticPolicy):
         space = self.action_space
         extractor = self.features_extractor
         n_agents = extractor.n_agents
-        if isinstance(space, spaces.MultiDiscrete):
+        if isinstance(space, spaces.MultiDiscrete) or (isinstance(space, spaces.Discrete) and not extractor.is_box):
             if extractor.is_box:
                 raise ValueError("a MultiDiscrete action_space needs a Dict observation_space with nodes and uavs")
             nodes_space = self.observation_space["nodes"]  # type: ignore[index]
             n_stops = nodes_space.shape[0] + int(extractor.has_depot)
-            if space.nvec.shape != (n_agents,) or np.any(space.nvec != n_stops):
+            if isinstance(space, spaces.Discrete):
+                if n_agents != 1 or int(space.n) != n_stops:
+                    raise ValueError(
+                        f"a Discrete action_space with a Dict observation must be Discrete({n_stops}) (depot + nodes) "
+                        f"with one UAV token, got Discrete({int(space.n)}) and {n_agents} UAV tokens"
+                    )
+            elif space.nvec.shape != (n_agents,) or np.any(space.nvec != n_stops):
                 raise ValueError(
                     f"action_space must be MultiDiscrete([{n_stops}] * {n_agents}) (depot + nodes per UAV), "
                     f"got nvec={space.nvec.tolist()}"
@@ -296,8 +306,9 @@ class MaitPolicy(ActorCriticPolicy):
 
     def _distribution_from_tokens(self, tokens: MaitTokens, obs: PyTorchObs) -> Distribution:
         if isinstance(self.action_dist, ConflictMaskedPointerDistribution):
-            logits = self.action_net(tokens.agents, tokens.stops, tokens.stop_mask)
-            mask = tokens.stop_mask.unsqueeze(1).expand_as(logits)
+            logits = self.action_net(tokens.agents, tokens.stops, tokens.stop_mask, tokens.groups)
+            stop_mask = tokens.stop_mask if tokens.groups is None else tokens.groups.per_row(tokens.stop_mask)
+            mask = stop_mask.unsqueeze(1).expand_as(logits)
             if isinstance(obs, dict) and "action_mask" in obs:
                 mask = mask & (obs["action_mask"] > 0.5)
             return self.action_dist.proba_distribution(logits, mask)

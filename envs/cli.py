@@ -1,4 +1,5 @@
-"""``armait solve``: solve a data-collection instance with every classical solver, save route plots and a table."""
+"""Route tables and plots for data-collection plans, and ``armait solve``'s random-instance mode (the command itself
+lives in :mod:`armait.solve`)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import csv
 import io
 import os
 import statistics
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -79,20 +81,17 @@ def write_tables(
     return table
 
 
-def run_solve(args: argparse.Namespace) -> int:
-    """Handler of ``armait solve``."""
+def run_random_instance(args: argparse.Namespace) -> int:
+    """``armait solve`` without ``--instances``: one random instance, every classical solver, plots and a table."""
     import gymnasium as gym
 
     import envs  # noqa: F401
     from envs.solvers import make_solvers
 
-    if not args.time_limit > 0:
-        print(f"armait solve: --time-limit must be > 0, got {args.time_limit}")
-        return 2
     try:
         env = gym.make("armait/UavDataCollection-v0", n_devices=args.n_devices, n_uavs=args.n_uavs)
     except ValueError as error:
-        print(f"armait solve: {error}")
+        print(f"armait solve: {error}", file=sys.stderr)
         return 2
     instance = env.unwrapped.sample_instance(args.seed)
     out = Path(args.out)
@@ -104,14 +103,3 @@ def run_solve(args: argparse.Namespace) -> int:
     print(write_tables(out, rows, ROUTE_COLUMNS))
     print(f"wrote {out}/routes_*.png, {out}/energy.md, {out}/energy.csv")
     return 0
-
-
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``armait solve``."""
-    solve = subparsers.add_parser("solve", help="solve a data-collection instance with the classical solvers")
-    solve.add_argument("--n-devices", type=int, default=500)
-    solve.add_argument("--n-uavs", type=int, default=4)
-    solve.add_argument("--seed", type=int, default=0)
-    solve.add_argument("--time-limit", type=float, default=10.0, help="PyVRP search time in seconds")
-    solve.add_argument("--out", default="solve_out", help="folder for routes_*.png, energy.md and energy.csv")
-    solve.set_defaults(handler=run_solve)

@@ -15,6 +15,7 @@ from envs.wpt_model import WptEnergyModel
 INSTANCE_KEYS = ("depot_xy", "devices_xy", "data_mb")
 OPTION_KEYS = ("instance",)
 WH_PER_J = 1.0 / 3600.0
+CONSTRUCTIONS = ("sequential", "parallel")
 
 
 class UavDataCollectionEnv(gym.Env):
@@ -25,8 +26,17 @@ class UavDataCollectionEnv(gym.Env):
     MB, the depot at the centre; ``reset(options={"instance": {...}})`` takes an explicit instance instead
     (``depot_xy`` (2,), ``devices_xy`` (N, 2) in metres, ``data_mb`` (N,), any N <= ``max_devices``).
 
-    **Decisions.** Each step, every active UAV picks its next stop: action ``MultiDiscrete([max_devices + 1] *
-    n_uavs)``, 0 = depot (ends that UAV's route), i + 1 = device i. UAVs act in index order within a step.
+    **Decisions** (``construction``). Stop 0 is the depot (it ends that UAV's route), stop i + 1 is device i.
+
+    - ``"sequential"`` (default; the CVRP decoding of the Attention Model and POMO): one UAV flies its whole route,
+      then the next one takes off. Action ``Discrete(max_devices + 1)``, the next stop of the current UAV; the
+      observation's ``uavs`` holds the current UAV only (x, y, storage, battery, share of the fleet still on the
+      ground), and ``action_mask`` has shape (1, max_devices + 1). The depot is allowed only to an airborne UAV that
+      is not the last one, or when no device is feasible: every UAV that takes off serves a device, and the last UAV
+      collects while it can (an uncollected device always costs more than serving it).
+    - ``"parallel"`` (the paper's formulation): each step, every active UAV picks its next stop: action
+      ``MultiDiscrete([max_devices + 1] * n_uavs)``; UAVs act in index order within a step; ``uavs`` holds every
+      UAV (x, y, storage, battery, active).
 
     **Assumptions** (the source paper's equations are not public; see docs/envs.md):
 
@@ -34,14 +44,15 @@ class UavDataCollectionEnv(gym.Env):
       after take-off and one descent before landing), hover while charging and collecting, the UAV's WPT transmit
       power counted while it charges the device, the data-collection power while it receives.
     - The mask allows an unvisited device only if its data fits the remaining storage and the battery covers flying
-      there, hovering there and flying back (including the descent). The depot is always allowed; a UAV that is
-      back has only the depot allowed, and its action is ignored.
-    - Conflicts: if two UAVs pick the same device in one step, the lower-indexed UAV takes it and the other waits in
-      place for that step at no energy cost (``info["conflicts"]``).
+      there, hovering there and flying back (including the descent). Parallel mode: the depot is always allowed; a
+      UAV that is back has only the depot allowed, and its action is ignored. Sequential mode: the depot rule above.
+    - Conflicts (parallel mode): if two UAVs pick the same device in one step, the lower-indexed UAV takes it and
+      the other waits in place for that step at no energy cost (``info["conflicts"]``).
     - An action the mask forbids (or out of range) is replaced by "return to depot" and counted in
       ``info["invalid_actions"]``; it is never executed.
     - The episode ends when every device is collected (active UAVs then fly home in the same step) or every UAV is
       back. It needs at most ``n_devices + n_uavs`` steps, so it is never truncated.
+    - Both modes fly the same physics: a plan's energy does not depend on the mode that built it.
     - Each uncollected device costs ``uncollected_penalty_j`` (default: twice the energy of flying from the depot to
       the farthest corner and back, plus the hover energy of the largest data volume, so skipping a reachable device
       never pays) in the reward only; ``info["energy_j"]`` is the physical energy.
@@ -91,7 +102,11 @@ class UavDataCollectionEnv(gym.Env):
         Param("reward_scale_j", 1000.0, "J", "reward = -energy / reward_scale_j", low=0.0, low_open=True),
     )
 
-    def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
+    def __init__(self, render_mode: str | None = None, construction: str = "sequential", **kwargs: Any) -> None:
+        if construction not in CONSTRUCTIONS:
+            raise ValueError(f"construction must be one of {CONSTRUCTIONS}, got {construction!r}")
+        self.construction = construction
+        self.sequential = construction == "sequential"
         unknown = sorted(set(kwargs) - {p.name for p in self.PARAMS})
         if unknown:
             raise ValueError(f"unknown UavDataCollectionEnv parameter(s) {unknown}")
@@ -123,17 +138,18 @@ class UavDataCollectionEnv(gym.Env):
         self.reward_scale_j = float(config["reward_scale_j"])
 
         m, n = self.n_uavs, self.max_devices
+        observed_uavs = 1 if self.sequential else m
         self.observation_space = spaces.Dict(
             {
                 "nodes": spaces.Box(0.0, 1.0, shape=(n, 4), dtype=np.float32),
                 "node_mask": spaces.Box(0.0, 1.0, shape=(n,), dtype=np.float32),
-                "uavs": spaces.Box(0.0, 1.0, shape=(m, 5), dtype=np.float32),
+                "uavs": spaces.Box(0.0, 1.0, shape=(observed_uavs, 5), dtype=np.float32),
                 "depot": spaces.Box(0.0, 1.0, shape=(2,), dtype=np.float32),
                 "step": spaces.Box(0.0, float(n + m + 1), shape=(1,), dtype=np.float32),
-                "action_mask": spaces.Box(0.0, 1.0, shape=(m, n + 1), dtype=np.float32),
+                "action_mask": spaces.Box(0.0, 1.0, shape=(observed_uavs, n + 1), dtype=np.float32),
             }
         )
-        self.action_space = spaces.MultiDiscrete([n + 1] * m)
+        self.action_space = spaces.Discrete(n + 1) if self.sequential else spaces.MultiDiscrete([n + 1] * m)
         self._instance: dict[str, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ instances
@@ -207,6 +223,7 @@ class UavDataCollectionEnv(gym.Env):
         self.invalid_actions = 0
         self.conflicts = 0
         self.step_index = 0
+        self.current = 0  # sequential mode: the UAV flying now
 
         self._nodes = np.zeros((self.max_devices, 4), dtype=np.float32)
         self._nodes[:n, 0:2] = self.devices_xy / self.area_m
@@ -217,20 +234,28 @@ class UavDataCollectionEnv(gym.Env):
         self._mask = self._compute_mask()
 
     def _compute_mask(self) -> np.ndarray:
-        """Allowed stops per UAV, shape (n_uavs, max_devices + 1): O(N x M) vectorised."""
+        """Allowed stops, shape (observed UAVs, max_devices + 1): O(N x M) vectorised.
+
+        Parallel mode: one row per UAV. Sequential mode: the current UAV's row, with the depot rule of the class
+        docstring.
+        """
         n = self.n_devices
-        mask = np.zeros((self.n_uavs, self.max_devices + 1), dtype=bool)
+        uavs = np.array([min(self.current, self.n_uavs - 1)]) if self.sequential else np.arange(self.n_uavs)
+        mask = np.zeros((len(uavs), self.max_devices + 1), dtype=bool)
         mask[:, 0] = True
-        dist = np.linalg.norm(self.devices_xy[None, :, :] - self.uav_xy[:, None, :], axis=2)
-        outbound = self.model.flight_j(dist) + np.where(self.airborne, 0.0, self.model.climb_j)[:, None]
+        uav_xy, airborne = self.uav_xy[uavs], self.airborne[uavs]
+        dist = np.linalg.norm(self.devices_xy[None, :, :] - uav_xy[:, None, :], axis=2)
+        outbound = self.model.flight_j(dist) + np.where(airborne, 0.0, self.model.climb_j)[:, None]
         need = outbound + self._hover_j[None, :] + self._home_j[None, :]
         feasible = (
             (~self.collected)[None, :]
-            & (self.data_mb[None, :] <= self.storage_mb[:, None])
-            & (need <= self.battery_left_j[:, None])
-            & self.active[:, None]
+            & (self.data_mb[None, :] <= self.storage_mb[uavs, None])
+            & (need <= self.battery_left_j[uavs, None])
+            & self.active[uavs, None]
         )
         mask[:, 1 : n + 1] = feasible
+        if self.sequential and feasible.any():
+            mask[0, 0] = bool(airborne[0]) and self.current < self.n_uavs - 1
         return mask
 
     def action_masks(self) -> np.ndarray:
@@ -257,20 +282,54 @@ class UavDataCollectionEnv(gym.Env):
         self.active[uav] = False
         return energy
 
-    def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
-        if self._instance is None:
-            raise RuntimeError("call reset() before step()")
+    def _visit(self, uav: int, device: int) -> float:
+        """Fly ``uav`` to ``device``, charge it and collect its data; return the energy."""
+        energy = self._fly(uav, self.devices_xy[device], landing=False)
+        hover = float(self._hover_j[device])
+        self.battery_left_j[uav] -= hover
+        self.energy_hover_j += hover
+        self.storage_mb[uav] -= self.data_mb[device]
+        self.collected[device] = True
+        self.routes[uav].append(device)
+        return energy + hover
+
+    def _stop_index(self, value: Any) -> int | None:
+        """The integer stop an action entry names, or None when it names none (counted as invalid)."""
+        try:
+            stop = int(value)
+        except (TypeError, ValueError, OverflowError):
+            return None
+        return stop if stop == value and 0 <= stop <= self.max_devices else None
+
+    def _step_current_uav(self, action: Any) -> float:
+        """Sequential mode: the current UAV takes the action's stop; a return hands over to the next UAV."""
+        flat = np.asarray(action).reshape(-1)
+        if flat.shape != (1,):
+            raise ValueError(f"action must be one stop index (sequential mode), got shape {np.shape(action)}")
+        uav = self.current
+        stop = self._stop_index(flat[0])
+        if stop is None or not self._mask[0, stop]:
+            self.invalid_actions += 1
+            stop = 0
+        if stop:
+            return self._visit(uav, stop - 1)
+        energy = self._return_home(uav)
+        self.current += 1
+        return energy
+
+    def _step_all_uavs(self, action: Any) -> float:
+        """Parallel mode: every active UAV takes its entry of the action, in index order."""
         action = np.asarray(action).reshape(-1)
         if action.shape != (self.n_uavs,):
             raise ValueError(f"action must have {self.n_uavs} entries (one per UAV), got shape {np.shape(action)}")
         step_energy = 0.0
         claimed: set[int] = set()
         for uav in range(self.n_uavs):
-            stop = int(action[uav])
+            stop = self._stop_index(action[uav])
             if not self.active[uav]:
                 self.invalid_actions += stop != 0
                 continue
-            if not (0 <= stop <= self.max_devices and self._mask[uav, stop]):
+            if stop is None or not self._mask[uav, stop]:
                 self.invalid_actions += 1
                 stop = 0
             if stop in claimed:
@@ -279,22 +338,22 @@ class UavDataCollectionEnv(gym.Env):
             if stop == 0:
                 step_energy += self._return_home(uav)
                 continue
-            device = stop - 1
             claimed.add(stop)
-            step_energy += self._fly(uav, self.devices_xy[device], landing=False)
-            hover = float(self._hover_j[device])
-            self.battery_left_j[uav] -= hover
-            self.energy_hover_j += hover
-            step_energy += hover
-            self.storage_mb[uav] -= self.data_mb[device]
-            self.collected[device] = True
-            self.routes[uav].append(device)
+            step_energy += self._visit(uav, stop - 1)
+        return step_energy
 
+    def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        if self._instance is None:
+            raise RuntimeError("call reset() before step()")
+        step_energy = self._step_current_uav(action) if self.sequential else self._step_all_uavs(action)
         all_collected = bool(self.collected.all())
         if all_collected:
             for uav in np.flatnonzero(self.active):
                 step_energy += self._return_home(int(uav))
-        terminated = all_collected or not self.active.any()
+        if self.sequential:
+            terminated = all_collected or self.current >= self.n_uavs
+        else:
+            terminated = all_collected or not self.active.any()
         self.step_index += 1
         self._mask = self._compute_mask()
 
@@ -333,11 +392,16 @@ class UavDataCollectionEnv(gym.Env):
     def _observation(self) -> dict[str, np.ndarray]:
         nodes = self._nodes.copy()
         nodes[: self.n_devices, 3] = self.collected
-        uavs = np.empty((self.n_uavs, 5), dtype=np.float32)
-        uavs[:, 0:2] = self.uav_xy / self.area_m
-        uavs[:, 2] = self.storage_mb / float(self.config["storage_mb"])
-        uavs[:, 3] = np.clip(self.battery_left_j / self.battery_j, 0.0, 1.0)
-        uavs[:, 4] = self.active
+        observed = [min(self.current, self.n_uavs - 1)] if self.sequential else slice(None)
+        uav_xy = self.uav_xy[observed]
+        uavs = np.empty((len(uav_xy), 5), dtype=np.float32)
+        uavs[:, 0:2] = uav_xy / self.area_m
+        uavs[:, 2] = self.storage_mb[observed] / float(self.config["storage_mb"])
+        uavs[:, 3] = np.clip(self.battery_left_j[observed] / self.battery_j, 0.0, 1.0)
+        if self.sequential:
+            uavs[:, 4] = max(self.n_uavs - 1 - self.current, 0) / self.n_uavs  # share of the fleet still grounded
+        else:
+            uavs[:, 4] = self.active
         return {
             "nodes": nodes,
             "node_mask": self._node_mask.copy(),
@@ -353,9 +417,15 @@ class UavDataCollectionEnv(gym.Env):
     ) -> dict[str, Any]:
         """Fly planned routes (device indices per UAV, depot excluded) and return the final ``info``.
 
-        Each UAV takes its next planned device every step and returns when its route is done; a planned visit the mask
-        forbids is counted in ``invalid_actions`` and sends that UAV home (the rest of its route stays uncollected).
+        The routes are flown in parallel mode by this env or, for a sequential env, by a parallel twin with the same
+        constants (the energy of a plan does not depend on the mode; the sequential depot rule would refuse a plan
+        that leaves a UAV on the ground while devices remain). Each UAV takes its next planned device every step and
+        returns when its route is done; a planned visit the mask forbids is counted in ``invalid_actions`` and sends
+        that UAV home (the rest of its route stays uncollected).
         """
+        if self.sequential:
+            twin = UavDataCollectionEnv(construction="parallel", **self.config)
+            return twin.replay_routes(routes, instance=instance, seed=seed)
         if len(routes) > self.n_uavs:
             raise ValueError(f"routes must have at most n_uavs={self.n_uavs} entries, got {len(routes)}")
         options = None if instance is None else {"instance": instance}

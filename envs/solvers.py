@@ -25,7 +25,7 @@ DATA_UNIT_MB = 1e-3
 
 
 def _private_env(env: UavDataCollectionEnv) -> UavDataCollectionEnv:
-    return UavDataCollectionEnv(**env.config)
+    return UavDataCollectionEnv(construction="parallel", **env.config)
 
 
 def _drive(

@@ -2,7 +2,8 @@
 
 Envs ``[k * G, (k + 1) * G)`` form group ``k``: they start a round from the same initial state (eq. 21). A step is
 *valid* while its env has not yet finished its first episode of the round; later steps belong to an auto-reset
-episode and are masked out of the returns and the loss.
+episode and are masked out of the returns and the loss. A valid step may also be *forced* (not a policy decision,
+e.g. POMO's distinct first actions): it counts in the return but not in the loss.
 """
 
 from __future__ import annotations
@@ -161,6 +162,7 @@ class GroupRolloutBuffer(BaseBuffer):
         self.rewards = np.zeros(shape, dtype=np.float32)
         self.log_probs = np.zeros(shape, dtype=np.float32)
         self.valid = np.zeros(shape, dtype=bool)
+        self.trainable = np.zeros(shape, dtype=bool)
         self.advantages = np.zeros(shape, dtype=np.float32)
         if self.dist_params is not None:
             self.dist_params = np.zeros((*shape, self.dist_params.shape[-1]), dtype=np.float32)
@@ -178,6 +180,7 @@ class GroupRolloutBuffer(BaseBuffer):
         valid: np.ndarray,
         log_prob: th.Tensor,
         dist_params: th.Tensor | None,
+        trainable: np.ndarray | None = None,
     ) -> None:
         """Store one step of every env.
 
@@ -188,6 +191,7 @@ class GroupRolloutBuffer(BaseBuffer):
         :param valid: Whether each env is still in its first episode of the round.
         :param log_prob: Log-probabilities of the actions under the behaviour policy.
         :param dist_params: Parameters of the behaviour distribution (see :mod:`sb3_tgrpo.kl`), or ``None``.
+        :param trainable: Which valid steps enter the loss (``None``: all of them); a forced step is valid only.
         """
         if self.full:
             raise ValueError(f"GroupRolloutBuffer is full: buffer_size={self.buffer_size} steps were already added")
@@ -201,6 +205,7 @@ class GroupRolloutBuffer(BaseBuffer):
         self.gaussian_actions[self.pos] = action if gaussian_action is None else gaussian_action
         self.rewards[self.pos] = reward
         self.valid[self.pos] = valid
+        self.trainable[self.pos] = valid if trainable is None else np.logical_and(valid, trainable)
         self.log_probs[self.pos] = log_prob.detach().cpu().numpy()
         if self.store_dist_params:
             if dist_params is None:
@@ -217,6 +222,11 @@ class GroupRolloutBuffer(BaseBuffer):
         """Number of valid (state, action) samples in the round."""
         return int(self.valid.sum())
 
+    @property
+    def n_trainable(self) -> int:
+        """Number of valid samples that enter the loss (the valid ones that were not forced)."""
+        return int(self.trainable.sum())
+
     def compute_group_advantages(self) -> None:
         """Fill ``advantages`` (eqs. 22-25, broadcast over each trajectory; or process supervision) from the round."""
         rewards = self.rewards[: self.pos].astype(np.float64)
@@ -230,15 +240,15 @@ class GroupRolloutBuffer(BaseBuffer):
         self.advantages[: self.pos] = np.where(valid, advantages, 0.0)
 
     def get(self, batch_size: int | None = None) -> Generator[GroupRolloutBufferSamples, None, None]:
-        """Minibatches of the valid steps in a random order.
+        """Minibatches of the trainable (valid, not forced) steps in a random order.
 
-        :param batch_size: Samples per minibatch; ``None`` yields all valid steps at once.
+        :param batch_size: Samples per minibatch; ``None`` yields all trainable steps at once.
         """
-        if self.n_valid == 0:
-            raise ValueError("GroupRolloutBuffer.get: the round has no valid step")
+        if self.n_trainable == 0:
+            raise ValueError("GroupRolloutBuffer.get: the round has no trainable step")
         if self._flat is None:
-            # Gather the valid steps once per round; the epochs then only permute them.
-            mask = self.valid[: self.pos]
+            # Gather the trainable steps once per round; the epochs then only permute them.
+            mask = self.trainable[: self.pos]
             flat = {"actions": self.actions, "gaussian_actions": self.gaussian_actions, "log_probs": self.log_probs}
             flat["advantages"] = self.advantages
             if self.dist_params is not None:
@@ -248,7 +258,7 @@ class GroupRolloutBuffer(BaseBuffer):
             else:
                 flat["obs"] = self.observations
             self._flat = {key: value[: self.pos][mask] for key, value in flat.items()}
-        n_samples = self.n_valid
+        n_samples = self.n_trainable
         batch_size = n_samples if batch_size is None else batch_size
         indices = np.random.permutation(n_samples)
         for start in range(0, n_samples, batch_size):

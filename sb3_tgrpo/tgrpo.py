@@ -74,6 +74,11 @@ class TGRPO(OnPolicyAlgorithm):
         (as PPO does); ``None`` for no limit.
     :param process: ``False``: the paper's outcome advantage (eq. 25) on every step; ``True``: process supervision,
         step rewards normalised over the group and the discounted reward-to-go of the normalised rewards.
+    :param distinct_first_actions: POMO's multiple starts: the first action of the G members of a group is not
+        sampled but drawn without replacement from the actions the start's ``action_mask`` allows (so the group
+        explores G different first moves; with fewer allowed actions than G they repeat). These forced steps count
+        in the returns but not in the loss. Needs a ``Discrete`` (or one-entry ``MultiDiscrete``) action space and
+        a Dict observation with an ``action_mask`` key.
     :param fixed_start: ``None``: a fresh initial state per group and round; an int: every group of every round
         starts from ``reset(seed=fixed_start)`` (Algorithm 3's given initial state s0).
     :param loss_aggregation: ``"trajectory"``: eq. 28, sum over steps and mean over trajectories; ``"token"``:
@@ -114,6 +119,7 @@ class TGRPO(OnPolicyAlgorithm):
         target_kl: float | None = None,
         process: bool = False,
         fixed_start: int | None = None,
+        distinct_first_actions: bool = False,
         loss_aggregation: str = "trajectory",
         kl_estimator: str = "auto",
         std_delta: float = 1e-8,
@@ -154,6 +160,7 @@ class TGRPO(OnPolicyAlgorithm):
         self.target_kl = target_kl
         self.process = process
         self.fixed_start = fixed_start
+        self.distinct_first_actions = distinct_first_actions
         self.loss_aggregation = loss_aggregation
         self.kl_estimator = kl_estimator
         self.std_delta = std_delta
@@ -190,6 +197,18 @@ class TGRPO(OnPolicyAlgorithm):
                 self.fixed_start is None or isinstance(self.fixed_start, (int, np.integer)),
             ),
         ]
+        if self.distinct_first_actions:
+            space = self.action_space
+            one_choice = isinstance(space, spaces.Discrete) or (
+                isinstance(space, spaces.MultiDiscrete) and space.nvec.size == 1
+            )
+            obs_space = self.observation_space
+            has_mask = isinstance(obs_space, spaces.Dict) and "action_mask" in obs_space.spaces
+            if not (one_choice and has_mask):
+                raise ValueError(
+                    "distinct_first_actions=True needs a Discrete (or one-entry MultiDiscrete) action space and a Dict "
+                    f"observation with an 'action_mask' key, got {space} and {type(obs_space).__name__}"
+                )
         if not callable(self.clip_range):
             checks.append(("clip_range", self.clip_range, self.clip_range > 0.0))
         for name, value, ok in checks:
@@ -254,6 +273,24 @@ class TGRPO(OnPolicyAlgorithm):
             group_seeds = np.random.randint(0, 2**31 - 1, size=self.rollout_buffer.n_groups)
         return np.repeat(group_seeds, self.group_size).tolist()
 
+    def _distinct_first_actions(self, action_mask: np.ndarray) -> np.ndarray:
+        """One first action per env: G distinct allowed actions per group, without replacement (POMO's starts).
+
+        :param action_mask: the start observations' masks, shape ``(n_envs, ...)``; members of a group share one.
+        :return: actions, shape ``(n_envs,)``
+        """
+        group_size = self.group_size
+        masks = np.asarray(action_mask).reshape(self.n_envs, -1) > 0.5
+        actions = np.zeros(self.n_envs, dtype=np.int64)
+        for start in range(0, self.n_envs, group_size):
+            allowed = np.flatnonzero(masks[start])
+            if allowed.size == 0:
+                raise ValueError("distinct_first_actions: a start observation's action_mask allows no action")
+            repeats = -(-group_size // allowed.size)
+            draws = np.concatenate([np.random.permutation(allowed) for _ in range(repeats)])
+            actions[start : start + group_size] = draws[:group_size]
+        return actions
+
     def collect_rollouts(  # type: ignore[override]
         self, env: VecEnv, callback: BaseCallback, rollout_buffer: GroupRolloutBuffer, n_rollout_steps: int
     ) -> bool:
@@ -278,7 +315,12 @@ class TGRPO(OnPolicyAlgorithm):
         while n_steps < n_rollout_steps and alive.any():
             with th.no_grad():
                 distribution = self.policy.get_distribution(obs_as_tensor(self._last_obs, self.device))
-                actions = distribution.get_actions()
+                forced = self.distinct_first_actions and n_steps == 0
+                if forced:
+                    first = self._distinct_first_actions(self._last_obs["action_mask"])  # type: ignore[index]
+                    actions = th.as_tensor(first, device=self.device).reshape(-1, *self.action_space.shape)
+                else:
+                    actions = distribution.get_actions()
                 gaussian_actions = (
                     distribution.gaussian_actions
                     if isinstance(distribution, SquashedDiagGaussianDistribution)
@@ -312,6 +354,7 @@ class TGRPO(OnPolicyAlgorithm):
                 alive,
                 log_probs,
                 dist_params,
+                trainable=np.zeros_like(alive) if forced else None,
             )
             self._last_obs = new_obs  # type: ignore[assignment]
             self._last_episode_starts = dones
@@ -371,7 +414,7 @@ class TGRPO(OnPolicyAlgorithm):
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         clip_range = self.clip_range(self._current_progress_remaining)  # type: ignore[operator]
-        steps_per_trajectory = self.rollout_buffer.n_valid / self.n_envs
+        steps_per_trajectory = self.rollout_buffer.n_trainable / self.n_envs
 
         history: dict[str, list[float]] = {}
         continue_training = True

@@ -16,13 +16,14 @@ import envs  # noqa: F401  (registers the ids)
 from envs.data_collection import UavDataCollectionEnv
 
 ENV_ID = "armait/UavDataCollection-v0"
+PARALLEL = {"construction": "parallel"}
 
 
 def masked_random_action(obs: dict[str, np.ndarray], rng: np.random.Generator, p_depot: float = 0.05) -> np.ndarray:
     action = []
     for row in obs["action_mask"]:
         devices = np.flatnonzero(row[1:]) + 1
-        if len(devices) and rng.random() > p_depot:
+        if len(devices) and (rng.random() > p_depot or not row[0]):
             action.append(int(rng.choice(devices)))
         else:
             action.append(0)
@@ -40,20 +41,71 @@ def run_episode(env: gym.Env, seed: int, policy_seed: int) -> tuple[list[float],
     return rewards, info
 
 
-def test_check_env_passes():
+@pytest.mark.parametrize("construction", ["sequential", "parallel"])
+def test_check_env_passes(construction):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # SB3 only remarks that the token arrays are 2-D
-        check_env(UavDataCollectionEnv(n_devices=20, n_uavs=3))
+        check_env(UavDataCollectionEnv(n_devices=20, n_uavs=3, construction=construction))
 
 
 def test_registered_and_spaces():
-    env = gym.make(ENV_ID, n_devices=30, n_uavs=2, max_devices=40)
+    env = gym.make(ENV_ID, n_devices=30, n_uavs=2, max_devices=40, **PARALLEL)
     obs, _ = env.reset(seed=1)
     assert env.observation_space.contains(obs)
     assert env.action_space.nvec.tolist() == [41, 41]
     assert obs["nodes"].shape == (40, 4) and obs["node_mask"].sum() == 30
     assert not obs["action_mask"][:, 31:].any() and obs["action_mask"][:, 0].all()
     assert env.unwrapped.action_masks().shape == (2 * 41,)
+
+
+def test_sequential_is_the_default_and_observes_the_current_uav():
+    env = gym.make(ENV_ID, n_devices=30, n_uavs=2, max_devices=40)
+    obs, _ = env.reset(seed=1)
+    assert env.observation_space.contains(obs)
+    assert env.action_space.n == 41
+    assert obs["uavs"].shape == (1, 5) and obs["action_mask"].shape == (1, 41)
+    # Grounded with devices to serve: the depot is not allowed (every UAV that takes off serves a device).
+    assert obs["action_mask"][0, 0] == 0.0 and obs["action_mask"][0, 1:31].all()
+    assert obs["uavs"][0, 4] == pytest.approx(0.5)  # one of the two UAVs still waits on the ground
+
+
+def test_sequential_hands_over_to_the_next_uav():
+    env = UavDataCollectionEnv(n_devices=2, n_uavs=2)
+    obs, _ = env.reset(options={"instance": two_device_instance()})
+    obs, _, _, _, _ = env.step(1)  # UAV 0 collects A
+    assert obs["action_mask"][0].tolist() == [1.0, 0.0, 1.0]  # airborne and not the last UAV: may return
+    obs, _, terminated, _, _ = env.step(0)  # UAV 0 flies home; UAV 1 takes over at the depot
+    assert not terminated and env.current == 1 and obs["uavs"][0, 4] == 0.0
+    assert obs["action_mask"][0].tolist() == [0.0, 0.0, 1.0]  # the last UAV serves what it can
+    _, _, terminated, _, info = env.step(2)
+    assert terminated and info["routes"] == [[0], [1]] and info["uncollected"] == 0
+
+
+@pytest.mark.parametrize("action", [1.5, float("nan"), "1", None])
+def test_non_integer_actions_are_invalid_not_truncated(action):
+    env = UavDataCollectionEnv(n_devices=2, n_uavs=1)
+    env.reset(options={"instance": two_device_instance()})
+    _, _, terminated, _, info = env.step(np.array([action], dtype=object))
+    assert info["invalid_actions"] == 1 and env.collected.sum() == 0
+
+
+def test_sequential_and_parallel_price_a_plan_alike():
+    instance = UavDataCollectionEnv(n_devices=25, n_uavs=3).sample_instance(seed=4)
+    routes = [list(range(0, 9)), list(range(9, 25))]
+    parallel = UavDataCollectionEnv(n_devices=25, n_uavs=3, **PARALLEL).replay_routes(routes, instance=instance)
+    sequential = UavDataCollectionEnv(n_devices=25, n_uavs=3)
+    obs, _ = sequential.reset(options={"instance": instance})
+    info, total = {}, 0.0
+    for route in routes:
+        for device in route:
+            _, reward, _, _, info = sequential.step(device + 1)
+            total += reward
+        if route is not routes[-1]:
+            _, reward, _, _, info = sequential.step(0)
+            total += reward
+    assert info["energy_j"] == pytest.approx(parallel["energy_j"], rel=1e-12)
+    assert info["routes"][:2] == parallel["routes"][:2]
+    assert total == pytest.approx(-info["energy_j"] / sequential.reward_scale_j, rel=1e-12)
 
 
 def test_same_seed_same_instance_and_episode():
@@ -100,7 +152,7 @@ def test_hand_worked_two_device_energy():
 
 
 def test_conflict_goes_to_lower_index_and_is_counted():
-    env = UavDataCollectionEnv(n_devices=2, n_uavs=2)
+    env = UavDataCollectionEnv(n_devices=2, n_uavs=2, **PARALLEL)
     env.reset(options={"instance": two_device_instance()})
     _, _, _, _, info = env.step(np.array([1, 1]))
     assert info["conflicts"] == 1
@@ -109,7 +161,7 @@ def test_conflict_goes_to_lower_index_and_is_counted():
 
 
 def test_forbidden_action_becomes_return_and_is_counted():
-    env = UavDataCollectionEnv(n_devices=2, n_uavs=2)
+    env = UavDataCollectionEnv(n_devices=2, n_uavs=2, **PARALLEL)
     env.reset(options={"instance": two_device_instance()})
     env.step(np.array([1, 0]))  # UAV 0 collects A; UAV 1 ends its (empty) route
     _, _, terminated, _, info = env.step(np.array([1, 2]))  # A is collected: forbidden for UAV 0; UAV 1 is home
@@ -120,17 +172,18 @@ def test_forbidden_action_becomes_return_and_is_counted():
 
 def test_battery_mask_matches_hand_check():
     # 20 J of battery cannot even cover a climb (300 J): nothing but the depot is allowed.
-    env = UavDataCollectionEnv(n_devices=2, n_uavs=1, battery_mah=0.5, battery_v=11.1)
+    env = UavDataCollectionEnv(n_devices=2, n_uavs=1, battery_mah=0.5, battery_v=11.1, **PARALLEL)
     obs, _ = env.reset(options={"instance": two_device_instance()})
     assert obs["action_mask"].tolist() == [[1.0, 0.0, 0.0]]
     # Storage smaller than A's data but larger than B's: only B.
-    env = UavDataCollectionEnv(n_devices=2, n_uavs=1, storage_mb=0.7)
+    env = UavDataCollectionEnv(n_devices=2, n_uavs=1, storage_mb=0.7, **PARALLEL)
     obs, _ = env.reset(options={"instance": two_device_instance()})
     assert obs["action_mask"].tolist() == [[1.0, 0.0, 1.0]]
 
 
 def naive_mask(env: UavDataCollectionEnv) -> np.ndarray:
-    """Per UAV and device, in plain Python floats, straight from the model's formulas."""
+    """Per UAV and device, in plain Python floats, straight from the model's formulas; in sequential mode the current
+    UAV's row with the depot rule (allowed when airborne and not last, or when no device is feasible)."""
     per_m = 75.0 / 10.0
     climb = per_m * 20.0
     mask = np.zeros((env.n_uavs, env.max_devices + 1), dtype=bool)
@@ -146,6 +199,11 @@ def naive_mask(env: UavDataCollectionEnv) -> np.ndarray:
             hover = 50.0 * (t_col + 0.01 * t_col) + 50.0 * 0.01 * t_col + 0.5 * t_col
             home = per_m * math.dist(env.devices_xy[i], env.depot_xy) + climb
             mask[k, i + 1] = out + hover + home <= env.battery_left_j[k] + 1e-9
+    if env.sequential:
+        k = min(env.current, env.n_uavs - 1)
+        row = mask[k : k + 1].copy()
+        row[0, 0] = not row[0, 1:].any() or (bool(env.airborne[k]) and k < env.n_uavs - 1)
+        return row
     return mask
 
 
@@ -157,10 +215,16 @@ def naive_mask(env: UavDataCollectionEnv) -> np.ndarray:
     storage=st.floats(0.5, 20.0),
     battery_mah=st.floats(5.0, 400.0),
     p_depot=st.floats(0.0, 0.3),
+    construction=st.sampled_from(["sequential", "parallel"]),
 )
-def test_invariants_under_random_masked_play(seed, n_devices, n_uavs, storage, battery_mah, p_depot):
+def test_invariants_under_random_masked_play(seed, n_devices, n_uavs, storage, battery_mah, p_depot, construction):
     env = UavDataCollectionEnv(
-        n_devices=n_devices, n_uavs=n_uavs, storage_mb=storage, battery_mah=battery_mah, area_m=300.0
+        n_devices=n_devices,
+        n_uavs=n_uavs,
+        storage_mb=storage,
+        battery_mah=battery_mah,
+        area_m=300.0,
+        construction=construction,
     )
     rng = np.random.default_rng(seed)
     obs, _ = env.reset(seed=seed)
@@ -229,7 +293,7 @@ def test_bad_reset_options_raise(options, fragment):
 
 
 def test_bad_action_shape_raises():
-    env = UavDataCollectionEnv(n_devices=3, n_uavs=2)
+    env = UavDataCollectionEnv(n_devices=3, n_uavs=2, **PARALLEL)
     env.reset(seed=0)
     with pytest.raises(ValueError, match="action must have 2 entries"):
         env.step(np.array([0, 0, 0]))

@@ -43,3 +43,17 @@ def test_solve_writes_plots_and_table_and_rejects_bad_input(tmp_path):
     assert all((out / f"routes_{name}.png").is_file() for name in ("pyvrp", "greedy", "sweep"))
     assert main(["solve", "--n-devices", "0", "--out", str(tmp_path / "bad")]) == 2
     assert not (tmp_path / "bad").exists()
+
+
+def test_demo_plans_with_the_shipped_checkpoint(tmp_path, capsys):
+    out = tmp_path / "demo"
+    mission = MISSION.replace("Dispatch 2 UAVs", "Dispatch 4 UAVs").replace("8 IoT devices", "12 IoT devices")
+    argv = ["demo", "--mission", mission, "--instances", "1", "--time-limit", "0.1", "--search", "greedy"]
+    argv += ["--out", str(out), "--qdrant-path", str(tmp_path / "qdrant"), "--threads", "1"]
+    assert main(argv) == 0
+    assert "shipped checkpoint dc50" in capsys.readouterr().out
+    assert not (out / "logs").exists()  # nothing was trained
+    with (out / "energy.csv").open() as stream:
+        rows = {row["planner"]: row for row in csv.DictReader(stream)}
+    assert float(rows["mait+tgrpo"]["uncollected"]) == 0.0
+    assert main([*argv[:-4], "--search", "beam", "--out", str(tmp_path / "z")]) == 2

@@ -91,7 +91,7 @@ def test_tool_cards_come_from_env_params(kb):
     card = next(d for d in kb.store.filter_documents() if d.id == "tool:armait/UavDataCollection-v0")
     for param in UavDataCollectionEnv.PARAMS:
         assert param.describe() in card.content
-    assert "MultiDiscrete" in card.content and "action mask" in card.content
+    assert "Discrete(" in card.content and "action mask" in card.content
 
 
 # ------------------------------------------------------------------ Algorithm 1

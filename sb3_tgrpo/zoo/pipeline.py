@@ -1,8 +1,10 @@
 """``armait demo``: the whole ARMAIT loop on one mission, end to end.
 
 1. **Plan** (paper Algorithm 1): the agentic RAG planner turns the mission text into a spec and rl-zoo YAML.
-2. **Train** (Algorithms 2-3): rl-zoo's trainer runs T-GRPO with the planned MAIT architecture on that YAML.
-3. **Compare**: the trained planner and the classical baselines fly the same held-out instances and the env scores
+2. **Train** (Algorithms 2-3): for a data-collection mission that a shipped checkpoint serves (same fleet size,
+   N <= its ``max_devices``), the demo loads it (``armait.checkpoints``) and plans with its inference search; with
+   ``--train``, or for any other mission, rl-zoo's trainer runs T-GRPO with the planned MAIT architecture on the YAML.
+3. **Compare**: the learned planner and the classical baselines fly the same held-out instances and the env scores
    all of them: PyVRP, sweep and greedy routes for data collection (with one route plot per planner, PNG), the
    all-local, random, k-means-hover and greedy-move baselines for MEC. The table lands in ``--out`` as Markdown
    and CSV.
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -89,22 +92,35 @@ def mec_row(name: str, infos: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def compare(model_path: Path, spec: Any, out: Path, n_instances: int, seed: int, time_limit: float) -> str:
-    """Fly the trained model and the classical baselines on held-out instances; write the table (and, for the
+def shipped_planner(spec: Any, search: str) -> Baseline | None:
+    """The shipped checkpoint's planner for a data-collection spec it serves, else None."""
+    from armait.checkpoints import SHIPPED, checkpoint_for, load_planner
+
+    kwargs = spec.env_kwargs
+    if spec.scenario != "data_collection" or int(kwargs.get("n_uavs", 4)) != 4 or not SHIPPED:
+        return None
+    n_devices = int(kwargs.get("n_devices", 500))
+    try:
+        path = checkpoint_for(n_devices)
+    except ValueError:
+        return None
+    return load_planner(path, search, n_devices=n_devices)
+
+
+def compare(learned: Baseline, spec: Any, out: Path, n_instances: int, seed: int, time_limit: float) -> str:
+    """Fly the learned planner and the classical baselines on held-out instances; write the table (and, for the
     data-collection env, one route plot per planner)."""
     import gymnasium as gym
 
     from envs.cli import ROUTE_COLUMNS, route_row, save_route_plot, write_tables
     from envs.mec_baselines import MEC_BASELINES
     from envs.solvers import make_solvers
-    from sb3_tgrpo import TGRPO
 
     env = gym.make(spec.env_id, **spec.env_kwargs).unwrapped
-    model = TGRPO.load(model_path, device="cpu")
 
     instances = [env.sample_instance(seed + 10_000 + k) for k in range(n_instances)]
     routing = hasattr(env, "replay_routes")
-    planners: dict[str, Baseline] = {"mait+tgrpo": TrainedPlanner(model)}
+    planners: dict[str, Baseline] = {"mait+tgrpo": learned}
     if routing:
         planners.update(make_solvers(time_limit))
     else:
@@ -120,8 +136,12 @@ def compare(model_path: Path, spec: Any, out: Path, n_instances: int, seed: int,
 
 def run_demo(args: argparse.Namespace) -> int:
     """Handler of ``armait demo``."""
+    from armait.checkpoints import SEARCH_PRESETS
     from rag.mission import MissionError
 
+    if args.search not in SEARCH_PRESETS:
+        print(f"armait demo: --search must be one of {sorted(SEARCH_PRESETS)}, got {args.search!r}", file=sys.stderr)
+        return 2
     if args.timesteps < 1 or args.instances < 1 or not args.time_limit > 0:
         print(
             f"armait demo: --timesteps and --instances must be >= 1 and --time-limit > 0, got {args.timesteps}, "
@@ -138,10 +158,22 @@ def run_demo(args: argparse.Namespace) -> int:
         f"[1/3] plan: {spec.env_id} {spec.env_kwargs}; MAIT {spec.model.n_layers} layers at "
         f"{spec.model.attention_ratio} attention, {spec.model.head} head; T-GRPO G={spec.training.group_size}"
     )
-    print(f"[2/3] train: T-GRPO for {args.timesteps} steps (rl-zoo, {hyperparams})", flush=True)
-    model_path = train(spec.env_id, hyperparams, out / "logs", args.timesteps, args.seed, args.threads)
+    learned = None if args.train else shipped_planner(spec, args.search)
+    if learned is not None:
+        meta = learned.metadata
+        print(
+            f"[2/3] learned planner: shipped checkpoint {meta.get('recipe')} ({meta.get('timesteps')} training steps, "
+            f"seed {meta.get('seed')}), {args.search} search; --train trains from scratch instead",
+            flush=True,
+        )
+    else:
+        from sb3_tgrpo import TGRPO
+
+        print(f"[2/3] train: T-GRPO for {args.timesteps} steps (rl-zoo, {hyperparams})", flush=True)
+        model_path = train(spec.env_id, hyperparams, out / "logs", args.timesteps, args.seed, args.threads)
+        learned = TrainedPlanner(TGRPO.load(model_path, device="cpu"))
     print(f"[3/3] compare on {args.instances} held-out instances", flush=True)
-    print(compare(model_path, spec, out, args.instances, args.seed, args.time_limit))
+    print(compare(learned, spec, out, args.instances, args.seed, args.time_limit))
     print(f"wrote {out}/plan/, {out}/logs/, {out}/energy.md, {out}/energy.csv (and route plots for routing missions)")
     return 0
 
@@ -150,7 +182,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``armait demo``."""
     demo = subparsers.add_parser("demo", help="plan a mission, train MAIT with T-GRPO, compare with classical solvers")
     demo.add_argument("--mission", default=DEFAULT_MISSION, help="the mission in plain language")
-    demo.add_argument("--timesteps", type=int, default=30_000, help="T-GRPO training steps")
+    demo.add_argument("--train", action="store_true", help="train from scratch even when a checkpoint serves")
+    demo.add_argument("--search", default="augment", help="the shipped planner's search: greedy, sample, augment")
+    demo.add_argument("--timesteps", type=int, default=30_000, help="T-GRPO training steps (with --train)")
     demo.add_argument("--instances", type=int, default=5, help="held-out instances for the comparison")
     demo.add_argument("--time-limit", type=float, default=2.0, help="PyVRP search seconds per instance")
     demo.add_argument("--seed", type=int, default=0)

@@ -1,0 +1,67 @@
+"""The shipped planner checkpoints (weights-only ``.pt`` files beside this module) and the search presets.
+
+Each checkpoint was trained by one recorded command (docs/pretrained.md). :func:`checkpoint_for` picks the one that
+serves an instance size: the smallest ``max_devices`` that holds it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from armait.planner import LearnedPlanner
+
+FOLDER = Path(__file__).resolve().parent
+
+#: name -> the largest N each shipped Case 2 checkpoint serves. MAIT's weights do not depend on N, so the N = 100
+#: checkpoint is rebuilt with 500 token slots for the paper's scale (docs/pretrained.md gives its measured gap).
+SHIPPED: dict[str, int] = {"dc50": 50, "dc100": 500}
+
+#: ``--search`` presets: (search, n_samples, n_starts), sized for about 2 s per instance at N <= 100 on 2 cores.
+SEARCH_PRESETS: dict[str, tuple[str, int, int]] = {
+    "greedy": ("greedy", 1, 1),
+    "sample": ("sample", 127, 1),
+    "augment": ("augment", 1, 8),
+    "augment-sample": ("augment-sample", 7, 2),
+}
+
+
+def shipped_path(name: str) -> Path:
+    return FOLDER / f"{name}.pt"
+
+
+def checkpoint_for(n_devices: int) -> Path:
+    """The shipped checkpoint with the smallest ``max_devices >= n_devices``.
+
+    :raises ValueError: naming the largest size a shipped checkpoint serves
+    """
+    available = {name: size for name, size in SHIPPED.items() if shipped_path(name).is_file()}
+    fitting = [name for name, size in sorted(available.items(), key=lambda item: item[1]) if size >= n_devices]
+    if not fitting:
+        largest = max(available.values(), default=0)
+        raise ValueError(
+            f"no shipped checkpoint serves {n_devices} devices (the largest serves max_devices={largest}); "
+            "train one with `armait train-planner` and pass --checkpoint"
+        )
+    return shipped_path(fitting[0])
+
+
+def serving_size(path: str | Path) -> int:
+    """The largest N a checkpoint serves: its :data:`SHIPPED` size, or for another file 0 (its own max_devices)."""
+    path = Path(path)
+    return SHIPPED.get(path.stem, 0) if path.parent == FOLDER else 0
+
+
+def load_planner(path: str | Path, search: str = "greedy", n_devices: int | None = None) -> LearnedPlanner:
+    """Load a checkpoint with a search preset of :data:`SEARCH_PRESETS`.
+
+    :param n_devices: the largest instance it will plan; above the trained ``max_devices`` (and up to the shipped
+        checkpoint's serving size) the policy is rebuilt with that many token slots
+    """
+    if search not in SEARCH_PRESETS:
+        raise ValueError(f"search must be one of {sorted(SEARCH_PRESETS)}, got {search!r}")
+    mode, n_samples, n_starts = SEARCH_PRESETS[search]
+    planner = LearnedPlanner.load(path, mode, n_samples=n_samples, n_starts=n_starts)
+    if n_devices is not None and n_devices > planner.max_devices:
+        slots = min(int(n_devices), max(serving_size(path), planner.max_devices))
+        planner = LearnedPlanner.load(path, mode, n_samples=n_samples, n_starts=n_starts, max_devices=slots)
+    return planner

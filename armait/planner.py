@@ -1,0 +1,263 @@
+"""The learned Case 2 planner: a trained MAIT construction policy, inference search, and weights-only checkpoints.
+
+Search (Attention Model / POMO style). Every candidate is a complete plan built by the policy in the sequential env
+and priced by the env (energy plus the uncollected penalty); the best candidate's routes are returned.
+
+- ``greedy``: one rollout taking the most probable stop each step (eq. 15).
+- ``sample``: the greedy rollout and ``n_samples`` sampled ones.
+- ``augment``: the greedy rollout on each of the 8 symmetries of the square area (rotations and reflections keep
+  every distance, so a plan's energy is the same on all of them; the policy sees 8 different inputs).
+- ``augment-sample``: ``sample`` on each of the 8 symmetries.
+
+``n_starts > 1`` adds POMO's multiple starts: each of those rollouts begins at a different device (the ones nearest to
+the depot first), then follows the policy.
+
+Checkpoints are one ``.pt`` file of tensors and plain values, loaded with ``torch.load(weights_only=True)``, so a
+checkpoint cannot run code (SB3's ``.zip`` models unpickle Python objects: load only trusted ones).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.utils import obs_as_tensor
+
+from envs.baselines import RouteSolver
+from envs.data_collection import UavDataCollectionEnv
+
+SEARCHES = ("greedy", "sample", "augment", "augment-sample")
+CHECKPOINT_FORMAT = "armait-planner-1"
+
+
+def dihedral(xy: np.ndarray, area_m: float, k: int) -> np.ndarray:
+    """Symmetry ``k`` (0-7) of the square ``[0, area_m]^2``: k = 0 is the identity, k & 4 swaps x and y, k & 1 and
+    k & 2 reflect x and y.
+
+    :param xy: (..., 2) positions in metres
+    :param area_m: side of the square
+    :param k: symmetry index
+    :return: the mapped positions
+    """
+    if not 0 <= k < 8:
+        raise ValueError(f"symmetry index k must be in [0, 8), got {k}")
+    out = np.array(xy, dtype=np.float64)
+    if k & 4:
+        out = out[..., ::-1].copy()
+    if k & 1:
+        out[..., 0] = area_m - out[..., 0]
+    if k & 2:
+        out[..., 1] = area_m - out[..., 1]
+    return out
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One rollout to build: a symmetry of the instance, greedy or sampled, and an optional forced first device."""
+
+    symmetry: int = 0
+    deterministic: bool = True
+    first_device: int | None = None
+
+
+def candidates(search: str, n_samples: int, n_starts: int, start_devices: np.ndarray) -> list[Candidate]:
+    """The rollouts a search builds (see the module docstring)."""
+    if search not in SEARCHES:
+        raise ValueError(f"search must be one of {SEARCHES}, got {search!r}")
+    if n_samples < 1 or n_starts < 1:
+        raise ValueError(f"n_samples and n_starts must be >= 1, got n_samples={n_samples}, n_starts={n_starts}")
+    symmetries = range(8) if search.startswith("augment") else range(1)
+    starts: list[int | None] = [None] if n_starts == 1 else [int(d) for d in start_devices[:n_starts]]
+    out = []
+    for k in symmetries:
+        for first in starts:
+            out.append(Candidate(k, True, first))
+            if search.endswith("sample"):
+                out.extend(Candidate(k, False, first) for _ in range(n_samples))
+    return out
+
+
+def build_plans(
+    policy: Any, env_kwargs: dict[str, Any], instance: dict[str, np.ndarray], plan: list[Candidate], seed: int = 0
+) -> list[tuple[float, list[list[int]]]]:
+    """Roll out every candidate in lock step (one batched policy call per step) and price it.
+
+    :param policy: a MAIT policy for the sequential env (``get_distribution`` on observation batches)
+    :param env_kwargs: the env's constructor arguments (sequential construction)
+    :param instance: the instance in metres and MB
+    :param plan: the rollouts to build
+    :param seed: seed of the sampled rollouts
+    :return: per candidate, its cost in joules (energy + uncollected penalty) and its routes
+    """
+    from envs.batched import DataCollectionVecEnv
+
+    envs = DataCollectionVecEnv(len(plan), **env_kwargs)
+    area = envs.template.area_m
+    options = []
+    for candidate in plan:
+        mapped = dict(instance)
+        if candidate.symmetry:
+            mapped["depot_xy"] = dihedral(instance["depot_xy"], area, candidate.symmetry)
+            mapped["devices_xy"] = dihedral(instance["devices_xy"], area, candidate.symmetry)
+        options.append({"instance": mapped})
+    envs.set_options(options)
+    observations = envs.reset()
+    deterministic = th.tensor([c.deterministic for c in plan])
+    first = np.array([-1 if c.first_device is None else c.first_device for c in plan])
+    done = np.zeros(len(plan), dtype=bool)
+    infos: list[dict[str, Any]] = [{} for _ in plan]
+    generator = th.Generator().manual_seed(int(seed))
+    policy.set_training_mode(False)
+    first_step = True
+    while not done.all():
+        with th.no_grad():
+            distribution = policy.get_distribution(obs_as_tensor(observations, policy.device))
+            logits = distribution.conditional_logits(th.zeros(len(plan), 1, dtype=th.long))[:, 0].cpu()
+        greedy = logits.argmax(dim=-1)
+        sampled = th.multinomial(th.softmax(logits, dim=-1), 1, generator=generator).squeeze(-1)
+        actions = th.where(deterministic, greedy, sampled).numpy()
+        if first_step:
+            actions = np.where(first >= 0, first + 1, actions)
+            first_step = False
+        observations, _, terminated, step_infos = envs.step(actions)
+        for i in np.flatnonzero(terminated & ~done):
+            infos[i] = step_infos[i]  # rows already done have auto-reset: their later steps are ignored
+        done |= terminated
+    return [(float(info["energy_j"] + info["penalty_j"]), info["routes"]) for info in infos]
+
+
+class LearnedPlanner(RouteSolver):
+    """A trained MAIT construction policy behind the :class:`~envs.baselines.RouteSolver` interface.
+
+    :param policy: the trained policy (sequential-construction ``MaitPolicy``)
+    :param env_kwargs: the training env's arguments; its physical constants must match the env it plans for
+    :param search: ``greedy``, ``sample``, ``augment`` or ``augment-sample``
+    :param n_samples: sampled rollouts per symmetry and start (``sample`` searches)
+    :param n_starts: forced distinct first devices (POMO), nearest to the depot first; 1 = none
+    :param metadata: what the checkpoint records about its training
+    """
+
+    name = "learned"
+
+    def __init__(
+        self,
+        policy: Any,
+        env_kwargs: dict[str, Any],
+        search: str = "greedy",
+        n_samples: int = 16,
+        n_starts: int = 1,
+        metadata: dict[str, Any] | None = None,
+    ) -> None:
+        candidates(search, n_samples, n_starts, np.zeros(0))  # validates the arguments
+        self.policy = policy
+        self.env_kwargs = dict(env_kwargs)
+        self.max_devices = int(policy.observation_space["nodes"].shape[0])
+        self.search = search
+        self.n_samples = n_samples
+        self.n_starts = n_starts
+        self.metadata = dict(metadata or {})
+        self.last_search_time_s: float | None = None
+
+    def with_search(self, search: str, n_samples: int | None = None, n_starts: int | None = None) -> LearnedPlanner:
+        """The same policy with other search settings."""
+        return LearnedPlanner(
+            self.policy,
+            self.env_kwargs,
+            search,
+            self.n_samples if n_samples is None else n_samples,
+            self.n_starts if n_starts is None else n_starts,
+            self.metadata,
+        )
+
+    def _planning_kwargs(self, env: UavDataCollectionEnv) -> dict[str, Any]:
+        """The env's constants in the policy's token layout (its ``max_devices``)."""
+        config = dict(env.config)
+        config["max_devices"] = self.max_devices
+        config["n_devices"] = min(int(config["n_devices"]), self.max_devices)
+        if int(config["n_uavs"]) != int(self.env_kwargs.get("n_uavs", config["n_uavs"])):
+            raise ValueError(
+                f"n_uavs={config['n_uavs']} differs from the checkpoint's n_uavs={self.env_kwargs.get('n_uavs')}"
+            )
+        return config
+
+    def solve(self, instance, env, seed=None):
+        env = env.unwrapped
+        instance = env.validate_instance(instance)
+        n_devices = len(instance["data_mb"])
+        if n_devices > self.max_devices:
+            raise ValueError(
+                f"instance has {n_devices} devices, more than the checkpoint's max_devices={self.max_devices}"
+            )
+        start = time.perf_counter()
+        kwargs = self._planning_kwargs(env)
+        order = np.argsort(np.linalg.norm(instance["devices_xy"] - instance["depot_xy"], axis=1), kind="stable")
+        plan = candidates(self.search, self.n_samples, min(self.n_starts, n_devices), order)
+        results = build_plans(self.policy, kwargs, instance, plan, seed=0 if seed is None else int(seed))
+        best = min(range(len(results)), key=lambda i: results[i][0])
+        self.last_search_time_s = time.perf_counter() - start
+        return results[best][1]
+
+    # ------------------------------------------------------------------ checkpoints
+    def save(self, path: str | Path) -> Path:
+        """Write a weights-only checkpoint (atomically: a temporary file renamed into place)."""
+        path = Path(path)
+        payload = {
+            "format": CHECKPOINT_FORMAT,
+            "env_kwargs": self.env_kwargs,
+            "policy_kwargs": self.metadata.get("policy_kwargs", {}),
+            "metadata": self.metadata,
+            "state_dict": {key: value.detach().cpu() for key, value in self.policy.state_dict().items()},
+        }
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_name(path.name + ".partial")
+        th.save(payload, partial)
+        partial.replace(path)
+        return path
+
+    @classmethod
+    def load(
+        cls,
+        path: str | Path,
+        search: str = "greedy",
+        n_samples: int = 16,
+        n_starts: int = 1,
+        max_devices: int | None = None,
+    ) -> LearnedPlanner:
+        """Load a checkpoint written by :meth:`save` (weights only: no code runs).
+
+        :param max_devices: token slots of the rebuilt policy (default: the training env's). MAIT's weights do not
+            depend on the number of tokens, so a checkpoint trained at N = 100 can plan N = 500 (its temporal table
+            keeps the trained length; later steps share its last row).
+        :raises ValueError: when the file is missing or not an armait planner checkpoint
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise ValueError(f"checkpoint {str(path)!r} does not exist")
+        try:
+            payload = th.load(path, map_location="cpu", weights_only=True)
+        except Exception as error:  # a corrupt or foreign file: say which, not a pickle traceback
+            raise ValueError(f"checkpoint {str(path)!r} is not a weights-only armait checkpoint: {error}") from error
+        if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"checkpoint {str(path)!r} is not an {CHECKPOINT_FORMAT} checkpoint")
+        env_kwargs, policy_kwargs = dict(payload["env_kwargs"]), dict(payload["policy_kwargs"])
+        if max_devices is not None:
+            policy_kwargs["max_steps"] = int(
+                payload["state_dict"]["features_extractor.embedding.temporal.weight"].shape[0]
+            )
+            env_kwargs["max_devices"] = int(max_devices)
+            env_kwargs["n_devices"] = min(int(env_kwargs["n_devices"]), int(max_devices))
+        policy = make_policy(env_kwargs, policy_kwargs)
+        policy.load_state_dict(payload["state_dict"])
+        return cls(policy, env_kwargs, search, n_samples, n_starts, payload["metadata"])
+
+
+def make_policy(env_kwargs: dict[str, Any], policy_kwargs: dict[str, Any]) -> Any:
+    """A critic-free MAIT policy for the sequential env with these arguments (untrained)."""
+    from sb3_tgrpo.policies import MaitPolicy
+
+    env = UavDataCollectionEnv(construction="sequential", **env_kwargs)
+    return MaitPolicy(env.observation_space, env.action_space, lambda _: 0.0, **policy_kwargs)

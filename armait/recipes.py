@@ -1,0 +1,125 @@
+"""Named training recipes for the learned planners: env, T-GRPO and MAIT settings in one place.
+
+A recipe is the whole configuration of one shipped checkpoint, so ``armait train-planner --recipe NAME`` reproduces it
+from its seed. The CPU-sized model (3 attention layers, d = 128, one AM-style decoder layer with per-instance keys) is
+the default; the paper's stacks are the named encoder configs :data:`PAPER_ENCODERS`.
+"""
+
+from __future__ import annotations
+
+import ast
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+#: The paper's encoder stacks (Sec. IV-B and V-B), for ``policy_kwargs`` overrides.
+PAPER_ENCODERS: dict[str, dict[str, Any]] = {
+    "mait-15-0.3": {"n_layers": 15, "attention_ratio": 0.3},  # Case 2 (Sec. V-B)
+    "mait-10-0.7": {"n_layers": 10, "attention_ratio": 0.7},  # Case 1 (Sec. IV-B)
+}
+
+CPU_POLICY: dict[str, Any] = {
+    "d_model": 128,
+    "n_heads": 8,
+    "n_layers": 3,
+    "attention_ratio": 1.0,
+    "n_decoder_layers": 1,
+    "static_node_features": 3,
+    "extractor_kwargs": {"locate_agents": True, "node_state": "mask"},
+}
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """One learned planner's training configuration (Case 2, sequential construction).
+
+    :param name: the recipe's name
+    :param env_kwargs: ``UavDataCollectionEnv`` arguments of the training instances
+    :param group_size: G, rollouts per instance (with distinct forced first stops)
+    :param n_groups: instances per round
+    :param learning_rate: Adam's step size
+    :param policy_kwargs: ``MaitPolicy`` arguments
+    :param tgrpo_kwargs: further ``TGRPO`` arguments
+    :param n_validation: held-out validation instances for the learning curve
+    """
+
+    name: str
+    env_kwargs: dict[str, Any]
+    group_size: int = 50
+    n_groups: int = 4
+    learning_rate: float = 1e-3
+    policy_kwargs: dict[str, Any] = field(default_factory=lambda: dict(CPU_POLICY))
+    tgrpo_kwargs: dict[str, Any] = field(default_factory=dict)
+    n_validation: int = 10
+
+    @property
+    def n_devices(self) -> int:
+        return int(self.env_kwargs["n_devices"])
+
+    def tgrpo_arguments(self) -> dict[str, Any]:
+        """Keyword arguments of ``TGRPO`` (besides policy, env and seed)."""
+        arguments: dict[str, Any] = dict(
+            group_size=self.group_size,
+            n_steps=self.n_devices + int(self.env_kwargs.get("n_uavs", 4)) + 1,
+            batch_size=None,
+            n_epochs=1,
+            learning_rate=self.learning_rate,
+            gamma=1.0,
+            distinct_first_actions=True,
+            loss_aggregation="token",
+            max_grad_norm=1.0,
+            kl_coef=0.0,
+        )
+        arguments.update(self.tgrpo_kwargs)
+        return arguments
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def with_overrides(self, assignments: list[str]) -> Recipe:
+        """A copy with ``KEY=VALUE`` assignments applied: a recipe field (``group_size``, ``n_groups``,
+        ``learning_rate``, ``n_validation``), ``env.NAME``, ``policy.NAME`` or ``tgrpo.NAME``; VALUE is a Python
+        literal.
+
+        :raises ValueError: naming the assignment that is malformed or names no field
+        """
+        recipe = self
+        for assignment in assignments:
+            key, sep, text = assignment.partition("=")
+            if not sep or not key:
+                raise ValueError(f"--set expects KEY=VALUE, got {assignment!r}")
+            try:
+                value = ast.literal_eval(text)
+            except (ValueError, SyntaxError):
+                value = text
+            section, dot, name = key.partition(".")
+            tables = {"env": "env_kwargs", "policy": "policy_kwargs", "tgrpo": "tgrpo_kwargs"}
+            if dot and section in tables:
+                table = dict(getattr(recipe, tables[section]))
+                table[name] = value
+                recipe = replace(recipe, **{tables[section]: table})
+            elif not dot and key in ("group_size", "n_groups", "learning_rate", "n_validation"):
+                if isinstance(value, bool) or not isinstance(value, (int, float)) or value <= 0:
+                    raise ValueError(f"--set {key} must be a positive number, got {text!r}")
+                recipe = replace(recipe, **{key: type(getattr(recipe, key))(value)})
+            else:
+                raise ValueError(
+                    f"--set {key!r}: not a recipe field (group_size, n_groups, learning_rate, n_validation, env.*, "
+                    "policy.*, tgrpo.*)"
+                )
+        return recipe
+
+
+RECIPES: dict[str, Recipe] = {
+    "dc50": Recipe("dc50", {"n_devices": 50, "n_uavs": 4}),
+    "dc100": Recipe("dc100", {"n_devices": 100, "n_uavs": 4}),
+}
+
+
+def get_recipe(name: str) -> Recipe:
+    """The recipe called ``name``.
+
+    :raises ValueError: naming the known recipes
+    """
+    if name not in RECIPES:
+        raise ValueError(f"recipe must be one of {sorted(RECIPES)}, got {name!r}")
+    return RECIPES[name]

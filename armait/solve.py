@@ -1,0 +1,196 @@
+"""``armait solve``: plan data-collection missions with the learned planner and the classical solvers.
+
+- ``armait solve --instances FILE.json --planners learned,pyvrp,greedy,sweep --json OUT.json``: explicit instances
+  (a list of objects with ``depot_xy``, ``devices_xy`` and ``data_mb`` in metres and MB, and optional ``n_uavs``,
+  ``storage_mb``, ``battery_mah``, ``area_m``); OUT.json holds, per instance and planner, ``energy_wh``,
+  ``route_length_m`` (total horizontal length), ``n_routes``, ``uncollected``, ``invalid_actions`` and
+  ``solve_time_s``.
+- ``armait solve --n-devices 500``: one random instance, the classical solvers, route plots and a table in ``--out``.
+
+Every plan is scored by the env. The learned planner uses the shipped checkpoint that serves the instance's size
+(:func:`armait.checkpoints.checkpoint_for`) unless ``--checkpoint`` names one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+PLANNERS = ("learned", "pyvrp", "greedy", "sweep")
+INSTANCE_KEYS = ("depot_xy", "devices_xy", "data_mb")
+OPTIONAL_KEYS = ("n_uavs", "storage_mb", "battery_mah", "area_m")
+#: Devices per instance the command accepts (the env's arrays and PyVRP's matrix are allocated for N).
+MAX_DEVICES = 5000
+
+
+class InputError(ValueError):
+    """Bad command-line input: reported on stderr with exit status 2."""
+
+
+def read_instances(path: Path) -> list[dict[str, Any]]:
+    """Parse and check an instances file; every problem names the instance index and the field.
+
+    :raises InputError: on a missing or unreadable file, bad JSON, or a bad instance
+    """
+    try:
+        data = json.loads(path.read_text())
+    except OSError as error:
+        raise InputError(f"--instances {str(path)!r}: cannot read it ({error.strerror})") from error
+    except json.JSONDecodeError as error:
+        raise InputError(f"--instances {str(path)!r} is not JSON: {error}") from error
+    if not isinstance(data, list) or not data:
+        raise InputError(f"--instances {str(path)!r} must hold a non-empty JSON list of instance objects")
+    instances = []
+    for k, item in enumerate(data):
+        where = f"instances[{k}]"
+        if not isinstance(item, dict):
+            raise InputError(f"{where} must be an object, got {type(item).__name__}")
+        unknown = sorted(set(item) - set(INSTANCE_KEYS) - set(OPTIONAL_KEYS))
+        missing = [key for key in INSTANCE_KEYS if key not in item]
+        if unknown or missing:
+            raise InputError(f"{where}: missing key(s) {missing}, unknown key(s) {unknown}")
+        try:
+            arrays = {key: np.asarray(item[key], dtype=np.float64) for key in INSTANCE_KEYS}
+        except (TypeError, ValueError) as error:
+            raise InputError(f"{where}: depot_xy, devices_xy and data_mb must be numbers ({error})") from error
+        n = arrays["data_mb"].shape[0] if arrays["data_mb"].ndim == 1 else -1
+        if arrays["devices_xy"].shape != (n, 2) or not 1 <= n <= MAX_DEVICES:
+            raise InputError(
+                f"{where}: devices_xy must have shape (N, 2) and data_mb shape (N,) with 1 <= N <= {MAX_DEVICES}, got "
+                f"{arrays['devices_xy'].shape} and {arrays['data_mb'].shape}"
+            )
+        for key, value in arrays.items():
+            if not np.isfinite(value).all():
+                raise InputError(f"{where}.{key} must be finite numbers")
+        options = {key: item[key] for key in OPTIONAL_KEYS if key in item}
+        for key, value in options.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+                raise InputError(f"{where}.{key} must be a positive number, got {value!r}")
+        if "n_uavs" in options and (int(options["n_uavs"]) != options["n_uavs"] or options["n_uavs"] > 64):
+            raise InputError(f"{where}.n_uavs must be an integer in [1, 64], got {options['n_uavs']!r}")
+        instances.append({"arrays": arrays, "options": options})
+    return instances
+
+
+def make_env(instance: dict[str, Any], where: str):
+    """The env that prices ``instance`` (its optional constants applied)."""
+    from envs.data_collection import UavDataCollectionEnv
+
+    arrays, options = instance["arrays"], instance["options"]
+    kwargs: dict[str, Any] = {"n_devices": len(arrays["data_mb"]), "n_uavs": int(options.get("n_uavs", 4))}
+    kwargs.update({key: float(options[key]) for key in ("storage_mb", "battery_mah", "area_m") if key in options})
+    try:
+        env = UavDataCollectionEnv(**kwargs)
+        env.validate_instance(arrays)
+    except ValueError as error:
+        raise InputError(f"{where}: {error}") from error
+    return env
+
+
+def score(info: dict[str, Any]) -> dict[str, Any]:
+    """The reported figures of one plan (a final ``info``)."""
+    return {
+        "energy_wh": float(info["energy_wh"]),
+        "route_length_m": float(sum(info["route_lengths_m"])),
+        "n_routes": sum(1 for route in info["routes"] if route),
+        "uncollected": int(info["uncollected"]),
+        "invalid_actions": int(info["invalid_actions"]),
+        "solve_time_s": float(info["solve_time_s"]),
+    }
+
+
+def make_planners(names: list[str], args: argparse.Namespace, max_n: int) -> dict[str, Any]:
+    from envs.solvers import make_solvers
+
+    solvers: dict[str, Any] = make_solvers(args.time_limit)
+    planners = {}
+    for name in names:
+        if name == "learned":
+            from armait.checkpoints import checkpoint_for, load_planner
+
+            path = Path(args.checkpoint) if args.checkpoint else checkpoint_for(max_n)
+            planners[name] = load_planner(path, args.search, n_devices=max_n)
+        else:
+            planners[name] = solvers[name]
+    return planners
+
+
+def solve_instances(args: argparse.Namespace) -> int:
+    names = [name.strip() for name in args.planners.split(",") if name.strip()]
+    bad = [name for name in names if name not in PLANNERS]
+    if bad or not names:
+        raise InputError(f"--planners must be a comma-separated subset of {list(PLANNERS)}, got {args.planners!r}")
+    instances = read_instances(Path(args.instances))
+    envs = [make_env(instance, f"instances[{k}]") for k, instance in enumerate(instances)]
+    out = Path(args.json)
+    if out.exists() and out.is_dir():
+        raise InputError(f"--json {str(out)!r} is a folder, not a file")
+    planners = make_planners(names, args, max(len(inst["arrays"]["data_mb"]) for inst in instances))
+    if "learned" in planners:
+        limit = planners["learned"].max_devices
+        for k, instance in enumerate(instances):
+            n = len(instance["arrays"]["data_mb"])
+            if n > limit:
+                raise InputError(f"instances[{k}] has {n} devices, more than the checkpoint's max_devices={limit}")
+    results = []
+    for k, (instance, env) in enumerate(zip(instances, envs, strict=True)):
+        row: dict[str, Any] = {"instance": k, "n_devices": len(instance["arrays"]["data_mb"])}
+        for name, planner in planners.items():
+            row[name] = score(planner.evaluate(env, instance["arrays"], seed=args.seed))
+        results.append(row)
+        print(
+            f"instance {k}: " + ", ".join(f"{name} {row[name]['energy_wh']:.2f} Wh" for name in planners),
+            flush=True,
+        )
+    from envs.cli import atomic_write_bytes
+
+    payload = {"planners": names, "search": args.search, "time_limit_s": args.time_limit, "results": results}
+    try:
+        atomic_write_bytes(out, (json.dumps(payload, indent=1) + "\n").encode())
+    except OSError as error:
+        raise InputError(f"--json {str(out)!r}: cannot write it ({error.strerror})") from error
+    print(f"wrote {out}")
+    return 0
+
+
+def run_solve(args: argparse.Namespace) -> int:
+    """Handler of ``armait solve``."""
+    from armait.planner import SEARCHES
+
+    try:
+        if args.search not in SEARCHES:
+            raise InputError(f"--search must be one of {list(SEARCHES)}, got {args.search!r}")
+        if not args.time_limit > 0:
+            raise InputError(f"--time-limit must be > 0, got {args.time_limit}")
+        if args.instances is None:
+            from envs.cli import run_random_instance
+
+            return run_random_instance(args)
+        if args.json is None:
+            raise InputError("--instances needs --json OUT.json")
+        return solve_instances(args)
+    except InputError as error:
+        print(f"armait solve: {error}", file=sys.stderr)
+        return 2
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``armait solve``."""
+    solve = subparsers.add_parser("solve", help="plan data-collection missions with the learned and classical planners")
+    solve.add_argument("--instances", default=None, help="JSON list of instances (see the module docstring)")
+    solve.add_argument("--planners", default=",".join(PLANNERS), help="comma-separated subset of " + ",".join(PLANNERS))
+    solve.add_argument("--search", default="augment", help="learned planner's search: greedy, sample, augment, ...")
+    solve.add_argument("--checkpoint", default=None, help="learned planner checkpoint (.pt); default: the shipped one")
+    solve.add_argument("--json", default=None, help="output JSON file (with --instances)")
+    solve.add_argument("--n-devices", type=int, default=500, help="random instance size (without --instances)")
+    solve.add_argument("--n-uavs", type=int, default=4)
+    solve.add_argument("--seed", type=int, default=0)
+    solve.add_argument("--time-limit", type=float, default=10.0, help="PyVRP search time in seconds")
+    solve.add_argument("--out", default="solve_out", help="folder for routes_*.png, energy.md and energy.csv")
+    solve.set_defaults(handler=run_solve)

@@ -1,0 +1,195 @@
+"""Resumable training runs of the learned planners: ``armait train-planner --recipe dc50 --out runs/dc50``.
+
+A run trains T-GRPO + MAIT with a :mod:`armait.recipes` recipe in chunks. After each chunk it prices the greedy plans
+of held-out validation instances against PyVRP, appends a point to the learning curve, and writes its state
+atomically: ``model.zip`` (the SB3 model, to resume), ``planner.pt`` (weights only, to ship) and ``state.json``
+(timesteps, wall time, curve). Killed and restarted with the same command, it resumes from the last chunk. The
+validation instances are drawn with seeds from 2^31 on, which the training rounds (seeds below 2^31 - 1) never use.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+
+from armait.planner import LearnedPlanner
+from armait.recipes import Recipe, get_recipe
+from envs.data_collection import UavDataCollectionEnv
+
+VALIDATION_SEED = 2**31
+
+
+def validation_instances(recipe: Recipe) -> list[dict[str, np.ndarray]]:
+    env = UavDataCollectionEnv(**recipe.env_kwargs)
+    return [env.sample_instance(seed=VALIDATION_SEED + i) for i in range(recipe.n_validation)]
+
+
+def write_json(path: Path, data: Any) -> None:
+    partial = path.with_name(path.name + ".partial")
+    partial.write_text(json.dumps(data, indent=1))
+    partial.replace(path)
+
+
+def reference_energies(recipe: Recipe, instances: list[dict[str, np.ndarray]], time_limit_s: float) -> list[float]:
+    from envs.solvers import PyVrpSolver
+
+    env = UavDataCollectionEnv(**recipe.env_kwargs)
+    return [float(PyVrpSolver(time_limit_s).evaluate(env, inst, seed=0)["energy_j"]) for inst in instances]
+
+
+def evaluate(planner: LearnedPlanner, recipe: Recipe, instances: list[dict[str, np.ndarray]]) -> dict[str, float]:
+    """Mean energy (J), uncollected devices and invalid actions of the planner's plans."""
+    env = UavDataCollectionEnv(**recipe.env_kwargs)
+    infos = [planner.evaluate(env, inst, seed=0) for inst in instances]
+    return {
+        "energy_j": [float(i["energy_j"]) for i in infos],
+        "uncollected": float(np.mean([i["uncollected"] for i in infos])),
+        "invalid_actions": float(np.mean([i["invalid_actions"] for i in infos])),
+    }
+
+
+def plot_curve(state: dict[str, Any], path: Path) -> None:
+    """The run's learning curve (greedy energy gap to the PyVRP reference against training wall time) as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    from envs.cli import atomic_write_bytes
+
+    curve = state["curve"]
+    figure, axis = plt.subplots(figsize=(6, 3.6))
+    axis.plot([p["wall_s"] / 60 for p in curve], [100 * p["energy_gap"] for p in curve], marker=".")
+    axis.set_xlabel("training wall time (min)")
+    axis.set_ylabel(f"greedy energy gap to {state['reference']} (%)")
+    axis.set_title(f"{state['recipe']['name']}, seed {state['seed']}, {len(state['reference_energy_j'])} held-out")
+    axis.grid(alpha=0.3)
+    figure.tight_layout()
+    import io
+
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=110)
+    plt.close(figure)
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+def make_model(recipe: Recipe, seed: int, out: Path):
+    from envs.batched import DataCollectionVecEnv
+    from sb3_tgrpo import TGRPO
+
+    venv = DataCollectionVecEnv(recipe.group_size * recipe.n_groups, **recipe.env_kwargs)
+    venv.seed(seed)
+    saved = out / "model.zip"
+    if saved.is_file():
+        return TGRPO.load(saved, env=venv, device="cpu")
+    return TGRPO(
+        "MaitPolicy", venv, seed=seed, device="cpu", policy_kwargs=recipe.policy_kwargs, **recipe.tgrpo_arguments()
+    )
+
+
+def train_planner(recipe: Recipe, out: Path, total_timesteps: int, seed: int, chunk_timesteps: int, pyvrp_s: float):
+    out.mkdir(parents=True, exist_ok=True)
+    state_path = out / "state.json"
+    instances = validation_instances(recipe)
+    if state_path.is_file():
+        state = json.loads(state_path.read_text())
+        if state["recipe"] != json.loads(json.dumps(recipe.to_dict())) or state["seed"] != seed:
+            raise ValueError(
+                f"{out} holds a run of another configuration (recipe {state['recipe']['name']!r}, seed "
+                f"{state['seed']}); use another --out or the same --recipe, --set and --seed"
+            )
+    else:
+        state = {"recipe": recipe.to_dict(), "seed": seed, "timesteps": 0, "wall_s": 0.0, "curve": []}
+        state["reference_energy_j"] = reference_energies(recipe, instances, pyvrp_s)
+        state["reference"] = f"pyvrp {pyvrp_s:g} s"
+        write_json(state_path, state)
+    model = make_model(recipe, seed, out)
+    reference = np.array(state["reference_energy_j"])
+    while state["timesteps"] < total_timesteps:
+        start = time.perf_counter()
+        model.learn(chunk_timesteps, reset_num_timesteps=state["timesteps"] == 0)
+        state["wall_s"] += time.perf_counter() - start
+        state["timesteps"] = int(model.num_timesteps)
+        metadata = {
+            "recipe": recipe.name,
+            "seed": seed,
+            "timesteps": state["timesteps"],
+            "wall_s": state["wall_s"],
+            "policy_kwargs": recipe.policy_kwargs,
+        }
+        planner = LearnedPlanner(model.policy, recipe.env_kwargs, metadata=metadata)
+        scores = evaluate(planner, recipe, instances)
+        gap = float(np.mean(np.array(scores["energy_j"]) / reference - 1.0))
+        state["curve"].append(
+            {"timesteps": state["timesteps"], "wall_s": round(state["wall_s"], 1), "energy_gap": gap, **scores}
+        )
+        model.save(out / "model.partial.zip")
+        os.replace(out / "model.partial.zip", out / "model.zip")
+        metadata["energy_gap_greedy"] = gap
+        planner.save(out / "planner.pt")
+        write_json(state_path, state)
+        plot_curve(state, out / "curve.png")
+        print(
+            f"{recipe.name}: {state['timesteps']} steps, {state['wall_s']:.0f} s, greedy energy gap {100 * gap:+.2f} %"
+            f", uncollected {scores['uncollected']:.2f}",
+            flush=True,
+        )
+    return state
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--recipe", required=True, help="a recipe of armait.recipes (dc50, dc100, ...)")
+    parser.add_argument("--out", type=Path, required=True, help="run folder (resumed when it holds a run)")
+    parser.add_argument("--timesteps", type=int, default=5_000_000, help="total env steps of the run")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--chunk", type=int, default=200_000, help="env steps between evaluations and saves")
+    parser.add_argument("--pyvrp-s", type=float, default=5.0, help="PyVRP seconds per validation reference")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a recipe entry")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Handler of ``armait train-planner``."""
+    import sys
+
+    try:
+        recipe = get_recipe(args.recipe).with_overrides(args.set)
+        for name in ("timesteps", "chunk", "threads"):
+            if getattr(args, name) < 1:
+                raise ValueError(f"--{name} must be >= 1, got {getattr(args, name)}")
+        if not args.pyvrp_s > 0:
+            raise ValueError(f"--pyvrp-s must be > 0, got {args.pyvrp_s}")
+    except ValueError as error:
+        print(f"armait train-planner: {error}", file=sys.stderr)
+        return 2
+    th.set_num_threads(args.threads)
+    try:
+        train_planner(recipe, args.out, args.timesteps, args.seed, args.chunk, args.pyvrp_s)
+    except ValueError as error:
+        print(f"armait train-planner: {error}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``armait train-planner``."""
+    parser = subparsers.add_parser("train-planner", help="train (or resume) a learned planner from a named recipe")
+    add_arguments(parser)
+    parser.set_defaults(handler=run)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

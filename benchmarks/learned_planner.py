@@ -1,0 +1,123 @@
+"""The learned planner against PyVRP, sweep and greedy on held-out Case 2 instances (the learned-planner targets).
+
+    python benchmarks/learned_planner.py --sizes 50 100 500 --instances 20 --pyvrp-s 30
+    python benchmarks/learned_planner.py --references-only --sizes 50      # only compute / cache PyVRP
+
+Held-out instances are ``sample_instance(seed)`` with seeds from 2^31 + 1000 on: the training rounds draw seeds below
+2^31 - 1 and the runs' validation sets use 2^31 .. 2^31 + 99, so none of these was seen in training. PyVRP's
+energies and route lengths are cached in ``benchmarks/results/pyvrp_N<n>_<s>s.json`` (computing them is most of the
+cost). Every plan is scored by the env. Reported: mean gap of energy and of route length (total horizontal length)
+to PyVRP, uncollected devices, invalid actions and solve time per instance, for greedy decoding and each search.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+
+from envs.data_collection import UavDataCollectionEnv
+
+HELD_OUT_SEED = 2**31 + 1000
+RESULTS = Path(__file__).resolve().parent / "results"
+SEARCHES = ("greedy", "sample", "augment", "augment-sample")
+
+
+def instances(n: int, count: int) -> list[dict[str, np.ndarray]]:
+    env = UavDataCollectionEnv(n_devices=n, n_uavs=4)
+    return [env.sample_instance(seed=HELD_OUT_SEED + i) for i in range(count)]
+
+
+def figures(info: dict[str, Any]) -> dict[str, float]:
+    return {
+        "energy_j": float(info["energy_j"]),
+        "length_m": float(sum(info["route_lengths_m"])),
+        "uncollected": int(info["uncollected"]),
+        "invalid": int(info["invalid_actions"]),
+        "time_s": float(info["solve_time_s"]),
+        "routes": sum(1 for route in info["routes"] if route),
+    }
+
+
+def references(n: int, count: int, pyvrp_s: float) -> list[dict[str, float]]:
+    """PyVRP's figures on the held-out instances, from the cache where it has them."""
+    from envs.solvers import PyVrpSolver
+
+    path = RESULTS / f"pyvrp_N{n}_{pyvrp_s:g}s.json"
+    cached = json.loads(path.read_text()) if path.is_file() else []
+    env = UavDataCollectionEnv(n_devices=n, n_uavs=4)
+    for k, instance in enumerate(instances(n, count)):
+        if k < len(cached):
+            continue
+        cached.append(figures(PyVrpSolver(pyvrp_s).evaluate(env, instance, seed=0)))
+        RESULTS.mkdir(exist_ok=True)
+        path.write_text(json.dumps(cached, indent=1))
+        print(f"  pyvrp N={n} instance {k}: {cached[-1]['energy_j'] / 3600:.2f} Wh", flush=True)
+    return cached[:count]
+
+
+def row(name: str, runs: list[dict[str, float]], refs: list[dict[str, float]]) -> str:
+    energy = statistics.mean(r["energy_j"] / ref["energy_j"] - 1 for r, ref in zip(runs, refs, strict=True))
+    length = statistics.mean(r["length_m"] / ref["length_m"] - 1 for r, ref in zip(runs, refs, strict=True))
+    mean_wh = statistics.mean(r["energy_j"] for r in runs) / 3600
+    return (
+        f"| {name} | {100 * energy:+.2f} % | {100 * length:+.2f} % | {mean_wh:.2f}"
+        f" | {statistics.mean(r['routes'] for r in runs):.2f} | {sum(r['uncollected'] for r in runs)} | "
+        f"{sum(r['invalid'] for r in runs)} | {statistics.median(r['time_s'] for r in runs):.2f} |"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sizes", type=int, nargs="+", default=[50, 100, 500])
+    parser.add_argument("--instances", type=int, default=20)
+    parser.add_argument("--pyvrp-s", type=float, default=30.0)
+    parser.add_argument("--searches", nargs="+", default=list(SEARCHES))
+    parser.add_argument("--checkpoint", default=None, help="a checkpoint for every size (default: the shipped ones)")
+    parser.add_argument("--references-only", action="store_true")
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    th.set_num_threads(args.threads)
+    from armait.checkpoints import checkpoint_for, load_planner
+    from envs.solvers import GreedySolver, SweepSolver
+
+    for n in args.sizes:
+        refs = references(n, args.instances, args.pyvrp_s)
+        if args.references_only:
+            continue
+        env = UavDataCollectionEnv(n_devices=n, n_uavs=4)
+        held_out = instances(n, args.instances)
+        path = Path(args.checkpoint) if args.checkpoint else checkpoint_for(n)
+        print(
+            f"\n### N = {n}, M = 4: {args.instances} held-out instances, PyVRP {args.pyvrp_s:g} s; "
+            f"checkpoint {path.name}"
+        )
+        print(
+            f"PyVRP: {statistics.mean(r['energy_j'] for r in refs) / 3600:.2f} Wh, "
+            f"{statistics.mean(r['routes'] for r in refs):.2f} routes\n"
+        )
+        print(
+            "| planner | energy gap | length gap | energy (Wh) | routes | uncollected (sum) | invalid (sum) "
+            "| time (s, median) |"
+        )
+        print("|---|---|---|---|---|---|---|---|")
+        for name, solver in (("greedy heuristic", GreedySolver()), ("sweep", SweepSolver())):
+            print(row(name, [figures(solver.evaluate(env, inst)) for inst in held_out], refs), flush=True)
+        for search in args.searches:
+            planner = load_planner(path, search, n_devices=n)
+            n_samples, n_starts = planner.n_samples, planner.n_starts
+            start = time.perf_counter()
+            runs = [figures(planner.evaluate(env, inst, seed=0)) for inst in held_out]
+            label = f"learned, {search}" + (f" ({n_samples} samples)" if "sample" in search else "")
+            label += f", {n_starts} starts" if n_starts > 1 else ""
+            print(row(label, runs, refs) + f" <!-- {time.perf_counter() - start:.0f} s -->", flush=True)
+
+
+if __name__ == "__main__":
+    main()

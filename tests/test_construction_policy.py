@@ -1,0 +1,172 @@
+"""The sequential construction stack: AM-style per-instance decoding, POMO starts in T-GRPO, search, checkpoints."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+
+from armait.planner import LearnedPlanner, build_plans, candidates, dihedral, make_policy
+from armait.recipes import CPU_POLICY
+from armait_policies.extractor import DecoderLayer
+from armait_policies.grouped import InstanceGroups
+from armait_policies.heads import PointerHead
+from envs.batched import DataCollectionVecEnv
+from envs.data_collection import UavDataCollectionEnv
+from sb3_tgrpo import TGRPO
+
+TINY_POLICY = {**CPU_POLICY, "d_model": 32, "n_heads": 4, "n_layers": 1}
+ENV_KWARGS = {"n_devices": 8, "n_uavs": 2}
+
+
+def grouped_batch(seed: int = 0):
+    gen = th.Generator().manual_seed(seed)
+    stops = th.randn(3, 6, 16, generator=gen)  # 3 instances
+    index = th.tensor([2, 0, 0, 1, 2, 2, 1])
+    agents = th.randn(len(index), 2, 16, generator=gen)
+    stop_mask = th.ones(3, 6, dtype=th.bool)
+    stop_mask[1, 4:] = False
+    return stops, index, agents, stop_mask
+
+
+def test_grouped_decoder_layer_equals_the_per_row_layer():
+    th.manual_seed(0)
+    layer = DecoderLayer(16, 4)
+    stops, index, agents, stop_mask = grouped_batch()
+    groups = InstanceGroups(index, 3)
+    per_row = layer(agents, stops[index], stop_mask[index])
+    key_mask = stop_mask[index].unsqueeze(1).expand(-1, 2, -1)
+    th.testing.assert_close(layer.forward_grouped(agents, stops, groups, key_mask), per_row, rtol=1e-5, atol=1e-6)
+
+
+def test_grouped_pointer_head_equals_the_per_row_head():
+    th.manual_seed(1)
+    head = PointerHead(16)
+    stops, index, agents, stop_mask = grouped_batch(1)
+    per_row = head(agents, stops[index], stop_mask[index])
+    grouped = head(agents, stops, stop_mask, InstanceGroups(index, 3))
+    th.testing.assert_close(grouped, per_row, rtol=1e-5, atol=1e-5)
+
+
+def test_grouped_gradients_equal_the_per_row_gradients():
+    th.manual_seed(2)
+    layer = DecoderLayer(16, 4)
+    stops, index, agents, stop_mask = grouped_batch(2)
+    key_mask = stop_mask[index].unsqueeze(1).expand(-1, 2, -1)
+    grads = []
+    for grouped in (True, False):
+        layer.zero_grad()
+        s = stops.clone().requires_grad_(True)
+        out = (
+            layer.forward_grouped(agents, s, InstanceGroups(index, 3), key_mask)
+            if grouped
+            else layer(agents, s[index], stop_mask[index])
+        )
+        out.square().sum().backward()
+        grads.append(s.grad.clone())
+    th.testing.assert_close(grads[0], grads[1], rtol=1e-4, atol=1e-5)
+
+
+def test_tgrpo_distinct_first_actions_are_distinct_allowed_and_not_trained():
+    env = DataCollectionVecEnv(8, **ENV_KWARGS)
+    model = TGRPO(
+        "MaitPolicy",
+        env,
+        group_size=4,
+        n_steps=12,
+        batch_size=None,
+        n_epochs=1,
+        distinct_first_actions=True,
+        policy_kwargs=TINY_POLICY,
+        seed=0,
+    )
+    _, callback = model._setup_learn(10_000, None)
+    assert model.collect_rollouts(model.env, callback, model.rollout_buffer, model.n_steps)
+    buffer = model.rollout_buffer
+    first = buffer.actions[0, :, 0].astype(int)
+    masks = buffer.observations["action_mask"][0, :, 0] > 0.5
+    for group in first.reshape(2, 4):
+        assert len(set(group.tolist())) == 4
+    assert masks[np.arange(8), first].all() and (first > 0).all()
+    assert buffer.valid[0].all() and not buffer.trainable[0].any()
+    assert buffer.trainable[1:].sum() == buffer.valid[1:].sum() == buffer.n_trainable
+    model.train()  # one update on the trainable steps runs
+
+
+def test_distinct_first_actions_needs_a_masked_discrete_space():
+    with pytest.raises(ValueError, match="distinct_first_actions=True needs"):
+        TGRPO("MlpPolicy", make_vec_env("CartPole-v1", n_envs=2), group_size=2, n_steps=8, distinct_first_actions=True)
+
+
+@pytest.mark.parametrize("k", range(8))
+def test_dihedral_symmetries_keep_distances_and_energy(k):
+    env = UavDataCollectionEnv(**ENV_KWARGS, construction="parallel")
+    instance = env.sample_instance(seed=k)
+    mapped = dict(instance)
+    mapped["devices_xy"] = dihedral(instance["devices_xy"], env.area_m, k)
+    mapped["depot_xy"] = dihedral(instance["depot_xy"], env.area_m, k)
+    xy, xy_mapped = (
+        np.vstack([instance["depot_xy"], instance["devices_xy"]]),
+        np.vstack([mapped["depot_xy"], mapped["devices_xy"]]),
+    )
+    d = np.linalg.norm(xy[:, None] - xy[None], axis=2)
+    np.testing.assert_allclose(np.linalg.norm(xy_mapped[:, None] - xy_mapped[None], axis=2), d, atol=1e-9)
+    routes = [[0, 3, 5], [1, 2, 4, 6, 7]]
+    assert env.replay_routes(routes, instance=mapped)["energy_j"] == pytest.approx(
+        env.replay_routes(routes, instance=instance)["energy_j"], rel=1e-12
+    )
+    assert len({tuple(map(tuple, dihedral(xy, 1000.0, j))) for j in range(8)}) == 8
+
+
+def test_search_candidates_and_best_plan_is_returned():
+    assert len(candidates("augment", 1, 1, np.arange(5))) == 8
+    assert len(candidates("augment-sample", 3, 2, np.arange(5))) == 8 * 2 * 4
+    plan = candidates("sample", 5, 1, np.arange(5))
+    assert [c.deterministic for c in plan] == [True] + [False] * 5
+    policy = make_policy(ENV_KWARGS, TINY_POLICY)
+    env = UavDataCollectionEnv(**ENV_KWARGS)
+    instance = env.sample_instance(seed=3)
+    results = build_plans(policy, env.config, instance, plan, seed=0)
+    for cost, routes in results:
+        info = env.replay_routes(routes, instance=instance)
+        assert cost == pytest.approx(info["energy_j"] + info["penalty_j"], rel=1e-9)
+        assert info["invalid_actions"] == 0
+    planner = LearnedPlanner(policy, ENV_KWARGS, search="sample", n_samples=5)
+    best = planner.evaluate(env, instance, seed=0)
+    assert best["energy_j"] + best["penalty_j"] == pytest.approx(min(cost for cost, _ in results), rel=1e-9)
+    assert best["solve_time_s"] > 0
+
+
+def test_forced_starts_begin_at_the_nearest_devices():
+    policy = make_policy(ENV_KWARGS, TINY_POLICY)
+    env = UavDataCollectionEnv(**ENV_KWARGS)
+    instance = env.sample_instance(seed=5)
+    order = np.argsort(np.linalg.norm(instance["devices_xy"] - instance["depot_xy"], axis=1))
+    results = build_plans(policy, env.config, instance, candidates("greedy", 1, 3, order), seed=0)
+    assert [routes[0][0] for _, routes in results] == order[:3].tolist()
+
+
+def test_checkpoint_round_trip_is_weights_only(tmp_path):
+    policy = make_policy(ENV_KWARGS, TINY_POLICY)
+    planner = LearnedPlanner(policy, ENV_KWARGS, metadata={"policy_kwargs": TINY_POLICY, "seed": 3})
+    path = planner.save(tmp_path / "p.pt")
+    loaded = LearnedPlanner.load(path, "greedy")
+    for (key, a), b in zip(policy.state_dict().items(), loaded.policy.state_dict().values(), strict=True):
+        th.testing.assert_close(a, b, msg=key)
+    env = UavDataCollectionEnv(**ENV_KWARGS)
+    instance = env.sample_instance(seed=1)
+    assert planner.solve(instance, env) == loaded.solve(instance, env)
+    assert loaded.metadata["seed"] == 3
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="is not a weights-only armait checkpoint"):
+        LearnedPlanner.load(tmp_path / "junk.pt")
+    with pytest.raises(ValueError, match="does not exist"):
+        LearnedPlanner.load(tmp_path / "missing.pt")
+
+
+def test_planner_refuses_an_instance_above_its_max_devices():
+    planner = LearnedPlanner(make_policy(ENV_KWARGS, TINY_POLICY), ENV_KWARGS)
+    env = UavDataCollectionEnv(n_devices=12, n_uavs=2)
+    with pytest.raises(ValueError, match="more than the checkpoint's max_devices=8"):
+        planner.solve(env.sample_instance(seed=0), env)

@@ -1,0 +1,46 @@
+"""Every shipped checkpoint loads (weights only) and beats the greedy heuristic on 3 fixed instances it serves."""
+
+from __future__ import annotations
+
+import pytest
+
+from armait.checkpoints import SHIPPED, checkpoint_for, load_planner, shipped_path
+from envs.data_collection import UavDataCollectionEnv
+from envs.solvers import GreedySolver
+
+#: Fixed instances: seeds outside every training and validation range (training draws seeds below 2^31 - 1).
+SEEDS = (2**31 + 5000, 2**31 + 5001, 2**31 + 5002)
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_checkpoint_beats_greedy_on_fixed_instances(name):
+    path = shipped_path(name)
+    assert path.is_file(), f"shipped checkpoint {path} is missing"
+    assert path.stat().st_size <= 10 * 2**20
+    planner = load_planner(path, "greedy")
+    n = int(planner.metadata["n_devices"]) if "n_devices" in planner.metadata else int(planner.env_kwargs["n_devices"])
+    env = UavDataCollectionEnv(n_devices=n, n_uavs=4)
+    for seed in SEEDS:
+        instance = env.sample_instance(seed=seed)
+        learned = planner.evaluate(env, instance)
+        greedy = GreedySolver().evaluate(env, instance)
+        assert learned["invalid_actions"] == 0 and learned["uncollected"] <= greedy["uncollected"]
+        assert learned["energy_j"] < greedy["energy_j"], (name, seed)
+
+
+def test_checkpoint_for_picks_the_smallest_that_serves():
+    assert checkpoint_for(20).stem == "dc50"
+    assert checkpoint_for(51).stem == "dc100"
+    assert checkpoint_for(500).stem == "dc100"
+    with pytest.raises(ValueError, match="no shipped checkpoint serves 501 devices"):
+        checkpoint_for(501)
+
+
+def test_the_n100_checkpoint_serves_the_papers_scale():
+    planner = load_planner(shipped_path("dc100"), "greedy", n_devices=500)
+    assert planner.max_devices == 500
+    env = UavDataCollectionEnv(n_devices=500, n_uavs=4)
+    instance = env.sample_instance(seed=SEEDS[0])
+    learned = planner.evaluate(env, instance)
+    greedy = GreedySolver().evaluate(env, instance)
+    assert learned["invalid_actions"] == 0 and learned["uncollected"] <= greedy["uncollected"]

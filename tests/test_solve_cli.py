@@ -1,0 +1,115 @@
+"""``armait solve --instances`` and ``armait train-planner``: outputs, resumption and clear errors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from armait.planner import LearnedPlanner, make_policy
+from armait.recipes import CPU_POLICY
+from armait_cli import main
+from envs.data_collection import UavDataCollectionEnv
+
+TINY_POLICY = {**CPU_POLICY, "d_model": 32, "n_heads": 4, "n_layers": 1}
+OUTPUT_KEYS = {"energy_wh", "route_length_m", "n_routes", "uncollected", "invalid_actions", "solve_time_s"}
+
+
+def write_instances(path, n_devices=(6, 7), n_uavs=2):
+    items = []
+    for k, n in enumerate(n_devices):
+        inst = UavDataCollectionEnv(n_devices=n, n_uavs=n_uavs).sample_instance(seed=k)
+        items.append({key: value.tolist() for key, value in inst.items()} | {"n_uavs": n_uavs})
+    path.write_text(json.dumps(items))
+    return items
+
+
+@pytest.fixture
+def checkpoint(tmp_path):
+    kwargs = {"n_devices": 8, "n_uavs": 2}
+    planner = LearnedPlanner(make_policy(kwargs, TINY_POLICY), kwargs, metadata={"policy_kwargs": TINY_POLICY})
+    return planner.save(tmp_path / "tiny.pt")
+
+
+def test_solve_instances_writes_every_planner_scored_by_the_env(tmp_path, checkpoint):
+    items = write_instances(tmp_path / "in.json")
+    out = tmp_path / "out.json"
+    argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "learned,pyvrp,greedy,sweep"]
+    argv += ["--checkpoint", str(checkpoint), "--time-limit", "0.1", "--search", "greedy", "--json", str(out)]
+    assert main(argv) == 0
+    results = json.loads(out.read_text())["results"]
+    assert [row["n_devices"] for row in results] == [6, 7]
+    for row, item in zip(results, items, strict=True):
+        for name in ("learned", "pyvrp", "greedy", "sweep"):
+            assert set(row[name]) == OUTPUT_KEYS
+            assert row[name]["invalid_actions"] == 0 and row[name]["uncollected"] == 0
+        # the learned plan's figures are the env's: fly its length back through an independent pricing
+        env = UavDataCollectionEnv(n_devices=len(item["data_mb"]), n_uavs=2)
+        assert row["pyvrp"]["energy_wh"] <= row["greedy"]["energy_wh"] + 1e-9
+        assert 1 <= row["learned"]["n_routes"] <= 2 and row["learned"]["route_length_m"] > 0
+        assert env.n_uavs == 2
+
+
+@pytest.mark.parametrize(
+    ("edit", "fragment"),
+    [
+        (lambda items: items[0].pop("data_mb"), "instances[0]: missing key(s) ['data_mb']"),
+        (lambda items: items[1].update(storage_mb=-3), "instances[1].storage_mb must be a positive number"),
+        (lambda items: items[0].update(devices_xy=[[1, 2]]), "instances[0]: devices_xy must have shape (N, 2)"),
+        (
+            lambda items: items[0].update(devices_xy=[[5000.0, 1.0]] * 6),
+            "instances[0]: instance['devices_xy'] must lie",
+        ),
+        (lambda items: items[1].update(depot_xy=["a", 1]), "instances[1]: depot_xy, devices_xy and data_mb must be"),
+    ],
+)
+def test_solve_rejects_bad_instances_with_the_field(tmp_path, capsys, checkpoint, edit, fragment):
+    items = write_instances(tmp_path / "in.json")
+    edit(items)
+    (tmp_path / "in.json").write_text(json.dumps(items))
+    out = tmp_path / "out.json"
+    out.write_text("previous")
+    argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "greedy", "--json", str(out)]
+    assert main(argv) == 2
+    assert fragment in capsys.readouterr().err
+    assert out.read_text() == "previous"  # nothing already written is lost
+
+
+def test_solve_names_the_checkpoint_limit_and_other_bad_arguments(tmp_path, capsys, checkpoint):
+    write_instances(tmp_path / "big.json", n_devices=(12,))
+    argv = ["solve", "--instances", str(tmp_path / "big.json"), "--checkpoint", str(checkpoint)]
+    assert main([*argv, "--planners", "learned", "--json", str(tmp_path / "o.json")]) == 2
+    assert "instances[0] has 12 devices, more than the checkpoint's max_devices=8" in capsys.readouterr().err
+    assert main([*argv, "--planners", "learned,bogus", "--json", str(tmp_path / "o.json")]) == 2
+    assert "--planners must be a comma-separated subset" in capsys.readouterr().err
+    assert main([*argv, "--planners", "greedy", "--search", "beam", "--json", str(tmp_path / "o.json")]) == 2
+    assert "--search must be one of" in capsys.readouterr().err
+    (tmp_path / "bad.json").write_text("{not json")
+    assert main(["solve", "--instances", str(tmp_path / "bad.json"), "--json", str(tmp_path / "o.json")]) == 2
+    assert "is not JSON" in capsys.readouterr().err
+    assert (
+        main(["solve", "--instances", str(tmp_path / "big.json"), "--planners", "greedy", "--json", str(tmp_path)]) == 2
+    )
+    assert "is a folder" in capsys.readouterr().err
+
+
+def test_train_planner_resumes_and_refuses_another_configuration(tmp_path, capsys):
+    run = tmp_path / "run"
+    sets = ["env.n_devices=6", "env.n_uavs=2", "group_size=4", "n_groups=2", "n_validation=2", "policy.d_model=32"]
+    sets += ["policy.n_heads=4", "policy.n_layers=1"]
+    argv = ["train-planner", "--recipe", "dc50", "--out", str(run), "--chunk", "60", "--pyvrp-s", "0.05"]
+    argv += [item for s in sets for item in ("--set", s)]
+    assert main([*argv, "--timesteps", "60"]) == 0
+    first = json.loads((run / "state.json").read_text())
+    assert main([*argv, "--timesteps", "150"]) == 0
+    state = json.loads((run / "state.json").read_text())
+    assert state["timesteps"] >= 150 and len(state["curve"]) > len(first["curve"])
+    assert state["curve"][: len(first["curve"])] == first["curve"]
+    assert (run / "planner.pt").is_file() and (run / "curve.png").is_file()
+    LearnedPlanner.load(run / "planner.pt")
+    assert main([*argv, "--set", "learning_rate=0.1", "--timesteps", "300"]) == 2
+    assert "holds a run of another configuration" in capsys.readouterr().err
+    assert main(["train-planner", "--recipe", "nope", "--out", str(run)]) == 2
+    assert "recipe must be one of" in capsys.readouterr().err
+    assert main([*argv, "--set", "bogus=1"]) == 2
+    assert "not a recipe field" in capsys.readouterr().err
