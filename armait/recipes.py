@@ -40,6 +40,9 @@ class Recipe:
     :param policy_kwargs: ``MaitPolicy`` arguments
     :param tgrpo_kwargs: further ``TGRPO`` arguments
     :param n_validation: held-out validation instances for the learning curve
+    :param init_from: a planner checkpoint (``.pt``, relative to the repository root) whose weights start the run: a
+        curriculum over N, since MAIT's weights do not depend on N (the temporal table is resized, see
+        :func:`armait.training.initial_weights`)
     """
 
     name: str
@@ -50,6 +53,7 @@ class Recipe:
     policy_kwargs: dict[str, Any] = field(default_factory=lambda: dict(CPU_POLICY))
     tgrpo_kwargs: dict[str, Any] = field(default_factory=dict)
     n_validation: int = 10
+    init_from: str | None = None
 
     @property
     def n_devices(self) -> int:
@@ -110,8 +114,18 @@ class Recipe:
 
 
 RECIPES: dict[str, Recipe] = {
-    "dc50": Recipe("dc50", {"n_devices": 50, "n_uavs": 4}),
-    "dc100": Recipe("dc100", {"n_devices": 100, "n_uavs": 4}),
+    # Stage 1 at N = 50, from scratch at 1e-3; its snapshots (training_state/) start the shipped runs.
+    "dc50-base": Recipe("dc50-base", {"n_devices": 50, "n_uavs": 4}),
+    # Stage 2: the shipped N = 50 planner, fine-tuned at 2e-4 from stage 1 after 6.1M steps (the gap had stopped
+    # falling at 1e-3: +15 % to +19 % between 5.7M and 6.1M steps).
+    "dc50": Recipe(
+        "dc50", {"n_devices": 50, "n_uavs": 4}, learning_rate=2e-4, init_from="training_state/dc50-base_6143400.pt"
+    ),
+    # Curriculum over N: from stage 1 after 2.87M steps, fine-tuned at 2e-4 (at 1e-3 the first updates at N = 100
+    # undid the N = 50 start: +31 % before training, +56 % after 200k steps).
+    "dc100": Recipe(
+        "dc100", {"n_devices": 100, "n_uavs": 4}, learning_rate=2e-4, init_from="training_state/dc50-base_2872000.pt"
+    ),
 }
 
 

@@ -80,6 +80,20 @@ def plot_curve(state: dict[str, Any], path: Path) -> None:
     atomic_write_bytes(path, buffer.getvalue())
 
 
+def initial_weights(policy: Any, path: Path) -> None:
+    """Load a planner checkpoint's weights into ``policy`` (weights only). A temporal table of another length keeps
+    the common rows and repeats the last trained row (the clamping the embedding applies to later steps anyway)."""
+    payload = th.load(path, map_location="cpu", weights_only=True)
+    state = dict(payload["state_dict"])
+    targets = policy.state_dict()
+    for key in [key for key in state if key.endswith("embedding.temporal.weight")]:
+        source, length = state[key], len(targets[key])
+        resized = source[-1:].expand(length, -1).clone()
+        resized[: min(len(source), length)] = source[:length]
+        state[key] = resized
+    policy.load_state_dict(state)
+
+
 def make_model(recipe: Recipe, seed: int, out: Path):
     from envs.batched import DataCollectionVecEnv
     from sb3_tgrpo import TGRPO
@@ -89,9 +103,12 @@ def make_model(recipe: Recipe, seed: int, out: Path):
     saved = out / "model.zip"
     if saved.is_file():
         return TGRPO.load(saved, env=venv, device="cpu")
-    return TGRPO(
+    model = TGRPO(
         "MaitPolicy", venv, seed=seed, device="cpu", policy_kwargs=recipe.policy_kwargs, **recipe.tgrpo_arguments()
     )
+    if recipe.init_from is not None:
+        initial_weights(model.policy, Path(__file__).resolve().parents[1] / recipe.init_from)
+    return model
 
 
 def train_planner(recipe: Recipe, out: Path, total_timesteps: int, seed: int, chunk_timesteps: int, pyvrp_s: float):
@@ -100,7 +117,8 @@ def train_planner(recipe: Recipe, out: Path, total_timesteps: int, seed: int, ch
     instances = validation_instances(recipe)
     if state_path.is_file():
         state = json.loads(state_path.read_text())
-        if state["recipe"] != json.loads(json.dumps(recipe.to_dict())) or state["seed"] != seed:
+        saved = Recipe(**state["recipe"])  # fields added since the run started take their defaults
+        if saved.to_dict() != json.loads(json.dumps(recipe.to_dict())) or state["seed"] != seed:
             raise ValueError(
                 f"{out} holds a run of another configuration (recipe {state['recipe']['name']!r}, seed "
                 f"{state['seed']}); use another --out or the same --recipe, --set and --seed"
@@ -132,7 +150,7 @@ def train_planner(recipe: Recipe, out: Path, total_timesteps: int, seed: int, ch
         )
         model.save(out / "model.partial.zip")
         os.replace(out / "model.partial.zip", out / "model.zip")
-        metadata["energy_gap_greedy"] = gap
+        planner.metadata["energy_gap_greedy"] = gap
         planner.save(out / "planner.pt")
         write_json(state_path, state)
         plot_curve(state, out / "curve.png")

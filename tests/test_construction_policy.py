@@ -170,3 +170,18 @@ def test_planner_refuses_an_instance_above_its_max_devices():
     env = UavDataCollectionEnv(n_devices=12, n_uavs=2)
     with pytest.raises(ValueError, match="more than the checkpoint's max_devices=8"):
         planner.solve(env.sample_instance(seed=0), env)
+
+
+def test_initial_weights_carry_over_to_another_size(tmp_path):
+    from armait.training import initial_weights
+
+    small = make_policy(ENV_KWARGS, TINY_POLICY)
+    path = LearnedPlanner(small, ENV_KWARGS, metadata={"policy_kwargs": TINY_POLICY}).save(tmp_path / "s.pt")
+    large = make_policy({"n_devices": 20, "n_uavs": 2}, TINY_POLICY)
+    initial_weights(large, path)
+    key = "features_extractor.embedding.temporal.weight"
+    source, target = small.state_dict()[key], large.state_dict()[key]
+    assert len(target) > len(source)
+    th.testing.assert_close(target[: len(source)], source)
+    th.testing.assert_close(target[len(source) :], source[-1:].expand(len(target) - len(source), -1))
+    th.testing.assert_close(large.state_dict()["action_net.key.weight"], small.state_dict()["action_net.key.weight"])

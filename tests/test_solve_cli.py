@@ -97,7 +97,7 @@ def test_train_planner_resumes_and_refuses_another_configuration(tmp_path, capsy
     run = tmp_path / "run"
     sets = ["env.n_devices=6", "env.n_uavs=2", "group_size=4", "n_groups=2", "n_validation=2", "policy.d_model=32"]
     sets += ["policy.n_heads=4", "policy.n_layers=1"]
-    argv = ["train-planner", "--recipe", "dc50", "--out", str(run), "--chunk", "60", "--pyvrp-s", "0.05"]
+    argv = ["train-planner", "--recipe", "dc50-base", "--out", str(run), "--chunk", "60", "--pyvrp-s", "0.05"]
     argv += [item for s in sets for item in ("--set", s)]
     assert main([*argv, "--timesteps", "60"]) == 0
     first = json.loads((run / "state.json").read_text())

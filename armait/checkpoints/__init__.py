@@ -16,13 +16,29 @@ FOLDER = Path(__file__).resolve().parent
 #: checkpoint is rebuilt with 500 token slots for the paper's scale (docs/pretrained.md gives its measured gap).
 SHIPPED: dict[str, int] = {"dc50": 50, "dc100": 500}
 
-#: ``--search`` presets: (search, n_samples, n_starts), sized for about 2 s per instance at N <= 100 on 2 cores.
-SEARCH_PRESETS: dict[str, tuple[str, int, int]] = {
-    "greedy": ("greedy", 1, 1),
-    "sample": ("sample", 127, 1),
-    "augment": ("augment", 1, 8),
-    "augment-sample": ("augment-sample", 7, 2),
-}
+#: ``--search`` presets, sized for at most about 2 s per instance on this 2-core CPU: a budget of rollout steps
+#: (rollouts x N) shared out as (search, n_samples, n_starts) for an instance of N devices.
+SEARCH_PRESETS = ("greedy", "sample", "augment", "augment-sample")
+ROLLOUT_BUDGET = 3200
+
+
+def search_preset(search: str, n_devices: int) -> tuple[str, int, int]:
+    """(search, n_samples, n_starts) of a preset for instances of ``n_devices`` devices.
+
+    - ``sample``: the greedy rollout and ``budget / N - 1`` samples;
+    - ``augment``: 8 symmetries x ``budget / (8 N)`` POMO starts, greedy;
+    - ``augment-sample``: 8 symmetries x 2 starts x (greedy + ``budget / (16 N) - 1`` samples).
+    """
+    if search not in SEARCH_PRESETS:
+        raise ValueError(f"search must be one of {list(SEARCH_PRESETS)}, got {search!r}")
+    rollouts = max(1, ROLLOUT_BUDGET // max(int(n_devices), 1))
+    if search == "sample":
+        return "sample", max(1, rollouts - 1), 1
+    if search == "augment":
+        return "augment", 1, max(1, rollouts // 8)
+    if search == "augment-sample":
+        return "augment-sample", max(1, rollouts // 16 - 1), 2
+    return "greedy", 1, 1
 
 
 def shipped_path(name: str) -> Path:
@@ -57,10 +73,10 @@ def load_planner(path: str | Path, search: str = "greedy", n_devices: int | None
     :param n_devices: the largest instance it will plan; above the trained ``max_devices`` (and up to the shipped
         checkpoint's serving size) the policy is rebuilt with that many token slots
     """
-    if search not in SEARCH_PRESETS:
-        raise ValueError(f"search must be one of {sorted(SEARCH_PRESETS)}, got {search!r}")
-    mode, n_samples, n_starts = SEARCH_PRESETS[search]
-    planner = LearnedPlanner.load(path, mode, n_samples=n_samples, n_starts=n_starts)
+    search_preset(search, 1)  # a bad name fails before the file is read
+    planner = LearnedPlanner.load(path)
+    mode, n_samples, n_starts = search_preset(search, n_devices or planner.max_devices)
+    planner = planner.with_search(mode, n_samples, n_starts)
     if n_devices is not None and n_devices > planner.max_devices:
         slots = min(int(n_devices), max(serving_size(path), planner.max_devices))
         planner = LearnedPlanner.load(path, mode, n_samples=n_samples, n_starts=n_starts, max_devices=slots)

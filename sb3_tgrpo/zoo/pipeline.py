@@ -140,7 +140,7 @@ def run_demo(args: argparse.Namespace) -> int:
     from rag.mission import MissionError
 
     if args.search not in SEARCH_PRESETS:
-        print(f"armait demo: --search must be one of {sorted(SEARCH_PRESETS)}, got {args.search!r}", file=sys.stderr)
+        print(f"armait demo: --search must be one of {list(SEARCH_PRESETS)}, got {args.search!r}", file=sys.stderr)
         return 2
     if args.timesteps < 1 or args.instances < 1 or not args.time_limit > 0:
         print(
@@ -174,7 +174,8 @@ def run_demo(args: argparse.Namespace) -> int:
         learned = TrainedPlanner(TGRPO.load(model_path, device="cpu"))
     print(f"[3/3] compare on {args.instances} held-out instances", flush=True)
     print(compare(learned, spec, out, args.instances, args.seed, args.time_limit))
-    print(f"wrote {out}/plan/, {out}/logs/, {out}/energy.md, {out}/energy.csv (and route plots for routing missions)")
+    logs = f"{out}/logs/, " if (out / "logs").exists() else ""
+    print(f"wrote {out}/plan/, {logs}{out}/energy.md, {out}/energy.csv (and route plots for routing missions)")
     return 0
 
 
