@@ -2,7 +2,7 @@
 
 Case Study 1 of the ARMAIT paper (Sec. IV, Table I), built on the system model of L. Wang et al., "Deep
 Reinforcement Learning Based Dynamic Trajectory Control for UAV-Assisted Mobile Edge Computing", IEEE TMC 21(10),
-2021. Equation numbers below are that paper's (see ``shared/reference/uav_models.md`` section 1); the physics lives
+2021. Equation numbers below are that paper's (summarised in docs/mec.md); the physics lives
 in :mod:`envs.mec_model`, the association solvers in :mod:`envs.mec_matching`.
 """
 

@@ -1,7 +1,7 @@
 """Physical model of the UAV-assisted MEC case study (L. Wang et al., IEEE TMC 21(10), 2021), pure numpy.
 
 Every function is vectorised over UEs ``i`` (rows) and UAVs ``j`` (columns). Equation numbers refer to the TMC
-paper as summarised in ``shared/reference/uav_models.md`` section 1; the propulsion power is the paper's 3-D
+paper as summarised in docs/mec.md; the propulsion power is the paper's 3-D
 extension (its eq. 51), used here only for the UAVs' remaining-energy observation.
 """
 

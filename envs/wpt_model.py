@@ -1,7 +1,7 @@
 """Energy model of the WPT-assisted IoT data-collection case study (paper Sec. V, Table IV).
 
-The source paper's equations (Dong, Jiang, Peng, IEEE TIE 2025) are not public; this is the proposed model of
-``shared/reference/uav_models.md`` section 3, with every constant a parameter. It is pure numpy and holds no state,
+The source paper's equations (Dong, Jiang, Peng, IEEE TIE 2025) are not public; this is the model proposed in
+docs/envs.md, with every constant a parameter. It is pure numpy and holds no state,
 so the environment and the classical solvers price routes with the same code.
 
 Per device i with data D_i (MB), the UAV hovers above it to charge it by wireless power transfer, then collects:
