@@ -45,7 +45,7 @@ def reference_energies(recipe: Recipe, instances: list[dict[str, np.ndarray]], t
 
 
 def evaluate(planner: LearnedPlanner, recipe: Recipe, instances: list[dict[str, np.ndarray]]) -> dict[str, float]:
-    """Mean energy (J), uncollected devices and invalid actions of the planner's plans."""
+    """The energy (J) of the planner's plan of each instance, and the mean uncollected devices and invalid actions."""
     env = UavDataCollectionEnv(**recipe.env_kwargs)
     infos = [planner.evaluate(env, inst, seed=0) for inst in instances]
     return {
