@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from armait.planner import LearnedPlanner, make_policy
 from armait.recipes import CPU_POLICY
 from armait_cli import main
 from envs.data_collection import UavDataCollectionEnv
+from envs.solvers import GreedySolver
 
 TINY_POLICY = {**CPU_POLICY, "d_model": 32, "n_heads": 4, "n_layers": 1}
 OUTPUT_KEYS = {"energy_wh", "route_length_m", "n_routes", "uncollected", "invalid_actions", "solve_time_s"}
@@ -39,15 +41,21 @@ def test_solve_instances_writes_every_planner_scored_by_the_env(tmp_path, checkp
     assert main(argv) == 0
     results = json.loads(out.read_text())["results"]
     assert [row["n_devices"] for row in results] == [6, 7]
-    for row, item in zip(results, items, strict=True):
+    assert len(results) == len(items)
+    for row in results:
         for name in ("learned", "pyvrp", "greedy", "sweep"):
             assert set(row[name]) == OUTPUT_KEYS
             assert row[name]["invalid_actions"] == 0 and row[name]["uncollected"] == 0
-        # the learned plan's figures are the env's: fly its length back through an independent pricing
-        env = UavDataCollectionEnv(n_devices=len(item["data_mb"]), n_uavs=2)
         assert row["pyvrp"]["energy_wh"] <= row["greedy"]["energy_wh"] + 1e-9
         assert 1 <= row["learned"]["n_routes"] <= 2 and row["learned"]["route_length_m"] > 0
-        assert env.n_uavs == 2
+        # Energy is flight (7.5 J per metre) plus climbs and hovers, so it is at least the flight of the route length.
+        for name in ("learned", "greedy"):
+            assert row[name]["energy_wh"] * 3600 >= 7.5 * row[name]["route_length_m"]
+    greedy = UavDataCollectionEnv(n_devices=6, n_uavs=2)
+    instance = {key: np.asarray(items[0][key]) for key in ("depot_xy", "devices_xy", "data_mb")}
+    info = GreedySolver().evaluate(greedy, instance)
+    assert results[0]["greedy"]["energy_wh"] == pytest.approx(info["energy_wh"], rel=1e-12)
+    assert results[0]["greedy"]["route_length_m"] == pytest.approx(sum(info["route_lengths_m"]), rel=1e-12)
 
 
 @pytest.mark.parametrize(
