@@ -18,6 +18,7 @@ checkpoint cannot run code (SB3's ``.zip`` models unpickle Python objects: load 
 
 from __future__ import annotations
 
+import io
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +29,7 @@ import torch as th
 from stable_baselines3.common.utils import obs_as_tensor
 
 from envs.baselines import RouteSolver
+from envs.cli import atomic_write_bytes
 from envs.data_collection import UavDataCollectionEnv
 
 SEARCHES = ("greedy", "sample", "augment", "augment-sample")
@@ -162,17 +164,6 @@ class LearnedPlanner(RouteSolver):
         self.metadata = dict(metadata or {})
         self.last_search_time_s: float | None = None
 
-    def with_search(self, search: str, n_samples: int | None = None, n_starts: int | None = None) -> LearnedPlanner:
-        """The same policy with other search settings."""
-        return LearnedPlanner(
-            self.policy,
-            self.env_kwargs,
-            search,
-            self.n_samples if n_samples is None else n_samples,
-            self.n_starts if n_starts is None else n_starts,
-            self.metadata,
-        )
-
     def _planning_kwargs(self, env: UavDataCollectionEnv) -> dict[str, Any]:
         """The env's constants in the policy's token layout (its ``max_devices``)."""
         config = dict(env.config)
@@ -212,10 +203,9 @@ class LearnedPlanner(RouteSolver):
             "metadata": self.metadata,
             "state_dict": {key: value.detach().cpu() for key, value in self.policy.state_dict().items()},
         }
-        path.parent.mkdir(parents=True, exist_ok=True)
-        partial = path.with_name(path.name + ".partial")
-        th.save(payload, partial)
-        partial.replace(path)
+        buffer = io.BytesIO()
+        th.save(payload, buffer)
+        atomic_write_bytes(path, buffer.getvalue())
         return path
 
     @classmethod
@@ -234,15 +224,18 @@ class LearnedPlanner(RouteSolver):
             keeps the trained length; later steps share its last row).
         :raises ValueError: when the file is missing or not an armait planner checkpoint
         """
-        path = Path(path)
-        if not path.is_file():
-            raise ValueError(f"checkpoint {str(path)!r} does not exist")
-        try:
-            payload = th.load(path, map_location="cpu", weights_only=True)
-        except Exception as error:  # a corrupt or foreign file: say which, not a pickle traceback
-            raise ValueError(f"checkpoint {str(path)!r} is not a weights-only armait checkpoint: {error}") from error
-        if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"checkpoint {str(path)!r} is not an {CHECKPOINT_FORMAT} checkpoint")
+        return cls.from_payload(read_checkpoint(path), search, n_samples, n_starts, max_devices)
+
+    @classmethod
+    def from_payload(
+        cls,
+        payload: dict[str, Any],
+        search: str = "greedy",
+        n_samples: int = 16,
+        n_starts: int = 1,
+        max_devices: int | None = None,
+    ) -> LearnedPlanner:
+        """The planner of a checkpoint already read by :func:`read_checkpoint` (arguments as :meth:`load`)."""
         env_kwargs, policy_kwargs = dict(payload["env_kwargs"]), dict(payload["policy_kwargs"])
         if max_devices is not None:
             policy_kwargs["max_steps"] = int(
@@ -253,6 +246,29 @@ class LearnedPlanner(RouteSolver):
         policy = make_policy(env_kwargs, policy_kwargs)
         policy.load_state_dict(payload["state_dict"])
         return cls(policy, env_kwargs, search, n_samples, n_starts, payload["metadata"])
+
+
+def read_checkpoint(path: str | Path) -> dict[str, Any]:
+    """The contents of a planner checkpoint, read weights only (no code runs).
+
+    :raises ValueError: when the file is missing or not an armait planner checkpoint
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"checkpoint {str(path)!r} does not exist")
+    try:
+        payload = th.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # a corrupt or foreign file: say which, not a pickle traceback
+        raise ValueError(f"checkpoint {str(path)!r} is not a weights-only armait checkpoint: {error}") from error
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"checkpoint {str(path)!r} is not an {CHECKPOINT_FORMAT} checkpoint")
+    return payload
+
+
+def trained_max_devices(payload: dict[str, Any]) -> int:
+    """The token slots a checkpoint's policy was trained with."""
+    env_kwargs = payload["env_kwargs"]
+    return int(env_kwargs.get("max_devices") or env_kwargs["n_devices"])
 
 
 def make_policy(env_kwargs: dict[str, Any], policy_kwargs: dict[str, Any]) -> Any:

@@ -19,8 +19,9 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from armait.planner import LearnedPlanner
+from armait.planner import LearnedPlanner, read_checkpoint
 from armait.recipes import Recipe, get_recipe
+from envs.cli import atomic_write_bytes
 from envs.data_collection import UavDataCollectionEnv
 
 VALIDATION_SEED = 2**31
@@ -32,9 +33,7 @@ def validation_instances(recipe: Recipe) -> list[dict[str, np.ndarray]]:
 
 
 def write_json(path: Path, data: Any) -> None:
-    partial = path.with_name(path.name + ".partial")
-    partial.write_text(json.dumps(data, indent=1))
-    partial.replace(path)
+    atomic_write_bytes(path, json.dumps(data, indent=1).encode())
 
 
 def reference_energies(recipe: Recipe, instances: list[dict[str, np.ndarray]], time_limit_s: float) -> list[float]:
@@ -62,8 +61,6 @@ def plot_curve(state: dict[str, Any], path: Path) -> None:
     matplotlib.use("Agg")
     from matplotlib import pyplot as plt
 
-    from envs.cli import atomic_write_bytes
-
     curve = state["curve"]
     figure, axis = plt.subplots(figsize=(6, 3.6))
     axis.plot([p["wall_s"] / 60 for p in curve], [100 * p["energy_gap"] for p in curve], marker=".")
@@ -83,8 +80,7 @@ def plot_curve(state: dict[str, Any], path: Path) -> None:
 def initial_weights(policy: Any, path: Path) -> None:
     """Load a planner checkpoint's weights into ``policy`` (weights only). A temporal table of another length keeps
     the common rows and repeats the last trained row (the clamping the embedding applies to later steps anyway)."""
-    payload = th.load(path, map_location="cpu", weights_only=True)
-    state = dict(payload["state_dict"])
+    state = dict(read_checkpoint(path)["state_dict"])
     targets = policy.state_dict()
     for key in [key for key in state if key.endswith("embedding.temporal.weight")]:
         source, length = state[key], len(targets[key])

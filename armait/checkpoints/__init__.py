@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from armait.planner import LearnedPlanner
+from armait.planner import LearnedPlanner, read_checkpoint, trained_max_devices
 
 FOLDER = Path(__file__).resolve().parent
 
@@ -74,10 +74,10 @@ def load_planner(path: str | Path, search: str = "greedy", n_devices: int | None
         checkpoint's serving size) the policy is rebuilt with that many token slots
     """
     search_preset(search, 1)  # a bad name fails before the file is read
-    planner = LearnedPlanner.load(path)
-    mode, n_samples, n_starts = search_preset(search, n_devices or planner.max_devices)
-    planner = planner.with_search(mode, n_samples, n_starts)
-    if n_devices is not None and n_devices > planner.max_devices:
-        slots = min(int(n_devices), max(serving_size(path), planner.max_devices))
-        planner = LearnedPlanner.load(path, mode, n_samples=n_samples, n_starts=n_starts, max_devices=slots)
-    return planner
+    payload = read_checkpoint(path)
+    trained = trained_max_devices(payload)
+    slots = None
+    if n_devices is not None and n_devices > trained:
+        slots = min(int(n_devices), max(serving_size(path), trained))
+    mode, n_samples, n_starts = search_preset(search, n_devices or trained)
+    return LearnedPlanner.from_payload(payload, mode, n_samples, n_starts, max_devices=slots)
