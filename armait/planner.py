@@ -12,6 +12,10 @@ and priced by the env (energy plus the uncollected penalty); the best candidate'
 ``n_starts > 1`` adds POMO's multiple starts: each of those rollouts begins at a different device (the ones nearest to
 the depot first), then follows the policy.
 
+``polish = k > 0`` then improves the k cheapest distinct candidates with one descent of PyVRP's local search each
+(:func:`envs.solvers.local_search`) and returns the cheapest result: different starts fall into different local
+optima, so polishing several beats polishing only the best.
+
 Checkpoints are one ``.pt`` file of tensors and plain values, loaded with ``torch.load(weights_only=True)``, so a
 checkpoint cannot run code (SB3's ``.zip`` models unpickle Python objects: load only trusted ones).
 """
@@ -140,6 +144,7 @@ class LearnedPlanner(RouteSolver):
     :param search: ``greedy``, ``sample``, ``augment`` or ``augment-sample``
     :param n_samples: sampled rollouts per symmetry and start (``sample`` searches)
     :param n_starts: forced distinct first devices (POMO), nearest to the depot first; 1 = none
+    :param polish: how many of the cheapest distinct candidates local search improves (0: none)
     :param metadata: what the checkpoint records about its training
     """
 
@@ -153,8 +158,11 @@ class LearnedPlanner(RouteSolver):
         n_samples: int = 16,
         n_starts: int = 1,
         metadata: dict[str, Any] | None = None,
+        polish: int = 0,
     ) -> None:
         candidates(search, n_samples, n_starts, np.zeros(0))  # validates the arguments
+        if isinstance(polish, bool) or not isinstance(polish, int) or polish < 0:
+            raise ValueError(f"polish must be an integer >= 0, got {polish!r}")
         self.policy = policy
         self.env_kwargs = dict(env_kwargs)
         self.max_devices = int(policy.observation_space["nodes"].shape[0])
@@ -162,6 +170,7 @@ class LearnedPlanner(RouteSolver):
         self.n_samples = n_samples
         self.n_starts = n_starts
         self.metadata = dict(metadata or {})
+        self.polish = polish
         self.last_search_time_s: float | None = None
 
     def _planning_kwargs(self, env: UavDataCollectionEnv) -> dict[str, Any]:
@@ -187,10 +196,25 @@ class LearnedPlanner(RouteSolver):
         kwargs = self._planning_kwargs(env)
         order = np.argsort(np.linalg.norm(instance["devices_xy"] - instance["depot_xy"], axis=1), kind="stable")
         plan = candidates(self.search, self.n_samples, min(self.n_starts, n_devices), order)
-        results = build_plans(self.policy, kwargs, instance, plan, seed=0 if seed is None else int(seed))
-        best = min(range(len(results)), key=lambda i: results[i][0])
+        seed = 0 if seed is None else int(seed)
+        results = sorted(build_plans(self.policy, kwargs, instance, plan, seed=seed), key=lambda result: result[0])
+        best_cost, best = results[0]
+        if self.polish:
+            from envs.solvers import local_search, plan_cost_j
+
+            distinct: list[list[list[int]]] = []
+            for _, routes in results:
+                if routes not in distinct:
+                    distinct.append(routes)
+                if len(distinct) == self.polish:
+                    break
+            for routes in distinct:
+                polished = local_search(instance, env, routes, seed)
+                cost = plan_cost_j(env, instance, polished)
+                if cost < best_cost:
+                    best_cost, best = cost, polished
         self.last_search_time_s = time.perf_counter() - start
-        return results[best][1]
+        return best
 
     # ------------------------------------------------------------------ checkpoints
     def save(self, path: str | Path) -> Path:
@@ -216,15 +240,17 @@ class LearnedPlanner(RouteSolver):
         n_samples: int = 16,
         n_starts: int = 1,
         max_devices: int | None = None,
+        polish: int = 0,
     ) -> LearnedPlanner:
         """Load a checkpoint written by :meth:`save` (weights only: no code runs).
 
         :param max_devices: token slots of the rebuilt policy (default: the training env's). MAIT's weights do not
             depend on the number of tokens, so a checkpoint trained at N = 100 can plan N = 500 (its temporal table
             keeps the trained length; later steps share its last row).
+        :param polish: candidates improved by local search (see the class)
         :raises ValueError: when the file is missing or not an armait planner checkpoint
         """
-        return cls.from_payload(read_checkpoint(path), search, n_samples, n_starts, max_devices)
+        return cls.from_payload(read_checkpoint(path), search, n_samples, n_starts, max_devices, polish)
 
     @classmethod
     def from_payload(
@@ -234,6 +260,7 @@ class LearnedPlanner(RouteSolver):
         n_samples: int = 16,
         n_starts: int = 1,
         max_devices: int | None = None,
+        polish: int = 0,
     ) -> LearnedPlanner:
         """The planner of a checkpoint already read by :func:`read_checkpoint` (arguments as :meth:`load`)."""
         env_kwargs, policy_kwargs = dict(payload["env_kwargs"]), dict(payload["policy_kwargs"])
@@ -245,7 +272,7 @@ class LearnedPlanner(RouteSolver):
             env_kwargs["n_devices"] = min(int(env_kwargs["n_devices"]), int(max_devices))
         policy = make_policy(env_kwargs, policy_kwargs)
         policy.load_state_dict(payload["state_dict"])
-        return cls(policy, env_kwargs, search, n_samples, n_starts, payload["metadata"])
+        return cls(policy, env_kwargs, search, n_samples, n_starts, payload["metadata"], polish)
 
 
 def read_checkpoint(path: str | Path) -> dict[str, Any]:

@@ -28,6 +28,17 @@ CPU_POLICY: dict[str, Any] = {
 }
 
 
+#: The recipe fields ``--set`` may change, with their types.
+NUMERIC_FIELDS: dict[str, type] = {
+    "group_size": int,
+    "n_groups": int,
+    "learning_rate": float,
+    "final_learning_rate": float,
+    "decay_timesteps": int,
+    "n_validation": int,
+}
+
+
 @dataclass(frozen=True)
 class Recipe:
     """One learned planner's training configuration (Case 2, sequential construction).
@@ -36,7 +47,11 @@ class Recipe:
     :param env_kwargs: ``UavDataCollectionEnv`` arguments of the training instances
     :param group_size: G, rollouts per instance (with distinct forced first stops)
     :param n_groups: instances per round
-    :param learning_rate: Adam's step size
+    :param learning_rate: Adam's step size at the start of the run
+    :param final_learning_rate: where set, the step size falls linearly from ``learning_rate`` to this value over the
+        run's first ``decay_timesteps`` env steps and stays there; it changes between chunks (see
+        :meth:`learning_rate_at`), so a resumed run follows the same schedule
+    :param decay_timesteps: length of the decay in env steps
     :param policy_kwargs: ``MaitPolicy`` arguments
     :param tgrpo_kwargs: further ``TGRPO`` arguments
     :param n_validation: held-out validation instances for the learning curve
@@ -50,6 +65,8 @@ class Recipe:
     group_size: int = 50
     n_groups: int = 4
     learning_rate: float = 1e-3
+    final_learning_rate: float | None = None
+    decay_timesteps: int = 0
     policy_kwargs: dict[str, Any] = field(default_factory=lambda: dict(CPU_POLICY))
     tgrpo_kwargs: dict[str, Any] = field(default_factory=dict)
     n_validation: int = 10
@@ -58,6 +75,14 @@ class Recipe:
     @property
     def n_devices(self) -> int:
         return int(self.env_kwargs["n_devices"])
+
+    def learning_rate_at(self, timesteps: int, chunk_timesteps: int) -> float:
+        """The step size of the chunk that starts after ``timesteps`` env steps: the linear decay evaluated at the
+        chunk's midpoint (constant when no ``final_learning_rate`` is set)."""
+        if self.final_learning_rate is None or self.decay_timesteps <= 0:
+            return self.learning_rate
+        done = min(1.0, (timesteps + chunk_timesteps / 2) / self.decay_timesteps)
+        return self.learning_rate + done * (self.final_learning_rate - self.learning_rate)
 
     def tgrpo_arguments(self) -> dict[str, Any]:
         """Keyword arguments of ``TGRPO`` (besides policy, env and seed)."""
@@ -80,9 +105,8 @@ class Recipe:
         return asdict(self)
 
     def with_overrides(self, assignments: list[str]) -> Recipe:
-        """A copy with ``KEY=VALUE`` assignments applied: a recipe field (``group_size``, ``n_groups``,
-        ``learning_rate``, ``n_validation``), ``env.NAME``, ``policy.NAME`` or ``tgrpo.NAME``; VALUE is a Python
-        literal.
+        """A copy with ``KEY=VALUE`` assignments applied: a field of :data:`NUMERIC_FIELDS`, ``env.NAME``,
+        ``policy.NAME`` or ``tgrpo.NAME``; VALUE is a Python literal.
 
         :raises ValueError: naming the assignment that is malformed or names no field
         """
@@ -101,14 +125,13 @@ class Recipe:
                 table = dict(getattr(recipe, tables[section]))
                 table[name] = value
                 recipe = replace(recipe, **{tables[section]: table})
-            elif not dot and key in ("group_size", "n_groups", "learning_rate", "n_validation"):
+            elif not dot and key in NUMERIC_FIELDS:
                 if isinstance(value, bool) or not isinstance(value, (int, float)) or value <= 0:
                     raise ValueError(f"--set {key} must be a positive number, got {text!r}")
-                recipe = replace(recipe, **{key: type(getattr(recipe, key))(value)})
+                recipe = replace(recipe, **{key: NUMERIC_FIELDS[key](value)})
             else:
                 raise ValueError(
-                    f"--set {key!r}: not a recipe field (group_size, n_groups, learning_rate, n_validation, env.*, "
-                    "policy.*, tgrpo.*)"
+                    f"--set {key!r}: not a recipe field ({', '.join(NUMERIC_FIELDS)}, env.*, policy.*, tgrpo.*)"
                 )
         return recipe
 
@@ -125,6 +148,36 @@ RECIPES: dict[str, Recipe] = {
     # undid the N = 50 start: +31 % before training, +56 % after 200k steps).
     "dc100": Recipe(
         "dc100", {"n_devices": 100, "n_uavs": 4}, learning_rate=2e-4, init_from="training_state/dc50-base_2872000.pt"
+    ),
+    # Stage 3: anneal each fine-tuned planner (its last snapshot) with twice the instances per round and a step size
+    # falling linearly to 1e-5; at a constant 2e-4 the validation gap kept jumping by 2-3 points between chunks.
+    "dc50-anneal": Recipe(
+        "dc50-anneal",
+        {"n_devices": 50, "n_uavs": 4},
+        n_groups=8,
+        learning_rate=2e-4,
+        final_learning_rate=1e-5,
+        decay_timesteps=6_000_000,
+        init_from="training_state/dc50_5916000.pt",
+    ),
+    "dc100-anneal": Recipe(
+        "dc100-anneal",
+        {"n_devices": 100, "n_uavs": 4},
+        n_groups=8,
+        learning_rate=2e-4,
+        final_learning_rate=1e-5,
+        decay_timesteps=9_000_000,
+        init_from="training_state/dc100_6875400.pt",
+    ),
+    # N = 200, the smallest size whose best plans fly two tours (PyVRP: two of the four UAVs), so the policy learns
+    # when to end a tour; it serves the paper's N = 500 (three tours), where the N = 100 planner never had to.
+    "dc200": Recipe(
+        "dc200",
+        {"n_devices": 200, "n_uavs": 4},
+        learning_rate=2e-4,
+        final_learning_rate=1e-5,
+        decay_timesteps=3_000_000,
+        init_from="training_state/dc100_6875400.pt",
     ),
 }
 

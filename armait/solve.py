@@ -7,8 +7,11 @@
   ``solve_time_s``.
 - ``armait solve --n-devices 500``: one random instance, the classical solvers, route plots and a table in ``--out``.
 
-Every plan is scored by the env. The learned planner uses the shipped checkpoint that serves the instance's size
-(:func:`armait.checkpoints.checkpoint_for`) unless ``--checkpoint`` names one.
+A planner name with the suffix ``+ls`` (``learned+ls``, ``greedy+ls``, ...) polishes that planner's plan with one
+descent of PyVRP's local search (:func:`envs.solvers.local_search`); ``learned+ls`` polishes its cheapest few
+candidates (:func:`armait.checkpoints.polish_count`) and keeps the best. Every plan is scored by the env. The learned
+planner uses the shipped checkpoint that serves the instance's size (:func:`armait.checkpoints.checkpoint_for`) unless
+``--checkpoint`` names one.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from typing import Any
 import numpy as np
 
 PLANNERS = ("learned", "pyvrp", "greedy", "sweep")
+POLISH_SUFFIX = "+ls"
 INSTANCE_KEYS = ("depot_xy", "devices_xy", "data_mb")
 OPTIONAL_KEYS = ("n_uavs", "storage_mb", "battery_mah", "area_m")
 #: Devices per instance the command accepts (the env's arrays and PyVRP's matrix are allocated for N).
@@ -105,35 +109,45 @@ def score(info: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def base_name(name: str) -> str:
+    """The planner under an optional ``+ls`` suffix."""
+    return name.removesuffix(POLISH_SUFFIX)
+
+
 def make_planners(names: list[str], args: argparse.Namespace, max_n: int) -> dict[str, Any]:
-    from envs.solvers import make_solvers
+    from envs.solvers import LocalSearchPolish, make_solvers
 
     solvers: dict[str, Any] = make_solvers(args.time_limit)
     planners = {}
     for name in names:
-        if name == "learned":
+        if base_name(name) == "learned":
             from armait.checkpoints import checkpoint_for, load_planner
 
             path = Path(args.checkpoint) if args.checkpoint else checkpoint_for(max_n)
-            planners[name] = load_planner(path, args.search, n_devices=max_n)
+            planners[name] = load_planner(path, args.search, n_devices=max_n, polish=name.endswith(POLISH_SUFFIX))
         else:
-            planners[name] = solvers[name]
+            planner = solvers[base_name(name)]
+            planners[name] = LocalSearchPolish(planner) if name.endswith(POLISH_SUFFIX) else planner
     return planners
 
 
 def solve_instances(args: argparse.Namespace) -> int:
     names = [name.strip() for name in args.planners.split(",") if name.strip()]
-    bad = [name for name in names if name not in PLANNERS]
+    bad = [name for name in names if base_name(name) not in PLANNERS]
     if bad or not names:
-        raise InputError(f"--planners must be a comma-separated subset of {list(PLANNERS)}, got {args.planners!r}")
+        raise InputError(
+            f"--planners must be a comma-separated subset of {list(PLANNERS)}, each optionally with the suffix "
+            f"{POLISH_SUFFIX!r}, got {args.planners!r}"
+        )
     instances = read_instances(Path(args.instances))
     envs = [make_env(instance, f"instances[{k}]") for k, instance in enumerate(instances)]
     out = Path(args.json)
     if out.exists() and out.is_dir():
         raise InputError(f"--json {str(out)!r} is a folder, not a file")
     planners = make_planners(names, args, max(len(inst["arrays"]["data_mb"]) for inst in instances))
-    if "learned" in planners:
-        limit = planners["learned"].max_devices
+    learned = [planner for name, planner in planners.items() if base_name(name) == "learned"]
+    if learned:
+        limit = learned[0].max_devices
         for k, instance in enumerate(instances):
             n = len(instance["arrays"]["data_mb"])
             if n > limit:
@@ -184,7 +198,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``armait solve``."""
     solve = subparsers.add_parser("solve", help="plan data-collection missions with the learned and classical planners")
     solve.add_argument("--instances", default=None, help="JSON list of instances (see the module docstring)")
-    solve.add_argument("--planners", default=",".join(PLANNERS), help="comma-separated subset of " + ",".join(PLANNERS))
+    solve.add_argument(
+        "--planners",
+        default=",".join(PLANNERS),
+        help=f"comma-separated subset of {','.join(PLANNERS)}; a {POLISH_SUFFIX} suffix adds local-search polishing",
+    )
     solve.add_argument("--search", default="augment", help="learned planner's search: greedy, sample, augment, ...")
     solve.add_argument("--checkpoint", default=None, help="learned planner checkpoint (.pt); default: the shipped one")
     solve.add_argument("--json", default=None, help="output JSON file (with --instances)")

@@ -127,6 +127,8 @@ def train_planner(recipe: Recipe, out: Path, total_timesteps: int, seed: int, ch
     model = make_model(recipe, seed, out)
     reference = np.array(state["reference_energy_j"])
     while state["timesteps"] < total_timesteps:
+        model.learning_rate = recipe.learning_rate_at(state["timesteps"], chunk_timesteps)
+        model._setup_lr_schedule()
         start = time.perf_counter()
         model.learn(chunk_timesteps, reset_num_timesteps=state["timesteps"] == 0)
         state["wall_s"] += time.perf_counter() - start
@@ -142,7 +144,13 @@ def train_planner(recipe: Recipe, out: Path, total_timesteps: int, seed: int, ch
         scores = evaluate(planner, recipe, instances)
         gap = float(np.mean(np.array(scores["energy_j"]) / reference - 1.0))
         state["curve"].append(
-            {"timesteps": state["timesteps"], "wall_s": round(state["wall_s"], 1), "energy_gap": gap, **scores}
+            {
+                "timesteps": state["timesteps"],
+                "wall_s": round(state["wall_s"], 1),
+                "learning_rate": model.learning_rate,
+                "energy_gap": gap,
+                **scores,
+            }
         )
         model.save(out / "model.partial.zip")
         os.replace(out / "model.partial.zip", out / "model.zip")

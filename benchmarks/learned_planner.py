@@ -8,6 +8,8 @@ Held-out instances are ``sample_instance(seed)`` with seeds from 2^31 + 1000 on:
 energies and route lengths are cached in ``benchmarks/results/pyvrp_N<n>_<s>s.json`` (computing them is most of the
 cost). Every plan is scored by the env. Reported: mean gap of energy and of route length (total horizontal length)
 to PyVRP, uncollected devices, invalid actions and solve time per instance, for greedy decoding and each search.
+``--polish`` adds rows polished by PyVRP's local search (``+ls``): the heuristics' plans, and the learned planner's
+cheapest few candidates, so the learned starts are compared with the heuristic starts under the same polishing.
 """
 
 from __future__ import annotations
@@ -81,11 +83,12 @@ def main() -> None:
     parser.add_argument("--searches", nargs="+", default=list(SEARCHES))
     parser.add_argument("--checkpoint", default=None, help="a checkpoint for every size (default: the shipped ones)")
     parser.add_argument("--references-only", action="store_true")
+    parser.add_argument("--polish", action="store_true", help="add local-search polished (+ls) rows")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     from armait.checkpoints import checkpoint_for, load_planner
-    from envs.solvers import GreedySolver, SweepSolver
+    from envs.solvers import GreedySolver, LocalSearchPolish, SweepSolver
 
     for n in args.sizes:
         refs = references(n, args.instances, args.pyvrp_s)
@@ -107,15 +110,19 @@ def main() -> None:
             "| time (s, median) |"
         )
         print("|---|---|---|---|---|---|---|---|")
-        for name, solver in (("greedy heuristic", GreedySolver()), ("sweep", SweepSolver())):
-            print(row(name, [figures(solver.evaluate(env, inst)) for inst in held_out], refs), flush=True)
+        rows: list[tuple[str, object]] = [("greedy heuristic", GreedySolver()), ("sweep", SweepSolver())]
         for search in args.searches:
             planner = load_planner(path, search, n_devices=n)
-            n_samples, n_starts = planner.n_samples, planner.n_starts
+            label = f"learned, {search}" + (f" ({planner.n_samples} samples)" if "sample" in search else "")
+            rows.append((label + (f", {planner.n_starts} starts" if planner.n_starts > 1 else ""), planner))
+        if args.polish:
+            rows += [(f"{label} +ls", LocalSearchPolish(solver)) for label, solver in rows[:2]]
+            for search in args.searches:
+                planner = load_planner(path, search, n_devices=n, polish=True)
+                rows.append((f"learned, {search} +ls (best {planner.polish} polished)", planner))
+        for label, solver in rows:
             start = time.perf_counter()
-            runs = [figures(planner.evaluate(env, inst, seed=0)) for inst in held_out]
-            label = f"learned, {search}" + (f" ({n_samples} samples)" if "sample" in search else "")
-            label += f", {n_starts} starts" if n_starts > 1 else ""
+            runs = [figures(solver.evaluate(env, inst, seed=0)) for inst in held_out]
             print(row(label, runs, refs) + f" <!-- {time.perf_counter() - start:.0f} s -->", flush=True)
 
 

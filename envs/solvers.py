@@ -5,6 +5,8 @@
 - :class:`GreedySolver`: every UAV in turn flies to its nearest feasible device.
 - :class:`SweepSolver`: cluster first (angular sectors around the depot with equal data), route second (nearest
   neighbour inside each sector).
+- :class:`LocalSearchPolish`: any solver's plan, improved by one descent of PyVRP's local search
+  (:func:`local_search`; named ``base.name + "+ls"``).
 
 The greedy and sweep solvers drive a private copy of the environment, so feasibility comes from the env's own mask.
 """
@@ -169,6 +171,66 @@ class PyVrpSolver(RouteSolver):
         routes = [[activity.idx for activity in route if activity.is_client()] for route in result.best.routes()]
         self.last_energy_j = sum(route.duration() for route in result.best.routes()) * ENERGY_UNIT_J
         return routes
+
+
+def plan_cost_j(env: UavDataCollectionEnv, instance: dict[str, np.ndarray], routes: list[list[int]]) -> float:
+    """What the env charges for a plan: its energy plus the uncollected penalty, in joules."""
+    info = env.replay_routes(routes, instance=instance)
+    return float(info["energy_j"] + info["penalty_j"])
+
+
+def local_search(
+    instance: dict[str, np.ndarray], env: UavDataCollectionEnv, routes: list[list[int]], seed: int = 0
+) -> list[list[int]]:
+    """PyVRP's local search run once to a local optimum from ``routes`` (no genetic search, no perturbation):
+    relocate, swap and 2-opt style moves within and between routes, each accepted only when it lowers the cost and
+    keeps the storage and battery limits. The env prices the plan before and after and the cheaper one is returned,
+    so it never makes a plan worse (PyVRP's integer rounding could otherwise disagree with the env by a joule).
+
+    :param instance: a validated instance
+    :param env: the env whose constants the routes respect
+    :param routes: the plan to improve, device indices per UAV
+    :param seed: seed of the operators' random order
+    :return: the improved routes (or ``routes``)
+    """
+    import pyvrp
+    from pyvrp import PenaltyManager
+    from pyvrp.PenaltyManager import PenaltyParams
+    from pyvrp.search import OPERATORS, LocalSearch, PerturbationManager, PerturbationParams, compute_neighbours
+
+    routes = [list(map(int, route)) for route in routes]
+    data = PyVrpSolver().problem_data(instance, env)
+    search = LocalSearch(
+        data,
+        pyvrp.RandomNumberGenerator(seed=int(seed)),
+        compute_neighbours(data),
+        PerturbationManager(PerturbationParams(0, 0)),
+    )
+    for operator in OPERATORS:
+        if operator.supports(data):
+            search.add_operator(operator(data))
+    penalties = PenaltyParams()
+    evaluator = PenaltyManager(penalties.midpoint_penalties(data), penalties).max_cost_evaluator()
+    improved = search(pyvrp.Solution(data, [route for route in routes if route]), evaluator, exhaustive=True)
+    polished = [[activity.idx for activity in route if activity.is_client()] for route in improved.routes()]
+    if not improved.is_feasible() or plan_cost_j(env, instance, polished) >= plan_cost_j(env, instance, routes):
+        return routes
+    return polished
+
+
+class LocalSearchPolish(RouteSolver):
+    """A solver's plan, improved by :func:`local_search`.
+
+    :param base: the solver whose plans are polished; the polished solver is called ``base.name + "+ls"``.
+    """
+
+    def __init__(self, base: RouteSolver) -> None:
+        self.base = base
+        self.name = f"{base.name}+ls"
+
+    def solve(self, instance, env, seed=None):
+        instance = env.validate_instance(instance)
+        return local_search(instance, env, self.base.solve(instance, env, seed=seed), 0 if seed is None else seed)
 
 
 SOLVERS: dict[str, Callable[[], RouteSolver]] = {

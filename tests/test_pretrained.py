@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import hashlib
+
 import pytest
 
-from armait.checkpoints import SHIPPED, checkpoint_for, load_planner, shipped_path
+from armait.checkpoints import SHIPPED, checkpoint_for, load_planner, shipped_digests, shipped_path
 from envs.data_collection import UavDataCollectionEnv
 from envs.solvers import GreedySolver
 
@@ -44,3 +46,27 @@ def test_the_n100_checkpoint_serves_the_papers_scale():
     learned = planner.evaluate(env, instance)
     greedy = GreedySolver().evaluate(env, instance)
     assert learned["invalid_actions"] == 0 and learned["uncollected"] <= greedy["uncollected"]
+
+
+def test_shipped_checkpoints_match_their_recorded_sha256():
+    digests = shipped_digests()
+    assert sorted(digests) == sorted(f"{name}.pt" for name in SHIPPED)
+    for name in SHIPPED:
+        assert hashlib.sha256(shipped_path(name).read_bytes()).hexdigest() == digests[f"{name}.pt"]
+
+
+def test_an_altered_shipped_checkpoint_is_refused_before_it_is_read(tmp_path, monkeypatch):
+    import armait.checkpoints as checkpoints
+
+    folder = tmp_path / "checkpoints"
+    folder.mkdir()
+    data = bytearray(shipped_path("dc50").read_bytes())
+    data[-100] ^= 0xFF  # one flipped byte inside the weights
+    (folder / "dc50.pt").write_bytes(bytes(data))
+    (folder / "SHA256SUMS").write_text((checkpoints.FOLDER / "SHA256SUMS").read_text())
+    (folder / "extra.pt").write_bytes(shipped_path("dc50").read_bytes())
+    monkeypatch.setattr(checkpoints, "FOLDER", folder)
+    with pytest.raises(ValueError, match="dc50.pt' is altered: SHA-256"):
+        load_planner(folder / "dc50.pt")
+    with pytest.raises(ValueError, match="not listed in its SHA256SUMS"):
+        load_planner(folder / "extra.pt")

@@ -36,7 +36,7 @@ def checkpoint(tmp_path):
 def test_solve_instances_writes_every_planner_scored_by_the_env(tmp_path, checkpoint):
     items = write_instances(tmp_path / "in.json")
     out = tmp_path / "out.json"
-    argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "learned,pyvrp,greedy,sweep"]
+    argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "learned,learned+ls,pyvrp,greedy,sweep"]
     argv += ["--checkpoint", str(checkpoint), "--time-limit", "0.1", "--search", "greedy", "--json", str(out)]
     assert main(argv) == 0
     results = json.loads(out.read_text())["results"]
@@ -47,6 +47,8 @@ def test_solve_instances_writes_every_planner_scored_by_the_env(tmp_path, checkp
             assert set(row[name]) == OUTPUT_KEYS
             assert row[name]["invalid_actions"] == 0 and row[name]["uncollected"] == 0
         assert row["pyvrp"]["energy_wh"] <= row["greedy"]["energy_wh"] + 1e-9
+        assert row["learned+ls"]["energy_wh"] <= row["learned"]["energy_wh"] + 1e-12
+        assert row["learned+ls"]["uncollected"] == 0 and row["learned+ls"]["invalid_actions"] == 0
         assert 1 <= row["learned"]["n_routes"] <= 2 and row["learned"]["route_length_m"] > 0
         # Energy is flight (7.5 J per metre) plus climbs and hovers, so it is at least the flight of the route length.
         for name in ("learned", "greedy"):
@@ -121,3 +123,27 @@ def test_train_planner_resumes_and_refuses_another_configuration(tmp_path, capsy
     assert "recipe must be one of" in capsys.readouterr().err
     assert main([*argv, "--set", "bogus=1"]) == 2
     assert "not a recipe field" in capsys.readouterr().err
+
+
+def test_learning_rate_decays_linearly_by_chunk_midpoint():
+    from armait.recipes import get_recipe
+
+    recipe = get_recipe("dc50-base").with_overrides(
+        ["learning_rate=1e-3", "final_learning_rate=1e-4", "decay_timesteps=1000"]
+    )
+    # chunk [0, 200): midpoint 100 -> 1e-3 + 0.1 * (1e-4 - 1e-3); beyond the decay it stays at the final rate
+    assert recipe.learning_rate_at(0, 200) == pytest.approx(1e-3 - 0.1 * 9e-4)
+    assert recipe.learning_rate_at(400, 200) == pytest.approx(1e-3 - 0.5 * 9e-4)
+    assert recipe.learning_rate_at(5000, 200) == pytest.approx(1e-4)
+    assert get_recipe("dc50-base").learning_rate_at(10**7, 200) == 1e-3  # no decay set: constant
+
+
+def test_train_planner_applies_the_decay_to_each_chunk(tmp_path):
+    run = tmp_path / "run"
+    sets = ["env.n_devices=6", "env.n_uavs=2", "group_size=4", "n_groups=2", "n_validation=2", "policy.d_model=32"]
+    sets += ["policy.n_heads=4", "policy.n_layers=1", "final_learning_rate=1e-5", "decay_timesteps=100"]
+    argv = ["train-planner", "--recipe", "dc50-base", "--out", str(run), "--chunk", "50", "--pyvrp-s", "0.05"]
+    assert main([*argv, *[item for s in sets for item in ("--set", s)], "--timesteps", "150"]) == 0
+    curve = json.loads((run / "state.json").read_text())["curve"]
+    rates = [point["learning_rate"] for point in curve]
+    assert rates[0] < 1e-3 and rates == sorted(rates, reverse=True) and rates[-1] == pytest.approx(1e-5)

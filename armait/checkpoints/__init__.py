@@ -1,11 +1,13 @@
 """The shipped planner checkpoints (weights-only ``.pt`` files beside this module) and the search presets.
 
 Each checkpoint was trained by one recorded command (docs/pretrained.md). :func:`checkpoint_for` picks the one that
-serves an instance size: the smallest ``max_devices`` that holds it.
+serves an instance size: the smallest ``max_devices`` that holds it. Every shipped file's SHA-256 is listed in
+``SHA256SUMS`` (the format of ``sha256sum -c``) and checked before the file is read.
 """
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 from armait.planner import LearnedPlanner, read_checkpoint, trained_max_devices
@@ -20,6 +22,14 @@ SHIPPED: dict[str, int] = {"dc50": 50, "dc100": 500}
 #: (rollouts x N) shared out as (search, n_samples, n_starts) for an instance of N devices.
 SEARCH_PRESETS = ("greedy", "sample", "augment", "augment-sample")
 ROLLOUT_BUDGET = 3200
+#: Local-search polishing (``polish=True``): ``POLISH_BUDGET / N`` candidates, between 1 and ``MAX_POLISHED``.
+POLISH_BUDGET = 400
+MAX_POLISHED = 4
+
+
+def polish_count(n_devices: int) -> int:
+    """How many candidates ``polish=True`` improves for instances of ``n_devices`` devices."""
+    return max(1, min(MAX_POLISHED, POLISH_BUDGET // max(int(n_devices), 1)))
 
 
 def search_preset(search: str, n_devices: int) -> tuple[str, int, int]:
@@ -45,6 +55,29 @@ def shipped_path(name: str) -> Path:
     return FOLDER / f"{name}.pt"
 
 
+def shipped_digests() -> dict[str, str]:
+    """File name -> SHA-256 (hex) of every shipped checkpoint, from ``SHA256SUMS``."""
+    digests = {}
+    for line in (FOLDER / "SHA256SUMS").read_text().splitlines():
+        if line.strip():
+            digest, name = line.split(maxsplit=1)
+            digests[name.lstrip("*")] = digest
+    return digests
+
+
+def verify_shipped(path: Path) -> None:
+    """Check a file of this folder against ``SHA256SUMS``.
+
+    :raises ValueError: naming the file when it is not listed or its content differs from the recorded digest
+    """
+    expected = shipped_digests().get(path.name)
+    if expected is None:
+        raise ValueError(f"{str(path)!r} is in the shipped checkpoint folder but not listed in its SHA256SUMS")
+    actual = hashlib.sha256(path.read_bytes()).hexdigest()
+    if actual != expected:
+        raise ValueError(f"shipped checkpoint {str(path)!r} is altered: SHA-256 {actual}, expected {expected}")
+
+
 def checkpoint_for(n_devices: int) -> Path:
     """The shipped checkpoint with the smallest ``max_devices >= n_devices``.
 
@@ -67,17 +100,26 @@ def serving_size(path: str | Path) -> int:
     return SHIPPED.get(path.stem, 0) if path.parent == FOLDER else 0
 
 
-def load_planner(path: str | Path, search: str = "greedy", n_devices: int | None = None) -> LearnedPlanner:
+def load_planner(
+    path: str | Path, search: str = "greedy", n_devices: int | None = None, polish: bool = False
+) -> LearnedPlanner:
     """Load a checkpoint with a search preset of :data:`SEARCH_PRESETS`.
 
     :param n_devices: the largest instance it will plan; above the trained ``max_devices`` (and up to the shipped
         checkpoint's serving size) the policy is rebuilt with that many token slots
+    :param polish: improve the :func:`polish_count` cheapest candidates with local search
+    :raises ValueError: when a shipped checkpoint fails its SHA-256 check, or the file is not a planner checkpoint
     """
     search_preset(search, 1)  # a bad name fails before the file is read
+    path = Path(path)
+    if path.resolve().parent == FOLDER and path.is_file():
+        verify_shipped(path.resolve())
     payload = read_checkpoint(path)
     trained = trained_max_devices(payload)
     slots = None
     if n_devices is not None and n_devices > trained:
         slots = min(int(n_devices), max(serving_size(path), trained))
-    mode, n_samples, n_starts = search_preset(search, n_devices or trained)
-    return LearnedPlanner.from_payload(payload, mode, n_samples, n_starts, max_devices=slots)
+    size = n_devices or trained
+    mode, n_samples, n_starts = search_preset(search, size)
+    polished = polish_count(size) if polish else 0
+    return LearnedPlanner.from_payload(payload, mode, n_samples, n_starts, max_devices=slots, polish=polished)
