@@ -40,7 +40,7 @@ from torch.nn import functional as F
 from armait_policies.attention import MLP, RMS_EPS
 from armait_policies.embedding import MaitEmbedding
 from armait_policies.encoders import build_encoder
-from armait_policies.grouped import InstanceGroups, head_matmul
+from armait_policies.grouped import InstanceGroups, InstanceMemo, head_matmul
 from armait_policies.heads import masked_mean
 
 ENCODINGS = ("per_step", "uncached", "cached")
@@ -122,9 +122,8 @@ class DecoderLayer(nn.Module):
         batch, n_agents, d_model = agents.shape
         n_heads, head_dim = self.n_heads, d_model // self.n_heads
         q = self.query(self.query_norm(agents)).view(batch, n_agents, n_heads, head_dim).transpose(1, 2)
-        stop_k, stop_v = (
-            self.key_value(self.context_norm(stops)).unflatten(-1, (2, n_heads, head_dim)).permute(2, 0, 3, 1, 4)
-        )  # (U, H, K, hd) each
+        stop_kv = groups.derived(self, lambda tokens: self.key_value(self.context_norm(tokens)), stops)
+        stop_k, stop_v = stop_kv.unflatten(-1, (2, n_heads, head_dim)).permute(2, 0, 3, 1, 4)  # (U, H, K, hd) each
         agent_k, agent_v = (
             self.key_value(self.context_norm(agents)).unflatten(-1, (2, n_heads, head_dim)).permute(2, 0, 3, 1, 4)
         )  # (B, H, M, hd) each
@@ -240,6 +239,7 @@ class MaitExtractor(BaseFeaturesExtractor):
         self.decoder = nn.ModuleList(DecoderLayer(d_model, n_heads) for _ in range(n_decoder_layers))
         self._cache: OrderedDict[bytes, th.Tensor] = OrderedDict()
         self._cache_fingerprint: tuple | None = None
+        self._memo = InstanceMemo(cache_size)
         # Walking the module tree costs about a millisecond per call, so the parameter list is kept and refreshed
         # whenever parameters may be replaced: _apply (to(), cuda(), half()) and load_state_dict(assign=True).
         self._watched_parameters = list(self.parameters())
@@ -359,7 +359,7 @@ class MaitExtractor(BaseFeaturesExtractor):
             assert isinstance(observations, dict)
             return self._decode_per_instance(observations, obs, stop_mask, stop_positions, agents)
         else:
-            unique, index = self._encode_instances(obs, stops, stop_mask, stop_positions)
+            unique, index, _ = self._encode_instances(obs, stops, stop_mask, stop_positions)
             stops = unique[index]
             # The state that changes within an episode enters after the (cacheable) encoder.
             if dynamic is not None:
@@ -383,8 +383,10 @@ class MaitExtractor(BaseFeaturesExtractor):
         agents: th.Tensor,
     ) -> MaitTokens:
         """``node_state="mask"``: decode the agents against the per-instance stop encodings."""
-        unique, index = self._encode_instances(obs, None, stop_mask, stop_positions)
-        groups = InstanceGroups(index, unique.shape[0])
+        unique, index, keys = self._encode_instances(obs, None, stop_mask, stop_positions)
+        # At inference the stops' keys and values are kept per instance across the steps of a rollout.
+        memo = self._memo if keys is not None and not th.is_grad_enabled() else None
+        groups = InstanceGroups(index, unique.shape[0], keys=keys, memo=memo)
         unique_mask = th.zeros(unique.shape[:2], dtype=th.bool, device=unique.device)
         unique_mask[index] = stop_mask
         key_mask = stop_mask.unsqueeze(1).expand(-1, agents.shape[1], -1)
@@ -412,15 +414,17 @@ class MaitExtractor(BaseFeaturesExtractor):
 
     def _encode_instances(
         self, obs: ParsedObservation, stops: th.Tensor | None, stop_mask: th.Tensor, stop_positions: th.Tensor
-    ) -> tuple[th.Tensor, th.Tensor]:
+    ) -> tuple[th.Tensor, th.Tensor, list[bytes] | None]:
         """Encoder outputs of the static stop tokens, in ``cached`` mode once per distinct instance (then only
         those rows are embedded, and ``stops`` may be None).
 
-        :return: the encodings (U, K, d) and the instance of each row (B,) (``uncached``: U = B, one per row)
+        :return: the encodings (U, K, d), the instance of each row (B,) and the instances' keys (``uncached``:
+            U = B, one per row, and no keys)
         """
         if self.encoding == "uncached":
             assert stops is not None
-            return self.encoder(stops, stop_mask, stop_positions), th.arange(stops.shape[0], device=stops.device)
+            arange = th.arange(stops.shape[0], device=stops.device)
+            return self.encoder(stops, stop_mask, stop_positions), arange, None
         keys = self._instance_keys(obs)
         first_row: dict[bytes, int] = {}
         for row, key in enumerate(keys):
@@ -430,6 +434,7 @@ class MaitExtractor(BaseFeaturesExtractor):
             fingerprint = self._parameter_fingerprint()
             if fingerprint != self._cache_fingerprint:
                 self._cache.clear()
+                self._memo.clear()  # what the memo holds was derived from the dropped encodings
                 self._cache_fingerprint = fingerprint
         encoded: dict[bytes, th.Tensor] = {}
         if use_cache:
@@ -449,7 +454,7 @@ class MaitExtractor(BaseFeaturesExtractor):
                         self._cache.popitem(last=False)
         slot = {key: position for position, key in enumerate(first_row)}
         index = th.tensor([slot[key] for key in keys], dtype=th.long, device=stop_mask.device)
-        return th.stack([encoded[key] for key in first_row]), index
+        return th.stack([encoded[key] for key in first_row]), index, list(first_row)
 
     def _instance_keys(self, obs: ParsedObservation) -> list[bytes]:
         """One byte string per batch row identifying its instance: static node features, node mask, depot."""
@@ -470,6 +475,7 @@ class MaitExtractor(BaseFeaturesExtractor):
         ``load_state_dict`` are detected on their own.
         """
         self._cache.clear()
+        self._memo.clear()
         self._cache_fingerprint = None
         self._watched_parameters = list(self.parameters())
 

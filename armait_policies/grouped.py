@@ -7,9 +7,11 @@ decoder computes the keys and values of the instance's stop tokens once and lets
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Callable
 
 import torch as th
+from torch import nn
 
 
 def head_matmul(rows: th.Tensor, per_instance: th.Tensor) -> th.Tensor:
@@ -20,19 +22,76 @@ def head_matmul(rows: th.Tensor, per_instance: th.Tensor) -> th.Tensor:
     return (flat @ per_instance).reshape(n_heads, n_rows, n_agents, -1).permute(1, 0, 2, 3)
 
 
+class InstanceMemo:
+    """Tensors derived from an instance's encoding (a decoder layer's stop keys and values, the pointer keys), kept
+    across calls at inference: a rollout asks for the same ones at every step of its episode.
+
+    Entries are stored per module and instance key, and a module's entries are dropped as soon as its parameters
+    change (storage or in-place version: an optimizer step, a weight load, a move), so a stale tensor is never served.
+
+    :param capacity: instances kept per module (least recently used dropped first)
+    """
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = capacity
+        self._entries: dict[int, tuple[tuple, OrderedDict[bytes, th.Tensor]]] = {}
+
+    def clear(self) -> None:
+        self._entries.clear()
+
+    def get(
+        self, module: nn.Module, keys: list[bytes], compute: Callable[[th.Tensor], th.Tensor], per_instance: th.Tensor
+    ) -> th.Tensor:
+        """``compute(per_instance)`` (U, ...), computed only for the instances whose result is not stored."""
+        fingerprint = tuple((p.data_ptr(), p._version) for p in module.parameters())
+        stored = self._entries.get(id(module))
+        if stored is None or stored[0] != fingerprint:
+            stored = (fingerprint, OrderedDict())
+            self._entries[id(module)] = stored
+        table = stored[1]
+        missing = [u for u, key in enumerate(keys) if key not in table]
+        if missing:
+            fresh = compute(per_instance[missing])
+            for u, tensor in zip(missing, fresh, strict=True):
+                table[keys[u]] = tensor
+        for key in keys:
+            table.move_to_end(key)
+        while len(table) > max(self.capacity, len(keys)):
+            table.popitem(last=False)
+        return th.stack([table[key] for key in keys])
+
+
 class InstanceGroups:
     """The map from batch rows to distinct instances.
 
     :param index: (B,) int64, the instance of each row, in ``[0, n_instances)``; every instance has a row
     :param n_instances: U, the number of distinct instances
+    :param keys: one byte string per instance identifying it (with ``memo``)
+    :param memo: where per-instance derived tensors are kept across calls (inference only); ``None`` computes them
     """
 
-    def __init__(self, index: th.Tensor, n_instances: int) -> None:
+    def __init__(
+        self, index: th.Tensor, n_instances: int, keys: list[bytes] | None = None, memo: InstanceMemo | None = None
+    ) -> None:
+        if memo is not None and (keys is None or len(keys) != n_instances):
+            raise ValueError(f"a memo needs one key per instance ({n_instances})")
         self.index = index
         self.n_instances = n_instances
         self.order = th.argsort(index, stable=True)
         self.inverse = th.argsort(self.order)
         self.counts = th.bincount(index, minlength=n_instances).tolist()
+        self.keys = keys
+        self.memo = memo
+
+    def derived(self, module: nn.Module, compute: Callable[[th.Tensor], th.Tensor], per_instance: th.Tensor):
+        """``compute(per_instance)`` for the (U, ...) instance tensor, served from the memo where one is set.
+
+        :param module: the module whose parameters ``compute`` uses (its changes invalidate the memo's entries)
+        """
+        if self.memo is None:
+            return compute(per_instance)
+        assert self.keys is not None
+        return self.memo.get(module, self.keys, compute, per_instance)
 
     def per_row(self, per_instance: th.Tensor) -> th.Tensor:
         """Broadcast a per-instance tensor (U, ...) to the rows (B, ...); for small tensors only."""

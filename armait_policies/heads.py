@@ -75,10 +75,10 @@ class PointerHead(nn.Module):
             graph = groups.per_row(graph)
         context = graph.unsqueeze(1).expand(-1, agents.shape[1], -1)
         query = self.query(th.cat([agents, context], dim=-1))
-        key = self.key(stops)
         if groups is None:
-            scores = query @ key.transpose(1, 2)
+            scores = query @ self.key(stops).transpose(1, 2)
         else:
+            key = groups.derived(self.key, self.key, stops)
             scores = groups.apply(
                 lambda rows, keys: (rows.flatten(0, 1) @ keys.T).view(*rows.shape[:2], -1), query, key
             )

@@ -185,3 +185,40 @@ def test_initial_weights_carry_over_to_another_size(tmp_path):
     th.testing.assert_close(target[: len(source)], source)
     th.testing.assert_close(target[len(source) :], source[-1:].expand(len(target) - len(source), -1))
     th.testing.assert_close(large.state_dict()["action_net.key.weight"], small.state_dict()["action_net.key.weight"])
+
+
+def _rollout_logits(policy, envs, steps: int, memo: bool) -> list[th.Tensor]:
+    """Greedy logits of a few lock-step rollouts: without grad (the inference path the memo serves), or with grad,
+    which bypasses every cache (the reference)."""
+    from stable_baselines3.common.utils import obs_as_tensor
+
+    observations, out = envs.reset(), []
+    for _ in range(steps):
+        with th.no_grad() if memo else th.enable_grad():
+            distribution = policy.get_distribution(obs_as_tensor(observations, policy.device))
+            logits = distribution.conditional_logits(th.zeros(envs.num_envs, 1, dtype=th.long))[:, 0].detach()
+        out.append(logits)
+        observations, *_ = envs.step(logits.argmax(dim=-1).numpy())
+    return out
+
+
+def test_inference_memo_serves_the_same_logits_and_follows_weight_changes():
+    policy = make_policy(ENV_KWARGS, TINY_POLICY)
+    extractor = policy.features_extractor
+    envs = DataCollectionVecEnv(4, **ENV_KWARGS)
+
+    def compare() -> list[th.Tensor]:
+        envs.seed(7)
+        memoised = _rollout_logits(policy, envs, 4, memo=True)
+        envs.seed(7)
+        for a, b in zip(memoised, _rollout_logits(policy, envs, 4, memo=False), strict=True):
+            th.testing.assert_close(a, b)
+        return memoised
+
+    before = compare()
+    assert extractor._memo._entries, "the rollout should have filled the memo"
+    # An in-place change of the pointer keys (outside the extractor) or of a decoder layer must not be served stale.
+    for module in (policy.action_net.key, extractor.decoder[0].key_value):
+        with th.no_grad():
+            module.weight.mul_(1.5)
+        assert not th.allclose(compare()[0], before[0])
