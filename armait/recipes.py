@@ -176,7 +176,7 @@ RECIPES: dict[str, Recipe] = {
         {"n_devices": 200, "n_uavs": 4},
         learning_rate=2e-4,
         final_learning_rate=1e-5,
-        decay_timesteps=3_000_000,
+        decay_timesteps=2_000_000,
         init_from="training_state/dc100_6875400.pt",
     ),
 }
