@@ -29,7 +29,7 @@ format: $(STAMP)
 	$(BIN)/ruff check --fix .
 
 demo: $(STAMP)
-	$(BIN)/armait demo --out demo_out
+	HAYSTACK_TELEMETRY_ENABLED=False $(BIN)/armait run --out demo_out
 
 clean:
 	rm -rf $(VENV) demo_out .pytest_cache .ruff_cache

@@ -1,4 +1,5 @@
-"""The ``armait`` command line: ``demo``, ``plan``, ``solve``, ``tune`` and ``enjoy``, each from its own module."""
+"""The ``armait`` command line: ``run`` (the main job), ``demo``, ``plan``, ``solve``, ``tune`` and ``enjoy``, each
+from its own module."""
 
 from __future__ import annotations
 
@@ -7,7 +8,14 @@ import importlib
 import sys
 
 #: Modules that contribute subcommands through ``register(subparsers)``; heavy imports happen in the handlers.
-COMMAND_MODULES = ("armait.solve", "armait.training", "rag.cli", "sb3_tgrpo.zoo.cli", "sb3_tgrpo.zoo.pipeline")
+COMMAND_MODULES = (
+    "armait.run",
+    "armait.solve",
+    "armait.training",
+    "rag.cli",
+    "sb3_tgrpo.zoo.cli",
+    "sb3_tgrpo.zoo.pipeline",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -12,4 +12,8 @@ import sys
 from sb3_tgrpo.zoo.experiment import run_train
 
 if __name__ == "__main__":  # needed: SubprocVecEnv starts its workers with forkserver/spawn
-    sys.exit(run_train(sys.argv[1:]))
+    try:
+        sys.exit(run_train(sys.argv[1:]))
+    except ValueError as error:  # a bad config or option: say which, without a traceback
+        print(f"train.py: error: {error}", file=sys.stderr)
+        sys.exit(2)

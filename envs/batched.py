@@ -20,10 +20,10 @@ from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
 from envs.data_collection import OPTION_KEYS, WH_PER_J, UavDataCollectionEnv
-from envs.params import check_keys
+from envs.params import MAX_VEC_CELLS, MAX_VEC_ENVS, check_keys
 
-#: Most sub-envs one batch holds (its arrays are n_envs x max_devices).
-MAX_ENVS = 65_536
+#: Most sub-envs one batch holds (its arrays are n_envs x max_devices); the bound lives in :mod:`envs.params`.
+MAX_ENVS = MAX_VEC_ENVS
 
 
 class DataCollectionVecEnv(VecEnv):
@@ -42,6 +42,11 @@ class DataCollectionVecEnv(VecEnv):
             )
         env_kwargs.pop("construction", None)
         self.template = UavDataCollectionEnv(construction="sequential", **env_kwargs)
+        if n_envs * self.template.max_devices > MAX_VEC_CELLS:
+            raise ValueError(
+                f"n_envs={n_envs} x max_devices={self.template.max_devices} = {n_envs * self.template.max_devices} "
+                f"cells exceeds the DataCollectionVecEnv bound of {MAX_VEC_CELLS}: use fewer sub-envs or devices"
+            )
         super().__init__(int(n_envs), self.template.observation_space, self.template.action_space)
         self.render_mode = None
         t = self.template
@@ -52,6 +57,7 @@ class DataCollectionVecEnv(VecEnv):
         self._rngs: list[np.random.Generator | None] = [None] * b
         self.devices_xy = np.zeros((b, n, 2))
         self.data_mb = np.ones((b, n))
+        self.data_feature = np.zeros((b, n), dtype=np.float32)  # the observed data column, fixed per episode
         self.exists = np.zeros((b, n), dtype=bool)
         self.depot_xy = np.zeros((b, 2))
         self.hover_j = np.zeros((b, n))
@@ -74,6 +80,7 @@ class DataCollectionVecEnv(VecEnv):
         self.mask = np.zeros((b, n + 1), dtype=bool)
         self._actions = np.zeros(b, dtype=np.int64)
         self._action_ok = np.ones(b, dtype=bool)
+        self._was_reset = False
 
     # ------------------------------------------------------------------ instances
     def _load(self, i: int, seed: int | None, options: dict[str, Any] | None) -> None:
@@ -92,6 +99,9 @@ class DataCollectionVecEnv(VecEnv):
         self.devices_xy[i, :k] = instance["devices_xy"]
         self.data_mb[i] = 1.0
         self.data_mb[i, :k] = instance["data_mb"]
+        self.data_feature[i] = 0.0
+        # As the single env: data above data_mb_high saturates at 1, so the observation stays in its Box.
+        self.data_feature[i, :k] = np.minimum(instance["data_mb"] / self.data_high, 1.0)
         self.exists[i] = False
         self.exists[i, :k] = True
         self.depot_xy[i] = instance["depot_xy"]
@@ -122,6 +132,7 @@ class DataCollectionVecEnv(VecEnv):
             self.reset_infos[i] = {"n_devices": int(self.exists[i].sum())}
         self._reset_seeds()
         self._reset_options()
+        self._was_reset = True
         rows = np.arange(self.num_envs)
         self._compute_mask(rows)
         return self._observations(rows)
@@ -164,6 +175,9 @@ class DataCollectionVecEnv(VecEnv):
         return energy
 
     def step_async(self, actions: np.ndarray) -> None:
+        if not self._was_reset:
+            # The zero-filled state would "finish" every sub-env at once; Monitor refuses this step too.
+            raise RuntimeError("DataCollectionVecEnv.step: call reset() before the first step")
         raw = np.asarray(actions).reshape(-1)
         if raw.shape != (self.num_envs,):
             raise ValueError(f"actions must hold one stop per sub-env ({self.num_envs}), got shape {np.shape(actions)}")
@@ -275,7 +289,7 @@ class DataCollectionVecEnv(VecEnv):
         nodes = np.zeros((n, self.max_devices, 4), dtype=np.float32)
         exists = self.exists[rows]
         nodes[..., 0:2] = (self.devices_xy[rows] / area).astype(np.float32)
-        nodes[..., 2] = (self.data_mb[rows] / self.data_high).astype(np.float32)
+        nodes[..., 2] = self.data_feature[rows]
         nodes[..., 3] = self.collected[rows]
         nodes[~exists] = 0.0
         k = np.minimum(self.current[rows], self.n_uavs - 1)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import numbers
 from typing import Any
 
 import gymnasium as gym
@@ -9,7 +11,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
 
-from envs.params import Param, check_keys, check_params, instance_arrays, param_defaults
+from envs.params import MAX_DEVICES, MAX_UAVS, Param, check_keys, check_params, instance_arrays, param_defaults
 from envs.wpt_model import WptEnergyModel
 
 INSTANCE_KEYS = ("depot_xy", "devices_xy", "data_mb")
@@ -48,8 +50,12 @@ class UavDataCollectionEnv(gym.Env):
       UAV that is back has only the depot allowed, and its action is ignored. Sequential mode: the depot rule above.
     - Conflicts (parallel mode): if two UAVs pick the same device in one step, the lower-indexed UAV takes it and
       the other waits in place for that step at no energy cost (``info["conflicts"]``).
-    - An action the mask forbids (or out of range) is replaced by "return to depot" and counted in
-      ``info["invalid_actions"]``; it is never executed.
+    - An action the mask forbids, out of range, or not an integer stop (1.5, NaN, a string, a bool, a complex
+      number, None; an integral float such as 3.0 names its stop) is replaced by "return to depot" and counted in
+      ``info["invalid_actions"]``; it is never executed. ``step`` after the episode ended raises ``RuntimeError``.
+    - Counts are bounded (``envs.params.MAX_DEVICES``, ``MAX_UAVS``) before anything is allocated. Instance arrays
+      must be real numbers; a device's data above ``data_mb_high`` is observed as 1 (the feature saturates), so
+      every observation lies in ``observation_space``.
     - The episode ends when every device is collected (active UAVs then fly home in the same step) or every UAV is
       back. It needs at most ``n_devices + n_uavs`` steps, so it is never truncated.
     - Both modes fly the same physics: a plan's energy does not depend on the mode that built it.
@@ -65,14 +71,23 @@ class UavDataCollectionEnv(gym.Env):
     N_STATIC_NODE_FEATURES = 3
 
     PARAMS: tuple[Param, ...] = (
-        Param("n_devices", 500, "", "IoT devices in a random instance (paper Table IV)", low=1, integer=True),
-        Param("n_uavs", 4, "", "UAVs, all starting at the depot (Table IV)", low=1, integer=True),
+        Param(
+            "n_devices",
+            500,
+            "",
+            "IoT devices in a random instance (paper Table IV)",
+            low=1,
+            high=MAX_DEVICES,
+            integer=True,
+        ),
+        Param("n_uavs", 4, "", "UAVs, all starting at the depot (Table IV)", low=1, high=MAX_UAVS, integer=True),
         Param(
             "max_devices",
             None,
             "",
             "token slots (>= n_devices), so one policy serves several N",
             low=1,
+            high=MAX_DEVICES,
             integer=True,
             optional=True,
         ),
@@ -136,6 +151,15 @@ class UavDataCollectionEnv(gym.Env):
             penalty += 2.0 * float(self.model.hover_j(config["data_mb_high"]))
         self.uncollected_penalty_j = float(penalty)
         self.reward_scale_j = float(config["reward_scale_j"])
+        # Finite parameters can still multiply into inf (and inf - inf into NaN in the battery fraction).
+        for quantity, value in (("battery_j", self.battery_j), ("uncollected_penalty_j", self.uncollected_penalty_j)):
+            if not math.isfinite(value):
+                raise ValueError(
+                    f"{quantity} derived from the parameters is {value!r}, not finite: lower the energy constants "
+                    f"(battery_mah={config['battery_mah']!r}, battery_v={config['battery_v']!r}, "
+                    f"flight_power_w={config['flight_power_w']!r}, hover_power_w={config['hover_power_w']!r}, "
+                    f"area_m={config['area_m']!r}, data_mb_high={config['data_mb_high']!r})"
+                )
 
         m, n = self.n_uavs, self.max_devices
         observed_uavs = 1 if self.sequential else m
@@ -151,6 +175,12 @@ class UavDataCollectionEnv(gym.Env):
         )
         self.action_space = spaces.Discrete(n + 1) if self.sequential else spaces.MultiDiscrete([n + 1] * m)
         self._instance: dict[str, np.ndarray] | None = None
+
+    @property
+    def max_episode_length(self) -> int:
+        """The most steps an episode takes: every step collects a device or ends a UAV's route (T-GRPO sizes its
+        rollout buffer by it)."""
+        return self.max_devices + self.n_uavs
 
     # ------------------------------------------------------------------ instances
     def sample_instance(self, seed: int | None = None) -> dict[str, np.ndarray]:
@@ -181,6 +211,8 @@ class UavDataCollectionEnv(gym.Env):
             raise ValueError(f"instance['data_mb'] must have shape ({xy.shape[0]},), got {data.shape}")
         if np.any(data <= 0):
             raise ValueError(f"instance['data_mb'] must be > 0, got min {data.min():g}")
+        if not np.all(np.isfinite(self.model.hover_j(data))):
+            raise ValueError(f"instance['data_mb'] max {data.max():g} MB gives a non-finite hover energy")
         for key in ("depot_xy", "devices_xy"):
             if np.any(arrays[key] < 0) or np.any(arrays[key] > self.area_m):
                 raise ValueError(f"instance[{key!r}] must lie in [0, area_m={self.area_m:g}]")
@@ -224,10 +256,12 @@ class UavDataCollectionEnv(gym.Env):
         self.conflicts = 0
         self.step_index = 0
         self.current = 0  # sequential mode: the UAV flying now
+        self._ended = False
 
         self._nodes = np.zeros((self.max_devices, 4), dtype=np.float32)
         self._nodes[:n, 0:2] = self.devices_xy / self.area_m
-        self._nodes[:n, 2] = self.data_mb / float(self.config["data_mb_high"])
+        # An explicit instance may hold more data than data_mb_high: the feature saturates at 1 to stay in its Box.
+        self._nodes[:n, 2] = np.minimum(self.data_mb / float(self.config["data_mb_high"]), 1.0)
         self._node_mask = np.zeros(self.max_devices, dtype=np.float32)
         self._node_mask[:n] = 1.0
         self._depot_obs = (self.depot_xy / self.area_m).astype(np.float32)
@@ -294,7 +328,13 @@ class UavDataCollectionEnv(gym.Env):
         return energy + hover
 
     def _stop_index(self, value: Any) -> int | None:
-        """The integer stop an action entry names, or None when it names none (counted as invalid)."""
+        """The integer stop an action entry names, or None when it names none (counted as invalid).
+
+        A stop is an integer or an integral real (3.0 names stop 3) in [0, max_devices]. Booleans, complex numbers,
+        strings, None, NaN and non-integral reals name no stop: ``int()`` would truncate or parse them.
+        """
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+            return None
         try:
             stop = int(value)
         except (TypeError, ValueError, OverflowError):
@@ -345,6 +385,9 @@ class UavDataCollectionEnv(gym.Env):
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         if self._instance is None:
             raise RuntimeError("call reset() before step()")
+        if self._ended:
+            # Stepping on would charge the uncollected penalty again (or index past the last UAV).
+            raise RuntimeError("UavDataCollectionEnv.step: the episode has ended; call reset() before stepping again")
         step_energy = self._step_current_uav(action) if self.sequential else self._step_all_uavs(action)
         all_collected = bool(self.collected.all())
         if all_collected:
@@ -355,6 +398,7 @@ class UavDataCollectionEnv(gym.Env):
         else:
             terminated = all_collected or not self.active.any()
         self.step_index += 1
+        self._ended = terminated
         self._mask = self._compute_mask()
 
         penalty = 0.0

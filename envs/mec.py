@@ -20,13 +20,15 @@ from envs.mec_matching import MATCHINGS
 from envs.mec_model import (
     BITS_PER_KB,
     channel_gain_to_noise,
+    check_finite_model,
     dbm_to_watt,
     expected_local_energy,
     horizontal_distance,
+    local_energy,
     propulsion_power,
     slot_costs,
 )
-from envs.params import Param, check_keys, check_params, instance_arrays
+from envs.params import MAX_SLOTS, MAX_UAVS, MAX_UES, Param, check_keys, check_params, instance_arrays
 
 INSTANCE_KEYS = ("ue_xy", "uav_xy", "task_kb", "task_cycles")
 BOUNDARY_TOLERANCE_M = 1e-3
@@ -60,7 +62,11 @@ class UavMecEnv(gym.Env):
        ``ue_xy`` (N, 2) and ``uav_xy`` (M, 2) in metres, ``task_kb`` and ``task_cycles`` (n_slots, N), with any
        1 <= N <= ``max_ues`` (``n_ues`` is the N of random instances; ``env.n_ues`` is the current episode's).
     3. Headings are in [-pi, pi] (the paper writes [0, 2 pi], the same directions). Actions outside the Box are
-       clipped to it; a non-finite action raises ``ValueError``.
+       clipped to it; a non-finite action raises ``ValueError``. Constants whose combination overflows (a local
+       energy, rate, reward or propulsion power that is not finite) raise ``ValueError`` naming them at
+       construction (:func:`envs.mec_model.check_finite_model`), an instance whose tasks overflow at ``reset``, and
+       a slot whose reward is not finite at ``step``. Counts are bounded by ``envs.params.MAX_UES``, ``MAX_UAVS``
+       and ``MAX_SLOTS``.
     4. A move that would leave [0, X^max] x [0, Y^max] (eqs. 7-8) is not applied: the UAV hovers for that slot,
        the violation is counted, and eq. (40)'s penalty p is charged once in any slot with a violation (the
        paper only gives p; rejecting the move follows its TCCN companion paper). Overshoots below 1 mm (float32
@@ -99,9 +105,11 @@ class UavMecEnv(gym.Env):
 
     N_STATIC_NODE_FEATURES = 2
     PARAMS: tuple[Param, ...] = (
-        Param("n_ues", 100, "", "UEs N of a random instance (Table I; the text also uses 200)", low=1, integer=True),
-        Param("n_uavs", 4, "", "number of UAVs M (Table I)", low=1, integer=True),
-        Param("n_slots", 60, "", "slots per episode T (Table I)", low=1, integer=True),
+        Param(
+            "n_ues", 100, "", "UEs N of a random instance (Table I; the text also uses 200)", 1, MAX_UES, integer=True
+        ),
+        Param("n_uavs", 4, "", "number of UAVs M (Table I)", low=1, high=MAX_UAVS, integer=True),
+        Param("n_slots", 60, "", "slots per episode T (Table I)", low=1, high=MAX_SLOTS, integer=True),
         Param("area_width", 400.0, "m", "area side X^max (Sec. IV)", low=0.0, low_open=True),
         Param("area_height", 400.0, "m", "area side Y^max (Sec. IV)", low=0.0, low_open=True),
         Param("v_max", 30, "", "offloaded tasks per UAV per slot V^max (Table I, eq. 3)", low=0, integer=True),
@@ -142,7 +150,7 @@ class UavMecEnv(gym.Env):
         Param("air_density", 1.25, "kg/m^3", "rho_a of eq. (51)", low=0.0),
         Param("rotor_solidity", 0.05, "", "r_s of eq. (51)", low=0.0),
         Param("rotor_radius", 0.4, "m", "R_r of eq. (51)", low=0.0),
-        Param("max_ues", None, "", "UE token rows (padding); None = n_ues", low=1, integer=True, optional=True),
+        Param("max_ues", None, "", "UE token rows (padding); None = n_ues", 1, MAX_UES, integer=True, optional=True),
     )
 
     def __init__(
@@ -196,6 +204,7 @@ class UavMecEnv(gym.Env):
             raise ValueError(f"max_ues must be >= n_ues ({n_ues}), got {max_ues!r}")
         if matching not in MATCHINGS:
             raise ValueError(f"matching must be one of {sorted(MATCHINGS)}, got {matching!r}")
+        check_finite_model(config, int(n_ues if max_ues is None else max_ues))
         self._config = config
 
         self.n_ues, self.n_uavs, self.n_slots = int(n_ues), int(n_uavs), int(n_slots)
@@ -254,6 +263,11 @@ class UavMecEnv(gym.Env):
         if self._reward_scale is not None:
             return float(self._reward_scale)
         return self.n_ues * self.mean_local_energy or 1.0
+
+    @property
+    def max_episode_length(self) -> int:
+        """The number of steps of every episode, ``n_slots`` (T-GRPO sizes its rollout buffer by it)."""
+        return self.n_slots
 
     @property
     def config(self) -> dict[str, Any]:
@@ -329,6 +343,18 @@ class UavMecEnv(gym.Env):
         for key in ("task_kb", "task_cycles"):
             if (validated[key] < 0.0).any():
                 raise ValueError(f"instance[{key!r}] must be >= 0, got min {validated[key].min()!r}")
+        # The constructor bounds the configured ranges; an explicit trace may go beyond them.
+        with np.errstate(all="ignore"):
+            bits = float(validated["task_kb"].max()) * BITS_PER_KB
+            cycles = float(validated["task_cycles"].max())
+            energy = float(local_energy(np.float64(cycles), self.kappa, self.t_max, self.cpu_exponent)) * n_ues
+        if not math.isfinite(bits):
+            raise ValueError(f"instance['task_kb'] max {validated['task_kb'].max()!r} KB overflows in bits")
+        if not math.isfinite(energy):
+            raise ValueError(
+                f"instance['task_cycles'] max {cycles!r} cycles gives a non-finite slot energy "
+                f"(kappa={self.kappa!r}, cpu_exponent={self.cpu_exponent!r}, t_max={self.t_max!r})"
+            )
         return validated
 
     def reset(
@@ -418,6 +444,12 @@ class UavMecEnv(gym.Env):
         slot_energy = energy_local + energy_offload
         penalty = self.boundary_penalty if violations else 0.0
         reward = -(slot_energy + penalty) / self.reward_scale  # eq. (40), scaled
+        if not math.isfinite(reward):  # a backstop: the constructor and reset bound every term
+            raise ValueError(
+                f"UavMecEnv.step: slot {self._t} reward is {reward!r} (energy_local_j={energy_local!r}, "
+                f"energy_offload_j={energy_offload!r}, boundary_penalty={penalty!r}, "
+                f"reward_scale={self.reward_scale!r})"
+            )
         self.last_assignment = assignment
         self._covered = costs.covered.any(axis=1)
         self._t += 1

@@ -7,7 +7,10 @@ extension (its eq. 51), used here only for the UAVs' remaining-energy observatio
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -157,3 +160,98 @@ def slot_costs(
     covered = distance <= coverage_radius
     candidate = covered & (cpu_frequency <= f_max) & (energy_local[:, None] > energy_offload)
     return SlotCosts(covered, energy_local, energy_offload, cpu_frequency, candidate)
+
+
+PROPULSION_KEYS = (
+    "blade_profile_power",
+    "induced_power",
+    "tip_speed",
+    "mean_rotor_velocity",
+    "fuselage_drag_ratio",
+    "air_density",
+    "rotor_solidity",
+    "rotor_radius",
+)
+"""The constructor parameters of :func:`propulsion_power`."""
+
+
+def _names(config: Mapping[str, Any], *names: str) -> str:
+    return ", ".join(f"{name}={config[name]!r}" for name in names)
+
+
+def check_finite_model(config: Mapping[str, Any], max_ues: int) -> None:
+    """Raise ``ValueError`` naming the parameters when the constants alone make a model quantity non-finite.
+
+    Each parameter is finite on its own (``Param.check``), but products and powers of extreme ones overflow to inf
+    and inf - inf or 0 * inf give NaN, which would reach the reward or the observation silently. This bounds every
+    quantity a slot can produce from the configured ranges: the noise power and alpha (eq. 13), the coverage radius
+    (eq. 11), the peak uplink rate, the task bits, the local energy at both ends of the F range (eq. 19), the
+    mean local energy, a slot's and an episode's energy and reward (eq. 40), and the propulsion power over
+    [0, d_max / t_max] (eq. 51). An explicit instance beyond the ranges is checked at reset, and ``step`` raises if a
+    slot's reward is still not finite.
+
+    :param config: the env's constructor arguments.
+    :param max_ues: UE rows of the env (the most UEs one slot can charge).
+    :raises ValueError: naming the parameters and the quantity.
+    """
+
+    def require(value: float, quantity: str, *names: str) -> float:
+        if not math.isfinite(value):
+            raise ValueError(f"{quantity} is {value!r}, not finite, with {_names(config, *names)}: use milder values")
+        return value
+
+    with np.errstate(all="ignore"):
+        try:
+            noise_w = dbm_to_watt(config["noise_dbm"])
+        except OverflowError:
+            noise_w = math.inf
+        if not require(noise_w, "the noise power sigma^2 (W)", "noise_dbm") > 0.0:
+            raise ValueError(f"the noise power sigma^2 underflows to 0 W with {_names(config, 'noise_dbm')}")
+        alpha = require(
+            channel_gain_to_noise(config["g0"], config["antenna_gain"], noise_w),
+            "alpha = g0 G0 / sigma^2",
+            "g0",
+            "antenna_gain",
+            "noise_dbm",
+        )
+        require(math.tan(config["theta_max"]) * config["altitude"], "the coverage radius", "altitude", "theta_max")
+        peak_rate = float(
+            uplink_rate(np.float64(0.0), config["altitude"], config["bandwidth"], config["tx_power"], alpha)
+        )
+        require(peak_rate, "the uplink rate below a UAV", "bandwidth", "tx_power", "g0", "antenna_gain", "altitude")
+        require(config["task_kb_high"] * BITS_PER_KB, "the largest task in bits", "task_kb_high")
+        local_names = ("kappa", "cpu_exponent", "t_max", "task_cycles_low", "task_cycles_high")
+        require(float(np.float64(config["t_max"]) ** (1.0 - config["cpu_exponent"])), "T^(1-v)", *local_names[1:3])
+        cycles = np.array([config["task_cycles_low"], config["task_cycles_high"]], dtype=np.float64)
+        energies = local_energy(cycles, config["kappa"], config["t_max"], config["cpu_exponent"])
+        largest = require(float(energies.max()), "the local energy of a task E^L = k F^v T^(1-v)", *local_names)
+        require(float(energies.min()), "the local energy of the smallest task", *local_names)
+        try:
+            mean = expected_local_energy(
+                config["task_cycles_low"],
+                config["task_cycles_high"],
+                config["kappa"],
+                config["t_max"],
+                config["cpu_exponent"],
+            )
+        except OverflowError:
+            mean = math.inf
+        require(mean, "the mean local energy of a task", *local_names)
+        slot = require(
+            max_ues * largest + config["boundary_penalty"], "a slot's energy bound", *local_names, "boundary_penalty"
+        )
+        require(config["n_slots"] * slot, "an episode's energy bound", "n_slots", *local_names)
+        if config["reward_scale"] is not None:
+            reward = slot / float(config["reward_scale"])
+        else:  # the default scale is n_ues x mean (or 1 J when that underflows); an episode of one UE is the worst
+            reward = (largest + config["boundary_penalty"]) / mean if mean > 0.0 else slot
+        require(
+            reward, "a slot's reward bound (energy / reward_scale)", "reward_scale", "boundary_penalty", *local_names
+        )
+        speeds = np.array([0.0, config["d_max"] / config["t_max"]], dtype=np.float64)
+        require(float(speeds[1]), "the top speed d_max / t_max", "d_max", "t_max")
+        power = propulsion_power(speeds, **{key: config[key] for key in PROPULSION_KEYS})
+        power = float(power.max()) if np.isfinite(power).all() else math.nan
+        require(
+            power * config["t_max"], "the propulsion energy per slot P(v) T^max", "d_max", "t_max", *PROPULSION_KEYS
+        )

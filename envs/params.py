@@ -8,11 +8,31 @@ tool-library card, so the three can never disagree.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+# Upper bounds of the env counts. Each env's arrays grow with them (token rows, masks, task traces, per-step distance
+# matrices), so a count above its bound is refused by ``Param.check`` with a ValueError naming it before anything is
+# allocated, instead of a failed multi-terabyte allocation. docs/envs.md and docs/mec.md list them.
+MAX_DEVICES = 100_000
+"""Most IoT devices (``n_devices``, ``max_devices``) of a data-collection env."""
+MAX_UAVS = 100
+"""Most UAVs (``n_uavs``) of either env; with :data:`MAX_DEVICES` a parallel mask has at most 1e7 cells."""
+MAX_UES = 10_000
+"""Most UEs (``n_ues``, ``max_ues``) of an MEC env."""
+MAX_SLOTS = 1_000
+"""Most slots (``n_slots``) of an MEC episode; with :data:`MAX_UES` a task trace has at most 1e7 cells."""
+MAX_VEC_ENVS = 65_536
+"""Most sub-envs of one ``envs.batched.DataCollectionVecEnv``."""
+MAX_VEC_CELLS = 2**24
+"""Most ``n_envs x max_devices`` cells of one ``DataCollectionVecEnv`` (about 2 GB of state and temporaries)."""
+
+#: numpy dtype kinds an instance array may have: integers, floats, and object arrays of Python numbers.
+_NUMERIC_KINDS = frozenset("iufO")
 
 
 @dataclass(frozen=True)
@@ -103,7 +123,20 @@ def instance_arrays(instance: Any, keys: tuple[str, ...]) -> dict[str, np.ndarra
     arrays = {}
     for key in keys:
         try:
-            arrays[key] = np.array(instance[key], dtype=np.float64)
+            raw = np.asarray(instance[key])
+        except (TypeError, ValueError) as error:  # ragged nesting
+            raise ValueError(f"instance[{key!r}] must be a numeric array: {error}") from None
+        # Casting to float64 would silently drop an imaginary part or parse strings and booleans as numbers.
+        if raw.dtype.kind == "c":
+            raise ValueError(f"instance[{key!r}] must be real, got complex dtype {raw.dtype}")
+        if raw.dtype.kind not in _NUMERIC_KINDS:
+            raise ValueError(f"instance[{key!r}] must be a numeric array, got dtype {raw.dtype}")
+        if raw.dtype.kind == "O":
+            for value in raw.flat:
+                if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+                    raise ValueError(f"instance[{key!r}] must hold real numbers only, got {value!r}")
+        try:
+            arrays[key] = np.array(raw, dtype=np.float64)
         except (TypeError, ValueError) as error:
             raise ValueError(f"instance[{key!r}] must be a numeric array: {error}") from None
         if not np.all(np.isfinite(arrays[key])):

@@ -30,7 +30,7 @@ from rag.knowledge_base import LIBRARIES, KnowledgeBase
 from rag.llm import LLMConfig, build_chat_generator
 from rag.mission import SCENARIOS, MissionError, parse_mission, rewrite, to_number
 from rag.session import AskFn, Question, Session
-from rag.spec import TaskSpec, rules_of, verify_spec
+from rag.spec import TaskSpec, check_counts, rules_of, verify_spec
 
 #: Tool calls one agent run may make: each round needs about 12 (searches, list_tools, submit).
 MAX_AGENT_STEPS = 40
@@ -68,7 +68,7 @@ class PlanResult:
     trace: dict[str, Any]
 
 
-def _param_question(param: Any, env_id: str) -> Question:
+def _param_question(param: Any, env_id: str, issue: str | None = None) -> Question:
     def parse(raw: str) -> int | float:
         try:
             value = to_number(raw)
@@ -77,9 +77,13 @@ def _param_question(param: Any, env_id: str) -> Question:
         if param.integer and value.is_integer():
             value = int(value)
         param.check(value)
+        check_counts({param.name: value}, {param.name: param})
         return value
 
-    return Question(param.name, f"{param.describe()} [{env_id}; the default is the paper's value]", parse)
+    prompt = f"{param.describe()} [{env_id}; the default is the paper's value]"
+    if issue:
+        prompt = f"{issue}; give {param.name}: {prompt}"
+    return Question(param.name, prompt, parse)
 
 
 def _choice_question(name: str, choices: tuple[str, ...], prompt: str) -> Question:
@@ -103,15 +107,16 @@ def _answer(questions: list[Question], ask: AskFn | None) -> dict[str, Any]:
 
 def _resolve_choices(query: Any, overrides: dict[str, Any], ask: AskFn | None) -> dict[str, Any]:
     """Scenario and objective: from the mission, ``overrides``, or the user."""
-    choices = {
-        "scenario": query.scenario or overrides.pop("scenario", None),
-        "objective": query.objective or overrides.pop("objective", None),
-    }
+    # --set has the last word, and is always taken out of the overrides: they are env parameters from here on.
+    stated = {"scenario": query.scenario, "objective": query.objective}
+    choices = {name: overrides.pop(name, None) or stated[name] for name in stated}
     questions = []
     if choices["scenario"] is None:
         questions.append(_choice_question("scenario", SCENARIOS, "Which scenario is this mission"))
     if choices["objective"] is None:
-        questions.append(_choice_question("objective", ("energy",), "What should the UAVs optimise"))
+        issue = query.issue_for("objective")
+        prompt = f"{issue.message}; what should the UAVs optimise" if issue else "What should the UAVs optimise"
+        questions.append(_choice_question("objective", ("energy",), prompt))
     choices.update(_answer(questions, ask))
     if choices["scenario"] not in SCENARIOS:
         raise MissionError(f"scenario must be one of {list(SCENARIOS)}, got {choices['scenario']!r}")
@@ -120,6 +125,27 @@ def _resolve_choices(query: Any, overrides: dict[str, Any], ask: AskFn | None) -
             f"objective {choices['objective']!r} is not supported: the registered environments minimise energy"
         )
     return choices
+
+
+def _battery_from_energy(
+    query: Any, fields: Mapping[str, str], params: Mapping[str, Any], given: dict[str, Any]
+) -> list[dict[str, Any]]:
+    """A battery stated as energy (Wh, J) for an env that takes mAh at a voltage: the same energy in mAh.
+
+    The env's battery energy is ``mAh / 1000 * V * 3600`` J, so converting at the stated (or the env's default)
+    voltage keeps exactly the energy the mission gives; the conversion is listed in the trace.
+    """
+    if "uav_energy_j" not in query.values or "uav_energy_j" in fields:
+        return []
+    if not {"battery_mah", "battery_v"} <= set(params) or "battery_mah" in given:
+        if "battery_mah" in given:
+            query.notes.append(f"battery energy {query.sources.get('uav_energy_j')!r} not used: the mAh is stated")
+        return []
+    volts = float(given.get("battery_v", params["battery_v"].default))
+    given["battery_mah"] = query.values["uav_energy_j"] / 3.6 / volts
+    words = query.sources.get("uav_energy_j", "")
+    query.notes.append(f"battery {words!r} = {given['battery_mah']:g} mAh at {volts:g} V (the env's battery_v)")
+    return [{"field": "uav_energy_j", "env_param": "battery_mah", "value": given["battery_mah"], "words": words}]
 
 
 def clarify(
@@ -159,13 +185,39 @@ def clarify(
     unknown = sorted(set(overrides) - set(params))
     if unknown:
         raise MissionError(f"unknown parameter(s) {unknown} for {card.env_id}; known: {sorted(params)}")
+    try:
+        check_counts(overrides, params, where="--set ")
+    except ValueError as error:
+        raise MissionError(str(error)) from error
+    fields = scenario["mission_fields"]
     given: dict[str, Any] = {}
-    for field_name, env_param in scenario["mission_fields"].items():
+    read: list[dict[str, Any]] = []
+    for field_name, env_param in fields.items():
         if field_name in query.values and env_param in params:
             given[env_param] = query.values[field_name]
-    given.update(overrides)
-    missing = [name for name in scenario["critical"] if name not in given]
-    given.update(_answer([_param_question(params[name], card.env_id) for name in missing], ask))
+            read.append(
+                {
+                    "field": field_name,
+                    "env_param": env_param,
+                    "value": query.values[field_name],
+                    "words": query.sources.get(field_name, ""),
+                }
+            )
+    read.extend(_battery_from_energy(query, fields, params, given))
+    unclear: dict[str, str] = {}
+    for issue in query.issues:
+        env_param = fields.get(issue.field)
+        if env_param in params and env_param not in overrides:
+            unclear.setdefault(env_param, issue.message)
+        elif issue.field not in ("objective", "scenario"):
+            query.notes.append(f"not used ({issue.field} is no parameter of {card.env_id}): {issue.message}")
+    for name, value in overrides.items():
+        given[name] = value
+        read.append({"field": name, "env_param": name, "value": value, "words": "--set"})
+    missing = [name for name in scenario["critical"] if name not in given and name not in unclear]
+    questions = [_param_question(params[name], card.env_id, message) for name, message in unclear.items()]
+    questions += [_param_question(params[name], card.env_id) for name in missing]
+    given.update(_answer(questions, ask))
     try:
         for name, value in given.items():
             if params[name].integer and float(value).is_integer():
@@ -173,6 +225,8 @@ def clarify(
             elif not params[name].integer:
                 given[name] = float(value)
             params[name].check(given[name])
+        # The env sizes its spaces by the counts: refuse an absurd one before building it.
+        check_counts(given, params)
         cards.instantiate(card, given).close()
     except ValueError as error:
         raise MissionError(f"{card.env_id} rejects the mission's parameters: {error}") from error
@@ -187,6 +241,7 @@ def clarify(
         ask=ask,
     )
     session.record("receive", mission=query.mission)
+    session.record("read", values=read, issues=[issue.field for issue in query.issues], notes=list(query.notes))
     session.record("rewrite", structured_query=query.to_dict(), rewritten_query=rewritten)
     session.record(
         "clarify",
@@ -222,6 +277,11 @@ def build_tools(session: Session, kb: KnowledgeBase) -> list[Tool]:
         return str(answer)
 
     def submit_spec(spec: dict[str, Any]) -> dict[str, Any]:
+        if session.budget_spent():
+            # The round budget holds whatever the generator does (an LLM may keep submitting, or submit several
+            # specs in one reply): past it nothing is verified or accepted, and the generator is told to stop.
+            session.record("submit_refused", reason=f"round budget of {session.max_rounds} spent")
+            raise ValueError(f"no more submissions: the round budget of {session.max_rounds} is spent; stop")
         parsed, findings = verify_spec(spec, session.rules)
         blocking = [finding for finding in findings if finding.blocking]
         session.add_submission(findings, parsed if not blocking else None)

@@ -10,15 +10,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import re
 import shutil
 import sys
 import tempfile
+import urllib.parse
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from armait.redact import redact_text, redact_url
 from rag.mission import MissionError, to_number, validate_mission
 from rag.session import Question
 
@@ -27,19 +31,47 @@ MAX_ATTEMPTS = 3
 
 
 def _parse_sets(items: list[str]) -> dict[str, Any]:
+    """``--set NAME=VALUE`` items as a mapping, each count checked against its bound (:data:`rag.spec.COUNT_BOUNDS`).
+
+    :raises ValueError: naming the item on a malformed one, a non-number, or a count above its bound.
+    """
+    from rag.spec import check_counts
+
     values: dict[str, Any] = {}
     for item in items:
         name, sep, raw = item.partition("=")
         if not sep or not name.strip() or not raw.strip():
             raise ValueError(f"--set expects NAME=VALUE, got {item!r}")
         name = name.strip()
+        if name in ("scenario", "objective"):
+            values[name] = raw.strip().lower().replace(" ", "_")
+            continue
         try:
             values[name] = to_number(raw)
         except ValueError:
-            if name not in ("scenario", "objective"):
-                raise ValueError(f"--set {name} must be a number, got {raw!r}") from None
-            values[name] = raw.strip().lower()
+            raise ValueError(f"--set {name} must be a number, got {raw!r}") from None
+        if name in values and not math.isfinite(values[name]):
+            raise ValueError(f"--set {name} must be finite, got {raw!r}")
+    check_counts(values, where="--set ")
     return values
+
+
+def check_qdrant_url(url: str) -> None:
+    """Refuse a ``--qdrant-url`` that is not ``http(s)://host[:port][/path]``, before anything is loaded.
+
+    :raises ValueError: naming the URL and what is wrong with it.
+    """
+    try:
+        parts = urllib.parse.urlsplit(url)
+        port = parts.port
+    except ValueError as error:
+        raise ValueError(f"--qdrant-url {redact_url(url)!r} is not a valid URL: {error}") from None
+    if parts.scheme not in ("http", "https"):
+        raise ValueError(f"--qdrant-url must start with http:// or https://, got {redact_url(url)!r}")
+    if not parts.hostname:
+        raise ValueError(f"--qdrant-url {redact_url(url)!r} has no host name")
+    if port == 0:
+        raise ValueError(f"--qdrant-url {redact_url(url)!r} has port 0")
 
 
 def prompt_user(questions: list[Question]) -> dict[str, str]:
@@ -68,11 +100,26 @@ def prompt_user(questions: list[Question]) -> dict[str, str]:
 
 
 def _check_output(folder: Path, force: bool) -> None:
+    """Refuse an output folder the plan could not be written to, before planning starts.
+
+    The probe creates (and removes) a folder where the staging folder will go, which is the one test that holds for
+    every cause: permissions, a read-only file system, a parent that is a file, ``/proc``.
+    """
     if folder.exists() and not folder.is_dir():
         raise ValueError(f"output {str(folder)!r} exists and is not a folder")
     clashes = [name for name in OUTPUT_FILES if (folder / name).exists()]
     if clashes and not force:
         raise ValueError(f"output folder {str(folder)!r} already holds {clashes}; pass --force to overwrite")
+    existing = folder.resolve()
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ValueError(f"output {str(folder)!r} cannot be created: {str(existing)!r} is a file")
+    probe_in = existing if existing == folder.resolve() else existing
+    try:
+        Path(tempfile.mkdtemp(prefix=".armait-write-test.", dir=probe_in)).rmdir()
+    except OSError as error:
+        raise ValueError(f"output {str(folder)!r} is not writable: {error.strerror or error} ({probe_in})") from None
 
 
 def write_outputs(folder: Path, texts: dict[str, str]) -> None:
@@ -80,6 +127,10 @@ def write_outputs(folder: Path, texts: dict[str, str]) -> None:
     folder = folder.resolve()
     folder.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
+    # mkdtemp makes the folder 0700; the plan folder gets the mode any folder the user makes would get.
+    umask = os.umask(0)
+    os.umask(umask)
+    staging.chmod(0o777 & ~umask)
     try:
         for name, text in texts.items():
             (staging / name).write_text(text, encoding="utf-8")
@@ -107,7 +158,8 @@ def render_outputs(result: Any) -> dict[str, str]:
 
 
 def _fail(code: int, message: str) -> int:
-    print(f"armait plan: error: {message}", file=sys.stderr)
+    # errors of the Qdrant client or an LLM endpoint may quote its URL, password included
+    print(f"armait plan: error: {redact_text(message)}", file=sys.stderr)
     return code
 
 
@@ -119,6 +171,10 @@ def run_plan(args: argparse.Namespace) -> int:
         if not 1 <= args.max_rounds <= 10:
             raise ValueError(f"--max-rounds must be in [1, 10], got {args.max_rounds}")
         overrides = _parse_sets(args.set or [])
+        if args.qdrant_url is not None:
+            check_qdrant_url(args.qdrant_url)
+        if not re.fullmatch(r"[A-Za-z0-9_-]+", args.collection or ""):
+            raise ValueError(f"--collection must be letters, digits, '_' or '-', got {args.collection!r}")
         output = Path(args.output)
         _check_output(output, args.force)
         from rag.llm import LLMConfig
@@ -143,15 +199,25 @@ def run_plan(args: argparse.Namespace) -> int:
     except MissingParameters as error:
         listing = "\n".join(f"  {q.name}: {q.prompt}" for q in error.questions)
         names = " ".join(f"--set {q.name}=VALUE" for q in error.questions)
-        return _fail(2, f"missing critical parameters (--non-interactive):\n{listing}\nsupply them with {names}")
+        return _fail(2, f"missing or unclear parameters (--non-interactive):\n{listing}\nsupply them with {names}")
     except MissionError as error:
         return _fail(2, str(error))
     except PlanningError as error:
         return _fail(1, str(error))
     except RuntimeError as error:
+        if _is_qdrant_error(error) and args.qdrant_url:
+            return _fail(1, f"cannot use the Qdrant server at {redact_url(args.qdrant_url)}: {error}")
         # Qdrant local mode: another process holds the folder's lock.
         return _fail(1, f"{error} (close the other armait process, or use --qdrant-url with a Qdrant server)")
-    write_outputs(output, render_outputs(result))
+    except Exception as error:
+        if not (_is_qdrant_error(error) or isinstance(error, OSError)):
+            raise
+        where = f"the Qdrant server at {redact_url(args.qdrant_url)}" if args.qdrant_url else "the knowledge base"
+        return _fail(1, f"cannot use {where}: {type(error).__name__}: {error}")
+    try:
+        write_outputs(output, render_outputs(result))
+    except OSError as error:
+        return _fail(1, f"cannot write the plan to {str(output)!r}: {error}")
     spec = result.spec
     print(
         f"{spec.env_id}: {spec.model.n_layers} layers at {spec.model.attention_ratio} attention, "
@@ -159,6 +225,13 @@ def run_plan(args: argparse.Namespace) -> int:
         f"{result.trace['rounds']} round(s); wrote {', '.join(OUTPUT_FILES)} to {output}"
     )
     return 0
+
+
+def _is_qdrant_error(error: BaseException) -> bool:
+    """Whether ``error`` comes from the Qdrant client or the connection under it (a server that is down, a name that
+    does not resolve, a server that answers something else)."""
+    module = type(error).__module__ or ""
+    return module.startswith(("qdrant_client", "httpx", "httpcore", "grpc")) or isinstance(error, ConnectionError)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

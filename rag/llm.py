@@ -21,6 +21,7 @@ from haystack.components.generators.chat import FallbackChatGenerator, OpenAICha
 from haystack.dataclasses import ChatMessage, ToolCall
 from haystack.utils import Secret
 
+from armait.redact import redact_text, redact_url
 from rag.planner import OfflinePlanner
 from rag.session import Session
 
@@ -50,7 +51,7 @@ class LLMConfig:
 
     def __post_init__(self) -> None:
         if not self.url.startswith(("http://", "https://")):
-            raise ValueError(f"llm url must start with http:// or https://, got {self.url!r}")
+            raise ValueError(f"llm url must start with http:// or https://, got {redact_url(self.url)!r}")
         if not self.model:
             raise ValueError("llm model must be a non-empty name")
         if not self.timeout_s > 0:
@@ -136,12 +137,19 @@ class GuardedChatGenerator:
         tools: Any = None,
         tools_strict: bool | None = None,
     ) -> dict[str, list[ChatMessage]]:
+        if self.session.budget_spent():
+            # Stop without asking the endpoint: a reply with no tool call ends the Haystack agent.
+            text = f"Stopping: the round budget of {self.session.max_rounds} is spent."
+            self.session.record("generate", generator=f"llm:{self.config.model}", text=text)
+            meta = {"model": self.config.model, "finish_reason": "stop"}
+            return {"replies": [ChatMessage.from_assistant(text=text, meta=meta)]}
         if self.failure is not None:
             raise LLMReplyError(f"endpoint disabled for this run after: {self.failure}")
         try:
             replies = self.generator.run(messages=messages, tools=tools)["replies"]
         except Exception as error:  # noqa: BLE001 - any transport or server error means: fall back
-            raise self._fail(f"{type(error).__name__}: {error}") from error
+            # transport errors may quote the endpoint URL, password included; the reason goes into trace.json
+            raise self._fail(redact_text(f"{type(error).__name__}: {error}")) from error
         if not replies:
             raise self._fail("the endpoint returned no choices")
         try:

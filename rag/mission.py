@@ -1,17 +1,30 @@
 """Mission intake (Algorithm 1, lines 1-2): validate the plain-language mission, parse it into a structured query and
 rewrite it in the paper's query form.
 
-The parser is a set of unit-aware regular expressions over the mission text; it extracts what the text states and
-leaves the rest as missing, so the clarification step can ask for it. Quantities are normalised to the canonical
-fields below (SI-ish units the envs use); the scenario card of the knowledge base maps them to env parameters.
+The reader never guesses. It finds every number in the text (digits, ``1,000``, ``2 × 10^9``, ``1e6``, ``10k``,
+number words such as "three" or "two hundred and fifty"), reads its unit (m, km, MB, GB, KB, mAh, Ah, Wh, kWh, J,
+V, m/s, km/h, cycles, km²) or the thing it counts (drones, UAVs, quadcopters; sensors, IoT devices, nodes; users,
+UEs; time slots), and assigns it to a canonical field from the words around it ("a 400 m square", "2 km by 2 km",
+"each drone can carry 200 MB"). A count noun the word lists do not know ("120 smart meters") is matched by meaning
+against each field's description with the shipped MiniLM sentence embedding, and used only when the match is clear.
+
+A value the text states but that cannot be planned with is an :class:`Issue`, never rewritten: a negative, zero,
+fractional or exponent-form count, a value above its bound (:data:`rag.spec.COUNT_BOUNDS`,
+:data:`rag.spec.MISSION_BOUNDS`), a quantity stated twice with different values, an area given as one length. The
+clarification step turns each issue into a question (or, non-interactive, an exit-2 finding). Every value taken from
+the text is kept with the words it came from (:attr:`StructuredQuery.sources`), which the trace lists.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import re
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
+
+from rag.spec import COUNT_BOUNDS, MISSION_BOUNDS
 
 #: Longest mission accepted: a few paragraphs. Longer input is refused rather than truncated.
 MAX_MISSION_CHARS = 4000
@@ -45,8 +58,16 @@ OBJECTIVE_PHRASES = {
     "latency": "minimizing task completion time",
     "throughput": "maximizing throughput and coverage",
 }
+#: Fields that are filled together: a problem with one is a problem with all of them.
+FIELD_GROUPS = (
+    ("area_width_m", "area_height_m", "area_m"),
+    ("data_mb_low", "data_mb_high"),
+    ("task_kb_low", "task_kb_high"),
+    ("cycles_low", "cycles_high"),
+)
 
-_WORD_NUMBERS = {
+_UNITS = {
+    "zero": 0,
     "one": 1,
     "two": 2,
     "three": 3,
@@ -66,24 +87,96 @@ _WORD_NUMBERS = {
     "seventeen": 17,
     "eighteen": 18,
     "nineteen": 19,
-    "twenty": 20,
 }
-_SCI = r"\d+(?:\.\d+)?\s*(?:x|×|\*|\\times)\s*10\s*\^\s*\{?-?\d+\}?"
-NUM = rf"(?:{_SCI}|\d{{1,3}}(?:,\d{{3}})+|\d+(?:\.\d+)?(?:[eE][-+]?\d+)?|{'|'.join(_WORD_NUMBERS)})"
-_LENGTH_UNIT = r"(?:km|kilomet(?:er|re)s?|m|met(?:er|re)s?)"
-_UAV = r"(?:uavs?|drones?|unmanned\s+aerial\s+vehicles?|quadrotors?|quadcopters?)"
-_ADJ = r"(?:[a-z][a-z-]*\s+){0,2}?"
-_IOT = r"(?:iot\s*devices?|iotds?|iot\s+nodes?|sensor\s+nodes?|sensors?|ground\s+devices?|devices?)"
-_UE = r"(?:ues?|user\s+equipments?|mobile\s+users?|ground\s+users?|users?)"
+_TENS = {
+    "twenty": 20,
+    "thirty": 30,
+    "forty": 40,
+    "fifty": 50,
+    "sixty": 60,
+    "seventy": 70,
+    "eighty": 80,
+    "ninety": 90,
+}
+_SCALES = {"hundred": 100, "thousand": 1000, "million": 10**6}
+_NUMBER_WORD = r"(?:" + "|".join([*_UNITS, *_TENS, *_SCALES, "dozen"]) + r")"
+_WORDS = (
+    rf"\b(?:a\s+(?:hundred|thousand|dozen)|a\s+pair\s+of|a\s+single|single|{_NUMBER_WORD})"
+    rf"(?:[\s-]+(?:and[\s-]+)?{_NUMBER_WORD}\b)*\b"
+)
+_SCI = r"\d+(?:\.\d+)?\s*(?:x|\*|\\times)\s*10\s*(?:\^|\*\*)\s*\{?[-+]?\d+\}?"
+_POW = r"(?<![\d.])10\s*(?:\^|\*\*)\s*\{?[-+]?\d+\}?"
+_NUMBER = re.compile(
+    rf"(?P<sign>(?<![\w.)])-(?=\d)|\bminus\s+|\bnegative\s+)?"
+    rf"(?:(?P<sci>{_SCI})|(?P<pow>{_POW})|(?P<e>\d+(?:\.\d+)?e[-+]?\d+)"
+    rf"|(?P<comma>\d{{1,3}}(?:,\d{{3}})+(?:\.\d+)?)|(?P<plain>\d+(?:\.\d+)?)(?P<k>k(?![a-z/²2]))?|(?P<words>{_WORDS}))",
+)
+#: Kept for callers that build patterns from it: a number as the reader accepts it.
+NUM = rf"(?:{_SCI}|{_POW}|\d{{1,3}}(?:,\d{{3}})+|\d+(?:\.\d+)?(?:[eE][-+]?\d+)?|{_NUMBER_WORD})"
+
+_LENGTH = re.compile(r"[\s-]*(km|kilomet(?:er|re)s?|m|met(?:er|re)s?)(?![a-z/²2^])")
+_SPEED = re.compile(
+    r"\s*(m/s|mps|met(?:er|re)s?\s*(?:per|/|a)\s*s(?:ec(?:ond)?)?\b|km/h|kmh|kph|km\s*(?:per|an|/)\s*hour"
+    r"|kilomet(?:er|re)s?\s*(?:per|an|/)\s*hour)"
+)
+_SQUARE_AREA = re.compile(
+    r"[\s-]*(km2|km\^2|sq\.?\s*km\b|square\s+kilomet(?:er|re)s?|m2|m\^2|sq\.?\s*m\b|square\s+met(?:er|re)s?)"
+)
+_DATA = re.compile(r"[\s-]*(tb|terabytes?|gb|gigabytes?|mb|megabytes?|kb|kilobytes?)\b")
+_CHARGE = re.compile(r"[\s-]*(mah|ah|amp[\s-]?hours?)\b")
+_ENERGY = re.compile(r"[\s-]*(kwh|wh|watt[\s-]?hours?|kj|kilojoules?|mj|megajoules?|j|joules?)\b")
+_VOLT = re.compile(r"[\s-]*(v|volts?)\b")
+_CYCLES = re.compile(r"[\s-]*(?:cpu\s+)?(gcycles|gigacycles|cycles)\b")
+_DATA_MB = {"tb": 1024.0**2, "terabyte": 1024.0**2, "gb": 1024.0, "gigabyte": 1024.0, "mb": 1.0, "megabyte": 1.0}
+_ENERGY_J = {"kwh": 3.6e6, "wh": 3600.0, "watt": 3600.0, "kj": 1e3, "kilojoule": 1e3, "mj": 1e6, "megajoule": 1e6}
+
+_UAV = (
+    r"(?:uavs?|drones?|quadcopters?|quadrotors?|multicopters?|multirotors?|copters?|rotorcraft|aircraft|"
+    r"unmanned\s+aerial\s+vehicles?|aerial\s+vehicles?|aerial\s+robots?)"
+)
+_IOT = (
+    r"(?:iot\s*devices?|iotds?|iot\s+nodes?|iot\s+sensors?|sensor\s+nodes?|sensors?|ground\s+sensors?|"
+    r"wireless\s+sensors?)"
+)
+_UE = (
+    r"(?:ues?|user\s+equipments?|mobile\s+users?|ground\s+users?|users?|mobile\s+devices?|user\s+devices?|"
+    r"smartphones?|phones?|handsets?|subscribers?|mobile\s+terminals?)"
+)
+_NODE = r"(?:nodes?|devices?|ground\s+devices?|ground\s+nodes?|terminals?|ground\s+terminals?)"
+_SLOT = r"(?:time[\s-]+slots?|timeslots?|slots?|time[\s-]*steps?|decision\s+steps?|decision\s+epochs?)"
+#: Count nouns by kind, most specific first (a "mobile device" is a user, a "sensor node" an IoT device).
+_COUNT_NOUNS = (("uav", _UAV), ("ue", _UE), ("iot", _IOT), ("node", _NODE), ("slot", _SLOT), ("task", r"tasks?"))
+#: Words that may stand between a count and its noun ("4 identical rotary-wing UAVs", "500 randomly deployed ...").
+_STOP = r"(?:of|to|in|with|and|or|for|from|at|on|by|per|each|the|a|an|is|are|that|which|over|under|within|than)"
+_ADJ = rf"(?:(?!{_STOP}\b)[a-z][a-z-]*\s+){{0,3}}?"
+#: Words after a count that never make it a planning quantity (units of time, percentages, ...).
+_NOT_COUNTED = re.compile(
+    r"(?:hours?|h|minutes?|min|seconds?|s|sec|ms|days?|weeks?|times|percent|%|rounds?|episodes?|layers?|heads?|"
+    r"iterations?|runs?|trials?|seeds?|db|dbm|ghz|mhz|hz|w|kw|watts?|degrees?|deg|x|by)\b"
+)
 
 _SCENARIO_CUES = {
-    "data_collection": r"\b(?:collect(?:s|ing)?\s+data|data\s+collection|iot|iotds?|wireless\s+power|wpt|sensors?)\b",
-    "mec": r"\b(?:edge\s+computing|mec|offload\w*|user\s+equipments?|ues?|cpu\s+cycles|computation(?:al)?\s+tasks?)\b",
+    "data_collection": r"\b(?:collect\w*\s+(?:the\s+|their\s+|sensor\s+|iot\s+)?data|data\s+collection|gather\w*\s+"
+    r"(?:the\s+)?data|data\s+gathering|harvest\w*\s+data|read\w*\s+(?:the\s+)?sensors|iot|iotds?|wireless\s+power|"
+    r"wpt|wireless(?:ly)?\s+charg\w*|sensors?|sensor\s+nodes?|smart\s+meters?)\b",
+    "mec": r"\b(?:edge\s+comput\w*|mec|offload\w*|user\s+equipments?|ues?|cpu\s+cycles|comput\w*\s+tasks?|"
+    r"computing\s+(?:tasks?|services?)|mobile\s+users?|smartphones?|handsets?|edge\s+servers?|cycles)\b",
 }
-_OBJECTIVE_CUES = {
-    "energy": r"\b(?:energy|power\s+consumption)\b",
-    "latency": r"\b(?:latency|delay|completion\s+time|makespan)\b",
-    "throughput": r"\b(?:throughput|coverage\s+maximi[sz]\w*|maximi[sz]\w*\s+coverage)\b",
+_OBJECTIVE_TERMS = {
+    "energy": r"energy|power\s+consumption|power\s+usage|power\s+use|battery\s+(?:use|usage|drain)|joules",
+    "latency": r"latency|delay|completion\s+time|makespan|response\s+time|mission\s+time|flight\s+time|time",
+    "throughput": r"throughput|coverage|data\s+rate|sum[\s-]+rate",
+}
+_MINIMISE = (
+    r"\b(?:minimi[sz]\w*|reduc\w*|lower\w*|sav\w*|cut\w*|optimi[sz]\w*(?:\s+for)?|least|lowest|minimum|minimal|min|"
+    r"conserv\w*|spend\w*\s+as\s+little|as\s+little|use\s+as\s+little|smallest)\b"
+)
+_MAXIMISE = r"\b(?:maximi[sz]\w*|increas\w*|boost\w*|highest|maximum|max|most)\b"
+_OBJECTIVE_ADJECTIVES = {
+    "energy": r"\benergy[\s-](?:efficien\w+|optimal|aware|saving|minimi[sz]\w*|frugal)\b|"
+    r"\b(?:energy|power)(?:\s+(?:use|usage|consumption|draw|spent|bill))?\s+(?:as\s+low|to\s+a\s+minimum|minimal)\b|"
+    r"\b(?:least|minimum|minimal|lowest|little)\s+(?:amount\s+of\s+|possible\s+)?(?:energy|power)\b",
+    "latency": r"\b(?:low|minimum|minimal)[\s-]latency\b|\blatency[\s-](?:optimal|aware|minimi[sz]\w*)\b",
 }
 _CONSTRAINT_CUES = {
     "battery": r"\bbatter(?:y|ies)\b|\benergy\s+capacity\b",
@@ -93,10 +186,55 @@ _CONSTRAINT_CUES = {
     "flight_range": r"\bflight\s+(?:range|distance)\b|\bmaxim(?:al|um)\s+distance\b",
     "collision": r"\bcollisions?\b",
 }
+_STORAGE_WORDS = re.compile(
+    r"\b(?:storage|memory|buffer|capacity|carry|carries|carrying|hold|holds|holding|store|stores|storing|payload|"
+    r"on-?board|disk|cache)\b"
+)
+_DEVICE_DATA_WORDS = re.compile(
+    r"\b(?:each|every|per)\s+(?:iot\s*)?(?:device|sensor|node|iotd|ue|user|meter)s?\b|\bgenerat\w*|\bproduc\w*|"
+    r"\bupload\w*|\bdata\s+(?:volume|size|amount)s?\b|\bcollected\s+by\s+each\b|\breadings?\b|\bamount\s+of\s+data\b"
+)
+_HEIGHT_BEFORE = re.compile(
+    r"(?:altitude|height|elevation|fl(?:y|ies|ying|ight\s+level)\s+(?:at|@)|hover\w*\s+at|cruis\w*\s+at|"
+    r"operat\w*\s+at|stay\w*\s+at|kept\s+at)\b[^.;,\d]{0,20}$"
+)
+_HEIGHT_AFTER = re.compile(r"^[\s-]*(?:altitude|height|high|above|agl|overhead|up\b|in\s+the\s+air)")
+_SIDE_BEFORE = re.compile(
+    r"(?:square|side|sides|side\s+length|edge)\s*(?:area\s+|region\s+|field\s+)?(?:of|with|is|:)?\s*"
+    r"(?:side\s+)?(?:length\s+)?(?:of\s+)?$"
+)
+_SIDE_AFTER = re.compile(r"^[\s-]*(?:square|on\s+(?:a|each)\s+side|per\s+side|sides?\b|wide\b|edge)")
+_AREA_WORDS = re.compile(r"\b(?:area|region|field|zone|district|terrain|site|campus|city|map)\b")
+_DISTANCE_BEFORE = re.compile(
+    r"(?:maxim(?:al|um)|max\.?|at\s+most|up\s+to|no\s+more\s+than|not\s+more\s+than|limit\s+of)"
+    r"(?:\s+(?:flight|flying|travel|moving|movement))?(?:\s+(?:distance|move|moves|fly|flies|travel|travels|step))?"
+    r"[^.;\d]{0,25}$"
+)
+_PER_SLOT = re.compile(
+    r"\b(?:per|each|every|a|one|in\s+one|in\s+each|within\s+a|within\s+one)\s+(?:time\s+)?(?:slot|step)\b"
+)
+_TASKS_BEFORE = re.compile(
+    r"(?:at\s+most|up\s+to|maxim(?:al|um)\s+of|max(?:imum)?|no\s+more\s+than|not\s+more\s+than|limit\s+of|cap\s+of)\s*$"
+)
+_CLAUSE_BREAK = re.compile(r"[.;!?](?=\s|$)|,\s|\n|\(|\)|\bwhile\b|\bwhereas\b")
 
 
 class MissionError(ValueError):
     """The mission text cannot be planned from (empty, too long, not text, not a UAV mission, unsupported)."""
+
+
+@dataclass
+class Issue:
+    """A value the mission states but that cannot be planned with as written; it becomes a question.
+
+    :param field: the canonical field (or ``objective`` / ``scenario``).
+    :param message: what is wrong, quoting the mission's words.
+    :param words: the phrases of the mission it comes from.
+    """
+
+    field: str
+    message: str
+    words: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -106,10 +244,12 @@ class StructuredQuery:
     :param mission: the mission text as given.
     :param scenario: ``"data_collection"``, ``"mec"`` or ``None`` when the text does not say.
     :param objective: ``"energy"``, ``"latency"``, ``"throughput"`` or ``None``.
-    :param values: canonical field -> number (see :data:`FIELDS`).
+    :param values: canonical field -> number (see :data:`FIELDS`), only values stated clearly.
     :param constraints: constraint topics the text mentions (battery, storage, coverage, ...).
     :param action_hint: ``"discrete"`` / ``"continuous"`` when the text asks for one.
-    :param notes: what the parser had to interpret (non-square area, unit conversions).
+    :param notes: what the parser had to interpret (non-square area, unit conversions, numbers it did not use).
+    :param sources: field (or ``scenario`` / ``objective``) -> the words of the mission it was read from.
+    :param issues: stated values that cannot be used as written (conflicting, negative, absurd); each is asked.
     """
 
     mission: str
@@ -119,20 +259,94 @@ class StructuredQuery:
     constraints: list[str] = field(default_factory=list)
     action_hint: str | None = None
     notes: list[str] = field(default_factory=list)
+    sources: dict[str, str] = field(default_factory=dict)
+    issues: list[Issue] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
+    def issue_for(self, name: str) -> Issue | None:
+        """The issue about canonical field ``name``, if any."""
+        return next((issue for issue in self.issues if issue.field == name), None)
+
+
+@dataclass(frozen=True)
+class _Number:
+    start: int
+    end: int
+    value: float
+    text: str
+    exponent: bool
+    negative: bool
+    words: bool
+
+
+def _words_value(text: str) -> float:
+    tokens = [token for token in re.split(r"[\s-]+", text) if token and token != "and"]
+    if tokens[:2] == ["a", "pair"]:
+        return 2.0
+    if tokens[:2] == ["a", "single"] or tokens == ["single"]:
+        return 1.0
+    total, current = 0, 0
+    for token in tokens:
+        if token == "a":
+            current = 1
+        elif token in _UNITS:
+            current += _UNITS[token]
+        elif token in _TENS:
+            current += _TENS[token]
+        elif token == "dozen":
+            current = (current or 1) * 12
+        elif token == "hundred":
+            current = (current or 1) * 100
+        elif token in _SCALES:
+            total += (current or 1) * _SCALES[token]
+            current = 0
+    return float(total + current)
+
 
 def to_number(text: str) -> float:
-    """A number as written in a mission: ``"1,000"``, ``"2 × 10^9"``, ``"1e6"``, ``"four"``."""
-    text = text.strip().lower()
-    if text in _WORD_NUMBERS:
-        return float(_WORD_NUMBERS[text])
-    sci = re.fullmatch(r"(\d+(?:\.\d+)?)\s*(?:x|×|\*|\\times)\s*10\s*\^\s*\{?(-?\d+)\}?", text)
-    if sci:
-        return float(sci.group(1)) * 10.0 ** int(sci.group(2))
-    return float(text.replace(",", ""))
+    """A number as written in a mission or an answer: ``"1,000"``, ``"2 × 10^9"``, ``"10^9"``, ``"1e6"``, ``"10k"``,
+    ``"four"``, ``"two hundred"``, ``"-5"``.
+
+    :raises ValueError: when ``text`` is not exactly one number.
+    """
+    cleaned = text.strip().lower().replace("×", "x").replace("−", "-")
+    match = _NUMBER.fullmatch(cleaned)
+    if not match:
+        raise ValueError(f"not a number: {text!r}")
+    return _number_of(match).value
+
+
+def _number_of(match: re.Match[str]) -> _Number:
+    groups = match.groupdict()
+    exponent = False
+    if groups["sci"]:
+        mantissa, power = re.fullmatch(
+            r"(\d+(?:\.\d+)?)\s*(?:x|\*|\\times)\s*10\s*(?:\^|\*\*)\s*\{?([-+]?\d+)\}?", groups["sci"]
+        ).groups()
+        value, exponent = float(mantissa) * 10.0 ** int(power), True
+    elif groups["pow"]:
+        power = re.search(r"([-+]?\d+)\}?$", groups["pow"]).group(1)
+        value, exponent = 10.0 ** int(power), True
+    elif groups["e"]:
+        value, exponent = float(groups["e"]), True
+    elif groups["comma"]:
+        value = float(groups["comma"].replace(",", ""))
+    elif groups["plain"]:
+        value = float(groups["plain"]) * (1000.0 if groups["k"] else 1.0)
+    else:
+        value = _words_value(groups["words"])
+    negative = bool(groups["sign"])
+    return _Number(
+        start=match.start(),
+        end=match.end(),
+        value=-value if negative else value,
+        text=match.group(0),
+        exponent=exponent,
+        negative=negative,
+        words=bool(groups["words"]),
+    )
 
 
 def validate_mission(text: Any) -> str:
@@ -159,111 +373,459 @@ def validate_mission(text: Any) -> str:
     return text
 
 
-def _first(pattern: str, text: str) -> re.Match[str] | None:
-    return re.search(pattern, text, re.IGNORECASE)
+# ---------------------------------------------------------------------------------------------------- semantic match
+#: Descriptions of what a count can refer to, for nouns the word lists do not know.
+COUNT_KINDS: dict[str, tuple[str, ...]] = {
+    "uav": ("drones", "unmanned aerial vehicles", "quadcopters", "flying robots"),
+    "iot": ("IoT devices", "sensors", "sensor nodes", "smart meters", "environmental monitors"),
+    "ue": ("user equipments", "mobile users", "smartphones", "mobile phones", "people with phones"),
+    "slot": ("time slots", "time steps"),
+    "other": ("buildings", "hours", "minutes", "kilograms", "depots", "charging stations", "obstacles", "antennas"),
+}
+#: Descriptions of the two case studies, for missions whose words do not tell them apart.
+SCENARIO_DESCRIPTIONS = {
+    "data_collection": "UAVs fly to ground IoT sensors, charge them wirelessly and collect their data",
+    "mec": "UAVs act as mobile edge computing servers for user equipments that offload computation tasks",
+}
+#: A semantic match is used only above this cosine similarity and this margin over the runner-up.
+SEMANTIC_MIN_SIMILARITY = 0.55
+SEMANTIC_MIN_MARGIN = 0.08
+
+#: Embeds texts as unit vectors; ``None`` disables the semantic match (rules only).
+Embedder = Callable[[Sequence[str]], list[list[float]]]
 
 
-def _length_m(value: str, unit: str | None) -> float:
-    number = to_number(value)
-    return number * 1000.0 if unit and unit.lower().startswith("k") else number
+@functools.lru_cache(maxsize=1)
+def default_embedder() -> Embedder:
+    """The knowledge base's offline MiniLM embedder (loaded once per process, shared with retrieval)."""
+    from haystack import Document
+
+    from rag.knowledge_base import default_embedders
+
+    embedder = default_embedders().document_embedder
+
+    def embed(texts: Sequence[str]) -> list[list[float]]:
+        documents = embedder.run(documents=[Document(content=text) for text in texts])["documents"]
+        return [list(document.embedding) for document in documents]
+
+    return embed
 
 
-def _parse_area(text: str, query: StructuredQuery) -> None:
-    match = _first(rf"({NUM})\s*({_LENGTH_UNIT})?\s*(?:x|×|\*|by)\s*({NUM})\s*({_LENGTH_UNIT})\b", text)
-    if match:
-        unit_b = match.group(4)
-        width = _length_m(match.group(1), match.group(2) or unit_b)
-        height = _length_m(match.group(3), unit_b)
-    else:
-        match = _first(rf"({NUM})\s*(?:km2|km²|square\s+kilomet(?:er|re)s?)", text)
-        if not match:
+@functools.lru_cache(maxsize=256)
+def _embed_cached(embedder: Embedder, text: str) -> tuple[float, ...]:
+    return tuple(embedder([text])[0])
+
+
+def _best_match(embedder: Embedder, text: str, labels: dict[str, tuple[str, ...]]) -> tuple[str | None, float]:
+    """The label whose descriptions are most similar to ``text``, if the match is clear, with its similarity."""
+    query = _embed_cached(embedder, text)
+    scores = {}
+    for label, descriptions in labels.items():
+        scores[label] = max(
+            sum(a * b for a, b in zip(query, _embed_cached(embedder, d), strict=True)) for d in descriptions
+        )
+    ranked = sorted(scores.items(), key=lambda item: item[1], reverse=True)
+    (best, score), runner_up = ranked[0], ranked[1][1] if len(ranked) > 1 else -1.0
+    if score >= SEMANTIC_MIN_SIMILARITY and score - runner_up >= SEMANTIC_MIN_MARGIN:
+        return best, score
+    return None, score
+
+
+# ---------------------------------------------------------------------------------------------------- the reader
+class _Reader:
+    """One pass over one mission: numbers in, candidate values (with their words) per field out."""
+
+    def __init__(self, text: str, embedder: Embedder | None) -> None:
+        self.text = text
+        normalised = text.replace("×", "x").replace("−", "-").replace("–", "-").replace("—", "-")
+        normalised = normalised.replace("²", "2").replace("\u00a0", " ")
+        self.low = normalised.lower()
+        if len(self.low) != len(text):  # a character whose lower case is longer: quote the lowered text
+            self.text = self.low
+        self.embedder = embedder
+        self.numbers = [_number_of(match) for match in _NUMBER.finditer(self.low)]
+        self.used: set[int] = set()
+        self.candidates: dict[str, list[tuple[float, str, str | None]]] = {}
+        self.node_kinds: list[str] = []
+        self.notes: list[str] = []
+        self.breaks = [match.start() for match in _CLAUSE_BREAK.finditer(self.low)]
+
+    # -- helpers
+    def words(self, start: int, end: int) -> str:
+        return " ".join(self.text[start:end].split())
+
+    def clause(self, start: int, end: int) -> tuple[int, int]:
+        before = [b for b in self.breaks if b < start]
+        after = [b for b in self.breaks if b >= end]
+        return (before[-1] + 1 if before else 0), (after[0] if after else len(self.low))
+
+    def head(self, number: _Number, chars: int = 60) -> str:
+        clause_start, _ = self.clause(number.start, number.end)
+        return self.low[max(clause_start, number.start - chars) : number.start]
+
+    def put(self, name: str, value: float, words: str, problem: str | None = None) -> None:
+        self.candidates.setdefault(name, []).append((value, words, problem))
+
+    def problem_of(self, number: _Number, name: str, count: bool) -> str | None:
+        """Why ``number`` cannot be used for ``name`` as written, or ``None``."""
+        if number.negative or number.value < 0:
+            return f"{number.text.strip()!r} is negative"
+        if number.value == 0 and not name.endswith("_low"):
+            return f"{number.text.strip()!r} is zero"
+        if count and number.exponent:
+            return f"{number.text.strip()!r} is a count in exponent form"
+        if count and not float(number.value).is_integer():
+            return f"{number.text.strip()!r} is not a whole number"
+        return None
+
+    def bound_problem(self, name: str, value: float) -> str | None:
+        bound = COUNT_BOUNDS.get(name, MISSION_BOUNDS.get(name))
+        if bound is not None and value > bound:
+            return f"{value:g} {FIELDS.get(name, '')} is above the bound {bound:g}".replace("  ", " ")
+        return None
+
+    def add(self, name: str, number: _Number, value: float, words: str, count: bool = False) -> None:
+        problem = self.problem_of(number, name, count) or self.bound_problem(name, value)
+        self.put(name, value, words, problem)
+        self.used.add(number.start)
+
+    # -- passes
+    def read(self) -> None:
+        self.read_areas()
+        self.read_ranges()
+        for number in self.numbers:
+            if number.start not in self.used:
+                self.read_single(number)
+
+    def read_areas(self) -> None:
+        for first, second in zip(self.numbers, self.numbers[1:], strict=False):
+            if first.start in self.used or second.start in self.used:
+                continue
+            between = self.low[first.end : second.start]
+            link = re.fullmatch(r"\s*(?:(km|kilomet(?:er|re)s?|m|met(?:er|re)s?)\s*)?(?:x|by|times|\*)\s*", between)
+            if not link:
+                continue
+            unit_b = _LENGTH.match(self.low, second.end)
+            if unit_b is None:
+                if _SQUARE_AREA.match(self.low, second.end) or _DATA.match(self.low, second.end):
+                    continue
+                if re.match(r"\s*(?:\w+\s+){0,2}?(?:area|region|field|zone|grid)\b", self.low[second.end :]):
+                    words = self.words(first.start, second.end)
+                    for name in ("area_width_m", "area_height_m", "area_m"):
+                        self.put(name, 0.0, words, f"{words!r} gives no unit (m or km)")
+                    self.used.update((first.start, second.start))
+                continue
+            unit_a = link.group(1) or unit_b.group(1)
+            width = first.value * (1000.0 if unit_a.startswith("k") else 1.0)
+            height = second.value * (1000.0 if unit_b.group(1).startswith("k") else 1.0)
+            words = self.words(first.start, unit_b.end())
+            self.add_area(first, second, width, height, words)
+
+    def add_area(self, first: _Number, second: _Number | None, width: float, height: float, words: str) -> None:
+        problem = self.problem_of(first, "area_m", False) or (second and self.problem_of(second, "area_m", False))
+        problem = problem or self.bound_problem("area_m", max(width, height))
+        self.put("area_width_m", width, words, problem)
+        self.put("area_height_m", height, words, problem)
+        self.put("area_m", max(width, height), words, problem)
+        self.used.add(first.start)
+        if second is not None:
+            self.used.add(second.start)
+
+    def read_ranges(self) -> None:
+        for first, second in zip(self.numbers, self.numbers[1:], strict=False):
+            if first.start in self.used or second.start in self.used:
+                continue
+            between = self.low[first.end : second.start]
+            link = re.fullmatch(
+                r"\s*(?:(kb|kilobytes?|mb|megabytes?|gb|gigabytes?|(?:cpu\s+)?cycles)\s*)?(?:and|to|-|through|or)\s*",
+                between,
+            )
+            if not link:
+                continue
+            if link.group(0).strip() in ("or",):
+                continue
+            data, cycles = _DATA.match(self.low, second.end), _CYCLES.match(self.low, second.end)
+            if data is None and cycles is None:
+                continue
+            head = self.head(first, 30)
+            if link.group(0).strip() in ("and",) and not re.search(r"\bbetween\s*$", head):
+                continue
+            end = (data or cycles).end()
+            lead = re.search(r"(?:between|from)\s*$", head)
+            words = self.words(first.start - (len(lead.group(0)) if lead else 0), end)
+            low_value, high_value = sorted((first.value, second.value))
+            if cycles is not None:
+                scale = 1e9 if cycles.group(1).startswith("g") else 1.0
+                names = ("cycles_low", "cycles_high")
+            else:
+                unit = data.group(1)
+                if unit.startswith("k"):
+                    scale, names = 1.0, ("task_kb_low", "task_kb_high")
+                else:
+                    scale = _DATA_MB[re.sub(r"s$", "", unit)]
+                    names = ("data_mb_low", "data_mb_high")
+                    clause_start, clause_end = self.clause(first.start, end)
+                    clause = self.low[clause_start:clause_end]
+                    if _STORAGE_WORDS.search(clause) and not _DEVICE_DATA_WORDS.search(clause):
+                        for name in ("storage_mb",):
+                            self.put(name, 0.0, words, f"{words!r} gives the storage as a range")
+                        self.used.update((first.start, second.start))
+                        continue
+            problem = None
+            for number, name in ((first, names[0]), (second, names[1])):
+                problem = problem or self.problem_of(number, name, False)
+            low_value, high_value = low_value * scale, high_value * scale
+            problem = problem or self.bound_problem(names[1], high_value)
+            self.put(names[0], low_value, words, problem)
+            self.put(names[1], high_value, words, problem)
+            self.used.update((first.start, second.start))
+
+    def read_single(self, number: _Number) -> None:
+        at = number.end
+        low = self.low
+        if number.words and number.text.strip() == "one" and re.match(r"\s+of\b", low[at:]):
             return
-        width = height = math.sqrt(to_number(match.group(1))) * 1000.0
-    query.values.update(area_width_m=width, area_height_m=height, area_m=max(width, height))
-    if width != height:
+        if match := _SPEED.match(low, at):
+            unit = match.group(1)
+            scale = 1.0 / 3.6 if "h" in unit and "k" in unit else 1.0
+            self.add("speed_mps", number, number.value * scale, self.words(number.start, match.end()))
+            return
+        if match := _SQUARE_AREA.match(low, at):
+            scale = 1e6 if "k" in match.group(1) else 1.0
+            side = math.sqrt(max(number.value, 0.0) * scale)
+            words = self.words(number.start, match.end())
+            self.notes.append(f"area {words!r} is read as a square of side {side:g} m")
+            self.add_area(number, None, side, side, words)
+            return
+        if match := _DATA.match(low, at):
+            self.read_data(number, match)
+            return
+        if match := _CHARGE.match(low, at):
+            scale = 1.0 if match.group(1) == "mah" else 1000.0
+            self.add("battery_mah", number, number.value * scale, self.words(number.start, match.end()))
+            return
+        if match := _ENERGY.match(low, at):
+            unit = re.sub(r"s$", "", match.group(1).split()[0].split("-")[0])
+            scale = _ENERGY_J.get(unit, 1.0)
+            self.add("uav_energy_j", number, number.value * scale, self.words(number.start, match.end()))
+            return
+        if match := _VOLT.match(low, at):
+            self.add("battery_v", number, number.value, self.words(number.start, match.end()))
+            return
+        if match := _LENGTH.match(low, at):
+            self.read_length(number, match)
+            return
+        if _CYCLES.match(low, at):
+            return
+        self.read_count(number)
+
+    def read_data(self, number: _Number, match: re.Match[str]) -> None:
+        unit = re.sub(r"s$", "", match.group(1))
+        words = self.words(number.start, match.end())
+        clause_start, clause_end = self.clause(number.start, match.end())
+        clause = self.low[clause_start:clause_end]
+        if unit.startswith("k"):
+            self.notes.append(f"{words!r} is not used (a single task size; give a range 'between A and B KB')")
+            return
+        if _STORAGE_WORDS.search(clause) and not _DEVICE_DATA_WORDS.search(clause):
+            self.add("storage_mb", number, number.value * _DATA_MB[unit], words)
+            return
+        self.notes.append(f"{words!r} is not used: it does not say it is the UAV storage or the device data range")
+
+    def read_length(self, number: _Number, match: re.Match[str]) -> None:
+        scale = 1000.0 if match.group(1).startswith("k") else 1.0
+        value = number.value * scale
+        words = self.words(number.start, match.end())
+        head, tail = self.head(number, 50), self.low[match.end() : match.end() + 40]
+        clause_start, clause_end = self.clause(number.start, match.end())
+        clause = self.low[clause_start:clause_end]
+        if _DISTANCE_BEFORE.search(head) and (_PER_SLOT.search(clause) or "distance" in head):
+            self.add("max_distance_m", number, value, words)
+        elif _HEIGHT_BEFORE.search(head) or _HEIGHT_AFTER.match(tail):
+            self.add("height_m", number, value, words)
+        elif side := _SIDE_AFTER.match(tail):
+            self.add_area(number, None, value, value, self.words(number.start, match.end() + side.end()))
+        elif _SIDE_BEFORE.search(head):
+            self.add_area(number, None, value, value, words)
+        elif _AREA_WORDS.search(self.low[max(clause_start, number.start - 25) : match.end() + 15]):
+            for name in ("area_width_m", "area_height_m", "area_m"):
+                self.put(name, value, words, f"{words!r} gives one length: say the side or both sides of the area")
+            self.used.add(number.start)
+        else:
+            self.notes.append(f"{words!r} is not used: it does not say what the length is")
+
+    def read_count(self, number: _Number) -> None:
+        rest = self.low[number.end :]
+        if _NOT_COUNTED.match(rest.lstrip(" -")):
+            return
+        kind, match = next(
+            (
+                (name, found)
+                for name, noun in _COUNT_NOUNS
+                if (found := re.match(rf"[\s-]*{_ADJ}({noun})\b", rest)) is not None
+            ),
+            (None, None),
+        )
+        if match is None:
+            kind, match = self.semantic_kind(number)
+            if kind is None or match is None:
+                return
+        words = self.words(number.start, number.end + match.end())
+        if kind == "uav":
+            self.add("n_uavs", number, number.value, words, count=True)
+        elif kind in ("iot", "ue", "node"):
+            self.node_kinds.append(kind)
+            self.add("n_nodes", number, number.value, words, count=True)
+        elif kind == "slot":
+            self.add("n_slots", number, number.value, words, count=True)
+        elif kind == "task" and _TASKS_BEFORE.search(self.head(number, 30)):
+            self.add("max_tasks_per_uav", number, number.value, words, count=True)
+
+    def semantic_kind(self, number: _Number) -> tuple[str | None, re.Match[str] | None]:
+        """The kind of an unknown count noun by meaning (``None`` without an embedder or a clear match)."""
+        word = rf"(?!{_STOP}\b)[a-z][a-z-]*"
+        match = re.match(rf"[\s-]*({word}(?:\s+{word}){{0,2}})", self.low[number.end :])
+        if match is None or self.embedder is None:
+            return None, None
+        phrase = match.group(1)
+        kind, score = _best_match(self.embedder, phrase, COUNT_KINDS)
+        if kind is None or kind == "other":
+            return None, None
+        words = self.words(number.start, number.end + match.end())
+        self.notes.append(f"{words!r} read as {kind} by meaning (similarity {score:.2f})")
+        return kind, match
+
+
+def _objectives(low: str) -> list[tuple[str, str]]:
+    """Every ``(objective, words)`` the mission asks for: a minimise/maximise verb followed by its target."""
+    found: list[tuple[str, str]] = []
+    for verbs, targets in ((_MINIMISE, ("energy", "latency")), (_MAXIMISE, ("throughput",))):
+        for verb in re.finditer(verbs, low):
+            window = re.match(
+                r"(?:[\s-]+(?:the|total|overall|sum|of|for|all|uav|uavs|ue|ues|drone|drones|fleet|"
+                r"system|mission|average|mean|whole|possible|its|their|our|and|,|users?|devices?|sensors?|handsets?|nodes?|"
+                r"[a-z]+'s?)(?![\w']))*[\s-]*",
+                low[verb.end() :],
+            )
+            start = verb.end() + window.end()
+            for name in targets:
+                target = re.match(rf"(?:{_OBJECTIVE_TERMS[name]})\b", low[start:])
+                if target:
+                    found.append((name, low[verb.start() : start + target.end()]))
+                    rest = low[start + target.end() : start + target.end() + 40]
+                    for other, pattern in _OBJECTIVE_TERMS.items():
+                        also = re.match(rf"\s*(?:,|and|&|as\s+well\s+as|plus)\s+(?:the\s+)?(?:{pattern})\b", rest)
+                        if other != name and also:
+                            found.append((other, low[verb.start() : start + target.end() + also.end()]))
+    for name, pattern in _OBJECTIVE_ADJECTIVES.items():
+        for match in re.finditer(pattern, low):
+            found.append((name, match.group(0)))
+    return found
+
+
+def _scenario(low: str, node_kinds: list[str], embedder: Embedder | None) -> tuple[str | None, str]:
+    scores = {name: len(re.findall(cue, low)) for name, cue in _SCENARIO_CUES.items()}
+    cues = {name: [m.group(0) for m in re.finditer(cue, low)] for name, cue in _SCENARIO_CUES.items()}
+    best = max(scores.values())
+    leaders = [name for name, score in scores.items() if score == best]
+    if best > 0 and len(leaders) == 1:
+        return leaders[0], ", ".join(dict.fromkeys(cues[leaders[0]]))
+    if best == 0 and embedder is not None:
+        labels = {name: (text,) for name, text in SCENARIO_DESCRIPTIONS.items()}
+        name, score = _best_match(embedder, low, labels)
+        if name is not None:
+            return name, f"by meaning ({score:.2f})"
+    return None, ""
+
+
+def parse_mission(text: str, embedder: Embedder | None | bool = True) -> StructuredQuery:
+    """Validate and parse a mission into a :class:`StructuredQuery`.
+
+    :param text: the mission.
+    :param embedder: the sentence embedder for the semantic matches; ``True`` (default) loads the shipped MiniLM
+        model on first need, ``None`` or ``False`` uses the rules only.
+    :raises MissionError: on an empty, overlong, non-text or non-UAV mission.
+    """
+    text = validate_mission(text)
+    if embedder is True:
+        embedder = _LazyEmbedder()
+    elif embedder is False:
+        embedder = None
+    query = StructuredQuery(mission=text)
+    reader = _Reader(text, embedder)
+    reader.read()
+    query.notes.extend(reader.notes)
+    _settle(reader, query)
+    query.scenario, scenario_words = _scenario(reader.low, reader.node_kinds, embedder)
+    if query.scenario:
+        query.sources["scenario"] = scenario_words
+    objectives = _objectives(reader.low)
+    distinct = list(dict.fromkeys(name for name, _ in objectives))
+    if len(distinct) == 1:
+        query.objective = distinct[0]
+        query.sources["objective"] = "; ".join(dict.fromkeys(words for _, words in objectives))
+    elif distinct:
+        query.issues.append(
+            Issue(
+                "objective",
+                f"the mission asks for several objectives {distinct}: "
+                + "; ".join(repr(words) for _, words in objectives),
+                [words for _, words in objectives],
+            )
+        )
+    query.constraints = [name for name, cue in _CONSTRAINT_CUES.items() if re.search(cue, reader.low)]
+    for hint in ("discrete", "continuous"):
+        if re.search(rf"\b{hint}\b", reader.low):
+            query.action_hint = hint
+    return query
+
+
+def _settle(reader: _Reader, query: StructuredQuery) -> None:
+    """Turn the candidates into values (with their words) or issues: conflicts and problems are never resolved."""
+    problems: dict[str, Issue] = {}
+    for name, candidates in reader.candidates.items():
+        bad = [(words, problem) for _, words, problem in candidates if problem]
+        values = list(dict.fromkeys(value for value, _, problem in candidates if not problem))
+        if bad:
+            problems[name] = Issue(name, "; ".join(problem for _, problem in bad), [words for words, _ in bad])
+        elif len(values) > 1:
+            stated = [f"{value:g} ({words!r})" for value, words, _ in candidates]
+            problems[name] = Issue(
+                name,
+                f"the mission states {name} twice with different values: {' and '.join(dict.fromkeys(stated))}",
+                list(dict.fromkeys(words for _, words, _ in candidates)),
+            )
+        else:
+            value = values[0]
+            query.values[name] = int(value) if name in INTEGER_FIELDS else value
+            query.sources[name] = " + ".join(dict.fromkeys(words for _, words, _ in candidates))
+    for group in FIELD_GROUPS:
+        issue = next((problems[name] for name in group if name in problems), None)
+        if issue is None:
+            continue
+        for name in group:
+            query.values.pop(name, None)
+            query.sources.pop(name, None)
+            problems.setdefault(name, Issue(name, issue.message, issue.words))
+    query.issues.extend(problems.values())
+    width, height = query.values.get("area_width_m"), query.values.get("area_height_m")
+    if width is not None and height is not None and width != height:
         query.notes.append(
             f"area is {width:g} x {height:g} m; a square-area env uses the larger side {max(width, height):g} m"
         )
 
 
-def _parse_quantities(text: str, query: StructuredQuery) -> None:
-    patterns: list[tuple[str, str, float]] = [
-        ("n_uavs", rf"({NUM})\s+{_ADJ}{_UAV}\b", 1.0),
-        ("battery_mah", rf"({NUM})\s*mah\b", 1.0),
-        ("battery_v", rf"({NUM})\s*(?:v|volts?)\b", 1.0),
-        ("speed_mps", rf"({NUM})\s*(?:m/s|met(?:er|re)s?\s+per\s+second)", 1.0),
-        ("speed_mps", rf"({NUM})\s*km/h\b", 1.0 / 3.6),
-        ("n_slots", rf"({NUM})\s+(?:time[\s-]+)?slots?\b", 1.0),
-        ("height_m", rf"(?:altitude|height)(?:\s+of)?[^.\d]{{0,20}}?({NUM})\s*(?:m|met(?:er|re)s?)\b", 1.0),
-        ("height_m", rf"({NUM})\s*(?:m|met(?:er|re)s?)\s+(?:altitude|height|high)\b", 1.0),
-        ("storage_mb", rf"(?:storage|memory|buffer|payload)[^.\d]{{0,30}}?({NUM})\s*(?:mb|megabytes?)\b", 1.0),
-        ("storage_mb", rf"(?:storage|memory|buffer|payload)[^.\d]{{0,30}}?({NUM})\s*(?:gb|gigabytes?)\b", 1024.0),
-        (
-            "storage_mb",
-            rf"({NUM})\s*(?:mb|megabytes?)\s+(?:of\s+)?(?:data\s+|on-board\s+)?(?:storage|memory|buffer)",
-            1.0,
-        ),
-        (
-            "storage_mb",
-            rf"({NUM})\s*(?:gb|gigabytes?)\s+(?:of\s+)?(?:data\s+|on-board\s+)?(?:storage|memory|buffer)",
-            1024.0,
-        ),
-        ("uav_energy_j", rf"(?:energy|battery)[^.\d]{{0,30}}?({NUM})\s*(?:j|joules?)\b", 1.0),
-        ("uav_energy_j", rf"(?:energy|battery)[^.\d]{{0,30}}?({NUM})\s*kj\b", 1000.0),
-        (
-            "max_distance_m",
-            rf"maxim(?:al|um)\s+(?:flight\s+)?distance[^.\d]{{0,20}}?({NUM})\s*(?:m|met(?:er|re)s?)\b",
-            1.0,
-        ),
-        ("max_tasks_per_uav", rf"(?:at\s+most|up\s+to|maxim(?:al|um)\s+of)\s+({NUM})\s+(?:offloaded\s+)?tasks\b", 1.0),
-    ]
-    for name, pattern, scale in patterns:
-        match = _first(pattern, text)
-        if match and name not in query.values:
-            query.values[name] = to_number(match.group(1)) * scale
-    ranges = [
-        ("data_mb", rf"(?:between|from)\s+({NUM})\s*(?:mb)?\s*(?:and|to|-)\s*({NUM})\s*(?:mb|megabytes?)\b"),
-        ("task_kb", rf"(?:between|from)\s+({NUM})\s*(?:kb)?\s*(?:and|to|-)\s*({NUM})\s*(?:kb|kilobytes?)\b"),
-        ("cycles", rf"({NUM})\s*(?:cpu\s+)?(?:cycles\s+)?(?:and|to|-)\s*({NUM})\s*(?:cpu\s+)?cycles\b"),
-    ]
-    for name, pattern in ranges:
-        match = _first(pattern, text)
-        if match:
-            low, high = sorted((to_number(match.group(1)), to_number(match.group(2))))
-            query.values[f"{name}_low"], query.values[f"{name}_high"] = low, high
+class _LazyEmbedder:
+    """Loads the shipped embedder only when a semantic match is needed (most missions need none)."""
 
+    def __call__(self, texts: Sequence[str]) -> list[list[float]]:
+        return default_embedder()(texts)
 
-def _parse_nodes(text: str, query: StructuredQuery) -> None:
-    iot = _first(rf"({NUM})\s+{_ADJ}{_IOT}\b", text)
-    ue = _first(rf"({NUM})\s+{_ADJ}{_UE}\b", text)
-    chosen = (ue or iot) if query.scenario == "mec" else (iot or ue)
-    if chosen:
-        query.values["n_nodes"] = to_number(chosen.group(1))
+    def __hash__(self) -> int:
+        return hash(_LazyEmbedder)
 
-
-def parse_mission(text: str) -> StructuredQuery:
-    """Validate and parse a mission into a :class:`StructuredQuery`.
-
-    :raises MissionError: on an empty, overlong, non-text or non-UAV mission.
-    """
-    text = validate_mission(text)
-    query = StructuredQuery(mission=text)
-    scores = {name: len(re.findall(cue, text, re.IGNORECASE)) for name, cue in _SCENARIO_CUES.items()}
-    best = max(scores.values())
-    leaders = [name for name, score in scores.items() if score == best]
-    query.scenario = leaders[0] if best > 0 and len(leaders) == 1 else None
-    query.objective = next((name for name, cue in _OBJECTIVE_CUES.items() if _first(cue, text)), None)
-    query.constraints = [name for name, cue in _CONSTRAINT_CUES.items() if _first(cue, text)]
-    for hint in ("discrete", "continuous"):
-        if _first(rf"\b{hint}\b", text):
-            query.action_hint = hint
-    _parse_area(text, query)
-    _parse_quantities(text, query)
-    _parse_nodes(text, query)
-    for name, value in list(query.values.items()):
-        if name in INTEGER_FIELDS and float(value).is_integer():
-            query.values[name] = int(value)
-    return query
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, _LazyEmbedder)
 
 
 def rewrite(query: StructuredQuery) -> str:

@@ -88,7 +88,7 @@ def round_queries(session: Session) -> list[tuple[str, str]]:
 
 def next_tool_call(session: Session) -> tuple[str, dict[str, Any]] | None:
     """The next ``(tool name, arguments)`` of Algorithm 1, or ``None`` when the round budget is spent."""
-    if session.accepted is not None or len(session.submissions) >= session.max_rounds:
+    if session.budget_spent():
         return None
     for query, library in round_queries(session):
         if query not in session.queries:

@@ -74,6 +74,10 @@ class Session:
     accepted: TaskSpec | None = None
     trace: list[dict[str, Any]] = field(default_factory=list)
 
+    def budget_spent(self) -> bool:
+        """Whether the run is over: a spec was accepted or ``max_rounds`` submissions were made."""
+        return self.accepted is not None or len(self.submissions) >= self.max_rounds
+
     def record(self, step: str, **details: Any) -> None:
         """Append one step to the trace, stamped with the current round."""
         self.trace.append({"step": step, "round": self.round, **details})

@@ -18,6 +18,83 @@ from rag import cards
 
 Number = StrictInt | StrictFloat
 
+#: Upper bounds of every count the planner writes, whoever wrote it (the mission reader, ``--set`` or an LLM),
+#: checked before an env, a rollout buffer or a file is made. The env constructors have their own, looser bounds
+#: (``envs.params``); the tighter of the two applies (:func:`count_bound`). Why each value:
+#:
+#: - ``n_devices``/``max_devices``/``n_ues``/``max_ues``/``n_nodes`` 5000: T-GRPO's rollout buffer holds an
+#:   ``(n_steps, n_envs, N + 1)`` mask with ``n_steps = N + M``, so memory grows with N^2 (about 12 GiB at 20,000);
+#:   5000 keeps a planned run under 1 GiB of masks.
+#: - ``n_uavs`` 64, ``n_slots`` 10,000: one token per UAV and one decision per slot; far above the paper (4, 60).
+#: - ``n_envs`` 4096, ``batch_size`` 1e6, ``n_steps`` 1e6, ``n_epochs`` 1000, ``n_timesteps`` 1e10: a few orders
+#:   above any recipe of the project (``zoo_configs/``), well below what exhausts a machine.
+#: - ``group_size`` 1024 and ``max_tasks_per_uav``/``v_max`` 5000 for the same reasons.
+COUNT_BOUNDS: dict[str, int] = {
+    "n_devices": 5000,
+    "max_devices": 5000,
+    "n_ues": 5000,
+    "max_ues": 5000,
+    "n_nodes": 5000,
+    "n_uavs": 64,
+    "n_slots": 10_000,
+    "v_max": 5000,
+    "max_tasks_per_uav": 5000,
+    "n_envs": 4096,
+    "n_timesteps": 10**10,
+    "batch_size": 10**6,
+    "n_epochs": 1000,
+    "n_steps": 10**6,
+    "group_size": 1024,
+}
+
+#: Plausibility bounds of the physical quantities a mission states (canonical units of :data:`rag.mission.FIELDS`):
+#: a value above one is read as a typo or a unit slip and asked about, never planned with.
+MISSION_BOUNDS: dict[str, float] = {
+    "area_m": 1e5,
+    "area_width_m": 1e5,
+    "area_height_m": 1e5,
+    "storage_mb": 1e7,
+    "battery_mah": 1e6,
+    "battery_v": 1000.0,
+    "uav_energy_j": 1e10,
+    "speed_mps": 200.0,
+    "height_m": 1e4,
+    "data_mb_low": 1e6,
+    "data_mb_high": 1e6,
+    "task_kb_low": 1e7,
+    "task_kb_high": 1e7,
+    "cycles_low": 1e15,
+    "cycles_high": 1e15,
+    "max_distance_m": 1e5,
+}
+
+
+def count_bound(name: str, param: Any = None) -> int | float | None:
+    """The upper bound of a count: the tighter of :data:`COUNT_BOUNDS` and the env parameter's own ``high``.
+
+    :param name: the count's name (an env parameter, a mission field or a training field).
+    :param param: the env's :class:`envs.params.Param` of that name, if any.
+    :return: the bound, or ``None`` when neither declares one.
+    """
+    bounds = [bound for bound in (COUNT_BOUNDS.get(name), getattr(param, "high", None)) if bound is not None]
+    return min(bounds) if bounds else None
+
+
+def check_counts(values: Mapping[str, Any], params: Mapping[str, Any] | None = None, where: str = "") -> None:
+    """Refuse any count in ``values`` above its bound, before anything is sized by it.
+
+    :param values: name -> value (env kwargs, ``--set`` overrides, training fields).
+    :param params: the env's parameters by name, whose ``high`` also applies.
+    :param where: prefix of the field name in the message (``"env_kwargs."``, ``"--set "``).
+    :raises ValueError: naming the field, the value and the bound.
+    """
+    for name, value in values.items():
+        bound = count_bound(name, (params or {}).get(name))
+        if bound is None or isinstance(value, bool) or not isinstance(value, (int, float)):
+            continue
+        if not value <= bound:  # also refuses NaN
+            raise ValueError(f"{where}{name}={value!r} is above its upper bound {bound:g}")
+
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid")
@@ -64,16 +141,16 @@ class ModelSpec(_Strict):
 class TrainingSpec(_Strict):
     algorithm: Literal["tgrpo"] = "tgrpo"
     action_type: Literal["discrete", "continuous"]
-    group_size: StrictInt = Field(ge=2, le=1024)
-    n_envs: StrictInt = Field(ge=2)
-    n_timesteps: StrictInt = Field(ge=1)
+    group_size: StrictInt = Field(ge=2, le=COUNT_BOUNDS["group_size"])
+    n_envs: StrictInt = Field(ge=2, le=COUNT_BOUNDS["n_envs"])
+    n_timesteps: StrictInt = Field(ge=1, le=COUNT_BOUNDS["n_timesteps"])
     learning_rate: Number = Field(gt=0.0, le=1.0)
-    n_epochs: StrictInt = Field(ge=1)
-    batch_size: StrictInt = Field(ge=1)
+    n_epochs: StrictInt = Field(ge=1, le=COUNT_BOUNDS["n_epochs"])
+    batch_size: StrictInt = Field(ge=1, le=COUNT_BOUNDS["batch_size"])
     gamma: Number = Field(ge=0.0, le=1.0)
     clip_range: Number = Field(gt=0.0, le=1.0)
     kl_coef: Number = Field(ge=0.0)
-    n_steps: StrictInt = Field(ge=1)
+    n_steps: StrictInt = Field(ge=1, le=COUNT_BOUNDS["n_steps"])
 
     @model_validator(mode="after")
     def _whole_groups(self) -> TrainingSpec:
@@ -91,7 +168,7 @@ class TaskSpec(_Strict):
     objective: Literal["energy"]
     env_id: str
     env_kwargs: dict[str, Number]
-    n_nodes: StrictInt = Field(ge=1)
+    n_nodes: StrictInt = Field(ge=1, le=COUNT_BOUNDS["n_nodes"])
     state_space: StateSpace
     action_space: ActionSpace
     reward: str = Field(min_length=1)
@@ -99,6 +176,12 @@ class TaskSpec(_Strict):
     model: ModelSpec
     training: TrainingSpec
     sources: list[str]
+
+    @model_validator(mode="after")
+    def _bounded_counts(self) -> TaskSpec:
+        # Before _check_env builds the env: its spaces and buffers are sized by these counts.
+        check_counts(self.env_kwargs, where="env_kwargs.")
+        return self
 
 
 @dataclass(frozen=True)
@@ -158,6 +241,7 @@ def _check_env(spec: TaskSpec, card: cards.EnvCard) -> list[Finding]:
             continue
         try:
             params[name].check(value)
+            check_counts({name: value}, params, where="env_kwargs.")
         except ValueError as error:
             findings.append(Finding("env_param", f"env_kwargs: {error}", f"{name} range {card.env_id}"))
     if not findings:

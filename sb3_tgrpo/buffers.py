@@ -4,19 +4,62 @@ Envs ``[k * G, (k + 1) * G)`` form group ``k``: they start a round from the same
 *valid* while its env has not yet finished its first episode of the round; later steps belong to an auto-reset
 episode and are masked out of the returns and the loss. A valid step may also be *forced* (not a policy decision,
 e.g. POMO's distinct first actions): it counts in the return but not in the loss.
+
+Memory: T-GRPO sizes the buffer by the longest round the env allows (``min(n_steps, longest episode)``), and the 0/1
+mask keys of a Dict observation (:data:`COMPACT_KEYS`) are stored as ``bool``, a quarter of float32, and restored to
+the space's dtype when sampled, so a data-collection round stores its masks as N x M booleans per step.
 """
 
 from __future__ import annotations
 
 from collections.abc import Generator
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import BaseBuffer
+from stable_baselines3.common.preprocessing import get_action_dim, get_obs_shape
 from stable_baselines3.common.type_aliases import TensorDict
 from stable_baselines3.common.vec_env import VecNormalize
+
+COMPACT_KEYS = ("action_mask", "node_mask")
+"""Dict observation keys stored as ``bool`` while they hold only 0 and 1 (the armait token convention)."""
+
+
+def dist_params_width(action_space: spaces.Space) -> int:
+    """Floats per step that :func:`sb3_tgrpo.kl.distribution_params` stores for an action space (an upper bound)."""
+    if isinstance(action_space, spaces.Discrete):
+        return int(action_space.n)
+    if isinstance(action_space, spaces.MultiDiscrete):
+        return int(np.sum(action_space.nvec))
+    if isinstance(action_space, spaces.MultiBinary):
+        return int(np.prod(action_space.shape))
+    return 2 * int(np.prod(action_space.shape))  # a Gaussian's mean and std
+
+
+def bytes_per_step(
+    observation_space: spaces.Space, action_space: spaces.Space, store_dist_params: bool, compact: bool = True
+) -> int:
+    """Bytes the buffer stores for one step of one env: observation, actions, bookkeeping, distribution parameters.
+
+    :param observation_space: Observation space (Box, Discrete, ... or Dict).
+    :param action_space: Action space.
+    :param store_dist_params: Whether the old distribution's parameters are stored (analytic KL).
+    :param compact: Whether the :data:`COMPACT_KEYS` are stored as bool.
+    """
+    subspaces = observation_space.spaces if isinstance(observation_space, spaces.Dict) else {"": observation_space}
+    obs = 0
+    for key, space in subspaces.items():
+        itemsize = 1 if compact and _compactable(key, space) else np.dtype(space.dtype).itemsize
+        obs += int(np.prod(get_obs_shape(space))) * itemsize
+    # actions and pre-tanh actions (float32); reward, log-prob and advantage (float32); valid and trainable (bool)
+    per_step = obs + 2 * 4 * get_action_dim(action_space) + 3 * 4 + 2
+    return per_step + (4 * dist_params_width(action_space) if store_dist_params else 0)
+
+
+def _compactable(key: str, space: spaces.Space) -> bool:
+    return key in COMPACT_KEYS and isinstance(space, spaces.Box) and space.dtype != np.bool_
 
 
 class GroupRolloutBufferSamples(NamedTuple):
@@ -116,6 +159,8 @@ class GroupRolloutBuffer(BaseBuffer):
     :param process: Process supervision instead of the outcome advantage of eq. 25.
     :param std_delta: The constant inside the square root of eq. 24.
     :param store_dist_params: Whether ``add`` receives the old distribution's parameters (analytic KL).
+    :param compact_masks: Store the 0/1 :data:`COMPACT_KEYS` of a Dict observation as ``bool`` (a key that turns
+        out to hold another value is switched back to its space's dtype, so sampling is exact either way).
     """
 
     observations: np.ndarray | dict[str, np.ndarray]
@@ -132,7 +177,10 @@ class GroupRolloutBuffer(BaseBuffer):
         process: bool = False,
         std_delta: float = 1e-8,
         store_dist_params: bool = True,
+        compact_masks: bool = True,
     ):
+        if isinstance(buffer_size, bool) or not isinstance(buffer_size, (int, np.integer)) or buffer_size < 1:
+            raise ValueError(f"buffer_size={buffer_size!r} must be an integer >= 1 (the horizon n_steps)")
         super().__init__(buffer_size, observation_space, action_space, device, n_envs=n_envs)
         if group_size < 2 or n_envs % group_size != 0:
             raise ValueError(f"group_size={group_size} must be >= 2 and divide n_envs={n_envs}")
@@ -142,17 +190,23 @@ class GroupRolloutBuffer(BaseBuffer):
         self.std_delta = std_delta
         self.store_dist_params = store_dist_params
         self.dist_params: np.ndarray | None = None  # allocated on the first add: its width depends on the policy
+        self.compact_keys: set[str] = set()
+        if compact_masks and isinstance(observation_space, spaces.Dict):
+            self.compact_keys = {key for key, space in observation_space.spaces.items() if _compactable(key, space)}
         self.reset()
 
     @property
     def n_groups(self) -> int:
         return self.n_envs // self.group_size
 
+    def _obs_dtype(self, key: str) -> np.dtype:
+        return np.dtype(bool) if key in self.compact_keys else np.dtype(self.observation_space[key].dtype)
+
     def reset(self) -> None:
         shape = (self.buffer_size, self.n_envs)
         if isinstance(self.obs_shape, dict):
             self.observations = {
-                key: np.zeros((*shape, *obs_shape), dtype=self.observation_space[key].dtype)
+                key: np.zeros((*shape, *obs_shape), dtype=self._obs_dtype(key))
                 for key, obs_shape in self.obs_shape.items()
             }
         else:
@@ -170,6 +224,16 @@ class GroupRolloutBuffer(BaseBuffer):
         self.group_std = np.zeros(self.n_groups, dtype=np.float64)
         self._flat: dict[str, np.ndarray] | None = None
         super().reset()
+
+    def _store_observation(self, key: str, value: np.ndarray) -> None:
+        """Write one step of observation ``key``; a compact key that holds a value other than 0 and 1 is widened."""
+        target = self.observations[key]  # type: ignore[index]
+        if key in self.compact_keys and not ((value == 0) | (value == 1)).all():
+            self.compact_keys.discard(key)
+            widened = np.zeros(target.shape, dtype=self._obs_dtype(key))
+            widened[: self.pos] = target[: self.pos]
+            self.observations[key] = target = widened  # type: ignore[index]
+        target[self.pos] = value.reshape(target.shape[1:])
 
     def add(
         self,
@@ -197,7 +261,7 @@ class GroupRolloutBuffer(BaseBuffer):
             raise ValueError(f"GroupRolloutBuffer is full: buffer_size={self.buffer_size} steps were already added")
         if isinstance(self.observations, dict):
             for key in self.observations:
-                self.observations[key][self.pos] = np.asarray(obs[key]).reshape(self.observations[key].shape[1:])
+                self._store_observation(key, np.asarray(obs[key]))
         else:
             self.observations[self.pos] = np.asarray(obs).reshape(self.observations.shape[1:])
         action = np.asarray(action).reshape((self.n_envs, self.action_dim))
@@ -271,7 +335,7 @@ class GroupRolloutBuffer(BaseBuffer):
         flat = self._flat
         if isinstance(self.observations, dict):
             observations: th.Tensor | TensorDict = {
-                key: self.to_torch(flat[f"obs/{key}"][batch_inds]) for key in self.observations
+                key: self.to_torch(self._restored(key, flat[f"obs/{key}"][batch_inds])) for key in self.observations
             }
         else:
             observations = self.to_torch(flat["obs"][batch_inds])
@@ -283,3 +347,8 @@ class GroupRolloutBuffer(BaseBuffer):
             old_dist_params=self.to_torch(flat["dist_params"][batch_inds]) if "dist_params" in flat else None,
             advantages=self.to_torch(flat["advantages"][batch_inds]),
         )
+
+    def _restored(self, key: str, values: np.ndarray) -> np.ndarray:
+        """A compact key's stored booleans as the observation space's dtype (0 and 1 exactly), else ``values``."""
+        dtype: Any = self.observation_space[key].dtype
+        return values.astype(dtype) if values.dtype != dtype else values

@@ -17,13 +17,28 @@ from stable_baselines3.common.utils import FloatSchedule, obs_as_tensor
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_tgrpo import policies
-from sb3_tgrpo.buffers import GroupRolloutBuffer, GroupRolloutBufferSamples
+from sb3_tgrpo.buffers import GroupRolloutBuffer, GroupRolloutBufferSamples, bytes_per_step
 from sb3_tgrpo.kl import analytic_kl, distribution_params, has_analytic_kl, k3_kl
 
 SelfTGRPO = TypeVar("SelfTGRPO", bound="TGRPO")
 
 LOSS_AGGREGATIONS = ("trajectory", "token")
 KL_ESTIMATORS = ("auto", "k3")
+
+# Upper bounds of T-GRPO's sizes (docs/tgrpo.md), checked before the policy and the rollout buffer are built, so an
+# absurd configuration fails at once with a ValueError naming the field instead of failing to allocate.
+MAX_N_ENVS = 65_536
+"""Most parallel envs (also bounds ``group_size``)."""
+MAX_N_STEPS = 1_000_000
+"""Longest round (the horizon ``n_steps``)."""
+MAX_BATCH_SIZE = 2**26
+"""Largest minibatch of steps."""
+MAX_N_EPOCHS = 10_000
+"""Most passes over one round."""
+MAX_BUFFER_BYTES = 64 * 2**30
+"""Most bytes the rollout buffer may need for a full round (its horizon in steps, of every env)."""
+EPISODE_LENGTH_ATTR = "max_episode_length"
+"""Env attribute giving the most steps any of its episodes takes (the armait envs have it); it bounds a round."""
 
 
 def set_reset_seeds(env: VecEnv, seeds: list[int]) -> None:
@@ -37,6 +52,10 @@ def set_reset_seeds(env: VecEnv, seeds: list[int]) -> None:
     if len(seeds) != base.num_envs:
         raise ValueError(f"len(seeds)={len(seeds)} differs from num_envs={base.num_envs}")
     base._seeds = [int(seed) for seed in seeds]
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
 
 
 def _log_prob(distribution: Distribution, actions: th.Tensor, gaussian_actions: th.Tensor | None) -> th.Tensor:
@@ -61,7 +80,10 @@ class TGRPO(OnPolicyAlgorithm):
         or a policy class exposing ``get_distribution(obs)`` (see :mod:`sb3_tgrpo.policies`).
     :param env: The environment; a VecEnv with ``n_envs = n_groups * group_size``.
     :param learning_rate: The learning rate, a constant or a schedule of the remaining progress (1 to 0).
-    :param n_steps: Horizon: the most steps one round takes (an episode not finished by then is cut).
+    :param n_steps: Horizon: the most steps one round takes (an episode not finished by then is cut). The rollout
+        buffer holds ``min(n_steps, longest episode)`` steps (a TimeLimit or the env's ``max_episode_length``).
+        ``n_envs``, ``group_size``, ``n_steps``, ``batch_size`` and ``n_epochs`` are bounded (``MAX_N_ENVS``, ...,
+        docs/tgrpo.md) and the full round's buffer by ``MAX_BUFFER_BYTES``, all checked before allocating.
     :param batch_size: Valid steps per minibatch; ``None`` uses all valid steps of the round at once.
     :param n_epochs: Number of passes over the round's samples.
     :param gamma: Discount factor of eq. 22.
@@ -174,17 +196,26 @@ class TGRPO(OnPolicyAlgorithm):
 
     def _check_hyperparameters(self) -> None:
         """Raise a ValueError naming the first invalid hyperparameter."""
-        if not isinstance(self.group_size, (int, np.integer)) or self.group_size < 2:
+        if not _is_int(self.group_size) or self.group_size < 2:
             raise ValueError(f"group_size={self.group_size!r} must be an int >= 2 (G rollouts per initial state)")
+        sizes = [
+            ("n_envs", self.n_envs, MAX_N_ENVS),
+            ("group_size", self.group_size, MAX_N_ENVS),
+            ("n_steps", self.n_steps, MAX_N_STEPS),
+            ("batch_size", self.batch_size, MAX_BATCH_SIZE),
+            ("n_epochs", self.n_epochs, MAX_N_EPOCHS),
+        ]
+        for name, value, high in sizes:
+            if name == "batch_size" and value is None:
+                continue
+            if not _is_int(value) or not 1 <= value <= high:
+                raise ValueError(f"{name}={value!r} is invalid for TGRPO: it must be an integer in [1, {high}]")
         if self.n_envs % self.group_size != 0:
             raise ValueError(
                 f"n_envs={self.n_envs} is not a multiple of group_size={self.group_size}: "
                 "T-GRPO needs n_envs = n_groups * group_size parallel envs"
             )
         checks = [
-            ("n_steps", self.n_steps, self.n_steps >= 1),
-            ("batch_size", self.batch_size, self.batch_size is None or self.batch_size >= 1),
-            ("n_epochs", self.n_epochs, self.n_epochs >= 1),
             ("gamma", self.gamma, 0.0 <= self.gamma <= 1.0),
             ("kl_coef", self.kl_coef, self.kl_coef >= 0.0),
             ("std_delta", self.std_delta, self.std_delta > 0.0),
@@ -227,8 +258,41 @@ class TGRPO(OnPolicyAlgorithm):
         self._use_analytic_kl = self.kl_estimator == "auto" and has_analytic_kl(
             getattr(self.policy, "action_dist", None)
         )
-        self.rollout_buffer = GroupRolloutBuffer(
-            self.n_steps,
+        self.rollout_buffer = self._make_buffer()
+        self.clip_range = FloatSchedule(self.clip_range)
+        if self.env is not None:
+            self._check_env(self.env)
+
+    def _round_horizon(self) -> int:
+        """The most steps a round can take: ``n_steps``, or the env's longest episode when that is shorter.
+
+        A round ends when every env has finished its first episode, so rows past the longest episode (a TimeLimit's
+        ``max_episode_steps`` or the env's :data:`EPISODE_LENGTH_ATTR`) would never be written.
+        """
+        horizon = int(self.n_steps)
+        if self.env is None:
+            return horizon
+        limits = [getattr(self.env.get_attr("spec", indices=[0])[0], "max_episode_steps", None)]
+        if self.env.has_attr(EPISODE_LENGTH_ATTR):
+            limits.append(self.env.get_attr(EPISODE_LENGTH_ATTR, indices=[0])[0])
+        for limit in limits:
+            if _is_int(limit) and limit >= 1:
+                horizon = min(horizon, int(limit))
+        return horizon
+
+    def _make_buffer(self) -> GroupRolloutBuffer:
+        """The rollout buffer, sized by :meth:`_round_horizon` once its memory is checked against the bound."""
+        horizon = self._round_horizon()
+        per_step = bytes_per_step(self.observation_space, self.action_space, self._use_analytic_kl)
+        total = horizon * self.n_envs * per_step
+        if total > MAX_BUFFER_BYTES:
+            raise ValueError(
+                f"n_steps={self.n_steps} x n_envs={self.n_envs} is too large for TGRPO: a round of {horizon} steps "
+                f"needs {total / 2**30:.1f} GiB of rollout buffer ({per_step} bytes per env step), above the bound "
+                f"of {MAX_BUFFER_BYTES / 2**30:.0f} GiB; lower n_steps or n_envs"
+            )
+        return GroupRolloutBuffer(
+            horizon,
             self.observation_space,
             self.action_space,
             device=self.device,
@@ -239,12 +303,11 @@ class TGRPO(OnPolicyAlgorithm):
             std_delta=self.std_delta,
             store_dist_params=self._use_analytic_kl,
         )
-        self.clip_range = FloatSchedule(self.clip_range)
-        if self.env is not None:
-            self._check_env(self.env)
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         super().set_env(env, force_reset=force_reset)
+        if self._round_horizon() != self.rollout_buffer.buffer_size:  # the new env's episodes are longer or shorter
+            self.rollout_buffer = self._make_buffer()
         self._check_env(self.env)
 
     def _check_env(self, env: VecEnv) -> None:
@@ -303,6 +366,8 @@ class TGRPO(OnPolicyAlgorithm):
         :return: False if a callback stopped the training early, True otherwise.
         """
         assert self._last_obs is not None, "No previous observation was provided"
+        # The buffer holds the longest round the env allows (see _round_horizon), which may be below n_steps.
+        n_rollout_steps = min(n_rollout_steps, rollout_buffer.buffer_size)
         self.policy.set_training_mode(False)
         rollout_buffer.reset()
         set_reset_seeds(env, self._round_seeds())

@@ -23,7 +23,7 @@ from haystack import Document
 from haystack.dataclasses import ChatMessage, ToolCall
 
 from rag import planner
-from rag.agent import MissingParameters, plan_mission
+from rag.agent import MissingParameters, PlanningError, plan_mission
 from rag.cli import register
 from rag.examples import CASE_1_MEC, CASE_2_DATA_COLLECTION, PAPER_EXAMPLE
 from rag.knowledge_base import KnowledgeBase, default_embedders, parse_rules
@@ -410,7 +410,8 @@ def test_plan_command_refuses_out_of_range_values(kb_path, tmp_path, capsys):
     mission = CASE_2_DATA_COLLECTION.replace("2550 mAh", "0 mAh")
     args = _plan_args(mission, "-o", str(tmp_path / "plan"), "--qdrant-path", str(kb_path), "--non-interactive")
     assert args.handler(args) == 2
-    assert "battery_mah must be > 0" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "battery_mah" in err and "'0' is zero" in err  # asked, never replaced by a default
 
 
 def test_knowledge_files_cite_sources_and_hold_valid_rules():
@@ -429,3 +430,147 @@ def test_knowledge_files_cite_sources_and_hold_valid_rules():
         "hyperparameters",
         "policy_defaults",
     }
+
+
+# ------------------------------------------------------------------ issue 13: bounds, hostile input, messages
+def test_set_count_above_its_bound_exits_2_before_anything_is_loaded(tmp_path, capsys):
+    qdrant = tmp_path / "never-opened"
+    out = tmp_path / "plan"
+    args = _plan_args(CASE_2_DATA_COLLECTION, "-o", str(out), "--qdrant-path", str(qdrant), "--set", "max_devices=1e12")
+    assert args.handler(args) == 2  # before: "Unable to allocate 3.64 TiB" after a planning run
+    err = capsys.readouterr().err
+    assert "max_devices" in err and "upper bound 5000" in err
+    assert not qdrant.exists() and not out.exists()
+
+
+def test_huge_device_count_in_the_mission_is_refused_without_building_the_env(kb_path, tmp_path, capsys):
+    mission = CASE_2_DATA_COLLECTION.replace("500 IoT Devices", "1000000000 IoT devices")
+    args = _plan_args(mission, "-o", str(tmp_path / "plan"), "--qdrant-path", str(kb_path), "--non-interactive")
+    assert args.handler(args) == 2  # before: grew to 23 GB and was killed
+    err = capsys.readouterr().err
+    assert "n_devices" in err and "5000" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_conflicting_and_negative_values_exit_2_naming_them(kb_path, tmp_path, capsys):
+    mission = (
+        "Dispatch 3 UAVs to collect data from 50 IoT devices in a 1000 x 1000 m area, storage -150 MB, "
+        "2550 mAh battery; the 5 UAVs minimise energy"
+    )
+    args = _plan_args(mission, "-o", str(tmp_path / "plan"), "--qdrant-path", str(kb_path), "--non-interactive")
+    assert args.handler(args) == 2
+    err = capsys.readouterr().err
+    assert "'3 UAVs'" in err and "'5 UAVs'" in err and "'-150' is negative" in err
+    assert "--set n_uavs=VALUE" in err and "--set storage_mb=VALUE" in err
+    args = _plan_args(
+        mission,
+        *("-o", str(tmp_path / "plan"), "--qdrant-path", str(kb_path), "--non-interactive"),
+        *("--set", "n_uavs=3", "--set", "storage_mb=150"),
+    )
+    assert args.handler(args) == 0  # --set answers the questions
+    assert yaml.safe_load((tmp_path / "plan" / "spec.yaml").read_text())["env_kwargs"]["n_uavs"] == 3
+
+
+def test_set_objective_works_when_the_mission_states_it(kb_path, tmp_path):
+    out = tmp_path / "plan"
+    args = _plan_args(
+        CASE_2_DATA_COLLECTION,
+        "-o",
+        str(out),
+        "--qdrant-path",
+        str(kb_path),
+        "--non-interactive",
+        "--set",
+        "objective=energy",
+        "--set",
+        "scenario=data_collection",
+    )
+    assert args.handler(args) == 0  # before: "unknown parameter(s) ['objective']"
+
+
+def test_trace_lists_every_value_with_its_words_and_folders_get_the_umask_mode(kb_path, tmp_path):
+    out = tmp_path / "plan"
+    args = _plan_args(CASE_2_DATA_COLLECTION, "-o", str(out), "--qdrant-path", str(kb_path), "--non-interactive")
+    assert args.handler(args) == 0
+    umask = os.umask(0)
+    os.umask(umask)
+    assert out.stat().st_mode & 0o777 == 0o777 & ~umask  # before: 0700 (mkdtemp)
+    trace = json.loads((out / "trace.json").read_text())
+    read = next(step for step in trace["steps"] if step["step"] == "read")
+    words = {item["env_param"]: item["words"] for item in read["values"]}
+    assert words["n_devices"] == "500 IoT Devices" and words["storage_mb"] == "150 MB"
+    assert words["area_m"] == "1000 × 1000 meters" and words["battery_mah"] == "2550 mAh"
+    assert set(words) == set(yaml.safe_load((out / "spec.yaml").read_text())["env_kwargs"])
+
+
+def test_battery_in_wh_becomes_the_same_energy_in_mah(kb):
+    mission = (
+        "Use 4 drones with a 28.305 Wh battery and 150 MB storage to collect data from 100 sensors in a 1 km by "
+        "1 km field; minimise energy."
+    )
+    spec = plan_mission(mission, kb).spec
+    assert spec.env_kwargs["battery_mah"] == pytest.approx(2550.0)  # at the env's 11.1 V
+
+
+@pytest.mark.parametrize(
+    ("field", "value"), [("n_envs", 8_000_000), ("n_timesteps", 10**15), ("batch_size", 10**9), ("n_epochs", 10**5)]
+)
+def test_planned_training_sizes_have_bounds(kb, field, value):
+    good = plan_mission(CASE_1_MEC, kb).spec.model_dump(mode="json")
+    bad = copy.deepcopy(good)
+    bad["training"][field] = value
+    if field == "n_envs":
+        bad["training"]["group_size"] = 4  # a multiple, so only the bound can fail
+    spec, findings = verify_spec(bad, kb.rules())
+    assert spec is None and any(
+        f"training.{field}" in f.message and "less than or equal" in f.message for f in findings
+    )
+
+
+def test_env_counts_are_refused_before_the_env_is_built(kb):
+    good = plan_mission(CASE_2_DATA_COLLECTION, kb).spec.model_dump(mode="json")
+    bad = copy.deepcopy(good)
+    bad["env_kwargs"]["max_devices"] = 10**12  # building the env would try to allocate terabytes
+    spec, findings = verify_spec(bad, kb.rules())
+    assert spec is None and "max_devices" in findings[0].message and "upper bound" in findings[0].message
+
+
+def test_max_rounds_holds_whatever_the_llm_does(kb):
+    good = plan_mission(CASE_2_DATA_COLLECTION, kb).spec.model_dump(mode="json")
+    bad = copy.deepcopy(good)
+    bad["model"]["n_layers"] = 4
+    script = [_tool_message(f"c{i}", "submit_spec", {"spec": bad}) for i in range(40)]
+    with _FakeOpenAI(script) as server, pytest.raises(PlanningError, match="3 round"):
+        plan_mission(CASE_2_DATA_COLLECTION, kb, llm=LLMConfig(url=server.url, model="stubborn"), max_rounds=3)
+    assert len(server.requests) == 3  # before: 40 submissions
+
+
+def test_bad_qdrant_url_and_unwritable_output_fail_before_planning(tmp_path, capsys):
+    qdrant = tmp_path / "never-opened"
+    base = (CASE_2_DATA_COLLECTION, "--qdrant-path", str(qdrant), "--non-interactive")
+    args = _plan_args(*base, "-o", str(tmp_path / "plan"), "--qdrant-url", "notaurl")
+    assert args.handler(args) == 2 and "--qdrant-url must start with http" in capsys.readouterr().err
+    args = _plan_args(*base, "-o", str(tmp_path / "plan"), "--qdrant-url", "http://:6333")
+    assert args.handler(args) == 2 and "no host name" in capsys.readouterr().err
+    args = _plan_args(*base, "-o", str(tmp_path / "plan"), "--collection", "bad name")
+    assert args.handler(args) == 2 and "--collection must be" in capsys.readouterr().err  # before: a traceback
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    args = _plan_args(*base, "-o", str(blocker / "plan"))
+    assert args.handler(args) == 2 and "is a file" in capsys.readouterr().err
+    if os.path.isdir("/proc"):
+        args = _plan_args(*base, "-o", "/proc/armait-plan-test")
+        assert args.handler(args) == 2 and "not writable" in capsys.readouterr().err
+    assert not qdrant.exists()
+
+
+def test_unreachable_qdrant_server_is_a_message_not_a_traceback(tmp_path, capsys):
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    url = f"http://user:secret@127.0.0.1:{port}"
+    args = _plan_args(CASE_2_DATA_COLLECTION, "-o", str(tmp_path / "plan"), "--qdrant-url", url, "--non-interactive")
+    assert args.handler(args) == 1
+    err = capsys.readouterr().err
+    assert "cannot use the Qdrant server at http://user:***@127.0.0.1" in err and "secret" not in err
+    assert not (tmp_path / "plan").exists()

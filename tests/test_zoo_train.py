@@ -146,3 +146,21 @@ def test_yaml_env_kwargs_reach_the_eval_env(tmp_path: Path) -> None:
     argv = ["--algo", "a2c", "--env", "armait/UavDataCollection-v0", "-conf", str(conf), "-f", str(tmp_path)]
     assert run_train([*argv, "--eval-freq", "100", "--eval-episodes", "1", "--num-threads", "1", "--verbose", "0"]) == 0
     assert (tmp_path / "a2c" / "armait-UavDataCollection-v0_1" / "evaluations.npz").is_file()
+
+
+def test_a_config_without_n_timesteps_names_the_file(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    from sb3_tgrpo.zoo.experiment import run_train
+
+    conf = tmp_path / "short.yml"
+    conf.write_text(yaml.safe_dump({"CartPole-v1": {"policy": "MlpPolicy", "n_envs": 1}}))
+    argv = ["--algo", "a2c", "--env", "CartPole-v1", "-conf", str(conf), "-f", str(tmp_path / "logs")]
+    with pytest.raises(ValueError, match=r"short\.yml: the section for CartPole-v1 has no n_timesteps"):
+        run_train(argv)
+    assert run_train([*argv, "-n", "64", "--verbose", "0"]) == 0  # -n supplies it
+    script = Path(__file__).resolve().parents[1] / "train.py"
+    result = subprocess.run([sys.executable, str(script), *argv], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert "train.py: error: short.yml: the section for CartPole-v1 has no n_timesteps" in result.stderr

@@ -1,5 +1,7 @@
 """Optuna studies through train.py / ``armait tune``: a 3-trial T-GRPO study and its report, ``--trial-id 0``, two
-workers on one journal file, two workers on PostgreSQL, and a worker killed with SIGKILL mid-trial.
+workers on one journal file, two workers on PostgreSQL, four workers started together on new PostgreSQL studies, a
+worker killed with SIGKILL mid-trial, ``--fail-stale`` on a journal, and a storage password that appears in no file,
+study attribute or output.
 
 The worker tests run rl-zoo's A2C sampler on CartPole (cheap trials); what they test is the storage protocol.
 """
@@ -7,6 +9,7 @@ The worker tests run rl-zoo's A2C sampler on CartPole (cheap trials); what they 
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
 import os
 import signal
@@ -14,6 +17,7 @@ import subprocess
 import sys
 import time
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
 
 import optuna
@@ -97,15 +101,25 @@ def _a2c_config(folder: Path) -> Path:
     return path
 
 
-def _worker(folder: Path, storage: str, study_name: str, n_trials: int, seed: int, steps: int = 1000) -> list[str]:
-    """An ``armait tune`` worker on the cheap CartPole/A2C study (heartbeat 1 s, stale after 2 s)."""
+def _tune_args(
+    folder: Path, storage: str | None, study_name: str, n_trials: int, seed: int, steps: int = 1000
+) -> list[str]:
+    """``armait tune`` arguments of the cheap CartPole/A2C study (heartbeat 1 s, stale after 2 s); ``storage=None``
+    leaves ``--storage`` out."""
     return [
-        sys.executable, "-m", "sb3_tgrpo.zoo.cli", "tune", "--algo", "a2c", "--env", "CartPole-v1",
-        "-conf", str(_a2c_config(folder)), "--storage", storage, "--study-name", study_name,
+        "tune", "--algo", "a2c", "--env", "CartPole-v1", "-conf", str(_a2c_config(folder)),
+        *(["--storage", storage] if storage is not None else []), "--study-name", study_name,
         "--n-trials", str(n_trials), "-n", str(steps), "--n-evaluations", "1", "--eval-episodes", "2",
         "--sampler", "random", "--pruner", "none", "--seed", str(seed), "--num-threads", "1", "--verbose", "0",
         "--heartbeat-interval", "1", "--grace-period", "2", "-f", str(folder / f"logs{seed}"),
     ]  # fmt: skip
+
+
+def _worker(
+    folder: Path, storage: str | None, study_name: str, n_trials: int, seed: int, steps: int = 1000
+) -> list[str]:
+    """An ``armait tune`` worker process on the cheap CartPole/A2C study (see :func:`_tune_args`)."""
+    return [sys.executable, "-m", "sb3_tgrpo.zoo.cli", *_tune_args(folder, storage, study_name, n_trials, seed, steps)]
 
 
 def _run_two_workers(folder: Path, storage: str, study_name: str) -> None:
@@ -211,3 +225,205 @@ def test_storage_and_options_validation(tmp_path: Path) -> None:
         StudyOptions(heartbeat_interval=10, grace_period=5)
     with pytest.raises(ValueError, match="heartbeat_interval"):
         StudyOptions(heartbeat_interval=0)
+
+
+# A worker process that runs one `armait tune` (in process) per repetition, each as soon as the test releases it:
+# the heavy imports (torch and its dynamo, SB3, rl-zoo, Optuna) happen once, before the first release, so the
+# workers of a repetition reach the study's creation together instead of as the 2-core machine's scheduler starts
+# them, and five repetitions cost one start-up.
+_REPEATING_WORKER = """
+import gc, json, sys, time, traceback
+from pathlib import Path
+import torch._dynamo
+import rl_zoo3.train
+import sb3_tgrpo.zoo.experiment
+from sb3_tgrpo.zoo.cli import main
+folder, index, repetitions = Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+(folder / f"ready{index}").touch()
+for repetition in range(repetitions):
+    go = folder / f"go{repetition}.json"
+    while not go.exists():
+        time.sleep(0.005)
+    try:
+        status = main(json.loads(go.read_text())[index])
+    except BaseException:
+        traceback.print_exc()
+        status = 1
+    gc.collect()  # drop the repetition's storage, and with it its database connections
+    (folder / f"status{repetition}-{index}").write_text(str(status))
+"""
+
+
+def _wait_for_files(paths: list[Path], workers: list[subprocess.Popen], timeout: float = 600.0) -> None:
+    """Block until every path exists; fail at once if a worker ended early, or after a generous timeout."""
+    deadline = time.monotonic() + timeout
+    while not all(path.exists() for path in paths):
+        ended = [number for number, worker in enumerate(workers) if worker.poll() is not None]
+        assert not ended and time.monotonic() < deadline, f"workers {ended} ended or hung before {paths}"
+        time.sleep(0.02)
+
+
+@contextlib.contextmanager
+def _fresh_postgres_schema() -> Iterator[str]:
+    """The PostgreSQL URL with a new, empty schema first on its search path: Optuna's tables, enum types and
+    version rows must then be created by the workers themselves, the race a new database has (the shared test
+    database keeps its tables after the first run). Falls back to the plain URL without the CREATE privilege."""
+    import psycopg2
+    from sqlalchemy.engine import make_url
+
+    schema = f"armait_race_{uuid.uuid4().hex[:12]}"
+    connection = psycopg2.connect(POSTGRES_URL.replace("+psycopg2", ""), connect_timeout=5)
+    connection.autocommit = True
+    try:
+        try:
+            with connection.cursor() as cursor:
+                cursor.execute(f'CREATE SCHEMA "{schema}"')
+        except psycopg2.Error:
+            yield POSTGRES_URL
+            return
+        url = make_url(POSTGRES_URL).update_query_dict({"options": f"-csearch_path={schema}"})
+        try:
+            yield url.render_as_string(hide_password=False)
+        finally:
+            # a leftover schema is harmless; a cleanup that waits forever on a lock is not
+            with connection.cursor() as cursor, contextlib.suppress(psycopg2.errors.LockNotAvailable):
+                cursor.execute("SET lock_timeout = '120s'")
+                cursor.execute(f'DROP SCHEMA IF EXISTS "{schema}" CASCADE')
+    finally:
+        connection.close()
+
+
+@pytest.mark.service
+def test_four_workers_started_together_all_join_one_new_postgres_study(tmp_path: Path) -> None:
+    reason = _postgres_reason()
+    if reason:
+        pytest.skip(reason)
+    n_workers, repetitions = 4, 5
+    command = [sys.executable, "-c", _REPEATING_WORKER, str(tmp_path)]
+    workers = [subprocess.Popen([*command, str(k), str(repetitions)], cwd=REPO) for k in range(n_workers)]
+    try:
+        _wait_for_files([tmp_path / f"ready{k}" for k in range(n_workers)], workers)
+        for repetition in range(repetitions):
+            name = f"together-{uuid.uuid4().hex[:12]}"
+            with _fresh_postgres_schema() as storage:
+                folder = tmp_path / f"run{repetition}"
+                seeds = [repetition * n_workers + k + 1 for k in range(n_workers)]
+                argvs = [_tune_args(folder, storage, name, 1, seed=seed, steps=64) for seed in seeds]
+                staged = tmp_path / f"go{repetition}.tmp"
+                staged.write_text(json.dumps(argvs))
+                staged.replace(tmp_path / f"go{repetition}.json")  # atomic: all workers read the whole file
+                statuses = [tmp_path / f"status{repetition}-{k}" for k in range(n_workers)]
+                _wait_for_files(statuses, workers)
+                assert [path.read_text() for path in statuses] == ["0"] * n_workers, f"repetition {repetition}"
+                study_storage = make_storage(storage)
+                if storage != POSTGRES_URL:  # a schema of its own: the workers made exactly one study in it
+                    assert optuna.get_all_study_names(study_storage) == [name]
+                grouped = _states(optuna.load_study(study_name=name, storage=study_storage))
+                # one trial per worker, numbered 0..3 in one study: every worker joined the same study
+                assert sorted(trial.number for trial in grouped[TrialState.COMPLETE]) == list(range(n_workers))
+                if storage == POSTGRES_URL:
+                    optuna.delete_study(study_name=name, storage=study_storage)
+                del study_storage
+                gc.collect()  # close this process's connections before the schema is dropped
+        assert [worker.wait(timeout=120) for worker in workers] == [0] * n_workers
+    finally:
+        for worker in workers:
+            if worker.poll() is None:
+                worker.kill()
+                worker.wait(timeout=30)
+
+
+def _with_password(url: str, password: str) -> str:
+    from sqlalchemy.engine import make_url
+
+    return make_url(url).set(password=password).render_as_string(hide_password=False)
+
+
+@pytest.mark.service
+def test_no_storage_password_in_files_study_attributes_or_output(tmp_path: Path) -> None:
+    reason = _postgres_reason()
+    if reason:
+        pytest.skip(reason)
+    from sqlalchemy.engine import make_url
+
+    # a server with password auth needs the configured one; trust auth ignores any (the URL still carries it)
+    password = make_url(POSTGRES_URL).password or "s3cret-" + uuid.uuid4().hex[:8]
+    url = _with_password(POSTGRES_URL, password)
+    redacted_netloc = f"{make_url(url).username}:***@{make_url(url).host}"
+    name = f"secret-{uuid.uuid4().hex[:12]}"
+    unused_journal = tmp_path / "from-env.log"
+    runs = {
+        # the flag wins over ARMAIT_STORAGE
+        "flag": (_worker(tmp_path, url, name, 1, seed=1, steps=64), str(unused_journal)),
+        # the URL only in the environment, off the command line
+        "env": (_worker(tmp_path, None, name, 1, seed=2, steps=64), url),
+        # retraining trial 0 writes rl-zoo's args.yml and command.txt into the run folder
+        "retrain": (
+            [sys.executable, "train.py", "--algo", "a2c", "--env", "CartPole-v1", "-conf", str(_a2c_config(tmp_path)),
+             "--trial-id", "0", "--storage", url, "--study-name", name, "-n", "64", "--eval-freq", "-1",
+             "--num-threads", "1", "-f", str(tmp_path / "retrain")],
+            None,
+        ),
+    }  # fmt: skip
+    try:
+        for label, (command, environment) in runs.items():
+            env = {key: value for key, value in os.environ.items() if key != "ARMAIT_STORAGE"}
+            if environment is not None:
+                env["ARMAIT_STORAGE"] = environment
+            done = subprocess.run(command, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+            output = done.stdout + done.stderr
+            assert done.returncode == 0, f"{label}: {output[-3000:]}"
+            assert password not in output, label
+            assert redacted_netloc in output, label  # the URL is printed, only without its password
+        assert not unused_journal.exists()
+
+        study = _study(url, name)
+        assert len(study.get_trials(states=[TrialState.COMPLETE])) == 2  # the flag and the env worker both joined
+        assert redacted_netloc in study.user_attrs["command"]
+        assert not [key for key, value in study.user_attrs.items() if password in str(value)]
+        storage = make_storage(url)
+        attributes = [storage.get_study_system_attrs(storage.get_study_id_from_name(name))]
+        attributes += [attrs for trial in study.trials for attrs in (trial.user_attrs, trial.system_attrs)]
+        assert not [attrs for attrs in attributes if password in json.dumps(attrs, default=str)]
+
+        written = {path: path.read_bytes() for path in tmp_path.rglob("*") if path.is_file()}
+        assert not [path for path, data in written.items() if password.encode() in data]
+        # ... while the files that name the storage do name it
+        reports = sorted(tmp_path.glob("logs*/a2c/report_*.*"))
+        assert {path.suffix for path in reports} >= {".md", ".json"}
+        for path in [
+            *reports,
+            *tmp_path.glob("retrain/a2c/*/*/args.yml"),
+            *tmp_path.glob("retrain/a2c/*/*/command.txt"),
+        ]:
+            if path.suffix != ".csv":
+                assert redacted_netloc in path.read_text(), path
+        assert len(list(tmp_path.glob("retrain/a2c/*/*/args.yml"))) == 1
+    finally:
+        with contextlib.suppress(KeyError):
+            optuna.delete_study(study_name=name, storage=make_storage(POSTGRES_URL))
+
+
+def test_fail_stale_frees_a_killed_workers_trial_budget_on_a_journal(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from sb3_tgrpo.zoo.cli import main
+
+    storage, name = str(tmp_path / "journal.log"), "stale"
+    study = optuna.create_study(storage=make_storage(storage), study_name=name, direction="maximize")
+    stale = study.ask()  # what a SIGKILLed worker leaves: a trial RUNNING forever (a journal has no heartbeat)
+    budget = [*_tune_args(tmp_path, storage, name, 5, seed=1, steps=64), "--max-total-trials", "2"]
+
+    # without --fail-stale the dead trial keeps counting: 1 of the 2 budgeted trials runs, and a rerun runs none
+    for _ in range(2):
+        assert main(budget) == 0
+        grouped = _states(_study(storage, name))
+        assert (len(grouped[TrialState.RUNNING]), len(grouped[TrialState.COMPLETE])) == (1, 1)
+    assert "--fail-stale" not in capsys.readouterr().out
+
+    assert main([*budget, "--fail-stale"]) == 0
+    assert f"marked 1 RUNNING trial(s) of study '{name}' FAIL (trials {stale.number})" in capsys.readouterr().out
+    grouped = _states(_study(storage, name))
+    assert [trial.number for trial in grouped[TrialState.FAIL]] == [stale.number]
+    assert not grouped[TrialState.RUNNING]
+    assert len(grouped[TrialState.COMPLETE]) == 2  # the whole budget ran, none of it lost to the dead trial

@@ -10,6 +10,9 @@ from collections.abc import Sequence
 
 from sb3_tgrpo.zoo.registry import DEFAULT_ALGO, DEFAULT_ENV
 
+#: the environment variable of the study storage (as in :mod:`sb3_tgrpo.zoo.tune`, which is heavy to import here)
+STORAGE_ENV = "ARMAIT_STORAGE"
+
 
 def _add_tune_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--env", required=True, help="env id with a section in the config (e.g. armait/UavMec-v0)")
@@ -23,7 +26,10 @@ def _add_tune_arguments(parser: argparse.ArgumentParser) -> None:
         "--storage",
         default=None,
         help="journal file ending in .log (default: <log-folder>/optuna/<study>.log) or an RDB URL "
-        "(postgresql://user@host/db) for workers on several machines",
+        "(postgresql://user:password@host/db) for workers on several machines; without this flag the "
+        f"{STORAGE_ENV} environment variable gives it (the flag wins), which keeps a password off the command line. "
+        "Use an RDB storage for studies shared by workers that may die: its heartbeats fail and retry a dead "
+        "worker's trial. Passwords are redacted from everything tune writes or prints",
     )
     parser.add_argument("--study-name", default=None, help="study name (default: <algo>-<env>); workers share it")
     parser.add_argument("--sampler", default="tpe", choices=["random", "tpe"])
@@ -34,6 +40,13 @@ def _add_tune_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--heartbeat-interval", type=int, default=60, help="RDB storages: seconds between heartbeats")
     parser.add_argument("--grace-period", type=int, default=None, help="RDB: seconds until a silent trial fails")
     parser.add_argument("--max-retry", type=int, default=3, help="RDB: re-runs of a stale trial's parameters")
+    parser.add_argument(
+        "--fail-stale",
+        action="store_true",
+        help="mark the study's RUNNING trials FAIL before this worker starts, printing how many: the trials of "
+        "killed workers, which a journal storage (no heartbeat) keeps RUNNING forever and a --max-total-trials "
+        "budget keeps counting. Only safe when no other worker of the study is alive: it fails their trials too",
+    )
     parser.add_argument("-f", "--log-folder", default="logs", help="log folder")
     parser.add_argument("-conf", "--conf-file", default=None, help="hyperparameter file (default: zoo_configs)")
     parser.add_argument("-params", "--hyperparams", nargs="+", default=None, help="overrides, e.g. n_envs:8")
@@ -67,11 +80,29 @@ def tune_argv(args: argparse.Namespace) -> list[str]:
 
 
 def tune_handler(args: argparse.Namespace) -> int:
-    """Run (or join) an Optuna study over the layer ratio and write its report."""
-    from sb3_tgrpo.zoo.experiment import run_train
-    from sb3_tgrpo.zoo.tune import StudyOptions
+    """Run (or join) an Optuna study over the layer ratio and write its report; 2 on a bad storage or option."""
+    import sys
 
-    options = StudyOptions(args.heartbeat_interval, args.grace_period, None if args.max_retry < 0 else args.max_retry)
+    from sb3_tgrpo.zoo.experiment import run_train
+    from sb3_tgrpo.zoo.tune import StudyOptions, resolve_storage, storage_kind
+
+    storage = resolve_storage(args.storage)
+    try:
+        if storage is not None:
+            try:
+                storage_kind(storage)
+            except ValueError as error:
+                source = "--storage" if args.storage is not None else STORAGE_ENV
+                raise ValueError(f"{source}: {error}") from None
+        options = StudyOptions(
+            args.heartbeat_interval,
+            args.grace_period,
+            None if args.max_retry < 0 else args.max_retry,
+            fail_stale=args.fail_stale,
+        )
+    except ValueError as error:
+        print(f"armait tune: error: {error}", file=sys.stderr)
+        return 2
     return run_train(tune_argv(args), study_options=options)
 
 

@@ -10,7 +10,10 @@
 - a trial's sampled ``policy_kwargs`` are merged over the YAML's instead of replacing them (rl-zoo's update is
   shallow, which would drop e.g. MAIT's encoder settings);
 - studies default to a journal file under ``logs/optuna/``, RDB URLs get heartbeats with retries of stale trials,
-  and the report (:func:`~sb3_tgrpo.zoo.tune.write_report`) has the best trial and a PNG against attention_ratio.
+  and the report (:func:`~sb3_tgrpo.zoo.tune.write_report`) has the best trial and a PNG against attention_ratio;
+- the storage may come from ``$ARMAIT_STORAGE`` (``--storage`` wins); workers started together on a new study all
+  join it; and no password of a storage URL reaches what rl-zoo or armait writes or prints (``args.yml``,
+  ``command.txt``, the study's ``command`` attribute, the report, the log lines).
 """
 
 from __future__ import annotations
@@ -32,13 +35,17 @@ from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 from stable_baselines3.common.vec_env import VecEnv
 
+from armait.redact import redact_argv, redact_url, redacted_command
 from sb3_tgrpo.zoo.hyperparams import check_literal, parse_literal
 from sb3_tgrpo.zoo.registry import DEFAULT_ALGO, DEFAULT_ENV, ZOO_CONFIG_DIR, register_zoo
 from sb3_tgrpo.zoo.tune import (
     StudyOptions,
     default_journal_path,
     default_study_name,
+    fail_running_trials,
+    join_study,
     make_storage,
+    resolve_storage,
     run_study,
     write_report,
 )
@@ -62,11 +69,17 @@ class ArmaitExperimentManager(ExperimentManager):
 
     :param args: the parsed ``train.py`` arguments, then rl-zoo3's ``ExperimentManager`` arguments.
     :param study_options: heartbeat and retry settings of RDB study storages.
+    :param storage_url: the study storage with its password; rl-zoo's own ``storage`` argument is then its redacted
+        form, which rl-zoo may write (``args.yml``) or print.
     """
 
-    def __init__(self, *args: Any, study_options: StudyOptions | None = None, **kwargs: Any) -> None:
+    def __init__(
+        self, *args: Any, study_options: StudyOptions | None = None, storage_url: str | None = None, **kwargs: Any
+    ) -> None:
         super().__init__(*args, **kwargs)
         self.study_options = study_options or StudyOptions()
+        if storage_url is not None:
+            self.storage = storage_url
 
     @property
     def resolved_study_name(self) -> str:
@@ -75,8 +88,8 @@ class ArmaitExperimentManager(ExperimentManager):
 
     @property
     def resolved_storage(self) -> str:
-        """``--storage``, or the study's journal file under the log folder."""
-        return self.storage or str(default_journal_path(self.log_folder, self.resolved_study_name))
+        """``--storage``, else ``$ARMAIT_STORAGE``, else the study's journal file under the log folder."""
+        return resolve_storage(self.storage) or str(default_journal_path(self.log_folder, self.resolved_study_name))
 
     def _config_section(self) -> tuple[str, Any]:
         with open(self.config) as stream:
@@ -98,7 +111,9 @@ class ArmaitExperimentManager(ExperimentManager):
             self.trial_id = trial_id
         if trial_id is None:
             return hyperparams, saved
-        print(f"Loading trial {trial_id} of study {self.resolved_study_name!r} from {self.resolved_storage}")
+        print(
+            f"Loading trial {trial_id} of study {self.resolved_study_name!r} from {redact_url(self.resolved_storage)}"
+        )
         trial_hyperparams = self.load_trial(self.resolved_storage, self.resolved_study_name, trial_id)
         hyperparams.update(merge_policy_kwargs(hyperparams.get("policy_kwargs"), trial_hyperparams))
         # the command line still has the last word, as in rl-zoo
@@ -111,6 +126,14 @@ class ArmaitExperimentManager(ExperimentManager):
         rl-zoo binds the eval env's kwargs before it reads the YAML, so without ``--env-kwargs`` the evaluation env
         would be built with the env's defaults (e.g. N = 500 devices for a policy trained on 100 tokens).
         """
+        if "n_timesteps" not in hyperparams:
+            # rl-zoo reads and deletes hyperparams["n_timesteps"] unguarded: a bare KeyError naming no file
+            if self.n_timesteps <= 0:
+                raise ValueError(
+                    f"{Path(str(self.config)).name}: the section for {self.env_name.gym_id} has no n_timesteps; add "
+                    "one or pass -n/--n-timesteps"
+                )
+            hyperparams = {**hyperparams, "n_timesteps": self.n_timesteps}
         processed = super()._preprocess_hyperparams(hyperparams)
         if self._eval_env_kwargs_args is None:
             self.eval_env_kwargs = self.env_kwargs
@@ -165,25 +188,33 @@ class ArmaitExperimentManager(ExperimentManager):
     def hyperparameters_optimization(self) -> None:
         """Join (or create) the study, run this worker's trials and write the report."""
         storage_url = self.resolved_storage
-        study = optuna.create_study(
+        study = join_study(
+            storage_url,
+            self.resolved_study_name,
+            self.study_options,
             sampler=self._create_sampler(self.sampler),
             pruner=self._create_pruner(self.pruner),
-            storage=make_storage(storage_url, self.study_options),
-            study_name=self.resolved_study_name,
-            load_if_exists=True,
             direction="maximize",
         )
         if "command" not in study.user_attrs:
-            study.set_user_attr("command", " ".join(sys.orig_argv))
+            study.set_user_attr("command", redacted_command())
             for key in sorted(self._hyperparams):
                 study.set_user_attr(key, str(self._hyperparams[key]))
-        print(f"Study {study.study_name!r} in {storage_url}, sampler {self.sampler}, pruner {self.pruner}")
+        print(f"Study {study.study_name!r} in {redact_url(storage_url)}, sampler {self.sampler}, pruner {self.pruner}")
+        if self.study_options.fail_stale:
+            failed = fail_running_trials(study)
+            print(
+                f"--fail-stale: marked {len(failed)} RUNNING trial(s) of study {study.study_name!r} FAIL"
+                + (f" (trials {', '.join(map(str, failed))})" if failed else "")
+            )
         try:
             with self._sampler_keeping_policy_kwargs():
                 run_study(study, self.objective, self.n_trials, self.max_total_trials, self.n_jobs)
         except KeyboardInterrupt:
             pass
-        paths = write_report(study, Path(self.log_folder) / self.algo, stem=f"report_{study.study_name}")
+        paths = write_report(
+            study, Path(self.log_folder) / self.algo, stem=f"report_{study.study_name}", storage=storage_url
+        )
         print(f"Report: {paths['md']}" + (f", plot: {paths['png']}" if "png" in paths else ""))
 
 
@@ -212,25 +243,58 @@ def with_defaults(argv: Sequence[str]) -> list[str]:
     return argv
 
 
+#: ``--storage`` and the abbreviations of it that rl-zoo's parser (``allow_abbrev``) accepts
+_STORAGE_FLAGS = frozenset("--storage"[:length] for length in range(5, len("--storage") + 1))
+
+
+def split_storage(argv: Sequence[str]) -> tuple[list[str], str | None]:
+    """``argv`` with the ``--storage`` value redacted, and that value as given (the last one wins, as in argparse).
+
+    :param argv: ``train.py`` arguments.
+    :return: the arguments rl-zoo may write or print, and the storage URL to connect with (``None`` if absent).
+    """
+    argv = list(argv)
+    storage = None
+    for index, argument in enumerate(argv):
+        flag, equals, value = argument.partition("=")
+        if flag not in _STORAGE_FLAGS:
+            continue
+        if equals:
+            storage, argv[index] = value, f"{flag}={redact_url(value)}"
+        elif index + 1 < len(argv):
+            storage, argv[index + 1] = argv[index + 1], redact_url(argv[index + 1])
+    return argv, storage
+
+
 def run_train(argv: Sequence[str] | None = None, study_options: StudyOptions | None = None) -> int:
     """Run rl-zoo3's ``train`` with tgrpo registered and :class:`ArmaitExperimentManager`.
 
-    :param argv: ``train.py`` arguments (default: ``sys.argv[1:]``), see ``python train.py --help``.
+    rl-zoo writes its parsed arguments (``args.yml``) and the process's command line (``command.txt``, W&B) into
+    the run, so it sees the storage URL and ``sys.orig_argv`` only with passwords redacted; the manager gets the
+    URL itself.
+
+    :param argv: ``train.py`` arguments (default: ``sys.argv[1:]``), see ``python train.py --help``; without
+        ``--storage``, ``$ARMAIT_STORAGE`` (when set) is the study storage.
     :param study_options: heartbeat settings for ``-optimize`` with an RDB ``--storage``.
     :return: the exit status (0).
     """
     import rl_zoo3.train
 
     register_zoo()
-    argv = with_defaults(sys.argv[1:] if argv is None else argv)
+    argv, storage_url = split_storage(with_defaults(sys.argv[1:] if argv is None else argv))
     manager: Callable[..., ArmaitExperimentManager] = functools.partial(
-        ArmaitExperimentManager, study_options=study_options
+        ArmaitExperimentManager, study_options=study_options, storage_url=storage_url
     )
     saved_manager, saved_argv = rl_zoo3.train.ExperimentManager, sys.argv
+    saved_orig_argv = getattr(sys, "orig_argv", None)
     rl_zoo3.train.ExperimentManager = manager  # train() builds its manager through this module global
     sys.argv = [saved_argv[0] if saved_argv else "train.py", *argv]  # train() parses sys.argv
+    if saved_orig_argv is not None:
+        sys.orig_argv = redact_argv(saved_orig_argv)
     try:
         rl_zoo3.train.train()
     finally:
         rl_zoo3.train.ExperimentManager, sys.argv = saved_manager, saved_argv
+        if saved_orig_argv is not None:
+            sys.orig_argv = saved_orig_argv
     return 0

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -44,8 +45,19 @@ def plan(mission: str, out: Path, qdrant_path: str | None = None) -> tuple[Any, 
     return result.spec, out / "hyperparams.yml"
 
 
-def train(env_id: str, hyperparams: Path, log_folder: Path, timesteps: int, seed: int, threads: int) -> Path:
-    """Train T-GRPO through rl-zoo (the same path as ``python train.py -conf ...``); return the saved model."""
+def train(
+    env_id: str,
+    hyperparams: Path,
+    log_folder: Path,
+    timesteps: int,
+    seed: int,
+    threads: int,
+    extra_args: Sequence[str] = (),
+) -> Path:
+    """Train T-GRPO through rl-zoo (the same path as ``python train.py -conf ...``); return the saved model.
+
+    :param extra_args: more ``train.py`` arguments, e.g. ``--progress`` for a progress bar.
+    """
     from rl_zoo3.utils import EnvironmentName
 
     from sb3_tgrpo.zoo.enjoy import find_run
@@ -53,7 +65,7 @@ def train(env_id: str, hyperparams: Path, log_folder: Path, timesteps: int, seed
 
     argv = ["--algo", "tgrpo", "--env", env_id, "-conf", str(hyperparams), "-n", str(timesteps)]
     argv += ["--seed", str(seed), "-f", str(log_folder), "--num-threads", str(threads), "--eval-freq", "-1"]
-    run_train(argv)
+    run_train([*argv, *extra_args])
     return find_run(log_folder, "tgrpo", env_id) / f"{EnvironmentName(env_id)}.zip"
 
 
@@ -107,27 +119,58 @@ def shipped_planner(spec: Any, search: str) -> Baseline | None:
     return load_planner(path, search, n_devices=n_devices)
 
 
+def held_out_instances(env: Any, n_instances: int, seed: int) -> list[dict[str, Any]]:
+    """The comparison's instances: seeds ``seed + 10_000 + k``, apart from the seeds training draws from."""
+    return [env.sample_instance(seed + 10_000 + k) for k in range(n_instances)]
+
+
+def comparison_planners(learned: Baseline, env: Any, time_limit: float) -> dict[str, Baseline]:
+    """The learned planner first, then the classical baselines of the env's case study."""
+    from envs.mec_baselines import MEC_BASELINES
+    from envs.solvers import make_solvers
+
+    planners: dict[str, Baseline] = {"mait+tgrpo": learned}
+    if hasattr(env, "replay_routes"):
+        planners.update(make_solvers(time_limit))
+    else:
+        planners.update({name: factory() for name, factory in MEC_BASELINES.items()})
+    return planners
+
+
+def fly(
+    planners: dict[str, Baseline],
+    env: Any,
+    instances: list[dict[str, Any]],
+    seed: int,
+    on_episode: Callable[[str, int, dict[str, Any]], None] | None = None,
+) -> dict[str, list[dict[str, Any]]]:
+    """Every planner on every instance, scored by ``env``: planner name -> the final ``info`` of each instance.
+
+    :param on_episode: called with (planner, instance index, final info) after each episode, e.g. for progress.
+    """
+    results: dict[str, list[dict[str, Any]]] = {}
+    for name, planner in planners.items():
+        results[name] = []
+        for k, instance in enumerate(instances):
+            results[name].append(planner.evaluate(env, instance, seed=seed))
+            if on_episode is not None:
+                on_episode(name, k, results[name][-1])
+    return results
+
+
 def compare(learned: Baseline, spec: Any, out: Path, n_instances: int, seed: int, time_limit: float) -> str:
     """Fly the learned planner and the classical baselines on held-out instances; write the table (and, for the
     data-collection env, one route plot per planner)."""
     import gymnasium as gym
 
     from envs.cli import ROUTE_COLUMNS, route_row, save_route_plot, write_tables
-    from envs.mec_baselines import MEC_BASELINES
-    from envs.solvers import make_solvers
 
     env = gym.make(spec.env_id, **spec.env_kwargs).unwrapped
-
-    instances = [env.sample_instance(seed + 10_000 + k) for k in range(n_instances)]
+    instances = held_out_instances(env, n_instances, seed)
     routing = hasattr(env, "replay_routes")
-    planners: dict[str, Baseline] = {"mait+tgrpo": learned}
-    if routing:
-        planners.update(make_solvers(time_limit))
-    else:
-        planners.update({name: factory() for name, factory in MEC_BASELINES.items()})
+    results = fly(comparison_planners(learned, env, time_limit), env, instances, seed)
     rows = []
-    for name, planner in planners.items():
-        infos = [planner.evaluate(env, instance, seed=seed) for instance in instances]
+    for name, infos in results.items():
         if routing:
             save_route_plot(out / f"routes_{name}.png", instances[0], infos[0], name)
         rows.append(route_row(name, infos, label="planner") if routing else mec_row(name, infos))

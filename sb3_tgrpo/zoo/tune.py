@@ -8,13 +8,24 @@ Storages (Optuna's documented routes, no home-made scheduler):
 - ``postgresql://...``, ``mysql+pymysql://...``, ``sqlite:///...``: ``RDBStorage`` with heartbeats. A worker
   records a heartbeat every ``heartbeat_interval`` seconds; when one stops (killed, machine lost) for longer than
   ``grace_period``, the next worker to start a trial marks that trial ``FAIL`` and re-queues its parameters as a
-  ``WAITING`` trial (``RetryHeartbeatStaleTrialCallback``), which the next free worker runs.
+  ``WAITING`` trial (``RetryHeartbeatStaleTrialCallback``), which the next free worker runs. This is the storage
+  for studies shared by workers that may die: nothing is lost and no one has to clean up.
+
+The storage comes from ``--storage``, else from the ``ARMAIT_STORAGE`` environment variable (which keeps a database
+password off the command line), else the default journal. Every URL this module writes or prints has its password
+redacted (:mod:`armait.redact`).
+
+Workers started together on one new study all join it (:func:`join_study` retries the duplicate-study and
+unique-constraint errors of concurrent creation). With a journal, :func:`fail_running_trials` (``armait tune
+--fail-stale``) fails the ``RUNNING`` trials a killed worker left, when no other worker is alive.
 """
 
 from __future__ import annotations
 
 import json
-import sys
+import os
+import random
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.util import find_spec
@@ -28,6 +39,10 @@ from optuna.storages.journal import JournalFileBackend
 from optuna.study import MaxTrialsCallback
 from optuna.trial import TrialState
 
+from armait.redact import redact_url, redacted_command
+
+#: the environment variable that gives the storage when ``--storage`` is absent
+STORAGE_ENV = "ARMAIT_STORAGE"
 _RDB_SCHEMES = ("postgresql", "mysql", "sqlite", "oracle", "mssql")
 #: trial states a global trial budget counts, as rl-zoo's ``--max-total-trials`` does (running ones included, so
 #: N workers do not overshoot the budget by N - 1)
@@ -42,11 +57,14 @@ class StudyOptions:
     :param grace_period: seconds without a heartbeat after which a trial counts as stale; ``None`` is Optuna's
         default (twice the interval).
     :param max_retry: how often a stale trial's parameters are re-queued; ``None`` retries without limit.
+    :param fail_stale: mark the study's ``RUNNING`` trials ``FAIL`` before this worker starts (a journal storage's
+        trials of killed workers); only safe when no other worker of the study is alive.
     """
 
     heartbeat_interval: int = 60
     grace_period: int | None = None
     max_retry: int | None = 3
+    fail_stale: bool = False
 
     def __post_init__(self) -> None:
         if self.heartbeat_interval < 1:
@@ -69,6 +87,33 @@ def default_journal_path(log_folder: str | Path, study_name: str) -> Path:
     return Path(log_folder) / "optuna" / f"{study_name}.log"
 
 
+def resolve_storage(flag: str | None) -> str | None:
+    """The storage a worker uses: ``--storage`` when given, else ``$ARMAIT_STORAGE`` when set and not empty.
+
+    :param flag: the ``--storage`` value, or ``None``.
+    :return: the storage URL or journal path, or ``None`` for the default journal.
+    """
+    return flag if flag is not None else (os.environ.get(STORAGE_ENV) or None)
+
+
+def storage_kind(url: str | Path) -> str:
+    """``"journal"`` or ``"rdb"``: which storage ``url`` names, without opening it.
+
+    :param url: a journal file path ending in ``.log``, or an SQLAlchemy URL (``postgresql://user@host/db``).
+    :raises ValueError: naming ``url`` (its password redacted) when it is neither.
+    """
+    text = str(url)
+    if text.endswith(".log"):
+        return "journal"
+    scheme = text.split(":", 1)[0].split("+", 1)[0]
+    if "://" in text and scheme in _RDB_SCHEMES:
+        return "rdb"
+    raise ValueError(
+        f"storage must be a journal file ending in '.log' or an RDB URL ({', '.join(_RDB_SCHEMES)}), "
+        f"got {redact_url(text)!r}"
+    )
+
+
 def make_storage(url: str | Path, options: StudyOptions | None = None) -> BaseStorage:
     """Open the storage named by ``url``.
 
@@ -79,22 +124,18 @@ def make_storage(url: str | Path, options: StudyOptions | None = None) -> BaseSt
     """
     options = options or StudyOptions()
     text = str(url)
-    if text.endswith(".log"):
+    if storage_kind(text) == "journal":
         path = Path(text)
         path.parent.mkdir(parents=True, exist_ok=True)
         return JournalStorage(JournalFileBackend(str(path)))
     scheme = text.split(":", 1)[0].split("+", 1)[0]
-    if "://" in text and scheme in _RDB_SCHEMES:
-        return RDBStorage(
-            _with_postgres_driver(text),
-            # a long study holds connections for hours; re-check them before use instead of failing a trial
-            engine_kwargs={"pool_pre_ping": True} if scheme != "sqlite" else None,
-            heartbeat_interval=options.heartbeat_interval,
-            grace_period=options.grace_period,
-            heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=options.max_retry),
-        )
-    raise ValueError(
-        f"storage must be a journal file ending in '.log' or an RDB URL ({', '.join(_RDB_SCHEMES)}), got {text!r}"
+    return RDBStorage(
+        _with_postgres_driver(text),
+        # a long study holds connections for hours; re-check them before use instead of failing a trial
+        engine_kwargs={"pool_pre_ping": True} if scheme != "sqlite" else None,
+        heartbeat_interval=options.heartbeat_interval,
+        grace_period=options.grace_period,
+        heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=options.max_retry),
     )
 
 
@@ -103,6 +144,99 @@ def _with_postgres_driver(url: str) -> str:
     if url.startswith("postgresql://") and find_spec("psycopg") is None and find_spec("psycopg2") is not None:
         return "postgresql+psycopg2://" + url[len("postgresql://") :]
     return url
+
+
+#: SQLSTATEs of a lost creation race (PostgreSQL): unique_violation, duplicate_table, duplicate_object, and the
+#: deadlock and serialization failures concurrent DDL can end in; each means "retry", never "bad input"
+_RACE_SQLSTATES = frozenset({"23505", "42P07", "42710", "40P01", "40001"})
+
+
+def _lost_creation_race(error: BaseException) -> bool:
+    """Whether ``error`` (or what caused it) is another worker creating the same tables or study first."""
+    from sqlalchemy.exc import DBAPIError, IntegrityError
+
+    seen: set[int] = set()
+    current: BaseException | None = error
+    while current is not None and id(current) not in seen:
+        seen.add(id(current))
+        if isinstance(current, (optuna.exceptions.DuplicatedStudyError, IntegrityError)):
+            return True
+        if isinstance(current, DBAPIError):
+            code = getattr(current.orig, "pgcode", None)
+            if code in _RACE_SQLSTATES or (code is None and "already exists" in str(current.orig).lower()):
+                return True
+        current = current.__cause__ or current.__context__
+    return False
+
+
+def join_study(
+    storage_url: str,
+    study_name: str,
+    options: StudyOptions | None = None,
+    *,
+    direction: str = "maximize",
+    sampler: optuna.samplers.BaseSampler | None = None,
+    pruner: optuna.pruners.BasePruner | None = None,
+    attempts: int = 10,
+    backoff_s: float = 0.1,
+) -> optuna.Study:
+    """Create the study, or join it when another worker has: safe for workers that start at the same moment.
+
+    On a new RDB database, workers that start together race to create Optuna's tables, enum types and schema
+    version rows when they open the storage (``CREATE TYPE studydirection ...: duplicate key value``), then to
+    create the study row. ``create_study(load_if_exists=True)`` absorbs only the study row's
+    ``DuplicatedStudyError``; the losers of the first race get an ``IntegrityError`` (or "already exists"). Each lost
+    race is retried after a random pause (so the retries do not collide again), by which time the winner has
+    committed; after ``attempts`` tries the study is loaded, which fails with Optuna's own error if it still does not
+    exist.
+
+    :param storage_url: the storage (:func:`make_storage`).
+    :param study_name: the study's name.
+    :param options: heartbeat settings of RDB storages.
+    :param direction: the objective's direction for a new study.
+    :param sampler: this worker's sampler.
+    :param pruner: this worker's pruner.
+    :param attempts: how many creation races to retry.
+    :param backoff_s: the mean pause before the first retry; it doubles with each retry, up to 2 s.
+    :return: the study.
+    """
+    # the global `random` is seeded with the worker's --seed: workers with equal seeds would pause in lockstep
+    jitter = random.SystemRandom()
+    for attempt in range(attempts):
+        try:
+            return optuna.create_study(
+                storage=make_storage(storage_url, options),
+                study_name=study_name,
+                sampler=sampler,
+                pruner=pruner,
+                direction=direction,
+                load_if_exists=True,
+            )
+        except Exception as error:  # noqa: BLE001 - anything but a lost race is re-raised just below
+            if not _lost_creation_race(error):
+                raise
+        time.sleep(jitter.uniform(0.5, 1.5) * min(backoff_s * 2**attempt, 2.0))
+    return optuna.load_study(
+        study_name=study_name, storage=make_storage(storage_url, options), sampler=sampler, pruner=pruner
+    )
+
+
+def fail_running_trials(study: optuna.Study) -> list[int]:
+    """Mark every ``RUNNING`` trial of ``study`` ``FAIL``: the trials of killed workers on a journal storage.
+
+    Optuna's journal has no heartbeat, so nothing else ever ends them, and a ``--max-total-trials`` budget keeps
+    counting them. A live worker's running trial would be failed too (its result then cannot be told), so call this
+    only when no other worker of the study is alive. Failed trials keep their parameters and count for no budget.
+
+    :param study: the study.
+    :return: the numbers of the trials it failed.
+    """
+    failed = []
+    for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        # skip_if_finished: the trial's worker may have ended it since get_trials; then it keeps its own state
+        if study.tell(trial.number, state=TrialState.FAIL, skip_if_finished=True).state == TrialState.FAIL:
+            failed.append(trial.number)
+    return failed
 
 
 def run_study(
@@ -133,13 +267,17 @@ def run_study(
     )
 
 
-def write_report(study: optuna.Study, out_dir: str | Path, stem: str) -> dict[str, Path]:
+def write_report(
+    study: optuna.Study, out_dir: str | Path, stem: str, storage: str | Path | None = None
+) -> dict[str, Path]:
     """Write the study's trials (CSV), a summary with the best trial (JSON and Markdown) and, when the study
-    tunes ``attention_ratio``, a PNG of the objective against it.
+    tunes ``attention_ratio``, a PNG of the objective against it. The command line and the storage are written with
+    passwords redacted.
 
     :param study: the study.
     :param out_dir: folder of the report files.
     :param stem: file name without extension.
+    :param storage: the study's storage, named in the report (it may not be on the command line: ``ARMAIT_STORAGE``).
     :return: the written files by kind (``csv``, ``json``, ``md`` and possibly ``png``).
     """
     out_dir = Path(out_dir)
@@ -155,7 +293,8 @@ def write_report(study: optuna.Study, out_dir: str | Path, stem: str) -> dict[st
         "best_trial": None
         if best is None
         else {"number": best.number, "value": best.value, "params": best.params, "user_attrs": best.user_attrs},
-        "command": " ".join(sys.orig_argv),
+        "storage": None if storage is None else redact_url(str(storage)),
+        "command": redacted_command(),
     }
     paths = {"csv": out_dir / f"{stem}.csv", "json": out_dir / f"{stem}.json", "md": out_dir / f"{stem}.md"}
     study.trials_dataframe().to_csv(paths["csv"])
@@ -191,6 +330,8 @@ def _markdown(summary: dict[str, Any], paths: dict[str, Path]) -> str:
         lines.append("")
     if "png" in paths:
         lines += [f"![objective vs attention_ratio]({paths['png'].name})", ""]
+    if summary["storage"] is not None:
+        lines += [f"Storage: `{summary['storage']}`", ""]
     lines += [f"Trials: `{paths['csv'].name}`. Command: `{summary['command']}`", ""]
     return "\n".join(lines)
 

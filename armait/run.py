@@ -1,0 +1,415 @@
+"""``armait run "<mission>" --out DIR``: the main job in one command, ending in a report a person reads.
+
+1. **Plan**: the offline agentic planner turns the mission into ``DIR/plan/{spec.yaml,hyperparams.yml,trace.json}``.
+2. **Learned planner**: the shipped checkpoint that serves the spec, with its inference search; with ``--train`` or
+   ``--timesteps``, or when no checkpoint serves the mission (every MEC mission), T-GRPO + MAIT is trained through
+   rl-zoo on the planned YAML (``DIR/logs/``), with a progress bar.
+3. **Compare**: the learned planner and the classical baselines fly the same held-out instances, scored by the env.
+4. **Report**: ``DIR/report.md`` and a self-contained ``DIR/report.html`` (:mod:`armait.report`) lead with one
+   summary sentence, then the plan and why (the planner's trace), the table and PNG plots; ``DIR/energy.{md,csv}``
+   hold the table and ``DIR/run.log`` a plain log of the run.
+
+The steps are ``armait demo``'s (:mod:`sb3_tgrpo.zoo.pipeline`); this command adds the report, progress and the log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from envs.baselines import Baseline
+
+#: Default T-GRPO training steps when ``--train`` is given without ``--timesteps``.
+DEFAULT_TIMESTEPS = 30_000
+
+
+class RunError(Exception):
+    """A problem with the user's input or environment; reported as ``armait run: error: ...`` with exit 2."""
+
+
+class RunLog:
+    """Progress lines to stdout and, with the elapsed time, to ``run.log``.
+
+    Lines are held in memory until :meth:`open`, so a run that fails on its input leaves no log behind.
+    """
+
+    def __init__(self) -> None:
+        self.start = time.perf_counter()
+        self.path: Path | None = None
+        self.pending: list[str] = []
+
+    def open(self, path: Path) -> None:
+        self.path = path
+        # A fresh log per run: the folder's report belongs to this run only.
+        path.write_text("".join(self.pending))
+        self.pending = []
+
+    def __call__(self, message: str) -> None:
+        from tqdm import tqdm
+
+        tqdm.write(message)  # keeps an active progress bar intact
+        sys.stdout.flush()
+        line = f"[{time.perf_counter() - self.start:7.1f} s] {message}\n"
+        if self.path is None:
+            self.pending.append(line)
+        else:
+            with self.path.open("a") as stream:
+                stream.write(line)
+
+
+def prepare_out(out: Path) -> bool:
+    """Create ``out`` if needed and check a file can be written there; return whether it was created.
+
+    :raises RunError: when ``out`` is a file or cannot be written
+    """
+    created = not out.exists()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-test."):
+            pass
+    except OSError as error:
+        raise RunError(f"--out {str(out)!r}: cannot write there ({error.strerror or error})") from error
+    return created
+
+
+def remove_if_empty(out: Path) -> None:
+    """Remove a folder this run created when a failure left nothing of value in it (only empty folders)."""
+    for folder in sorted((p for p in [out, *out.rglob("*")] if p.is_dir()), key=lambda p: -len(p.parts)):
+        with contextlib.suppress(OSError):  # not empty: keep it and whatever is in it
+            folder.rmdir()
+
+
+def validate_args(args: argparse.Namespace) -> None:
+    """:raises RunError: naming the bad option"""
+    from armait.checkpoints import SEARCH_PRESETS
+
+    if args.search not in SEARCH_PRESETS:
+        raise RunError(f"--search must be one of {list(SEARCH_PRESETS)}, got {args.search!r}")
+    if args.timesteps is not None and args.timesteps < 1:
+        raise RunError(f"--timesteps must be >= 1, got {args.timesteps}")
+    if args.instances < 1:
+        raise RunError(f"--instances must be >= 1, got {args.instances}")
+    if not args.time_limit > 0:
+        raise RunError(f"--time-limit must be > 0, got {args.time_limit}")
+
+
+class PathRecorder(gym.Wrapper):
+    """Keeps the UAV positions of the MEC episode being flown (``info["uav_xy"]`` after reset and every step), for
+    the trajectory plots; the baselines see the wrapped env through ``unwrapped`` as before."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.path: list[np.ndarray] | None = None
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(**kwargs)
+        self.path = [np.array(info["uav_xy"], dtype=np.float64)]
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if self.path is not None:
+            self.path.append(np.array(info["uav_xy"], dtype=np.float64))
+        return obs, reward, terminated, truncated, info
+
+    def take(self, instance: dict[str, np.ndarray]) -> np.ndarray:
+        """The recorded path of the episode just flown, (T + 1, M, 2). A baseline that flew its own copy of the env
+        (all_local, whose UAVs hover) recorded nothing here, so it gets the start positions."""
+        path = np.stack(self.path) if self.path else np.asarray(instance["uav_xy"], dtype=np.float64)[None]
+        self.path = None
+        return path
+
+
+@dataclass
+class Learned:
+    """The learned planner of a run.
+
+    :param planner: it, behind the baselines' interface.
+    :param label: how it was obtained, for the summary sentence.
+    :param run_folder: the rl-zoo run folder when it was trained here, else None.
+    :param metadata: what a shipped checkpoint records about its training.
+    """
+
+    planner: Any
+    label: str
+    run_folder: Path | None = None
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+
+def learned_planner(spec: Any, hyperparams: Path, args: argparse.Namespace, out: Path, log: RunLog) -> Learned:
+    """The shipped checkpoint's planner that serves ``spec``, or a T-GRPO model trained here."""
+    from sb3_tgrpo.zoo.pipeline import TrainedPlanner, shipped_planner, train
+
+    train_here = args.train or args.timesteps is not None
+    try:
+        learned = None if train_here else shipped_planner(spec, args.search)
+    except ValueError as error:  # a shipped file failing its SHA-256 check
+        raise RunError(str(error)) from error
+    if learned is not None:
+        meta = learned.metadata
+        log(
+            f"[2/4] learned planner: shipped checkpoint {meta.get('recipe')} ({meta.get('timesteps')} training "
+            f"steps, seed {meta.get('seed')}), {args.search} search; --train trains from scratch instead"
+        )
+        return Learned(learned, f"shipped checkpoint {meta.get('recipe')}, {args.search} search", metadata=meta)
+    from sb3_tgrpo import TGRPO
+
+    timesteps = args.timesteps or DEFAULT_TIMESTEPS
+    why = "as asked" if train_here else "no shipped checkpoint serves this mission"
+    log(f"[2/4] train: T-GRPO + MAIT for {timesteps} steps through rl-zoo ({why}), logs in {out / 'logs'}")
+    start = time.perf_counter()
+    # rl-zoo's own tables would interleave with the progress bar; the learning curve in the report replaces them.
+    model_path = train(
+        spec.env_id, hyperparams, out / "logs", timesteps, args.seed, args.threads, ["--progress", "--verbose", "0"]
+    )
+    log(f"      trained in {time.perf_counter() - start:.0f} s: {model_path}")
+    planner = TrainedPlanner(TGRPO.load(model_path, device="cpu"))
+    return Learned(planner, f"trained here for {timesteps} steps", run_folder=model_path.parent)
+
+
+def compare(learned: Baseline, spec: Any, args: argparse.Namespace, log: Callable[[str], None]) -> dict[str, Any]:
+    """Fly every planner on the held-out instances with a progress bar; return the env, instances, final infos
+    per planner and (MEC) the first instance's UAV paths per planner."""
+    from tqdm import tqdm
+
+    from sb3_tgrpo.zoo.pipeline import comparison_planners, fly, held_out_instances
+
+    try:
+        env = gym.make(spec.env_id, **spec.env_kwargs).unwrapped
+    except ValueError as error:
+        raise RunError(f"the planned env {spec.env_id} {spec.env_kwargs} cannot be built: {error}") from error
+    routing = hasattr(env, "replay_routes")
+    instances = held_out_instances(env, args.instances, args.seed)
+    planners = comparison_planners(learned, env, args.time_limit)
+    recorder = None if routing else PathRecorder(env)
+    paths: dict[str, np.ndarray] = {}
+    plural = "s" if len(instances) != 1 else ""
+    held_out = f"{len(instances)} held-out instance{plural} (seeds from {args.seed + 10_000})"
+    log(f"[3/4] compare: {', '.join(planners)} on {held_out}")
+    with tqdm(total=len(planners) * len(instances), desc="compare", unit="episode", file=sys.stderr) as bar:
+
+        def on_episode(name: str, k: int, info: dict[str, Any]) -> None:
+            if recorder is not None:
+                path = recorder.take(instances[k])
+                if k == 0:
+                    paths[name] = path
+            bar.set_postfix_str(name)
+            bar.update()
+
+        results = fly(planners, env if recorder is None else recorder, instances, args.seed, on_episode)
+    return {"env": env, "routing": routing, "instances": instances, "results": results, "paths": paths}
+
+
+def build_blocks(
+    args: argparse.Namespace, out: Path, comparison: dict[str, Any], learned: Learned, wall_s: float
+) -> tuple[list[Any], str, list[dict[str, Any]], list[list[str]]]:
+    """The report's blocks, its summary sentence, the table's rows (unformatted) and its cells (header first)."""
+    import yaml
+
+    from armait.report import (
+        MEC_REPORT_COLUMNS,
+        ROUTE_REPORT_COLUMNS,
+        Block,
+        Image,
+        energy_bar_chart,
+        format_cells,
+        learning_curve_plot,
+        read_monitor_episodes,
+        route_plot,
+        route_report_row,
+        summary_sentence,
+        trace_lines,
+        trajectory_plot,
+    )
+    from sb3_tgrpo.zoo.pipeline import mec_row
+
+    routing, env, instances, results = (comparison[key] for key in ("routing", "env", "instances", "results"))
+    columns = ROUTE_REPORT_COLUMNS if routing else MEC_REPORT_COLUMNS
+    rows = [route_report_row(n, infos) if routing else mec_row(n, infos) for n, infos in results.items()]
+    header = ["planner", *(title for _, title, _ in columns)]
+    cells = format_cells(rows, columns)
+    summary = summary_sentence(header, cells, routing, len(instances), learned.label)
+
+    spec = yaml.safe_load((out / "plan" / "spec.yaml").read_text())
+    hyperparams = (out / "plan" / "hyperparams.yml").read_text()
+    trace_path = out / "plan" / "trace.json"
+    trace = json.loads(trace_path.read_text()) if trace_path.is_file() else {}
+    model, training = spec.get("model", {}), spec.get("training", {})
+
+    blocks = [Block("p", summary), Block("h2", "Plan")]
+    blocks.append(Block("p", f"Mission: {spec.get('mission', args.mission)}"))
+    sizes = [["setting", "value"], ["env", str(spec.get("env_id"))], ["scenario", str(spec.get("scenario"))]]
+    sizes += [[str(key), str(value)] for key, value in spec.get("env_kwargs", {}).items()]
+    blocks.append(Block("table", rows=sizes))
+    blocks.append(
+        Block(
+            "p",
+            f"Planned architecture: MAIT with {model.get('n_layers')} layers at attention ratio "
+            f"{model.get('attention_ratio')} (d_model {model.get('d_model')}, {model.get('n_heads')} heads, "
+            f"{model.get('encoder')} encoder, {model.get('order')} order, {model.get('head')} head), trained with "
+            f"{training.get('algorithm')} (group size {training.get('group_size')}).",
+        )
+    )
+    if learned.run_folder is None:
+        meta = learned.metadata
+        blocks.append(
+            Block(
+                "p",
+                f"Learned planner: the shipped checkpoint {meta.get('recipe')} ({meta.get('timesteps')} training "
+                f"steps, seed {meta.get('seed')}; its own architecture: {meta.get('policy_kwargs')}), planning with "
+                f"the {args.search} search. Pass --train to train the planned architecture instead.",
+            )
+        )
+    else:
+        blocks.append(Block("p", f"Learned planner: {learned.label} (rl-zoo run {learned.run_folder})."))
+    blocks.append(Block("p", "Hyperparameters (plan/hyperparams.yml, rl-zoo format):"))
+    blocks.append(Block("code", hyperparams))
+
+    blocks.append(Block("h2", "Why: the planner's trace"))
+    sources = spec.get("sources") or []
+    if sources:
+        blocks.append(Block("p", "The spec cites: " + ", ".join(str(source) for source in sources) + "."))
+    lines = trace_lines(trace)
+    blocks.append(Block("list", rows=[[line] for line in lines]) if lines else Block("p", "(no trace.json)"))
+
+    seeds = f"{args.seed + 10_000}..{args.seed + 10_000 + len(instances) - 1}"
+    blocks.append(Block("h2", f"Comparison on {len(instances)} held-out instances (seeds {seeds})"))
+    blocks.append(Block("table", rows=[header, *cells]))
+    unit, key = ("Wh", "energy_wh") if routing else ("J", "energy_j")
+    budget = f" PyVRP searched {args.time_limit:g} s per instance." if routing else ""
+    blocks.append(Block("p", f"Means over the instances, scored by the env.{budget} The run took {wall_s:.0f} s."))
+
+    blocks.append(Block("h2", "Plots"))
+    names = [str(row["planner"]) for row in rows]
+    bar = energy_bar_chart(names, [float(row[key]) for row in rows], unit)
+    blocks.append(Block("images", images=[Image("energy.png", f"mean energy per planner ({unit})", bar)]))
+    if routing:
+        maps = [
+            Image(
+                f"routes_{name}.png", f"{name}: routes on held-out instance 0", route_plot(instances[0], infos[0], name)
+            )
+            for name, infos in results.items()
+        ]
+    else:
+        maps = [
+            Image(
+                f"trajectories_{name}.png",
+                f"{name}: UAV trajectories over the UE map, instance 0",
+                trajectory_plot(
+                    instances[0],
+                    comparison["paths"][name],
+                    env.coverage_radius,
+                    env.area,
+                    name,
+                    infos[0]["episode_energy_j"],
+                ),
+            )
+            for name, infos in results.items()
+        ]
+    blocks.append(Block("images", images=maps))
+    if learned.run_folder is not None:
+        steps, returns = read_monitor_episodes(learned.run_folder)
+        if len(returns):
+            curve = learning_curve_plot(steps, returns)
+            blocks.append(Block("images", images=[Image("learning_curve.png", "T-GRPO learning curve", curve)]))
+        else:
+            blocks.append(Block("p", "Training ended before any episode finished: no learning curve."))
+    return blocks, summary, rows, [header, *cells]
+
+
+def execute(args: argparse.Namespace) -> int:
+    """The run, raising :class:`RunError` for what the user can fix."""
+    # Before rag imports haystack, whose telemetry would otherwise try the network.
+    os.environ.setdefault("HAYSTACK_TELEMETRY_ENABLED", "False")
+    from armait.report import MEC_REPORT_COLUMNS, ROUTE_REPORT_COLUMNS, make_readable, markdown_table, write_report
+    from envs.cli import write_tables
+    from rag.agent import PlanningError
+    from rag.mission import MissionError, validate_mission
+    from sb3_tgrpo.zoo.pipeline import plan
+
+    validate_args(args)
+    try:
+        mission = validate_mission(args.mission)
+    except MissionError as error:
+        raise RunError(str(error)) from error
+    out = Path(args.out)
+    created = prepare_out(out)
+    log = RunLog()
+    log(f"armait run: {mission}")
+    log("[1/4] plan: the offline agentic planner reads the mission")
+    try:
+        spec, hyperparams = plan(mission, out / "plan", args.qdrant_path)
+    except (MissionError, PlanningError, ValueError) as error:
+        if created:
+            remove_if_empty(out)
+        raise RunError(str(error)) from error
+    log.open(out / "run.log")
+    log(
+        f"      {spec.env_id} {spec.env_kwargs}; MAIT {spec.model.n_layers} layers at "
+        f"{spec.model.attention_ratio} attention, {spec.model.head} head; T-GRPO G={spec.training.group_size} "
+        f"({out / 'plan'})"
+    )
+    learned = learned_planner(spec, hyperparams, args, out, log)
+    comparison = compare(learned.planner, spec, args, log)
+    wall_s = time.perf_counter() - log.start
+    blocks, summary, rows, table = build_blocks(args, out, comparison, learned, wall_s)
+    log("[4/4] report")
+    log(markdown_table(table))
+    write_tables(out, rows, ROUTE_REPORT_COLUMNS if comparison["routing"] else MEC_REPORT_COLUMNS, label="planner")
+    for name in ("energy.md", "energy.csv"):
+        make_readable(out / name)
+    written = write_report(out, "armait run report", blocks)
+    log(summary)
+    log(f"wrote {', '.join(str(path) for path in written)}, {out / 'energy.md'}, {out / 'energy.csv'}")
+    log(f"done in {time.perf_counter() - log.start:.0f} s")
+    return 0
+
+
+def run_command(args: argparse.Namespace) -> int:
+    """Handler of ``armait run``."""
+    try:
+        return execute(args)
+    except RunError as error:
+        print(f"armait run: error: {error}", file=sys.stderr)
+        return 2
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``armait run``."""
+    from sb3_tgrpo.zoo.pipeline import DEFAULT_MISSION
+
+    run = subparsers.add_parser(
+        "run",
+        help="the main job: plan a mission, get a learned planner, compare with classical baselines, write a report",
+        description="Plan a mission with the agentic planner, use the shipped checkpoint that serves it (or train "
+        "with --train/--timesteps), compare it with the classical baselines on held-out instances, and write "
+        "report.md, a self-contained report.html, energy.{md,csv} and run.log into --out.",
+    )
+    run.add_argument("mission", nargs="?", default=DEFAULT_MISSION, help="the mission in plain language")
+    run.add_argument("--out", default="demo_out", help="output folder (default: demo_out)")
+    run.add_argument("--train", action="store_true", help="train from scratch even when a shipped checkpoint serves")
+    run.add_argument(
+        "--timesteps",
+        type=int,
+        default=None,
+        help=f"train for this many steps (implies --train, which defaults to {DEFAULT_TIMESTEPS})",
+    )
+    run.add_argument("--seed", type=int, default=0, help="training seed; held-out instances use seed + 10000 on")
+    run.add_argument("--search", default="augment", help="the shipped planner's search: greedy, sample, augment, ...")
+    run.add_argument("--instances", type=int, default=5, help="held-out instances for the comparison")
+    run.add_argument("--time-limit", type=float, default=2.0, help="PyVRP search seconds per instance")
+    run.add_argument("--threads", type=int, default=-1, help="torch threads while training (-1: torch default)")
+    run.add_argument("--qdrant-path", default=None, help="knowledge-base folder (default: the user cache dir)")
+    run.set_defaults(handler=run_command)

@@ -1,0 +1,137 @@
+"""The mission reader never guesses (issue 13): bad numbers and conflicts are asked, every value keeps its words, and
+the labelled set of ``tests/data/missions.json`` is read at >= 97 % per slot with no confident wrong value.
+
+No Qdrant here; the semantic match loads the shipped MiniLM once (the evaluation test), the rest is rules only.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("HAYSTACK_TELEMETRY_ENABLED", "False")
+
+import pytest
+
+from rag.mission import parse_mission, to_number
+from rag.reader_eval import ASK, load_cases, read_slots, score
+
+
+def _read(text: str) -> dict:
+    return read_slots(parse_mission(text, embedder=None))
+
+
+def test_bad_numbers_are_asked_never_rewritten():
+    query = parse_mission(
+        "Dispatch -5 UAVs to collect data from 10^9 IoT devices in a 1000 x 1000 m area, storage -150 MB, "
+        "2550 mAh battery, minimise energy",
+        embedder=None,
+    )
+    # Before: 5 UAVs, 9 devices and 150 MB, planned with exit 0.
+    assert "n_uavs" not in query.values and "n_nodes" not in query.values and "storage_mb" not in query.values
+    issues = {issue.field: issue.message for issue in query.issues}
+    assert "-5" in issues["n_uavs"] and "negative" in issues["n_uavs"]
+    assert "10^9" in issues["n_nodes"]
+    assert "-150" in issues["storage_mb"]
+    assert query.values["battery_mah"] == 2550.0
+
+
+@pytest.mark.parametrize(
+    ("text", "slot", "word"),
+    [
+        ("Dispatch 4 UAVs to collect data from 1000000000 IoT devices, minimise energy", "n_nodes", "bound 5000"),
+        ("Send 0 drones to collect data from 100 sensors, minimise energy", "n_uavs", "zero"),
+        ("Send 2.5 drones to collect data from 100 sensors, minimise energy", "n_uavs", "whole number"),
+        ("Use 4 UAVs to collect data from 1e3 IoT devices, minimise energy", "n_nodes", "exponent"),
+        ("Four UAVs collect data from 100 sensors in a 1000 m area, minimise energy", "area", "one length"),
+        ("Four UAVs collect data from 100 sensors in a 1000 x 1000 area, minimise energy", "area", "no unit"),
+    ],
+)
+def test_absurd_or_unclear_values_are_asked(text, slot, word):
+    query = parse_mission(text, embedder=None)
+    assert read_slots(query)[slot] == ASK
+    names = {"area": "area_m"}.get(slot, slot)
+    assert word in query.issue_for(names).message
+
+
+def test_two_values_for_one_quantity_is_a_question_naming_both():
+    query = parse_mission(
+        "Dispatch 3 UAVs to collect data from 50 IoT devices in a 1000 x 1000 m area; the 5 UAVs minimise energy",
+        embedder=None,
+    )
+    assert "n_uavs" not in query.values  # before: 3, silently
+    message = query.issue_for("n_uavs").message
+    assert "'3 UAVs'" in message and "'5 UAVs'" in message
+
+
+def test_every_value_keeps_the_words_it_came_from():
+    query = parse_mission(
+        "Three quadcopters should gather readings from two hundred and fifty sensors in a 400 m square; each drone "
+        "can carry 200 MB and has a 28 Wh battery. Keep energy use as low as possible.",
+        embedder=None,
+    )
+    assert query.values == {
+        "n_uavs": 3,
+        "n_nodes": 250,
+        "area_width_m": 400.0,
+        "area_height_m": 400.0,
+        "area_m": 400.0,
+        "storage_mb": 200.0,
+        "uav_energy_j": 28 * 3600.0,
+    }
+    assert query.sources["n_uavs"] == "Three quadcopters"
+    assert query.sources["n_nodes"] == "two hundred and fifty sensors"
+    assert query.sources["area_m"] == "400 m square"
+    assert query.sources["storage_mb"] == "200 MB"
+    assert query.sources["objective"] == "energy use as low"
+    assert set(query.values) <= set(query.sources)
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("Send 2 drones over a 2 km by 1 km field to collect sensor data", {"area": [2000.0, 1000.0]}),
+        ("Five quadcopters collect data from 40 nodes", {"n_uavs": 5, "n_nodes": 40}),
+        ("Four UAVs serve 30 users offloading tasks over 60 time slots", {"n_nodes": 30, "n_slots": 60}),
+        ("Drones collect data; each UAV holds up to 1 GB of data", {"storage_mb": 1024.0}),
+        ("Drones with 2.55 Ah batteries flying at 36 km/h collect data", {"battery_mah": 2550.0, "speed_mps": 10.0}),
+        ("Drones collect data from sensors in an area of 4 km2", {"area": [2000.0, 2000.0]}),
+        ("Drones serve UEs with edge computing; each UAV moves at most 20 m per slot", {"max_distance_m": 20.0}),
+    ],
+)
+def test_everyday_phrasings(text, expected):
+    said = _read(text)
+    for slot, value in expected.items():
+        assert said[slot] == pytest.approx(value)
+
+
+def test_a_bare_data_amount_is_not_taken_for_the_storage():
+    said = _read("Four UAVs, 100 IoT devices, 1000 m by 1000 m, 150 MB, 2550 mAh, minimise energy, collect data.")
+    assert "storage_mb" not in said and said["battery_mah"] == 2550.0
+
+
+def test_several_objectives_are_asked():
+    query = parse_mission(
+        "Four UAVs collect data from 100 sensors; minimise energy and minimise latency", embedder=None
+    )
+    assert query.objective is None and "energy" in query.issue_for("objective").message
+
+
+def test_to_number_reads_exponents_exactly():
+    assert to_number("10^9") == 1e9  # before: the reader took the 9
+    assert to_number("two hundred and fifty") == 250.0
+    assert to_number("10k") == 10_000.0
+    with pytest.raises(ValueError):
+        to_number("1,2")  # before: 12
+
+
+def test_the_labelled_missions_are_read_right():
+    cases = load_cases()
+    assert len(cases) >= 80
+    assert sum(any(v == ASK for v in case["expect"].values()) for case in cases) >= 20  # missions to ask about
+    scores = score(cases)
+    wrong = [line for entry in scores.values() for line in entry.wrong_cases]
+    assert wrong == []
+    right, total = sum(e.right for e in scores.values()), sum(e.total for e in scores.values())
+    assert right / total >= 0.97, {slot: vars(entry) for slot, entry in scores.items()}
+    for slot, entry in scores.items():
+        assert entry.total == 0 or entry.right / entry.total >= 0.9, (slot, vars(entry))

@@ -1,0 +1,312 @@
+"""``armait run``: the report files, the summary against the table, a self-contained HTML report that renders in
+headless Chromium, the MEC plumbing and the command's input errors."""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import os
+import re
+import shutil
+import subprocess
+from html.parser import HTMLParser
+from pathlib import Path
+from types import SimpleNamespace
+
+os.environ.setdefault("HAYSTACK_TELEMETRY_ENABLED", "False")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from armait.report import (  # noqa: E402
+    LEARNED,
+    MEC_REPORT_COLUMNS,
+    format_cells,
+    learning_curve_plot,
+    percent_change,
+    read_monitor_episodes,
+    summary_sentence,
+    trajectory_plot,
+)
+from armait_cli import main  # noqa: E402
+
+#: Served by the shipped dc50 checkpoint (4 UAVs, N <= 50), so nothing is trained.
+MISSION = (
+    "Dispatch 4 UAVs to collect data from 20 IoT devices in a 1000 x 1000 m area, 150 MB storage per UAV, "
+    "2550 mAh battery, minimising total energy consumption"
+)
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+SUMMARY = re.compile(
+    r"uses (?P<x>[\d.]+) Wh on average over (?P<n>\d+) held-out instances?, (?P<y>[\d.]+) % (?P<ydir>above|below) "
+    r"PyVRP \((?P<pyvrp>[\d.]+) Wh\) and (?P<z>[\d.]+) % (?P<zdir>above|below) greedy \((?P<greedy>[\d.]+) Wh\), "
+    r"in (?P<t>[\d.]+) s per instance\."
+)
+
+
+@pytest.fixture(scope="module")
+def qdrant(tmp_path_factory: pytest.TempPathFactory) -> str:
+    """One knowledge-base folder for the module: ingesting it is most of a run's time."""
+    return str(tmp_path_factory.mktemp("qdrant"))
+
+
+@pytest.fixture(scope="module")
+def shipped_run(tmp_path_factory: pytest.TempPathFactory, qdrant: str) -> Path:
+    """One ``armait run`` with the shipped checkpoint on 2 fixed held-out instances, shared by the tests below."""
+    out = tmp_path_factory.mktemp("run") / "report"
+    argv = ["run", MISSION, "--out", str(out), "--instances", "2", "--time-limit", "0.2", "--search", "greedy"]
+    assert main([*argv, "--qdrant-path", qdrant]) == 0
+    return out
+
+
+def report_table(markdown: str) -> tuple[list[str], dict[str, list[str]]]:
+    """The comparison table of report.md: its header and planner -> cells."""
+    lines = [line for line in markdown.splitlines() if line.startswith("| planner |")]
+    assert len(lines) == 1, "report.md must have exactly one comparison table"
+    block = markdown[markdown.index(lines[0]) :].splitlines()
+    rows = []
+    for line in block[2:]:
+        if not line.startswith("|"):
+            break
+        rows.append([cell.strip() for cell in line.strip("|").split("|")])
+    header = [cell.strip() for cell in block[0].strip("|").split("|")]
+    return header, {row[0]: row for row in rows}
+
+
+def summary_of(markdown: str) -> str:
+    """The first paragraph after the title."""
+    paragraphs = [part.strip() for part in markdown.split("\n\n") if part.strip()]
+    assert paragraphs[0].startswith("# ")
+    return paragraphs[1]
+
+
+def planner_rows(out: Path) -> dict[str, dict[str, str]]:
+    with (out / "energy.csv").open() as stream:
+        return {row["planner"]: row for row in csv.DictReader(stream)}
+
+
+def test_run_writes_the_report_files(shipped_run: Path) -> None:
+    names = {path.name for path in shipped_run.iterdir()}
+    planners = [LEARNED, "pyvrp", "greedy", "sweep"]
+    expected = {"report.md", "report.html", "run.log", "energy.md", "energy.csv", "energy.png", "plan"}
+    assert expected | {f"routes_{name}.png" for name in planners} <= names
+    assert list(planner_rows(shipped_run)) == planners
+    for name in ["energy.png", *(f"routes_{name}.png" for name in planners)]:
+        assert (shipped_run / name).read_bytes().startswith(PNG_MAGIC)
+    assert not any(name.startswith(".") for name in names), "a temporary file of an atomic write was left behind"
+    log = (shipped_run / "run.log").read_text()
+    for step in ("[1/4] plan", "[2/4] learned planner: shipped checkpoint dc50", "[3/4] compare", "[4/4] report"):
+        assert step in log
+    markdown = (shipped_run / "report.md").read_text()
+    assert summary_of(markdown) in log
+    for section in ("## Plan", "## Why: the planner's trace", "## Comparison on 2 held-out instances", "## Plots"):
+        assert section in markdown
+    assert "armait/UavDataCollection-v0" in markdown and "submit_spec" in markdown  # the plan and its trace
+    assert not (shipped_run / "learning_curve.png").exists()  # nothing was trained
+
+
+def test_summary_sentence_agrees_with_the_table(shipped_run: Path) -> None:
+    markdown = (shipped_run / "report.md").read_text()
+    summary = summary_of(markdown)
+    match = SUMMARY.search(summary)
+    assert match, summary
+    header, rows = report_table(markdown)
+    energy, solve_time = header.index("energy (Wh)"), header.index("solve time (s)")
+    learned = float(rows[LEARNED][energy])
+    pyvrp, greedy = float(rows["pyvrp"][energy]), float(rows["greedy"][energy])
+    assert float(match["x"]) == learned and match["t"] == rows[LEARNED][solve_time]
+    assert float(match["pyvrp"]) == pyvrp and float(match["greedy"]) == greedy
+    assert int(match["n"]) == 2
+    above_pyvrp = 100 * (learned - pyvrp) / pyvrp
+    below_greedy = 100 * (greedy - learned) / greedy
+    assert match["y"] == f"{abs(above_pyvrp):.1f}" and match["ydir"] == ("below" if above_pyvrp < 0 else "above")
+    assert match["z"] == f"{abs(below_greedy):.1f}" and match["zdir"] == ("below" if below_greedy > 0 else "above")
+    page = (shipped_run / "report.html").read_text()
+    first = re.search(r'<p class="summary">(.*?)</p>', page, flags=re.S)
+    assert first and html.unescape(first[1]) == summary
+
+
+class _References(HTMLParser):
+    """Every tag and every attribute that can make a browser fetch something."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.tags: list[str] = []
+        self.references: list[tuple[str, str, str]] = []
+        self.images: list[str] = []
+
+    def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
+        self.tags.append(tag)
+        for name, value in attrs:
+            if name in ("src", "href", "srcset", "data", "poster", "action", "background"):
+                self.references.append((tag, name, value or ""))
+            if tag == "img" and name == "src":
+                self.images.append(value or "")
+
+
+def test_report_html_is_self_contained(shipped_run: Path) -> None:
+    page = (shipped_run / "report.html").read_text()
+    parser = _References()
+    parser.feed(page)
+    assert not {"script", "link", "iframe", "object", "embed"} & set(parser.tags)
+    assert "url(" not in page and "@import" not in page
+    assert parser.references and all(name == "src" and tag == "img" for tag, name, _ in parser.references)
+    # Each embedded image is the PNG file report.md links to, in the same order.
+    linked = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", (shipped_run / "report.md").read_text())
+    assert len(linked) == len(parser.images) >= 5
+    for name, src in zip(linked, parser.images, strict=True):
+        prefix = "data:image/png;base64,"
+        assert src.startswith(prefix)
+        assert base64.b64decode(src[len(prefix) :], validate=True) == (shipped_run / name).read_bytes()
+
+
+def test_learned_planner_and_baselines_on_the_fixed_instances(shipped_run: Path) -> None:
+    rows = planner_rows(shipped_run)
+    assert float(rows[LEARNED]["invalid_actions"]) == 0.0
+    assert float(rows[LEARNED]["uncollected"]) == 0.0
+    assert float(rows["pyvrp"]["uncollected"]) == 0.0
+    pyvrp = float(rows["pyvrp"]["energy_wh"])
+    assert 0 < pyvrp < float(rows["sweep"]["energy_wh"])
+    assert pyvrp < float(rows["greedy"]["energy_wh"])
+
+
+def chromium() -> str | None:
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        if found := shutil.which(name):
+            return found
+    return "/usr/bin/chromium" if Path("/usr/bin/chromium").is_file() else None
+
+
+#: Appended to a copy of the report: marks <body> with "loaded/total" images once the page has loaded.
+IMAGE_CHECK = """<script>
+window.addEventListener("load", () => {
+  const images = Array.from(document.images);
+  const loaded = images.filter((image) => image.complete && image.naturalWidth > 0).length;
+  document.body.setAttribute("data-images-loaded", loaded + "/" + images.length);
+});
+</script>"""
+
+
+@pytest.mark.skipif(chromium() is None, reason="no Chromium here (Debian: apt-get install -y chromium)")
+def test_report_html_renders_in_headless_chromium(shipped_run: Path, tmp_path: Path) -> None:
+    page = (shipped_run / "report.html").read_text()
+    copy = tmp_path / "report.html"  # beside nothing else: the images can only come from the page itself
+    copy.write_text(page.replace("</body>", IMAGE_CHECK + "</body>"))
+    command = [
+        str(chromium()),
+        "--headless",
+        "--no-sandbox",  # root in a container
+        "--disable-gpu",
+        "--disable-dev-shm-usage",
+        f"--user-data-dir={tmp_path / 'profile'}",
+        "--virtual-time-budget=30000",
+        "--dump-dom",
+        copy.as_uri(),
+    ]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=180, check=False)
+    assert result.returncode == 0, result.stderr[-2000:]
+    marked = re.search(r'data-images-loaded="(\d+)/(\d+)"', result.stdout)
+    assert marked, f"the load handler never ran: {result.stdout[:500]!r} {result.stderr[-1000:]!r}"
+    loaded, total = int(marked[1]), int(marked[2])
+    assert total == page.count("<img ") >= 5
+    assert loaded == total
+
+
+def test_run_rejects_bad_input_on_stderr_without_writing(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    cases = [
+        (["run", "asdf qwerty", "--out", str(tmp_path / "m")], "mission", tmp_path / "m"),
+        (["run", MISSION, "--out", str(blocker / "sub")], "--out", blocker / "sub"),
+        (["run", MISSION, "--search", "beam", "--out", str(tmp_path / "s")], "--search", tmp_path / "s"),
+        (["run", MISSION, "--instances", "0", "--out", str(tmp_path / "i")], "--instances", tmp_path / "i"),
+        (["run", MISSION, "--timesteps", "0", "--out", str(tmp_path / "t")], "--timesteps", tmp_path / "t"),
+        (["run", MISSION, "--time-limit", "0", "--out", str(tmp_path / "l")], "--time-limit", tmp_path / "l"),
+    ]
+    for argv, word, out in cases:
+        assert main(argv) == 2, argv
+        captured = capsys.readouterr()
+        assert captured.err.startswith("armait run: error: ") and word in captured.err, captured.err
+        assert "Traceback" not in captured.err + captured.out
+        assert not out.exists()
+    with pytest.raises(SystemExit) as exit_info:  # argparse's own errors have the same form
+        main(["run", "--timesteps", "many"])
+    assert exit_info.value.code == 2 and "armait run: error: " in capsys.readouterr().err
+
+
+def test_a_mission_the_planner_cannot_complete_leaves_no_folder(
+    tmp_path: Path, qdrant: str, capsys: pytest.CaptureFixture
+) -> None:
+    out = tmp_path / "missing"
+    mission = "Dispatch UAVs to collect data from IoT devices, minimising energy"
+    assert main(["run", mission, "--out", str(out), "--qdrant-path", qdrant]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("armait run: error: missing critical parameter") and "n_uavs" in err
+    assert not out.exists()
+
+
+def test_summary_sentence_says_below_and_rejects_a_zero_reference() -> None:
+    header = ["planner", "energy (Wh)", "solve time (s)"]
+    cells = [[LEARNED, "9.00", "1.50"], ["pyvrp", "10.00", "2.00"], ["greedy", "9.00", "0.01"]]
+    sentence = summary_sentence(header, cells, True, 1, "test")
+    assert "9.00 Wh on average over 1 held-out instance," in sentence
+    assert "10.0 % below PyVRP (10.00 Wh)" in sentence and "0.0 % above greedy (9.00 Wh)" in sentence
+    with pytest.raises(ValueError, match="positive"):
+        percent_change(1.0, 0.0)
+
+
+def test_mec_comparison_records_trajectories_and_summarises_in_joules() -> None:
+    from armait.run import compare
+    from envs.mec_baselines import RandomMoves
+    from sb3_tgrpo.zoo.pipeline import mec_row
+
+    spec = SimpleNamespace(env_id="armait/UavMec-v0", env_kwargs={"n_ues": 12, "n_uavs": 2, "n_slots": 4})
+    args = SimpleNamespace(instances=2, seed=3, time_limit=0.1)
+    result = compare(RandomMoves(), spec, args, lambda message: None)  # a stand-in for the learned planner
+    assert not result["routing"]
+    paths, results = result["paths"], result["results"]
+    assert list(paths) == [LEARNED, "all_local", "random_moves", "kmeans_hover", "greedy_move"]
+    start = result["instances"][0]["uav_xy"]
+    for name, path in paths.items():
+        if name == "all_local":  # flies its own env copy and hovers: only the start
+            assert path.shape == (1, 2, 2)
+        else:
+            assert path.shape == (5, 2, 2)
+            np.testing.assert_allclose(path[-1], results[name][0]["uav_xy"])
+        np.testing.assert_allclose(path[0], start)
+    assert not np.allclose(paths[LEARNED][1], start)  # random moves did move: the steps were recorded
+    rows = [mec_row(name, infos) for name, infos in results.items()]
+    header = ["planner", *(title for _, title, _ in MEC_REPORT_COLUMNS)]
+    cells = format_cells(rows, MEC_REPORT_COLUMNS)
+    sentence = summary_sentence(header, cells, False, 2, "test")
+    energy = float(cells[0][1])
+    greedy = float(next(row for row in cells if row[0] == "greedy_move")[1])
+    change = percent_change(energy, greedy)
+    assert f"spends {cells[0][1]} J of episode UE energy" in sentence
+    assert f"{abs(change):.1f} % {'below' if change < 0 else 'above'} greedy_move ({greedy:.0f} J)" in sentence
+    assert all(name in sentence for name in ("all_local", "random_moves", "kmeans_hover"))
+    env = result["env"]
+    png = trajectory_plot(result["instances"][0], paths[LEARNED], env.coverage_radius, env.area, LEARNED, energy)
+    assert png.startswith(PNG_MAGIC)
+
+
+def test_learning_curve_merges_the_monitor_files_in_time_order(tmp_path: Path) -> None:
+    (tmp_path / "0.monitor.csv").write_text('#{"t_start": 0}\nr,l,t\n-5.0,8,1.0\n-3.0,8,3.0\n')
+    (tmp_path / "1.monitor.csv").write_text('#{"t_start": 0}\nr,l,t\n-4.0,6,2.0\n')
+    steps, returns = read_monitor_episodes(tmp_path)
+    np.testing.assert_array_equal(steps, [8, 14, 22])
+    np.testing.assert_array_equal(returns, [-5.0, -4.0, -3.0])
+    assert learning_curve_plot(steps, returns).startswith(PNG_MAGIC)
+
+
+def test_run_trains_when_asked_and_reports_the_learning_curve(tmp_path: Path, qdrant: str) -> None:
+    out = tmp_path / "trained"
+    mission = MISSION.replace("Dispatch 4 UAVs", "Dispatch 2 UAVs").replace("20 IoT devices", "8 IoT devices")
+    argv = ["run", mission, "--out", str(out), "--timesteps", "64", "--instances", "1", "--time-limit", "0.1"]
+    assert main([*argv, "--threads", "1", "--qdrant-path", qdrant]) == 0
+    assert (out / "learning_curve.png").read_bytes().startswith(PNG_MAGIC)
+    assert list((out / "logs" / "tgrpo").glob("*/*.monitor.csv"))
+    markdown = (out / "report.md").read_text()
+    assert "trained here for 64 steps" in summary_of(markdown) and "(learning_curve.png)" in markdown
+    assert "[2/4] train: T-GRPO + MAIT for 64 steps" in (out / "run.log").read_text()
+    assert float(planner_rows(out)[LEARNED]["invalid_actions"]) == 0.0
