@@ -179,6 +179,17 @@ RECIPES: dict[str, Recipe] = {
         decay_timesteps=2_000_000,
         init_from="training_state/dc100_6875400.pt",
     ),
+    # The paper's N = 500 itself (three tours), from the N = 200 planner: at 500 slots the N = 200 planner's greedy
+    # plans were still 38 % above PyVRP, no better than the greedy heuristic.
+    "dc500": Recipe(
+        "dc500",
+        {"n_devices": 500, "n_uavs": 4},
+        n_groups=2,
+        learning_rate=1e-4,
+        final_learning_rate=1e-5,
+        decay_timesteps=4_000_000,
+        init_from="training_state/dc200_2021400.pt",
+    ),
 }
 
 
