@@ -33,13 +33,15 @@ def test_checkpoint_beats_greedy_on_fixed_instances(name):
 def test_checkpoint_for_picks_the_smallest_that_serves():
     assert checkpoint_for(20).stem == "dc50"
     assert checkpoint_for(51).stem == "dc100"
-    assert checkpoint_for(500).stem == "dc100"
+    assert checkpoint_for(100).stem == "dc100"
+    assert checkpoint_for(101).stem == "dc200"
+    assert checkpoint_for(500).stem == "dc200"
     with pytest.raises(ValueError, match="no shipped checkpoint serves 501 devices"):
         checkpoint_for(501)
 
 
-def test_the_n100_checkpoint_serves_the_papers_scale():
-    planner = load_planner(shipped_path("dc100"), "greedy", n_devices=500)
+def test_the_n200_checkpoint_serves_the_papers_scale():
+    planner = load_planner(shipped_path("dc200"), "greedy", n_devices=500)
     assert planner.max_devices == 500
     env = UavDataCollectionEnv(n_devices=500, n_uavs=4)
     instance = env.sample_instance(seed=SEEDS[0])

@@ -14,9 +14,9 @@ from armait.planner import LearnedPlanner, read_checkpoint, trained_max_devices
 
 FOLDER = Path(__file__).resolve().parent
 
-#: name -> the largest N each shipped Case 2 checkpoint serves. MAIT's weights do not depend on N, so the N = 100
+#: name -> the largest N each shipped Case 2 checkpoint serves. MAIT's weights do not depend on N, so the N = 200
 #: checkpoint is rebuilt with 500 token slots for the paper's scale (docs/pretrained.md gives its measured gap).
-SHIPPED: dict[str, int] = {"dc50": 50, "dc100": 500}
+SHIPPED: dict[str, int] = {"dc50": 50, "dc100": 100, "dc200": 500}
 
 #: ``--search`` presets, sized for at most about 2 s per instance on this 2-core CPU: a budget of rollout steps
 #: (rollouts x N) shared out as (search, n_samples, n_starts) for an instance of N devices.
