@@ -58,6 +58,8 @@ class InstanceMemo:
             table.move_to_end(key)
         while len(table) > max(self.capacity, len(keys)):
             table.popitem(last=False)
+        if len(keys) == 1:  # a single rollout's instance: a view, no copy (callers never write to it)
+            return table[keys[0]].unsqueeze(0)
         return th.stack([table[key] for key in keys])
 
 

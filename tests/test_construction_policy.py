@@ -202,10 +202,11 @@ def _rollout_logits(policy, envs, steps: int, memo: bool) -> list[th.Tensor]:
     return out
 
 
-def test_inference_memo_serves_the_same_logits_and_follows_weight_changes():
+@pytest.mark.parametrize("n_envs", [1, 4])  # one instance (a view of the memo) and several (stacked)
+def test_inference_memo_serves_the_same_logits_and_follows_weight_changes(n_envs):
     policy = make_policy(ENV_KWARGS, TINY_POLICY)
     extractor = policy.features_extractor
-    envs = DataCollectionVecEnv(4, **ENV_KWARGS)
+    envs = DataCollectionVecEnv(n_envs, **ENV_KWARGS)
 
     def compare() -> list[th.Tensor]:
         envs.seed(7)
