@@ -7,7 +7,7 @@ The same as ``armait enjoy``. See docs/training.md.
 
 import sys
 
-from sb3_tgrpo.zoo.cli import enjoy_main
+from armait.zoo.cli import enjoy_main
 
 if __name__ == "__main__":
     sys.exit(enjoy_main(sys.argv[1:]))

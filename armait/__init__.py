@@ -1,5 +1,13 @@
-"""The armait application layer: trained planners (recipes, training runs, checkpoints) and their inference search.
+"""The armait application layer, on top of the algorithm, policy, env and planner packages.
+
+- :mod:`armait.cli`: the one ``armait`` command line;
+- :mod:`armait.run` and :mod:`armait.pipeline`: the main job (plan, learned planner, comparison) and its report
+  (:mod:`armait.report`);
+- :mod:`armait.zoo`: the rl-baselines3-zoo layer (``armait train``/``tune``/``enjoy``), with its hyperparameter
+  files as package data in ``armait/zoo_configs/``;
+- trained planners: recipes, training runs, checkpoints and their inference search.
 
 ``sb3_tgrpo`` stays a pure SB3 algorithm package and ``armait_policies`` a pure policy package; this package puts them
-to work on the case-study envs.
+to work on the case-study envs. ``rag`` imports only this package's leaf modules (:mod:`armait.redact`,
+:mod:`armait.zoo.hyperparams`).
 """

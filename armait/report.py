@@ -27,7 +27,7 @@ import numpy as np
 
 from envs.cli import atomic_write_bytes
 
-#: The learned planner's row name in every table (the name ``sb3_tgrpo.zoo.pipeline`` gives it).
+#: The learned planner's row name in every table (the name ``armait.pipeline`` gives it).
 LEARNED = "mait+tgrpo"
 
 #: Columns of the data-collection table: (row key, header, format). ``armait demo``'s columns plus invalid actions.
@@ -164,7 +164,6 @@ def energy_bar_chart(names: Sequence[str], energies: Sequence[float], unit: str)
 
 def route_plot(instance: dict[str, np.ndarray], info: dict[str, Any], name: str) -> bytes:
     """A planner's routes on one instance (``envs.plotting.plot_routes``), titled with its energy."""
-    _pyplot()  # before envs.plotting imports pyplot
     from envs.plotting import plot_routes
 
     title = f"{name}: {info['energy_wh']:.2f} Wh, {info['uncollected']} uncollected"
@@ -180,7 +179,6 @@ def trajectory_plot(
     :param radius: the coverage radius in metres.
     :param area: the area's width and height in metres.
     """
-    _pyplot()
     from envs.plotting import plot_coverage
 
     figure = plot_coverage(

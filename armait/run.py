@@ -9,7 +9,7 @@
    summary sentence, then the plan and why (the planner's trace), the table and PNG plots; ``DIR/energy.{md,csv}``
    hold the table and ``DIR/run.log`` a plain log of the run.
 
-The steps are ``armait demo``'s (:mod:`sb3_tgrpo.zoo.pipeline`); this command adds the report, progress and the log.
+The steps are ``armait demo``'s (:mod:`armait.pipeline`); this command adds the report, progress and the log.
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import os
 import sys
 import tempfile
 import time
@@ -150,7 +149,7 @@ class Learned:
 
 def learned_planner(spec: Any, hyperparams: Path, args: argparse.Namespace, out: Path, log: RunLog) -> Learned:
     """The shipped checkpoint's planner that serves ``spec``, or a T-GRPO model trained here."""
-    from sb3_tgrpo.zoo.pipeline import TrainedPlanner, shipped_planner, train
+    from armait.pipeline import TrainedPlanner, shipped_planner, train
 
     train_here = args.train or args.timesteps is not None
     try:
@@ -184,7 +183,7 @@ def compare(learned: Baseline, spec: Any, args: argparse.Namespace, log: Callabl
     per planner and (MEC) the first instance's UAV paths per planner."""
     from tqdm import tqdm
 
-    from sb3_tgrpo.zoo.pipeline import comparison_planners, fly, held_out_instances
+    from armait.pipeline import comparison_planners, fly, held_out_instances
 
     try:
         env = gym.make(spec.env_id, **spec.env_kwargs).unwrapped
@@ -218,6 +217,7 @@ def build_blocks(
     """The report's blocks, its summary sentence, the table's rows (unformatted) and its cells (header first)."""
     import yaml
 
+    from armait.pipeline import mec_row
     from armait.report import (
         MEC_REPORT_COLUMNS,
         ROUTE_REPORT_COLUMNS,
@@ -233,7 +233,6 @@ def build_blocks(
         trace_lines,
         trajectory_plot,
     )
-    from sb3_tgrpo.zoo.pipeline import mec_row
 
     routing, env, instances, results = (comparison[key] for key in ("routing", "env", "instances", "results"))
     columns = ROUTE_REPORT_COLUMNS if routing else MEC_REPORT_COLUMNS
@@ -331,13 +330,12 @@ def build_blocks(
 
 def execute(args: argparse.Namespace) -> int:
     """The run, raising :class:`RunError` for what the user can fix."""
-    # Before rag imports haystack, whose telemetry would otherwise try the network.
-    os.environ.setdefault("HAYSTACK_TELEMETRY_ENABLED", "False")
+    # rag's modules switch Haystack's telemetry off before they import it (rag.offline)
+    from armait.pipeline import plan
     from armait.report import MEC_REPORT_COLUMNS, ROUTE_REPORT_COLUMNS, make_readable, markdown_table, write_report
     from envs.cli import write_tables
     from rag.agent import PlanningError
     from rag.mission import MissionError, validate_mission
-    from sb3_tgrpo.zoo.pipeline import plan
 
     validate_args(args)
     try:
@@ -388,7 +386,7 @@ def run_command(args: argparse.Namespace) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``armait run``."""
-    from sb3_tgrpo.zoo.pipeline import DEFAULT_MISSION
+    from armait.pipeline import DEFAULT_MISSION
 
     run = subparsers.add_parser(
         "run",

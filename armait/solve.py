@@ -190,7 +190,7 @@ def run_solve(args: argparse.Namespace) -> int:
             raise InputError("--instances needs --json OUT.json")
         return solve_instances(args)
     except InputError as error:
-        print(f"armait solve: {error}", file=sys.stderr)
+        print(f"armait solve: error: {error}", file=sys.stderr)
         return 2
 
 

@@ -189,13 +189,13 @@ def run(args: argparse.Namespace) -> int:
         if not args.pyvrp_s > 0:
             raise ValueError(f"--pyvrp-s must be > 0, got {args.pyvrp_s}")
     except ValueError as error:
-        print(f"armait train-planner: {error}", file=sys.stderr)
+        print(f"armait train-planner: error: {error}", file=sys.stderr)
         return 2
     th.set_num_threads(args.threads)
     try:
         train_planner(recipe, args.out, args.timesteps, args.seed, args.chunk, args.pyvrp_s)
     except ValueError as error:
-        print(f"armait train-planner: {error}", file=sys.stderr)
+        print(f"armait train-planner: error: {error}", file=sys.stderr)
         return 2
     return 0
 

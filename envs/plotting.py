@@ -1,17 +1,38 @@
-"""Matplotlib figures of planned or flown UAV routes (used by ``render``, the demo and ``enjoy``)."""
+"""Matplotlib figures of planned or flown UAV routes (used by ``render``, the demo and ``enjoy``).
+
+The figures are plain :class:`matplotlib.figure.Figure` objects, not pyplot's: they need no GUI backend and no
+``matplotlib.use`` (importing this module leaves the process's backend alone), ``savefig`` renders them with Agg, and
+nothing keeps them alive once the caller drops them.
+"""
 
 from __future__ import annotations
 
 import matplotlib
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
+
+def new_map(figsize: tuple[float, float] = (6, 6)) -> tuple[Figure, Axes]:
+    """A figure with one axes, outside pyplot.
+
+    :param figsize: width and height in inches.
+    :return: the figure and its axes.
+    """
+    figure = Figure(figsize=figsize)
+    return figure, figure.subplots()
 
 
-def finish_axes(figure: Figure, axes: plt.Axes, title: str, equal: bool = True) -> None:
-    """The common frame of every armait map: metres on both axes, a title and a small legend."""
+def finish_axes(figure: Figure, axes: Axes, title: str, equal: bool = True) -> None:
+    """The common frame of every armait map: metres on both axes, a title and a small legend.
+
+    :param figure: the figure.
+    :param axes: its axes.
+    :param title: the title.
+    :param equal: the same scale on both axes.
+    """
     if equal:
         axes.set_aspect("equal")
     axes.set_xlabel("x (m)")
@@ -36,8 +57,8 @@ def plot_routes(
     """
     depot, xy, data = instance["depot_xy"], instance["devices_xy"], instance["data_mb"]
     visited = np.zeros(len(xy), dtype=bool)
-    figure, axes = plt.subplots(figsize=(6, 6))
-    colours = plt.get_cmap("tab10")
+    figure, axes = new_map()
+    colours = matplotlib.colormaps["tab10"]
     for k, route in enumerate(routes):
         if not route:
             continue
@@ -71,10 +92,10 @@ def plot_coverage(ue_xy: np.ndarray, uav_xy: np.ndarray, radius: float, area: np
     :param title: figure title.
     """
     covered = (np.linalg.norm(ue_xy[:, None, :] - uav_xy[None, :, :], axis=2) <= radius).any(axis=1)
-    figure, axes = plt.subplots(figsize=(6, 6))
-    colours = plt.get_cmap("tab10")
+    figure, axes = new_map()
+    colours = matplotlib.colormaps["tab10"]
     for k, (x, y) in enumerate(uav_xy):
-        axes.add_patch(plt.Circle((x, y), radius, color=colours(k % 10), alpha=0.15))
+        axes.add_patch(Circle((x, y), radius, color=colours(k % 10), alpha=0.15))
         axes.scatter([x], [y], marker="^", s=70, color=colours(k % 10), edgecolors="black", zorder=4)
     axes.scatter(ue_xy[covered, 0], ue_xy[covered, 1], s=10, c="black", label=f"covered ({int(covered.sum())})")
     axes.scatter(
@@ -92,8 +113,11 @@ def plot_coverage(ue_xy: np.ndarray, uav_xy: np.ndarray, radius: float, area: np
 
 
 def figure_to_rgb(figure: Figure) -> np.ndarray:
-    """Render a figure to an (H, W, 3) uint8 array and close it."""
-    figure.canvas.draw()
-    image = np.asarray(figure.canvas.buffer_rgba())[..., :3].copy()
-    plt.close(figure)
-    return image
+    """Render a figure to an (H, W, 3) uint8 array with Agg.
+
+    :param figure: the figure.
+    :return: its pixels.
+    """
+    canvas = FigureCanvasAgg(figure)
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[..., :3].copy()

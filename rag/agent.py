@@ -21,16 +21,19 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from haystack.components.agents import Agent
-from haystack.dataclasses import ChatMessage
-from haystack.tools import Tool
-
 from rag import cards
 from rag.knowledge_base import LIBRARIES, KnowledgeBase
 from rag.llm import LLMConfig, build_chat_generator
 from rag.mission import SCENARIOS, MissionError, parse_mission, rewrite, to_number
+from rag.offline import quiet_haystack
 from rag.session import AskFn, Question, Session
 from rag.spec import TaskSpec, check_counts, rules_of, verify_spec
+
+quiet_haystack()  # before Haystack's first import, which reads the telemetry switch
+
+from haystack.components.agents import Agent  # noqa: E402
+from haystack.dataclasses import ChatMessage  # noqa: E402
+from haystack.tools import Tool  # noqa: E402
 
 #: Tool calls one agent run may make: each round needs about 12 (searches, list_tools, submit).
 MAX_AGENT_STEPS = 40

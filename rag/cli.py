@@ -1,4 +1,5 @@
-"""``armait plan "<mission>" -o DIR``: write ``spec.yaml``, ``hyperparams.yml`` and ``trace.json``.
+"""``armait plan "<mission>" -o DIR``: write ``spec.yaml``, ``hyperparams.yml`` and ``trace.json``; ``armait
+ingest``: (re)build the knowledge base the planner retrieves from.
 
 Exit status: 0 on success; 2 on bad input (an empty, garbage or overlong mission, a value out of range, missing
 critical parameters under ``--non-interactive``, an output folder that would be overwritten without ``--force``);
@@ -22,7 +23,9 @@ from typing import Any
 
 import yaml
 
+# Both are leaf modules (no import of rag or the application), so rag stays below the application layer.
 from armait.redact import redact_text, redact_url
+from armait.zoo.hyperparams import check_literal
 from rag.mission import MissionError, to_number, validate_mission
 from rag.session import Question
 
@@ -72,6 +75,16 @@ def check_qdrant_url(url: str) -> None:
         raise ValueError(f"--qdrant-url {redact_url(url)!r} has no host name")
     if port == 0:
         raise ValueError(f"--qdrant-url {redact_url(url)!r} has port 0")
+
+
+def check_qdrant_path(path: str | os.PathLike | None) -> None:
+    """Refuse a ``--qdrant-path`` that exists and is not a folder, before the embedding model is loaded.
+
+    :param path: the ``--qdrant-path`` value, or ``None`` for the default folder.
+    :raises ValueError: naming the path.
+    """
+    if path is not None and Path(path).exists() and not Path(path).is_dir():
+        raise ValueError(f"--qdrant-path {str(path)!r} exists and is not a folder")
 
 
 def prompt_user(questions: list[Question]) -> dict[str, str]:
@@ -146,7 +159,6 @@ def write_outputs(folder: Path, texts: dict[str, str]) -> None:
 def render_outputs(result: Any) -> dict[str, str]:
     """The three files' text; the hyperparameter file is checked to hold literals and to round-trip through YAML."""
     from rag.spec import hyperparams
-    from sb3_tgrpo.zoo.hyperparams import check_literal
 
     config = hyperparams(result.spec)
     check_literal(config, where="hyperparams.yml")
@@ -157,10 +169,23 @@ def render_outputs(result: Any) -> dict[str, str]:
     return {"spec.yaml": spec_text, "hyperparams.yml": text, "trace.json": json.dumps(result.trace, indent=2) + "\n"}
 
 
-def _fail(code: int, message: str) -> int:
+def _fail(code: int, message: str, command: str = "plan") -> int:
     # errors of the Qdrant client or an LLM endpoint may quote its URL, password included
-    print(f"armait plan: error: {redact_text(message)}", file=sys.stderr)
+    print(f"armait {command}: error: {redact_text(message)}", file=sys.stderr)
     return code
+
+
+def _check_store(qdrant_url: str | None, collection: str | None) -> None:
+    """Refuse a bad ``--qdrant-url`` or ``--collection`` before anything is loaded.
+
+    :param qdrant_url: the ``--qdrant-url`` value, or ``None`` for local mode.
+    :param collection: the ``--collection`` value.
+    :raises ValueError: naming the option and its value.
+    """
+    if qdrant_url is not None:
+        check_qdrant_url(qdrant_url)
+    if not re.fullmatch(r"[A-Za-z0-9_-]+", collection or ""):
+        raise ValueError(f"--collection must be letters, digits, '_' or '-', got {collection!r}")
 
 
 def run_plan(args: argparse.Namespace) -> int:
@@ -171,10 +196,8 @@ def run_plan(args: argparse.Namespace) -> int:
         if not 1 <= args.max_rounds <= 10:
             raise ValueError(f"--max-rounds must be in [1, 10], got {args.max_rounds}")
         overrides = _parse_sets(args.set or [])
-        if args.qdrant_url is not None:
-            check_qdrant_url(args.qdrant_url)
-        if not re.fullmatch(r"[A-Za-z0-9_-]+", args.collection or ""):
-            raise ValueError(f"--collection must be letters, digits, '_' or '-', got {args.collection!r}")
+        _check_store(args.qdrant_url, args.collection)
+        check_qdrant_path(args.qdrant_path)
         output = Path(args.output)
         _check_output(output, args.force)
         from rag.llm import LLMConfig
@@ -227,6 +250,27 @@ def run_plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_ingest(args: argparse.Namespace) -> int:
+    """Handler of ``armait ingest``; returns the exit status (2: a bad option, 1: the store cannot be used)."""
+    try:
+        _check_store(args.qdrant_url, args.collection)
+        check_qdrant_path(args.qdrant_path)
+    except ValueError as error:
+        return _fail(2, str(error), command="ingest")
+    from rag.knowledge_base import KnowledgeBase
+
+    try:
+        with KnowledgeBase(path=args.qdrant_path, url=args.qdrant_url, collection=args.collection) as kb:
+            report = kb.ingest()
+    except Exception as error:
+        if not (_is_qdrant_error(error) or isinstance(error, (OSError, RuntimeError))):
+            raise
+        where = f"the Qdrant server at {redact_url(args.qdrant_url)}" if args.qdrant_url else "the knowledge base"
+        return _fail(1, f"cannot use {where}: {type(error).__name__}: {error}", command="ingest")
+    print(f"wrote {len(report.written)}, unchanged {report.unchanged}, deleted {len(report.deleted)}")
+    return 0
+
+
 def _is_qdrant_error(error: BaseException) -> bool:
     """Whether ``error`` comes from the Qdrant client or the connection under it (a server that is down, a name that
     does not resolve, a server that answers something else)."""
@@ -235,7 +279,17 @@ def _is_qdrant_error(error: BaseException) -> bool:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add the ``plan`` subcommand to an ``argparse`` subparsers object."""
+    """Add the ``plan`` and ``ingest`` subcommands to an ``argparse`` subparsers object.
+
+    :param subparsers: the object ``ArgumentParser.add_subparsers()`` returned.
+    """
+    ingest = subparsers.add_parser(
+        "ingest", help="(re)build the planner's knowledge base; only changed documents are embedded"
+    )
+    ingest.add_argument("--qdrant-path", default=None, help="local Qdrant folder (default: the user cache dir)")
+    ingest.add_argument("--qdrant-url", default=None, help="a Qdrant server instead of local mode")
+    ingest.add_argument("--collection", default="armait_knowledge", help="Qdrant collection name")
+    ingest.set_defaults(handler=run_ingest)
     parser = subparsers.add_parser(
         "plan",
         help="turn a plain-language UAV mission into a spec and rl-zoo YAML",

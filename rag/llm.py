@@ -16,14 +16,17 @@ import os
 from dataclasses import dataclass
 from typing import Any
 
-from haystack import component
-from haystack.components.generators.chat import FallbackChatGenerator, OpenAIChatGenerator
-from haystack.dataclasses import ChatMessage, ToolCall
-from haystack.utils import Secret
-
 from armait.redact import redact_text, redact_url
+from rag.offline import quiet_haystack
 from rag.planner import OfflinePlanner
 from rag.session import Session
+
+quiet_haystack()  # before Haystack's first import, which reads the telemetry switch
+
+from haystack import component  # noqa: E402
+from haystack.components.generators.chat import FallbackChatGenerator, OpenAIChatGenerator  # noqa: E402
+from haystack.dataclasses import ChatMessage, ToolCall  # noqa: E402
+from haystack.utils import Secret  # noqa: E402
 
 ENV_URL, ENV_MODEL, ENV_API_KEY = "ARMAIT_LLM_URL", "ARMAIT_LLM_MODEL", "ARMAIT_LLM_API_KEY"
 

@@ -398,6 +398,9 @@ Embedder = Callable[[Sequence[str]], list[list[float]]]
 @functools.lru_cache(maxsize=1)
 def default_embedder() -> Embedder:
     """The knowledge base's offline MiniLM embedder (loaded once per process, shared with retrieval)."""
+    from rag.offline import quiet_haystack
+
+    quiet_haystack()  # before Haystack's first import, which reads the telemetry switch
     from haystack import Document
 
     from rag.knowledge_base import default_embedders

@@ -19,13 +19,16 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from haystack import component
-from haystack.dataclasses import ChatMessage, ToolCall
-
 from rag import cards
 from rag.knowledge_base import parse_rules
+from rag.offline import quiet_haystack
 from rag.session import Session
 from rag.spec import pick_architecture, pick_by_action, rules_of
+
+quiet_haystack()  # before Haystack's first import, which reads the telemetry switch
+
+from haystack import component  # noqa: E402
+from haystack.dataclasses import ChatMessage, ToolCall  # noqa: E402
 
 PLANNER_NAME = "armait-offline-planner"
 SCENARIO_WORDS = {"data_collection": "IoT data collection", "mec": "mobile edge computing MEC"}

@@ -10,10 +10,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from haystack import Document
-
 from rag.mission import StructuredQuery
+from rag.offline import quiet_haystack
 from rag.spec import Finding, TaskSpec
+
+quiet_haystack()  # before Haystack's first import, which reads the telemetry switch
+
+from haystack import Document  # noqa: E402
 
 #: A user prompt: receives the questions, returns one raw answer string per question name.
 AskFn = Callable[[list["Question"]], dict[str, str]]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import csv
 
-from armait_cli import main
+from armait.cli import main
 
 MISSION = (
     "Dispatch 2 UAVs to collect data from 8 IoT devices in a 300 x 300 m area, 20 MB storage per UAV, "
@@ -29,9 +29,11 @@ def test_demo_plans_trains_and_compares(tmp_path):
 
 def test_demo_rejects_bad_arguments_and_missions(tmp_path, capsys):
     assert main(["demo", "--timesteps", "0", "--out", str(tmp_path / "x")]) == 2
-    assert "--timesteps" in capsys.readouterr().out
+    captured = capsys.readouterr()
+    assert captured.err.startswith("armait demo: error: --timesteps") and captured.out == ""
     assert main(["demo", "--mission", "asdf qwerty", "--out", str(tmp_path / "y")]) == 2
-    assert "mission" in capsys.readouterr().out
+    captured = capsys.readouterr()
+    assert captured.err.startswith("armait demo: error: ") and "mission" in captured.err and captured.out == ""
     assert not (tmp_path / "y").exists()
 
 

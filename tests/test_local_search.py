@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from armait_cli import main
+from armait.cli import main
 from envs.baselines import RouteSolver
 from envs.data_collection import UavDataCollectionEnv
 from envs.solvers import GreedySolver, LocalSearchPolish, SweepSolver, plan_cost_j

@@ -199,7 +199,7 @@ def test_verifier_names_each_problem(kb):
 
 
 def test_hyperparams_are_literal_and_round_trip(kb, tmp_path):
-    from sb3_tgrpo.zoo.hyperparams import check_literal, load_hyperparams
+    from armait.zoo.hyperparams import check_literal, load_hyperparams
 
     spec = plan_mission(CASE_1_MEC, kb).spec
     config = hyperparams(spec)

@@ -19,6 +19,7 @@ os.environ.setdefault("HAYSTACK_TELEMETRY_ENABLED", "False")
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+from armait.cli import main  # noqa: E402
 from armait.report import (  # noqa: E402
     LEARNED,
     MEC_REPORT_COLUMNS,
@@ -29,7 +30,6 @@ from armait.report import (  # noqa: E402
     summary_sentence,
     trajectory_plot,
 )
-from armait_cli import main  # noqa: E402
 
 #: Served by the shipped dc50 checkpoint (4 UAVs, N <= 50), so nothing is trained.
 MISSION = (
@@ -256,9 +256,9 @@ def test_summary_sentence_says_below_and_rejects_a_zero_reference() -> None:
 
 
 def test_mec_comparison_records_trajectories_and_summarises_in_joules() -> None:
+    from armait.pipeline import mec_row
     from armait.run import compare
     from envs.mec_baselines import RandomMoves
-    from sb3_tgrpo.zoo.pipeline import mec_row
 
     spec = SimpleNamespace(env_id="armait/UavMec-v0", env_kwargs={"n_ues": 12, "n_uavs": 2, "n_slots": 4})
     args = SimpleNamespace(instances=2, seed=3, time_limit=0.1)

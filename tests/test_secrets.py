@@ -67,7 +67,7 @@ def test_redacted_command_reads_the_process_command_line(monkeypatch: pytest.Mon
 
 
 def test_split_storage_hands_rl_zoo_the_redacted_url() -> None:
-    from sb3_tgrpo.zoo.experiment import split_storage
+    from armait.zoo.experiment import split_storage
 
     url = "postgresql://u:s3cret@h/db"
     argv, storage = split_storage(["--algo", "a2c", "--storage", url, "-optimize"])
@@ -78,7 +78,7 @@ def test_split_storage_hands_rl_zoo_the_redacted_url() -> None:
 
 
 def test_storage_errors_name_the_url_without_its_password() -> None:
-    from sb3_tgrpo.zoo.tune import make_storage
+    from armait.zoo.tune import make_storage
 
     with pytest.raises(ValueError, match="storage must be") as raised:
         make_storage("redis://user:s3cret@localhost:6379")
@@ -88,9 +88,11 @@ def test_storage_errors_name_the_url_without_its_password() -> None:
 def test_tune_takes_the_storage_from_the_environment(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from sb3_tgrpo.zoo import cli, tune
+    from armait import cli
+    from armait.zoo import cli as zoo_cli
+    from armait.zoo import tune
 
-    assert cli.STORAGE_ENV == tune.STORAGE_ENV == "ARMAIT_STORAGE"
+    assert zoo_cli.STORAGE_ENV == tune.STORAGE_ENV == "ARMAIT_STORAGE"
     monkeypatch.setenv("ARMAIT_STORAGE", "redis://user:s3cret@localhost/0")
     assert tune.resolve_storage(None) == "redis://user:s3cret@localhost/0"
     assert tune.resolve_storage("flag.log") == "flag.log"  # the flag wins

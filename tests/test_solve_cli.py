@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
+from armait.cli import main
 from armait.planner import LearnedPlanner, make_policy
 from armait.recipes import CPU_POLICY
-from armait_cli import main
 from envs.data_collection import UavDataCollectionEnv
 from envs.solvers import GreedySolver
 

@@ -29,7 +29,7 @@ def test_vec_env_reset_consumes_the_private_per_env_seed_list():
 
 
 def test_rl_zoo_experiment_manager_hooks_keep_their_signatures():
-    """``sb3_tgrpo.zoo.experiment`` overrides these ``ExperimentManager`` methods and swaps ``train``'s global."""
+    """``armait.zoo.experiment`` overrides these ``ExperimentManager`` methods and swaps ``train``'s global."""
     import rl_zoo3.train
     from rl_zoo3.exp_manager import ExperimentManager
 

@@ -9,9 +9,9 @@ import optuna
 import pytest
 import yaml
 
-from sb3_tgrpo.zoo.hyperparams import check_literal, dump_hyperparams, load_hyperparams, parse_literal
-from sb3_tgrpo.zoo.registry import ZOO_CONFIG_DIR
-from sb3_tgrpo.zoo.samplers import convert_tgrpo_params, group_size_choices, sample_tgrpo_params
+from armait.zoo.hyperparams import check_literal, dump_hyperparams, load_hyperparams, parse_literal
+from armait.zoo.registry import ZOO_CONFIG_DIR
+from armait.zoo.samplers import convert_tgrpo_params, group_size_choices, sample_tgrpo_params
 
 SECTION = {
     "n_envs": 8,
@@ -165,7 +165,7 @@ def test_converter_names_missing_parameters() -> None:
 
 
 def test_train_defaults() -> None:
-    from sb3_tgrpo.zoo.experiment import merge_policy_kwargs, with_defaults
+    from armait.zoo.experiment import merge_policy_kwargs, with_defaults
 
     assert with_defaults([]) == [
         "--algo",

@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from sb3_tgrpo.zoo.enjoy import read_run_config
-from sb3_tgrpo.zoo.hyperparams import load_hyperparams, parse_literal
-from sb3_tgrpo.zoo.registry import ZOO_CONFIG_DIR
+from armait.zoo.enjoy import read_run_config
+from armait.zoo.hyperparams import load_hyperparams, parse_literal
+from armait.zoo.registry import ZOO_CONFIG_DIR
 
 N_TIMESTEPS = 2000
 #: small instances of the armait envs (the env id, and so its YAML section, is the one under test)
@@ -48,7 +48,7 @@ def _zoo_pairs() -> list:
 
 def train(algo: str, env_id: str, log_folder: Path, *extra: str) -> Path:
     """Run train.py in-process with small overrides and return the run folder."""
-    from sb3_tgrpo.zoo.experiment import run_train
+    from armait.zoo.experiment import run_train
 
     section = load_hyperparams(ZOO_CONFIG_DIR / f"{algo}.yml")[env_id]
     params = [*TINY[algo], TINY_MAIT if "MaitPolicy" in section["policy"] else TINY_MLP]
@@ -79,8 +79,8 @@ def test_short_train(tmp_path: Path, algo: str, env_id: str) -> None:
 
 def test_default_config_then_enjoy(tmp_path: Path) -> None:
     """`python train.py --algo tgrpo --env armait/UavDataCollection-v0` takes tgrpo.yml by itself; then enjoy."""
-    from sb3_tgrpo.zoo.enjoy import enjoy
-    from sb3_tgrpo.zoo.experiment import run_train
+    from armait.zoo.enjoy import enjoy
+    from armait.zoo.experiment import run_train
 
     argv = ["--algo", "tgrpo", "--env", "armait/UavDataCollection-v0", "-n", "400", "-f", str(tmp_path)]
     argv += [
@@ -104,7 +104,7 @@ def test_default_config_then_enjoy(tmp_path: Path) -> None:
 
 
 def test_enjoy_plots_the_continuous_env(tmp_path: Path) -> None:
-    from sb3_tgrpo.zoo.cli import enjoy_main
+    from armait.zoo.cli import enjoy_main
 
     run = train("a2c", "armait/UavMec-v0", tmp_path)
     out = tmp_path / "mec.png"
@@ -113,7 +113,7 @@ def test_enjoy_plots_the_continuous_env(tmp_path: Path) -> None:
 
 
 def test_unsafe_config_is_refused_before_rl_zoo_evals_it(tmp_path: Path) -> None:
-    from sb3_tgrpo.zoo.experiment import run_train
+    from armait.zoo.experiment import run_train
 
     conf = tmp_path / "evil.yml"
     marker = tmp_path / "pwned"
@@ -135,8 +135,8 @@ def test_unsafe_config_is_refused_before_rl_zoo_evals_it(tmp_path: Path) -> None
 
 def test_yaml_env_kwargs_reach_the_eval_env(tmp_path: Path) -> None:
     """Without --env-kwargs rl-zoo would evaluate on the env's defaults (500 devices vs 8 tokens: a shape error)."""
-    from sb3_tgrpo.zoo.experiment import run_train
-    from sb3_tgrpo.zoo.hyperparams import dump_hyperparams
+    from armait.zoo.experiment import run_train
+    from armait.zoo.hyperparams import dump_hyperparams
 
     conf = tmp_path / "a2c.yml"
     section = {"n_envs": 2, "n_timesteps": 200, "policy": "MultiInputPolicy", "policy_kwargs": {"net_arch": [16]}}
@@ -152,7 +152,7 @@ def test_a_config_without_n_timesteps_names_the_file(tmp_path: Path) -> None:
     import subprocess
     import sys
 
-    from sb3_tgrpo.zoo.experiment import run_train
+    from armait.zoo.experiment import run_train
 
     conf = tmp_path / "short.yml"
     conf.write_text(yaml.safe_dump({"CartPole-v1": {"policy": "MlpPolicy", "n_envs": 1}}))

@@ -24,8 +24,8 @@ import optuna
 import pytest
 from optuna.trial import TrialState
 
-from sb3_tgrpo.zoo.hyperparams import dump_hyperparams
-from sb3_tgrpo.zoo.tune import StudyOptions, make_storage
+from armait.zoo.hyperparams import dump_hyperparams
+from armait.zoo.tune import StudyOptions, make_storage
 
 REPO = Path(__file__).resolve().parents[1]
 POSTGRES_URL = os.environ.get("ARMAIT_TEST_POSTGRES", "postgresql://postgres@127.0.0.1:5432/test")
@@ -55,9 +55,9 @@ def _states(study: optuna.Study) -> dict[TrialState, list[optuna.trial.FrozenTri
 
 
 def test_three_trial_study_report_and_trial_id_zero(tmp_path: Path) -> None:
-    from sb3_tgrpo.zoo.cli import main
-    from sb3_tgrpo.zoo.enjoy import read_run_config
-    from sb3_tgrpo.zoo.experiment import run_train
+    from armait.cli import main
+    from armait.zoo.enjoy import read_run_config
+    from armait.zoo.experiment import run_train
 
     argv = ["tune", "--env", "armait/UavDataCollection-v0", "--n-trials", "3", "-n", "96", "--n-evaluations", "1"]
     argv += ["--eval-episodes", "1", "--sampler", "random", "--seed", "0", "--num-threads", "1", "-f", str(tmp_path)]
@@ -119,7 +119,7 @@ def _worker(
     folder: Path, storage: str | None, study_name: str, n_trials: int, seed: int, steps: int = 1000
 ) -> list[str]:
     """An ``armait tune`` worker process on the cheap CartPole/A2C study (see :func:`_tune_args`)."""
-    return [sys.executable, "-m", "sb3_tgrpo.zoo.cli", *_tune_args(folder, storage, study_name, n_trials, seed, steps)]
+    return [sys.executable, "-m", "armait.cli", *_tune_args(folder, storage, study_name, n_trials, seed, steps)]
 
 
 def _run_two_workers(folder: Path, storage: str, study_name: str) -> None:
@@ -148,8 +148,21 @@ def test_two_workers_share_one_postgres_study(tmp_path: Path) -> None:
             optuna.delete_study(study_name=name, storage=make_storage(POSTGRES_URL))
 
 
-def _wait_for_running_trial(storage: str, name: str, worker: subprocess.Popen, timeout: float = 120.0) -> None:
-    """Block until the worker has completed a trial and started the next one."""
+def _has_heartbeat(storage: str, trial: optuna.trial.FrozenTrial) -> bool:
+    """Whether an RDB storage holds a heartbeat of ``trial`` (always True for a journal, which keeps none)."""
+    rdb = make_storage(storage)
+    if not isinstance(rdb, optuna.storages.RDBStorage):
+        return True
+    import sqlalchemy
+
+    query = sqlalchemy.text("SELECT 1 FROM trial_heartbeats WHERE trial_id = :trial_id")
+    with rdb.engine.connect() as connection:
+        return connection.execute(query, {"trial_id": trial._trial_id}).first() is not None
+
+
+def _wait_for_running_trial(storage: str, name: str, worker: subprocess.Popen, timeout: float = 300.0) -> None:
+    """Block until the worker has completed a trial and started the next one, and (RDB) that one has sent its first
+    heartbeat: a trial killed before its first heartbeat has none to go stale, so no worker would ever fail it."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         assert worker.poll() is None, "the worker ended before it could be killed"
@@ -157,10 +170,11 @@ def _wait_for_running_trial(storage: str, name: str, worker: subprocess.Popen, t
             grouped = _states(_study(storage, name))
         except KeyError:  # the worker has not created the study yet
             grouped = {}
-        if grouped and grouped[TrialState.COMPLETE] and grouped[TrialState.RUNNING]:
+        running = grouped.get(TrialState.RUNNING, [])
+        if grouped and grouped[TrialState.COMPLETE] and running and _has_heartbeat(storage, running[0]):
             return
         time.sleep(0.05)
-    raise AssertionError("no trial started after a completed one")
+    raise AssertionError("no trial started (with a heartbeat) after a completed one")
 
 
 @pytest.mark.parametrize(
@@ -236,8 +250,8 @@ import gc, json, sys, time, traceback
 from pathlib import Path
 import torch._dynamo
 import rl_zoo3.train
-import sb3_tgrpo.zoo.experiment
-from sb3_tgrpo.zoo.cli import main
+import armait.zoo.experiment
+from armait.cli import main
 folder, index, repetitions = Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
 (folder / f"ready{index}").touch()
 for repetition in range(repetitions):
@@ -407,7 +421,7 @@ def test_no_storage_password_in_files_study_attributes_or_output(tmp_path: Path)
 def test_fail_stale_frees_a_killed_workers_trial_budget_on_a_journal(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from sb3_tgrpo.zoo.cli import main
+    from armait.cli import main
 
     storage, name = str(tmp_path / "journal.log"), "stale"
     study = optuna.create_study(storage=make_storage(storage), study_name=name, direction="maximize")

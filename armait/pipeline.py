@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -30,14 +29,19 @@ DEFAULT_MISSION = (
 def plan(mission: str, out: Path, qdrant_path: str | None = None) -> tuple[Any, Path]:
     """Run the offline agentic planner; write spec.yaml, hyperparams.yml and trace.json to ``out``.
 
+    :param mission: the mission in plain language.
+    :param out: the folder of the three files.
     :param qdrant_path: the knowledge base's Qdrant folder (default: under the user's cache directory).
+    :return: the spec and the path of the hyperparameter file.
+    :raises ValueError: naming the mission or the folder that is wrong (a ``MissionError`` for the mission).
     """
     from rag.agent import plan_mission
-    from rag.cli import render_outputs, write_outputs
+    from rag.cli import check_qdrant_path, render_outputs, write_outputs
     from rag.knowledge_base import KnowledgeBase
     from rag.mission import validate_mission
 
     validate_mission(mission)
+    check_qdrant_path(qdrant_path)
     with KnowledgeBase(path=qdrant_path) as kb:
         kb.ingest()
         result = plan_mission(mission, kb, ask=None)
@@ -60,8 +64,8 @@ def train(
     """
     from rl_zoo3.utils import EnvironmentName
 
-    from sb3_tgrpo.zoo.enjoy import find_run
-    from sb3_tgrpo.zoo.experiment import run_train
+    from armait.zoo.enjoy import find_run
+    from armait.zoo.experiment import run_train
 
     argv = ["--algo", "tgrpo", "--env", env_id, "-conf", str(hyperparams), "-n", str(timesteps)]
     argv += ["--seed", str(seed), "-f", str(log_folder), "--num-threads", str(threads), "--eval-freq", "-1"]
@@ -178,25 +182,24 @@ def compare(learned: Baseline, spec: Any, out: Path, n_instances: int, seed: int
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    """Handler of ``armait demo``."""
+    """Handler of ``armait demo``.
+
+    :param args: the parsed ``armait demo`` arguments.
+    :return: 0.
+    :raises ValueError: naming the option or the mission that is wrong.
+    """
     from armait.checkpoints import SEARCH_PRESETS
-    from rag.mission import MissionError
 
     if args.search not in SEARCH_PRESETS:
-        print(f"armait demo: --search must be one of {list(SEARCH_PRESETS)}, got {args.search!r}", file=sys.stderr)
-        return 2
+        raise ValueError(f"--search must be one of {list(SEARCH_PRESETS)}, got {args.search!r}")
     if args.timesteps < 1 or args.instances < 1 or not args.time_limit > 0:
-        print(
-            f"armait demo: --timesteps and --instances must be >= 1 and --time-limit > 0, got {args.timesteps}, "
+        raise ValueError(
+            f"--timesteps and --instances must be >= 1 and --time-limit > 0, got {args.timesteps}, "
             f"{args.instances}, {args.time_limit}"
         )
-        return 2
     out = Path(args.out)
-    try:
-        spec, hyperparams = plan(args.mission, out / "plan", args.qdrant_path)
-    except (MissionError, ValueError) as error:
-        print(f"armait demo: {error}")
-        return 2
+    # MissionError is a ValueError: armait.cli reports it as "armait demo: error: ..." with exit status 2
+    spec, hyperparams = plan(args.mission, out / "plan", args.qdrant_path)
     print(
         f"[1/3] plan: {spec.env_id} {spec.env_kwargs}; MAIT {spec.model.n_layers} layers at "
         f"{spec.model.attention_ratio} attention, {spec.model.head} head; T-GRPO G={spec.training.group_size}"

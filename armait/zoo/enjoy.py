@@ -21,7 +21,7 @@ import yaml
 from huggingface_sb3 import EnvironmentName
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 
-from sb3_tgrpo.zoo.registry import register_zoo
+from armait.zoo.registry import register_zoo
 
 
 @dataclass
@@ -154,9 +154,9 @@ def plot_episode(episode: Episode, out: str | Path) -> Path:
     :return: ``out``.
     :raises ValueError: when the episode has neither routes nor positions to draw.
     """
-    import matplotlib.pyplot as plt
+    import matplotlib
 
-    from envs.plotting import finish_axes, plot_routes  # selects the Agg backend
+    from envs.plotting import finish_axes, new_map, plot_routes
 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -164,11 +164,11 @@ def plot_episode(episode: Episode, out: str | Path) -> Path:
     if "routes" in episode.final_info and episode.instance is not None:
         figure = plot_routes(episode.instance, episode.final_info["routes"], title=title)
     elif episode.path is not None:
-        figure, axes = plt.subplots(figsize=(6, 6))
+        figure, axes = new_map()
         if episode.instance is not None and "ue_xy" in episode.instance:
             ues = episode.instance["ue_xy"]
             axes.scatter(ues[:, 0], ues[:, 1], s=8, c="grey", label=f"UEs ({len(ues)})")
-        colours = plt.get_cmap("tab10")
+        colours = matplotlib.colormaps["tab10"]
         agent_name = "UAV" if "uav_xy" in episode.final_info else "vehicle"
         for agent in range(episode.path.shape[1]):
             xy = episode.path[:, agent]
@@ -178,8 +178,7 @@ def plot_episode(episode: Episode, out: str | Path) -> Path:
         finish_axes(figure, axes, title, equal=episode.instance is not None)
     else:
         raise ValueError(f"{episode.env_id}: the episode has no routes and no positions to plot")
-    figure.savefig(out, dpi=120)
-    plt.close(figure)
+    figure.savefig(out, dpi=120)  # a plain Figure: Agg renders it, and nothing holds it once it goes out of scope
     return out
 
 

@@ -1,6 +1,7 @@
-"""``armait tune`` and ``armait enjoy``: the subcommands this package adds to the ``armait`` command line.
+"""``armait train``, ``armait tune`` and ``armait enjoy``: the rl-zoo layer's commands of the ``armait`` command line.
 
-``armait_cli.py`` calls :func:`register` with its subparsers; each subcommand sets ``handler(args) -> int``.
+:mod:`armait.cli` calls :func:`register` with its subparsers; each subcommand sets ``handler(args) -> int``, and
+a ``ValueError`` it raises becomes ``armait <command>: error: ...`` with exit status 2 there.
 """
 
 from __future__ import annotations
@@ -8,9 +9,9 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 
-from sb3_tgrpo.zoo.registry import DEFAULT_ALGO, DEFAULT_ENV
+from armait.zoo.registry import DEFAULT_ALGO, DEFAULT_ENV
 
-#: the environment variable of the study storage (as in :mod:`sb3_tgrpo.zoo.tune`, which is heavy to import here)
+#: the environment variable of the study storage (as in :mod:`armait.zoo.tune`, which is heavy to import here)
 STORAGE_ENV = "ARMAIT_STORAGE"
 
 
@@ -83,8 +84,8 @@ def tune_handler(args: argparse.Namespace) -> int:
     """Run (or join) an Optuna study over the layer ratio and write its report; 2 on a bad storage or option."""
     import sys
 
-    from sb3_tgrpo.zoo.experiment import run_train
-    from sb3_tgrpo.zoo.tune import StudyOptions, resolve_storage, storage_kind
+    from armait.zoo.experiment import run_train
+    from armait.zoo.tune import StudyOptions, resolve_storage, storage_kind
 
     storage = resolve_storage(args.storage)
     try:
@@ -118,8 +119,13 @@ def _add_enjoy_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def enjoy_handler(args: argparse.Namespace) -> int:
-    """Replay one episode of a trained agent and save the trajectory plot."""
-    from sb3_tgrpo.zoo.enjoy import enjoy
+    """Replay one episode of a trained agent and save the trajectory plot.
+
+    :param args: the parsed ``armait enjoy`` arguments.
+    :return: 0.
+    :raises ValueError: naming the run, model or algorithm that is missing.
+    """
+    from armait.zoo.enjoy import enjoy
 
     enjoy(
         args.algo,
@@ -134,11 +140,33 @@ def enjoy_handler(args: argparse.Namespace) -> int:
     return 0
 
 
+def train_handler(args: argparse.Namespace) -> int:
+    """Run rl-zoo's trainer (``train.py``) on the arguments after ``armait train``.
+
+    :param args: the parsed arguments; ``args.extra_args`` holds rl-zoo's options, which rl-zoo parses itself.
+    :return: 0.
+    :raises ValueError: naming the config or option that is wrong.
+    """
+    from armait.zoo.experiment import run_train
+
+    return run_train(list(args.extra_args), prog="armait train")
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``tune`` and ``enjoy`` to the ``armait`` command line.
+    """Add ``train``, ``tune`` and ``enjoy`` to the ``armait`` command line.
 
     :param subparsers: the object ``ArgumentParser.add_subparsers()`` returned.
     """
+    train = subparsers.add_parser(
+        "train",
+        help="train with rl-zoo (train.py's options; armait train --help lists them)",
+        description="rl-baselines3-zoo's trainer with T-GRPO and the armait envs registered; every option of "
+        "rl-zoo's train.py works. Defaults: --algo tgrpo, --env armait/UavDataCollection-v0, --conf-file "
+        "<zoo_configs>/<algo>.yml.",
+        # rl-zoo parses the options itself, --help included
+        add_help=False,
+    )
+    train.set_defaults(handler=train_handler, pass_through=True)
     tune = subparsers.add_parser(
         "tune",
         help="Optuna study over MAIT's attention:Mamba layer ratio (rl-zoo -optimize)",
@@ -154,19 +182,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def enjoy_main(argv: Sequence[str] | None = None) -> int:
-    """``enjoy.py``'s entry point: the ``armait enjoy`` arguments, without the subcommand."""
+    """``enjoy.py``'s entry point: the ``armait enjoy`` arguments, without the subcommand.
+
+    :param argv: the arguments (default: ``sys.argv[1:]``).
+    :return: the exit status: 0, or 2 with ``enjoy.py: error: ...`` on stderr.
+    """
+    import sys
+
     parser = argparse.ArgumentParser(prog="enjoy.py", description=enjoy_handler.__doc__)
     _add_enjoy_arguments(parser)
-    return enjoy_handler(parser.parse_args(argv))
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m sb3_tgrpo.zoo.cli {tune,enjoy} ...``: the two subcommands without the rest of ``armait``."""
-    parser = argparse.ArgumentParser(prog="python -m sb3_tgrpo.zoo.cli")
-    register(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    return int(args.handler(args))
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    try:
+        return enjoy_handler(parser.parse_args(argv))
+    except (ValueError, OSError) as error:
+        print(f"enjoy.py: error: {error}", file=sys.stderr)
+        return 2

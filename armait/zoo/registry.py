@@ -7,14 +7,38 @@ all it takes (rl-zoo's "SBX" guide does the same).
 
 from __future__ import annotations
 
+import os
+from importlib import resources
 from pathlib import Path
 
 #: ``train.py``'s defaults when ``--algo`` / ``--env`` are not given.
 DEFAULT_ALGO = "tgrpo"
 DEFAULT_ENV = "armait/UavDataCollection-v0"
 
-#: The repository's rl-zoo hyperparameter files (``<algo>.yml``), the default ``--conf-file`` of ``train.py``.
-ZOO_CONFIG_DIR = Path(__file__).resolve().parents[2] / "zoo_configs"
+#: The shipped hyperparameter files, package data of :mod:`armait` (rl-zoo reads them by path, so the package must
+#: live on disk, as pip installs it, not in a zip).
+ZOO_CONFIG_DIR = Path(str(resources.files("armait").joinpath("zoo_configs")))
+
+#: The environment variable that names another folder of ``<algo>.yml`` files for the default ``--conf-file``.
+ZOO_CONFIGS_ENV = "ARMAIT_ZOO_CONFIGS"
+
+
+def zoo_config_dir() -> Path:
+    """The folder of rl-zoo hyperparameter files (``<algo>.yml``) that gives ``train.py`` its default ``--conf-file``.
+
+    ``$ARMAIT_ZOO_CONFIGS`` when it is set, else the ``zoo_configs`` package data of :mod:`armait`, which a checkout,
+    an editable install and a wheel all hold at the same place inside the package.
+
+    :return: the folder.
+    :raises ValueError: when ``$ARMAIT_ZOO_CONFIGS`` is set but is not a folder.
+    """
+    explicit = os.environ.get(ZOO_CONFIGS_ENV)
+    if explicit:
+        path = Path(explicit).expanduser()
+        if not path.is_dir():
+            raise ValueError(f"{ZOO_CONFIGS_ENV}={explicit!r} is not a folder of <algo>.yml files")
+        return path
+    return ZOO_CONFIG_DIR
 
 
 def register_envs() -> None:
@@ -30,8 +54,8 @@ def register_algos() -> None:
     from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
     from rl_zoo3.utils import ALGOS
 
+    from armait.zoo.samplers import convert_tgrpo_params, sample_tgrpo_params
     from sb3_tgrpo.tgrpo import TGRPO
-    from sb3_tgrpo.zoo.samplers import convert_tgrpo_params, sample_tgrpo_params
 
     ALGOS["tgrpo"] = TGRPO
     HYPERPARAMS_SAMPLER["tgrpo"] = sample_tgrpo_params

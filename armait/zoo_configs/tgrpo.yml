@@ -1,5 +1,5 @@
 # T-GRPO hyperparameters, rl-zoo format (python train.py --algo tgrpo --env <id>; this file is the default -conf).
-# Literal values only: sb3_tgrpo.zoo.hyperparams.check_literal refuses anything rl-zoo would have to eval().
+# Literal values only: armait.zoo.hyperparams.check_literal refuses anything rl-zoo would have to eval().
 # n_envs = n_groups * group_size. An episode ends by itself (one round = one episode per env), so n_steps is an
 # upper bound on the episode length.
 
@@ -52,7 +52,7 @@ armait/UavDataCollection-v0:
     n_uavs: 4
 
 # Case 2 at the paper's scale (Table IV: N = 500). rl-zoo keys hyperparameters by env id, so the second scale is
-# a second id of the same env, registered by sb3_tgrpo.zoo.registry with these env_kwargs as its defaults.
+# a second id of the same env, registered by armait.zoo.registry with these env_kwargs as its defaults.
 armait/UavDataCollection500-v0:
   n_envs: 8
   n_timesteps: !!float 4e6

@@ -2,7 +2,7 @@
 
 :class:`ArmaitExperimentManager` is rl-zoo3's ``ExperimentManager`` with these changes:
 
-- the hyperparameter section a run uses is checked with :func:`~sb3_tgrpo.zoo.hyperparams.check_literal` before
+- the hyperparameter section a run uses is checked with :func:`~armait.zoo.hyperparams.check_literal` before
   rl-zoo eval()s its strings;
 - ``--trial-id`` loads every trial id, 0 included (rl-zoo tests ``if self.trial_id:`` and so skips trial 0), and
   takes the default storage and study name when they are not given;
@@ -10,7 +10,7 @@
 - a trial's sampled ``policy_kwargs`` are merged over the YAML's instead of replacing them (rl-zoo's update is
   shallow, which would drop e.g. MAIT's encoder settings);
 - studies default to a journal file under ``logs/optuna/``, RDB URLs get heartbeats with retries of stale trials,
-  and the report (:func:`~sb3_tgrpo.zoo.tune.write_report`) has the best trial and a PNG against attention_ratio;
+  and the report (:func:`~armait.zoo.tune.write_report`) has the best trial and a PNG against attention_ratio;
 - the storage may come from ``$ARMAIT_STORAGE`` (``--storage`` wins); workers started together on a new study all
   join it; and no password of a storage URL reaches what rl-zoo or armait writes or prints (``args.yml``,
   ``command.txt``, the study's ``command`` attribute, the report, the log lines).
@@ -36,9 +36,9 @@ from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 from stable_baselines3.common.vec_env import VecEnv
 
 from armait.redact import redact_argv, redact_url, redacted_command
-from sb3_tgrpo.zoo.hyperparams import check_literal, parse_literal
-from sb3_tgrpo.zoo.registry import DEFAULT_ALGO, DEFAULT_ENV, ZOO_CONFIG_DIR, register_zoo
-from sb3_tgrpo.zoo.tune import (
+from armait.zoo.hyperparams import check_literal, parse_literal
+from armait.zoo.registry import DEFAULT_ALGO, DEFAULT_ENV, register_zoo, zoo_config_dir
+from armait.zoo.tune import (
     StudyOptions,
     default_journal_path,
     default_study_name,
@@ -154,7 +154,7 @@ class ArmaitExperimentManager(ExperimentManager):
 
     def _save_config(self, saved_hyperparams: dict[str, Any]) -> None:
         """rl-zoo's ``config.yml`` as a plain mapping (rl-zoo would tag it as an OrderedDict), which
-        :func:`~sb3_tgrpo.zoo.enjoy.read_run_config` reads without constructing Python objects."""
+        :func:`~armait.zoo.enjoy.read_run_config` reads without constructing Python objects."""
         super()._save_config(dict(saved_hyperparams))
 
     def load_trial(
@@ -220,10 +220,13 @@ class ArmaitExperimentManager(ExperimentManager):
 
 def with_defaults(argv: Sequence[str]) -> list[str]:
     """Add armait's defaults to a ``train.py`` command line: ``--algo tgrpo``, ``--env
-    armait/UavDataCollection-v0`` and ``--conf-file zoo_configs/<algo>.yml``, each only when it is absent.
+    armait/UavDataCollection-v0`` and ``--conf-file <zoo_configs>/<algo>.yml``, each only when it is absent.
+
+    ``<zoo_configs>`` is :func:`~armait.zoo.registry.zoo_config_dir`: ``$ARMAIT_ZOO_CONFIGS``, else the shipped files.
 
     :param argv: the arguments (without the program name).
     :return: the arguments with the defaults appended.
+    :raises ValueError: when ``$ARMAIT_ZOO_CONFIGS`` is not a folder.
     """
     parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
     parser.add_argument("--algo")
@@ -237,10 +240,24 @@ def with_defaults(argv: Sequence[str]) -> list[str]:
         argv += ["--env", DEFAULT_ENV]
     if known.conf_file is None:
         algo = known.algo or DEFAULT_ALGO
-        config = ZOO_CONFIG_DIR / f"{algo}.yml"
+        config = zoo_config_dir() / f"{algo}.yml"
         if config.is_file():
             argv += ["--conf-file", str(config)]
     return argv
+
+
+def check_conf_file(argv: Sequence[str]) -> None:
+    """Refuse a YAML ``--conf-file`` that does not exist, before rl-zoo creates the run's folders and then fails on
+    it with a bare ``FileNotFoundError`` (a Python module path, which rl-zoo also takes, is left to rl-zoo).
+
+    :param argv: ``train.py`` arguments.
+    :raises ValueError: naming the file.
+    """
+    parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    parser.add_argument("-conf", "--conf-file")
+    conf_file = parser.parse_known_args(argv)[0].conf_file
+    if conf_file is not None and conf_file.endswith((".yml", ".yaml")) and not Path(conf_file).is_file():
+        raise ValueError(f"--conf-file {conf_file!r} is not a file")
 
 
 #: ``--storage`` and the abbreviations of it that rl-zoo's parser (``allow_abbrev``) accepts
@@ -266,7 +283,9 @@ def split_storage(argv: Sequence[str]) -> tuple[list[str], str | None]:
     return argv, storage
 
 
-def run_train(argv: Sequence[str] | None = None, study_options: StudyOptions | None = None) -> int:
+def run_train(
+    argv: Sequence[str] | None = None, study_options: StudyOptions | None = None, prog: str | None = None
+) -> int:
     """Run rl-zoo3's ``train`` with tgrpo registered and :class:`ArmaitExperimentManager`.
 
     rl-zoo writes its parsed arguments (``args.yml``) and the process's command line (``command.txt``, W&B) into
@@ -276,19 +295,25 @@ def run_train(argv: Sequence[str] | None = None, study_options: StudyOptions | N
     :param argv: ``train.py`` arguments (default: ``sys.argv[1:]``), see ``python train.py --help``; without
         ``--storage``, ``$ARMAIT_STORAGE`` (when set) is the study storage.
     :param study_options: heartbeat settings for ``-optimize`` with an RDB ``--storage``.
+    :param prog: the program name in rl-zoo's usage and argument errors (default: ``sys.argv[0]``).
     :return: the exit status (0).
+    :raises ValueError: naming a bad option or config file.
     """
     import rl_zoo3.train
 
     register_zoo()
-    argv, storage_url = split_storage(with_defaults(sys.argv[1:] if argv is None else argv))
+    argv = with_defaults(sys.argv[1:] if argv is None else argv)
+    check_conf_file(argv)
+    argv, storage_url = split_storage(argv)
     manager: Callable[..., ArmaitExperimentManager] = functools.partial(
         ArmaitExperimentManager, study_options=study_options, storage_url=storage_url
     )
     saved_manager, saved_argv = rl_zoo3.train.ExperimentManager, sys.argv
     saved_orig_argv = getattr(sys, "orig_argv", None)
     rl_zoo3.train.ExperimentManager = manager  # train() builds its manager through this module global
-    sys.argv = [saved_argv[0] if saved_argv else "train.py", *argv]  # train() parses sys.argv
+    if prog is None:
+        prog = saved_argv[0] if saved_argv else "train.py"
+    sys.argv = [prog, *argv]  # train() parses sys.argv
     if saved_orig_argv is not None:
         sys.orig_argv = redact_argv(saved_orig_argv)
     try:

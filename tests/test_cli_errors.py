@@ -1,0 +1,83 @@
+"""Every ``armait`` command reports a bad input or argument as ``armait <command>: error: ...`` on stderr, exit 2."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from armait.cli import build_parser, main
+
+#: A config file rl-zoo would eval() into a call: check_literal refuses it before training starts.
+NOT_LITERAL = 'armait/UavMec-v0:\n  n_timesteps: 10\n  policy_kwargs: "dict(activation_fn=nn.ReLU)"\n'
+
+#: command -> arguments with one bad input (a file that is wrong, missing or in the way); ``{tmp}`` is a folder,
+#: ``{file}`` a regular file, ``{bad_yml}`` a config with a non-literal value.
+BAD_INPUTS = {
+    "plan": ["Dispatch 4 UAVs to collect data from 50 IoT devices", "-o", "{file}"],
+    "ingest": ["--qdrant-path", "{file}"],
+    "run": ["--out", "{tmp}/out", "--qdrant-path", "{file}"],
+    "demo": ["--out", "{tmp}/out", "--qdrant-path", "{file}"],
+    "train": ["--algo", "a2c", "--env", "armait/UavMec-v0", "-conf", "{bad_yml}", "-f", "{tmp}/logs"],
+    "tune": ["--algo", "a2c", "--env", "armait/UavMec-v0", "-conf", "{tmp}/missing.yml", "-f", "{tmp}/logs"],
+    "enjoy": ["-f", "{tmp}/no-runs"],
+    "solve": ["--instances", "{file}", "--json", "{tmp}/out.json"],
+    "train-planner": ["--recipe", "no-such-recipe", "--out", "{tmp}/run"],
+}
+
+
+def _args(template: list[str], tmp_path: Path) -> list[str]:
+    (tmp_path / "file.txt").write_text("not a folder, not JSON\n")
+    (tmp_path / "bad.yml").write_text(NOT_LITERAL)
+    names = {"tmp": str(tmp_path), "file": str(tmp_path / "file.txt"), "bad_yml": str(tmp_path / "bad.yml")}
+    return [argument.format(**names) for argument in template]
+
+
+def test_every_command_has_a_bad_input_case() -> None:
+    assert set(build_parser().commands) == set(BAD_INPUTS)
+
+
+@pytest.mark.parametrize("command", list(BAD_INPUTS))
+def test_bad_input_is_an_error_line_and_exit_2(
+    command: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.chdir(tmp_path)  # whatever a command writes by default lands here
+    status = main([command, *_args(BAD_INPUTS[command], tmp_path)])
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if not line.startswith("Loading weights")]  # the embedder's bar
+    assert status == 2, err
+    assert lines and lines[0].startswith(f"armait {command}: error: "), err
+    assert "Traceback" not in err
+
+
+@pytest.mark.parametrize("command", [name for name in BAD_INPUTS if name != "train"])
+def test_bad_argument_is_an_error_line_and_exit_2(command: str, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as raised:
+        main([command, "--no-such-option", "1"])
+    err = capsys.readouterr().err
+    assert raised.value.code == 2
+    assert err.startswith(f"armait {command}: error: "), err  # unrecognized, or a required one missing
+
+
+def test_train_passes_its_options_to_rl_zoo(capsys: pytest.CaptureFixture[str]) -> None:
+    """rl-zoo parses ``armait train``'s options: its usage comes first, then the same error line."""
+    with pytest.raises(SystemExit) as raised:
+        main(["train", "--algo", "no-such-algo"])
+    assert raised.value.code == 2
+    assert "armait train: error: argument --algo: invalid choice" in capsys.readouterr().err
+
+
+def test_console_script_enjoy_without_a_run_has_no_traceback(tmp_path: Path) -> None:
+    """The case that printed a traceback: ``armait enjoy`` with no run, through the installed program."""
+    program = Path(sys.executable).with_name("armait")
+    command = [str(program)] if program.is_file() else [sys.executable, "-m", "armait.cli"]
+    env = {**os.environ, "HAYSTACK_TELEMETRY_ENABLED": "False"}
+    result = subprocess.run(
+        [*command, "enjoy", "-f", str(tmp_path)], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300
+    )
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.startswith("armait enjoy: error: no run of tgrpo"), result.stderr
+    assert "Traceback" not in result.stderr and result.stdout == ""
