@@ -13,12 +13,12 @@
 from __future__ import annotations
 
 import argparse
-import statistics
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from envs.baselines import Baseline, PolicyBaseline
+from envs.contract import unwrapped_armait_env
 
 DEFAULT_MISSION = (
     "Dispatch 4 UAVs to collect data from 50 IoT devices in a 1000 x 1000 m area, 150 MB storage per UAV, "
@@ -98,14 +98,11 @@ MEC_COLUMNS = (
 
 
 def mec_row(name: str, infos: list[dict[str, Any]]) -> dict[str, Any]:
-    """Mean figures of an MEC planner over episodes (final ``info`` dicts)."""
-    return {
-        "planner": name,
-        "energy_j": statistics.mean(info["episode_energy_j"] for info in infos),
-        "offloaded": statistics.mean(info["episode_n_offloaded"] for info in infos),
-        "boundary_violations": statistics.mean(info["episode_boundary_violations"] for info in infos),
-        "solve_time_s": statistics.mean(info["solve_time_s"] for info in infos),
-    }
+    """Mean figures of an MEC planner over episodes (final ``info`` dicts): the env's result row
+    (``envs.contract.ArmaitEnv.result_row``)."""
+    from envs.mec import UavMecEnv
+
+    return UavMecEnv.result_row(name, infos)
 
 
 def shipped_planner(spec: Any, search: str) -> Baseline | None:
@@ -134,7 +131,7 @@ def comparison_planners(learned: Baseline, env: Any, time_limit: float) -> dict[
     from envs.solvers import make_solvers
 
     planners: dict[str, Baseline] = {"mait+tgrpo": learned}
-    if hasattr(env, "replay_routes"):
+    if unwrapped_armait_env(env).PLAN_KIND == "routes":
         planners.update(make_solvers(time_limit))
     else:
         planners.update({name: factory() for name, factory in MEC_BASELINES.items()})
@@ -167,17 +164,17 @@ def compare(learned: Baseline, spec: Any, out: Path, n_instances: int, seed: int
     data-collection env, one route plot per planner)."""
     import gymnasium as gym
 
-    from envs.cli import ROUTE_COLUMNS, route_row, save_route_plot, write_tables
+    from envs.cli import ROUTE_COLUMNS, save_route_plot, write_tables
 
-    env = gym.make(spec.env_id, **spec.env_kwargs).unwrapped
+    env = unwrapped_armait_env(gym.make(spec.env_id, **spec.env_kwargs))
     instances = held_out_instances(env, n_instances, seed)
-    routing = hasattr(env, "replay_routes")
+    routing = env.PLAN_KIND == "routes"
     results = fly(comparison_planners(learned, env, time_limit), env, instances, seed)
     rows = []
     for name, infos in results.items():
         if routing:
             save_route_plot(out / f"routes_{name}.png", instances[0], infos[0], name)
-        rows.append(route_row(name, infos, label="planner") if routing else mec_row(name, infos))
+        rows.append(env.result_row(name, infos))
     return write_tables(out, rows, ROUTE_COLUMNS if routing else MEC_COLUMNS, label="planner")
 
 
@@ -208,7 +205,8 @@ def run_demo(args: argparse.Namespace) -> int:
     if learned is not None:
         meta = learned.metadata
         print(
-            f"[2/3] learned planner: shipped checkpoint {meta.get('recipe')} ({meta.get('timesteps')} training steps, "
+            f"[2/3] learned planner: shipped checkpoint {meta.get('checkpoint')} (recipe {meta.get('recipe')}, "
+            f"{meta.get('timesteps')} training steps, "
             f"seed {meta.get('seed')}), {args.search} search; --train trains from scratch instead",
             flush=True,
         )

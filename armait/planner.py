@@ -146,6 +146,9 @@ class LearnedPlanner(RouteSolver):
     :param n_starts: forced distinct first devices (POMO), nearest to the depot first; 1 = none
     :param polish: how many of the cheapest distinct candidates local search improves (0: none)
     :param metadata: what the checkpoint records about its training
+    :param threads: torch threads while planning, restored after (``None``: leave torch's setting). The rollouts are
+        small batched steps whose time is mostly per-call overhead, so one thread is fastest: 0.3-0.5 s per N = 50
+        augment search with 1 thread, against 1.0-1.8 s with 2 on a loaded 2-core machine
     """
 
     name = "learned"
@@ -159,8 +162,12 @@ class LearnedPlanner(RouteSolver):
         n_starts: int = 1,
         metadata: dict[str, Any] | None = None,
         polish: int = 0,
+        threads: int | None = 1,
     ) -> None:
         candidates(search, n_samples, n_starts, np.zeros(0))  # validates the arguments
+        if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+            raise ValueError(f"threads must be None or an integer >= 1, got {threads!r}")
+        self.threads = threads
         if isinstance(polish, bool) or not isinstance(polish, int) or polish < 0:
             raise ValueError(f"polish must be an integer >= 0, got {polish!r}")
         self.policy = policy
@@ -197,7 +204,15 @@ class LearnedPlanner(RouteSolver):
         order = np.argsort(np.linalg.norm(instance["devices_xy"] - instance["depot_xy"], axis=1), kind="stable")
         plan = candidates(self.search, self.n_samples, min(self.n_starts, n_devices), order)
         seed = 0 if seed is None else int(seed)
-        results = sorted(build_plans(self.policy, kwargs, instance, plan, seed=seed), key=lambda result: result[0])
+        saved_threads = th.get_num_threads()
+        if self.threads is not None:
+            th.set_num_threads(self.threads)
+        try:
+            built = build_plans(self.policy, kwargs, instance, plan, seed=seed)
+        finally:
+            if self.threads is not None:
+                th.set_num_threads(saved_threads)
+        results = sorted(built, key=lambda result: result[0])
         best_cost, best = results[0]
         if self.polish:
             from envs.solvers import local_search, plan_cost_j

@@ -17,7 +17,6 @@ import html
 import io
 import json
 import os
-import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,27 +25,18 @@ from typing import Any
 import numpy as np
 
 from envs.cli import atomic_write_bytes
+from envs.data_collection import UavDataCollectionEnv
+from envs.mec import UavMecEnv
 
 #: The learned planner's row name in every table (the name ``armait.pipeline`` gives it).
 LEARNED = "mait+tgrpo"
 
-#: Columns of the data-collection table: (row key, header, format). ``armait demo``'s columns plus invalid actions.
-ROUTE_REPORT_COLUMNS = (
-    ("energy_wh", "energy (Wh)", "{:.2f}"),
-    ("flight_wh", "flight (Wh)", "{:.2f}"),
-    ("hover_wh", "hover (Wh)", "{:.2f}"),
-    ("uncollected", "uncollected", "{:g}"),
-    ("invalid_actions", "invalid actions", "{:g}"),
-    ("solve_time_s", "solve time (s)", "{:.2f}"),
-)
+#: Columns of the data-collection table: (row key, header, format), those of the env's result rows
+#: (``envs.contract.ArmaitEnv.result_row``): ``armait demo``'s columns plus invalid actions.
+ROUTE_REPORT_COLUMNS = UavDataCollectionEnv.ROW_COLUMNS
 
-#: Columns of the MEC table.
-MEC_REPORT_COLUMNS = (
-    ("energy_j", "episode UE energy (J)", "{:.0f}"),
-    ("offloaded", "offloaded tasks", "{:.1f}"),
-    ("boundary_violations", "boundary violations", "{:.1f}"),
-    ("solve_time_s", "time (s)", "{:.2f}"),
-)
+#: Columns of the MEC table, those of the env's result rows.
+MEC_REPORT_COLUMNS = UavMecEnv.ROW_COLUMNS
 
 #: The classical baseline each scenario's summary is measured against first, and the table's energy column.
 ROUTE_REFERENCES = ("pyvrp", "greedy")
@@ -54,12 +44,8 @@ MEC_REFERENCE = "greedy_move"
 
 
 def route_report_row(name: str, infos: list[dict[str, Any]]) -> dict[str, Any]:
-    """Mean figures of a data-collection planner over episodes: ``armait demo``'s row plus invalid actions."""
-    from envs.cli import route_row
-
-    row = route_row(name, infos, label="planner")
-    row["invalid_actions"] = statistics.mean(info["invalid_actions"] for info in infos)
-    return row
+    """Mean figures of a data-collection planner over episodes: the env's result row (invalid actions included)."""
+    return UavDataCollectionEnv.result_row(name, infos, label="planner")
 
 
 def format_cells(rows: list[dict[str, Any]], columns: Sequence[tuple[str, str, str]]) -> list[list[str]]:

@@ -29,6 +29,7 @@ import gymnasium as gym
 import numpy as np
 
 from envs.baselines import Baseline
+from envs.contract import unwrapped_armait_env
 
 #: Default T-GRPO training steps when ``--train`` is given without ``--timesteps``.
 DEFAULT_TIMESTEPS = 30_000
@@ -159,10 +160,11 @@ def learned_planner(spec: Any, hyperparams: Path, args: argparse.Namespace, out:
     if learned is not None:
         meta = learned.metadata
         log(
-            f"[2/4] learned planner: shipped checkpoint {meta.get('recipe')} ({meta.get('timesteps')} training "
+            f"[2/4] learned planner: shipped checkpoint {meta.get('checkpoint')} (recipe {meta.get('recipe')}, "
+            f"{meta.get('timesteps')} training "
             f"steps, seed {meta.get('seed')}), {args.search} search; --train trains from scratch instead"
         )
-        return Learned(learned, f"shipped checkpoint {meta.get('recipe')}, {args.search} search", metadata=meta)
+        return Learned(learned, f"shipped checkpoint {meta.get('checkpoint')}, {args.search} search", metadata=meta)
     from sb3_tgrpo import TGRPO
 
     timesteps = args.timesteps or DEFAULT_TIMESTEPS
@@ -186,10 +188,10 @@ def compare(learned: Baseline, spec: Any, args: argparse.Namespace, log: Callabl
     from armait.pipeline import comparison_planners, fly, held_out_instances
 
     try:
-        env = gym.make(spec.env_id, **spec.env_kwargs).unwrapped
+        env = unwrapped_armait_env(gym.make(spec.env_id, **spec.env_kwargs))
     except ValueError as error:
         raise RunError(f"the planned env {spec.env_id} {spec.env_kwargs} cannot be built: {error}") from error
-    routing = hasattr(env, "replay_routes")
+    routing = env.PLAN_KIND == "routes"
     instances = held_out_instances(env, args.instances, args.seed)
     planners = comparison_planners(learned, env, args.time_limit)
     recorder = None if routing else PathRecorder(env)
@@ -217,10 +219,7 @@ def build_blocks(
     """The report's blocks, its summary sentence, the table's rows (unformatted) and its cells (header first)."""
     import yaml
 
-    from armait.pipeline import mec_row
     from armait.report import (
-        MEC_REPORT_COLUMNS,
-        ROUTE_REPORT_COLUMNS,
         Block,
         Image,
         energy_bar_chart,
@@ -228,15 +227,14 @@ def build_blocks(
         learning_curve_plot,
         read_monitor_episodes,
         route_plot,
-        route_report_row,
         summary_sentence,
         trace_lines,
         trajectory_plot,
     )
 
     routing, env, instances, results = (comparison[key] for key in ("routing", "env", "instances", "results"))
-    columns = ROUTE_REPORT_COLUMNS if routing else MEC_REPORT_COLUMNS
-    rows = [route_report_row(n, infos) if routing else mec_row(n, infos) for n, infos in results.items()]
+    columns = env.ROW_COLUMNS
+    rows = [env.result_row(name, infos) for name, infos in results.items()]
     header = ["planner", *(title for _, title, _ in columns)]
     cells = format_cells(rows, columns)
     summary = summary_sentence(header, cells, routing, len(instances), learned.label)
@@ -266,7 +264,8 @@ def build_blocks(
         blocks.append(
             Block(
                 "p",
-                f"Learned planner: the shipped checkpoint {meta.get('recipe')} ({meta.get('timesteps')} training "
+                f"Learned planner: the shipped checkpoint {meta.get('checkpoint')} (recipe {meta.get('recipe')}, "
+                f"{meta.get('timesteps')} training "
                 f"steps, seed {meta.get('seed')}; its own architecture: {meta.get('policy_kwargs')}), planning with "
                 f"the {args.search} search. Pass --train to train the planned architecture instead.",
             )
@@ -286,7 +285,7 @@ def build_blocks(
     seeds = f"{args.seed + 10_000}..{args.seed + 10_000 + len(instances) - 1}"
     blocks.append(Block("h2", f"Comparison on {len(instances)} held-out instances (seeds {seeds})"))
     blocks.append(Block("table", rows=[header, *cells]))
-    unit, key = ("Wh", "energy_wh") if routing else ("J", "energy_j")
+    key, unit = env.ENERGY_COLUMN
     budget = f" PyVRP searched {args.time_limit:g} s per instance." if routing else ""
     blocks.append(Block("p", f"Means over the instances, scored by the env.{budget} The run took {wall_s:.0f} s."))
 
@@ -332,7 +331,7 @@ def execute(args: argparse.Namespace) -> int:
     """The run, raising :class:`RunError` for what the user can fix."""
     # rag's modules switch Haystack's telemetry off before they import it (rag.offline)
     from armait.pipeline import plan
-    from armait.report import MEC_REPORT_COLUMNS, ROUTE_REPORT_COLUMNS, make_readable, markdown_table, write_report
+    from armait.report import make_readable, markdown_table, write_report
     from envs.cli import write_tables
     from rag.agent import PlanningError
     from rag.mission import MissionError, validate_mission
@@ -365,7 +364,7 @@ def execute(args: argparse.Namespace) -> int:
     blocks, summary, rows, table = build_blocks(args, out, comparison, learned, wall_s)
     log("[4/4] report")
     log(markdown_table(table))
-    write_tables(out, rows, ROUTE_REPORT_COLUMNS if comparison["routing"] else MEC_REPORT_COLUMNS, label="planner")
+    write_tables(out, rows, comparison["env"].ROW_COLUMNS, label="planner")
     for name in ("energy.md", "energy.csv"):
         make_readable(out / name)
     written = write_report(out, "armait run report", blocks)

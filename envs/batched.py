@@ -19,7 +19,8 @@ import numpy as np
 from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
-from envs.data_collection import OPTION_KEYS, WH_PER_J, UavDataCollectionEnv
+from envs.contract import OPTION_KEYS
+from envs.data_collection import WH_PER_J, UavDataCollectionEnv
 from envs.params import MAX_VEC_CELLS, MAX_VEC_ENVS, check_keys
 
 #: Most sub-envs one batch holds (its arrays are n_envs x max_devices); the bound lives in :mod:`envs.params`.
@@ -269,6 +270,7 @@ class DataCollectionVecEnv(VecEnv):
         energy = float(self.energy_flight[i] + self.energy_hover[i])
         uncollected = int((self.exists[i] & ~self.collected[i]).sum())
         return {
+            "episode_energy_j": energy,
             "energy_j": energy,
             "energy_wh": energy * WH_PER_J,
             "energy_flight_j": float(self.energy_flight[i]),

@@ -7,7 +7,6 @@ import argparse
 import csv
 import io
 import os
-import statistics
 import sys
 import tempfile
 from pathlib import Path
@@ -49,21 +48,20 @@ ROUTE_COLUMNS = (
 
 
 def route_row(name: str, infos: list[dict[str, Any]], label: str = "solver") -> dict[str, Any]:
-    """Mean figures of a data-collection planner over episodes (final ``info`` dicts)."""
-    return {
-        label: name,
-        "energy_wh": statistics.mean(info["energy_wh"] for info in infos),
-        "flight_wh": statistics.mean(info["energy_flight_j"] for info in infos) / 3600.0,
-        "hover_wh": statistics.mean(info["energy_hover_j"] for info in infos) / 3600.0,
-        "uncollected": statistics.mean(info["uncollected"] for info in infos),
-        "solve_time_s": statistics.mean(info["solve_time_s"] for info in infos),
-    }
+    """Mean figures of a data-collection planner over episodes (final ``info`` dicts): the env's result row
+    (``envs.contract.ArmaitEnv.result_row``), which holds the :data:`ROUTE_COLUMNS` and more."""
+    from envs.data_collection import UavDataCollectionEnv
+
+    return UavDataCollectionEnv.result_row(name, infos, label=label)
 
 
 def write_tables(
     out: Path, rows: list[dict[str, Any]], columns: tuple[tuple[str, str, str], ...], label: str = "solver"
 ) -> str:
-    """Write ``energy.md`` (Markdown) and ``energy.csv`` into ``out``; return the Markdown table."""
+    """Write ``energy.md`` (Markdown) and ``energy.csv`` into ``out``; return the Markdown table.
+
+    Only ``columns`` are written: a result row also holds the keys every env's row shares (``envs.contract``).
+    """
     lines = [
         "| " + " | ".join([label, *(header for _, header, _ in columns)]) + " |",
         "|" + "---|" * (len(columns) + 1),
@@ -74,7 +72,7 @@ def write_tables(
     table = "\n".join(lines) + "\n"
     atomic_write_bytes(out / "energy.md", table.encode())
     buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=[label, *(key for key, _, _ in columns)])
+    writer = csv.DictWriter(buffer, fieldnames=[label, *(key for key, _, _ in columns)], extrasaction="ignore")
     writer.writeheader()
     writer.writerows(rows)
     atomic_write_bytes(out / "energy.csv", buffer.getvalue().encode())
@@ -86,6 +84,7 @@ def run_random_instance(args: argparse.Namespace) -> int:
     import gymnasium as gym
 
     import envs  # noqa: F401
+    from envs.contract import evaluate
     from envs.solvers import make_solvers
 
     try:
@@ -97,8 +96,8 @@ def run_random_instance(args: argparse.Namespace) -> int:
     out = Path(args.out)
     rows = []
     for name, solver in make_solvers(args.time_limit).items():
-        info = solver.evaluate(env, instance, seed=args.seed)
-        rows.append(route_row(name, [info]))
+        row, (info,) = evaluate(solver, env, [instance], name, seed=args.seed, label="solver")
+        rows.append(row)
         save_route_plot(out / f"routes_{name}.png", instance, info, name)
     print(write_tables(out, rows, ROUTE_COLUMNS))
     print(f"wrote {out}/routes_*.png, {out}/energy.md, {out}/energy.csv")

@@ -4,23 +4,22 @@ from __future__ import annotations
 
 import math
 import numbers
+import statistics
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from gymnasium.utils import seeding
 
-from envs.params import MAX_DEVICES, MAX_UAVS, Param, check_keys, check_params, instance_arrays, param_defaults
+from envs.contract import ArmaitEnv
+from envs.params import MAX_DEVICES, MAX_UAVS, Param, instance_arrays, resolve_params
 from envs.wpt_model import WptEnergyModel
 
 INSTANCE_KEYS = ("depot_xy", "devices_xy", "data_mb")
-OPTION_KEYS = ("instance",)
 WH_PER_J = 1.0 / 3600.0
 CONSTRUCTIONS = ("sequential", "parallel")
 
 
-class UavDataCollectionEnv(gym.Env):
+class UavDataCollectionEnv(ArmaitEnv):
     """M UAVs leave one depot (the data centre), charge IoT devices by wireless power transfer, collect their data and
     fly back, minimising the total UAV energy under storage and battery limits.
 
@@ -61,14 +60,26 @@ class UavDataCollectionEnv(gym.Env):
     - Both modes fly the same physics: a plan's energy does not depend on the mode that built it.
     - Each uncollected device costs ``uncollected_penalty_j`` (default: twice the energy of flying from the depot to
       the farthest corner and back, plus the hover energy of the largest data volume, so skipping a reachable device
-      never pays) in the reward only; ``info["energy_j"]`` is the physical energy.
+      never pays) in the reward only; ``info["episode_energy_j"]`` is the physical energy.
     - Reward per step: ``-(energy of the step + penalties) / reward_scale_j``.
-    """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+    The shared contract (``sample_instance``, ``reset`` options, ``info`` energy keys, ``render``, result rows) is
+    :class:`envs.contract.ArmaitEnv`'s.
+    """
 
     #: Leading node features that never change within an episode: x, y, data.
     N_STATIC_NODE_FEATURES = 3
+
+    PLAN_KIND = "routes"
+    ROW_COLUMNS = (
+        ("energy_wh", "energy (Wh)", "{:.2f}"),
+        ("flight_wh", "flight (Wh)", "{:.2f}"),
+        ("hover_wh", "hover (Wh)", "{:.2f}"),
+        ("uncollected", "uncollected", "{:g}"),
+        ("invalid_actions", "invalid actions", "{:g}"),
+        ("solve_time_s", "solve time (s)", "{:.2f}"),
+    )
+    ENERGY_COLUMN = ("energy_wh", "Wh")
 
     PARAMS: tuple[Param, ...] = (
         Param(
@@ -122,11 +133,7 @@ class UavDataCollectionEnv(gym.Env):
             raise ValueError(f"construction must be one of {CONSTRUCTIONS}, got {construction!r}")
         self.construction = construction
         self.sequential = construction == "sequential"
-        unknown = sorted(set(kwargs) - {p.name for p in self.PARAMS})
-        if unknown:
-            raise ValueError(f"unknown UavDataCollectionEnv parameter(s) {unknown}")
-        config = {**param_defaults(self.PARAMS), **kwargs}
-        check_params(self.PARAMS, config)
+        config = resolve_params(type(self).__name__, self.PARAMS, kwargs)
         if config["max_devices"] is None:
             config["max_devices"] = config["n_devices"]
         if config["max_devices"] < config["n_devices"]:
@@ -135,8 +142,7 @@ class UavDataCollectionEnv(gym.Env):
             raise ValueError(
                 f"data_mb_high must be >= data_mb_low={config['data_mb_low']}, got {config['data_mb_high']}"
             )
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self._check_render_mode(render_mode)
         self.config = config
         self.render_mode = render_mode
         self.n_uavs = int(config["n_uavs"])
@@ -183,10 +189,6 @@ class UavDataCollectionEnv(gym.Env):
         return self.max_devices + self.n_uavs
 
     # ------------------------------------------------------------------ instances
-    def sample_instance(self, seed: int | None = None) -> dict[str, np.ndarray]:
-        """The instance that ``reset(seed=seed)`` draws (positions in metres, data in MB)."""
-        return self._draw_instance(seeding.np_random(seed)[0])
-
     def _draw_instance(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
         n = int(self.config["n_devices"])
         devices_xy = rng.uniform(0.0, self.area_m, size=(n, 2))
@@ -223,13 +225,7 @@ class UavDataCollectionEnv(gym.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         super().reset(seed=seed)
-        options = options or {}
-        check_keys("option", options, OPTION_KEYS)
-        if options.get("instance") is not None:
-            instance = self.validate_instance(options["instance"])
-        else:
-            instance = self._draw_instance(self.np_random)
-        self._load(instance)
+        self._load(self._episode_instance(options))
         return self._observation(), {"n_devices": self.n_devices}
 
     def _load(self, instance: dict[str, np.ndarray]) -> None:
@@ -419,6 +415,8 @@ class UavDataCollectionEnv(gym.Env):
         energy = self.energy_flight_j + self.energy_hover_j
         uncollected = int((~self.collected).sum())
         return {
+            "episode_energy_j": energy,
+            # The pre-contract name of the episode total, kept because the planners, training and benchmarks read it.
             "energy_j": energy,
             "energy_wh": energy * WH_PER_J,
             "energy_flight_j": self.energy_flight_j,
@@ -488,10 +486,17 @@ class UavDataCollectionEnv(gym.Env):
                     queues[k].clear()
         return info
 
-    def render(self) -> np.ndarray | None:
-        if self.render_mode != "rgb_array":
-            return None
-        from envs.plotting import figure_to_rgb, plot_routes
+    def _render_figure(self) -> Any:
+        from envs.plotting import plot_routes
 
-        figure = plot_routes(self._instance, self.routes, title=f"step {self.step_index}", uav_xy=self.uav_xy)
-        return figure_to_rgb(figure)
+        return plot_routes(self._instance, self.routes, title=f"step {self.step_index}", uav_xy=self.uav_xy)
+
+    @classmethod
+    def _own_row(cls, infos: list[dict[str, Any]]) -> dict[str, Any]:
+        return {
+            "energy_wh": statistics.mean(info["energy_wh"] for info in infos),
+            "flight_wh": statistics.mean(info["energy_flight_j"] for info in infos) / 3600.0,
+            "hover_wh": statistics.mean(info["energy_hover_j"] for info in infos) / 3600.0,
+            "uncollected": statistics.mean(info["uncollected"] for info in infos),
+            "invalid_actions": statistics.mean(info["invalid_actions"] for info in infos),
+        }

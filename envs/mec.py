@@ -9,13 +9,13 @@ in :mod:`envs.mec_model`, the association solvers in :mod:`envs.mec_matching`.
 from __future__ import annotations
 
 import math
+import statistics
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from gymnasium.utils import seeding
 
+from envs.contract import ArmaitEnv
 from envs.mec_matching import MATCHINGS
 from envs.mec_model import (
     BITS_PER_KB,
@@ -28,14 +28,14 @@ from envs.mec_model import (
     propulsion_power,
     slot_costs,
 )
-from envs.params import MAX_SLOTS, MAX_UAVS, MAX_UES, Param, check_keys, check_params, instance_arrays
+from envs.params import MAX_SLOTS, MAX_UAVS, MAX_UES, Param, instance_arrays, resolve_params
 
 INSTANCE_KEYS = ("ue_xy", "uav_xy", "task_kb", "task_cycles")
 BOUNDARY_TOLERANCE_M = 1e-3
 """Moves overshooting the area by less than this (float32 action rounding is ~4e-6 m) are applied, then clipped."""
 
 
-class UavMecEnv(gym.Env):
+class UavMecEnv(ArmaitEnv):
     """M UAVs fly over N static UEs; every slot each UE's new task is offloaded to a UAV in range or run locally.
 
     **Slot t** (``step``): (1) each UAV j applies its move (heading, distance), eqs. (5)-(9); (2) the chosen
@@ -88,11 +88,13 @@ class UavMecEnv(gym.Env):
         1e-4 J to offload one), so all-local over 100 UEs and 60 slots is about 1.3e6 J, far above the
         paper's figures; F's range is configurable and ``info`` also reports energy per UE per slot.
 
-    **info** of every ``step``: ``energy_j``, ``energy_local_j``, ``energy_offload_j`` (this slot's UE energy),
+    **info** of every ``step``: ``energy_step_j``, ``energy_local_j``, ``energy_offload_j`` (this slot's UE energy),
     ``n_offloaded``, ``n_local``, ``boundary_violations``, ``uav_xy`` (metres, after the move). The final step adds
     ``episode_energy_j``, ``episode_energy_local_j``, ``episode_energy_offload_j``, ``episode_n_offloaded``,
     ``episode_n_local``, ``episode_boundary_violations``, ``episode_energy_per_ue_slot_j`` and
-    ``episode_all_local_energy_j`` (what the same task trace costs with no offloading).
+    ``episode_all_local_energy_j`` (what the same task trace costs with no offloading). The shared contract
+    (``sample_instance``, ``reset`` options, these energy keys, ``render``, result rows) is
+    :class:`envs.contract.ArmaitEnv`'s.
 
     The scalar constructor arguments are declared, with units, ranges and sources, in :attr:`PARAMS`
     (the table in ``docs/mec.md``); defaults are the paper's values.
@@ -101,9 +103,15 @@ class UavMecEnv(gym.Env):
         default), ``"min_cost"`` (exact MILP) or ``"local"`` (no offloading).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
-
     N_STATIC_NODE_FEATURES = 2
+    PLAN_KIND = "trajectories"
+    ROW_COLUMNS = (
+        ("energy_j", "episode UE energy (J)", "{:.0f}"),
+        ("offloaded", "offloaded tasks", "{:.1f}"),
+        ("boundary_violations", "boundary violations", "{:.1f}"),
+        ("solve_time_s", "time (s)", "{:.2f}"),
+    )
+    ENERGY_COLUMN = ("energy_j", "J")
     PARAMS: tuple[Param, ...] = (
         Param(
             "n_ues", 100, "", "UEs N of a random instance (Table I; the text also uses 200)", 1, MAX_UES, integer=True
@@ -192,11 +200,14 @@ class UavMecEnv(gym.Env):
         matching: str = "greedy",
         render_mode: str | None = None,
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self._check_render_mode(render_mode)
         self.render_mode = render_mode
-        config = {name: value for name, value in locals().items() if name not in ("self", "__class__", "render_mode")}
-        check_params(self.PARAMS, config)
+        # The explicit arguments stay for rl-zoo's env_kwargs and IDEs; the checks are the PARAMS ones, as in the
+        # data-collection env.
+        arguments = {name: value for name, value in locals().items() if name not in ("self", "__class__")}
+        config = resolve_params(
+            type(self).__name__, self.PARAMS, {k: v for k, v in arguments.items() if k != "render_mode"}, ("matching",)
+        )
         for low, high in (("task_kb_low", "task_kb_high"), ("task_cycles_low", "task_cycles_high")):
             if config[low] > config[high]:
                 raise ValueError(f"{low} must be <= {high} ({config[high]!r}), got {config[low]!r}")
@@ -296,22 +307,23 @@ class UavMecEnv(gym.Env):
         """Index of the next slot to be played (0-based)."""
         return self._t
 
-    def render(self) -> np.ndarray | None:
-        """``rgb_array``: the UEs (filled when covered), the UAVs and their coverage discs."""
-        if self.render_mode != "rgb_array" or self._instance is None:
-            return None
-        from envs.plotting import figure_to_rgb, plot_coverage
+    def _render_figure(self) -> Any:
+        """The UEs (filled when covered), the UAVs and their coverage discs."""
+        from envs.plotting import plot_coverage
 
-        figure = plot_coverage(self._ue_xy, self._uav_xy, self.coverage_radius, self.area, title=f"slot {self._t}")
-        return figure_to_rgb(figure)
+        return plot_coverage(self._ue_xy, self._uav_xy, self.coverage_radius, self.area, title=f"slot {self._t}")
 
-    def sample_instance(self, seed: int) -> dict[str, np.ndarray]:
-        """The instance that ``reset(seed=seed)`` draws: ``ue_xy`` (N, 2), ``uav_xy`` (M, 2) in metres, ``task_kb``
-        (T, N) in KB and ``task_cycles`` (T, N) in cycles."""
-        rng, _ = seeding.np_random(seed)
-        return self._draw_instance(rng)
+    @classmethod
+    def _own_row(cls, infos: list[dict[str, Any]]) -> dict[str, Any]:
+        return {
+            "energy_j": statistics.mean(info["episode_energy_j"] for info in infos),
+            "offloaded": statistics.mean(info["episode_n_offloaded"] for info in infos),
+            "boundary_violations": statistics.mean(info["episode_boundary_violations"] for info in infos),
+        }
 
     def _draw_instance(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """An instance drawn from ``rng``: ``ue_xy`` (N, 2), ``uav_xy`` (M, 2) in metres, ``task_kb`` (T, N) in KB
+        and ``task_cycles`` (T, N) in cycles."""
         n_ues = int(self._config["n_ues"])
         return {
             "ue_xy": rng.uniform(0.0, self.area, size=(n_ues, 2)),
@@ -320,7 +332,11 @@ class UavMecEnv(gym.Env):
             "task_cycles": rng.uniform(*self.task_cycles_range, size=(self.n_slots, n_ues)),
         }
 
-    def _validated_instance(self, instance: Any) -> dict[str, np.ndarray]:
+    def validate_instance(self, instance: Any) -> dict[str, np.ndarray]:
+        """Check an explicit instance and return float64 copies of its arrays.
+
+        :raises ValueError: naming the key and the problem.
+        """
         validated = instance_arrays(instance, INSTANCE_KEYS)
         n_ues = validated["ue_xy"].shape[0] if validated["ue_xy"].ndim == 2 else 0
         if validated["ue_xy"].shape != (n_ues, 2) or not 1 <= n_ues <= self.max_ues:
@@ -361,12 +377,7 @@ class UavMecEnv(gym.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         super().reset(seed=seed)
-        options = {} if options is None else options
-        check_keys("options", options.keys(), ("instance",))
-        if "instance" in options:
-            self._instance = self._validated_instance(options["instance"])
-        else:
-            self._instance = self._draw_instance(self.np_random)
+        self._instance = self._episode_instance(options)
         self._ue_xy = self._instance["ue_xy"]
         self.n_ues = len(self._ue_xy)
         self.reward_scale = self._episode_reward_scale()
@@ -454,17 +465,18 @@ class UavMecEnv(gym.Env):
         self._covered = costs.covered.any(axis=1)
         self._t += 1
 
-        info: dict[str, Any] = {
+        slot = {
             "energy_j": slot_energy,
             "energy_local_j": energy_local,
             "energy_offload_j": energy_offload,
             "n_offloaded": n_offloaded,
             "n_local": self.n_ues - n_offloaded,
             "boundary_violations": violations,
-            "uav_xy": self._uav_xy.copy(),
         }
-        for key in ("energy_j", "energy_local_j", "energy_offload_j", "n_offloaded", "n_local", "boundary_violations"):
-            self._totals[key] += info[key]
+        for key, value in slot.items():
+            self._totals[key] += value
+        # The slot's total is "energy_step_j", as in the data-collection env: there "energy_j" is an episode total.
+        info: dict[str, Any] = {"energy_step_j": slot.pop("energy_j"), **slot, "uav_xy": self._uav_xy.copy()}
         self._totals["all_local_energy_j"] += float(costs.energy_local.sum())
         terminated = self._t >= self.n_slots
         if terminated:

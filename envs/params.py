@@ -100,6 +100,27 @@ def param_defaults(params: Iterable[Param]) -> dict[str, Any]:
     return {param.name: param.default for param in params}
 
 
+def resolve_params(
+    owner: str, params: Iterable[Param], values: Mapping[str, Any], extra: Iterable[str] = ()
+) -> dict[str, Any]:
+    """An env's configuration: the declared defaults overridden by ``values``, every parameter validated. Both armait
+    envs build their ``config`` through it.
+
+    :param owner: the env class's name, for the error message.
+    :param params: the env's declared parameters (its ``PARAMS``).
+    :param values: the constructor's keyword arguments.
+    :param extra: non-numeric arguments the env checks itself (e.g. the MEC env's ``matching``).
+    :raises ValueError: naming an unknown parameter, or the parameter and the value that is not allowed.
+    """
+    params = tuple(params)
+    unknown = sorted(set(values) - {param.name for param in params} - set(extra))
+    if unknown:
+        raise ValueError(f"unknown {owner} parameter(s) {unknown}")
+    config = {**param_defaults(params), **values}
+    check_params(params, config)
+    return config
+
+
 def check_keys(kind: str, given: Iterable[str], allowed: Iterable[str]) -> None:
     """Raise ``ValueError`` naming the unknown keys of an options or instance mapping."""
     unknown = sorted(set(given) - set(allowed))

@@ -223,3 +223,24 @@ def test_inference_memo_serves_the_same_logits_and_follows_weight_changes(n_envs
         with th.no_grad():
             module.weight.mul_(1.5)
         assert not th.allclose(compare()[0], before[0])
+
+
+def test_planner_plans_on_its_thread_count_and_restores_torch_s():
+    policy = make_policy(ENV_KWARGS, TINY_POLICY)
+    env = UavDataCollectionEnv(**ENV_KWARGS)
+    instance = env.sample_instance(seed=1)
+    seen = []
+    original, before = th.set_num_threads, th.get_num_threads()
+    original(2)
+    try:
+        th.set_num_threads = lambda n: (seen.append(n), original(n))[1]
+        one = LearnedPlanner(policy, ENV_KWARGS).solve(instance, env)
+        untouched = LearnedPlanner(policy, ENV_KWARGS, threads=None).solve(instance, env)
+    finally:
+        th.set_num_threads = original
+        restored = th.get_num_threads()
+        original(before)
+    assert seen == [1, 2] and restored == 2  # one thread for the rollouts, then torch's setting back
+    assert one == untouched
+    with pytest.raises(ValueError, match="threads must be None or an integer >= 1"):
+        LearnedPlanner(policy, ENV_KWARGS, threads=0)

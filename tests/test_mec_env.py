@@ -70,7 +70,7 @@ def test_hand_computed_offload_and_local_energy():
     assert info["n_offloaded"] == 1 and info["n_local"] == 1
     assert info["energy_offload_j"] == pytest.approx(e_offload, rel=1e-12)
     assert info["energy_local_j"] == pytest.approx(e_local, rel=1e-12)
-    assert info["energy_j"] == pytest.approx(e_offload + e_local, rel=1e-12)
+    assert info["energy_step_j"] == pytest.approx(e_offload + e_local, rel=1e-12)
     assert reward == pytest.approx(-(e_offload + e_local) / (2 * mean_local_energy()), rel=1e-12)
     assert terminated and info["episode_energy_j"] == pytest.approx(e_offload + e_local, rel=1e-12)
     assert info["episode_all_local_energy_j"] == pytest.approx(KAPPA * 1e30 + e_local, rel=1e-12)
@@ -187,7 +187,7 @@ def test_observation_contents_padding_and_totals():
     np.testing.assert_array_equal(obs["node_mask"], [1.0] * 10 + [0.0] * 6)
     np.testing.assert_array_equal(obs["nodes"][10:], 0.0)
     np.testing.assert_allclose(obs["nodes"][:10, :2], instance["ue_xy"] / 400.0, rtol=1e-6)
-    totals = dict.fromkeys(("energy_j", "energy_local_j", "energy_offload_j", "n_offloaded", "n_local"), 0.0)
+    totals = dict.fromkeys(("energy_step_j", "energy_local_j", "energy_offload_j", "n_offloaded", "n_local"), 0.0)
     for t in range(4):
         assert obs["step"][0] == t
         np.testing.assert_allclose(obs["nodes"][:10, 2], instance["task_kb"][t] / 50.0, rtol=1e-6)
@@ -201,8 +201,9 @@ def test_observation_contents_padding_and_totals():
             totals[key] += info[key]
     np.testing.assert_array_equal(obs["nodes"][:, 2:4], 0.0)  # no task follows the last slot
     for key, value in totals.items():
-        assert info[f"episode_{key}"] == pytest.approx(value, rel=1e-12)
-    assert info["episode_energy_per_ue_slot_j"] == pytest.approx(totals["energy_j"] / 40, rel=1e-12)
+        # The slot's energy_step_j adds up to the episode's episode_energy_j.
+        assert info[f"episode_{key.replace('_step', '')}"] == pytest.approx(value, rel=1e-12)
+    assert info["episode_energy_per_ue_slot_j"] == pytest.approx(totals["energy_step_j"] / 40, rel=1e-12)
     with pytest.raises(RuntimeError, match="reset"):
         env.step(np.zeros((2, 2)))
 

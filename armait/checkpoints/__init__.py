@@ -122,4 +122,6 @@ def load_planner(
     size = n_devices or trained
     mode, n_samples, n_starts = search_preset(search, size)
     polished = polish_count(size) if polish else 0
-    return LearnedPlanner.from_payload(payload, mode, n_samples, n_starts, max_devices=slots, polish=polished)
+    planner = LearnedPlanner.from_payload(payload, mode, n_samples, n_starts, max_devices=slots, polish=polished)
+    planner.metadata["checkpoint"] = path.name
+    return planner
