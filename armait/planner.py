@@ -13,7 +13,7 @@ and priced by the env (energy plus the uncollected penalty); the best candidate'
 the depot first), then follows the policy.
 
 ``polish = k > 0`` then improves the k cheapest distinct candidates with one descent of PyVRP's local search each
-(:func:`envs.solvers.local_search`) and returns the cheapest result: different starts fall into different local
+(:class:`envs.solvers.RoutePolisher`) and returns the cheapest result: different starts fall into different local
 optima, so polishing several beats polishing only the best.
 
 Checkpoints are one ``.pt`` file of tensors and plain values, loaded with ``torch.load(weights_only=True)``, so a
@@ -215,19 +215,19 @@ class LearnedPlanner(RouteSolver):
         results = sorted(built, key=lambda result: result[0])
         best_cost, best = results[0]
         if self.polish:
-            from envs.solvers import local_search, plan_cost_j
+            from envs.solvers import RoutePolisher
 
-            distinct: list[list[list[int]]] = []
-            for _, routes in results:
-                if routes not in distinct:
-                    distinct.append(routes)
+            distinct: list[tuple[float, list[list[int]]]] = []
+            for cost, routes in results:
+                if all(routes != kept for _, kept in distinct):
+                    distinct.append((cost, routes))
                 if len(distinct) == self.polish:
                     break
-            for routes in distinct:
-                polished = local_search(instance, env, routes, seed)
-                cost = plan_cost_j(env, instance, polished)
-                if cost < best_cost:
-                    best_cost, best = cost, polished
+            polisher = RoutePolisher(instance, env, seed)
+            for cost, routes in distinct:
+                polished, polished_cost = polisher(routes, cost)
+                if polished_cost < best_cost:
+                    best_cost, best = polished_cost, polished
         self.last_search_time_s = time.perf_counter() - start
         return best
 
@@ -248,24 +248,14 @@ class LearnedPlanner(RouteSolver):
         return path
 
     @classmethod
-    def load(
-        cls,
-        path: str | Path,
-        search: str = "greedy",
-        n_samples: int = 16,
-        n_starts: int = 1,
-        max_devices: int | None = None,
-        polish: int = 0,
-    ) -> LearnedPlanner:
+    def load(cls, path: str | Path, search: str = "greedy", **options: Any) -> LearnedPlanner:
         """Load a checkpoint written by :meth:`save` (weights only: no code runs).
 
-        :param max_devices: token slots of the rebuilt policy (default: the training env's). MAIT's weights do not
-            depend on the number of tokens, so a checkpoint trained at N = 100 can plan N = 500 (its temporal table
-            keeps the trained length; later steps share its last row).
-        :param polish: candidates improved by local search (see the class)
+        :param search: the search (see :meth:`from_payload`)
+        :param options: the other options of :meth:`from_payload`
         :raises ValueError: when the file is missing or not an armait planner checkpoint
         """
-        return cls.from_payload(read_checkpoint(path), search, n_samples, n_starts, max_devices, polish)
+        return cls.from_payload(read_checkpoint(path), search, **options)
 
     @classmethod
     def from_payload(
@@ -277,7 +267,16 @@ class LearnedPlanner(RouteSolver):
         max_devices: int | None = None,
         polish: int = 0,
     ) -> LearnedPlanner:
-        """The planner of a checkpoint already read by :func:`read_checkpoint` (arguments as :meth:`load`)."""
+        """The planner of a checkpoint already read by :func:`read_checkpoint`.
+
+        :param search: ``greedy``, ``sample``, ``augment`` or ``augment-sample``
+        :param n_samples: sampled rollouts per symmetry and start
+        :param n_starts: forced distinct first devices (POMO)
+        :param max_devices: token slots of the rebuilt policy (default: the training env's). MAIT's weights do not
+            depend on the number of tokens, so a checkpoint trained at N = 100 can plan N = 500 (its temporal table
+            keeps the trained length; later steps share its last row).
+        :param polish: candidates improved by local search (see the class)
+        """
         env_kwargs, policy_kwargs = dict(payload["env_kwargs"]), dict(payload["policy_kwargs"])
         if max_devices is not None:
             policy_kwargs["max_steps"] = int(

@@ -136,6 +136,21 @@ class Recipe:
         return recipe
 
 
+def annealed(
+    name: str, n_devices: int, init_from: str, decay_timesteps: int, learning_rate: float = 2e-4, **fields: Any
+) -> Recipe:
+    """A fine-tune stage (M = 4) from a snapshot whose step size falls linearly from ``learning_rate`` to 1e-5."""
+    return Recipe(
+        name,
+        {"n_devices": n_devices, "n_uavs": 4},
+        learning_rate=learning_rate,
+        final_learning_rate=1e-5,
+        decay_timesteps=decay_timesteps,
+        init_from=init_from,
+        **fields,
+    )
+
+
 RECIPES: dict[str, Recipe] = {
     # Stage 1 at N = 50, from scratch at 1e-3; its snapshots (training_state/) start the shipped runs.
     "dc50-base": Recipe("dc50-base", {"n_devices": 50, "n_uavs": 4}),
@@ -151,45 +166,14 @@ RECIPES: dict[str, Recipe] = {
     ),
     # Stage 3: anneal each fine-tuned planner (its last snapshot) with twice the instances per round and a step size
     # falling linearly to 1e-5; at a constant 2e-4 the validation gap kept jumping by 2-3 points between chunks.
-    "dc50-anneal": Recipe(
-        "dc50-anneal",
-        {"n_devices": 50, "n_uavs": 4},
-        n_groups=8,
-        learning_rate=2e-4,
-        final_learning_rate=1e-5,
-        decay_timesteps=6_000_000,
-        init_from="training_state/dc50_5916000.pt",
-    ),
-    "dc100-anneal": Recipe(
-        "dc100-anneal",
-        {"n_devices": 100, "n_uavs": 4},
-        n_groups=8,
-        learning_rate=2e-4,
-        final_learning_rate=1e-5,
-        decay_timesteps=9_000_000,
-        init_from="training_state/dc100_6875400.pt",
-    ),
+    "dc50-anneal": annealed("dc50-anneal", 50, "training_state/dc50_5916000.pt", 6_000_000, n_groups=8),
+    "dc100-anneal": annealed("dc100-anneal", 100, "training_state/dc100_6875400.pt", 9_000_000, n_groups=8),
     # N = 200, the smallest size whose best plans fly two tours (PyVRP: two of the four UAVs), so the policy learns
     # when to end a tour; it serves the paper's N = 500 (three tours), where the N = 100 planner never had to.
-    "dc200": Recipe(
-        "dc200",
-        {"n_devices": 200, "n_uavs": 4},
-        learning_rate=2e-4,
-        final_learning_rate=1e-5,
-        decay_timesteps=2_000_000,
-        init_from="training_state/dc100_6875400.pt",
-    ),
+    "dc200": annealed("dc200", 200, "training_state/dc100_6875400.pt", 2_000_000),
     # The paper's N = 500 itself (three tours), from the N = 200 planner: at 500 slots the N = 200 planner's greedy
     # plans were still 38 % above PyVRP, no better than the greedy heuristic.
-    "dc500": Recipe(
-        "dc500",
-        {"n_devices": 500, "n_uavs": 4},
-        n_groups=2,
-        learning_rate=1e-4,
-        final_learning_rate=1e-5,
-        decay_timesteps=4_000_000,
-        init_from="training_state/dc200_2021400.pt",
-    ),
+    "dc500": annealed("dc500", 500, "training_state/dc200_2021400.pt", 4_000_000, n_groups=2, learning_rate=1e-4),
 }
 
 

@@ -8,7 +8,7 @@
 - ``armait solve --n-devices 500``: one random instance, the classical solvers, route plots and a table in ``--out``.
 
 A planner name with the suffix ``+ls`` (``learned+ls``, ``greedy+ls``, ...) polishes that planner's plan with one
-descent of PyVRP's local search (:func:`envs.solvers.local_search`); ``learned+ls`` polishes its cheapest few
+descent of PyVRP's local search (:class:`envs.solvers.RoutePolisher`); ``learned+ls`` polishes its cheapest few
 candidates (:func:`armait.checkpoints.polish_count`) and keeps the best. Every plan is scored by the env. The learned
 planner uses the shipped checkpoint that serves the instance's size (:func:`armait.checkpoints.checkpoint_for`) unless
 ``--checkpoint`` names one.

@@ -6,7 +6,7 @@
 - :class:`SweepSolver`: cluster first (angular sectors around the depot with equal data), route second (nearest
   neighbour inside each sector).
 - :class:`LocalSearchPolish`: any solver's plan, improved by one descent of PyVRP's local search
-  (:func:`local_search`; named ``base.name + "+ls"``).
+  (:class:`RoutePolisher`; named ``base.name + "+ls"``).
 
 The greedy and sweep solvers drive a private copy of the environment, so feasibility comes from the env's own mask.
 """
@@ -179,47 +179,63 @@ def plan_cost_j(env: UavDataCollectionEnv, instance: dict[str, np.ndarray], rout
     return float(info["energy_j"] + info["penalty_j"])
 
 
-def local_search(
-    instance: dict[str, np.ndarray], env: UavDataCollectionEnv, routes: list[list[int]], seed: int = 0
-) -> list[list[int]]:
-    """PyVRP's local search run once to a local optimum from ``routes`` (no genetic search, no perturbation):
-    relocate, swap and 2-opt style moves within and between routes, each accepted only when it lowers the cost and
-    keeps the storage and battery limits. The env prices the plan before and after and the cheaper one is returned,
-    so it never makes a plan worse (PyVRP's integer rounding could otherwise disagree with the env by a joule).
+class RoutePolisher:
+    """PyVRP's local search for one instance, run once to a local optimum from a given plan (no genetic search, no
+    perturbation): relocate, swap and 2-opt style moves within and between routes, each accepted only when it lowers
+    the cost and keeps the storage and battery limits. The PyVRP model, its neighbourhoods and the cost evaluator are
+    built once per instance, so polishing several plans of one instance pays for them once; every call starts a search
+    from the same seed, so a plan's polished result does not depend on what was polished before.
+
+    The env prices the plan before and after and the cheaper one is returned, so polishing never makes a plan worse
+    (PyVRP's integer rounding could otherwise disagree with the env by a joule).
 
     :param instance: a validated instance
     :param env: the env whose constants the routes respect
-    :param routes: the plan to improve, device indices per UAV
     :param seed: seed of the operators' random order
-    :return: the improved routes (or ``routes``)
     """
-    import pyvrp
-    from pyvrp import PenaltyManager
-    from pyvrp.PenaltyManager import PenaltyParams
-    from pyvrp.search import OPERATORS, LocalSearch, PerturbationManager, PerturbationParams, compute_neighbours
 
-    routes = [list(map(int, route)) for route in routes]
-    data = PyVrpSolver().problem_data(instance, env)
-    search = LocalSearch(
-        data,
-        pyvrp.RandomNumberGenerator(seed=int(seed)),
-        compute_neighbours(data),
-        PerturbationManager(PerturbationParams(0, 0)),
-    )
-    for operator in OPERATORS:
-        if operator.supports(data):
-            search.add_operator(operator(data))
-    penalties = PenaltyParams()
-    evaluator = PenaltyManager(penalties.midpoint_penalties(data), penalties).max_cost_evaluator()
-    improved = search(pyvrp.Solution(data, [route for route in routes if route]), evaluator, exhaustive=True)
-    polished = [[activity.idx for activity in route if activity.is_client()] for route in improved.routes()]
-    if not improved.is_feasible() or plan_cost_j(env, instance, polished) >= plan_cost_j(env, instance, routes):
-        return routes
-    return polished
+    def __init__(self, instance: dict[str, np.ndarray], env: UavDataCollectionEnv, seed: int = 0) -> None:
+        from pyvrp import PenaltyManager
+        from pyvrp.PenaltyManager import PenaltyParams
+        from pyvrp.search import compute_neighbours
+
+        self.instance, self.env, self.seed = instance, env, int(seed)
+        self._data = PyVrpSolver().problem_data(instance, env)
+        self._neighbours = compute_neighbours(self._data)
+        penalties = PenaltyParams()
+        self._evaluator = PenaltyManager(penalties.midpoint_penalties(self._data), penalties).max_cost_evaluator()
+
+    def __call__(self, routes: list[list[int]], cost_j: float | None = None) -> tuple[list[list[int]], float]:
+        """The polished plan and its env cost (J).
+
+        :param routes: the plan to improve, device indices per UAV
+        :param cost_j: the plan's env cost where the caller already has it (else it is replayed)
+        """
+        import pyvrp
+        from pyvrp.search import OPERATORS, LocalSearch, PerturbationManager, PerturbationParams
+
+        routes = [list(map(int, route)) for route in routes]
+        if cost_j is None:
+            cost_j = plan_cost_j(self.env, self.instance, routes)
+        search = LocalSearch(
+            self._data,
+            pyvrp.RandomNumberGenerator(seed=self.seed),
+            self._neighbours,
+            PerturbationManager(PerturbationParams(0, 0)),
+        )
+        for operator in OPERATORS:
+            if operator.supports(self._data):
+                search.add_operator(operator(self._data))
+        improved = search(pyvrp.Solution(self._data, [r for r in routes if r]), self._evaluator, exhaustive=True)
+        if not improved.is_feasible():
+            return routes, cost_j
+        polished = [[activity.idx for activity in route if activity.is_client()] for route in improved.routes()]
+        polished_cost = plan_cost_j(self.env, self.instance, polished)
+        return (polished, polished_cost) if polished_cost < cost_j else (routes, cost_j)
 
 
 class LocalSearchPolish(RouteSolver):
-    """A solver's plan, improved by :func:`local_search`.
+    """A solver's plan, improved by :class:`RoutePolisher`.
 
     :param base: the solver whose plans are polished; the polished solver is called ``base.name + "+ls"``.
     """
@@ -230,7 +246,8 @@ class LocalSearchPolish(RouteSolver):
 
     def solve(self, instance, env, seed=None):
         instance = env.validate_instance(instance)
-        return local_search(instance, env, self.base.solve(instance, env, seed=seed), 0 if seed is None else seed)
+        seed = 0 if seed is None else seed
+        return RoutePolisher(instance, env, seed)(self.base.solve(instance, env, seed=seed))[0]
 
 
 SOLVERS: dict[str, Callable[[], RouteSolver]] = {

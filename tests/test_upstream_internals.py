@@ -46,7 +46,7 @@ def test_rl_zoo_experiment_manager_hooks_keep_their_signatures():
 
 
 def test_pyvrp_local_search_api():
-    """``envs.solvers.local_search`` builds PyVRP's local search by hand, as ``pyvrp.solve`` does."""
+    """``envs.solvers.RoutePolisher`` builds PyVRP's local search by hand, as ``pyvrp.solve`` does."""
     from pyvrp.search import LocalSearch, PerturbationParams
 
     assert list(inspect.signature(LocalSearch.__init__).parameters) == [
@@ -63,3 +63,13 @@ def test_pyvrp_local_search_api():
         "exhaustive",
     ]
     PerturbationParams(0, 0)
+
+
+def test_a_new_learning_rate_takes_effect_through_setup_lr_schedule():
+    """``armait.training`` sets a chunk's step size with ``model.learning_rate = r; model._setup_lr_schedule()``."""
+    from stable_baselines3 import PPO
+
+    model = PPO("MlpPolicy", "CartPole-v1", n_steps=16, batch_size=16, learning_rate=1e-3, device="cpu")
+    model.learning_rate = 2.5e-4
+    model._setup_lr_schedule()
+    assert model.lr_schedule(1.0) == model.lr_schedule(0.0) == 2.5e-4
