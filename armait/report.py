@@ -16,7 +16,6 @@ import csv
 import html
 import io
 import json
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -350,18 +349,9 @@ def render_html(title: str, blocks: list[Block]) -> str:
     )
 
 
-def make_readable(path: Path) -> None:
-    """Give a file written by ``atomic_write_bytes`` the mode a normally created file gets: its temporary file is
-    private (0600), and a report is meant to be opened and shared."""
-    umask = os.umask(0)
-    os.umask(umask)
-    path.chmod(0o666 & ~umask)
-
-
 def publish(path: Path, payload: bytes) -> Path:
-    """Write ``path`` atomically, readable as :func:`make_readable` says; return it."""
+    """Write ``path`` atomically; return it."""
     atomic_write_bytes(path, payload)
-    make_readable(path)
     return path
 
 

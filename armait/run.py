@@ -333,7 +333,7 @@ def execute(args: argparse.Namespace) -> int:
     """The run, raising :class:`RunError` for what the user can fix."""
     # rag's modules switch Haystack's telemetry off before they import it (rag.offline)
     from armait.pipeline import plan
-    from armait.report import make_readable, markdown_table, write_report
+    from armait.report import markdown_table, write_report
     from envs.cli import write_tables
     from rag.agent import PlanningError
     from rag.mission import MissionError, validate_mission
@@ -367,8 +367,6 @@ def execute(args: argparse.Namespace) -> int:
     log("[4/4] report")
     log(markdown_table(table))
     write_tables(out, rows, comparison["env"].ROW_COLUMNS, label="planner")
-    for name in ("energy.md", "energy.csv"):
-        make_readable(out / name)
     written = write_report(out, "armait run report", blocks)
     log(summary)
     log(f"wrote {', '.join(str(path) for path in written)}, {out / 'energy.md'}, {out / 'energy.csv'}")

@@ -14,16 +14,28 @@ from typing import Any
 
 
 def atomic_write_bytes(path: Path, payload: bytes) -> None:
-    """Write through a temporary file in the same folder, so an existing file is never left half-written."""
+    """Write through a temporary file in the same folder, so an existing file is never left half-written.
+
+    The file gets the permissions an ordinary write would give it: those of the file it replaces, else the umask's
+    (``mkstemp`` alone would leave every output readable by its owner only).
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
     try:
         with os.fdopen(handle, "wb") as stream:
             stream.write(payload)
+        os.chmod(temporary, path.stat().st_mode & 0o7777 if path.exists() else 0o666 & ~current_umask())
         os.replace(temporary, path)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)
         raise
+
+
+def current_umask() -> int:
+    """The process's umask (reading it means setting it, so it is set straight back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def save_route_plot(path: Path, instance: dict[str, Any], info: dict[str, Any], name: str) -> None:

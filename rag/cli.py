@@ -26,6 +26,7 @@ import yaml
 # Both are leaf modules (no import of rag or the application), so rag stays below the application layer.
 from armait.redact import redact_text, redact_url
 from armait.zoo.hyperparams import check_literal
+from envs.cli import current_umask
 from rag.mission import MissionError, to_number, validate_mission
 from rag.session import Question
 
@@ -141,9 +142,7 @@ def write_outputs(folder: Path, texts: dict[str, str]) -> None:
     folder.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
     # mkdtemp makes the folder 0700; the plan folder gets the mode any folder the user makes would get.
-    umask = os.umask(0)
-    os.umask(umask)
-    staging.chmod(0o777 & ~umask)
+    staging.chmod(0o777 & ~current_umask())
     try:
         for name, text in texts.items():
             (staging / name).write_text(text, encoding="utf-8")

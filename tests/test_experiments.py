@@ -110,6 +110,45 @@ def test_a_killed_run_resumes_with_the_missing_unit_only(results: Path, capsys: 
     assert len(rerun) == 1 and "eval/N12/GPN-s1.json" in rerun[0]
 
 
+def test_the_units_folder_alone_resumes_without_the_training_runs(
+    results: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """What a fresh clone has of a committed run: the units and the weights beside them, not ``runs/``."""
+    import shutil
+
+    clone = tmp_path / "clone"
+    shutil.copytree(results / "units", clone / "units")
+    (clone / "units/table5-tiny/eval/N12/MAIT-s0.json").unlink()
+    capsys.readouterr()
+    assert main(["reproduce", "table5", "--budget", "tiny", "--seeds", "0", "1", "--out", str(clone)]) == 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("[")]
+    assert (
+        [line for line in lines if not line.endswith("done before, skipped")][0]
+        .split(":")[0]
+        .endswith("eval/N12/MAIT-s0.json")
+    )
+    assert not (clone / "runs").exists()
+    rerun = json.loads((clone / "units/table5-tiny/eval/N12/MAIT-s0.json").read_text())["result"]
+    original = json.loads((results / "units/table5-tiny/eval/N12/MAIT-s0.json").read_text())["result"]
+    assert [p["energy_wh"] for p in rerun["plans"]] == [p["energy_wh"] for p in original["plans"]]
+
+
+def test_a_unit_whose_output_is_missing_runs_again(tmp_path: Path) -> None:
+    calls: list[int] = []
+
+    def work() -> dict[str, int]:
+        calls.append(1)
+        (tmp_path / "a.pt").write_bytes(b"weights")
+        return {"value": len(calls)}
+
+    unit = Unit("a.json", {"name": "a"}, work, 1.0, ("a.pt",))
+    run_units([unit], tmp_path, log=lambda _: None)
+    run_units([unit], tmp_path, log=lambda _: None)
+    assert len(calls) == 1
+    (tmp_path / "a.pt").unlink()
+    assert run_units([unit], tmp_path, log=lambda _: None)["a.json"] == {"value": 2}
+
+
 def test_a_unit_of_another_configuration_is_refused(results: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = results / "units/table5-tiny/eval/N12/greedy.json"
     saved = path.read_text()

@@ -12,7 +12,7 @@ Each takes ``--quick`` (<= 10 minutes on a 2-core CPU), the default budget (<= 3
 paper's scale; its estimated time is printed first), ``--seeds``, ``--out`` (default ``results``) and ``--dry-run``
 (list the units and the estimated time). Results: ``<out>/<name>.{json,md,png}`` for the default budget,
 ``<out>/<name>-quick.*`` and ``<out>/<name>-paper.*`` for the others; the units of work under ``<out>/units/`` (one
-small JSON file each), training runs under ``<out>/runs/``.
+small JSON file each, and a Case 2 training unit's final weights beside it), training runs under ``<out>/runs/``.
 """
 
 from __future__ import annotations

@@ -3,7 +3,9 @@
 An experiment is a list of :class:`Unit` objects (one trained method and seed, one evaluation, one anchor solver).
 Each unit writes its own small JSON file atomically (``envs.cli.atomic_write_bytes``) when it finishes; a killed run
 restarted with the same command skips every unit whose file exists, so at most the unit in progress is redone (a
-training unit resumes from its own last chunk too). A unit file records the unit's configuration; a file written by
+training unit resumes from its own last chunk too). A unit may also leave files of its own beside its JSON file (a
+training unit's final weights, which the evaluation units read), so a results folder committed part-way resumes on
+another machine without the git-ignored training runs. A unit file records the unit's configuration; a file written by
 another configuration is refused rather than silently reused. When every unit is done, the experiment's summary is
 written as ``<name>.json`` (settings, machine, every unit's numbers, mean +- std over seeds), ``<name>.md`` and
 ``<name>.png``.
@@ -38,12 +40,19 @@ class Unit:
     :param config: what the unit computes (JSON-able); a file holding another config is refused on resume
     :param run: computes the unit's result (JSON-able)
     :param estimate_s: rough wall time on the 2-core reference machine, for ``--dry-run`` and ``--paper-scale``
+    :param outputs: further files the unit writes (relative to the units folder) before it returns; the unit counts as
+        done only when they exist too
     """
 
     path: str
     config: dict[str, Any]
     run: Callable[[], dict[str, Any]]
     estimate_s: float
+    outputs: tuple[str, ...] = ()
+
+    def done(self, folder: Path) -> bool:
+        """Whether the unit's result file and every output are in ``folder``."""
+        return all((folder / name).is_file() for name in (self.path, *self.outputs))
 
 
 @dataclass(frozen=True)
@@ -85,7 +94,7 @@ def run_units(units: Sequence[Unit], folder: Path, log: Callable[[str], None] = 
     canonical = [json.loads(json.dumps(unit.config)) for unit in units]  # tuples become lists, as in the files
     for k, (unit, config) in enumerate(zip(units, canonical, strict=True)):
         path = folder / unit.path
-        if path.is_file():
+        if unit.done(folder):
             saved = json.loads(path.read_text())
             if saved.get("config") != config:
                 raise ValueError(
@@ -204,17 +213,18 @@ def reproduce(
     :param experiment: the experiment
     :param mode: one of :data:`MODES`
     :param seeds: the training seeds
-    :param out: the results folder (units under ``out/units``, training runs under ``out/runs``)
+    :param out: the results folder (units and their outputs under ``out/units``, training runs under ``out/runs``)
     :param command: the command line, recorded in the results
     :param dry_run: list the units and the estimated time only
     :param log: receives the progress lines
     :return: the summary (``None`` for a dry run)
     """
     settings = experiment.settings(mode)
-    settings["runs_folder"] = str(out / "runs")
-    units = experiment.units(settings, seeds)
     folder = out / "units"
-    done = {unit.path for unit in units if (folder / unit.path).is_file()}
+    settings["runs_folder"] = str(out / "runs")
+    settings["units_folder"] = str(folder)
+    units = experiment.units(settings, seeds)
+    done = {unit.path for unit in units if unit.done(folder)}
     estimate = sum(unit.estimate_s for unit in units if unit.path not in done)
     log(
         f"{experiment.name} ({mode}): {len(units)} units, {len(done)} done; estimated time of the "

@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from armait.experiments.framework import Experiment, Unit, figure_png, format_mean_std, mean_std, report_header
+from envs.cli import atomic_write_bytes
 
 if TYPE_CHECKING:
     from armait.recipes import Recipe
@@ -234,13 +235,17 @@ def scores(planner: Any, env_kwargs: dict[str, Any], count: int) -> list[dict[st
     return rows
 
 
-def train(recipe_dict: dict[str, Any], seed: int, budget: dict[str, Any], run_dir: Path) -> dict[str, Any]:
-    """Train one method and seed with :func:`armait.training.train_planner` (resumable by chunk).
+def train(
+    recipe_dict: dict[str, Any], seed: int, budget: dict[str, Any], run_dir: Path, weights: Path
+) -> dict[str, Any]:
+    """Train one method and seed with :func:`armait.training.train_planner` (resumable by chunk), and keep the final
+    ``planner.pt`` as ``weights`` (beside the unit's file, so the evaluations need nothing from the training run).
 
     :param recipe_dict: the method's recipe (:meth:`armait.recipes.Recipe.to_dict`)
     :param seed: the training seed
     :param budget: the mode's budget
     :param run_dir: the training run's folder
+    :param weights: where the final weights go
     """
     from armait.recipes import Recipe
     from armait.training import train_planner
@@ -248,20 +253,21 @@ def train(recipe_dict: dict[str, Any], seed: int, budget: dict[str, Any], run_di
     state = train_planner(
         Recipe(**recipe_dict), run_dir, budget["timesteps"], seed, budget["chunk"], budget["validation_pyvrp_s"]
     )
+    atomic_write_bytes(weights, (run_dir / "planner.pt").read_bytes())
     curve = [{key: point[key] for key in ("timesteps", "wall_s", "energy_gap")} for point in state["curve"]]
     return {"timesteps": state["timesteps"], "train_wall_s": state["wall_s"], "curve": curve}
 
 
-def evaluate_learned(run_dir: Path, env_kwargs: dict[str, Any], count: int) -> dict[str, Any]:
-    """Greedy plans of a trained run's ``planner.pt``, rebuilt with the target N's token slots.
+def evaluate_learned(weights: Path, env_kwargs: dict[str, Any], count: int) -> dict[str, Any]:
+    """Greedy plans of a training unit's final weights, rebuilt with the target N's token slots.
 
-    :param run_dir: the training run's folder
+    :param weights: the training unit's ``.pt`` file
     :param env_kwargs: the scoring env's arguments
     :param count: held-out instances
     """
     from armait.planner import LearnedPlanner, read_checkpoint, trained_max_devices
 
-    payload = read_checkpoint(run_dir / "planner.pt")
+    payload = read_checkpoint(weights)
     n = int(env_kwargs["n_devices"])
     slots = n if n > trained_max_devices(payload) else None
     planner = LearnedPlanner.from_payload(payload, "greedy", max_devices=slots)
@@ -297,7 +303,7 @@ def evaluate_anchor(name: str, pyvrp_s: float, env_kwargs: dict[str, Any], count
 def train_units(settings: dict[str, Any], seeds: list[int]) -> list[Unit]:
     """The training units of every method and seed (shared by Table V and the storage figure).
 
-    :param settings: :func:`settings` of the mode, with ``runs_folder``
+    :param settings: :func:`settings` of the mode, with ``runs_folder`` and ``units_folder``
     :param seeds: the training seeds
     """
     budget, mode = settings["budget"], settings["mode"]
@@ -309,9 +315,19 @@ def train_units(settings: dict[str, Any], seeds: list[int]) -> list[Unit]:
             recipe = settings["recipes"][method]
             config = {"recipe": recipe, "seed": seed, **{k: budget[k] for k in ("timesteps", "chunk")}}
             config["validation_pyvrp_s"] = budget["validation_pyvrp_s"]
-            run = partial(train, recipe, seed, budget, runs / f"{method}-s{seed}")
-            units.append(Unit(f"table5-{mode}/train/{method}-s{seed}.json", config, run, estimate))
+            weights = trained_weights(mode, method, seed)
+            run = partial(train, recipe, seed, budget, runs / f"{method}-s{seed}", units_folder(settings) / weights)
+            units.append(Unit(f"table5-{mode}/train/{method}-s{seed}.json", config, run, estimate, (weights,)))
     return units
+
+
+def trained_weights(mode: str, method: str, seed: int) -> str:
+    """A training unit's final weights, relative to the units folder."""
+    return f"table5-{mode}/train/{method}-s{seed}.pt"
+
+
+def units_folder(settings: dict[str, Any]) -> Path:
+    return Path(settings["units_folder"])
 
 
 def evaluation_units(
@@ -319,7 +335,7 @@ def evaluation_units(
 ) -> list[Unit]:
     """The evaluation units of every trained method and seed and every anchor under one env configuration.
 
-    :param settings: :func:`settings` of the mode, with ``runs_folder``
+    :param settings: :func:`settings` of the mode, with ``runs_folder`` and ``units_folder``
     :param seeds: the training seeds
     :param env_kwargs: the scoring env's arguments
     :param count: held-out instances
@@ -327,13 +343,13 @@ def evaluation_units(
     :param where: the units' folder and file suffix (``table5-quick/eval/{name}.json``)
     """
     budget, mode = settings["budget"], settings["mode"]
-    runs = Path(settings["runs_folder"]) / f"table5-{mode}"
     decode = count * budget["decode_s"]
     base = {"env": env_kwargs, "instances": count, "held_out_seed": HELD_OUT_SEED}
     units = []
     for method in METHODS:
         for seed in seeds:
-            run = partial(evaluate_learned, runs / f"{method}-s{seed}", env_kwargs, count)
+            weights = units_folder(settings) / trained_weights(mode, method, seed)
+            run = partial(evaluate_learned, weights, env_kwargs, count)
             config = {**base, "method": method, "seed": seed, "trained": f"table5-{mode}/train/{method}-s{seed}"}
             units.append(Unit(where.format(name=f"{method}-s{seed}"), config, run, decode))
     for name in ANCHORS:
@@ -346,7 +362,7 @@ def evaluation_units(
 def table5_units(settings: dict[str, Any], seeds: list[int]) -> list[Unit]:
     """Training, then at each evaluation size the learned planners, the anchors and the shipped reference.
 
-    :param settings: :func:`settings` of the mode, with ``runs_folder``
+    :param settings: :func:`settings` of the mode, with ``runs_folder`` and ``units_folder``
     :param seeds: the training seeds
     """
     budget, mode = settings["budget"], settings["mode"]
@@ -382,7 +398,7 @@ def storage_points(settings: dict[str, Any]) -> list[tuple[str, float]]:
 def storage_units(settings: dict[str, Any], seeds: list[int]) -> list[Unit]:
     """The Table V training units (skipped when done), then every method and anchor at every storage value.
 
-    :param settings: :func:`settings` of the mode, with ``runs_folder``
+    :param settings: :func:`settings` of the mode, with ``runs_folder`` and ``units_folder``
     :param seeds: the training seeds
     """
     budget, mode = settings["budget"], settings["mode"]
