@@ -34,31 +34,10 @@ from stable_baselines3.common.utils import obs_as_tensor
 
 from envs.baselines import RouteSolver
 from envs.cli import atomic_write_bytes
-from envs.data_collection import UavDataCollectionEnv
+from envs.data_collection import UavDataCollectionEnv, dihedral_instance
 
 SEARCHES = ("greedy", "sample", "augment", "augment-sample")
 CHECKPOINT_FORMAT = "armait-planner-1"
-
-
-def dihedral(xy: np.ndarray, area_m: float, k: int) -> np.ndarray:
-    """Symmetry ``k`` (0-7) of the square ``[0, area_m]^2``: k = 0 is the identity, k & 4 swaps x and y, k & 1 and
-    k & 2 reflect x and y.
-
-    :param xy: (..., 2) positions in metres
-    :param area_m: side of the square
-    :param k: symmetry index
-    :return: the mapped positions
-    """
-    if not 0 <= k < 8:
-        raise ValueError(f"symmetry index k must be in [0, 8), got {k}")
-    out = np.array(xy, dtype=np.float64)
-    if k & 4:
-        out = out[..., ::-1].copy()
-    if k & 1:
-        out[..., 0] = area_m - out[..., 0]
-    if k & 2:
-        out[..., 1] = area_m - out[..., 1]
-    return out
 
 
 @dataclass(frozen=True)
@@ -103,14 +82,7 @@ def build_plans(
 
     envs = DataCollectionVecEnv(len(plan), **env_kwargs)
     area = envs.template.area_m
-    options = []
-    for candidate in plan:
-        mapped = dict(instance)
-        if candidate.symmetry:
-            mapped["depot_xy"] = dihedral(instance["depot_xy"], area, candidate.symmetry)
-            mapped["devices_xy"] = dihedral(instance["devices_xy"], area, candidate.symmetry)
-        options.append({"instance": mapped})
-    envs.set_options(options)
+    envs.set_options([{"instance": dihedral_instance(instance, area, c.symmetry)} for c in plan])
     observations = envs.reset()
     deterministic = th.tensor([c.deterministic for c in plan])
     first = np.array([-1 if c.first_device is None else c.first_device for c in plan])

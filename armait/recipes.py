@@ -53,6 +53,7 @@ NUMERIC_FIELDS: dict[str, type] = {
     "n_validation": int,
     "imitation_episodes": int,
     "imitation_steps": int,
+    "symmetries": int,
 }
 
 
@@ -78,6 +79,9 @@ class Recipe:
     :param imitation_episodes: Case 1: episodes of the one-step pricing expert
         (:func:`envs.mec_moves.best_saving_choice`) that warm-start the policy by behaviour cloning before T-GRPO
     :param imitation_steps: Adam steps of that behaviour cloning
+    :param symmetries: Case 2: member ``g`` of every group sees the group's instance under symmetry ``g % symmetries``
+        of the square (:func:`envs.data_collection.dihedral`; 1: none, 8: all eight), so a group's rollouts differ in
+        their first stop and in the coordinates they see, and its mean return is still a baseline of one instance
     :param init_from: a planner checkpoint (``.pt``, relative to the repository root) whose weights start the run: a
         curriculum over N, since MAIT's weights do not depend on N (the temporal table is resized, see
         :func:`armait.training.initial_weights`)
@@ -98,10 +102,17 @@ class Recipe:
     move_kwargs: dict[str, Any] = field(default_factory=dict)
     imitation_episodes: int = 0
     imitation_steps: int = 300
+    symmetries: int = 1
 
     def __post_init__(self) -> None:
         if self.case not in CASES:
             raise ValueError(f"case must be one of {list(CASES)}, got {self.case!r}")
+        if not 1 <= self.symmetries <= 8 or (self.symmetries > 1 and self.case != "data_collection"):
+            raise ValueError(f"symmetries must be in [1, 8] (above 1 for data collection only), got {self.symmetries}")
+
+    def member_symmetries(self) -> list[int]:
+        """The symmetry each env of the training VecEnv sees (groups are consecutive blocks of ``group_size``)."""
+        return [(i % self.group_size) % self.symmetries for i in range(self.group_size * self.n_groups)]
 
     @property
     def n_devices(self) -> int:
@@ -139,6 +150,8 @@ class Recipe:
             loss_aggregation="token",
             max_grad_norm=1.0,
             kl_coef=0.0,
+            # the members of a symmetric group see one instance in different coordinates
+            check_shared_start=self.symmetries == 1,
         )
         arguments.update(self.tgrpo_kwargs)
         return arguments

@@ -82,7 +82,9 @@ class DataCollectionCase(TrainingCase):
     def make_venv(self, recipe: Recipe) -> Any:
         from envs.batched import DataCollectionVecEnv
 
-        return DataCollectionVecEnv(recipe.group_size * recipe.n_groups, **recipe.env_kwargs)
+        return DataCollectionVecEnv(
+            recipe.group_size * recipe.n_groups, symmetries=recipe.member_symmetries(), **recipe.env_kwargs
+        )
 
     def reference(self, recipe: Recipe, instances: list[dict[str, np.ndarray]], pyvrp_s: float) -> tuple[str, list]:
         return f"pyvrp {pyvrp_s:g} s", reference_energies(recipe, instances, pyvrp_s)

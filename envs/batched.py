@@ -20,7 +20,7 @@ from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
 from envs.contract import OPTION_KEYS
-from envs.data_collection import WH_PER_J, UavDataCollectionEnv
+from envs.data_collection import WH_PER_J, UavDataCollectionEnv, dihedral_instance
 from envs.params import MAX_VEC_CELLS, MAX_VEC_ENVS, check_keys
 
 #: Most sub-envs one batch holds (its arrays are n_envs x max_devices); the bound lives in :mod:`envs.params`.
@@ -31,12 +31,22 @@ class DataCollectionVecEnv(VecEnv):
     """``n_envs`` sequential data-collection envs with one configuration, as arrays of shape (n_envs, ...).
 
     :param n_envs: number of sub-envs
+    :param symmetries: per sub-env, the symmetry of the square (:func:`envs.data_collection.dihedral`, 0-7) under
+        which it sees every instance it loads (``None``: none). Sub-envs reset with one seed then hold the same
+        instance in different coordinates, with the same distances, devices and energies: T-GRPO groups whose
+        members see different symmetries (Sym-NCO's and POMO's augmentation, at training time)
     :param env_kwargs: ``UavDataCollectionEnv`` arguments (``construction`` must be absent or "sequential")
     """
 
-    def __init__(self, n_envs: int, **env_kwargs: Any) -> None:
+    def __init__(self, n_envs: int, symmetries: Sequence[int] | None = None, **env_kwargs: Any) -> None:
         if isinstance(n_envs, bool) or not isinstance(n_envs, (int, np.integer)) or not 1 <= n_envs <= MAX_ENVS:
             raise ValueError(f"n_envs must be an integer in [1, {MAX_ENVS}], got {n_envs!r}")
+        if symmetries is None:
+            symmetries = [0] * int(n_envs)
+        symmetries = list(symmetries)
+        if len(symmetries) != n_envs or not all(isinstance(k, (int, np.integer)) and 0 <= k < 8 for k in symmetries):
+            raise ValueError(f"symmetries must be {n_envs} integers in [0, 8), one per sub-env, got {symmetries!r}")
+        self.symmetries = [int(k) for k in symmetries]
         if env_kwargs.get("construction", "sequential") != "sequential":
             raise ValueError(
                 f"DataCollectionVecEnv is sequential only, got construction={env_kwargs['construction']!r}"
@@ -94,6 +104,7 @@ class DataCollectionVecEnv(VecEnv):
             instance = self.template.validate_instance(options["instance"])
         else:
             instance = self.template._draw_instance(self._rngs[i])
+        instance = dihedral_instance(instance, self.template.area_m, self.symmetries[i])
         k = len(instance["data_mb"])
         model = self.model
         self.devices_xy[i] = 0.0

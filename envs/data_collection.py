@@ -19,6 +19,38 @@ WH_PER_J = 1.0 / 3600.0
 CONSTRUCTIONS = ("sequential", "parallel")
 
 
+def dihedral(xy: np.ndarray, area_m: float, k: int) -> np.ndarray:
+    """Symmetry ``k`` (0-7) of the square ``[0, area_m]^2``: k = 0 is the identity, k & 4 swaps x and y, k & 1 and
+    k & 2 reflect x and y.
+
+    :param xy: (..., 2) positions in metres
+    :param area_m: side of the square
+    :param k: symmetry index
+    :return: the mapped positions
+    """
+    if not 0 <= k < 8:
+        raise ValueError(f"symmetry index k must be in [0, 8), got {k}")
+    out = np.array(xy, dtype=np.float64)
+    if k & 4:
+        out = out[..., ::-1].copy()
+    if k & 1:
+        out[..., 0] = area_m - out[..., 0]
+    if k & 2:
+        out[..., 1] = area_m - out[..., 1]
+    return out
+
+
+def dihedral_instance(instance: dict[str, np.ndarray], area_m: float, k: int) -> dict[str, np.ndarray]:
+    """The instance under symmetry ``k`` of :func:`dihedral`: depot and devices moved, data unchanged. Every distance,
+    hence every plan's energy, stays the same (the devices keep their indices)."""
+    if k == 0:
+        return dict(instance)
+    mapped = dict(instance)
+    mapped["depot_xy"] = dihedral(instance["depot_xy"], area_m, k)
+    mapped["devices_xy"] = dihedral(instance["devices_xy"], area_m, k)
+    return mapped
+
+
 class UavDataCollectionEnv(ArmaitEnv):
     """M UAVs leave one depot (the data centre), charge IoT devices by wireless power transfer, collect their data and
     fly back, minimising the total UAV energy under storage and battery limits.

@@ -106,6 +106,9 @@ class TGRPO(OnPolicyAlgorithm):
         a Dict observation with an ``action_mask`` key.
     :param fixed_start: ``None``: a fresh initial state per group and round; an int: every group of every round
         starts from ``reset(seed=fixed_start)`` (Algorithm 3's given initial state s0).
+    :param check_shared_start: check at setup that a reset with one seed gives every sub-env the same observation
+        (it catches envs that ignore the seed). Turn it off for envs whose group members start from one state seen
+        differently, such as one instance under a different symmetry per member, which the check cannot recognise.
     :param loss_aggregation: ``"trajectory"``: eq. 28, sum over steps and mean over trajectories; ``"token"``:
         mean over all valid steps.
     :param kl_estimator: ``"auto"``: the analytic KL where the distribution has one (see :mod:`sb3_tgrpo.kl`),
@@ -145,6 +148,7 @@ class TGRPO(OnPolicyAlgorithm):
         process: bool | str = False,
         fixed_start: int | None = None,
         distinct_first_actions: bool = False,
+        check_shared_start: bool = True,
         loss_aggregation: str = "trajectory",
         kl_estimator: str = "auto",
         std_delta: float = 1e-8,
@@ -186,6 +190,7 @@ class TGRPO(OnPolicyAlgorithm):
         self.process = process
         self.fixed_start = fixed_start
         self.distinct_first_actions = distinct_first_actions
+        self.check_shared_start = check_shared_start
         self.loss_aggregation = loss_aggregation
         self.kl_estimator = kl_estimator
         self.std_delta = std_delta
@@ -231,6 +236,7 @@ class TGRPO(OnPolicyAlgorithm):
                 self.fixed_start,
                 self.fixed_start is None or isinstance(self.fixed_start, (int, np.integer)),
             ),
+            ("check_shared_start", self.check_shared_start, isinstance(self.check_shared_start, bool)),
         ]
         if self.distinct_first_actions:
             space = self.action_space
@@ -315,14 +321,18 @@ class TGRPO(OnPolicyAlgorithm):
         self._check_env(self.env)
 
     def _check_env(self, env: VecEnv) -> None:
-        """Check that members of a group really share a start: reset all envs with one seed, compare observations."""
+        """Check that members of a group really share a start (unless ``check_shared_start`` is off): reset all envs
+        with one seed, compare observations."""
         set_reset_seeds(env, [0 if self.fixed_start is None else self.fixed_start] * env.num_envs)
         obs = env.reset()
-        for key, value in obs.items() if isinstance(obs, dict) else [("observation", obs)]:
+        observations = obs.items() if isinstance(obs, dict) else [("observation", obs)]
+        for key, value in observations if self.check_shared_start else []:
             if not all(np.array_equal(value[0], value[i]) for i in range(1, env.num_envs)):
                 raise ValueError(
                     f"env={env} cannot honour a shared start: reset(seed=s) gave different '{key}' in different "
-                    "sub-envs, so the G rollouts of a group would not start from the same state"
+                    "sub-envs, so the G rollouts of a group would not start from the same state (for members that "
+                    "see one state in different forms, such as symmetries of one instance, pass check_shared_start="
+                    "False)"
                 )
         max_episode_steps = getattr(env.get_attr("spec", indices=[0])[0], "max_episode_steps", None)
         if max_episode_steps is not None and max_episode_steps > self.n_steps:

@@ -9,7 +9,8 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from envs.batched import DataCollectionVecEnv
-from envs.data_collection import UavDataCollectionEnv
+from envs.data_collection import UavDataCollectionEnv, dihedral
+from sb3_tgrpo.tgrpo import set_reset_seeds
 
 SUMMARY_KEYS = ("energy_j", "energy_flight_j", "energy_hover_j", "uncollected", "penalty_j", "invalid_actions")
 
@@ -77,3 +78,30 @@ def test_explicit_instance_option_and_bad_input():
     env.set_options({"bogus": 1})
     with pytest.raises(ValueError, match="bogus"):
         env.reset()
+
+
+def test_symmetric_sub_envs_see_one_instance_and_price_it_the_same():
+    """Sub-envs reset with one seed under different symmetries: the coordinates they observe are the symmetries of one
+    instance, and the same stops give the same energy, step for step (distances are kept)."""
+    kwargs = {"n_devices": 10, "n_uavs": 2, "area_m": 600.0}
+    env = DataCollectionVecEnv(8, symmetries=list(range(8)), **kwargs)
+    set_reset_seeds(env, [11] * 8)  # as T-GRPO starts a group
+    obs = env.reset()
+    instance = UavDataCollectionEnv(**kwargs).sample_instance(seed=11)
+    for k in range(8):
+        expected = dihedral(instance["devices_xy"], 600.0, k) / 600.0
+        np.testing.assert_allclose(obs["nodes"][k, :, 0:2], expected, rtol=1e-6, atol=1e-7)
+    rng = np.random.default_rng(3)
+    done = np.zeros(8, dtype=bool)
+    while not done.all():
+        allowed = np.flatnonzero(obs["action_mask"][0])
+        np.testing.assert_array_equal(obs["action_mask"], np.repeat(obs["action_mask"][:1], 8, axis=0))
+        obs, rewards, terminated, infos = env.step(np.full(8, rng.choice(allowed)))
+        np.testing.assert_allclose(rewards, rewards[0], rtol=1e-9)
+        done |= terminated
+    np.testing.assert_allclose([info["energy_j"] for info in infos], infos[0]["energy_j"], rtol=1e-9)
+    assert all(info["routes"] == infos[0]["routes"] for info in infos)
+    with pytest.raises(ValueError, match="symmetries must be 2 integers in \\[0, 8\\)"):
+        DataCollectionVecEnv(2, symmetries=[0, 8], n_devices=3)
+    with pytest.raises(ValueError, match="symmetries must be 2 integers"):
+        DataCollectionVecEnv(2, symmetries=[0], n_devices=3)

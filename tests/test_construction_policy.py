@@ -7,13 +7,13 @@ import pytest
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
-from armait.planner import LearnedPlanner, build_plans, candidates, dihedral, make_policy
+from armait.planner import LearnedPlanner, build_plans, candidates, make_policy
 from armait.recipes import CPU_POLICY
 from armait_policies.extractor import DecoderLayer
 from armait_policies.grouped import InstanceGroups
 from armait_policies.heads import PointerHead
 from envs.batched import DataCollectionVecEnv
-from envs.data_collection import UavDataCollectionEnv
+from envs.data_collection import UavDataCollectionEnv, dihedral
 from sb3_tgrpo import TGRPO
 
 TINY_POLICY = {**CPU_POLICY, "d_model": 32, "n_heads": 4, "n_layers": 1}

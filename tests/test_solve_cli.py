@@ -147,3 +147,21 @@ def test_train_planner_applies_the_decay_to_each_chunk(tmp_path):
     curve = json.loads((run / "state.json").read_text())["curve"]
     rates = [point["learning_rate"] for point in curve]
     assert rates[0] < 1e-3 and rates == sorted(rates, reverse=True) and rates[-1] == pytest.approx(1e-5)
+
+
+def test_symmetric_groups_give_each_member_its_symmetry_and_train(tmp_path):
+    """``--set symmetries=8``: member g of every group sees symmetry g % 8; a short run trains and its planner loads."""
+    from armait.recipes import get_recipe
+
+    recipe = get_recipe("dc50-base").with_overrides(["group_size=10", "n_groups=2", "symmetries=8"])
+    assert recipe.member_symmetries() == [0, 1, 2, 3, 4, 5, 6, 7, 0, 1] * 2
+    assert recipe.tgrpo_arguments()["check_shared_start"] is False
+    assert get_recipe("dc50-base").tgrpo_arguments()["check_shared_start"] is True
+    with pytest.raises(ValueError, match="symmetries must be in \\[1, 8\\]"):
+        recipe.with_overrides(["symmetries=9"])
+    run = tmp_path / "run"
+    sets = ["env.n_devices=6", "env.n_uavs=2", "group_size=6", "n_groups=2", "n_validation=1", "policy.d_model=32"]
+    sets += ["policy.n_heads=4", "policy.n_layers=1", "symmetries=8"]
+    argv = ["train-planner", "--recipe", "dc50-base", "--out", str(run), "--chunk", "60", "--pyvrp-s", "0.05"]
+    assert main([*argv, *[item for s in sets for item in ("--set", s)], "--timesteps", "60"]) == 0
+    LearnedPlanner.load(run / "planner.pt")

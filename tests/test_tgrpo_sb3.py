@@ -190,6 +190,10 @@ def test_single_env_id_is_rejected() -> None:
 def test_env_without_shared_start_is_rejected() -> None:
     with pytest.raises(ValueError, match="cannot honour a shared start"):
         TGRPO("MlpPolicy", DummyVecEnv([UnseededStartEnv] * 2), group_size=2)
+    # the check can be turned off for members that see one start in different forms, and only with a bool
+    TGRPO("MlpPolicy", DummyVecEnv([UnseededStartEnv] * 2), group_size=2, check_shared_start=False)
+    with pytest.raises(ValueError, match="check_shared_start='no' is invalid"):
+        TGRPO("MlpPolicy", DummyVecEnv([UnseededStartEnv] * 2), group_size=2, check_shared_start="no")
 
 
 # --- SB3 integration ----------------------------------------------------------------------------------------------
