@@ -100,15 +100,17 @@ MEC_BUDGETS: dict[str, dict[str, Any]] = {
         "off_policy": {"batch_size": 64, "train_freq": 8},
         "steps_per_s": {"on_policy": 400.0, "off_policy": 25.0},
     },
+    # 11,520 steps: DDPG made 11,520 steps in 1,105 s here (4 layers, 10 steps/s), so the six off-policy runs take
+    # about 1 h 50 min of the <= 3 h (19,200 steps would have needed about 3 h 20 min in all)
     "default": {
         "env": {"n_ues": 100, "n_uavs": 4, "n_slots": 60},
         "policy": {"d_model": 64, "n_heads": 4, "n_layers": 4, "attention_ratio": 0.7},
-        "timesteps": 19_200,
+        "timesteps": 11_520,
         "chunk": 3_840,
         "n_instances": 5,
         "learning_starts": 1_000,
         "off_policy": {"batch_size": 64, "train_freq": 8},
-        "steps_per_s": {"on_policy": 300.0, "off_policy": 25.0},
+        "steps_per_s": {"on_policy": 300.0, "off_policy": 10.0},
     },
     "paper": {
         "env": {"n_ues": 100, "n_uavs": 4, "n_slots": 60},

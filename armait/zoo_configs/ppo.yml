@@ -1,5 +1,7 @@
 # PPO baselines, rl-zoo format. The same MAIT encoder as T-GRPO, with a critic, so a comparison isolates the
-# algorithm. PPO does not read the action mask: a masked choice on the discrete env becomes "return to depot".
+# algorithm. PPO itself knows no action mask, but MaitPolicy applies the observation's action_mask in its
+# distribution, so it never picks a masked stop (an MlpPolicy can; the env then counts an invalid action and
+# returns that UAV to the depot).
 # The MaitPolicy architecture keys follow the rule of armait_policies/architectures.yml for each env's scenario and
 # N, as in tgrpo.yml (tests/test_architectures.py checks them): mait-10-0.7 for MEC at N = 100, mait-cpu for data
 # collection.
