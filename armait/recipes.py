@@ -223,6 +223,10 @@ RECIPES: dict[str, Recipe] = {
     # falling linearly to 1e-5; at a constant 2e-4 the validation gap kept jumping by 2-3 points between chunks.
     "dc50-anneal": annealed("dc50-anneal", 50, "training_state/dc50_5916000.pt", 6_000_000, n_groups=8),
     "dc100-anneal": annealed("dc100-anneal", 100, "training_state/dc100_6875400.pt", 9_000_000, n_groups=8),
+    # A stage 4 that did not help (not shipped): dc50.pt trained on with more instances per update (16 groups of 50,
+    # 800 rollouts) and 1e-4 falling to 1e-5 over 36M steps; stopped after 11.2M steps, its validation gap still
+    # between +11.3 % and +13.1 % and its held-out greedy gap +12.09 % (dc50.pt: +12.2 %); docs/benchmarks.md.
+    "dc50-long": annealed("dc50-long", 50, "armait/checkpoints/dc50.pt", 36_000_000, learning_rate=1e-4, n_groups=16),
     # N = 200, the smallest size whose best plans fly two tours (PyVRP: two of the four UAVs), so the policy learns
     # when to end a tour; it serves the paper's N = 500 (three tours), where the N = 100 planner never had to.
     "dc200": annealed("dc200", 200, "training_state/dc100_6875400.pt", 2_000_000),
