@@ -149,6 +149,23 @@ def test_a_unit_whose_output_is_missing_runs_again(tmp_path: Path) -> None:
     assert run_units([unit], tmp_path, log=lambda _: None)["a.json"] == {"value": 2}
 
 
+@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("mode", ["quick", "default"])
+def test_the_committed_units_match_the_current_configuration(name: str, mode: str) -> None:
+    """Every unit file committed under ``results/units`` is one the current code would resume from, not refuse (a new
+    recipe field, say, must not orphan the results already made)."""
+    root = Path(__file__).resolve().parents[1] / "results"
+    experiment = experiments()[name]
+    settings = experiment.settings(mode)
+    settings["runs_folder"], settings["units_folder"] = str(root / "runs"), str(root / "units")
+    units = experiment.units(settings, [0, 1, 2])
+    saved = [(unit, root / "units" / unit.path) for unit in units if (root / "units" / unit.path).is_file()]
+    if not saved:
+        pytest.skip(f"no committed units of {name} --{mode}")
+    for unit, path in saved:
+        assert json.loads(path.read_text())["config"] == json.loads(json.dumps(unit.config)), path
+
+
 def test_a_unit_of_another_configuration_is_refused(results: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = results / "units/table5-tiny/eval/N12/greedy.json"
     saved = path.read_text()
