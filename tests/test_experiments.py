@@ -149,19 +149,23 @@ def test_a_unit_whose_output_is_missing_runs_again(tmp_path: Path) -> None:
     assert run_units([unit], tmp_path, log=lambda _: None)["a.json"] == {"value": 2}
 
 
-@pytest.mark.parametrize("name", NAMES)
-@pytest.mark.parametrize("mode", ["quick", "default"])
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+#: (experiment, mode) of every units folder committed under results/units (``table5-default``, ...).
+COMMITTED = sorted(
+    (folder.name.rsplit("-", 1)[0], folder.name.rsplit("-", 1)[1]) for folder in (RESULTS / "units").glob("*-*")
+)
+
+
+@pytest.mark.parametrize(("name", "mode"), COMMITTED)
 def test_the_committed_units_match_the_current_configuration(name: str, mode: str) -> None:
     """Every unit file committed under ``results/units`` is one the current code would resume from, not refuse (a new
     recipe field, say, must not orphan the results already made)."""
-    root = Path(__file__).resolve().parents[1] / "results"
     experiment = experiments()[name]
     settings = experiment.settings(mode)
-    settings["runs_folder"], settings["units_folder"] = str(root / "runs"), str(root / "units")
+    settings["runs_folder"], settings["units_folder"] = str(RESULTS / "runs"), str(RESULTS / "units")
     units = experiment.units(settings, [0, 1, 2])
-    saved = [(unit, root / "units" / unit.path) for unit in units if (root / "units" / unit.path).is_file()]
-    if not saved:
-        pytest.skip(f"no committed units of {name} --{mode}")
+    saved = [(unit, RESULTS / "units" / unit.path) for unit in units if (RESULTS / "units" / unit.path).is_file()]
+    assert saved, f"results/units/{name}-{mode} holds no unit of the current configuration"
     for unit, path in saved:
         assert json.loads(path.read_text())["config"] == json.loads(json.dumps(unit.config)), path
 
