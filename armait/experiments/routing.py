@@ -315,15 +315,17 @@ def train_units(settings: dict[str, Any], seeds: list[int]) -> list[Unit]:
             recipe = settings["recipes"][method]
             config = {"recipe": recipe, "seed": seed, **{k: budget[k] for k in ("timesteps", "chunk")}}
             config["validation_pyvrp_s"] = budget["validation_pyvrp_s"]
-            weights = trained_weights(mode, method, seed)
+            stem = training_unit(mode, method, seed)
+            weights = f"{stem}.pt"
             run = partial(train, recipe, seed, budget, runs / f"{method}-s{seed}", units_folder(settings) / weights)
-            units.append(Unit(f"table5-{mode}/train/{method}-s{seed}.json", config, run, estimate, (weights,)))
+            units.append(Unit(f"{stem}.json", config, run, estimate, (weights,)))
     return units
 
 
-def trained_weights(mode: str, method: str, seed: int) -> str:
-    """A training unit's final weights, relative to the units folder."""
-    return f"table5-{mode}/train/{method}-s{seed}.pt"
+def training_unit(mode: str, method: str, seed: int) -> str:
+    """A training unit's files without their suffix (``.json``: the result, ``.pt``: the final weights), relative to
+    the units folder."""
+    return f"table5-{mode}/train/{method}-s{seed}"
 
 
 def units_folder(settings: dict[str, Any]) -> Path:
@@ -348,9 +350,9 @@ def evaluation_units(
     units = []
     for method in METHODS:
         for seed in seeds:
-            weights = units_folder(settings) / trained_weights(mode, method, seed)
-            run = partial(evaluate_learned, weights, env_kwargs, count)
-            config = {**base, "method": method, "seed": seed, "trained": f"table5-{mode}/train/{method}-s{seed}"}
+            trained = training_unit(mode, method, seed)
+            run = partial(evaluate_learned, units_folder(settings) / f"{trained}.pt", env_kwargs, count)
+            config = {**base, "method": method, "seed": seed, "trained": trained}
             units.append(Unit(where.format(name=f"{method}-s{seed}"), config, run, decode))
     for name in ANCHORS:
         run = partial(evaluate_anchor, name, pyvrp_s, env_kwargs, count)
@@ -455,7 +457,7 @@ def rows_at(
     learned = []
     for method in METHODS:
         row = method_row(method, [results[where.format(name=f"{method}-s{seed}")] for seed in seeds], reference)
-        trained = [results[f"table5-{mode}/train/{method}-s{seed}.json"] for seed in seeds]
+        trained = [results[f"{training_unit(mode, method, seed)}.json"] for seed in seeds]
         row["train_wall_s"] = mean_std([run["train_wall_s"] for run in trained])
         row["train_timesteps"] = int(trained[0]["timesteps"])
         row["final_validation_gap"] = mean_std([run["curve"][-1]["energy_gap"] for run in trained])
