@@ -31,6 +31,11 @@ CPU_POLICY: dict[str, Any] = {
     "static_node_features": UavDataCollectionEnv.N_STATIC_NODE_FEATURES,
 }
 
+#: The deeper CPU model (the rule's ``mait-cpu-6``), on the same features.
+DEEP_CPU_POLICY: dict[str, Any] = {
+    **ARCHITECTURE_RULES.policy_kwargs("mait-cpu-6"),
+    "static_node_features": UavDataCollectionEnv.N_STATIC_NODE_FEATURES,
+}
 
 #: The case studies a recipe trains for.
 CASES = ("data_collection", "mec")
@@ -223,10 +228,35 @@ RECIPES: dict[str, Recipe] = {
     # falling linearly to 1e-5; at a constant 2e-4 the validation gap kept jumping by 2-3 points between chunks.
     "dc50-anneal": annealed("dc50-anneal", 50, "training_state/dc50_5916000.pt", 6_000_000, n_groups=8),
     "dc100-anneal": annealed("dc100-anneal", 100, "training_state/dc100_6875400.pt", 9_000_000, n_groups=8),
-    # A stage 4 that did not help (not shipped): dc50.pt trained on with more instances per update (16 groups of 50,
-    # 800 rollouts) and 1e-4 falling to 1e-5 over 36M steps; stopped after 11.2M steps, its validation gap still
-    # between +11.3 % and +13.1 % and its held-out greedy gap +12.09 % (dc50.pt: +12.2 %); docs/benchmarks.md.
-    "dc50-long": annealed("dc50-long", 50, "armait/checkpoints/dc50.pt", 36_000_000, learning_rate=1e-4, n_groups=16),
+    # A stage 4 that did not help (not shipped): dc50-anneal's planner (the 3-layer dc50.pt shipped until the 6-layer
+    # one replaced it) trained on with more instances per update (16 groups of 50, 800 rollouts) and 1e-4 falling to
+    # 1e-5 over 36M steps; stopped after 11.2M steps, its validation gap still between +11.3 % and +13.1 % and its
+    # held-out greedy gap +12.09 % (its start: +12.2 %); docs/benchmarks.md.
+    "dc50-long": annealed(
+        "dc50-long", 50, "training_state/dc50-anneal_6124800.pt", 36_000_000, learning_rate=1e-4, n_groups=16
+    ),
+    # The 6-layer model (mait-cpu-6) at N = 50: stage 1 from scratch in one run, the rate falling from 1e-3 to 1e-5
+    # over 30M steps (stopped after 31.2M: training_state/dc50-l6_31164400.pt), then an anneal with twice the
+    # instances per round from 1e-4; and N = 100 from that stage-1 snapshot, one run falling from 2e-4.
+    "dc50-l6": Recipe(
+        "dc50-l6",
+        {"n_devices": 50, "n_uavs": 4},
+        final_learning_rate=1e-5,
+        decay_timesteps=30_000_000,
+        policy_kwargs=dict(DEEP_CPU_POLICY),
+    ),
+    "dc50-l6-anneal": annealed(
+        "dc50-l6-anneal",
+        50,
+        "training_state/dc50-l6_31164400.pt",
+        8_000_000,
+        learning_rate=1e-4,
+        n_groups=8,
+        policy_kwargs=dict(DEEP_CPU_POLICY),
+    ),
+    "dc100-l6": annealed(
+        "dc100-l6", 100, "training_state/dc50-l6_31164400.pt", 14_000_000, policy_kwargs=dict(DEEP_CPU_POLICY)
+    ),
     # N = 200, the smallest size whose best plans fly two tours (PyVRP: two of the four UAVs), so the policy learns
     # when to end a tour; it serves the paper's N = 500 (three tours), where the N = 100 planner never had to.
     "dc200": annealed("dc200", 200, "training_state/dc100_6875400.pt", 2_000_000),

@@ -20,6 +20,17 @@ architectures:
     extractor_kwargs:
       locate_agents: true
       node_state: mask
+  # mait-cpu with twice the attention layers: at N = 50 it learned better plans in less training time than the
+  # 3-layer model (docs/benchmarks.md, "a 6-layer encoder"); the encoder runs once per instance, so depth is cheap.
+  mait-cpu-6:
+    d_model: 128
+    n_heads: 8
+    n_layers: 6
+    attention_ratio: 1.0
+    n_decoder_layers: 1
+    extractor_kwargs:
+      locate_agents: true
+      node_state: mask
   # The paper's Case 2 stack (Sec. V-B, N = 500 IoT devices): Mamba-heavy, 5 attention layers of 15.
   mait-15-0.3:
     d_model: 128
@@ -44,11 +55,19 @@ architectures:
 
 rules:
   - scenario: data_collection
+    max_nodes: 50
+    architecture: mait-cpu-6
+    why: >-
+      measured: the shipped N = 50 planner (docs/pretrained.md) uses it; its greedy plans came 1.7 points closer to
+      PyVRP than the 3-layer mait-cpu's, in less training time
+  - scenario: data_collection
+    min_nodes: 51
     max_nodes: 500
     architecture: mait-cpu
     why: >-
-      measured: the shipped learned planners for N = 50 to 500 (docs/pretrained.md) use it; on the 2-core CPU the
-      paper's 15- and 10-layer stacks were not trained to convergence, so no measurement favours them
+      measured: the shipped learned planners for N = 100 to 500 (docs/pretrained.md) use it; the 6 layers of
+      mait-cpu-6 were trained at N = 50 only, and on the 2-core CPU the paper's 15- and 10-layer stacks were not
+      trained to convergence, so no measurement favours them
   - scenario: data_collection
     min_nodes: 501
     architecture: mait-cpu

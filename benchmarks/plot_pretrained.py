@@ -27,7 +27,10 @@ STATE = ROOT / "training_state"
 STAGES = (
     ("dc50-base", None, 0, "N = 50, stage 1 (lr 1e-3)"),
     ("dc50", "dc50-base", 6143400, "N = 50, stage 2 (lr 2e-4)"),
-    ("dc50-anneal", "dc50", 5916000, "N = 50, stage 3 (2e-4 -> 1e-5, 8 groups): dc50.pt"),
+    ("dc50-anneal", "dc50", 5916000, "N = 50, stage 3 (2e-4 -> 1e-5, 8 groups): the former dc50.pt"),
+    ("dc50-l6", None, 0, "N = 50, 6 layers (1e-3 -> 1e-5): dc50.pt"),
+    ("dc50-l6-anneal", "dc50-l6", 31164400, "N = 50, 6 layers, annealed again (1e-4 -> 1e-5, 8 groups)"),
+    ("dc100-l6", "dc50-l6", 31164400, "N = 100, 6 layers, from dc50.pt (2e-4 -> 1e-5)"),
     ("dc100", "dc50-base", 2872000, "N = 100 from stage 1 (lr 2e-4)"),
     ("dc100-anneal", "dc100", 6875400, "N = 100, annealed (2e-4 -> 1e-5, 8 groups): dc100.pt"),
     ("dc200", "dc100", 6875400, "N = 200 from N = 100 (2e-4 -> 1e-5): dc200.pt"),

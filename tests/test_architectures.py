@@ -17,7 +17,7 @@ import yaml
 from gymnasium.envs.registration import load_env_creator
 
 import envs  # noqa: F401 - registers the armait env ids
-from armait.recipes import CPU_POLICY, PAPER_ENCODERS
+from armait.recipes import CPU_POLICY, DEEP_CPU_POLICY, PAPER_ENCODERS
 from armait.zoo.hyperparams import load_hyperparams
 from armait.zoo.registry import ZOO_CONFIG_DIR
 from armait_policies.architectures import (
@@ -60,7 +60,7 @@ def maitpolicy_sections() -> list[tuple[str, str, dict[str, Any]]]:
 
 def test_the_file_names_the_cpu_models_and_the_papers_stacks() -> None:
     rules = load_architecture_rules()
-    assert set(rules.architectures) == {"mait-cpu", "mait-mec-moves", "mait-15-0.3", "mait-10-0.7"}
+    assert set(rules.architectures) == {"mait-cpu", "mait-cpu-6", "mait-mec-moves", "mait-15-0.3", "mait-10-0.7"}
     # a rule for every scenario of rag's knowledge base, and no other (a misspelt scenario would match no spec)
     assert {rule.scenario for rule in rules.rules} == {card["scenario"] for card in scenarios().values()}
     assert all(rule.why.strip() for rule in rules.rules)
@@ -74,6 +74,7 @@ def test_recipes_take_their_models_from_the_file() -> None:
     rules = load_architecture_rules()
     static = {"static_node_features": UavDataCollectionEnv.N_STATIC_NODE_FEATURES}
     assert {**rules.policy_kwargs("mait-cpu"), **static} == CPU_POLICY
+    assert {**rules.policy_kwargs("mait-cpu-6"), **static} == DEEP_CPU_POLICY
     from armait.recipes import MEC_POLICY
 
     assert {k: v for k, v in MEC_POLICY.items() if k not in ("encoding", "static_node_features")} == (
@@ -86,9 +87,12 @@ def test_recipes_take_their_models_from_the_file() -> None:
 
 
 def test_the_rule_recommends_the_measured_model_for_data_collection() -> None:
-    """What the learned-planner work measured: the CPU-sized model at every N; MEC keeps the paper's rule."""
+    """What the learned-planner work measured: the CPU-sized models (6 layers up to N = 50, where the deeper one was
+    trained, 3 above); MEC keeps the paper's rule."""
     blocks = [architecture_rules()]
-    for n_nodes in (1, 50, 100, 500, 501, 5000):
+    for n_nodes in (1, 50):
+        assert pick_architecture(blocks, "data_collection", n_nodes)["architecture"] == "mait-cpu-6"
+    for n_nodes in (51, 100, 500, 501, 5000):
         assert pick_architecture(blocks, "data_collection", n_nodes)["architecture"] == "mait-cpu"
     assert pick_architecture(blocks, "mec", 200)["architecture"] == "mait-10-0.7"
     assert pick_architecture(blocks, "mec", 300)["architecture"] == "mait-10-0.7"
@@ -180,11 +184,11 @@ MALFORMED = [
     (lambda c: _drop(c, "rules", 1, "why"), r"rules\[1\]\.why is missing"),
     (lambda c: _set(c, " ", "rules", 1, "why"), r"rules\[1\]\.why must be a non-empty string"),
     (lambda c: _set(c, 10, "rules", 0, "n_nodes"), r"rules\[0\]\.n_nodes is not a rule field"),
-    (lambda c: _set(c, 600, "rules", 1, "min_nodes"), r"rules\[1\]\.min_nodes=600 must be 501"),  # a gap
-    (lambda c: _set(c, 200, "rules", 3, "min_nodes"), r"rules\[3\]\.min_nodes=200 must be 301"),  # an overlap
-    (lambda c: _set(c, 0, "rules", 2, "max_nodes"), r"rules\[2\]\.max_nodes must be an integer >= 1"),
-    (lambda c: _set(c, 9000, "rules", 3, "max_nodes"), r"rules\[3\]\.max_nodes=9000 must be left out"),
-    (lambda c: _drop(c, "rules", 0, "max_nodes"), r"rules\[1\]\.min_nodes=501 overlaps the open range"),
+    (lambda c: _set(c, 600, "rules", 2, "min_nodes"), r"rules\[2\]\.min_nodes=600 must be 501"),  # a gap
+    (lambda c: _set(c, 200, "rules", 4, "min_nodes"), r"rules\[4\]\.min_nodes=200 must be 301"),  # an overlap
+    (lambda c: _set(c, 0, "rules", 3, "max_nodes"), r"rules\[3\]\.max_nodes must be an integer >= 1"),
+    (lambda c: _set(c, 9000, "rules", 4, "max_nodes"), r"rules\[4\]\.max_nodes=9000 must be left out"),
+    (lambda c: _drop(c, "rules", 0, "max_nodes"), r"rules\[1\]\.min_nodes=51 overlaps the open range"),
 ]
 
 

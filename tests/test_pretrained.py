@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import hashlib
+from pathlib import Path
 
 import pytest
 
@@ -16,10 +17,16 @@ from armait.checkpoints import (
     shipped_digests,
     shipped_path,
 )
+from armait.planner import read_checkpoint
+from armait.recipes import RECIPES
 from envs.data_collection import UavDataCollectionEnv
 from envs.mec import UavMecEnv
 from envs.mec_baselines import GreedyMove
 from envs.solvers import GreedySolver
+from rag.knowledge_base import architecture_rules
+from rag.spec import pick_architecture
+
+ROOT = Path(__file__).resolve().parents[1]
 
 #: Fixed instances: seeds outside every training and validation range (training draws seeds below 2^31 - 1).
 SEEDS = (2**31 + 5000, 2**31 + 5001, 2**31 + 5002)
@@ -98,3 +105,20 @@ def test_an_altered_shipped_checkpoint_is_refused_before_it_is_read(tmp_path, mo
         load_planner(folder / "dc50.pt")
     with pytest.raises(ValueError, match="not listed in its SHA256SUMS"):
         load_planner(folder / "extra.pt")
+
+
+@pytest.mark.parametrize("name", sorted(name for name, recipe in RECIPES.items() if recipe.init_from is not None))
+def test_every_recipe_starts_from_a_snapshot_of_its_own_model(name):
+    """A recipe that starts from a snapshot names a kept file with the recipe's architecture (a shipped file can be
+    replaced by a deeper model, so the stages start from ``training_state/`` copies)."""
+    recipe = RECIPES[name]
+    payload = read_checkpoint(ROOT / recipe.init_from)
+    assert payload["policy_kwargs"] == recipe.policy_kwargs
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_each_shipped_checkpoint_has_the_architecture_the_rule_recommends_for_its_training_size(name):
+    payload = read_checkpoint(shipped_path(name))
+    rule = pick_architecture([architecture_rules()], "data_collection", int(payload["env_kwargs"]["n_devices"]))
+    recommended = rule["policy_kwargs"]
+    assert {key: payload["policy_kwargs"][key] for key in recommended} == recommended
