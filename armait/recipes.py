@@ -257,6 +257,9 @@ RECIPES: dict[str, Recipe] = {
     "dc100-l6": annealed(
         "dc100-l6", 100, "training_state/dc50-l6_31164400.pt", 14_000_000, policy_kwargs=dict(DEEP_CPU_POLICY)
     ),
+    "dc200-l6": annealed(
+        "dc200-l6", 200, "training_state/dc100-l6_15103200.pt", 2_000_000, policy_kwargs=dict(DEEP_CPU_POLICY)
+    ),
     # N = 200, the smallest size whose best plans fly two tours (PyVRP: two of the four UAVs), so the policy learns
     # when to end a tour; it serves the paper's N = 500 (three tours), where the N = 100 planner never had to.
     "dc200": annealed("dc200", 200, "training_state/dc100_6875400.pt", 2_000_000),

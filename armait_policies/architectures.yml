@@ -20,8 +20,8 @@ architectures:
     extractor_kwargs:
       locate_agents: true
       node_state: mask
-  # mait-cpu with twice the attention layers: at N = 50 it learned better plans in less training time than the
-  # 3-layer model (docs/benchmarks.md, "a 6-layer encoder"); the encoder runs once per instance, so depth is cheap.
+  # mait-cpu with twice the attention layers: at N = 50 and 100 it learned better plans in less training time than
+  # the 3-layer model (docs/pretrained.md); the encoder runs once per instance, so depth is cheap.
   mait-cpu-6:
     d_model: 128
     n_heads: 8
@@ -55,19 +55,18 @@ architectures:
 
 rules:
   - scenario: data_collection
-    max_nodes: 50
+    max_nodes: 100
     architecture: mait-cpu-6
     why: >-
-      measured: the shipped N = 50 planner (docs/pretrained.md) uses it; its greedy plans came 1.7 points closer to
-      PyVRP than the 3-layer mait-cpu's, in less training time
+      measured: the shipped N = 50 and N = 100 planners (docs/pretrained.md) use it; their greedy plans came 1.7 and
+      3.1 points closer to PyVRP than those of the 3-layer mait-cpu, in less training time
   - scenario: data_collection
-    min_nodes: 51
+    min_nodes: 101
     max_nodes: 500
     architecture: mait-cpu
     why: >-
-      measured: the shipped learned planners for N = 100 to 500 (docs/pretrained.md) use it; the 6 layers of
-      mait-cpu-6 were trained at N = 50 only, and on the 2-core CPU the paper's 15- and 10-layer stacks were not
-      trained to convergence, so no measurement favours them
+      measured: the shipped learned planner for N = 101 to 500 (docs/pretrained.md) uses it; on the 2-core CPU the
+      paper's 15- and 10-layer stacks were not trained to convergence, so no measurement favours them
   - scenario: data_collection
     min_nodes: 501
     architecture: mait-cpu

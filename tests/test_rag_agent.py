@@ -168,9 +168,10 @@ def test_paper_example_asks_for_missing_parameters(kb):
     spec = plan_mission(PAPER_EXAMPLE, kb, ask=ask).spec
     assert asked == ["area_m", "storage_mb", "battery_mah"]
     assert spec.env_kwargs["n_uavs"] == 10 and spec.env_kwargs["n_devices"] == 100
-    # Data collection at 100 devices: the measured CPU-sized model as at every N; discrete routing: G = 8.
-    assert (spec.model.n_layers, spec.model.attention_ratio, spec.training.group_size) == (3, 1.0, 8)
-    assert planned_architecture(spec) == architecture("mait-cpu")
+    # Data collection at 100 devices: the measured 6-layer CPU-sized model (3 layers above N = 100); discrete
+    # routing: G = 8.
+    assert (spec.model.n_layers, spec.model.attention_ratio, spec.training.group_size) == (6, 1.0, 8)
+    assert planned_architecture(spec) == architecture("mait-cpu-6")
 
 
 def test_verification_failure_triggers_another_round(kb, monkeypatch):

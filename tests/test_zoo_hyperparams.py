@@ -116,8 +116,8 @@ def test_shipped_zoo_configs_are_literal() -> None:
 
 
 def test_case_study_architectures_in_tgrpo_config() -> None:
-    """Case 1: the paper's 10-layer 0.7 stack; Case 2: the measured CPU-sized model (tests/test_architectures.py checks
-    every config against armait_policies/architectures.yml)."""
+    """Case 1: the paper's 10-layer 0.7 stack; Case 2: the measured CPU-sized model, 6 layers at N = 100
+    (tests/test_architectures.py checks every config against armait_policies/architectures.yml)."""
     config = load_hyperparams(ZOO_CONFIG_DIR / "tgrpo.yml")
     case1, case2 = config["armait/UavMec-v0"], config["armait/UavDataCollection-v0"]
     assert (case1["policy_kwargs"]["n_layers"], case1["policy_kwargs"]["attention_ratio"], case1["group_size"]) == (
@@ -126,7 +126,7 @@ def test_case_study_architectures_in_tgrpo_config() -> None:
         4,
     )
     assert (case2["policy_kwargs"]["n_layers"], case2["policy_kwargs"]["attention_ratio"], case2["group_size"]) == (
-        3,
+        6,
         1.0,
         8,
     )

@@ -31,8 +31,8 @@ armait/UavMec-v0:
     n_uavs: 4
     n_slots: 60
 
-# Case 2 (paper Sec. V) at N = 100 IoT devices, M = 4 UAVs. Architecture: mait-cpu, the rule for data collection
-# (the CPU-sized model of the shipped learned planners, measured at N = 50 to 500), on the env's 3 static node
+# Case 2 (paper Sec. V) at N = 100 IoT devices, M = 4 UAVs. Architecture: mait-cpu-6, the rule for data collection
+# up to N = 100 (the 6-layer CPU-sized model of the shipped N = 50 and 100 planners), on the env's 3 static node
 # features; masked discrete head (the policy reads obs["action_mask"]), 8 rollouts per start.
 armait/UavDataCollection-v0:
   n_envs: 16
@@ -47,7 +47,7 @@ armait/UavDataCollection-v0:
   clip_range: 0.2
   kl_coef: 0.04
   policy_kwargs:
-    n_layers: 3
+    n_layers: 6
     attention_ratio: 1.0
     d_model: 128
     n_heads: 8
