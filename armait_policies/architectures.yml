@@ -20,8 +20,8 @@ architectures:
     extractor_kwargs:
       locate_agents: true
       node_state: mask
-  # mait-cpu with twice the attention layers: at N = 50 and 100 it learned better plans in less training time than
-  # the 3-layer model (docs/pretrained.md); the encoder runs once per instance, so depth is cheap.
+  # mait-cpu with twice the attention layers: at N = 50, 100 and 200 it learned better plans in less training time
+  # than the 3-layer model (docs/pretrained.md); the encoder runs once per instance, so depth is cheap.
   mait-cpu-6:
     d_model: 128
     n_heads: 8
@@ -55,24 +55,20 @@ architectures:
 
 rules:
   - scenario: data_collection
-    max_nodes: 100
+    max_nodes: 500
     architecture: mait-cpu-6
     why: >-
-      measured: the shipped N = 50 and N = 100 planners (docs/pretrained.md) use it; their greedy plans came 1.7 and
-      3.1 points closer to PyVRP than those of the 3-layer mait-cpu, in less training time
-  - scenario: data_collection
-    min_nodes: 101
-    max_nodes: 500
-    architecture: mait-cpu
-    why: >-
-      measured: the shipped learned planner for N = 101 to 500 (docs/pretrained.md) uses it; on the 2-core CPU the
-      paper's 15- and 10-layer stacks were not trained to convergence, so no measurement favours them
+      measured: the shipped learned planners for N = 50 to 500 (docs/pretrained.md) use it; their greedy plans came
+      1.7 (N = 50), 3.1 (N = 100) and 10.5 (N = 500) points closer to PyVRP than those of the 3-layer mait-cpu; on
+      the 2-core CPU the paper's 15- and 10-layer stacks were not trained to convergence, so no measurement favours
+      them
   - scenario: data_collection
     min_nodes: 501
     architecture: mait-cpu
     why: >-
-      not measured above N = 500; kept because its 3 attention layers cost less at any N than the 5 attention
-      (and 10 Mamba) layers of the paper's Mamba-heavy mait-15-0.3
+      not measured above N = 500, where attention's quadratic cost dominates; its 3 attention layers cost less at
+      any N than the 6 of mait-cpu-6 or the 5 attention (and 10 Mamba) layers of the paper's Mamba-heavy
+      mait-15-0.3
   # These rules are for the continuous MEC env that `armait plan` and rl-zoo train; no policy has been trained to
   # convergence there, so the paper's rule stands. (The shipped Case 1 planner, mait-mec-moves, acts in the
   # move-choice wrapper envs.mec_moves.MecMoveChoice instead.) mait-cpu does not fit the continuous env: its decoder

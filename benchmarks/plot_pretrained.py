@@ -28,23 +28,29 @@ STAGES = (
     ("dc50-base", None, 0, "N = 50, stage 1 (lr 1e-3)"),
     ("dc50", "dc50-base", 6143400, "N = 50, stage 2 (lr 2e-4)"),
     ("dc50-anneal", "dc50", 5916000, "N = 50, stage 3 (2e-4 -> 1e-5, 8 groups): the former dc50.pt"),
-    ("dc50-l6", None, 0, "N = 50, 6 layers (1e-3 -> 1e-5): dc50.pt"),
-    ("dc50-l6-anneal", "dc50-l6", 31164400, "N = 50, 6 layers, annealed again (1e-4 -> 1e-5, 8 groups)"),
-    ("dc100-l6", "dc50-l6", 31164400, "N = 100, 6 layers, from dc50.pt (2e-4 -> 1e-5)"),
+    ("dc50-l6", None, 0, "N = 50 (1e-3 -> 1e-5): dc50.pt"),
+    ("dc50-l6-anneal", "dc50-l6", 31164400, "N = 50, annealed again (1e-4 -> 1e-5, 8 groups)"),
+    ("dc100-l6", "dc50-l6", 31164400, "N = 100 from dc50.pt (2e-4 -> 1e-5): dc100.pt"),
+    ("dc200-l6", "dc100-l6", 15103200, "N = 200 from dc100.pt (2e-4 -> 1e-5): dc200.pt"),
     ("dc100", "dc50-base", 2872000, "N = 100 from stage 1 (lr 2e-4)"),
-    ("dc100-anneal", "dc100", 6875400, "N = 100, annealed (2e-4 -> 1e-5, 8 groups): dc100.pt"),
-    ("dc200", "dc100", 6875400, "N = 200 from N = 100 (2e-4 -> 1e-5): dc200.pt"),
+    ("dc100-anneal", "dc100", 6875400, "N = 100, annealed (2e-4 -> 1e-5, 8 groups): the former dc100.pt"),
+    ("dc200", "dc100", 6875400, "N = 200 from N = 100 (2e-4 -> 1e-5): the former dc200.pt"),
     ("dc500", "dc200", 2021400, "N = 500 from N = 200 (1e-4 -> 1e-5)"),
 )
 
 
+def state(name: str) -> dict:
+    return json.loads((STATE / f"{name}_state.json").read_text())
+
+
 def curve(name: str) -> list[dict]:
-    return json.loads((STATE / f"{name}_state.json").read_text())["curve"]
+    return state(name)["curve"]
 
 
 def main() -> None:
     offsets: dict[str, float] = {}
-    figure, axis = plt.subplots(figsize=(8, 4.5))
+    figure, axis = plt.subplots(figsize=(9, 5))
+    axis.set_prop_cycle(color=plt.cm.tab20.colors)
     for name, parent, snapshot, label in STAGES:
         if not (STATE / f"{name}_state.json").is_file():
             continue
@@ -54,7 +60,10 @@ def main() -> None:
             parent_points = curve(parent)
             offset = offsets[parent] + next(p["wall_s"] for p in parent_points if p["timesteps"] == snapshot)
         offsets[name] = offset
-        axis.plot([(offset + p["wall_s"]) / 60 for p in points], [100 * p["energy_gap"] for p in points], label=label)
+        depth = state(name)["recipe"]["policy_kwargs"]["n_layers"]
+        style = "-" if depth > 3 else "--"  # the shipped 6-layer runs solid, the 3-layer ones they replaced dashed
+        x = [(offset + p["wall_s"]) / 60 for p in points]
+        axis.plot(x, [100 * p["energy_gap"] for p in points], style, label=f"{label} [{depth} layers]")
     axis.set_xlabel("cumulative training wall time (min, 1 torch thread)")
     axis.set_ylabel("greedy energy gap to PyVRP 5 s (%)")
     axis.set_ylim(0, 100)

@@ -87,12 +87,12 @@ def test_recipes_take_their_models_from_the_file() -> None:
 
 
 def test_the_rule_recommends_the_measured_model_for_data_collection() -> None:
-    """What the learned-planner work measured: the CPU-sized models (6 layers up to N = 100, where the deeper one was
-    trained, 3 above); MEC keeps the paper's rule."""
+    """What the learned-planner work measured: the CPU-sized models (6 layers up to N = 500, where the shipped
+    planners serve, 3 above); MEC keeps the paper's rule."""
     blocks = [architecture_rules()]
-    for n_nodes in (1, 50, 100):
+    for n_nodes in (1, 50, 100, 500):
         assert pick_architecture(blocks, "data_collection", n_nodes)["architecture"] == "mait-cpu-6"
-    for n_nodes in (101, 500, 501, 5000):
+    for n_nodes in (501, 5000):
         assert pick_architecture(blocks, "data_collection", n_nodes)["architecture"] == "mait-cpu"
     assert pick_architecture(blocks, "mec", 200)["architecture"] == "mait-10-0.7"
     assert pick_architecture(blocks, "mec", 300)["architecture"] == "mait-10-0.7"
@@ -184,11 +184,11 @@ MALFORMED = [
     (lambda c: _drop(c, "rules", 1, "why"), r"rules\[1\]\.why is missing"),
     (lambda c: _set(c, " ", "rules", 1, "why"), r"rules\[1\]\.why must be a non-empty string"),
     (lambda c: _set(c, 10, "rules", 0, "n_nodes"), r"rules\[0\]\.n_nodes is not a rule field"),
-    (lambda c: _set(c, 600, "rules", 2, "min_nodes"), r"rules\[2\]\.min_nodes=600 must be 501"),  # a gap
-    (lambda c: _set(c, 200, "rules", 4, "min_nodes"), r"rules\[4\]\.min_nodes=200 must be 301"),  # an overlap
-    (lambda c: _set(c, 0, "rules", 3, "max_nodes"), r"rules\[3\]\.max_nodes must be an integer >= 1"),
-    (lambda c: _set(c, 9000, "rules", 4, "max_nodes"), r"rules\[4\]\.max_nodes=9000 must be left out"),
-    (lambda c: _drop(c, "rules", 0, "max_nodes"), r"rules\[1\]\.min_nodes=101 overlaps the open range"),
+    (lambda c: _set(c, 600, "rules", 1, "min_nodes"), r"rules\[1\]\.min_nodes=600 must be 501"),  # a gap
+    (lambda c: _set(c, 200, "rules", 3, "min_nodes"), r"rules\[3\]\.min_nodes=200 must be 301"),  # an overlap
+    (lambda c: _set(c, 0, "rules", 2, "max_nodes"), r"rules\[2\]\.max_nodes must be an integer >= 1"),
+    (lambda c: _set(c, 9000, "rules", 3, "max_nodes"), r"rules\[3\]\.max_nodes=9000 must be left out"),
+    (lambda c: _drop(c, "rules", 0, "max_nodes"), r"rules\[1\]\.min_nodes=501 overlaps the open range"),
 ]
 
 

@@ -134,8 +134,8 @@ def test_case_study_2_yields_the_papers_discrete_masked_spec(kb):
     assert spec.env_id == "armait/UavDataCollection-v0"
     assert spec.action_space.type == "discrete" and spec.action_space.masked and spec.model.head == "discrete_masked"
     # Data collection at N = 500: the measured CPU-sized model, not the paper's 15 layers at 0.3 attention.
-    assert (spec.model.n_layers, spec.model.attention_ratio, spec.training.group_size) == (3, 1.0, 8)
-    assert planned_architecture(spec) == architecture("mait-cpu")
+    assert (spec.model.n_layers, spec.model.attention_ratio, spec.training.group_size) == (6, 1.0, 8)
+    assert planned_architecture(spec) == architecture("mait-cpu-6")
     assert (spec.model.n_decoder_layers, spec.model.extractor_kwargs.node_state) == (1, "mask")
     assert spec.model.encoding == "cached" and spec.model.static_node_features == 3
     assert spec.env_kwargs == {
@@ -168,8 +168,7 @@ def test_paper_example_asks_for_missing_parameters(kb):
     spec = plan_mission(PAPER_EXAMPLE, kb, ask=ask).spec
     assert asked == ["area_m", "storage_mb", "battery_mah"]
     assert spec.env_kwargs["n_uavs"] == 10 and spec.env_kwargs["n_devices"] == 100
-    # Data collection at 100 devices: the measured 6-layer CPU-sized model (3 layers above N = 100); discrete
-    # routing: G = 8.
+    # Data collection at 100 devices: the measured 6-layer CPU-sized model; discrete routing: G = 8.
     assert (spec.model.n_layers, spec.model.attention_ratio, spec.training.group_size) == (6, 1.0, 8)
     assert planned_architecture(spec) == architecture("mait-cpu-6")
 
@@ -203,7 +202,7 @@ def test_verifier_names_each_problem(kb):
     assert verify_spec(good, rules)[1] == []
     cases = {
         "env_param": lambda s: s["env_kwargs"].update(battery_mah=-5.0),
-        "architecture": lambda s: s["model"].update(n_layers=6),
+        "architecture": lambda s: s["model"].update(n_layers=3),
         "head": lambda s: s["model"].update(head="continuous_tanh"),
         "schema": lambda s: s["model"].update(n_heads=7),
     }
@@ -225,9 +224,9 @@ def test_verifier_refuses_the_papers_stack_for_data_collection(kb):
     findings = [f for f in verify_spec(old, kb.rules())[1] if f.code == "architecture"]
     assert len(findings) == 1 and findings[0].blocking
     message = findings[0].message
-    assert "model.n_layers=15 (rule: 3)" in message and "model.attention_ratio=0.3 (rule: 1.0)" in message
+    assert "model.n_layers=15 (rule: 6)" in message and "model.attention_ratio=0.3 (rule: 1.0)" in message
     assert "model.n_decoder_layers=None (rule: 1)" in message and "the rule for 500 nodes of data_collection" in message
-    assert "mait-cpu (measured:" in message
+    assert "mait-cpu-6 (measured:" in message
     per_step = copy.deepcopy(good)
     per_step["model"]["encoding"] = "per_step"  # node_state "mask" reads the cached per-instance encodings
     (finding,) = verify_spec(per_step, kb.rules())[1]
@@ -381,8 +380,8 @@ def test_plan_command_writes_the_three_files(kb_path, tmp_path):
     assert sorted(p.name for p in out.iterdir()) == ["hyperparams.yml", "spec.yaml", "trace.json"]
     config = yaml.safe_load((out / "hyperparams.yml").read_text())
     policy_kwargs = config["armait/UavDataCollection-v0"]["policy_kwargs"]
-    assert {key: policy_kwargs[key] for key in architecture("mait-cpu")} == architecture("mait-cpu")
-    assert (policy_kwargs["n_layers"], policy_kwargs["static_node_features"]) == (3, 3)
+    assert {key: policy_kwargs[key] for key in architecture("mait-cpu-6")} == architecture("mait-cpu-6")
+    assert (policy_kwargs["n_layers"], policy_kwargs["static_node_features"]) == (6, 3)
     assert yaml.safe_load((out / "spec.yaml").read_text())["model"]["attention_ratio"] == 1.0
     trace = json.loads((out / "trace.json").read_text())
     assert trace["rewritten_queries"] and trace["retrieved_ids"] and trace["steps"][0]["step"] == "receive"

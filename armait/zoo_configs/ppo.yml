@@ -4,7 +4,7 @@
 # returns that UAV to the depot).
 # The MaitPolicy architecture keys follow the rule of armait_policies/architectures.yml for each env's scenario and
 # N, as in tgrpo.yml (tests/test_architectures.py checks them): mait-10-0.7 for MEC at N = 100, mait-cpu-6 for data
-# collection at N = 100 and mait-cpu at N = 500.
+# collection.
 armait/UavMec-v0:
   n_envs: 8
   n_timesteps: !!float 1e6
@@ -67,7 +67,7 @@ armait/UavDataCollection500-v0:
   clip_range: 0.2
   ent_coef: 0.01
   policy_kwargs:
-    n_layers: 3
+    n_layers: 6
     attention_ratio: 1.0
     d_model: 128
     n_heads: 8

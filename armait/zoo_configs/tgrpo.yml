@@ -32,7 +32,7 @@ armait/UavMec-v0:
     n_slots: 60
 
 # Case 2 (paper Sec. V) at N = 100 IoT devices, M = 4 UAVs. Architecture: mait-cpu-6, the rule for data collection
-# up to N = 100 (the 6-layer CPU-sized model of the shipped N = 50 and 100 planners), on the env's 3 static node
+# up to N = 500 (the 6-layer CPU-sized model of the shipped planners), on the env's 3 static node
 # features; masked discrete head (the policy reads obs["action_mask"]), 8 rollouts per start.
 armait/UavDataCollection-v0:
   n_envs: 16
@@ -63,7 +63,7 @@ armait/UavDataCollection-v0:
 
 # Case 2 at the paper's scale (Table IV: N = 500). rl-zoo keys hyperparameters by env id, so the second scale is
 # a second id of the same env, registered by armait.zoo.registry with these env_kwargs as its defaults. The rule
-# gives mait-cpu here too (the paper's own stack for this case is mait-15-0.3).
+# gives mait-cpu-6 here too (the paper's own stack for this case is mait-15-0.3).
 armait/UavDataCollection500-v0:
   n_envs: 8
   n_timesteps: !!float 4e6
@@ -77,7 +77,7 @@ armait/UavDataCollection500-v0:
   clip_range: 0.2
   kl_coef: 0.04
   policy_kwargs:
-    n_layers: 3
+    n_layers: 6
     attention_ratio: 1.0
     d_model: 128
     n_heads: 8
