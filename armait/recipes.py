@@ -212,9 +212,40 @@ def annealed(
 
 
 RECIPES: dict[str, Recipe] = {
-    # Stage 1 at N = 50, from scratch at 1e-3; its snapshots (training_state/) start the shipped runs.
+    # The shipped planners (docs/pretrained.md): the 6-layer model (mait-cpu-6). dc50.pt: N = 50 from scratch in one
+    # run, the rate falling from 1e-3 to 1e-5 over 30M steps (stopped after 31.2M: training_state/dc50-l6_31164400.pt);
+    # dc100.pt: N = 100 from that snapshot (a curriculum over N); dc200.pt: N = 200 from the N = 100 run, serving the
+    # paper's N = 500. Depth moved the greedy gaps where the 3-layer stages below had stopped: +10.5 %, +13.2 % and
+    # +27.8 % held out at N = 50, 100 and 500, against +12.2 %, +16.3 % and +38.3 % for 3 layers.
+    "dc50-l6": Recipe(
+        "dc50-l6",
+        {"n_devices": 50, "n_uavs": 4},
+        final_learning_rate=1e-5,
+        decay_timesteps=30_000_000,
+        policy_kwargs=dict(DEEP_CPU_POLICY),
+    ),
+    "dc100-l6": annealed(
+        "dc100-l6", 100, "training_state/dc50-l6_31164400.pt", 14_000_000, policy_kwargs=dict(DEEP_CPU_POLICY)
+    ),
+    "dc200-l6": annealed(
+        "dc200-l6", 200, "training_state/dc100-l6_15103200.pt", 2_000_000, policy_kwargs=dict(DEEP_CPU_POLICY)
+    ),
+    # Not shipped: dc50.pt annealed again with twice the instances per round from 1e-4 (stopped after 7.1M steps:
+    # +10.89 % held out against its start's +10.52 %).
+    "dc50-l6-anneal": annealed(
+        "dc50-l6-anneal",
+        50,
+        "training_state/dc50-l6_31164400.pt",
+        8_000_000,
+        learning_rate=1e-4,
+        n_groups=8,
+        policy_kwargs=dict(DEEP_CPU_POLICY),
+    ),
+    # The 3-layer planners (mait-cpu) the 6-layer ones replaced, kept so their runs can be redone and compared (their
+    # final weights are in training_state/).
+    # Stage 1 at N = 50, from scratch at 1e-3; its snapshots (training_state/) start the later 3-layer stages.
     "dc50-base": Recipe("dc50-base", {"n_devices": 50, "n_uavs": 4}),
-    # Stage 2: the shipped N = 50 planner, fine-tuned at 2e-4 from stage 1 after 6.1M steps (the gap had stopped
+    # Stage 2: the N = 50 planner, fine-tuned at 2e-4 from stage 1 after 6.1M steps (the gap had stopped
     # falling at 1e-3: +15 % to +19 % between 5.7M and 6.1M steps).
     "dc50": Recipe(
         "dc50", {"n_devices": 50, "n_uavs": 4}, learning_rate=2e-4, init_from="training_state/dc50-base_6143400.pt"
@@ -234,31 +265,6 @@ RECIPES: dict[str, Recipe] = {
     # held-out greedy gap +12.09 % (its start: +12.2 %); docs/benchmarks.md.
     "dc50-long": annealed(
         "dc50-long", 50, "training_state/dc50-anneal_6124800.pt", 36_000_000, learning_rate=1e-4, n_groups=16
-    ),
-    # The 6-layer model (mait-cpu-6) at N = 50: stage 1 from scratch in one run, the rate falling from 1e-3 to 1e-5
-    # over 30M steps (stopped after 31.2M: training_state/dc50-l6_31164400.pt), then an anneal with twice the
-    # instances per round from 1e-4; and N = 100 from that stage-1 snapshot, one run falling from 2e-4.
-    "dc50-l6": Recipe(
-        "dc50-l6",
-        {"n_devices": 50, "n_uavs": 4},
-        final_learning_rate=1e-5,
-        decay_timesteps=30_000_000,
-        policy_kwargs=dict(DEEP_CPU_POLICY),
-    ),
-    "dc50-l6-anneal": annealed(
-        "dc50-l6-anneal",
-        50,
-        "training_state/dc50-l6_31164400.pt",
-        8_000_000,
-        learning_rate=1e-4,
-        n_groups=8,
-        policy_kwargs=dict(DEEP_CPU_POLICY),
-    ),
-    "dc100-l6": annealed(
-        "dc100-l6", 100, "training_state/dc50-l6_31164400.pt", 14_000_000, policy_kwargs=dict(DEEP_CPU_POLICY)
-    ),
-    "dc200-l6": annealed(
-        "dc200-l6", 200, "training_state/dc100-l6_15103200.pt", 2_000_000, policy_kwargs=dict(DEEP_CPU_POLICY)
     ),
     # N = 200, the smallest size whose best plans fly two tours (PyVRP: two of the four UAVs), so the policy learns
     # when to end a tour; it serves the paper's N = 500 (three tours), where the N = 100 planner never had to.

@@ -1,4 +1,4 @@
-"""Resumable training runs of the learned planners: ``armait train-planner --recipe dc50 --out runs/dc50``.
+"""Resumable training runs of the learned planners: ``armait train-planner --recipe dc50-l6 --out runs/dc50-l6``.
 
 A run trains T-GRPO + MAIT with a :mod:`armait.recipes` recipe in chunks. After each chunk it prices the greedy plans
 of held-out validation instances against PyVRP, appends a point to the learning curve, and writes its state
@@ -289,7 +289,7 @@ def train_planner(recipe: Recipe, out: Path, total_timesteps: int, seed: int, ch
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--recipe", required=True, help="a recipe of armait.recipes (dc50, dc100, ...)")
+    parser.add_argument("--recipe", required=True, help="a recipe of armait.recipes (dc50-l6, dc100-l6, ...)")
     parser.add_argument("--out", type=Path, required=True, help="run folder (resumed when it holds a run)")
     parser.add_argument("--timesteps", type=int, default=5_000_000, help="total env steps of the run")
     parser.add_argument("--seed", type=int, default=0)
