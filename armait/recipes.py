@@ -25,17 +25,19 @@ PAPER_ENCODERS: dict[str, dict[str, Any]] = {
     name: ARCHITECTURE_RULES.policy_kwargs(name) for name in ("mait-15-0.3", "mait-10-0.7")
 }
 
-#: The shipped planners' model: the rule's ``mait-cpu`` on the data-collection env's static node features.
-CPU_POLICY: dict[str, Any] = {
-    **ARCHITECTURE_RULES.policy_kwargs("mait-cpu"),
-    "static_node_features": UavDataCollectionEnv.N_STATIC_NODE_FEATURES,
-}
 
-#: The deeper CPU model (the rule's ``mait-cpu-6``), on the same features.
-DEEP_CPU_POLICY: dict[str, Any] = {
-    **ARCHITECTURE_RULES.policy_kwargs("mait-cpu-6"),
-    "static_node_features": UavDataCollectionEnv.N_STATIC_NODE_FEATURES,
-}
+def data_collection_policy(architecture: str) -> dict[str, Any]:
+    """``MaitPolicy`` arguments of a named architecture on the data-collection env's static node features."""
+    return {
+        **ARCHITECTURE_RULES.policy_kwargs(architecture),
+        "static_node_features": UavDataCollectionEnv.N_STATIC_NODE_FEATURES,
+    }
+
+
+#: The 3-layer CPU model (the rule's ``mait-cpu``) of the planners the 6-layer ones replaced.
+CPU_POLICY: dict[str, Any] = data_collection_policy("mait-cpu")
+#: The shipped planners' model: the rule's ``mait-cpu-6``.
+DEEP_CPU_POLICY: dict[str, Any] = data_collection_policy("mait-cpu-6")
 
 #: The case studies a recipe trains for.
 CASES = ("data_collection", "mec")

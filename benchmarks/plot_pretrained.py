@@ -43,10 +43,6 @@ def state(name: str) -> dict:
     return json.loads((STATE / f"{name}_state.json").read_text())
 
 
-def curve(name: str) -> list[dict]:
-    return state(name)["curve"]
-
-
 def main() -> None:
     offsets: dict[str, float] = {}
     figure, axis = plt.subplots(figsize=(9, 5))
@@ -54,13 +50,14 @@ def main() -> None:
     for name, parent, snapshot, label in STAGES:
         if not (STATE / f"{name}_state.json").is_file():
             continue
-        points = curve(name)
+        run = state(name)
+        points = run["curve"]
         offset = 0.0
         if parent is not None:
-            parent_points = curve(parent)
+            parent_points = state(parent)["curve"]
             offset = offsets[parent] + next(p["wall_s"] for p in parent_points if p["timesteps"] == snapshot)
         offsets[name] = offset
-        depth = state(name)["recipe"]["policy_kwargs"]["n_layers"]
+        depth = run["recipe"]["policy_kwargs"]["n_layers"]
         style = "-" if depth > 3 else "--"  # the shipped 6-layer runs solid, the 3-layer ones they replaced dashed
         x = [(offset + p["wall_s"]) / 60 for p in points]
         axis.plot(x, [100 * p["energy_gap"] for p in points], style, label=f"{label} [{depth} layers]")
