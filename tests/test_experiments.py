@@ -4,6 +4,7 @@ the ATOM encoder it introduced."""
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import pytest
@@ -11,7 +12,7 @@ import torch
 
 from armait.cli import main
 from armait.experiments import NAMES, experiments
-from armait.experiments.framework import Unit, mean_std, output_stem, run_units
+from armait.experiments.framework import Unit, makespan, mean_std, output_stem, run_units
 from armait_policies.attention import TokenContext
 from armait_policies.graph_encoders import knn_graph
 from armait_policies.graph_transformer import EdgeAwareGraphAttention
@@ -195,6 +196,57 @@ def test_run_units_skips_finished_units(tmp_path: Path) -> None:
     assert again["a.json"] == first["a.json"] and again["c.json"] == {"value": 3}
 
 
+def test_workers_run_units_side_by_side_and_each_after_the_units_it_needs(tmp_path: Path) -> None:
+    def first() -> dict[str, bool]:  # returns once the third unit has started beside it (or after a minute)
+        for _ in range(600):
+            if (tmp_path / "c.started").is_file():
+                return {"overlapped": True}
+            time.sleep(0.1)
+        return {"overlapped": False}
+
+    def second() -> dict[str, bool]:
+        return {"saw_first": (tmp_path / "a.json").is_file()}
+
+    def third() -> dict[str, bool]:
+        (tmp_path / "c.started").write_text("")
+        return {}
+
+    units = [
+        Unit("a.json", {"name": "a"}, first, 1.0),
+        Unit("b.json", {"name": "b"}, second, 1.0, needs=("a.json",)),
+        Unit("c.json", {"name": "c"}, third, 1.0),
+    ]
+    results = run_units(units, tmp_path, log=lambda _: None, workers=2)
+    assert results == {"a.json": {"overlapped": True}, "b.json": {"saw_first": True}, "c.json": {}}
+
+
+def test_a_failing_worker_names_its_unit_and_keeps_the_finished_ones(tmp_path: Path) -> None:
+    def fail() -> dict[str, int]:
+        raise RuntimeError("boom")
+
+    units = [Unit("ok.json", {"name": "ok"}, lambda: {"value": 1}, 1.0), Unit("bad.json", {"name": "bad"}, fail, 1.0)]
+    with pytest.raises(RuntimeError, match=r"unit bad\.json failed"):
+        run_units(units, tmp_path, log=lambda _: None, workers=2)
+    assert json.loads((tmp_path / "ok.json").read_text())["result"] == {"value": 1}
+    assert not (tmp_path / "bad.json").exists()
+
+
+def test_a_unit_must_need_earlier_units_only(tmp_path: Path) -> None:
+    units = [Unit("a.json", {}, dict, 1.0, needs=("b.json",)), Unit("b.json", {}, dict, 1.0)]
+    with pytest.raises(ValueError, match=r"unit a\.json needs b\.json, which is not an earlier unit"):
+        run_units(units, tmp_path, log=lambda _: None)
+    with pytest.raises(ValueError, match="workers must be >= 1, got 0"):
+        run_units(units[1:], tmp_path, log=lambda _: None, workers=0)
+
+
+def test_makespan_schedules_in_order_on_the_free_worker_after_the_needs() -> None:
+    units = [Unit("a", {}, dict, 3.0), Unit("b", {}, dict, 1.0), Unit("c", {}, dict, 2.0, needs=("a",))]
+    # by hand: a on worker 0 over [0, 3], b on worker 1 over [0, 1], c on worker 1 once a is done, over [3, 5]
+    assert makespan(units, 2) == 5.0
+    assert makespan(units, 1) == 6.0
+    assert makespan([], 2) == 0.0
+
+
 def test_mean_std_and_output_names() -> None:
     assert mean_std([1.0, 3.0]) == {"mean": 2.0, "std": pytest.approx(2**0.5), "n": 2}
     assert mean_std([5.0])["std"] == 0.0
@@ -206,6 +258,9 @@ def test_dry_run_prints_the_estimate(tmp_path: Path, capsys: pytest.CaptureFixtu
     first = capsys.readouterr().out.splitlines()[0]
     assert first.startswith("table5 (paper): 28 units, 0 done; estimated time") and " h " in first
     assert not any(tmp_path.iterdir())
+    assert main(["reproduce", "highway", "--dry-run", "--out", str(tmp_path)]) == 0
+    first = capsys.readouterr().out.splitlines()[0]
+    assert first.startswith("highway (default): 9 units, 0 done; estimated time of the rest on a 2-core CPU, 2 at a")
 
 
 @pytest.mark.parametrize(
@@ -214,6 +269,7 @@ def test_dry_run_prints_the_estimate(tmp_path: Path, capsys: pytest.CaptureFixtu
         (["table5", "--quick", "--paper-scale"], "--quick and --paper-scale exclude each other"),
         (["table5", "--seeds", "0", "0"], "--seeds must be distinct integers >= 0"),
         (["table5", "--seeds", "-1"], "--seeds must be distinct integers >= 0"),
+        (["highway", "--workers", "0"], "--workers must be >= 1, got 0"),
     ],
 )
 def test_bad_arguments_are_an_error_line_and_exit_2(

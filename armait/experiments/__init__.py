@@ -9,10 +9,12 @@
 - ``highway``: ``highway-fast-v0``, T-GRPO + MAIT against PPO + MLP and PPO + MAIT.
 
 Each takes ``--quick`` (<= 10 minutes on a 2-core CPU), the default budget (<= 3 hours) or ``--paper-scale`` (the
-paper's scale; its estimated time is printed first), ``--seeds``, ``--out`` (default ``results``) and ``--dry-run``
-(list the units and the estimated time). Results: ``<out>/<name>.{json,md,png}`` for the default budget,
-``<out>/<name>-quick.*`` and ``<out>/<name>-paper.*`` for the others; the units of work under ``<out>/units/`` (one
-small JSON file each, and a Case 2 training unit's final weights beside it), training runs under ``<out>/runs/``.
+paper's scale; its estimated time is printed first), ``--seeds``, ``--out`` (default ``results``), ``--workers``
+(units run at once, each in a process of its own; 2 for highway, whose default budget takes over 3 hours one unit
+at a time, and 1 for the others) and ``--dry-run`` (list the units and the estimated time). Results:
+``<out>/<name>.{json,md,png}`` for the default budget, ``<out>/<name>-quick.*`` and ``<out>/<name>-paper.*`` for the
+others; the units of work under ``<out>/units/`` (one small JSON file each, and a Case 2 training unit's final weights
+beside it), training runs under ``<out>/runs/``.
 """
 
 from __future__ import annotations
@@ -57,7 +59,8 @@ def command_arguments(args: argparse.Namespace) -> list[str]:
     """
     flags = {"quick": ["--quick"], "paper": ["--paper-scale"], "default": [], "tiny": ["--budget", "tiny"]}
     seeds = ["--seeds", *map(str, args.seeds)]
-    return [args.name, *flags[mode_of(args)], *seeds, "--out", str(args.out)]
+    workers = [] if args.workers is None else ["--workers", str(args.workers)]
+    return [args.name, *flags[mode_of(args)], *seeds, *workers, "--out", str(args.out)]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -74,6 +77,8 @@ def run(args: argparse.Namespace) -> int:
         mode = mode_of(args)
         if not args.seeds or len(set(args.seeds)) != len(args.seeds) or min(args.seeds) < 0:
             raise ValueError(f"--seeds must be distinct integers >= 0, got {args.seeds}")
+        if args.workers is not None and args.workers < 1:
+            raise ValueError(f"--workers must be >= 1, got {args.workers}")
         if args.out.exists() and not args.out.is_dir():
             raise ValueError(f"--out {str(args.out)!r} is a file, not a folder")
     except ValueError as error:
@@ -82,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
     # One thread: the 2-core machine is shared, and torch's pool slows down by orders of magnitude when oversubscribed.
     th.set_num_threads(1)
     command = shlex.join(["armait", "reproduce", *command_arguments(args)])
-    reproduce(experiments()[args.name], mode, list(args.seeds), args.out, command, dry_run=args.dry_run)
+    experiment = experiments()[args.name]
+    reproduce(experiment, mode, list(args.seeds), args.out, command, dry_run=args.dry_run, workers=args.workers)
     return 0
 
 
@@ -97,6 +103,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--paper-scale", action="store_true", help="the paper's scale (its time estimate first)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds (default: 0 1 2)")
     parser.add_argument("--out", type=Path, default=Path("results"), help="results folder (default: results)")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="units run at once, each in its own process (default: 2 for highway, 1 for the others)",
+    )
     parser.add_argument("--dry-run", action="store_true", help="list the units and the estimated time, run nothing")
     # The test suite's budget (seconds per experiment); not part of the interface.
     parser.add_argument("--budget", choices=MODES, default=None, help=argparse.SUPPRESS)

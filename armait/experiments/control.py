@@ -134,11 +134,12 @@ TABLE2_STEPS: dict[str, dict[str, int]] = {
 }
 
 #: highway budgets, in multiples of 1,024 env steps (one rollout of the PPO config, 8 envs x 128 steps). The env runs
-#: at about 40 steps/s here, so the default budget is far below the rl-zoo config's 200k steps (``--paper-scale``).
+#: at about 33 steps/s here (two units at a time), so the default budget is far below the rl-zoo config's 200k steps
+#: (``--paper-scale``).
 HIGHWAY_BUDGETS: dict[str, dict[str, Any]] = {
     "tiny": {"timesteps": 64, "chunk": 32, "n_episodes": 1, "steps_per_s": 30.0},
     "quick": {"timesteps": 2_048, "chunk": 1_024, "n_episodes": 5, "steps_per_s": 40.0},
-    "default": {"timesteps": 40_960, "chunk": 10_240, "n_episodes": 20, "steps_per_s": 40.0},
+    "default": {"timesteps": 40_960, "chunk": 10_240, "n_episodes": 20, "steps_per_s": 33.0},
     "paper": {"timesteps": 200_000, "chunk": 20_000, "n_episodes": 50, "steps_per_s": 40.0},
 }
 
@@ -614,4 +615,6 @@ HIGHWAY = Experiment(
     control_summary("highway", ("return", "crash_rate"), ()),
     highway_markdown,
     convergence_plot("return", "held-out mean return"),
+    # its default budget takes about 3.4 h one unit at a time (docs/paper_results.md), so two units run at once
+    workers=2,
 )

@@ -16,6 +16,8 @@ from __future__ import annotations
 import io
 import json
 import math
+import multiprocessing
+import multiprocessing.connection
 import os
 import platform
 import statistics
@@ -42,6 +44,8 @@ class Unit:
     :param estimate_s: rough wall time on the 2-core reference machine, for ``--dry-run`` and ``--paper-scale``
     :param outputs: further files the unit writes (relative to the units folder) before it returns; the unit counts as
         done only when they exist too
+    :param needs: the paths of the units whose files this one reads (an evaluation needs its training unit); with
+        several workers it starts only once they are done
     """
 
     path: str
@@ -49,6 +53,7 @@ class Unit:
     run: Callable[[], dict[str, Any]]
     estimate_s: float
     outputs: tuple[str, ...] = ()
+    needs: tuple[str, ...] = ()
 
     def done(self, folder: Path) -> bool:
         """Whether the unit's result file and every output are in ``folder``."""
@@ -66,6 +71,8 @@ class Experiment:
     :param summarise: the summary (rows, means) from the settings and every unit's result (keyed by unit path)
     :param markdown: the Markdown report of a summary
     :param plot: the PNG figure of a summary
+    :param workers: units run at once by default (``--workers`` overrides it); above 1, each unit's wall time is
+        measured beside the others
     """
 
     name: str
@@ -75,6 +82,7 @@ class Experiment:
     summarise: Callable[[dict[str, Any], dict[str, dict[str, Any]]], dict[str, Any]]
     markdown: Callable[[dict[str, Any]], str]
     plot: Callable[[dict[str, Any]], bytes]
+    workers: int = 1
 
 
 def write_json(path: Path, data: Any) -> None:
@@ -82,35 +90,112 @@ def write_json(path: Path, data: Any) -> None:
     atomic_write_bytes(path, (json.dumps(data, indent=1) + "\n").encode())
 
 
-def run_units(units: Sequence[Unit], folder: Path, log: Callable[[str], None] = print) -> dict[str, dict[str, Any]]:
+def run_unit(unit: Unit, config: Any, folder: Path) -> float:
+    """Compute one unit and write its result file; return its wall time.
+
+    :param unit: the unit
+    :param config: its configuration as JSON reads it back
+    :param folder: where the unit files live
+    """
+    start = time.perf_counter()
+    result = unit.run()
+    wall_s = round(time.perf_counter() - start, 2)
+    write_json(folder / unit.path, {"config": config, "result": result, "wall_s": wall_s})
+    return wall_s
+
+
+def run_in_workers(units: Sequence[Unit], configs: Sequence[Any], folder: Path, workers: int, log: Callable) -> None:
+    """Run ``units`` in up to ``workers`` forked processes at once, in order, each once the units it needs are done.
+
+    Fork, not spawn: a unit's ``run`` is a closure over the experiment's settings. A child that fails stops the
+    others (each resumes from its last saved chunk when the command runs again).
+
+    :raises RuntimeError: naming the unit whose process failed
+    """
+    context = multiprocessing.get_context("fork")
+    waiting = list(range(len(units)))
+    running: dict[int, Any] = {}
+    by_path = {unit.path: unit for unit in units}
+    while waiting or running:
+        for k in list(waiting):
+            if len(running) == workers:
+                break
+            if all(by_path[need].done(folder) for need in units[k].needs if need in by_path):
+                running[k] = context.Process(target=run_unit, args=(units[k], configs[k], folder), name=units[k].path)
+                running[k].start()
+                waiting.remove(k)
+        if not running:
+            raise RuntimeError(f"unit {units[waiting[0]].path} needs units that finished without their files")
+        multiprocessing.connection.wait([process.sentinel for process in running.values()])
+        for k, process in list(running.items()):
+            if process.is_alive():
+                continue
+            process.join()
+            del running[k]
+            if process.exitcode != 0:
+                for other in running.values():
+                    other.terminate()
+                    other.join()
+                raise RuntimeError(f"unit {units[k].path} failed (its process exited with code {process.exitcode})")
+            log(f"{units[k].path}: {json.loads((folder / units[k].path).read_text())['wall_s']:.1f} s")
+
+
+def run_units(
+    units: Sequence[Unit], folder: Path, log: Callable[[str], None] = print, workers: int = 1
+) -> dict[str, dict[str, Any]]:
     """Run every unit whose result file is missing; return every unit's result, keyed by its path.
 
     :param units: the units, in order
     :param folder: where the unit files live
     :param log: receives one line per unit
-    :raises ValueError: when a unit file holds a result of another configuration
+    :param workers: units run at once (above 1: in forked processes, see :func:`run_in_workers`)
+    :raises ValueError: when a unit file holds a result of another configuration, a unit needs one that is not
+        among ``units`` or comes after it, or ``workers`` is below 1
     """
-    results: dict[str, dict[str, Any]] = {}
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    order = {unit.path: k for k, unit in enumerate(units)}
+    for k, unit in enumerate(units):
+        for need in unit.needs:
+            if order.get(need, len(units)) >= k:
+                raise ValueError(f"unit {unit.path} needs {need}, which is not an earlier unit")
     canonical = [json.loads(json.dumps(unit.config)) for unit in units]  # tuples become lists, as in the files
+    todo = []
     for k, (unit, config) in enumerate(zip(units, canonical, strict=True)):
         path = folder / unit.path
-        if unit.done(folder):
-            saved = json.loads(path.read_text())
-            if saved.get("config") != config:
-                raise ValueError(
-                    f"{path} holds a result of another configuration; remove it or use another --out "
-                    f"(saved {saved.get('config')}, now {config})"
-                )
-            results[unit.path] = saved["result"]
-            log(f"[{k + 1}/{len(units)}] {unit.path}: done before, skipped")
+        if not unit.done(folder):
+            todo.append(k)
             continue
-        start = time.perf_counter()
-        result = unit.run()
-        wall_s = time.perf_counter() - start
-        write_json(path, {"config": config, "result": result, "wall_s": round(wall_s, 2)})
-        results[unit.path] = result
-        log(f"[{k + 1}/{len(units)}] {unit.path}: {wall_s:.1f} s")
-    return results
+        saved = json.loads(path.read_text())
+        if saved.get("config") != config:
+            raise ValueError(
+                f"{path} holds a result of another configuration; remove it or use another --out "
+                f"(saved {saved.get('config')}, now {config})"
+            )
+        log(f"[{k + 1}/{len(units)}] {unit.path}: done before, skipped")
+    if workers == 1:
+        for k in todo:
+            log(f"[{k + 1}/{len(units)}] {units[k].path}: {run_unit(units[k], canonical[k], folder):.1f} s")
+    else:
+        log(f"running {len(todo)} units, {workers} at a time")
+        run_in_workers([units[k] for k in todo], [canonical[k] for k in todo], folder, workers, log)
+    return {unit.path: json.loads((folder / unit.path).read_text())["result"] for unit in units}
+
+
+def makespan(units: Sequence[Unit], workers: int) -> float:
+    """The estimated wall time of ``units`` run in order, ``workers`` at a time (each starting when a worker is free
+    and the units it needs have finished).
+
+    :param units: the units still to run
+    :param workers: units run at once
+    """
+    free = [0.0] * workers
+    finish: dict[str, float] = {}
+    for unit in units:
+        k = min(range(workers), key=free.__getitem__)
+        start = max([free[k], *(finish[need] for need in unit.needs if need in finish)])
+        free[k] = finish[unit.path] = start + unit.estimate_s
+    return max(free, default=0.0)
 
 
 def mean_std(values: Sequence[float]) -> dict[str, float]:
@@ -207,6 +292,7 @@ def reproduce(
     command: str,
     dry_run: bool = False,
     log: Callable[[str], None] = print,
+    workers: int | None = None,
 ) -> dict[str, Any] | None:
     """Run (or resume) an experiment and write its result files.
 
@@ -217,6 +303,7 @@ def reproduce(
     :param command: the command line, recorded in the results
     :param dry_run: list the units and the estimated time only
     :param log: receives the progress lines
+    :param workers: units run at once (default: the experiment's :attr:`Experiment.workers`)
     :return: the summary (``None`` for a dry run)
     """
     settings = experiment.settings(mode)
@@ -225,10 +312,11 @@ def reproduce(
     settings["units_folder"] = str(folder)
     units = experiment.units(settings, seeds)
     done = {unit.path for unit in units if unit.done(folder)}
-    estimate = sum(unit.estimate_s for unit in units if unit.path not in done)
+    workers = experiment.workers if workers is None else workers
+    estimate = makespan([unit for unit in units if unit.path not in done], workers)
     log(
         f"{experiment.name} ({mode}): {len(units)} units, {len(done)} done; estimated time of the "
-        f"rest on a 2-core CPU: {format_duration(estimate)}"
+        f"rest on a 2-core CPU, {workers} at a time: {format_duration(estimate)}"
     )
     if dry_run:
         for unit in units:
@@ -236,7 +324,7 @@ def reproduce(
         return None
     start = time.perf_counter()
     started = machine()
-    results = run_units(units, folder, log)
+    results = run_units(units, folder, log, workers)
     summary = experiment.summarise(settings, results)
     unit_wall = {unit.path: json.loads((folder / unit.path).read_text())["wall_s"] for unit in units}
     summary = {
@@ -244,6 +332,7 @@ def reproduce(
         "title": experiment.title,
         "mode": mode,
         "seeds": seeds,
+        "workers": workers,
         "command": command,
         "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
         "settings": settings,

@@ -353,7 +353,7 @@ def evaluation_units(
             trained = training_unit(mode, method, seed)
             run = partial(evaluate_learned, units_folder(settings) / f"{trained}.pt", env_kwargs, count)
             config = {**base, "method": method, "seed": seed, "trained": trained}
-            units.append(Unit(where.format(name=f"{method}-s{seed}"), config, run, decode))
+            units.append(Unit(where.format(name=f"{method}-s{seed}"), config, run, decode, needs=(f"{trained}.json",)))
     for name in ANCHORS:
         run = partial(evaluate_anchor, name, pyvrp_s, env_kwargs, count)
         config = {**base, "solver": name, "pyvrp_s": pyvrp_s}
