@@ -232,6 +232,31 @@ RECIPES: dict[str, Recipe] = {
     "dc200-l6": annealed(
         "dc200-l6", 200, "training_state/dc100-l6_15103200.pt", 2_000_000, policy_kwargs=dict(DEEP_CPU_POLICY)
     ),
+    # Deeper again without training from scratch: the 6-layer planners grown to 8 layers (the two new ones start as
+    # identity blocks, armait.training.initial_weights), then annealed from 2e-4.
+    "dc50-l8": annealed(
+        "dc50-l8",
+        50,
+        "training_state/dc50-l6_31164400.pt",
+        8_000_000,
+        policy_kwargs=data_collection_policy("mait-cpu-8"),
+    ),
+    "dc100-l8": annealed(
+        "dc100-l8",
+        100,
+        "training_state/dc100-l6_15103200.pt",
+        4_000_000,
+        policy_kwargs=data_collection_policy("mait-cpu-8"),
+    ),
+    # from dc200-l6's last snapshot, short enough that the whole chain behind it (dc50-l6, dc100-l6, dc200-l6 and this
+    # stage) stays within 2 hours of training
+    "dc200-l8": annealed(
+        "dc200-l8",
+        200,
+        "training_state/dc200-l6_2015800.pt",
+        1_600_000,
+        policy_kwargs=data_collection_policy("mait-cpu-8"),
+    ),
     # Not shipped: dc50.pt annealed again with twice the instances per round from 1e-4 (stopped after 7.1M steps:
     # +10.89 % held out against its start's +10.52 %).
     "dc50-l6-anneal": annealed(

@@ -13,6 +13,7 @@ import abc
 import argparse
 import json
 import os
+import re
 import time
 from pathlib import Path
 from typing import Any
@@ -191,9 +192,23 @@ def plot_curve(state: dict[str, Any], path: Path) -> None:
     atomic_write_bytes(path, buffer.getvalue())
 
 
+#: The name of one encoder layer's module in a policy's state dict (``features_extractor.encoder.layers.3``).
+ENCODER_LAYER = re.compile(r"^(.*\.encoder\.layers\.\d+)\.")
+
+
 def initial_weights(policy: Any, path: Path) -> None:
-    """Load a planner checkpoint's weights into ``policy`` (weights only). A temporal table of another length keeps
-    the common rows and repeats the last trained row (the clamping the embedding applies to later steps anyway)."""
+    """Load a planner checkpoint's weights into ``policy`` (weights only).
+
+    - A temporal table of another length keeps the common rows and repeats the last trained row (the clamping the
+      embedding applies to later steps anyway).
+    - A policy with more encoder layers than the checkpoint's (a model grown deeper) takes the checkpoint's layers
+      first and starts the extra ones as identity blocks (:meth:`ResidualBlock.start_as_identity`), so it begins
+      with the checkpoint's plans.
+
+    :raises ValueError: naming a weight the two models do not share
+    """
+    from armait_policies.attention import ResidualBlock
+
     state = dict(read_checkpoint(path)["state_dict"])
     targets = policy.state_dict()
     for key in [key for key in state if key.endswith("embedding.temporal.weight")]:
@@ -201,7 +216,15 @@ def initial_weights(policy: Any, path: Path) -> None:
         resized = source[-1:].expand(length, -1).clone()
         resized[: min(len(source), length)] = source[:length]
         state[key] = resized
-    policy.load_state_dict(state)
+    layers = {match.group(1) for key in targets if (match := ENCODER_LAYER.match(key))}
+    grown = {layer for layer in layers if not any(key.startswith(layer + ".") for key in state)}
+    for key in sorted(set(state) ^ set(targets)):
+        if key in state or not any(key.startswith(layer + ".") for layer in grown):
+            raise ValueError(f"{path}: weight {key!r} is in {'the checkpoint' if key in state else 'the policy'} only")
+    policy.load_state_dict(state, strict=False)
+    for name, module in policy.named_modules():
+        if name in grown and isinstance(module, ResidualBlock):
+            module.start_as_identity()
 
 
 def make_model(recipe: Recipe, seed: int, out: Path):

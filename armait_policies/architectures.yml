@@ -31,6 +31,17 @@ architectures:
     extractor_kwargs:
       locate_agents: true
       node_state: mask
+  # mait-cpu-6 grown to 8 attention layers (1.8M parameters, about 7.3 MB a checkpoint): the trained 6 layers, then
+  # two that start as identity blocks (docs/benchmarks.md).
+  mait-cpu-8:
+    d_model: 128
+    n_heads: 8
+    n_layers: 8
+    attention_ratio: 1.0
+    n_decoder_layers: 1
+    extractor_kwargs:
+      locate_agents: true
+      node_state: mask
   # The paper's Case 2 stack (Sec. V-B, N = 500 IoT devices): Mamba-heavy, 5 attention layers of 15.
   mait-15-0.3:
     d_model: 128

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
@@ -66,6 +67,22 @@ class ResidualBlock(nn.Module):
     def forward(self, x: Tensor, ctx: TokenContext) -> Tensor:
         x = x + self.mixer(self.mixer_norm(x), ctx)
         return x + self.mlp(self.mlp_norm(x))
+
+    def start_as_identity(self) -> None:
+        """Zero the last projection of both residual branches, so the block passes its input through unchanged.
+
+        A model grown deeper with such blocks computes what the shallower one did (Net2Net's function-preserving
+        deepening, Chen et al. 2016); the zeroed projections still get gradients, since their inputs are not zero.
+
+        :raises ValueError: for a mixer without an ``out`` projection (a Mamba layer)
+        """
+        if not isinstance(getattr(self.mixer, "out", None), nn.Linear):
+            raise ValueError(f"only attention blocks can start as identity, got a {type(self.mixer).__name__} mixer")
+        with torch.no_grad():
+            for projection in (self.mixer.out, self.mlp.net[-1]):
+                projection.weight.zero_()
+                if projection.bias is not None:
+                    projection.bias.zero_()
 
 
 def key_padding_mask(mask: Tensor) -> Tensor:

@@ -60,7 +60,14 @@ def maitpolicy_sections() -> list[tuple[str, str, dict[str, Any]]]:
 
 def test_the_file_names_the_cpu_models_and_the_papers_stacks() -> None:
     rules = load_architecture_rules()
-    assert set(rules.architectures) == {"mait-cpu", "mait-cpu-6", "mait-mec-moves", "mait-15-0.3", "mait-10-0.7"}
+    assert set(rules.architectures) == {
+        "mait-cpu",
+        "mait-cpu-6",
+        "mait-cpu-8",
+        "mait-mec-moves",
+        "mait-15-0.3",
+        "mait-10-0.7",
+    }
     # a rule for every scenario of rag's knowledge base, and no other (a misspelt scenario would match no spec)
     assert {rule.scenario for rule in rules.rules} == {card["scenario"] for card in scenarios().values()}
     assert all(rule.why.strip() for rule in rules.rules)

@@ -187,6 +187,31 @@ def test_initial_weights_carry_over_to_another_size(tmp_path):
     th.testing.assert_close(large.state_dict()["action_net.key.weight"], small.state_dict()["action_net.key.weight"])
 
 
+def test_a_policy_grown_deeper_starts_with_the_checkpoints_plans_and_its_new_layers_learn(tmp_path):
+    from armait.training import initial_weights
+
+    env = UavDataCollectionEnv(**ENV_KWARGS)
+    instance = env.sample_instance(seed=3)
+    shallow = make_policy(ENV_KWARGS, TINY_POLICY)
+    path = LearnedPlanner(shallow, ENV_KWARGS, metadata={"policy_kwargs": TINY_POLICY}).save(tmp_path / "s.pt")
+    deep = make_policy(ENV_KWARGS, {**TINY_POLICY, "n_layers": 3})
+    initial_weights(deep, path)
+    plan = candidates("sample", 6, 4, np.arange(ENV_KWARGS["n_devices"]))
+    config = {**env.config, "max_devices": ENV_KWARGS["n_devices"]}
+    assert build_plans(deep, config, instance, plan, seed=5) == build_plans(shallow, config, instance, plan, seed=5)
+    new = deep.features_extractor.encoder.layers[2]
+    assert th.count_nonzero(new.mixer.out.weight) == 0 and th.count_nonzero(new.mlp.net[-1].weight) == 0
+    envs = make_vec_env(lambda: UavDataCollectionEnv(**ENV_KWARGS), n_envs=2, seed=0)
+    obs = {key: th.as_tensor(value) for key, value in envs.reset().items()}
+    _, log_prob, _ = deep.evaluate_actions(obs, th.tensor([1, 2]))
+    log_prob.sum().backward()
+    assert th.count_nonzero(new.mixer.out.weight.grad) > 0 and th.count_nonzero(new.mlp.net[-1].weight.grad) > 0
+    # the other way round (a checkpoint deeper than the policy) is refused, naming a layer the policy lacks
+    LearnedPlanner(deep, ENV_KWARGS, metadata={"policy_kwargs": {**TINY_POLICY, "n_layers": 3}}).save(tmp_path / "d.pt")
+    with pytest.raises(ValueError, match=r"weight 'features_extractor\.encoder\.layers\.1\..*' is in the checkpoint"):
+        initial_weights(make_policy(ENV_KWARGS, TINY_POLICY), tmp_path / "d.pt")
+
+
 def _rollout_logits(policy, envs, steps: int, memo: bool) -> list[th.Tensor]:
     """Greedy logits of a few lock-step rollouts: without grad (the inference path the memo serves), or with grad,
     which bypasses every cache (the reference)."""

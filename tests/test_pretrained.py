@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import hashlib
+import shutil
 from pathlib import Path
 
 import pytest
@@ -72,6 +73,14 @@ def test_checkpoint_for_picks_the_smallest_that_serves():
         checkpoint_for(501)
 
 
+def test_a_checkpoint_outside_the_shipped_folder_serves_more_devices_only_when_asked(tmp_path):
+    copy = tmp_path / "candidate.pt"
+    shutil.copyfile(shipped_path("dc200"), copy)
+    assert load_planner(copy, "greedy", n_devices=500).max_devices == 200
+    assert load_planner(copy, "greedy", n_devices=500, serve=500).max_devices == 500
+    assert load_planner(copy, "greedy", n_devices=300, serve=500).max_devices == 300
+
+
 def test_the_n200_checkpoint_serves_the_papers_scale():
     planner = load_planner(shipped_path("dc200"), "greedy", n_devices=500)
     assert planner.max_devices == 500
@@ -109,11 +118,13 @@ def test_an_altered_shipped_checkpoint_is_refused_before_it_is_read(tmp_path, mo
 
 @pytest.mark.parametrize("name", sorted(name for name, recipe in RECIPES.items() if recipe.init_from is not None))
 def test_every_recipe_starts_from_a_snapshot_of_its_own_model(name):
-    """A recipe that starts from a snapshot names a kept file with the recipe's architecture (a shipped file can be
-    replaced by a deeper model, so the stages start from ``training_state/`` copies)."""
+    """A recipe that starts from a snapshot names a kept file with the recipe's architecture, or one it grows deeper
+    (a shipped file can be replaced by a deeper model, so the stages start from ``training_state/`` copies)."""
     recipe = RECIPES[name]
-    payload = read_checkpoint(ROOT / recipe.init_from)
-    assert payload["policy_kwargs"] == recipe.policy_kwargs
+    saved = dict(read_checkpoint(ROOT / recipe.init_from)["policy_kwargs"])
+    wanted = dict(recipe.policy_kwargs)
+    assert saved.pop("n_layers") <= wanted.pop("n_layers")
+    assert saved == wanted
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED))

@@ -118,13 +118,19 @@ def load_mec_planner(path: str | Path | None = None) -> MecLearnedPlanner:
 
 
 def load_planner(
-    path: str | Path, search: str = "greedy", n_devices: int | None = None, polish: bool = False
+    path: str | Path,
+    search: str = "greedy",
+    n_devices: int | None = None,
+    polish: bool = False,
+    serve: int | None = None,
 ) -> LearnedPlanner:
     """Load a checkpoint with a search preset of :data:`SEARCH_PRESETS`.
 
     :param n_devices: the largest instance it will plan; above the trained ``max_devices`` (and up to the shipped
-        checkpoint's serving size) the policy is rebuilt with that many token slots
+        checkpoint's serving size, or ``serve``) the policy is rebuilt with that many token slots
     :param polish: improve the :func:`polish_count` cheapest candidates with local search
+    :param serve: the largest N to serve when it is above the file's own serving size (a candidate checkpoint, not
+        shipped, evaluated at more devices than it was trained on)
     :raises ValueError: when a shipped checkpoint fails its SHA-256 check, or the file is not a planner checkpoint
     """
     search_preset(search, 1)  # a bad name fails before the file is read
@@ -135,7 +141,7 @@ def load_planner(
     trained = trained_max_devices(payload)
     slots = None
     if n_devices is not None and n_devices > trained:
-        slots = min(int(n_devices), max(serving_size(path), trained))
+        slots = min(int(n_devices), max(serving_size(path), trained, serve or 0))
     size = n_devices or trained
     mode, n_samples, n_starts = search_preset(search, size)
     polished = polish_count(size) if polish else 0
