@@ -232,8 +232,9 @@ RECIPES: dict[str, Recipe] = {
     "dc200-l6": annealed(
         "dc200-l6", 200, "training_state/dc100-l6_15103200.pt", 2_000_000, policy_kwargs=dict(DEEP_CPU_POLICY)
     ),
-    # Deeper again without training from scratch: the 6-layer planners grown to 8 layers (the two new ones start as
-    # identity blocks, armait.training.initial_weights), then annealed from 2e-4.
+    # Not shipped: the 6-layer planners grown to 8 layers (mait-cpu-8; the two new ones start as identity blocks,
+    # armait.training.initial_weights), then annealed from 2e-4. Held out: dc50-l8 +11.89 % after 5.0M steps
+    # (stopped; its start +10.52 %), dc100-l8 +13.06 % after 4.0M (its start +13.22 %), within the noise.
     "dc50-l8": annealed(
         "dc50-l8",
         50,
@@ -248,14 +249,15 @@ RECIPES: dict[str, Recipe] = {
         4_000_000,
         policy_kwargs=data_collection_policy("mait-cpu-8"),
     ),
-    # from dc200-l6's last snapshot, short enough that the whole chain behind it (dc50-l6, dc100-l6, dc200-l6 and this
-    # stage) stays within 2 hours of training
-    "dc200-l8": annealed(
-        "dc200-l8",
-        200,
-        "training_state/dc200-l6_2015800.pt",
-        1_600_000,
-        policy_kwargs=data_collection_policy("mait-cpu-8"),
+    # 10 layers from scratch (mait-cpu-10): at dc50-l6's 1e-3 it did not learn (+322 % after 2M steps); at 5e-4 it
+    # learned twice as fast per env step as the 6-layer model at 1e-3.
+    "dc50-l10": Recipe(
+        "dc50-l10",
+        {"n_devices": 50, "n_uavs": 4},
+        learning_rate=5e-4,
+        final_learning_rate=1e-5,
+        decay_timesteps=26_000_000,
+        policy_kwargs=data_collection_policy("mait-cpu-10"),
     ),
     # Not shipped: dc50.pt annealed again with twice the instances per round from 1e-4 (stopped after 7.1M steps:
     # +10.89 % held out against its start's +10.52 %).

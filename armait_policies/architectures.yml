@@ -42,6 +42,17 @@ architectures:
     extractor_kwargs:
       locate_agents: true
       node_state: mask
+  # mait-cpu-6 with 10 attention layers (2.2M parameters, about 9 MB a checkpoint), trained from scratch at half
+  # the 6-layer rate (at 1e-3 it did not learn; docs/benchmarks.md).
+  mait-cpu-10:
+    d_model: 128
+    n_heads: 8
+    n_layers: 10
+    attention_ratio: 1.0
+    n_decoder_layers: 1
+    extractor_kwargs:
+      locate_agents: true
+      node_state: mask
   # The paper's Case 2 stack (Sec. V-B, N = 500 IoT devices): Mamba-heavy, 5 attention layers of 15.
   mait-15-0.3:
     d_model: 128

@@ -64,6 +64,7 @@ def test_the_file_names_the_cpu_models_and_the_papers_stacks() -> None:
         "mait-cpu",
         "mait-cpu-6",
         "mait-cpu-8",
+        "mait-cpu-10",
         "mait-mec-moves",
         "mait-15-0.3",
         "mait-10-0.7",
