@@ -4,6 +4,8 @@ the ATOM encoder it introduced."""
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -229,6 +231,42 @@ def test_a_failing_worker_names_its_unit_and_keeps_the_finished_ones(tmp_path: P
         run_units(units, tmp_path, log=lambda _: None, workers=2)
     assert json.loads((tmp_path / "ok.json").read_text())["result"] == {"value": 1}
     assert not (tmp_path / "bad.json").exists()
+
+
+def test_workers_end_when_their_command_is_killed(tmp_path: Path) -> None:
+    """A killed ``armait reproduce`` leaves no unit running that a restarted one would start a second time."""
+    script = f"""
+import os, pathlib, time
+from armait.experiments.framework import Unit, run_units
+folder = pathlib.Path({str(tmp_path)!r})
+def work(name):
+    (folder / (name + ".pid")).write_text(str(os.getpid()))
+    time.sleep(600)
+    return {{}}
+units = [Unit(name + ".json", {{}}, lambda name=name: work(name), 1.0) for name in "ab"]
+run_units(units, folder, log=lambda _: None, workers=2)
+"""
+    command = subprocess.Popen([sys.executable, "-c", script])
+    pids = [tmp_path / "a.pid", tmp_path / "b.pid"]
+    for _ in range(600):
+        if all(path.is_file() and path.read_text() for path in pids):
+            break
+        time.sleep(0.1)
+    command.kill()
+    command.wait()
+
+    def running(pid: int) -> bool:
+        try:  # a zombie waiting for a reaper has ended too
+            return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+        except FileNotFoundError:
+            return False
+
+    workers = [int(path.read_text()) for path in pids]
+    for _ in range(600):
+        if not any(running(pid) for pid in workers):
+            break
+        time.sleep(0.1)
+    assert not any(running(pid) for pid in workers)
 
 
 def test_a_unit_must_need_earlier_units_only(tmp_path: Path) -> None:

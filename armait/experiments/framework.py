@@ -22,6 +22,7 @@ import os
 import platform
 import statistics
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -104,11 +105,24 @@ def run_unit(unit: Unit, config: Any, folder: Path) -> float:
     return wall_s
 
 
+def work_in_child(unit: Unit, config: Any, folder: Path, parent: int) -> None:
+    """A worker process's body: :func:`run_unit`, ending the process if its parent goes away (a killed command must
+    not leave units running that a restarted one would start again)."""
+
+    def exit_with_parent() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=exit_with_parent, daemon=True).start()
+    run_unit(unit, config, folder)
+
+
 def run_in_workers(units: Sequence[Unit], configs: Sequence[Any], folder: Path, workers: int, log: Callable) -> None:
     """Run ``units`` in up to ``workers`` forked processes at once, in order, each once the units it needs are done.
 
-    Fork, not spawn: a unit's ``run`` is a closure over the experiment's settings. A child that fails stops the
-    others (each resumes from its last saved chunk when the command runs again).
+    Fork, not spawn: a unit's ``run`` is a closure over the experiment's settings. A child that fails, or an
+    interrupt, stops the others; each resumes from its last saved chunk when the command runs again.
 
     :raises RuntimeError: naming the unit whose process failed
     """
@@ -116,28 +130,31 @@ def run_in_workers(units: Sequence[Unit], configs: Sequence[Any], folder: Path, 
     waiting = list(range(len(units)))
     running: dict[int, Any] = {}
     by_path = {unit.path: unit for unit in units}
-    while waiting or running:
-        for k in list(waiting):
-            if len(running) == workers:
-                break
-            if all(by_path[need].done(folder) for need in units[k].needs if need in by_path):
-                running[k] = context.Process(target=run_unit, args=(units[k], configs[k], folder), name=units[k].path)
-                running[k].start()
-                waiting.remove(k)
-        if not running:
-            raise RuntimeError(f"unit {units[waiting[0]].path} needs units that finished without their files")
-        multiprocessing.connection.wait([process.sentinel for process in running.values()])
-        for k, process in list(running.items()):
-            if process.is_alive():
-                continue
+    try:
+        while waiting or running:
+            for k in list(waiting):
+                if len(running) == workers:
+                    break
+                if all(by_path[need].done(folder) for need in units[k].needs if need in by_path):
+                    arguments = (units[k], configs[k], folder, os.getpid())
+                    running[k] = context.Process(target=work_in_child, args=arguments, name=units[k].path)
+                    running[k].start()
+                    waiting.remove(k)
+            if not running:
+                raise RuntimeError(f"unit {units[waiting[0]].path} needs units that finished without their files")
+            multiprocessing.connection.wait([process.sentinel for process in running.values()])
+            for k, process in list(running.items()):
+                if process.is_alive():
+                    continue
+                process.join()
+                del running[k]
+                if process.exitcode != 0:
+                    raise RuntimeError(f"unit {units[k].path} failed (its process exited with code {process.exitcode})")
+                log(f"{units[k].path}: {json.loads((folder / units[k].path).read_text())['wall_s']:.1f} s")
+    finally:
+        for process in running.values():
+            process.terminate()
             process.join()
-            del running[k]
-            if process.exitcode != 0:
-                for other in running.values():
-                    other.terminate()
-                    other.join()
-                raise RuntimeError(f"unit {units[k].path} failed (its process exited with code {process.exitcode})")
-            log(f"{units[k].path}: {json.loads((folder / units[k].path).read_text())['wall_s']:.1f} s")
 
 
 def run_units(
