@@ -259,17 +259,6 @@ RECIPES: dict[str, Recipe] = {
         decay_timesteps=26_000_000,
         policy_kwargs=data_collection_policy("mait-cpu-10"),
     ),
-    # Not shipped: N = 100 from dc50-l10 after 5.0M steps (a curriculum over N that starts before the N = 50 run ends,
-    # so the two run side by side on the two cores), the rate falling from 4e-4 (about dc50-l10's there) to 1e-5 over
-    # 12M steps; stopped after 1.5M steps at +26.3 % (validation), too far behind dc100-l6 for the time left.
-    "dc100-l10": annealed(
-        "dc100-l10",
-        100,
-        "training_state/dc50-l10_5007600.pt",
-        12_000_000,
-        learning_rate=4e-4,
-        policy_kwargs=data_collection_policy("mait-cpu-10"),
-    ),
     # Not shipped: dc50.pt annealed again with twice the instances per round from 1e-4 (stopped after 7.1M steps:
     # +10.89 % held out against its start's +10.52 %).
     "dc50-l6-anneal": annealed(
