@@ -249,8 +249,8 @@ RECIPES: dict[str, Recipe] = {
         4_000_000,
         policy_kwargs=data_collection_policy("mait-cpu-8"),
     ),
-    # 10 layers from scratch (mait-cpu-10): at dc50-l6's 1e-3 it did not learn (+322 % after 2M steps); at 5e-4 it
-    # learned twice as fast per env step as the 6-layer model at 1e-3.
+    # Not shipped: 10 layers from scratch (mait-cpu-10). At dc50-l6's 1e-3 it did not learn (+322 % after 2M steps);
+    # at 5e-4 it learned twice as fast per env step early on, then stalled: +13.87 % held out after 27.2M steps.
     "dc50-l10": Recipe(
         "dc50-l10",
         {"n_devices": 50, "n_uavs": 4},

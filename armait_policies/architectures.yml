@@ -43,7 +43,7 @@ architectures:
       locate_agents: true
       node_state: mask
   # mait-cpu-6 with 10 attention layers (2.2M parameters, about 9 MB a checkpoint), trained from scratch at half
-  # the 6-layer rate (at 1e-3 it did not learn; docs/benchmarks.md).
+  # the 6-layer rate (at 1e-3 it did not learn); not recommended: it ended behind mait-cpu-6 (docs/benchmarks.md).
   mait-cpu-10:
     d_model: 128
     n_heads: 8
