@@ -32,7 +32,7 @@ architectures:
       locate_agents: true
       node_state: mask
   # mait-cpu-6 grown to 8 attention layers (1.8M parameters, about 7.3 MB a checkpoint): the trained 6 layers, then
-  # two that start as identity blocks (docs/benchmarks.md).
+  # two that start as identity blocks; not recommended: annealed, it did no better (docs/benchmarks.md).
   mait-cpu-8:
     d_model: 128
     n_heads: 8
