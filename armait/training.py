@@ -221,10 +221,13 @@ def initial_weights(policy: Any, path: Path) -> None:
     for key in sorted(set(state) ^ set(targets)):
         if key in state or not any(key.startswith(layer + ".") for layer in grown):
             raise ValueError(f"{path}: weight {key!r} is in {'the checkpoint' if key in state else 'the policy'} only")
+    blocks = {layer: policy.get_submodule(layer) for layer in sorted(grown)}
+    for layer, block in blocks.items():
+        if not isinstance(block, ResidualBlock):
+            raise ValueError(f"{path}: extra layer {layer} is a {type(block).__name__}, not a residual one")
     policy.load_state_dict(state, strict=False)
-    for name, module in policy.named_modules():
-        if name in grown and isinstance(module, ResidualBlock):
-            module.start_as_identity()
+    for block in blocks.values():
+        block.start_as_identity()
 
 
 def make_model(recipe: Recipe, seed: int, out: Path):
