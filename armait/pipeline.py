@@ -120,14 +120,14 @@ def shipped_planner(spec: Any, search: str) -> Baseline | None:
 
         planner = load_mec_planner()
         return None if planner.mismatches(UavMecEnv(**kwargs).config) else planner
-    if spec.scenario != "data_collection" or int(kwargs.get("n_uavs", 4)) != 4 or not SHIPPED:
+    if spec.scenario != "data_collection" or not SHIPPED:
         return None
     n_devices = int(kwargs.get("n_devices", 500))
     try:
         path = checkpoint_for(n_devices)
     except ValueError:
         return None
-    return load_planner(path, search, n_devices=n_devices)
+    return load_planner(path, search, n_devices=n_devices, polish=True)
 
 
 def held_out_instances(env: Any, n_instances: int, seed: int) -> list[dict[str, Any]]:

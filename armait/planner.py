@@ -16,6 +16,12 @@ the depot first), then follows the policy.
 (:class:`envs.solvers.RoutePolisher`) and returns the cheapest result: different starts fall into different local
 optima, so polishing several beats polishing only the best.
 
+Any fleet and any N: :func:`armait.decomposition.decompose` plans an instance as a whole when the policy serves it,
+flying at most the training fleet, and otherwise as sweep sectors of one tour each, all decoded in one batch; a
+search then runs per part, and the r-th candidate plan of the instance joins every part's r-th cheapest candidate.
+Devices a first pass leaves uncollected (a battery too small for a sector's tour) are planned again with the UAVs it
+left on the ground.
+
 Checkpoints are one ``.pt`` file of tensors and plain values, loaded with ``torch.load(weights_only=True)``, so a
 checkpoint cannot run code (SB3's ``.zip`` models unpickle Python objects: load only trusted ones).
 """
@@ -32,9 +38,11 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.utils import obs_as_tensor
 
+from armait.decomposition import Decomposition, decompose
 from envs.baselines import RouteSolver
 from envs.cli import atomic_write_bytes
 from envs.data_collection import UavDataCollectionEnv, dihedral_instance
+from envs.solvers import RoutePolisher, plan_cost_j
 
 SEARCHES = ("greedy", "sample", "augment", "augment-sample")
 CHECKPOINT_FORMAT = "armait-planner-1"
@@ -42,15 +50,17 @@ CHECKPOINT_FORMAT = "armait-planner-1"
 
 @dataclass(frozen=True)
 class Candidate:
-    """One rollout to build: a symmetry of the instance, greedy or sampled, and an optional forced first device."""
+    """One rollout to build: a symmetry of the instance, greedy or sampled, an optional forced first device, and the
+    part (sub-instance) of a decomposed instance it plans."""
 
     symmetry: int = 0
     deterministic: bool = True
     first_device: int | None = None
+    part: int = 0
 
 
-def candidates(search: str, n_samples: int, n_starts: int, start_devices: np.ndarray) -> list[Candidate]:
-    """The rollouts a search builds (see the module docstring)."""
+def candidates(search: str, n_samples: int, n_starts: int, start_devices: np.ndarray, part: int = 0) -> list[Candidate]:
+    """The rollouts a search builds for one part (see the module docstring)."""
     if search not in SEARCHES:
         raise ValueError(f"search must be one of {SEARCHES}, got {search!r}")
     if n_samples < 1 or n_starts < 1:
@@ -60,20 +70,24 @@ def candidates(search: str, n_samples: int, n_starts: int, start_devices: np.nda
     out = []
     for k in symmetries:
         for first in starts:
-            out.append(Candidate(k, True, first))
+            out.append(Candidate(k, True, first, part))
             if search.endswith("sample"):
-                out.extend(Candidate(k, False, first) for _ in range(n_samples))
+                out.extend(Candidate(k, False, first, part) for _ in range(n_samples))
     return out
 
 
 def build_plans(
-    policy: Any, env_kwargs: dict[str, Any], instance: dict[str, np.ndarray], plan: list[Candidate], seed: int = 0
+    policy: Any,
+    env_kwargs: dict[str, Any],
+    instances: list[dict[str, np.ndarray]],
+    plan: list[Candidate],
+    seed: int = 0,
 ) -> list[tuple[float, list[list[int]]]]:
     """Roll out every candidate in lock step (one batched policy call per step) and price it.
 
     :param policy: a MAIT policy for the sequential env (``get_distribution`` on observation batches)
     :param env_kwargs: the env's constructor arguments (sequential construction)
-    :param instance: the instance in metres and MB
+    :param instances: the instances (parts) in metres and MB; candidate ``c`` plans ``instances[c.part]``
     :param plan: the rollouts to build
     :param seed: seed of the sampled rollouts
     :return: per candidate, its cost in joules (energy + uncollected penalty) and its routes
@@ -82,7 +96,7 @@ def build_plans(
 
     envs = DataCollectionVecEnv(len(plan), **env_kwargs)
     area = envs.template.area_m
-    envs.set_options([{"instance": dihedral_instance(instance, area, c.symmetry)} for c in plan])
+    envs.set_options([{"instance": dihedral_instance(instances[c.part], area, c.symmetry)} for c in plan])
     observations = envs.reset()
     deterministic = th.tensor([c.deterministic for c in plan])
     first = np.array([-1 if c.first_device is None else c.first_device for c in plan])
@@ -115,12 +129,15 @@ class LearnedPlanner(RouteSolver):
     :param env_kwargs: the training env's arguments; its physical constants must match the env it plans for
     :param search: ``greedy``, ``sample``, ``augment`` or ``augment-sample``
     :param n_samples: sampled rollouts per symmetry and start (``sample`` searches)
-    :param n_starts: forced distinct first devices (POMO), nearest to the depot first; 1 = none
-    :param polish: how many of the cheapest distinct candidates local search improves (0: none)
+    :param n_starts: forced distinct first devices (POMO), nearest to the depot first; 1 = none. Whole instances
+        only: a sector of a decomposed instance is one tour, whose first device the policy picks
     :param metadata: what the checkpoint records about its training
+    :param polish: how many of the cheapest distinct candidates local search improves (0: none)
     :param threads: torch threads while planning, restored after (``None``: leave torch's setting). The rollouts are
         small batched steps whose time is mostly per-call overhead, so one thread is fastest: 0.3-0.5 s per N = 50
         augment search with 1 thread, against 1.0-1.8 s with 2 on a loaded 2-core machine
+    :param direct_devices: the most devices planned as one instance (default: the policy's token slots); larger
+        instances are decomposed into sectors (:mod:`armait.decomposition`)
     """
 
     name = "learned"
@@ -135,6 +152,7 @@ class LearnedPlanner(RouteSolver):
         metadata: dict[str, Any] | None = None,
         polish: int = 0,
         threads: int | None = 1,
+        direct_devices: int | None = None,
     ) -> None:
         candidates(search, n_samples, n_starts, np.zeros(0))  # validates the arguments
         if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
@@ -145,58 +163,119 @@ class LearnedPlanner(RouteSolver):
         self.policy = policy
         self.env_kwargs = dict(env_kwargs)
         self.max_devices = int(policy.observation_space["nodes"].shape[0])
+        if direct_devices is not None and (isinstance(direct_devices, bool) or direct_devices < 1):
+            raise ValueError(f"direct_devices must be None or an integer >= 1, got {direct_devices!r}")
+        self.direct_devices = self.max_devices if direct_devices is None else min(int(direct_devices), self.max_devices)
+        #: the UAVs of the training instances: the most a whole instance flies (more stay on the depot)
+        self.trained_fleet = int(self.env_kwargs.get("n_uavs", 4))
         self.search = search
         self.n_samples = n_samples
         self.n_starts = n_starts
         self.metadata = dict(metadata or {})
         self.polish = polish
         self.last_search_time_s: float | None = None
+        self._policies: dict[int, Any] = {self.max_devices: policy}
 
-    def _planning_kwargs(self, env: UavDataCollectionEnv) -> dict[str, Any]:
-        """The env's constants in the policy's token layout (its ``max_devices``)."""
-        config = dict(env.config)
-        config["max_devices"] = self.max_devices
-        config["n_devices"] = min(int(config["n_devices"]), self.max_devices)
-        if int(config["n_uavs"]) != int(self.env_kwargs.get("n_uavs", config["n_uavs"])):
-            raise ValueError(
-                f"n_uavs={config['n_uavs']} differs from the checkpoint's n_uavs={self.env_kwargs.get('n_uavs')}"
-            )
-        return config
+    def policy_for(self, slots: int) -> Any:
+        """The policy with room for ``slots`` devices: the trained one when it has at most twice that many token
+        slots (padding costs time on every decoding step), else a copy with the same weights and ``slots`` rounded up
+        to a multiple of 32 (MAIT's weights do not depend on the number of tokens)."""
+        if slots <= self.max_devices < 2 * slots:
+            return self.policy
+        size = -(-int(slots) // 32) * 32
+        if size not in self._policies:
+            kwargs = dict(self.env_kwargs, n_devices=size, max_devices=size)
+            env = UavDataCollectionEnv(construction="sequential", **kwargs)
+            parameters = self.policy._get_constructor_parameters()
+            parameters.update(observation_space=env.observation_space, action_space=env.action_space)
+            parameters["max_steps"] = int(self.policy.features_extractor.embedding.temporal.weight.shape[0])
+            copy = type(self.policy)(**parameters)
+            copy.load_state_dict(self.policy.state_dict())
+            self._policies[size] = copy
+        return self._policies[size]
+
+    def decomposition(
+        self, instance: dict[str, np.ndarray], env: UavDataCollectionEnv, fleet: int | None = None
+    ) -> Decomposition:
+        """The parts this planner plans ``instance`` in (:func:`armait.decomposition.decompose`).
+
+        :param fleet: the UAVs it may fly (default: the env's ``n_uavs``)
+        :raises ValueError: when the fleet is too small for sectors the planner serves (the message names the limit)
+        """
+        fleet = env.n_uavs if fleet is None else fleet
+        return decompose(instance, env, fleet, self.direct_devices, self.trained_fleet)
+
+    def _ranked_plans(
+        self, instance: dict[str, np.ndarray], env: UavDataCollectionEnv, fleet: int, seed: int, count: int
+    ) -> list[tuple[float, list[list[int]]]]:
+        """Up to ``count`` distinct plans of ``instance`` flying at most ``fleet`` UAVs, cheapest first, with their
+        costs in joules (energy + uncollected penalty): the r-th joins every part's r-th cheapest distinct candidate.
+        """
+        decomposition = self.decomposition(instance, env, fleet)
+        parts = [decomposition.sub_instance(instance, k) for k in range(len(decomposition.parts))]
+        plan: list[Candidate] = []
+        for k, part in enumerate(parts):
+            order = np.argsort(np.linalg.norm(part["devices_xy"] - part["depot_xy"], axis=1), kind="stable")
+            starts = min(self.n_starts, len(order)) if len(parts) == 1 else 1
+            plan.extend(candidates(self.search, self.n_samples, starts, order, part=k))
+        policy = self.policy_for(decomposition.largest)
+        slots = int(policy.observation_space["nodes"].shape[0])
+        kwargs = dict(env.config, n_devices=slots, max_devices=slots, n_uavs=decomposition.fleet)
+        built = build_plans(policy, kwargs, parts, plan, seed=seed)
+        per_part: list[list[tuple[float, list[list[int]]]]] = [[] for _ in parts]
+        for candidate, (cost, routes) in sorted(zip(plan, built, strict=True), key=lambda item: item[1][0]):
+            kept = per_part[candidate.part]
+            if all(routes != other for _, other in kept):
+                kept.append((cost, routes))
+        ranked = []
+        for r in range(min(count, max(len(kept) for kept in per_part))):
+            picks = [kept[min(r, len(kept) - 1)] for kept in per_part]
+            ranked.append((sum(cost for cost, _ in picks), decomposition.merge([routes for _, routes in picks])))
+        return ranked
+
+    def _complete(
+        self,
+        instance: dict[str, np.ndarray],
+        env: UavDataCollectionEnv,
+        cost: float,
+        routes: list[list[int]],
+        seed: int,
+    ) -> tuple[float, list[list[int]]]:
+        """Plan the devices a plan leaves uncollected with the UAVs it leaves on the depot, while that collects more."""
+        repaired = False
+        while len(routes) < env.n_uavs:
+            served = np.zeros(len(instance["data_mb"]), dtype=bool)
+            served[[device for route in routes for device in route]] = True
+            left = np.flatnonzero(~served)
+            if not left.size:
+                break
+            rest = {"depot_xy": instance["depot_xy"], "devices_xy": instance["devices_xy"][left]}
+            rest["data_mb"] = instance["data_mb"][left]
+            _, extra = self._ranked_plans(rest, env, env.n_uavs - len(routes), seed, 1)[0]
+            if not any(extra):
+                break
+            routes = routes + [[int(left[device]) for device in route] for route in extra if route]
+            repaired = True
+        return (plan_cost_j(env, instance, routes) if repaired else cost), routes
 
     def solve(self, instance, env, seed=None):
         env = env.unwrapped
         instance = env.validate_instance(instance)
-        n_devices = len(instance["data_mb"])
-        if n_devices > self.max_devices:
-            raise ValueError(
-                f"instance has {n_devices} devices, more than the checkpoint's max_devices={self.max_devices}"
-            )
         start = time.perf_counter()
-        kwargs = self._planning_kwargs(env)
-        order = np.argsort(np.linalg.norm(instance["devices_xy"] - instance["depot_xy"], axis=1), kind="stable")
-        plan = candidates(self.search, self.n_samples, min(self.n_starts, n_devices), order)
         seed = 0 if seed is None else int(seed)
         saved_threads = th.get_num_threads()
         if self.threads is not None:
             th.set_num_threads(self.threads)
         try:
-            built = build_plans(self.policy, kwargs, instance, plan, seed=seed)
+            ranked = self._ranked_plans(instance, env, env.n_uavs, seed, max(1, self.polish))
+            results = [self._complete(instance, env, cost, routes, seed) for cost, routes in ranked]
         finally:
             if self.threads is not None:
                 th.set_num_threads(saved_threads)
-        results = sorted(built, key=lambda result: result[0])
-        best_cost, best = results[0]
+        best_cost, best = min(results, key=lambda result: result[0])
         if self.polish:
-            from envs.solvers import RoutePolisher
-
-            distinct: list[tuple[float, list[list[int]]]] = []
-            for cost, routes in results:
-                if all(routes != kept for _, kept in distinct):
-                    distinct.append((cost, routes))
-                if len(distinct) == self.polish:
-                    break
             polisher = RoutePolisher(instance, env, seed)
-            for cost, routes in distinct:
+            for cost, routes in results:
                 polished, polished_cost = polisher(routes, cost)
                 if polished_cost < best_cost:
                     best_cost, best = polished_cost, polished

@@ -148,6 +148,13 @@ class Learned:
     metadata: dict[str, Any] = field(default_factory=dict)
 
 
+def architecture(policy: Any) -> str:
+    """The policy's encoder in plain words: "MAIT in its attention-only configuration (6 attention layers, ...)"."""
+    from armait_policies.encoders import describe_layout
+
+    return f"MAIT in its {describe_layout(policy.n_layers, policy.attention_ratio)}"
+
+
 def learned_planner(spec: Any, hyperparams: Path, args: argparse.Namespace, out: Path, log: RunLog) -> Learned:
     """The shipped checkpoint's planner that serves ``spec``, or a T-GRPO model trained here."""
     from armait.pipeline import TrainedPlanner, shipped_planner, train
@@ -160,13 +167,14 @@ def learned_planner(spec: Any, hyperparams: Path, args: argparse.Namespace, out:
     if learned is not None:
         meta = learned.metadata
         # Only the route planners search; the MEC planner decodes greedily.
-        decoding = f"{args.search} search" if spec.scenario == "data_collection" else "greedy decoding"
+        decoding = f"{args.search} search + local search" if spec.scenario == "data_collection" else "greedy decoding"
         log(
             f"[2/4] learned planner: shipped checkpoint {meta.get('checkpoint')} (recipe {meta.get('recipe')}, "
             f"{meta.get('timesteps')} training "
             f"steps, seed {meta.get('seed')}), {decoding}; --train trains from scratch instead"
         )
-        return Learned(learned, f"shipped checkpoint {meta.get('checkpoint')}, {decoding}", metadata=meta)
+        label = f"shipped checkpoint {meta.get('checkpoint')}, {architecture(learned.policy)}, {decoding}"
+        return Learned(learned, label, metadata=meta)
     from sb3_tgrpo import TGRPO
 
     timesteps = args.timesteps or DEFAULT_TIMESTEPS
@@ -179,7 +187,8 @@ def learned_planner(spec: Any, hyperparams: Path, args: argparse.Namespace, out:
     )
     log(f"      trained in {time.perf_counter() - start:.0f} s: {model_path}")
     planner = TrainedPlanner(TGRPO.load(model_path, device="cpu"))
-    return Learned(planner, f"trained here for {timesteps} steps", run_folder=model_path.parent)
+    label = f"{architecture(planner.model.policy)}, trained here for {timesteps} steps"
+    return Learned(planner, label, run_folder=model_path.parent)
 
 
 def compare(learned: Baseline, spec: Any, args: argparse.Namespace, log: Callable[[str], None]) -> dict[str, Any]:

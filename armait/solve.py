@@ -25,12 +25,14 @@ from typing import Any
 
 import numpy as np
 
-PLANNERS = ("learned", "pyvrp", "greedy", "sweep")
+PLANNERS = ("learned", "pyvrp", "greedy", "sweep", "sweep-tours")
 POLISH_SUFFIX = "+ls"
 INSTANCE_KEYS = ("depot_xy", "devices_xy", "data_mb")
 OPTIONAL_KEYS = ("n_uavs", "storage_mb", "battery_mah", "area_m")
 #: Devices per instance the command accepts (the env's arrays and PyVRP's matrix are allocated for N).
 MAX_DEVICES = 5000
+#: UAVs per instance the command accepts.
+MAX_UAVS = 64
 
 
 class InputError(ValueError):
@@ -76,8 +78,8 @@ def read_instances(path: Path) -> list[dict[str, Any]]:
         for key, value in options.items():
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
                 raise InputError(f"{where}.{key} must be a positive number, got {value!r}")
-        if "n_uavs" in options and (int(options["n_uavs"]) != options["n_uavs"] or options["n_uavs"] > 64):
-            raise InputError(f"{where}.n_uavs must be an integer in [1, 64], got {options['n_uavs']!r}")
+        if "n_uavs" in options and (int(options["n_uavs"]) != options["n_uavs"] or options["n_uavs"] > MAX_UAVS):
+            raise InputError(f"{where}.n_uavs must be an integer in [1, {MAX_UAVS}], got {options['n_uavs']!r}")
         instances.append({"arrays": arrays, "options": options})
     return instances
 
@@ -151,23 +153,27 @@ def solve_instances(args: argparse.Namespace) -> int:
     if out.exists() and out.is_dir():
         raise InputError(f"--json {str(out)!r} is a folder, not a file")
     planners = make_planners(names, args, max(len(inst["arrays"]["data_mb"]) for inst in instances))
-    learned = [planner for name, planner in planners.items() if base_name(name) == "learned"]
-    if learned:
-        limit = learned[0].max_devices
-        for k, instance in enumerate(instances):
-            n = len(instance["arrays"]["data_mb"])
-            if n > limit:
-                raise InputError(f"instances[{k}] has {n} devices, more than the checkpoint's max_devices={limit}")
+    for name, planner in planners.items():
+        if base_name(name) == "learned":
+            for k, (instance, env) in enumerate(zip(instances, envs, strict=True)):
+                try:
+                    planner.decomposition(env.validate_instance(instance["arrays"]), env)
+                except ValueError as error:
+                    raise InputError(f"instances[{k}]: {error}") from error
+    from tqdm import tqdm
+
     results = []
+    # On a terminal, a bar over every (instance, planner) plan: an instance of thousands of devices takes seconds.
+    progress = tqdm(total=len(instances) * len(planners), desc="armait solve", unit="plan", disable=None, leave=False)
     for k, (instance, env) in enumerate(zip(instances, envs, strict=True)):
         row: dict[str, Any] = {"instance": k, "n_devices": len(instance["arrays"]["data_mb"])}
         for name, planner in planners.items():
+            progress.set_postfix_str(f"instance {k}, {name}")
             row[name] = score(planner.evaluate(env, instance["arrays"], seed=args.seed))
+            progress.update()
         results.append(row)
-        print(
-            f"instance {k}: " + ", ".join(f"{name} {row[name]['energy_wh']:.2f} Wh" for name in planners),
-            flush=True,
-        )
+        progress.write(f"instance {k}: " + ", ".join(f"{name} {row[name]['energy_wh']:.2f} Wh" for name in planners))
+    progress.close()
     from envs.cli import atomic_write_bytes
 
     payload = {"planners": names, "search": args.search, "time_limit_s": args.time_limit, "results": results}
@@ -196,6 +202,13 @@ def run_solve(args: argparse.Namespace) -> int:
                 raise InputError(str(error)) from error
         if args.instances is None:
             from envs.cli import run_random_instance
+
+            # Bounded before anything is allocated: the solvers build dense (N + 1)^2 matrices (at 100,000 devices
+            # they would need about 150 GB).
+            if not 1 <= args.n_devices <= MAX_DEVICES:
+                raise InputError(f"--n-devices must be in [1, {MAX_DEVICES}], got {args.n_devices}")
+            if not 1 <= args.n_uavs <= MAX_UAVS:
+                raise InputError(f"--n-uavs must be in [1, {MAX_UAVS}], got {args.n_uavs}")
 
             return run_random_instance(args)
         if args.json is None:

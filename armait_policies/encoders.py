@@ -61,6 +61,23 @@ def layer_layout(n_layers: int, attention_ratio: float) -> list[str]:
     return ["attention" if (i + 1) * n_attn // n_layers > i * n_attn // n_layers else "mamba" for i in range(n_layers)]
 
 
+def describe_layout(n_layers: int, attention_ratio: float) -> str:
+    """The layer mix in plain words, saying so when a MAIT stack has no Mamba layer (or no attention layer).
+
+    >>> describe_layout(6, 1.0)
+    'attention-only configuration (6 attention layers, no Mamba layer)'
+    >>> describe_layout(6, 0.33)
+    'hybrid configuration (2 attention and 4 Mamba layers)'
+    """
+    layout = layer_layout(n_layers, attention_ratio)
+    n_attention = layout.count("attention")
+    if n_attention == len(layout):
+        return f"attention-only configuration ({n_attention} attention layers, no Mamba layer)"
+    if n_attention == 0:
+        return f"Mamba-only configuration ({len(layout)} Mamba layers, no attention layer)"
+    return f"hybrid configuration ({n_attention} attention and {len(layout) - n_attention} Mamba layers)"
+
+
 class TokenEncoder(nn.Module):
     """A stack of token layers run in scan order.
 

@@ -40,7 +40,7 @@ from torch.nn import functional as F
 from armait_policies.attention import MLP, RMS_EPS
 from armait_policies.embedding import MaitEmbedding
 from armait_policies.encoders import build_encoder
-from armait_policies.grouped import InstanceGroups, InstanceMemo, head_matmul
+from armait_policies.grouped import InstanceGroups, InstanceMemo, head_matmul, transposed_product
 from armait_policies.heads import masked_mean
 
 ENCODINGS = ("per_step", "uncached", "cached")
@@ -131,11 +131,14 @@ class DecoderLayer(nn.Module):
             self.key_value(self.context_norm(agents)).unflatten(-1, (2, n_heads, head_dim)).permute(2, 0, 3, 1, 4)
         )  # (B, H, M, hd) each
         scale = head_dim**-0.5
-        stop_scores = groups.apply(lambda rows, keys: head_matmul(rows, keys.transpose(-1, -2)), q, stop_k) * scale
+        stop_scores = groups.apply(
+            lambda rows, keys: head_matmul(rows, keys.transpose(-1, -2)), q, stop_k, transposed_product
+        )
+        stop_scores = stop_scores * scale
         stop_scores = stop_scores.masked_fill(~key_mask.unsqueeze(1), float("-inf"))
         weights = th.softmax(th.cat([stop_scores, q @ agent_k.transpose(-1, -2) * scale], dim=-1), dim=-1)
         n_stops = stops.shape[1]
-        z = groups.apply(head_matmul, weights[..., :n_stops], stop_v)
+        z = groups.apply(head_matmul, weights[..., :n_stops], stop_v, th.matmul)
         z = z + weights[..., n_stops:] @ agent_v
         agents = agents + self.out(z.transpose(1, 2).reshape(batch, n_agents, d_model))
         return agents + self.mlp(self.mlp_norm(agents))
@@ -246,6 +249,7 @@ class MaitExtractor(BaseFeaturesExtractor):
         self.decoder = nn.ModuleList(DecoderLayer(d_model, n_heads) for _ in range(n_decoder_layers))
         self._cache: OrderedDict[bytes, th.Tensor] = OrderedDict()
         self._cache_fingerprint: tuple | None = None
+        self._last_batch: tuple[list[bytes], tuple[th.Tensor, th.Tensor, list[bytes]]] | None = None
         self._memo = InstanceMemo(cache_size)
         # Walking the module tree costs about a millisecond per call, so the parameter list is kept and refreshed
         # whenever parameters may be replaced: _apply (to(), cuda(), half()) and load_state_dict(assign=True).
@@ -448,7 +452,11 @@ class MaitExtractor(BaseFeaturesExtractor):
             if fingerprint != self._cache_fingerprint:
                 self._cache.clear()
                 self._memo.clear()  # what the memo holds was derived from the dropped encodings
+                self._last_batch = None
                 self._cache_fingerprint = fingerprint
+            # Every step of a batched rollout holds the same instances in the same rows: reuse the last stack.
+            if self._last_batch is not None and self._last_batch[0] == keys:
+                return self._last_batch[1]
         encoded: dict[bytes, th.Tensor] = {}
         if use_cache:
             for key in first_row:
@@ -467,7 +475,10 @@ class MaitExtractor(BaseFeaturesExtractor):
                         self._cache.popitem(last=False)
         slot = {key: position for position, key in enumerate(first_row)}
         index = th.tensor([slot[key] for key in keys], dtype=th.long, device=stop_mask.device)
-        return th.stack([encoded[key] for key in first_row]), index, list(first_row)
+        result = th.stack([encoded[key] for key in first_row]), index, list(first_row)
+        if use_cache:
+            self._last_batch = (keys, result)
+        return result
 
     def _instance_keys(self, obs: ParsedObservation) -> list[bytes]:
         """One byte string per batch row identifying its instance: static node features, node mask, depot."""
@@ -489,6 +500,7 @@ class MaitExtractor(BaseFeaturesExtractor):
         """
         self._cache.clear()
         self._memo.clear()
+        self._last_batch = None
         self._cache_fingerprint = None
         self._watched_parameters = list(self.parameters())
 

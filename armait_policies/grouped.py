@@ -22,6 +22,12 @@ def head_matmul(rows: th.Tensor, per_instance: th.Tensor) -> th.Tensor:
     return (flat @ per_instance).reshape(n_heads, n_rows, n_agents, -1).permute(1, 0, 2, 3)
 
 
+def transposed_product(rows: th.Tensor, keys: th.Tensor) -> th.Tensor:
+    """``rows @ keys^T`` per batch entry, for rows (B, ..., M, a) and keys (B, ..., K, a): (B, ..., M, K), computed as
+    ``(keys @ rows^T)^T`` so that the large keys are read as stored rather than copied into a transposed layout."""
+    return (keys @ rows.mT).mT
+
+
 class InstanceMemo:
     """Tensors derived from an instance's encoding (a decoder layer's stop keys and values, the pointer keys), kept
     across calls at inference: a rollout asks for the same ones at every step of its episode.
@@ -35,9 +41,13 @@ class InstanceMemo:
     def __init__(self, capacity: int) -> None:
         self.capacity = capacity
         self._entries: dict[int, tuple[tuple, OrderedDict[bytes, th.Tensor]]] = {}
+        # Per module, the last batch's keys and its stacked result: every step of a batched rollout asks for the same
+        # instances in the same order, and stacking hundreds of them at every step would cost more than the step.
+        self._last: dict[int, tuple[list[bytes], th.Tensor]] = {}
 
     def clear(self) -> None:
         self._entries.clear()
+        self._last.clear()
 
     def get(
         self, module: nn.Module, keys: list[bytes], compute: Callable[[th.Tensor], th.Tensor], per_instance: th.Tensor
@@ -48,6 +58,10 @@ class InstanceMemo:
         if stored is None or stored[0] != fingerprint:
             stored = (fingerprint, OrderedDict())
             self._entries[id(module)] = stored
+            self._last.pop(id(module), None)
+        last = self._last.get(id(module))
+        if last is not None and last[0] == keys:
+            return last[1]
         table = stored[1]
         missing = [u for u, key in enumerate(keys) if key not in table]
         if missing:
@@ -58,9 +72,10 @@ class InstanceMemo:
             table.move_to_end(key)
         while len(table) > max(self.capacity, len(keys)):
             table.popitem(last=False)
-        if len(keys) == 1:  # a single rollout's instance: a view, no copy (callers never write to it)
-            return table[keys[0]].unsqueeze(0)
-        return th.stack([table[key] for key in keys])
+        # a single rollout's instance: a view, no copy (callers never write to it)
+        result = table[keys[0]].unsqueeze(0) if len(keys) == 1 else th.stack([table[key] for key in keys])
+        self._last[id(module)] = (list(keys), result)
+        return result
 
 
 class InstanceGroups:
@@ -84,6 +99,8 @@ class InstanceGroups:
         self.counts = th.bincount(index, minlength=n_instances).tolist()
         self.keys = keys
         self.memo = memo
+        #: every row its own instance, in row order (a decomposed instance's sectors): no grouping to do
+        self.one_per_row = n_instances == len(index) and bool(th.equal(index, th.arange(n_instances)))
 
     def derived(self, module: nn.Module, compute: Callable[[th.Tensor], th.Tensor], per_instance: th.Tensor):
         """``compute(per_instance)`` for the (U, ...) instance tensor, served from the memo where one is set.
@@ -100,15 +117,24 @@ class InstanceGroups:
         return per_instance[self.index]
 
     def apply(
-        self, fn: Callable[[th.Tensor, th.Tensor], th.Tensor], rows: th.Tensor, per_instance: th.Tensor
+        self,
+        fn: Callable[[th.Tensor, th.Tensor], th.Tensor],
+        rows: th.Tensor,
+        per_instance: th.Tensor,
+        batched: Callable[[th.Tensor, th.Tensor], th.Tensor] | None = None,
     ) -> th.Tensor:
         """``fn(rows of instance u, per_instance[u])`` for every instance, reassembled in row order.
 
         :param fn: maps (R_u, ...) rows and one instance's (...) tensor to (R_u, ...) outputs
         :param rows: (B, ...) row tensor
         :param per_instance: (U, ...) instance tensor
+        :param batched: the same map over a leading batch dimension, (B, ...) rows and (B, ...) instance tensors:
+            used in one call when every row is its own instance (a Python loop over hundreds of one-row instances
+            would cost more than the products)
         :return: (B, ...) outputs
         """
+        if batched is not None and self.one_per_row:
+            return batched(rows, per_instance)
         chunks = rows[self.order].split(self.counts)
         outputs = [fn(chunk, per_instance[u]) for u, chunk in enumerate(chunks)]
         return th.cat(outputs)[self.inverse]

@@ -18,7 +18,7 @@ from stable_baselines3.common.distributions import Distribution
 from torch import nn
 from torch.nn import functional as F
 
-from armait_policies.grouped import InstanceGroups
+from armait_policies.grouped import InstanceGroups, transposed_product
 
 #: Logit given to masked stops: finite, so entropies stay free of ``0 * inf``; its probability underflows to 0.
 MASKED_LOGIT = -1e8
@@ -98,7 +98,10 @@ class PointerHead(nn.Module):
         else:
             key = groups.derived(self.key, self.key, stops)
             scores = groups.apply(
-                lambda rows, keys: (rows.flatten(0, 1) @ keys.T).view(*rows.shape[:2], -1), query, key
+                lambda rows, keys: (rows.flatten(0, 1) @ keys.T).view(*rows.shape[:2], -1),
+                query,
+                key,
+                transposed_product,
             )
         scores = scores / math.sqrt(query.shape[-1])  # scaled dot product
         if self.tanh_clipping > 0:

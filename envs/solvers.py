@@ -4,7 +4,8 @@
   duration = flight energy, client service duration = hover energy, shift duration = battery, unit duration cost.
 - :class:`GreedySolver`: every UAV in turn flies to its nearest feasible device.
 - :class:`SweepSolver`: cluster first (angular sectors around the depot with equal data), route second (nearest
-  neighbour inside each sector).
+  neighbour inside each sector): one sector per UAV (``sweep``), or one per tour the data needs (``sweep-tours``, the
+  partition the learned planner decomposes large instances with, :mod:`armait.decomposition`).
 - :class:`LocalSearchPolish`: any solver's plan, improved by one descent of PyVRP's local search
   (:class:`RoutePolisher`; named ``base.name + "+ls"``).
 
@@ -24,6 +25,28 @@ from envs.data_collection import UavDataCollectionEnv
 #: PyVRP works in integers: energies in millijoules, data in kilobytes-ish (1e-3 MB) units.
 ENERGY_UNIT_J = 1e-3
 DATA_UNIT_MB = 1e-3
+#: Share of a UAV's storage a sector of :func:`tours_needed` may fill, so that a tour's data fits with some slack.
+TOUR_FILL = 0.97
+
+
+def tours_needed(instance: dict[str, np.ndarray], env: UavDataCollectionEnv) -> int:
+    """Tours the instance's data needs when each fills at most :data:`TOUR_FILL` of a UAV's storage (a lower bound on
+    the routes of a complete plan, up to that slack; battery limits can add more)."""
+    storage = float(env.config["storage_mb"])
+    return max(1, math.ceil(float(np.sum(instance["data_mb"])) / (TOUR_FILL * storage)))
+
+
+def sweep_sectors(instance: dict[str, np.ndarray], n_sectors: int, start_angle: float = 0.0) -> np.ndarray:
+    """Sector index of every device: sorted by polar angle around the depot from ``start_angle`` (rad), the circle
+    is cut into ``n_sectors`` consecutive sectors holding equal data."""
+    offset = instance["devices_xy"] - instance["depot_xy"]
+    angle = np.mod(np.arctan2(offset[:, 1], offset[:, 0]) - start_angle, 2 * np.pi)
+    order = np.argsort(angle, kind="stable")
+    cumulative = np.cumsum(instance["data_mb"][order])
+    share = cumulative / cumulative[-1]
+    sector = np.empty(len(order), dtype=np.int64)
+    sector[order] = np.minimum((share * n_sectors - 1e-12).astype(np.int64), n_sectors - 1)
+    return sector
 
 
 def _private_env(env: UavDataCollectionEnv) -> UavDataCollectionEnv:
@@ -69,32 +92,32 @@ class GreedySolver(RouteSolver):
 
 
 class SweepSolver(RouteSolver):
-    """Cluster first, route second: sort devices by polar angle around the depot, cut the circle into one sector per
-    UAV holding equal data, and let each UAV visit its own sector's devices in nearest-neighbour order while the mask
-    allows (devices it cannot serve stay uncollected).
+    """Cluster first, route second: sort devices by polar angle around the depot, cut the circle into sectors holding
+    equal data (:func:`sweep_sectors`), and let UAV k visit sector k's devices in nearest-neighbour order while the
+    mask allows (devices it cannot serve stay uncollected).
 
     :param start_angle: angle (rad) of the first sector boundary.
+    :param per_tour: cut one sector per tour the data needs (:func:`tours_needed`, at most one per UAV; named
+        ``sweep-tours``) instead of one per UAV (``sweep``). With more UAVs than tours, ``sweep`` flies every UAV
+        and ``sweep-tours`` only as many as the data needs.
     """
 
     name = "sweep"
 
-    def __init__(self, start_angle: float = 0.0) -> None:
+    def __init__(self, start_angle: float = 0.0, per_tour: bool = False) -> None:
         self.start_angle = float(start_angle)
+        self.per_tour = bool(per_tour)
+        if per_tour:
+            self.name = "sweep-tours"
 
-    def sectors(self, instance: dict[str, np.ndarray], n_uavs: int) -> np.ndarray:
+    def sectors(self, instance: dict[str, np.ndarray], env: UavDataCollectionEnv) -> np.ndarray:
         """Sector (UAV) index of every device."""
-        offset = instance["devices_xy"] - instance["depot_xy"]
-        angle = np.mod(np.arctan2(offset[:, 1], offset[:, 0]) - self.start_angle, 2 * np.pi)
-        order = np.argsort(angle, kind="stable")
-        cumulative = np.cumsum(instance["data_mb"][order])
-        share = cumulative / cumulative[-1]
-        sector = np.empty(len(order), dtype=np.int64)
-        sector[order] = np.minimum((share * n_uavs - 1e-12).astype(np.int64), n_uavs - 1)
-        return sector
+        n_sectors = min(env.n_uavs, tours_needed(instance, env)) if self.per_tour else env.n_uavs
+        return sweep_sectors(instance, n_sectors, self.start_angle)
 
     def solve(self, instance, env, seed=None):
         instance = env.validate_instance(instance)
-        sector = self.sectors(instance, env.n_uavs)
+        sector = self.sectors(instance, env)
 
         def nearest_in_sector(sim: UavDataCollectionEnv, uav: int, allowed: np.ndarray) -> int:
             own = allowed[sector[allowed] == uav]
@@ -254,6 +277,7 @@ SOLVERS: dict[str, Callable[[], RouteSolver]] = {
     "pyvrp": PyVrpSolver,
     "greedy": GreedySolver,
     "sweep": SweepSolver,
+    "sweep-tours": lambda: SweepSolver(per_tour=True),
 }
 
 

@@ -208,3 +208,13 @@ def test_a_malformed_file_names_the_field(tmp_path: Path, mutate: Any, message: 
     path.write_text(yaml.safe_dump(content, sort_keys=False))
     with pytest.raises(ValueError, match=message):
         load_architecture_rules(path)
+
+
+def test_describe_layout_says_when_a_mait_stack_has_no_mamba_layer():
+    from armait_policies.encoders import describe_layout
+
+    assert describe_layout(6, 1.0) == "attention-only configuration (6 attention layers, no Mamba layer)"
+    assert describe_layout(6, 0.0) == "Mamba-only configuration (6 Mamba layers, no attention layer)"
+    # layer_layout rounds 0.33 x 6 = 1.98 to 2 attention layers
+    assert describe_layout(6, 0.33) == "hybrid configuration (2 attention and 4 Mamba layers)"
+    assert describe_layout(15, 0.3) == "hybrid configuration (5 attention and 10 Mamba layers)"

@@ -10,7 +10,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from armait.planner import LearnedPlanner, build_plans, candidates, make_policy
 from armait.recipes import CPU_POLICY
 from armait_policies.extractor import DecoderLayer
-from armait_policies.grouped import InstanceGroups
+from armait_policies.grouped import InstanceGroups, InstanceMemo
 from armait_policies.heads import PointerHead
 from envs.batched import DataCollectionVecEnv
 from envs.data_collection import UavDataCollectionEnv, dihedral
@@ -47,6 +47,38 @@ def test_grouped_pointer_head_equals_the_per_row_head():
     per_row = head(agents, stops[index], stop_mask[index])
     grouped = head(agents, stops, stop_mask, InstanceGroups(index, 3))
     th.testing.assert_close(grouped, per_row, rtol=1e-5, atol=1e-5)
+
+
+def test_one_row_per_instance_takes_the_batched_path_and_equals_the_per_row_layer_and_head():
+    th.manual_seed(3)
+    layer, head = DecoderLayer(16, 4), PointerHead(16)
+    stops, _, _, stop_mask = grouped_batch(3)
+    agents = th.randn(3, 1, 16, generator=th.Generator().manual_seed(4))
+    index = th.arange(3)
+    groups = InstanceGroups(index, 3)
+    assert groups.one_per_row and not InstanceGroups(th.tensor([1, 0, 2]), 3).one_per_row
+    key_mask = stop_mask.unsqueeze(1)
+    th.testing.assert_close(layer.forward_grouped(agents, stops, groups, key_mask), layer(agents, stops, stop_mask))
+    th.testing.assert_close(head(agents, stops, stop_mask, groups), head(agents, stops, stop_mask), rtol=1e-5, atol=1e-5)
+
+
+def test_instance_memo_serves_a_repeated_batch_without_recomputing_and_drops_it_after_a_weight_change():
+    layer = DecoderLayer(16, 4)
+    memo = InstanceMemo(capacity=1)  # smaller than the batch: the repeated batch is still served whole
+    stops = th.randn(3, 6, 16)
+    calls = []
+
+    def compute(tokens):
+        calls.append(len(tokens))
+        return layer.key_value(tokens)
+
+    keys = [b"a", b"b", b"c"]
+    first = memo.get(layer, keys, compute, stops)
+    assert memo.get(layer, keys, compute, stops) is first and calls == [3]
+    with th.no_grad():
+        layer.key_value.weight.add_(1.0)
+    th.testing.assert_close(memo.get(layer, keys, compute, stops), layer.key_value(stops))
+    assert calls == [3, 3]
 
 
 def test_grouped_gradients_equal_the_per_row_gradients():
@@ -127,7 +159,7 @@ def test_search_candidates_and_best_plan_is_returned():
     policy = make_policy(ENV_KWARGS, TINY_POLICY)
     env = UavDataCollectionEnv(**ENV_KWARGS)
     instance = env.sample_instance(seed=3)
-    results = build_plans(policy, env.config, instance, plan, seed=0)
+    results = build_plans(policy, env.config, [instance], plan, seed=0)
     for cost, routes in results:
         info = env.replay_routes(routes, instance=instance)
         assert cost == pytest.approx(info["energy_j"] + info["penalty_j"], rel=1e-9)
@@ -143,7 +175,7 @@ def test_forced_starts_begin_at_the_nearest_devices():
     env = UavDataCollectionEnv(**ENV_KWARGS)
     instance = env.sample_instance(seed=5)
     order = np.argsort(np.linalg.norm(instance["devices_xy"] - instance["depot_xy"], axis=1))
-    results = build_plans(policy, env.config, instance, candidates("greedy", 1, 3, order), seed=0)
+    results = build_plans(policy, env.config, [instance], candidates("greedy", 1, 3, order), seed=0)
     assert [routes[0][0] for _, routes in results] == order[:3].tolist()
 
 
@@ -165,11 +197,14 @@ def test_checkpoint_round_trip_is_weights_only(tmp_path):
         LearnedPlanner.load(tmp_path / "missing.pt")
 
 
-def test_planner_refuses_an_instance_above_its_max_devices():
+def test_planner_decomposes_an_instance_above_its_token_slots():
     planner = LearnedPlanner(make_policy(ENV_KWARGS, TINY_POLICY), ENV_KWARGS)
     env = UavDataCollectionEnv(n_devices=12, n_uavs=2)
-    with pytest.raises(ValueError, match="more than the checkpoint's max_devices=8"):
-        planner.solve(env.sample_instance(seed=0), env)
+    instance = env.sample_instance(seed=0)
+    parts = planner.decomposition(instance, env).parts  # ceil(12 / 8) sweep sectors of equal data
+    assert len(parts) == 2 and sorted(np.concatenate(parts).tolist()) == list(range(12))
+    info = planner.evaluate(env, instance)
+    assert info["invalid_actions"] == 0 and sum(1 for route in info["routes"] if route) <= 2
 
 
 def test_initial_weights_carry_over_to_another_size(tmp_path):
@@ -198,7 +233,7 @@ def test_a_policy_grown_deeper_starts_with_the_checkpoints_plans_and_its_new_lay
     initial_weights(deep, path)
     plan = candidates("sample", 6, 4, np.arange(ENV_KWARGS["n_devices"]))
     config = {**env.config, "max_devices": ENV_KWARGS["n_devices"]}
-    assert build_plans(deep, config, instance, plan, seed=5) == build_plans(shallow, config, instance, plan, seed=5)
+    assert build_plans(deep, config, [instance], plan, seed=5) == build_plans(shallow, config, [instance], plan, seed=5)
     new = deep.features_extractor.encoder.layers[2]
     assert th.count_nonzero(new.mixer.out.weight) == 0 and th.count_nonzero(new.mlp.net[-1].weight) == 0
     envs = make_vec_env(lambda: UavDataCollectionEnv(**ENV_KWARGS), n_envs=2, seed=0)

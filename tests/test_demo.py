@@ -20,7 +20,7 @@ def test_demo_plans_trains_and_compares(tmp_path):
     assert {p.name for p in (out / "plan").iterdir()} == {"spec.yaml", "hyperparams.yml", "trace.json"}
     with (out / "energy.csv").open() as stream:
         rows = list(csv.DictReader(stream))
-    assert [row["planner"] for row in rows] == ["mait+tgrpo", "pyvrp", "greedy", "sweep"]
+    assert [row["planner"] for row in rows] == ["mait+tgrpo", "pyvrp", "greedy", "sweep", "sweep-tours"]
     pyvrp, learned = float(rows[1]["energy_wh"]), float(rows[0]["energy_wh"])
     assert pyvrp > 0 and learned > 0
     for row in rows:
@@ -41,8 +41,8 @@ def test_solve_writes_plots_and_table_and_rejects_bad_input(tmp_path):
     out = tmp_path / "solve"
     assert main(["solve", "--n-devices", "12", "--n-uavs", "2", "--time-limit", "0.1", "--out", str(out)]) == 0
     with (out / "energy.csv").open() as stream:
-        assert [row["solver"] for row in csv.DictReader(stream)] == ["pyvrp", "greedy", "sweep"]
-    assert all((out / f"routes_{name}.png").is_file() for name in ("pyvrp", "greedy", "sweep"))
+        assert [row["solver"] for row in csv.DictReader(stream)] == ["pyvrp", "greedy", "sweep", "sweep-tours"]
+    assert all((out / f"routes_{name}.png").is_file() for name in ("pyvrp", "greedy", "sweep", "sweep-tours"))
     assert main(["solve", "--n-devices", "0", "--out", str(tmp_path / "bad")]) == 2
     assert not (tmp_path / "bad").exists()
 

@@ -23,7 +23,7 @@ from armait.recipes import RECIPES
 from envs.data_collection import UavDataCollectionEnv
 from envs.mec import UavMecEnv
 from envs.mec_baselines import GreedyMove
-from envs.solvers import GreedySolver
+from envs.solvers import GreedySolver, tours_needed
 from rag.knowledge_base import architecture_rules
 from rag.spec import pick_architecture
 
@@ -69,8 +69,10 @@ def test_checkpoint_for_picks_the_smallest_that_serves():
     assert checkpoint_for(100).stem == "dc100"
     assert checkpoint_for(101).stem == "dc200"
     assert checkpoint_for(500).stem == "dc200"
-    with pytest.raises(ValueError, match="no shipped checkpoint serves 501 devices"):
-        checkpoint_for(501)
+    assert checkpoint_for(5000).stem == "dc200"  # decomposed into sectors it serves
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(ValueError, match="n_devices must be a positive integer"):
+            checkpoint_for(bad)
 
 
 def test_a_checkpoint_outside_the_shipped_folder_serves_more_devices_only_when_asked(tmp_path):
@@ -81,14 +83,16 @@ def test_a_checkpoint_outside_the_shipped_folder_serves_more_devices_only_when_a
     assert load_planner(copy, "greedy", n_devices=300, serve=500).max_devices == 300
 
 
-def test_the_n200_checkpoint_serves_the_papers_scale():
+def test_the_n200_checkpoint_serves_the_papers_scale_in_sectors():
     planner = load_planner(shipped_path("dc200"), "greedy", n_devices=500)
-    assert planner.max_devices == 500
+    assert planner.max_devices == planner.direct_devices == 200
     env = UavDataCollectionEnv(n_devices=500, n_uavs=4)
     instance = env.sample_instance(seed=SEEDS[0])
+    assert len(planner.decomposition(instance, env).parts) == tours_needed(instance, env) == 3
     learned = planner.evaluate(env, instance)
     greedy = GreedySolver().evaluate(env, instance)
-    assert learned["invalid_actions"] == 0 and learned["uncollected"] <= greedy["uncollected"]
+    assert learned["invalid_actions"] == 0 and learned["uncollected"] == 0
+    assert learned["energy_j"] < greedy["energy_j"]
 
 
 def test_shipped_checkpoints_match_their_recorded_sha256():

@@ -87,7 +87,7 @@ def planner_rows(out: Path) -> dict[str, dict[str, str]]:
 
 def test_run_writes_the_report_files(shipped_run: Path) -> None:
     names = {path.name for path in shipped_run.iterdir()}
-    planners = [LEARNED, "pyvrp", "greedy", "sweep"]
+    planners = [LEARNED, "pyvrp", "greedy", "sweep", "sweep-tours"]
     expected = {"report.md", "report.html", "run.log", "energy.md", "energy.csv", "energy.png", "plan"}
     assert expected | {f"routes_{name}.png" for name in planners} <= names
     assert list(planner_rows(shipped_run)) == planners
@@ -110,6 +110,8 @@ def test_summary_sentence_agrees_with_the_table(shipped_run: Path) -> None:
     summary = summary_of(markdown)
     match = SUMMARY.search(summary)
     assert match, summary
+    # the shipped planners have no Mamba layer, and the report says so in plain words
+    assert "MAIT in its attention-only configuration (6 attention layers, no Mamba layer)" in summary
     header, rows = report_table(markdown)
     energy, solve_time = header.index("energy (Wh)"), header.index("solve time (s)")
     learned = float(rows[LEARNED][energy])

@@ -99,10 +99,17 @@ def test_solve_rejects_bad_instances_with_the_field(tmp_path, capsys, checkpoint
 
 
 def test_solve_names_the_checkpoint_limit_and_other_bad_arguments(tmp_path, capsys, checkpoint):
-    write_instances(tmp_path / "big.json", n_devices=(12,))
+    items = write_instances(tmp_path / "big.json", n_devices=(12,))
     argv = ["solve", "--instances", str(tmp_path / "big.json"), "--checkpoint", str(checkpoint)]
-    assert main([*argv, "--planners", "learned", "--json", str(tmp_path / "o.json")]) == 2
-    assert "instances[0] has 12 devices, more than the checkpoint's max_devices=8" in capsys.readouterr().err
+    assert main([*argv, "--planners", "learned", "--json", str(tmp_path / "o.json")]) == 0  # 12 > 8 slots: sectors
+    assert json.loads((tmp_path / "o.json").read_text())["results"][0]["learned"]["invalid_actions"] == 0
+    rng = np.random.default_rng(0)
+    huge = {**items[0], "devices_xy": rng.uniform(0, 1000, (2500, 2)).tolist(), "data_mb": [0.5] * 2500, "n_uavs": 1}
+    (tmp_path / "huge.json").write_text(json.dumps([huge]))
+    argv_huge = ["solve", "--instances", str(tmp_path / "huge.json"), "--planners", "greedy,learned"]
+    assert main([*argv_huge, "--json", str(tmp_path / "h.json")]) == 2
+    assert "instances[0]: n_uavs=1 is too small for 2500 devices" in capsys.readouterr().err
+    assert not (tmp_path / "h.json").exists()  # refused before any planner ran
     assert main([*argv, "--planners", "learned,bogus", "--json", str(tmp_path / "o.json")]) == 2
     assert "--planners must be a comma-separated subset" in capsys.readouterr().err
     assert main([*argv, "--planners", "greedy", "--search", "beam", "--json", str(tmp_path / "o.json")]) == 2
@@ -180,3 +187,17 @@ def test_symmetric_groups_give_each_member_its_symmetry_and_train(tmp_path):
     argv = ["train-planner", "--recipe", "dc50-base", "--out", str(run), "--chunk", "60", "--pyvrp-s", "0.05"]
     assert main([*argv, *[item for s in sets for item in ("--set", s)], "--timesteps", "60"]) == 0
     LearnedPlanner.load(run / "planner.pt")
+
+
+@pytest.mark.parametrize(
+    ("flag", "value", "message"),
+    [
+        ("--n-devices", "100000", "--n-devices must be in [1, 5000], got 100000"),
+        ("--n-devices", "0", "--n-devices must be in [1, 5000], got 0"),
+        ("--n-uavs", "0", "--n-uavs must be in [1, 64], got 0"),
+    ],
+)
+def test_random_solve_bounds_its_size_before_allocating(tmp_path, capsys, flag, value, message):
+    assert main(["solve", flag, value, "--out", str(tmp_path / "o")]) == 2
+    assert f"armait solve: error: {message}" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

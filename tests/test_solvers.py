@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from envs.data_collection import UavDataCollectionEnv
-from envs.solvers import SOLVERS, GreedySolver, PyVrpSolver, SweepSolver
+from envs.solvers import SOLVERS, GreedySolver, PyVrpSolver, SweepSolver, sweep_sectors, tours_needed
 
 
 def naive_route_energy(instance: dict[str, np.ndarray], routes: list[list[int]]) -> float:
@@ -75,7 +75,8 @@ def test_tight_battery_leaves_devices_uncollected_but_feasible():
 def test_sweep_sectors_hold_equal_data():
     env = UavDataCollectionEnv(n_devices=400, n_uavs=4)
     instance = env.sample_instance(2)
-    sector = SweepSolver().sectors(instance, 4)
+    sector = sweep_sectors(instance, 4)
+    np.testing.assert_array_equal(SweepSolver().sectors(instance, env), sector)
     shares = np.array([instance["data_mb"][sector == k].sum() for k in range(4)]) / instance["data_mb"].sum()
     np.testing.assert_allclose(shares, 0.25, atol=0.01)
 
@@ -88,3 +89,20 @@ def test_solver_rejects_bad_instance_and_time_limit():
         GreedySolver().solve({"depot_xy": [0, 0]}, env)
     with pytest.raises(ValueError, match="route entry must be a device index"):
         env.replay_routes([[7]], instance=env.sample_instance(0))
+
+
+def test_sweep_tours_cuts_one_sector_per_tour_the_data_needs():
+    env = UavDataCollectionEnv(n_devices=1000, n_uavs=10)
+    instance = env.sample_instance(3)
+    # Hand count: the data over 97 % of a 150 MB store, rounded up.
+    expected = int(np.ceil(instance["data_mb"].sum() / (0.97 * 150.0)))
+    assert tours_needed(instance, env) == expected == 6
+    solver = SOLVERS["sweep-tours"]()
+    assert solver.name == "sweep-tours"
+    assert len(np.unique(solver.sectors(instance, env))) == expected
+    info = solver.evaluate(env, instance)
+    assert sum(1 for route in info["routes"] if route) == expected
+    assert info["invalid_actions"] == 0
+    # a fleet smaller than the tours: one sector per UAV
+    small = UavDataCollectionEnv(n_devices=1000, n_uavs=3)
+    assert len(np.unique(solver.sectors(instance, small))) == 3

@@ -10,13 +10,16 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
+import numpy as np
+
 from armait.mec_planner import MecLearnedPlanner
 from armait.planner import LearnedPlanner, read_checkpoint, trained_max_devices
 
 FOLDER = Path(__file__).resolve().parent
 
-#: name -> the largest N each shipped Case 2 checkpoint serves. MAIT's weights do not depend on N, so the N = 200
-#: checkpoint is rebuilt with 500 token slots for the paper's scale (docs/pretrained.md gives its measured gap).
+#: name -> the largest N each shipped Case 2 checkpoint is picked for by :func:`checkpoint_for`. Above its trained N a
+#: planner decomposes the instance into sectors of one tour each (:mod:`armait.decomposition`), so the N = 200
+#: checkpoint also plans every N above 500 (docs/scale.md gives its measured gaps).
 SHIPPED: dict[str, int] = {"dc50": 50, "dc100": 100, "dc200": 500}
 #: The shipped Case 1 checkpoint (N = 100 UEs, M = 4, 60 slots). Its candidate features are relative (savings in
 #: mean task energies, counts per mean disc), so it plans any MEC instance with the same M and number of slots.
@@ -83,25 +86,20 @@ def verify_shipped(path: Path) -> None:
 
 
 def checkpoint_for(n_devices: int) -> Path:
-    """The shipped checkpoint with the smallest ``max_devices >= n_devices``.
+    """The shipped checkpoint with the smallest ``max_devices >= n_devices``; above every serving size, the one with
+    the largest, whose planner decomposes the instance into sectors it serves (:mod:`armait.decomposition`).
 
-    :raises ValueError: naming the largest size a shipped checkpoint serves
+    :raises ValueError: when ``n_devices`` is not a positive integer or no checkpoint is shipped
     """
+    if isinstance(n_devices, bool) or not isinstance(n_devices, (int, np.integer)) or n_devices < 1:
+        raise ValueError(f"n_devices must be a positive integer, got {n_devices!r}")
     available = {name: size for name, size in SHIPPED.items() if shipped_path(name).is_file()}
-    fitting = [name for name, size in sorted(available.items(), key=lambda item: item[1]) if size >= n_devices]
-    if not fitting:
-        largest = max(available.values(), default=0)
+    if not available:
         raise ValueError(
-            f"no shipped checkpoint serves {n_devices} devices (the largest serves max_devices={largest}); "
-            "train one with `armait train-planner` and pass --checkpoint"
+            "no shipped checkpoint is installed; train one with `armait train-planner` and pass --checkpoint"
         )
-    return shipped_path(fitting[0])
-
-
-def serving_size(path: str | Path) -> int:
-    """The largest N a checkpoint serves: its :data:`SHIPPED` size, or for another file 0 (its own max_devices)."""
-    path = Path(path)
-    return SHIPPED.get(path.stem, 0) if path.parent == FOLDER else 0
+    ordered = sorted(available, key=available.__getitem__)
+    return shipped_path(next((name for name in ordered if available[name] >= n_devices), ordered[-1]))
 
 
 def load_mec_planner(path: str | Path | None = None) -> MecLearnedPlanner:
@@ -127,28 +125,38 @@ def load_planner(
 ) -> LearnedPlanner:
     """Load a checkpoint with a search preset of :data:`SEARCH_PRESETS`.
 
-    :param n_devices: the largest instance it will plan; above the trained ``max_devices`` (and up to the shipped
-        checkpoint's serving size, or ``serve``) the policy is rebuilt with that many token slots
+    The planner plans an instance of at most the trained ``max_devices`` as a whole and a larger one as sweep sectors
+    of one tour each (:mod:`armait.decomposition`): at N = 500 the sectors of the N = 200 checkpoint gave better plans
+    in less time than the whole instance (docs/scale.md).
+
+    :param n_devices: the largest instance it will plan (sizes the search preset)
     :param polish: improve the :func:`polish_count` cheapest candidates with local search
-    :param serve: the largest N to serve when it is above the file's own serving size (a candidate checkpoint, not
-        shipped, evaluated at more devices than it was trained on)
+    :param serve: plan whole instances up to this many devices instead of decomposing them (the policy is rebuilt
+        with that many token slots, up to ``n_devices``): a checkpoint evaluated as a whole at more devices than it
+        was trained on
     :param distance_bias: alpha of the pointer's distance prior instead of the file's own (``None``: the file's)
     :raises ValueError: when a shipped checkpoint fails its SHA-256 check, or the file is not a planner checkpoint
     """
     search_preset(search, 1)  # a bad name fails before the file is read
+    if serve is not None and (isinstance(serve, bool) or not isinstance(serve, int) or serve < 1):
+        raise ValueError(f"serve must be None or a positive integer, got {serve!r}")
+    if n_devices is not None and (isinstance(n_devices, bool) or not isinstance(n_devices, int) or n_devices < 1):
+        raise ValueError(f"n_devices must be None or a positive integer, got {n_devices!r}")
     path = Path(path)
     if path.resolve().parent == FOLDER and path.is_file():
         verify_shipped(path.resolve())
     payload = read_checkpoint(path)
     trained = trained_max_devices(payload)
+    direct = max(trained, serve or 0)
     slots = None
-    if n_devices is not None and n_devices > trained:
-        slots = min(int(n_devices), max(serving_size(path), trained, serve or 0))
+    if n_devices is not None and n_devices > trained and direct > trained:
+        slots = min(n_devices, direct)
     size = n_devices or trained
     mode, n_samples, n_starts = search_preset(search, size)
     polished = polish_count(size) if polish else 0
     planner = LearnedPlanner.from_payload(
         payload, mode, n_samples, n_starts, max_devices=slots, polish=polished, distance_bias=distance_bias
     )
+    planner.direct_devices = min(direct, planner.max_devices)
     planner.metadata["checkpoint"] = path.name
     return planner

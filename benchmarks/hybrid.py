@@ -1,0 +1,203 @@
+"""MAIT hybrids against the attention-only configuration at large N, after the same training on the same recipe.
+
+    python benchmarks/hybrid.py --run attention-only=runs/hyb-dc50-a1.0/planner.pt \\
+        --run mait-0.67=runs/hyb-dc50-a0.67/planner.pt --run mait-0.33=runs/hyb-dc50-a0.33/planner.pt
+
+Each run is a planner checkpoint (``armait train-planner`` writes ``planner.pt``); docs/scale.md gives the training
+commands. Per N (500, 1,000, 2,000 with M = 4, 10, 20; held-out seeds from 2^31 + 1000, the instances of
+benchmarks/scale.py) and run it measures:
+
+- quality: the mean energy of greedy decoding and of the augment search (sectors of one tour each, as the shipped
+  planners plan these sizes), and its gap to PyVRP's longest run in results/scale.json where that file has it;
+- plan time per instance (greedy, augment);
+- encoder time alone: one forward pass of the encoder over a whole instance of N devices (the encoder's cost grows
+  quadratically with N in attention layers and linearly in Mamba ones), and over one sector (about 170 devices);
+- peak memory of that whole-instance forward pass: the growth of a fresh process's peak RSS over its own baseline.
+
+``--train-speed R1 R2 ...`` instead measures T-GRPO's training throughput (env steps/s) of recipe dc50-l6 at each
+attention ratio, side by side in one process (median of ``--repeats`` chunks of 40,000 steps after a warm-up): equal
+steps are equal wall clock when the throughputs agree.
+
+Writes results/hybrid.json and results/hybrid.md. Torch runs on one thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import torch as th
+
+from armait.experiments.routing import HELD_OUT_SEED
+from envs.data_collection import UavDataCollectionEnv
+
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+FLEETS = {500: 4, 1000: 10, 2000: 20}
+SECTOR = 170
+
+#: Run in a fresh process: the peak RSS of building the policy (baseline), then of one whole-instance encoding.
+MEMORY_PROBE = """
+import json, resource, sys, torch as th
+th.set_num_threads(1)
+from armait.checkpoints import load_planner
+from stable_baselines3.common.utils import obs_as_tensor
+from envs.data_collection import UavDataCollectionEnv
+path, n = sys.argv[1], int(sys.argv[2])
+planner = load_planner(path, "greedy")
+policy = planner.policy_for(n)
+env = UavDataCollectionEnv(n_devices=n, n_uavs=4, max_devices=policy.observation_space["nodes"].shape[0])
+obs, _ = env.reset(seed=0)
+batch = obs_as_tensor({key: value[None] for key, value in obs.items()}, "cpu")
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+with th.inference_mode():
+    policy.encode(batch)
+after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(json.dumps({"baseline_mb": before / 1024, "peak_mb": after / 1024}))
+"""
+
+
+def encoder_seconds(planner: Any, n: int, repeats: int = 5) -> float:
+    """Median wall time of one encoder pass over one instance of ``n`` devices (the stop encodings; cache cleared)."""
+    from stable_baselines3.common.utils import obs_as_tensor
+
+    policy = planner.policy_for(n)
+    slots = int(policy.observation_space["nodes"].shape[0])
+    env = UavDataCollectionEnv(n_devices=n, n_uavs=4, max_devices=slots)
+    obs, _ = env.reset(seed=0)
+    batch = obs_as_tensor({key: value[None] for key, value in obs.items()}, "cpu")
+    times = []
+    with th.inference_mode():
+        for _ in range(repeats + 1):
+            policy.features_extractor.clear_cache()
+            start = time.perf_counter()
+            policy.encode(batch)
+            times.append(time.perf_counter() - start)
+    return statistics.median(times[1:])
+
+
+def training_speed(ratios: list[float], repeats: int) -> dict[str, float]:
+    """Env steps per second of T-GRPO on recipe dc50-l6 at each attention ratio (median of ``repeats`` chunks)."""
+    import tempfile
+
+    from armait.recipes import get_recipe
+    from armait.training import make_model
+
+    models = {}
+    for ratio in ratios:
+        recipe = get_recipe("dc50-l6").with_overrides([f"policy.attention_ratio={ratio}"])
+        models[ratio] = make_model(recipe, 0, Path(tempfile.mkdtemp()))
+        models[ratio].learn(20_000)  # warm-up
+    speeds: dict[float, list[float]] = {ratio: [] for ratio in ratios}
+    for _ in range(repeats):  # interleaved, so a change of machine load hits every ratio alike
+        for ratio, model in models.items():
+            start = time.perf_counter()
+            model.learn(40_000, reset_num_timesteps=False)
+            speeds[ratio].append(40_000 / (time.perf_counter() - start))
+    return {f"{ratio:g}": statistics.median(values) for ratio, values in speeds.items()}
+
+
+def reference_wh(n: int) -> list[float] | None:
+    """PyVRP's longest-run energies per held-out instance of size ``n`` from results/scale.json, if it has them."""
+    path = RESULTS / "scale.json"
+    if not path.is_file():
+        return None
+    state = json.loads(path.read_text())
+    name = f"pyvrp@{max(state['config']['ladder']):g}s"
+    runs = state["runs"].get(str(n), [])
+    values = [run[name]["energy_wh"] for run in runs if name in run]
+    return values or None
+
+
+def measure(name: str, path: Path, n: int, count: int) -> dict[str, Any]:
+    from armait.checkpoints import load_planner
+
+    env = UavDataCollectionEnv(n_devices=n, n_uavs=FLEETS[n])
+    instances = [env.sample_instance(seed=HELD_OUT_SEED + k) for k in range(count)]
+    reference = reference_wh(n)
+    row: dict[str, Any] = {"run": name, "n": n, "m": FLEETS[n], "instances": count}
+    for search in ("greedy", "augment"):
+        planner = load_planner(path, search, n_devices=n)
+        infos = [planner.evaluate(env, instance, seed=0) for instance in instances]
+        energies = [info["energy_wh"] for info in infos]
+        row[f"{search}_wh"] = statistics.mean(energies)
+        row[f"{search}_time_s"] = statistics.mean(info["solve_time_s"] for info in infos)
+        row[f"{search}_uncollected"] = sum(info["uncollected"] for info in infos)
+        if reference is not None and len(reference) >= count:
+            row[f"{search}_gap_pct"] = statistics.mean(
+                100 * (e / r - 1) for e, r in zip(energies, reference[:count], strict=True)
+            )
+    planner = load_planner(path, "greedy")
+    row["encoder_whole_s"] = encoder_seconds(planner, n)
+    row["encoder_sector_s"] = encoder_seconds(planner, SECTOR)
+    probe = subprocess.run([sys.executable, "-c", MEMORY_PROBE, str(path), str(n)], capture_output=True, text=True)
+    if probe.returncode == 0:
+        memory = json.loads(probe.stdout.strip().splitlines()[-1])
+        row["encoder_whole_peak_mb"] = memory["peak_mb"] - memory["baseline_mb"]
+    else:
+        row["encoder_whole_peak_mb"] = None
+        print(probe.stderr[-2000:], file=sys.stderr)
+    return row
+
+
+def markdown(rows: list[dict[str, Any]]) -> str:
+    lines = [
+        "| N | M | run | greedy gap (%) | augment gap (%) | greedy (Wh) | augment (Wh) "
+        "| plan time greedy / augment (s) | encoder, whole instance (s) | encoder, one sector (s) "
+        "| encoder peak memory, whole (MB) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        gap = {key: f"{row[key]:+.2f}" if key in row else "-" for key in ("greedy_gap_pct", "augment_gap_pct")}
+        peak = "-" if row["encoder_whole_peak_mb"] is None else f"{row['encoder_whole_peak_mb']:.0f}"
+        lines.append(
+            f"| {row['n']} | {row['m']} | {row['run']} | {gap['greedy_gap_pct']} | {gap['augment_gap_pct']} | "
+            f"{row['greedy_wh']:.2f} | {row['augment_wh']:.2f} | {row['greedy_time_s']:.2f} / "
+            f"{row['augment_time_s']:.2f} | {row['encoder_whole_s']:.3f} | {row['encoder_sector_s']:.4f} | {peak} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--run", action="append", default=[], metavar="NAME=PLANNER.pt")
+    parser.add_argument("--train-speed", type=float, nargs="+", metavar="RATIO", help="measure training throughput")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--sizes", type=int, nargs="+", default=sorted(FLEETS), choices=sorted(FLEETS))
+    parser.add_argument("--instances", type=int, default=3)
+    parser.add_argument("--out", type=Path, default=RESULTS / "hybrid")
+    args = parser.parse_args(argv)
+    th.set_num_threads(1)
+    if args.train_speed:
+        speeds = training_speed(args.train_speed, args.repeats)
+        print(json.dumps({"steps_per_s": speeds}))
+        (RESULTS / "hybrid_train_speed.json").write_text(json.dumps({"steps_per_s": speeds}, indent=1) + "\n")
+        return 0
+    if not args.run:
+        parser.error("give --run NAME=PLANNER.pt (one or more) or --train-speed")
+    runs = {}
+    for item in args.run:
+        name, sep, path = item.partition("=")
+        if not sep or not Path(path).is_file():
+            parser.error(f"--run expects NAME=PLANNER.pt with an existing file, got {item!r}")
+        runs[name] = Path(path)
+    rows = []
+    for n in args.sizes:
+        for name, path in runs.items():
+            rows.append(measure(name, path, n, args.instances))
+            print(json.dumps(rows[-1]), flush=True)
+    args.out.with_suffix(".json").write_text(
+        json.dumps({"runs": {k: str(v) for k, v in runs.items()}, "rows": rows}, indent=1) + "\n"
+    )
+    args.out.with_suffix(".md").write_text(markdown(rows))
+    print(markdown(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
