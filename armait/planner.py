@@ -307,6 +307,7 @@ class LearnedPlanner(RouteSolver):
         max_devices: int | None = None,
         polish: int = 0,
         distance_bias: float | None = None,
+        direct_devices: int | None = None,
     ) -> LearnedPlanner:
         """The planner of a checkpoint already read by :func:`read_checkpoint`.
 
@@ -319,6 +320,7 @@ class LearnedPlanner(RouteSolver):
         :param polish: candidates improved by local search (see the class)
         :param distance_bias: alpha of the pointer's distance prior in place of the checkpoint's own (which is 0
             unless it was trained or tuned with one); it has no weights, so any alpha >= 0 loads
+        :param direct_devices: the most devices planned as one instance (default: the rebuilt policy's token slots)
         """
         env_kwargs, policy_kwargs = dict(payload["env_kwargs"]), dict(payload["policy_kwargs"])
         if distance_bias is not None:
@@ -331,7 +333,9 @@ class LearnedPlanner(RouteSolver):
             env_kwargs["n_devices"] = min(int(env_kwargs["n_devices"]), int(max_devices))
         policy = make_policy(env_kwargs, policy_kwargs)
         policy.load_state_dict(payload["state_dict"])
-        return cls(policy, env_kwargs, search, n_samples, n_starts, payload["metadata"], polish)
+        return cls(
+            policy, env_kwargs, search, n_samples, n_starts, payload["metadata"], polish, direct_devices=direct_devices
+        )
 
 
 def write_checkpoint(

@@ -111,6 +111,14 @@ def score(info: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def plan_line(name: str, figures: dict[str, Any], n_devices: int) -> str:
+    """'greedy 12.34 Wh', naming the devices left uncollected, so a plan that served nothing never reads as cheap."""
+    missed = figures["uncollected"]
+    return f"{name} {figures['energy_wh']:.2f} Wh" + (
+        f" ({missed} of {n_devices} devices uncollected)" if missed else ""
+    )
+
+
 def base_name(name: str) -> str:
     """The planner under an optional ``+ls`` suffix."""
     return name.removesuffix(POLISH_SUFFIX)
@@ -172,7 +180,7 @@ def solve_instances(args: argparse.Namespace) -> int:
             row[name] = score(planner.evaluate(env, instance["arrays"], seed=args.seed))
             progress.update()
         results.append(row)
-        progress.write(f"instance {k}: " + ", ".join(f"{name} {row[name]['energy_wh']:.2f} Wh" for name in planners))
+        progress.write(f"instance {k}: " + ", ".join(plan_line(name, row[name], row["n_devices"]) for name in planners))
     progress.close()
     from envs.cli import atomic_write_bytes
 

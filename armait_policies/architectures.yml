@@ -53,6 +53,18 @@ architectures:
     extractor_kwargs:
       locate_agents: true
       node_state: mask
+  # mait-cpu-6 as a MAIT hybrid: 4 attention and 2 Mamba layers (M A A M A A). After the same training as the
+  # attention-only mait-cpu-6 (recipe dc50-l6, 12M steps, equal throughput), its plans at N = 500 to 2,000 were the
+  # best of the three mixes measured (docs/scale.md, "The hybrid, measured").
+  mait-cpu-6-h67:
+    d_model: 128
+    n_heads: 8
+    n_layers: 6
+    attention_ratio: 0.67
+    n_decoder_layers: 1
+    extractor_kwargs:
+      locate_agents: true
+      node_state: mask
   # The paper's Case 2 stack (Sec. V-B, N = 500 IoT devices): Mamba-heavy, 5 attention layers of 15.
   mait-15-0.3:
     d_model: 128
@@ -86,11 +98,13 @@ rules:
       them
   - scenario: data_collection
     min_nodes: 501
-    architecture: mait-cpu
+    architecture: mait-cpu-6-h67
     why: >-
-      not measured above N = 500, where attention's quadratic cost dominates; its 3 attention layers cost less at
-      any N than the 6 of mait-cpu-6 or the 5 attention (and 10 Mamba) layers of the paper's Mamba-heavy
-      mait-15-0.3
+      measured (docs/scale.md, "The hybrid, measured"): trained alike (recipe dc50-l6, 12M steps), the hybrid with 4
+      attention and 2 Mamba layers planned N = 500, 1,000 and 2,000 (in sectors of one tour) with greedy gaps 7, 7
+      and 4 points below the attention-only mait-cpu-6 and below the Mamba-heavier 2-attention mix; its encoder over
+      a whole N = 2,000 instance took 0.37 s against 0.59 s attention-only. The shipped planner above N = 500 is
+      still the attention-only dc200.pt, trained far longer
   # These rules are for the continuous MEC env that `armait plan` and rl-zoo train; no policy has been trained to
   # convergence there, so the paper's rule stands. (The shipped Case 1 planner, mait-mec-moves, acts in the
   # move-choice wrapper envs.mec_moves.MecMoveChoice instead.) mait-cpu does not fit the continuous env: its decoder

@@ -12,7 +12,8 @@ benchmarks/scale.py) and run it measures:
 - plan time per instance (greedy, augment);
 - encoder time alone: one forward pass of the encoder over a whole instance of N devices (the encoder's cost grows
   quadratically with N in attention layers and linearly in Mamba ones), and over one sector (about 170 devices);
-- peak memory of that whole-instance forward pass: the growth of a fresh process's peak RSS over its own baseline.
+- peak memory of that whole-instance forward pass: a fresh process's peak resident memory during it, over its
+  resident memory just before.
 
 ``--train-speed R1 R2 ...`` instead measures T-GRPO's training throughput (env steps/s) of recipe dc50-l6 at each
 attention ratio, side by side in one process (median of ``--repeats`` chunks of 40,000 steps after a warm-up): equal
@@ -41,9 +42,10 @@ RESULTS = Path(__file__).resolve().parents[1] / "results"
 FLEETS = {500: 4, 1000: 10, 2000: 20}
 SECTOR = 170
 
-#: Run in a fresh process: the peak RSS of building the policy (baseline), then of one whole-instance encoding.
+#: Run in a fresh process: the resident memory before one whole-instance encoding, and its peak during it (Linux:
+#: writing 5 to /proc/self/clear_refs resets the peak, so the loading's own peak does not hide the encoding's).
 MEMORY_PROBE = """
-import json, resource, sys, torch as th
+import json, re, sys, torch as th
 th.set_num_threads(1)
 from armait.checkpoints import load_planner
 from stable_baselines3.common.utils import obs_as_tensor
@@ -54,11 +56,13 @@ policy = planner.policy_for(n)
 env = UavDataCollectionEnv(n_devices=n, n_uavs=4, max_devices=policy.observation_space["nodes"].shape[0])
 obs, _ = env.reset(seed=0)
 batch = obs_as_tensor({key: value[None] for key, value in obs.items()}, "cpu")
-before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+def status_kb(field):
+    return int(re.search(field + r":\\s+(\\d+) kB", open("/proc/self/status").read()).group(1))
+open("/proc/self/clear_refs", "w").write("5")
+before = status_kb("VmRSS")
 with th.inference_mode():
     policy.encode(batch)
-after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print(json.dumps({"baseline_mb": before / 1024, "peak_mb": after / 1024}))
+print(json.dumps({"baseline_mb": before / 1024, "peak_mb": status_kb("VmHWM") / 1024}))
 """
 
 

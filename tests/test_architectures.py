@@ -65,6 +65,7 @@ def test_the_file_names_the_cpu_models_and_the_papers_stacks() -> None:
         "mait-cpu-6",
         "mait-cpu-8",
         "mait-cpu-10",
+        "mait-cpu-6-h67",
         "mait-mec-moves",
         "mait-15-0.3",
         "mait-10-0.7",
@@ -95,13 +96,14 @@ def test_recipes_take_their_models_from_the_file() -> None:
 
 
 def test_the_rule_recommends_the_measured_model_for_data_collection() -> None:
-    """What the learned-planner work measured: the CPU-sized models (6 layers up to N = 500, where the shipped
-    planners serve, 3 above); MEC keeps the paper's rule."""
+    """What the learned-planner work measured: the 6-layer attention-only model up to N = 500, where the shipped
+    planners were measured, and the 6-layer hybrid above, where it beat it after the same training (docs/scale.md);
+    MEC keeps the paper's rule."""
     blocks = [architecture_rules()]
     for n_nodes in (1, 50, 100, 500):
         assert pick_architecture(blocks, "data_collection", n_nodes)["architecture"] == "mait-cpu-6"
     for n_nodes in (501, 5000):
-        assert pick_architecture(blocks, "data_collection", n_nodes)["architecture"] == "mait-cpu"
+        assert pick_architecture(blocks, "data_collection", n_nodes)["architecture"] == "mait-cpu-6-h67"
     assert pick_architecture(blocks, "mec", 200)["architecture"] == "mait-10-0.7"
     assert pick_architecture(blocks, "mec", 300)["architecture"] == "mait-10-0.7"
     assert pick_architecture(blocks, "mec", 301)["architecture"] == "mait-15-0.3"

@@ -201,3 +201,12 @@ def test_random_solve_bounds_its_size_before_allocating(tmp_path, capsys, flag, 
     assert main(["solve", flag, value, "--out", str(tmp_path / "o")]) == 2
     assert f"armait solve: error: {message}" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_plan_that_leaves_devices_uncollected_says_so_on_the_console(tmp_path, capsys):
+    items = write_instances(tmp_path / "in.json", n_devices=(10,), n_uavs=1)
+    items[0]["storage_mb"] = 0.1  # no device's data fits
+    (tmp_path / "in.json").write_text(json.dumps(items))
+    argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "greedy", "--json", str(tmp_path / "o")]
+    assert main(argv) == 0
+    assert "greedy 0.00 Wh (10 of 10 devices uncollected)" in capsys.readouterr().out

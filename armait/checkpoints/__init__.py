@@ -155,8 +155,14 @@ def load_planner(
     mode, n_samples, n_starts = search_preset(search, size)
     polished = polish_count(size) if polish else 0
     planner = LearnedPlanner.from_payload(
-        payload, mode, n_samples, n_starts, max_devices=slots, polish=polished, distance_bias=distance_bias
+        payload,
+        mode,
+        n_samples,
+        n_starts,
+        max_devices=slots,
+        polish=polished,
+        distance_bias=distance_bias,
+        direct_devices=direct,
     )
-    planner.direct_devices = min(direct, planner.max_devices)
     planner.metadata["checkpoint"] = path.name
     return planner
