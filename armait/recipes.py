@@ -233,6 +233,20 @@ RECIPES: dict[str, Recipe] = {
     "dc200-l6": annealed(
         "dc200-l6", 200, "training_state/dc100-l6_15103200.pt", 2_000_000, policy_kwargs=dict(DEEP_CPU_POLICY)
     ),
+    # The MAIT hybrid (mait-cpu-6-h67: 4 attention and 2 Mamba layers) on the shipped planners' curriculum, which
+    # the rule recommends above N = 500 (docs/scale.md). Stage 1 is dc50-l6 with policy.attention_ratio=0.67 (the
+    # same policy kwargs); its final planner.pt is training_state/hyb-dc50-a0.67_31159400.pt. Stages 2 and 3 follow
+    # dc100-l6 and dc200-l6; not run yet, so not shipped.
+    "dc100-h67": annealed(
+        "dc100-h67",
+        100,
+        "training_state/hyb-dc50-a0.67_31159400.pt",
+        14_000_000,
+        policy_kwargs=data_collection_policy("mait-cpu-6-h67"),
+    ),
+    "dc200-h67": annealed(
+        "dc200-h67", 200, "runs/dc100-h67/planner.pt", 2_000_000, policy_kwargs=data_collection_policy("mait-cpu-6-h67")
+    ),
     # Not shipped: the 6-layer planners fine-tuned with the pointer's distance prior (alpha = 1, PointerHead), from
     # 1e-4. They started as the prior-reshaped policy (validation +5.91 % and +6.68 %) and did not improve on it:
     # +5.76 % after 6.0M steps (dc50-dar, stopped) and +6.92 % after 5.0M (dc100-dar). The shipped files carry the

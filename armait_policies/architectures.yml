@@ -101,10 +101,10 @@ rules:
     architecture: mait-cpu-6-h67
     why: >-
       measured (docs/scale.md, "The hybrid, measured"): trained alike (recipe dc50-l6, 12M steps), the hybrid with 4
-      attention and 2 Mamba layers planned N = 500, 1,000 and 2,000 (in sectors of one tour) with greedy gaps 7, 7
-      and 4 points below the attention-only mait-cpu-6 and below the Mamba-heavier 2-attention mix; its encoder over
-      a whole N = 2,000 instance took 0.37 s against 0.59 s attention-only. The shipped planner above N = 500 is
-      still the attention-only dc200.pt, trained far longer
+      attention and 2 Mamba layers planned N = 500, 1,000 and 2,000 (in sectors of one tour) with greedy gaps 7.4,
+      7.2 and 5.7 points and augment gaps 4.1, 0.9 and 1.0 points below the attention-only mait-cpu-6, and below the
+      Mamba-heavier 2-attention mix; its encoder over a whole N = 2,000 instance took 0.35 s against 0.75 s. The
+      shipped planner above N = 500 is still the attention-only dc200.pt, trained far longer
   # These rules are for the continuous MEC env that `armait plan` and rl-zoo train; no policy has been trained to
   # convergence there, so the paper's rule stands. (The shipped Case 1 planner, mait-mec-moves, acts in the
   # move-choice wrapper envs.mec_moves.MecMoveChoice instead.) mait-cpu does not fit the continuous env: its decoder

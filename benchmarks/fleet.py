@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
         for r in rows
     ]
     args.out.with_suffix(".json").write_text(
-        json.dumps({"config": vars(args) | {"out": str(args.out)}, "rows": rows}, indent=1) + "\n"
+        json.dumps({"config": vars(args) | {"out": args.out.name}, "rows": rows}, indent=1) + "\n"
     )
     args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -59,7 +59,9 @@ def test_one_row_per_instance_takes_the_batched_path_and_equals_the_per_row_laye
     assert groups.one_per_row and not InstanceGroups(th.tensor([1, 0, 2]), 3).one_per_row
     key_mask = stop_mask.unsqueeze(1)
     th.testing.assert_close(layer.forward_grouped(agents, stops, groups, key_mask), layer(agents, stops, stop_mask))
-    th.testing.assert_close(head(agents, stops, stop_mask, groups), head(agents, stops, stop_mask), rtol=1e-5, atol=1e-5)
+    th.testing.assert_close(
+        head(agents, stops, stop_mask, groups), head(agents, stops, stop_mask), rtol=1e-5, atol=1e-5
+    )
 
 
 def test_instance_memo_serves_a_repeated_batch_without_recomputing_and_drops_it_after_a_weight_change():

@@ -120,7 +120,21 @@ def test_an_altered_shipped_checkpoint_is_refused_before_it_is_read(tmp_path, mo
         load_planner(folder / "extra.pt")
 
 
-@pytest.mark.parametrize("name", sorted(name for name, recipe in RECIPES.items() if recipe.init_from is not None))
+def kept_start(recipe) -> bool:
+    return recipe.init_from is not None and not recipe.init_from.startswith("runs/")
+
+
+def test_a_recipe_that_starts_from_a_run_names_an_earlier_recipes_output():
+    """A later stage may start from an earlier stage's run folder (``runs/<recipe>/planner.pt``, written by the
+    documented command) instead of a kept snapshot."""
+    for name, recipe in RECIPES.items():
+        if recipe.init_from is not None and recipe.init_from.startswith("runs/"):
+            folder, _, file = recipe.init_from.removeprefix("runs/").partition("/")
+            assert file == "planner.pt" and folder in RECIPES and folder != name, name
+            assert RECIPES[folder].policy_kwargs == recipe.policy_kwargs, name
+
+
+@pytest.mark.parametrize("name", sorted(name for name, recipe in RECIPES.items() if kept_start(recipe)))
 def test_every_recipe_starts_from_a_snapshot_of_its_own_model(name):
     """A recipe that starts from a snapshot names a kept file with the recipe's architecture, or one it grows deeper
     (a shipped file can be replaced by a deeper model, so the stages start from ``training_state/`` copies). The

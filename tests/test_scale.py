@@ -126,3 +126,15 @@ def test_planning_5000_devices_with_polish_stays_under_4_gb():
     result = json.loads(done.stdout.strip().splitlines()[-1])
     assert result["uncollected"] == 0 and result["invalid"] == 0
     assert result["peak_gb"] <= 4.0, result
+
+
+def test_armait_run_flies_the_shipped_planner_for_ten_uavs_and_a_thousand_devices():
+    from types import SimpleNamespace
+
+    from armait.pipeline import shipped_planner
+
+    spec = SimpleNamespace(scenario="data_collection", env_kwargs={"n_devices": 1000, "n_uavs": 10})
+    planner = shipped_planner(spec, "greedy")
+    assert planner is not None and planner.metadata["checkpoint"] == "dc200.pt" and planner.polish >= 1
+    env = UavDataCollectionEnv(n_devices=1000, n_uavs=10)
+    assert len(planner.decomposition(env.sample_instance(seed=1), env).parts) == 6
