@@ -103,8 +103,10 @@ rules:
       measured (docs/scale.md, "The hybrid, measured"): trained alike (recipe dc50-l6, 12M steps), the hybrid with 4
       attention and 2 Mamba layers planned N = 500, 1,000 and 2,000 (in sectors of one tour) with greedy gaps 7.4,
       7.2 and 5.7 points and augment gaps 4.1, 0.9 and 1.0 points below the attention-only mait-cpu-6, and below the
-      Mamba-heavier 2-attention mix; its encoder over a whole N = 2,000 instance took 0.35 s against 0.75 s. The
-      shipped planner above N = 500 is still the attention-only dc200.pt, trained far longer
+      Mamba-heavier 2-attention mix; after the whole dc50-l6 schedule (31.2M steps) it stayed 4 to 8 points
+      (greedy) and 2 to 4 points (augment) ahead; its encoder over a whole N = 2,000 instance took 0.35 s against
+      0.75 s. The shipped planner above N = 500 is still the attention-only dc200.pt, which had the N = 100 and
+      N = 200 stages too
   # These rules are for the continuous MEC env that `armait plan` and rl-zoo train; no policy has been trained to
   # convergence there, so the paper's rule stands. (The shipped Case 1 planner, mait-mec-moves, acts in the
   # move-choice wrapper envs.mec_moves.MecMoveChoice instead.) mait-cpu does not fit the continuous env: its decoder
