@@ -160,6 +160,12 @@ def solve_instances(args: argparse.Namespace) -> int:
     out = Path(args.json)
     if out.exists() and out.is_dir():
         raise InputError(f"--json {str(out)!r} is a folder, not a file")
+    if out.resolve() == Path(args.instances).resolve():
+        raise InputError(f"--json {str(out)!r} is the --instances file: writing it would destroy the input")
+    # The writer creates missing folders, so only an existing file on the way can stop it: say so before solving.
+    blocker = next((folder for folder in out.resolve().parents if folder.exists()), None)
+    if blocker is not None and not blocker.is_dir():
+        raise InputError(f"--json {str(out)!r} lies under the file {str(blocker)!r}, not a folder")
     planners = make_planners(names, args, max(len(inst["arrays"]["data_mb"]) for inst in instances))
     for name, planner in planners.items():
         if base_name(name) == "learned":

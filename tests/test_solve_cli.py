@@ -210,3 +210,20 @@ def test_a_plan_that_leaves_devices_uncollected_says_so_on_the_console(tmp_path,
     argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "greedy", "--json", str(tmp_path / "o")]
     assert main(argv) == 0
     assert "greedy 0.00 Wh (10 of 10 devices uncollected)" in capsys.readouterr().out
+
+
+def test_solve_refuses_to_write_over_its_input_or_into_a_missing_folder_before_solving(tmp_path, capsys):
+    write_instances(tmp_path / "in.json")
+    before = (tmp_path / "in.json").read_text()
+    (tmp_path / "link.json").symlink_to(tmp_path / "in.json")
+    for target in ("in.json", "link.json"):
+        argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "greedy", "--json"]
+        assert main([*argv, str(tmp_path / target)]) == 2
+        assert "is the --instances file: writing it would destroy the input" in capsys.readouterr().err
+    assert (tmp_path / "in.json").read_text() == before
+    argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "greedy"]
+    assert main([*argv, "--json", str(tmp_path / "in.json" / "o.json")]) == 2
+    err = capsys.readouterr()
+    assert "lies under the file" in err.err and "instance 0" not in err.out  # refused before any planner ran
+    assert main([*argv, "--json", str(tmp_path / "new" / "o.json")]) == 0  # a missing folder is created
+    assert (tmp_path / "new" / "o.json").is_file()
