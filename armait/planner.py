@@ -249,12 +249,11 @@ class LearnedPlanner(RouteSolver):
             left = np.flatnonzero(~served)
             if not left.size:
                 break
-            rest = {"depot_xy": instance["depot_xy"], "devices_xy": instance["devices_xy"][left]}
-            rest["data_mb"] = instance["data_mb"][left]
-            _, extra = self._ranked_plans(rest, env, env.n_uavs - len(routes), seed, 1)[0]
+            rest = Decomposition((left,), fleet=env.n_uavs - len(routes))
+            _, extra = self._ranked_plans(rest.sub_instance(instance, 0), env, rest.fleet, seed, 1)[0]
             if not any(extra):
                 break
-            routes = routes + [[int(left[device]) for device in route] for route in extra if route]
+            routes = routes + rest.merge([extra])
             repaired = True
         return (plan_cost_j(env, instance, routes) if repaired else cost), routes
 

@@ -66,7 +66,9 @@ def methods(n: int, args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
-def run_instance(n: int, m: int, k: int, done: dict[str, Any], args: argparse.Namespace, save) -> None:
+def run_instance(
+    n: int, m: int, k: int, done: dict[str, Any], planners: dict[str, Any], args: argparse.Namespace, save
+) -> None:
     """Fill ``done`` (method -> figures) for held-out instance ``k`` of size ``n``, saving after each method."""
     from envs.solvers import PyVrpSolver
 
@@ -83,7 +85,7 @@ def run_instance(n: int, m: int, k: int, done: dict[str, Any], args: argparse.Na
     # runs take it off their limit so that their wall time matches the learned planner's.
     shortest = done[f"pyvrp@{min(args.ladder):g}s"]
     overhead = max(0.0, shortest["time_s"] - shortest["limit_s"])
-    for name, planner in methods(n, args).items():
+    for name, planner in planners.items():
         if name not in done:
             done[name] = figures(planner.evaluate(env, instance, seed=0))
             save()
@@ -263,11 +265,12 @@ def main(argv: list[str] | None = None) -> int:
 
     for n in args.sizes:
         runs = state["runs"].setdefault(str(n), [])
+        planners = methods(n, args)
         for k in range(counts[n]):
             if k == len(runs):
                 runs.append({})
             start = time.perf_counter()
-            run_instance(n, SIZES[n][0], k, runs[k], args, save)
+            run_instance(n, SIZES[n][0], k, runs[k], planners, args, save)
             print(f"N = {n}, instance {k}: {time.perf_counter() - start:.0f} s", flush=True)
     args.out.with_suffix(".md").write_text(markdown(state))
     plot(state, args.out.with_suffix(".png"))
