@@ -108,18 +108,31 @@ def mec_row(name: str, infos: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def shipped_planner(spec: Any, search: str) -> Baseline | None:
-    """The shipped checkpoint's planner for a spec it serves, else None. Case 1 plans greedily (``search`` is for
-    Case 2's route searches)."""
-    from armait.checkpoints import MEC_SHIPPED, SHIPPED, checkpoint_for, load_mec_planner, load_planner, shipped_path
+    """The shipped checkpoint's planner for a spec it serves, else None. Case 1 flies the continuous planner where it
+    serves the mission, else the move-choice one, both greedily (``search`` is for Case 2's route searches)."""
+    from armait.checkpoints import (
+        MEC_CONTINUOUS_SHIPPED,
+        MEC_SHIPPED,
+        SHIPPED,
+        checkpoint_for,
+        load_mec_continuous_planner,
+        load_mec_planner,
+        load_planner,
+        shipped_path,
+    )
 
     kwargs = spec.env_kwargs
     if spec.scenario == "mec":
-        if not shipped_path(MEC_SHIPPED).is_file():
-            return None
         from envs.mec import UavMecEnv
 
-        planner = load_mec_planner()
-        return None if planner.mismatches(UavMecEnv(**kwargs).config) else planner
+        # The continuous planner (the paper's actions) first, then the move-choice one, whichever serves the mission.
+        config = UavMecEnv(**kwargs).config
+        for name, load in ((MEC_CONTINUOUS_SHIPPED, load_mec_continuous_planner), (MEC_SHIPPED, load_mec_planner)):
+            if shipped_path(name).is_file():
+                planner = load()
+                if not planner.mismatches(config):
+                    return planner
+        return None
     if spec.scenario != "data_collection" or not SHIPPED:
         return None
     n_devices = int(kwargs.get("n_devices", 500))

@@ -40,7 +40,7 @@ CPU_POLICY: dict[str, Any] = data_collection_policy("mait-cpu")
 DEEP_CPU_POLICY: dict[str, Any] = data_collection_policy("mait-cpu-6")
 
 #: The case studies a recipe trains for.
-CASES = ("data_collection", "mec")
+CASES = ("data_collection", "mec", "mec-continuous")
 
 #: The Case 1 move-choice policy: the rule's ``mait-mec-moves``; candidate tokens change at every decision, so every
 #: feature is encoded at every step (``per_step``).
@@ -48,6 +48,13 @@ MEC_POLICY: dict[str, Any] = {
     **ARCHITECTURE_RULES.policy_kwargs("mait-mec-moves"),
     "encoding": "per_step",
     "static_node_features": N_CANDIDATE_FEATURES,
+}
+
+#: The continuous Case 1 policy: the rule's ``mait-mec-continuous`` (per-instance UE encodings, the slot's tasks as
+#: pair features), exploring with a pre-tanh std of e^-1 around a mean that starts at hovering.
+MEC_CONTINUOUS_POLICY: dict[str, Any] = {
+    **ARCHITECTURE_RULES.policy_kwargs("mait-mec-continuous"),
+    "log_std_init": -1.0,
 }
 
 #: The recipe fields ``--set`` may change, with their types.
@@ -80,8 +87,9 @@ class Recipe:
     :param policy_kwargs: ``MaitPolicy`` arguments
     :param tgrpo_kwargs: further ``TGRPO`` arguments
     :param n_validation: held-out validation instances for the learning curve
-    :param case: ``"data_collection"`` (Case 2, ``UavDataCollectionEnv`` arguments) or ``"mec"`` (Case 1, the
-        ``UavMecEnv`` arguments, trained in :class:`envs.mec_moves.MecMoveChoice`)
+    :param case: ``"data_collection"`` (Case 2, ``UavDataCollectionEnv`` arguments), ``"mec"`` (Case 1, the
+        ``UavMecEnv`` arguments, trained in :class:`envs.mec_moves.MecMoveChoice`) or ``"mec-continuous"`` (Case 1 in
+        the paper's action space, geofenced displacements stepped in :class:`envs.mec_batched.MecVecEnv`)
     :param move_kwargs: Case 1: the ``MecMoveChoice`` candidate set
     :param imitation_episodes: Case 1: episodes of the one-step pricing expert
         (:func:`envs.mec_moves.best_saving_choice`) that warm-start the policy by behaviour cloning before T-GRPO
@@ -89,6 +97,9 @@ class Recipe:
     :param symmetries: Case 2: member ``g`` of every group sees the group's instance under symmetry ``g % symmetries``
         of the square (:func:`envs.data_collection.dihedral`; 1: none, 8: all eight), so a group's rollouts differ in
         their first stop and in the coordinates they see, and its mean return is still a baseline of one instance
+    :param shared_state: ``"mec-continuous"`` only: the members of a group share one state at every slot
+        (:class:`envs.mec_batched.MecVecEnv`'s ``shared_state_group``), so the per-slot group baseline compares G
+        actions in one state
     :param init_from: a planner checkpoint (``.pt``, relative to the repository root) whose weights start the run: a
         curriculum over N, since MAIT's weights do not depend on N (the temporal table is resized, see
         :func:`armait.training.initial_weights`)
@@ -110,12 +121,15 @@ class Recipe:
     imitation_episodes: int = 0
     imitation_steps: int = 300
     symmetries: int = 1
+    shared_state: bool = False
 
     def __post_init__(self) -> None:
         if self.case not in CASES:
             raise ValueError(f"case must be one of {list(CASES)}, got {self.case!r}")
         if not 1 <= self.symmetries <= 8 or (self.symmetries > 1 and self.case != "data_collection"):
             raise ValueError(f"symmetries must be in [1, 8] (above 1 for data collection only), got {self.symmetries}")
+        if self.shared_state and self.case != "mec-continuous":
+            raise ValueError(f"shared_state is for case='mec-continuous' only, got case={self.case!r}")
 
     def member_symmetries(self) -> list[int]:
         """The symmetry each env of the training VecEnv sees (groups are consecutive blocks of ``group_size``)."""
@@ -128,6 +142,8 @@ class Recipe:
     @property
     def horizon(self) -> int:
         """The most decisions one episode takes (T-GRPO's ``n_steps``)."""
+        if self.case == "mec-continuous":
+            return int(self.env_kwargs.get("n_slots", 60))
         if self.case == "mec":
             turns = int(self.env_kwargs.get("n_uavs", 4)) * int(self.move_kwargs.get("passes", 1))
             return int(self.env_kwargs.get("n_slots", 60)) * turns + 1
@@ -153,7 +169,7 @@ class Recipe:
             # POMO's distinct first stops for routes; a slot's energy is known at every step of a trajectory, so
             # Case 1 takes process supervision instead (one first move is not a different start).
             distinct_first_actions=self.case == "data_collection",
-            process="reward_to_go" if self.case == "mec" else False,
+            process="reward_to_go" if self.case.startswith("mec") else False,
             loss_aggregation="token",
             max_grad_norm=1.0,
             kl_coef=0.0,
@@ -350,6 +366,20 @@ RECIPES: dict[str, Recipe] = {
         n_validation=10,
         case="mec",
         imitation_episodes=40,
+    ),
+    # Case 1 in the paper's action space (a heading and a distance per UAV and slot, as geofenced displacements):
+    # T-GRPO with process supervision against a per-step group baseline, G = 16 rollouts of 16 instances a round in
+    # the batched MecVecEnv; gamma < 1 because a move's effect on the energy fades within a few slots.
+    "mec100-continuous": Recipe(
+        "mec100-continuous",
+        {"n_ues": 100, "n_uavs": 4, "n_slots": 60},
+        group_size=16,
+        n_groups=16,
+        learning_rate=1e-3,
+        policy_kwargs=dict(MEC_CONTINUOUS_POLICY),
+        tgrpo_kwargs={"batch_size": 2048, "n_epochs": 2, "gamma": 0.7},
+        n_validation=10,
+        case="mec-continuous",
     ),
 }
 

@@ -174,6 +174,8 @@ def learned_planner(spec: Any, hyperparams: Path, args: argparse.Namespace, out:
             f"steps, seed {meta.get('seed')}), {decoding}; --train trains from scratch instead"
         )
         label = f"shipped checkpoint {meta.get('checkpoint')}, {architecture(learned.policy)}, {decoding}"
+        if spec.scenario == "mec":
+            label = f"{learned.description}: {label}"
         return Learned(learned, label, metadata=meta)
     from sb3_tgrpo import TGRPO
 

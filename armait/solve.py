@@ -1,5 +1,7 @@
 """``armait solve``: plan data-collection missions with the learned planner and the classical solvers.
 
+(``armait solve --scenario mec`` compares the Case 1 planners instead: :mod:`armait.solve_mec`.)
+
 - ``armait solve --instances FILE.json --planners learned,pyvrp,greedy,sweep --json OUT.json``: explicit instances
   (a list of objects with ``depot_xy``, ``devices_xy`` and ``data_mb`` in metres and MB, and optional ``n_uavs``,
   ``storage_mb``, ``battery_mah``, ``area_m``); OUT.json holds, per instance and planner, ``energy_wh``,
@@ -214,6 +216,16 @@ def run_solve(args: argparse.Namespace) -> int:
                 check_distance_bias(args.distance_bias, "--distance-bias")
             except ValueError as error:
                 raise InputError(str(error)) from error
+        if args.scenario == "mec":
+            if args.instances is not None:
+                raise InputError("--scenario mec draws its instances from --seeds; --instances is for data collection")
+            from armait.solve_mec import solve_mec
+
+            return solve_mec(args)
+        if args.seeds is not None:
+            raise InputError("--seeds is for --scenario mec; data-collection instances come from --instances or --seed")
+        if args.planners is None:
+            args.planners = ",".join(PLANNERS)
         if args.instances is None:
             from envs.cli import run_random_instance
 
@@ -235,22 +247,38 @@ def run_solve(args: argparse.Namespace) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``armait solve``."""
-    solve = subparsers.add_parser("solve", help="plan data-collection missions with the learned and classical planners")
+    from armait.solve_mec import DEFAULT_MEC_PLANNERS
+
+    solve = subparsers.add_parser("solve", help="plan missions with the learned and classical planners")
+    solve.add_argument(
+        "--scenario",
+        choices=("data_collection", "mec"),
+        default="data_collection",
+        help="data_collection (Case 2, routes) or mec (Case 1, trajectories; see armait.solve_mec)",
+    )
     solve.add_argument("--instances", default=None, help="JSON list of instances (see the module docstring)")
     solve.add_argument(
         "--planners",
-        default=",".join(PLANNERS),
-        help=f"comma-separated subset of {','.join(PLANNERS)}; a {POLISH_SUFFIX} suffix adds local-search polishing",
+        default=None,
+        help=f"comma-separated subset of {','.join(PLANNERS)} (a {POLISH_SUFFIX} suffix adds local-search "
+        f"polishing); with --scenario mec, of {DEFAULT_MEC_PLANNERS} (the default lists)",
     )
+    solve.add_argument("--seeds", default=None, help="--scenario mec: comma-separated instance seeds")
+    solve.add_argument("--n-ues", type=int, default=100, help="--scenario mec: UEs N")
+    solve.add_argument("--n-slots", type=int, default=60, help="--scenario mec: slots T")
     solve.add_argument("--search", default="augment", help="learned planner's search: greedy, sample, augment, ...")
-    solve.add_argument("--checkpoint", default=None, help="learned planner checkpoint (.pt); default: the shipped one")
+    solve.add_argument(
+        "--checkpoint",
+        default=None,
+        help="learned (or, with --scenario mec, continuous) planner checkpoint (.pt); default: the shipped one",
+    )
     solve.add_argument(
         "--distance-bias",
         type=float,
         default=None,
         help="alpha of the learned planner's distance prior (logits - alpha log d); default: the checkpoint's own",
     )
-    solve.add_argument("--json", default=None, help="output JSON file (with --instances)")
+    solve.add_argument("--json", default=None, help="output JSON file (with --instances or --scenario mec)")
     solve.add_argument("--n-devices", type=int, default=500, help="random instance size (without --instances)")
     solve.add_argument("--n-uavs", type=int, default=4)
     solve.add_argument("--seed", type=int, default=0)

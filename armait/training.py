@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from armait.mec_continuous import MecContinuousPlanner
 from armait.mec_planner import MecLearnedPlanner
 from armait.planner import LearnedPlanner, read_checkpoint
 from armait.recipes import Recipe, get_recipe
@@ -154,7 +155,71 @@ class MecCase(TrainingCase):
         policy.set_training_mode(False)
 
 
-CASES: dict[str, TrainingCase] = {"data_collection": DataCollectionCase(), "mec": MecCase()}
+class MecContinuousCase(TrainingCase):
+    """Case 1 in the paper's action space: a heading and a distance per UAV and slot, as geofenced displacements
+    (:mod:`envs.mec_actions`), stepped in the batched :class:`envs.mec_batched.MecVecEnv` and compared with
+    ``greedy_move``. With ``imitation_episodes`` a fresh run first clones ``greedy_move``'s moves."""
+
+    validity_keys = ("episode_boundary_violations", "episode_boundary_stops")
+
+    def validation_env(self, recipe: Recipe) -> UavMecEnv:
+        return UavMecEnv(**recipe.env_kwargs)
+
+    def make_venv(self, recipe: Recipe) -> Any:
+        from envs.mec_batched import MecVecEnv
+
+        shared = recipe.group_size if recipe.shared_state else None
+        return MecVecEnv(recipe.group_size * recipe.n_groups, shared_state_group=shared, **recipe.env_kwargs)
+
+    reference = MecCase.reference
+
+    def planner(self, policy: Any, recipe: Recipe, metadata: dict[str, Any]) -> MecContinuousPlanner:
+        return MecContinuousPlanner(policy, recipe.env_kwargs, metadata=metadata)
+
+    def warm_start(self, model: Any, recipe: Recipe, seed: int) -> None:
+        """Behaviour cloning of ``greedy_move`` on ``imitation_episodes`` episodes drawn from ``seed``: the mean
+        action (``tanh`` of the Gaussian's mean) regressed on the expert's displacement, squared error, Adam at
+        1e-3, minibatches of 512 slots; the exploration noise is left as initialised."""
+        if recipe.imitation_episodes <= 0:
+            return
+        from envs.mec_actions import DisplacementActions, displacement_toward
+        from envs.mec_baselines import GreedyMove
+
+        env = DisplacementActions(UavMecEnv(**recipe.env_kwargs))
+        base, expert = env.unwrapped, GreedyMove()
+        observations: list[dict[str, np.ndarray]] = []
+        actions: list[np.ndarray] = []
+        for episode in range(recipe.imitation_episodes):
+            obs, _ = env.reset(seed=seed * 100_003 + episode)
+            expert.reset(base)
+            done = False
+            while not done:
+                action = displacement_toward(base.uav_xy, expert.targets(base), base.d_max)
+                observations.append(obs)
+                actions.append(action)
+                obs, _, terminated, truncated, _ = env.step(action)
+                done = terminated or truncated
+        policy = model.policy
+        batch = {key: th.as_tensor(np.stack([o[key] for o in observations])) for key in observations[0]}
+        targets = th.as_tensor(np.stack(actions)).flatten(1)
+        optimizer = th.optim.Adam(policy.parameters(), lr=1e-3)
+        generator = th.Generator().manual_seed(seed)
+        policy.set_training_mode(True)
+        for _ in range(recipe.imitation_steps):
+            rows = th.randint(0, len(targets), (512,), generator=generator)
+            mean = policy.get_distribution({key: value[rows] for key, value in batch.items()}).mode()
+            loss = ((mean - targets[rows]) ** 2).sum(dim=1).mean()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        policy.set_training_mode(False)
+
+
+CASES: dict[str, TrainingCase] = {
+    "data_collection": DataCollectionCase(),
+    "mec": MecCase(),
+    "mec-continuous": MecContinuousCase(),
+}
 
 
 def validation_instances(recipe: Recipe) -> list[dict[str, np.ndarray]]:

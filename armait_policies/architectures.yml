@@ -86,6 +86,18 @@ architectures:
     n_layers: 2
     attention_ratio: 1.0
     n_decoder_layers: 1
+  # The continuous Case 1 planner's model (armait.recipes.MEC_CONTINUOUS_POLICY): one attention and one Mamba-2 layer
+  # over the UE positions, encoded once per instance; the slot's tasks and each UAV's offset to every UE reach the two
+  # decoder layers as per-(UAV, UE) attention biases and value terms (node_state: pairs), which keeps a training step
+  # at O(M N) instead of re-encoding N tokens (docs/mec.md).
+  mait-mec-continuous:
+    d_model: 64
+    n_heads: 4
+    n_layers: 2
+    attention_ratio: 0.5
+    n_decoder_layers: 2
+    extractor_kwargs:
+      node_state: pairs
 
 rules:
   - scenario: data_collection

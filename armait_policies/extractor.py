@@ -44,7 +44,9 @@ from armait_policies.grouped import InstanceGroups, InstanceMemo, head_matmul, t
 from armait_policies.heads import masked_mean
 
 ENCODINGS = ("per_step", "uncached", "cached")
-NODE_STATES = ("features", "mask")
+NODE_STATES = ("features", "mask", "pairs")
+#: Floor of the dynamic node features before their log enters the pair features (``node_state="pairs"``).
+PAIR_LOG_FLOOR = 1e-3
 DICT_KEYS = ("nodes", "node_mask", "uavs")
 OPTIONAL_KEYS = ("depot", "step", "action_mask")
 DEFAULT_MAX_STEPS = 1024
@@ -61,6 +63,7 @@ class MaitTokens(NamedTuple):
     :param groups: the map from batch rows to the instances of ``stops`` (``node_state="mask"`` only)
     :param distances: (B, M, K) Euclidean distance from each agent to each stop, in the observation's position units
         (Dict observations with ``locate_agents`` or ``agent_distances``; otherwise None)
+    :param pairs: (B, M, K, p) the pair features of ``node_state="pairs"`` (otherwise None)
     """
 
     stops: th.Tensor
@@ -69,6 +72,7 @@ class MaitTokens(NamedTuple):
     pooled: th.Tensor
     groups: InstanceGroups | None = None
     distances: th.Tensor | None = None
+    pairs: th.Tensor | None = None
 
 
 class ParsedObservation(NamedTuple):
@@ -86,11 +90,18 @@ class DecoderLayer(nn.Module):
 
     :param d_model: token width
     :param n_heads: attention heads
+    :param pair_features: width p of the per-(agent, stop) features ``forward_grouped`` may take (0: none). Each
+        head adds ``w_h . x_mk`` to its attention logit of stop k and ``sum_k a_hmk x_mk W_h`` to its output, so
+        state that changes every step reaches the agents without re-encoding the stops (``node_state="pairs"``)
     """
 
-    def __init__(self, d_model: int, n_heads: int) -> None:
+    def __init__(self, d_model: int, n_heads: int, pair_features: int = 0) -> None:
         super().__init__()
         self.n_heads = n_heads
+        self.pair_features = pair_features
+        if pair_features > 0:
+            self.pair_bias = nn.Linear(pair_features, n_heads, bias=False)
+            self.pair_value = nn.Parameter(th.randn(n_heads, pair_features, d_model // n_heads) * pair_features**-0.5)
         self.query_norm = nn.RMSNorm(d_model, eps=RMS_EPS)
         self.context_norm = nn.RMSNorm(d_model, eps=RMS_EPS)
         self.query = nn.Linear(d_model, d_model, bias=False)
@@ -112,7 +123,12 @@ class DecoderLayer(nn.Module):
         return agents + self.mlp(self.mlp_norm(agents))
 
     def forward_grouped(
-        self, agents: th.Tensor, stops: th.Tensor, groups: InstanceGroups, key_mask: th.Tensor
+        self,
+        agents: th.Tensor,
+        stops: th.Tensor,
+        groups: InstanceGroups,
+        key_mask: th.Tensor,
+        pairs: th.Tensor | None = None,
     ) -> th.Tensor:
         """The same layer with per-instance stop tokens: their keys and values are computed once per instance.
 
@@ -120,6 +136,7 @@ class DecoderLayer(nn.Module):
         :param stops: (U, K, d) stop tokens of the distinct instances
         :param groups: the instance of each row
         :param key_mask: (B, M, K) bool, the stops each agent may attend to
+        :param pairs: (B, M, K, p) per-(agent, stop) features, for a layer built with ``pair_features = p``
         :return: (B, M, d) updated agent tokens
         """
         batch, n_agents, d_model = agents.shape
@@ -135,11 +152,16 @@ class DecoderLayer(nn.Module):
             lambda rows, keys: head_matmul(rows, keys.transpose(-1, -2)), q, stop_k, transposed_product
         )
         stop_scores = stop_scores * scale
+        if pairs is not None:
+            stop_scores = stop_scores + self.pair_bias(pairs).permute(0, 3, 1, 2)
         stop_scores = stop_scores.masked_fill(~key_mask.unsqueeze(1), float("-inf"))
         weights = th.softmax(th.cat([stop_scores, q @ agent_k.transpose(-1, -2) * scale], dim=-1), dim=-1)
         n_stops = stops.shape[1]
         z = groups.apply(head_matmul, weights[..., :n_stops], stop_v, th.matmul)
         z = z + weights[..., n_stops:] @ agent_v
+        if pairs is not None:
+            attended = th.einsum("bhmk,bmkp->bhmp", weights[..., :n_stops], pairs)
+            z = z + th.einsum("bhmp,hpd->bhmd", attended, self.pair_value)
         agents = agents + self.out(z.transpose(1, 2).reshape(batch, n_agents, d_model))
         return agents + self.mlp(self.mlp_norm(agents))
 
@@ -169,7 +191,11 @@ class MaitExtractor(BaseFeaturesExtractor):
     :param node_state: ``"features"``: the dynamic node features are added to the encoded stop tokens; ``"mask"``
         (the Attention Model's decoder, ``cached`` encoding only): the stop tokens stay the instance's encodings,
         the node state reaches the decoder through the observation's ``action_mask`` (which stops each agent's
-        attention and pointer may see), and their keys and values are computed once per distinct instance
+        attention and pointer may see), and their keys and values are computed once per distinct instance;
+        ``"pairs"`` (``cached`` only): the stops' keys and values are computed once per instance too, and the
+        dynamic node features x (with log max(x, 1e-3)) and each agent's offset and distance to each stop enter
+        every decoder layer as per-(agent, stop) attention biases and value terms (:class:`DecoderLayer`): the
+        step's state at O(M K) a row instead of re-projecting K stop tokens (the MEC env's per-slot tasks)
     :param encoder_kwargs: extra keyword arguments for ``build_encoder``
     """
 
@@ -199,8 +225,8 @@ class MaitExtractor(BaseFeaturesExtractor):
             raise ValueError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
         if node_state not in NODE_STATES:
             raise ValueError(f"node_state must be one of {NODE_STATES}, got {node_state!r}")
-        if node_state == "mask" and encoding != "cached":
-            raise ValueError(f"node_state='mask' needs encoding='cached', got encoding={encoding!r}")
+        if node_state in ("mask", "pairs") and encoding != "cached":
+            raise ValueError(f"node_state={node_state!r} needs encoding='cached', got encoding={encoding!r}")
         if d_model % n_heads != 0:
             raise ValueError(f"d_model={d_model} must be divisible by n_heads={n_heads}")
         if n_decoder_layers < 0:
@@ -246,7 +272,15 @@ class MaitExtractor(BaseFeaturesExtractor):
             bidirectional=bidirectional,
             **(encoder_kwargs or {}),
         )
-        self.decoder = nn.ModuleList(DecoderLayer(d_model, n_heads) for _ in range(n_decoder_layers))
+        self.n_pair_features = 0
+        if node_state == "pairs":
+            if self.is_box:
+                raise ValueError("node_state='pairs' needs a Dict observation space, got a Box")
+            # the dynamic node features and their logs, the agent-to-stop offset (2) and distance (1)
+            self.n_pair_features = 2 * (node_features - static_node_features) + 3
+        self.decoder = nn.ModuleList(
+            DecoderLayer(d_model, n_heads, self.n_pair_features) for _ in range(n_decoder_layers)
+        )
         self._cache: OrderedDict[bytes, th.Tensor] = OrderedDict()
         self._cache_fingerprint: tuple | None = None
         self._last_batch: tuple[list[bytes], tuple[th.Tensor, th.Tensor, list[bytes]]] | None = None
@@ -348,7 +382,7 @@ class MaitExtractor(BaseFeaturesExtractor):
         if obs.depot is not None:
             stop_mask = th.cat([th.ones_like(stop_mask[:, :1]), stop_mask], dim=1)
             stop_positions = th.cat([obs.depot.unsqueeze(1), stop_positions], dim=1)
-        wanted = (self.locate_agents or self.agent_distances) and not self.is_box
+        wanted = (self.locate_agents or self.agent_distances or self.node_state == "pairs") and not self.is_box
         distances = th.cdist(obs.agent_positions, stop_positions) if wanted else None
         stops = self._static_stop_tokens(obs) if self.encoding != "cached" else None
         agents = emb.uavs(obs.agents)
@@ -368,7 +402,7 @@ class MaitExtractor(BaseFeaturesExtractor):
                 th.cat([stop_positions, obs.agent_positions], dim=1),
             )
             stops, agents = encoded[:, :n_stops], encoded[:, n_stops:]
-        elif self.node_state == "mask":
+        elif self.node_state in ("mask", "pairs"):
             assert isinstance(observations, dict)
             return self._decode_per_instance(observations, obs, stop_mask, stop_positions, distances, agents)
         else:
@@ -397,7 +431,7 @@ class MaitExtractor(BaseFeaturesExtractor):
         distances: th.Tensor | None,
         agents: th.Tensor,
     ) -> MaitTokens:
-        """``node_state="mask"``: decode the agents against the per-instance stop encodings."""
+        """``node_state="mask"`` or ``"pairs"``: decode the agents against the per-instance stop encodings."""
         unique, index, keys = self._encode_instances(obs, None, stop_mask, stop_positions)
         # At inference the stops' keys and values are kept per instance across the steps of a rollout.
         memo = self._memo if keys is not None and not th.is_grad_enabled() else None
@@ -411,12 +445,30 @@ class MaitExtractor(BaseFeaturesExtractor):
         if self.locate_agents:
             assert distances is not None
             agents = agents + unique[index.unsqueeze(1), _nearest_stops(stop_mask, distances)]
+        pairs = self._pair_features(obs, stop_positions, distances) if self.node_state == "pairs" else None
         for layer in self.decoder:
-            agents = layer.forward_grouped(agents, unique, groups, key_mask)
+            agents = layer.forward_grouped(agents, unique, groups, key_mask, pairs)
         pooled = th.cat([groups.per_row(masked_mean(unique, unique_mask)), agents.mean(dim=1)], dim=-1)
         return MaitTokens(
-            stops=unique, stop_mask=unique_mask, agents=agents, pooled=pooled, groups=groups, distances=distances
+            stops=unique,
+            stop_mask=unique_mask,
+            agents=agents,
+            pooled=pooled,
+            groups=groups,
+            distances=distances,
+            pairs=pairs,
         )
+
+    def _pair_features(
+        self, obs: ParsedObservation, stop_positions: th.Tensor, distances: th.Tensor | None
+    ) -> th.Tensor:
+        """Per-(agent, stop) features of ``node_state="pairs"``: (B, M, K, p), zero dynamic part on the depot."""
+        assert distances is not None
+        dynamic = _pad_front(obs.nodes[..., self.embedding.static_node_features :], stop_positions.shape[1])
+        dynamic = th.cat([dynamic, th.log(dynamic.clamp_min(PAIR_LOG_FLOOR))], dim=-1)
+        n_agents = obs.agents.shape[1]
+        offsets = stop_positions.unsqueeze(1) - obs.agent_positions.unsqueeze(2)
+        return th.cat([dynamic.unsqueeze(1).expand(-1, n_agents, -1, -1), offsets, distances.unsqueeze(-1)], dim=-1)
 
     def _static_stop_tokens(self, obs: ParsedObservation, rows: th.Tensor | None = None) -> th.Tensor:
         """Embedded static stop tokens (depot first, if any) of all rows or of ``rows``: (B or len(rows), K, d)."""

@@ -114,6 +114,56 @@ class PointerHead(nn.Module):
         return scores
 
 
+class OffsetHead(nn.Module):
+    """Mean of the continuous head (eq. 16 before the tanh) as a pointer over the stops, for displacement actions.
+
+    ``mu_m = g C sum_k softmax_k(u_mk) r_mk + W h_m``: ``u_mk`` are pointer scores from UAV token ``h_m`` and stop
+    token ``s_k`` (as :class:`PointerHead`, plus a learned bias on the pair features ``x_mk`` of
+    ``node_state="pairs"``), ``r_mk`` is the offset from UAV m to stop k in the observation's position units, ``C``
+    a fixed scale (position units to action units, about X^max / d^max) and ``g`` a learned gain that starts at 0,
+    as ``W`` starts near 0 (gain 0.01), so the initial mean is a neutral action (hovering). The policy then learns
+    *where to fly* as a choice among the UEs, which a linear map of one token only reaches through the attention
+    layers before it.
+
+    :param d_model: token width d
+    :param pair_features: width p of the pair features (the last three are the offset and the distance)
+    :param offset_scale: C
+    """
+
+    def __init__(self, d_model: int, pair_features: int, offset_scale: float) -> None:
+        super().__init__()
+        if not (math.isfinite(offset_scale) and offset_scale > 0):
+            raise ValueError(f"offset_scale must be > 0 and finite, got {offset_scale}")
+        self.offset_scale = float(offset_scale)
+        self.query = nn.Linear(d_model, d_model, bias=False)
+        self.key = nn.Linear(d_model, d_model, bias=False)
+        self.pair_bias = nn.Linear(pair_features, 1, bias=False)
+        self.gain = nn.Parameter(th.zeros(()))
+        self.linear = nn.Linear(d_model, 2)
+
+    def forward(
+        self, agents: th.Tensor, stops: th.Tensor, stop_mask: th.Tensor, groups: InstanceGroups, pairs: th.Tensor
+    ) -> th.Tensor:
+        """
+        :param agents: UAV tokens (B, M, d)
+        :param stops: stop tokens of the distinct instances (U, K, d)
+        :param stop_mask: (U, K) bool, True for real stops
+        :param groups: the instance of each row
+        :param pairs: (B, M, K, p) pair features, ending with the offset (2) and the distance (1)
+        :return: the pre-tanh means (B, M, 2)
+        """
+        query = self.query(agents)
+        key = groups.derived(self.key, self.key, stops)
+        scores = groups.apply(
+            lambda rows, keys: (rows.flatten(0, 1) @ keys.T).view(*rows.shape[:2], -1), query, key, transposed_product
+        )
+        scores = scores / math.sqrt(query.shape[-1]) + self.pair_bias(pairs).squeeze(-1)
+        mask = groups.per_row(stop_mask).unsqueeze(1)
+        weights = th.softmax(scores.masked_fill(~mask, float("-inf")), dim=-1)
+        attended = th.einsum("bmk,bmkc->bmc", weights, pairs[..., -3:-1])
+        return self.gain * self.offset_scale * attended + self.linear(agents)
+
+
 class ConflictMaskedPointerDistribution(Distribution):
     """Joint distribution of all UAVs' next stops in one step (eqs. 14-15), with in-step conflict masking.
 

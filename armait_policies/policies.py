@@ -34,7 +34,10 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from armait_policies.extractor import ENCODINGS, MaitExtractor, MaitTokens
-from armait_policies.heads import ConflictMaskedPointerDistribution
+from armait_policies.heads import ConflictMaskedPointerDistribution, OffsetHead
+
+#: ``continuous_head`` values: ``"linear"`` (eq. 16's ``W h``) or ``"offset"`` (:class:`OffsetHead`).
+CONTINUOUS_HEADS = ("linear", "offset")
 
 
 class MaitPolicy(ActorCriticPolicy):
@@ -68,6 +71,10 @@ class MaitPolicy(ActorCriticPolicy):
     :param activation_fn: activation of the value MLP
     :param ortho_init: orthogonal init of the value MLP (gain sqrt 2, output 1) and the action output layer (0.01)
     :param use_sde: accepted because SB3 always passes it; True raises ``ValueError``
+    :param continuous_head: the Box head's mean: ``"linear"``, eq. 16's ``W h`` per agent token; ``"offset"``, a
+        pointer over the stops whose attended offset is the displacement (:class:`armait_policies.heads.OffsetHead`;
+        displacement actions with ``node_state="pairs"``)
+    :param offset_scale: ``C`` of the offset head (position units to action units)
     :param log_std_init: initial log-std of the continuous head
     :param normalize_images: unused (no image keys); kept for SB3
     :param optimizer_class: optimizer
@@ -92,6 +99,8 @@ class MaitPolicy(ActorCriticPolicy):
         max_steps: int | None = None,
         tanh_clipping: float = 10.0,
         distance_bias: float = 0.0,
+        continuous_head: str = "linear",
+        offset_scale: float = 10.0,
         encoder_kwargs: dict[str, Any] | None = None,
         extractor_kwargs: dict[str, Any] | None = None,
         with_critic: bool = True,
@@ -106,6 +115,8 @@ class MaitPolicy(ActorCriticPolicy):
     ) -> None:
         if use_sde:
             raise ValueError("use_sde must be False for MaitPolicy (no gSDE head), got use_sde=True")
+        if continuous_head not in CONTINUOUS_HEADS:
+            raise ValueError(f"continuous_head must be one of {CONTINUOUS_HEADS}, got {continuous_head!r}")
         if encoding != "auto" and encoding not in ENCODINGS:
             raise ValueError(f"encoding must be 'auto' or one of {ENCODINGS}, got {encoding!r}")
         if optimizer_kwargs is None:
@@ -154,6 +165,8 @@ class MaitPolicy(ActorCriticPolicy):
         self.max_steps = max_steps
         self.tanh_clipping = tanh_clipping
         self.distance_bias = distance_bias
+        self.continuous_head = continuous_head
+        self.offset_scale = offset_scale
         self.encoder_kwargs = encoder_kwargs
         self.extractor_kwargs = extractor_kwargs
         self.with_critic = with_critic
@@ -234,10 +247,20 @@ class MaitPolicy(ActorCriticPolicy):
             output_layers: list[nn.Module] = [self.action_net.query]
         elif isinstance(self.action_dist, SquashedDiagGaussianDistribution):
             per_agent = self.action_dist.action_dim // self.features_extractor.n_agents
-            self.action_net = nn.Linear(d_model, per_agent)  # W of eq. 16, shared by the agents
+            if self.continuous_head == "offset":
+                pair_features = self.features_extractor.n_pair_features
+                if pair_features == 0 or per_agent != 2:
+                    raise ValueError(
+                        "continuous_head='offset' needs extractor_kwargs node_state='pairs' and 2 action components "
+                        f"per agent (a displacement), got node_state={self.features_extractor.node_state!r} and "
+                        f"{per_agent}"
+                    )
+                self.action_net = OffsetHead(d_model, pair_features, self.offset_scale)
+            else:
+                self.action_net = nn.Linear(d_model, per_agent)  # W of eq. 16, shared by the agents
             # Only the Gaussian head has ``log_std``: PPO logs ``train/std`` whenever the attribute exists.
             self.log_std = nn.Parameter(th.full((per_agent,), float(self.log_std_init)))
-            output_layers = [self.action_net]
+            output_layers = [self.action_net.linear if self.continuous_head == "offset" else self.action_net]
         else:
             self.action_net = nn.Linear(d_model, self.action_dist.action_dim)
             output_layers = [self.action_net]
@@ -278,6 +301,8 @@ class MaitPolicy(ActorCriticPolicy):
                 max_steps=self.max_steps,
                 tanh_clipping=self.tanh_clipping,
                 distance_bias=self.distance_bias,
+                continuous_head=self.continuous_head,
+                offset_scale=self.offset_scale,
                 encoder_kwargs=self.encoder_kwargs,
                 extractor_kwargs=self.extractor_kwargs,
                 with_critic=self.with_critic,
@@ -325,7 +350,12 @@ class MaitPolicy(ActorCriticPolicy):
                 mask = mask & (obs["action_mask"] > 0.5)
             return self.action_dist.proba_distribution(logits, mask)
         if isinstance(self.action_dist, SquashedDiagGaussianDistribution):
-            mean = self.action_net(tokens.agents).flatten(1)  # (B, M * K): W h per agent, eq. 16 before the tanh
+            if self.continuous_head == "offset":
+                assert tokens.groups is not None and tokens.pairs is not None
+                mean = self.action_net(tokens.agents, tokens.stops, tokens.stop_mask, tokens.groups, tokens.pairs)
+            else:
+                mean = self.action_net(tokens.agents)  # W h per agent
+            mean = mean.flatten(1)  # (B, M * K), eq. 16 before the tanh
             log_std = self.log_std.repeat(tokens.agents.shape[1])
             return self.action_dist.proba_distribution(mean, log_std)
         assert isinstance(self.action_dist, CategoricalDistribution)

@@ -2,6 +2,7 @@
 
     python benchmarks/train_speed.py                 # N = 50 and 100, M = 4, 3 repeats each
     python benchmarks/train_speed.py --quick         # N = 50 only, fewer steps
+    python benchmarks/train_speed.py --scenario mec  # Case 1: N = 100 UEs, M = 4, 60 slots
 
 Two settings side by side in one run, each timed over whole rounds after a warm-up round:
 
@@ -11,6 +12,14 @@ Two settings side by side in one run, each timed over whole rounds after a warm-
 - ``default``: the shipped recipe (:mod:`armait.recipes`): sequential construction in the batched
   ``DataCollectionVecEnv`` (4 groups of G = 50, POMO starts), the CPU-sized MAIT (3 attention layers, one
   decoder layer with per-instance keys), one epoch on the whole round.
+
+With ``--scenario mec`` (Case 1, the continuous env):
+
+- ``old``: the Table II/III path (:mod:`armait.experiments.control`, default budget): T-GRPO with its rl-zoo config
+  (8 ``UavMecEnv`` in a ``DummyVecEnv``, 4 epochs of 480 samples) and the budget's 4-layer MAIT, whose dynamic UE
+  features are added to the stop tokens (``node_state="features"``), so the decoder re-projects every UE each step;
+- ``default``: the continuous planner's recipe (``mec100-continuous``): the batched ``MecVecEnv`` of geofenced
+  displacement actions, ``mait-mec-continuous`` (UE encodings once per instance, the slot's tasks as pair features).
 
 Steps are SB3's count (every sub-env step of a round). Reported: the median of the repeats and the ratio.
 """
@@ -67,6 +76,27 @@ def default_model(n_devices: int, seed: int) -> Any:
     )
 
 
+def old_mec_model(seed: int) -> Any:
+    from armait.experiments.control import MEC_BUDGETS, MEC_ENV, make_model, make_venv, spec_for
+
+    budget = MEC_BUDGETS["default"]
+    spec = spec_for("T-GRPO", MEC_ENV, budget["env"], budget["policy"], budget)
+    return make_model(spec, seed, make_venv(spec, seed))
+
+
+def default_mec_model(seed: int) -> Any:
+    from armait.recipes import get_recipe
+    from armait.training import CASES
+    from sb3_tgrpo import TGRPO
+
+    recipe = get_recipe("mec100-continuous")
+    env = CASES[recipe.case].make_venv(recipe)
+    env.seed(seed)
+    return TGRPO(
+        "MaitPolicy", env, seed=seed, device="cpu", policy_kwargs=recipe.policy_kwargs, **recipe.tgrpo_arguments()
+    )
+
+
 def steps_per_second(model: Any, rounds: int) -> float:
     """Wall-time env steps/s of ``rounds`` rounds of ``learn`` after one warm-up round."""
     round_steps = model.n_envs * model.n_steps  # an upper bound: learn() stops after the round that passes it
@@ -82,8 +112,17 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--scenario", choices=("data_collection", "mec"), default="data_collection")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
+    if args.scenario == "mec":
+        print(f"torch {th.__version__}, {args.threads} thread(s), median of {args.repeats} repeats")
+        old = [steps_per_second(old_mec_model(seed), 1 if args.quick else 2) for seed in range(args.repeats)]
+        new = [steps_per_second(default_mec_model(seed), 1 if args.quick else 2) for seed in range(args.repeats)]
+        old_m, new_m = statistics.median(old), statistics.median(new)
+        print("| N, M, T | old (steps/s) | default (steps/s) | ratio |\n|---|---|---|---|")
+        print(f"| 100, 4, 60 | {old_m:,.0f} | {new_m:,.0f} | {new_m / old_m:.1f}x |", flush=True)
+        return
     sizes = [50] if args.quick else [50, 100]
     print(f"torch {th.__version__}, {args.threads} thread(s), median of {args.repeats} repeats")
     print("| N | old (steps/s) | default (steps/s) | ratio |\n|---|---|---|---|")

@@ -27,7 +27,38 @@ from envs.params import MAX_VEC_CELLS, MAX_VEC_ENVS, check_keys
 MAX_ENVS = MAX_VEC_ENVS
 
 
-class DataCollectionVecEnv(VecEnv):
+class SharedConfigVecEnv(VecEnv):
+    """The VecEnv plumbing of batched envs whose sub-envs share one configuration, held by ``self.template`` (an
+    instance of the single env): attributes are read from it, and none can be set per sub-env."""
+
+    template: gym.Env
+
+    def close(self) -> None:
+        return None
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [None] * self.num_envs
+
+    def _indices(self, indices: VecEnvIndices) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        return [indices] if isinstance(indices, int) else list(indices)
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        value = None if attr_name == "spec" else getattr(self.template, attr_name)
+        return [value for _ in self._indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        raise AttributeError(f"{type(self).__name__} shares one configuration; cannot set {attr_name!r} per sub-env")
+
+    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
+        raise AttributeError(f"{type(self).__name__} has no per-sub-env method {method_name!r}")
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._indices(indices)]
+
+
+class DataCollectionVecEnv(SharedConfigVecEnv):
     """``n_envs`` sequential data-collection envs with one configuration, as arrays of shape (n_envs, ...).
 
     :param n_envs: number of sub-envs
@@ -320,29 +351,7 @@ class DataCollectionVecEnv(VecEnv):
             "action_mask": self.mask[rows, None, :].astype(np.float32),
         }
 
-    # ------------------------------------------------------------------ VecEnv plumbing
-    def close(self) -> None:
-        return None
-
-    def get_images(self) -> Sequence[np.ndarray | None]:
-        return [None] * self.num_envs
-
-    def _indices(self, indices: VecEnvIndices) -> list[int]:
-        if indices is None:
-            return list(range(self.num_envs))
-        return [indices] if isinstance(indices, int) else list(indices)
-
-    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        value = None if attr_name == "spec" else getattr(self.template, attr_name)
-        return [value for _ in self._indices(indices)]
-
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        raise AttributeError(f"DataCollectionVecEnv shares one configuration; cannot set {attr_name!r} per sub-env")
-
     def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
         if method_name == "action_masks":
             return [self.mask[i].copy() for i in self._indices(indices)]
-        raise AttributeError(f"DataCollectionVecEnv has no per-sub-env method {method_name!r}")
-
-    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
-        return [False for _ in self._indices(indices)]
+        return super().env_method(method_name, *method_args, indices=indices, **method_kwargs)

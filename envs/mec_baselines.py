@@ -1,6 +1,7 @@
 """Classical baselines for ``armait/UavMec-v0``, each a :class:`~envs.baselines.PolicyBaseline` scored by the env.
 
 - :class:`AllLocal`: no offloading at all (the TMC paper's Local Execution): the energy upper bound.
+- :class:`Hover`: every UAV hovers where it took off.
 - :class:`RandomMoves`: uniform random heading and distance every slot (the paper's Random Moving).
 - :class:`KMeansHover`: fly straight to the centres of an energy-weighted k-means of the UEs, then hover.
 - :class:`GreedyMove`: every slot, each UAV in turn moves to the reachable point that covers the most
@@ -39,13 +40,20 @@ def slot_local_energy(env: gym.Env, cycles: np.ndarray) -> np.ndarray:
     return local_energy(cycles, env.kappa, env.t_max, env.cpu_exponent)
 
 
-class AllLocal(PolicyBaseline):
-    """Every task runs on its UE: scores the instance with the env's ``matching="local"`` variant, UAVs hovering."""
+class Hover(PolicyBaseline):
+    """Every UAV hovers where it took off (distance 0 every slot): what a policy that learned nothing about moving
+    would do, and the floor a trained policy must beat."""
 
-    name = "all_local"
+    name = "hover"
 
     def act(self, obs: dict[str, np.ndarray], env: gym.Env) -> np.ndarray:
         return np.zeros(env.action_space.shape, dtype=np.float32)
+
+
+class AllLocal(Hover):
+    """Every task runs on its UE: scores the instance with the env's ``matching="local"`` variant, UAVs hovering."""
+
+    name = "all_local"
 
     def evaluate(self, env: gym.Env, instance: dict[str, np.ndarray], seed: int | None = None) -> dict[str, Any]:
         base = env.unwrapped
@@ -184,6 +192,7 @@ class GreedyMove(PolicyBaseline):
 
 MEC_BASELINES: dict[str, Callable[[], PolicyBaseline]] = {
     AllLocal.name: AllLocal,
+    Hover.name: Hover,
     RandomMoves.name: RandomMoves,
     KMeansHover.name: KMeansHover,
     GreedyMove.name: GreedyMove,

@@ -10,7 +10,8 @@ deadline-tight CPU share f^C_ij of eq. (27). Every solver respects, per UAV j (e
 
 Solvers:
 
-- :func:`greedy_matching`: Algorithm 3 of the TMC paper (the default, and what RAT and its baselines use).
+- :func:`greedy_matching`: Algorithm 3 of the TMC paper (the default, and what RAT and its baselines use);
+  :func:`greedy_matching_batch` runs it on a batch of slots in one numpy loop (the batched env's).
 - :func:`min_cost_matching`: the exact optimum of the slot's association problem, a mixed-integer linear program
   (scipy's HiGHS ``milp``). The f^max row is a knapsack constraint, so a slot-expanded
   ``linear_sum_assignment`` (which can only express the V^max count) cannot respect it; a MILP can.
@@ -89,6 +90,49 @@ def greedy_matching(costs: SlotCosts, v_max: int, f_max: float) -> np.ndarray:
                 still_active.append(j)
         active = still_active
     return np.asarray(assignment, dtype=np.int64)
+
+
+def greedy_matching_batch(costs: SlotCosts, v_max: int, f_max: float) -> np.ndarray:
+    """:func:`greedy_matching` for a batch of independent slots at once, ``costs`` of shapes (B, N, M).
+
+    The same proposals in the same order: in round r every UAV j, in index order, proposes to the r-th UE of its
+    list, so one numpy step per (round, UAV) serves the whole batch and the rounds are at most the longest list.
+    The only difference is arithmetic: a UAV's load drops by the CPU share it loses instead of being re-summed, so
+    a proposal that fits f^max within about 1e-16 relative can differ (MecVecEnv's test compares with the single env).
+
+    :return: assignments (B, N): ``-1`` local, ``j`` UAV j.
+    """
+    batch, n_ues, n_uavs = costs.candidate.shape
+    saving = costs.energy_local[..., None] - costs.energy_offload
+    # Each UAV's list: largest saving first, ties by lower UE index (a stable sort), non-candidates last.
+    order = np.argsort(np.where(costs.candidate, -saving, np.inf), axis=1, kind="stable")
+    lengths = costs.candidate.sum(axis=1)
+    rows = np.arange(batch)
+    assignment = np.full((batch, n_ues), -1, dtype=np.int64)
+    assigned_cpu = np.zeros((batch, n_ues))
+    assigned_energy = np.zeros((batch, n_ues))
+    members = np.zeros((batch, n_uavs), dtype=np.int64)
+    load = np.zeros((batch, n_uavs))
+    for position in range(int(lengths.max(initial=0))):
+        for j in range(n_uavs):
+            ue = order[:, position, j]
+            cpu = costs.cpu_frequency[rows, ue, j]
+            energy = costs.energy_offload[rows, ue, j]
+            current = assignment[rows, ue]
+            fits = (position < lengths[:, j]) & (members[:, j] < v_max) & (load[:, j] + cpu <= f_max)
+            accept = fits & ((current < 0) | (energy < assigned_energy[rows, ue]))
+            if not accept.any():
+                continue
+            moved = accept & (current >= 0)
+            members[rows[moved], current[moved]] -= 1
+            load[rows[moved], current[moved]] -= assigned_cpu[rows[moved], ue[moved]]
+            taken, ue = rows[accept], ue[accept]
+            assignment[taken, ue] = j
+            assigned_cpu[taken, ue] = cpu[accept]
+            assigned_energy[taken, ue] = energy[accept]
+            members[taken, j] += 1
+            load[taken, j] += cpu[accept]
+    return assignment
 
 
 def min_cost_matching(costs: SlotCosts, v_max: int, f_max: float, max_resolves: int = 8) -> np.ndarray:

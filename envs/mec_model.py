@@ -29,9 +29,10 @@ def channel_gain_to_noise(g0: float, antenna_gain: float, noise_w: float) -> flo
 
 
 def horizontal_distance(ue_xy: np.ndarray, uav_xy: np.ndarray) -> np.ndarray:
-    """R_ij = ||(X_j, Y_j) - (x_i, y_i)||, eq. (10); shape (N, M)."""
-    delta = ue_xy[:, None, :] - uav_xy[None, :, :]
-    return np.sqrt(np.einsum("nmk,nmk->nm", delta, delta))
+    """R_ij = ||(X_j, Y_j) - (x_i, y_i)||, eq. (10); shape (..., N, M) for ``ue_xy`` (..., N, 2) and ``uav_xy``
+    (..., M, 2), so a batch of episodes (:class:`envs.mec_batched.MecVecEnv`) shares the single env's arithmetic."""
+    delta = ue_xy[..., :, None, :] - uav_xy[..., None, :, :]
+    return np.sqrt(np.einsum("...nmk,...nmk->...nm", delta, delta))
 
 
 def uplink_rate(distance: np.ndarray, altitude: float, bandwidth: float, tx_power: float, alpha: float) -> np.ndarray:
@@ -119,17 +120,19 @@ class SlotCosts:
 
     @property
     def n_ues(self) -> int:
-        return self.energy_offload.shape[0]
+        return self.energy_offload.shape[-2]
 
     @property
     def n_uavs(self) -> int:
-        return self.energy_offload.shape[1]
+        return self.energy_offload.shape[-1]
 
     def energies(self, assignment: np.ndarray) -> np.ndarray:
-        """Per-UE energy E_i of an assignment (``-1`` = local, ``j`` = UAV j), the summand of eq. (24)."""
+        """Per-UE energy E_i of an assignment (``-1`` = local, ``j`` = UAV j), the summand of eq. (24); shape (N,),
+        or (..., N) for a batch of slots."""
         offloaded = assignment >= 0
         uav = np.where(offloaded, assignment, 0)
-        return np.where(offloaded, self.energy_offload[np.arange(self.n_ues), uav], self.energy_local)
+        chosen = np.take_along_axis(self.energy_offload, uav[..., None], axis=-1)[..., 0]
+        return np.where(offloaded, chosen, self.energy_local)
 
 
 def slot_costs(
@@ -149,16 +152,16 @@ def slot_costs(
 ) -> SlotCosts:
     """Evaluate eqs. (12)-(19), (27) and (28) for one slot.
 
-    :param distance: (N, M) horizontal UE-UAV distances in metres.
-    :param bits: (N,) task sizes D_i in bits.
-    :param cycles: (N,) task CPU demands F_i in cycles.
+    :param distance: (N, M) horizontal UE-UAV distances in metres (or (..., N, M) for a batch of slots).
+    :param bits: (N,) task sizes D_i in bits (or (..., N)).
+    :param cycles: (N,) task CPU demands F_i in cycles (or (..., N)).
     """
     rate = uplink_rate(distance, altitude, bandwidth, tx_power, alpha)
-    energy_offload = offload_energy(bits[:, None], rate, tx_power)
-    cpu_frequency = offload_cpu_frequency(cycles[:, None], bits[:, None], rate, t_max)
+    energy_offload = offload_energy(bits[..., None], rate, tx_power)
+    cpu_frequency = offload_cpu_frequency(cycles[..., None], bits[..., None], rate, t_max)
     energy_local = local_energy(cycles, kappa, t_max, cpu_exponent)
     covered = distance <= coverage_radius
-    candidate = covered & (cpu_frequency <= f_max) & (energy_local[:, None] > energy_offload)
+    candidate = covered & (cpu_frequency <= f_max) & (energy_local[..., None] > energy_offload)
     return SlotCosts(covered, energy_local, energy_offload, cpu_frequency, candidate)
 
 

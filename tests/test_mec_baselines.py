@@ -19,7 +19,7 @@ def small_env(**kwargs) -> UavMecEnv:
 
 
 def test_registry_builds_every_baseline():
-    assert set(MEC_BASELINES) == {"all_local", "random_moves", "kmeans_hover", "greedy_move"}
+    assert set(MEC_BASELINES) == {"all_local", "hover", "random_moves", "kmeans_hover", "greedy_move"}
     for name, make in MEC_BASELINES.items():
         baseline = make()
         assert isinstance(baseline, PolicyBaseline) and baseline.name == name

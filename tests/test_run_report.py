@@ -267,10 +267,10 @@ def test_mec_comparison_records_trajectories_and_summarises_in_joules() -> None:
     result = compare(RandomMoves(), spec, args, lambda message: None)  # a stand-in for the learned planner
     assert not result["routing"]
     paths, results = result["paths"], result["results"]
-    assert list(paths) == [LEARNED, "all_local", "random_moves", "kmeans_hover", "greedy_move"]
+    assert list(paths) == [LEARNED, "all_local", "hover", "random_moves", "kmeans_hover", "greedy_move"]
     start = result["instances"][0]["uav_xy"]
     for name, path in paths.items():
-        if name == "all_local":  # flies its own env copy and hovers: only the start
+        if name == "all_local":  # flies its own env copy: only the start
             assert path.shape == (1, 2, 2)
         else:
             assert path.shape == (5, 2, 2)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from armait.mec_continuous import MecContinuousPlanner
 from armait.mec_planner import MecLearnedPlanner
 from armait.planner import LearnedPlanner, read_checkpoint, trained_max_devices
 
@@ -24,6 +25,10 @@ SHIPPED: dict[str, int] = {"dc50": 50, "dc100": 100, "dc200": 500}
 #: The shipped Case 1 checkpoint (N = 100 UEs, M = 4, 60 slots). Its candidate features are relative (savings in
 #: mean task energies, counts per mean disc), so it plans any MEC instance with the same M and number of slots.
 MEC_SHIPPED = "mec100"
+#: The shipped continuous Case 1 checkpoint (the paper's heading-and-distance actions, trained at N = 100, M = 4,
+#: 60 slots). Its weights depend on neither N nor M, so it flies any N and up to its M UAVs
+#: (:class:`armait.mec_continuous.MecContinuousPlanner`).
+MEC_CONTINUOUS_SHIPPED = "mec100-continuous"
 
 #: ``--search`` presets, sized for at most about 2 s per instance on this 2-core CPU: a budget of rollout steps
 #: (rollouts x N) shared out as (search, n_samples, n_starts) for an instance of N devices.
@@ -111,6 +116,20 @@ def load_mec_planner(path: str | Path | None = None) -> MecLearnedPlanner:
     if path.resolve().parent == FOLDER and path.is_file():
         verify_shipped(path.resolve())
     planner = MecLearnedPlanner.load(path)
+    planner.metadata["checkpoint"] = path.name
+    return planner
+
+
+def load_mec_continuous_planner(path: str | Path | None = None) -> MecContinuousPlanner:
+    """Load a continuous Case 1 checkpoint (default: the shipped :data:`MEC_CONTINUOUS_SHIPPED`), SHA-256 checked
+    when it is shipped.
+
+    :raises ValueError: when a shipped file fails its check, or the file is not a continuous Case 1 checkpoint
+    """
+    path = shipped_path(MEC_CONTINUOUS_SHIPPED) if path is None else Path(path)
+    if path.resolve().parent == FOLDER and path.is_file():
+        verify_shipped(path.resolve())
+    planner = MecContinuousPlanner.load(path)
     planner.metadata["checkpoint"] = path.name
     return planner
 

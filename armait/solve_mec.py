@@ -1,0 +1,145 @@
+"""``armait solve --scenario mec``: compare Case 1 planners on seeded MEC instances, one JSON row per (seed, planner).
+
+    armait solve --scenario mec --seeds 1,2,3 --planners continuous,moves,greedy_move,kmeans_hover,hover,random \
+        --json OUT.json [--n-ues 100] [--n-uavs 4] [--n-slots 60]
+
+- ``continuous``: the shipped continuous planner (:data:`armait.checkpoints.MEC_CONTINUOUS_SHIPPED`, or
+  ``--checkpoint``), the paper's heading-and-distance actions through the geofenced displacement of
+  :mod:`envs.mec_actions`;
+- ``moves``: the shipped move-choice planner (:data:`armait.checkpoints.MEC_SHIPPED`);
+- ``greedy_move``, ``kmeans_hover``, ``hover``, ``random`` (uniform random moves): the classical baselines.
+
+Instance ``s`` is ``UavMecEnv(...).sample_instance(seed=s)``. Every plan is flown and scored by the env; a row holds
+``energy_j`` (episode UE energy), ``boundary_violations`` and ``solve_time_s``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from armait.solve import InputError
+from envs.params import MAX_SLOTS, MAX_UAVS, MAX_UES
+
+MEC_PLANNERS = ("continuous", "moves", "greedy_move", "kmeans_hover", "hover", "random")
+DEFAULT_MEC_PLANNERS = ",".join(MEC_PLANNERS)
+#: Seeds one command accepts (each is a full episode of every planner).
+MAX_SEEDS = 1000
+#: The baselines' names in :data:`envs.mec_baselines.MEC_BASELINES` where the command's differ.
+BASELINE_NAMES = {"random": "random_moves"}
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"1,2,3"`` as a list of seeds in [0, 2^32).
+
+    :raises InputError: naming the entry that is not such a seed
+    """
+    seeds = []
+    for entry in (part.strip() for part in text.split(",")):
+        try:
+            seed = int(entry)
+        except ValueError:
+            raise InputError(f"--seeds must be comma-separated integers, got {entry!r} in {text!r}") from None
+        if not 0 <= seed < 2**32:
+            raise InputError(f"--seeds entries must be in [0, 2^32), got {seed}")
+        seeds.append(seed)
+    if not 1 <= len(seeds) <= MAX_SEEDS:
+        raise InputError(f"--seeds must hold 1 to {MAX_SEEDS} seeds, got {len(seeds)}")
+    return seeds
+
+
+def env_kwargs(args: argparse.Namespace) -> dict[str, int]:
+    """The MEC env's size arguments, each checked against the env's bound."""
+    sizes = {"n_ues": (args.n_ues, MAX_UES), "n_uavs": (args.n_uavs, MAX_UAVS), "n_slots": (args.n_slots, MAX_SLOTS)}
+    for name, (value, high) in sizes.items():
+        if not 1 <= value <= high:
+            raise InputError(f"--{name.replace('_', '-')} must be in [1, {high}], got {value}")
+    return {name: value for name, (value, _) in sizes.items()}
+
+
+def make_mec_planners(names: list[str], args: argparse.Namespace, config: dict[str, Any]) -> dict[str, Any]:
+    """The named planners, each checked to serve an env of ``config`` (``UavMecEnv.config``).
+
+    :raises InputError: naming a planner that cannot fly this env, or a checkpoint that cannot be read
+    """
+    from armait.checkpoints import load_mec_continuous_planner, load_mec_planner
+    from envs.mec_baselines import MEC_BASELINES
+
+    planners: dict[str, Any] = {}
+    for name in names:
+        try:
+            if name == "continuous":
+                planner = load_mec_continuous_planner(args.checkpoint)
+            elif name == "moves":
+                planner = load_mec_planner()
+            else:
+                planner = MEC_BASELINES[BASELINE_NAMES.get(name, name)]()
+        except ValueError as error:
+            raise InputError(f"--planners {name}: {error}") from error
+        problems = planner.mismatches(config) if hasattr(planner, "mismatches") else []
+        if problems:
+            raise InputError(f"--planners {name} cannot fly this mission: {'; '.join(problems)}")
+        planners[name] = planner
+    return planners
+
+
+def solve_mec(args: argparse.Namespace) -> int:
+    """The body of ``armait solve --scenario mec``.
+
+    :raises InputError: on a bad argument, before any planner flies
+    """
+    from envs.mec import UavMecEnv
+
+    names = [name.strip() for name in (args.planners or DEFAULT_MEC_PLANNERS).split(",") if name.strip()]
+    bad = [name for name in names if name not in MEC_PLANNERS]
+    if bad or not names or len(set(names)) != len(names):
+        raise InputError(f"--planners must be distinct names of {list(MEC_PLANNERS)}, got {args.planners!r}")
+    if args.json is None:
+        raise InputError("--scenario mec needs --json OUT.json")
+    if args.seeds is None:
+        raise InputError("--scenario mec needs --seeds S1,S2,... (one instance per seed)")
+    seeds = parse_seeds(args.seeds)
+    out = Path(args.json)
+    if out.is_dir():
+        raise InputError(f"--json {str(out)!r} is a folder, not a file")
+    blocker = next((folder for folder in out.resolve().parents if folder.exists()), None)
+    if blocker is not None and not blocker.is_dir():
+        raise InputError(f"--json {str(out)!r} lies under the file {str(blocker)!r}, not a folder")
+    kwargs = env_kwargs(args)
+    env = UavMecEnv(**kwargs)
+    planners = make_mec_planners(names, args, env.config)
+    from tqdm import tqdm
+
+    rows = []
+    progress = tqdm(total=len(seeds) * len(planners), desc="armait solve", unit="plan", disable=None, leave=False)
+    for seed in seeds:
+        instance = env.sample_instance(seed=seed)
+        line = []
+        for name, planner in planners.items():
+            info = planner.evaluate(env, instance, seed=seed)
+            row = {
+                "seed": seed,
+                "planner": name,
+                "energy_j": float(info["episode_energy_j"]),
+                "boundary_violations": int(info["episode_boundary_violations"]),
+                "solve_time_s": float(info["solve_time_s"]),
+            }
+            rows.append(row)
+            line.append(
+                f"{name} {row['energy_j']:,.0f} J"
+                + (f" ({row['boundary_violations']} boundary violations)" if row["boundary_violations"] else "")
+            )
+            progress.update()
+        progress.write(f"seed {seed}: " + ", ".join(line))
+    progress.close()
+    from envs.cli import atomic_write_bytes
+
+    payload = {"scenario": "mec", **kwargs, "seeds": seeds, "planners": names, "results": rows}
+    try:
+        atomic_write_bytes(out, (json.dumps(payload, indent=1) + "\n").encode())
+    except OSError as error:
+        raise InputError(f"--json {str(out)!r}: cannot write it ({error.strerror})") from error
+    print(f"wrote {out}")
+    return 0

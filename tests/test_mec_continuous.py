@@ -1,0 +1,152 @@
+"""The continuous Case 1 planner (armait/mec_continuous.py), MAIT's pair-feature decoder and ``armait solve
+--scenario mec``."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch as th
+
+from armait.cli import main
+from armait.mec_continuous import MecContinuousPlanner, make_continuous_policy
+from armait_policies.extractor import DecoderLayer
+from armait_policies.grouped import InstanceGroups
+from envs.mec import UavMecEnv
+
+TINY = {
+    "d_model": 16,
+    "n_heads": 2,
+    "n_layers": 2,
+    "attention_ratio": 0.5,
+    "encoder_kwargs": {"mamba_headdim": 16, "chunk_size": 8, "d_state": 8},
+    "extractor_kwargs": {"node_state": "pairs"},
+}
+SMALL = {"n_ues": 15, "n_uavs": 3, "n_slots": 6}
+
+
+@pytest.fixture(scope="module")
+def planner():
+    th.manual_seed(0)
+    policy = make_continuous_policy(SMALL, TINY)
+    return MecContinuousPlanner(policy, SMALL, metadata={"policy_kwargs": TINY})
+
+
+def test_an_untrained_policy_hovers(planner):
+    """The head's mean starts near 0, which the displacement parametrisation maps to hovering (envs.mec_actions)."""
+    env = UavMecEnv(**SMALL)
+    instance = env.sample_instance(seed=4)
+    obs, _ = env.reset(options={"instance": instance})
+    action, _ = planner.policy_for(env).predict(obs, deterministic=True)
+    assert np.abs(action).max() < 0.05  # under 1.5 m of the 30 m a slot allows
+    info = planner.evaluate(env, instance, seed=0)
+    assert info["episode_boundary_violations"] == 0
+    assert np.linalg.norm(env.uav_xy - instance["uav_xy"], axis=1).max() < 0.05 * env.d_max * env.n_slots
+
+
+def test_checkpoint_round_trip_flies_the_same_plan(planner, tmp_path):
+    env = UavMecEnv(**SMALL)
+    instance = env.sample_instance(seed=1)
+    path = planner.save(tmp_path / "c.pt")
+    loaded = MecContinuousPlanner.load(path)
+    assert loaded.evaluate(env, instance)["episode_energy_j"] == planner.evaluate(env, instance)["episode_energy_j"]
+    from armait.mec_planner import MecLearnedPlanner
+
+    with pytest.raises(ValueError, match="not a Case 1 \\(mec-moves\\)"):
+        MecLearnedPlanner.load(path)
+    moves = tmp_path / "moves.pt"
+    from armait.planner import write_checkpoint
+
+    write_checkpoint(moves, planner.policy_for(UavMecEnv(**SMALL)), SMALL, {}, planner="mec-moves", move_kwargs={})
+    with pytest.raises(ValueError, match="not a continuous"):
+        MecContinuousPlanner.load(moves)
+
+
+def test_one_file_flies_more_ues_and_fewer_uavs_and_refuses_more(planner):
+    for kwargs in ({**SMALL, "n_ues": 40}, {**SMALL, "n_uavs": 2}, {**SMALL, "n_ues": 10, "max_ues": 25}):
+        env = UavMecEnv(**kwargs)
+        info = planner.evaluate(env, env.sample_instance(seed=2), seed=0)
+        assert math.isfinite(info["episode_energy_j"])
+    bigger = UavMecEnv(**{**SMALL, "n_uavs": 5})
+    assert planner.mismatches(bigger.config) == ["n_uavs=5 is more than the 3 UAVs the checkpoint was trained with"]
+    with pytest.raises(ValueError, match="n_uavs=5"):
+        planner.evaluate(bigger, bigger.sample_instance(seed=0))
+
+
+def test_pair_features_enter_as_attention_biases_and_value_terms():
+    """DecoderLayer.forward_grouped with pairs against a direct float64 computation of one agent and head."""
+    th.manual_seed(3)
+    layer = DecoderLayer(8, 2, pair_features=3).double()
+    batch, n_agents, n_stops = 3, 2, 5
+    agents = th.randn(batch, n_agents, 8, dtype=th.float64)
+    stops = th.randn(2, n_stops, 8, dtype=th.float64)
+    pairs = th.randn(batch, n_agents, n_stops, 3, dtype=th.float64)
+    index = th.tensor([0, 1, 1])
+    mask = th.ones(batch, n_agents, n_stops, dtype=th.bool)
+    mask[2, :, 4] = False
+    out = layer.forward_grouped(agents, stops, InstanceGroups(index, 2), mask, pairs)
+
+    b, m, h, hd = 2, 1, 1, 4
+    query = layer.query(layer.query_norm(agents[b, m]))[h * hd : (h + 1) * hd]
+    context = layer.context_norm(th.cat([stops[index[b]], agents[b]]))
+    keys, values = layer.key_value(context).split(8, dim=-1)
+    keys, values = keys[:, h * hd : (h + 1) * hd], values[:, h * hd : (h + 1) * hd]
+    logits = keys @ query / math.sqrt(hd)
+    logits[:n_stops] += pairs[b, m] @ layer.pair_bias.weight[h]
+    logits[4] = -math.inf  # the masked stop
+    weights = th.softmax(logits, dim=0)
+    head = weights @ values + (weights[:n_stops] @ pairs[b, m]) @ layer.pair_value[h]
+    # The layer's attention output for head h is ``head``; compare the update it makes through ``out``.
+    z = th.zeros(8, dtype=th.float64)
+    z[h * hd : (h + 1) * hd] = head
+    layer_without = DecoderLayer(8, 2, pair_features=3).double()
+    layer_without.load_state_dict(layer.state_dict())
+    with th.no_grad():  # zero the other head's share of the output projection to isolate head h
+        layer_without.out.weight[:, (1 - h) * hd : (2 - h) * hd] = 0.0
+        layer.out.weight[:, (1 - h) * hd : (2 - h) * hd] = 0.0
+    out = layer.forward_grouped(agents, stops, InstanceGroups(index, 2), mask, pairs)
+    expected_mid = agents[b, m] + layer.out(z)
+    expected = expected_mid + layer.mlp(layer.mlp_norm(expected_mid))
+    th.testing.assert_close(out[b, m], expected)
+
+
+def test_solve_mec_writes_one_row_per_seed_and_planner(planner, tmp_path):
+    checkpoint = planner.save(tmp_path / "c.pt")
+    out = tmp_path / "mec.json"
+    argv = ["solve", "--scenario", "mec", "--seeds", "3,4", "--n-ues", "15", "--n-uavs", "3", "--n-slots", "6"]
+    planners = "continuous,greedy_move,kmeans_hover,hover,random"
+    assert main([*argv, "--planners", planners, "--checkpoint", str(checkpoint), "--json", str(out)]) == 0
+    payload = json.loads(out.read_text())
+    assert (payload["n_ues"], payload["n_uavs"], payload["n_slots"]) == (15, 3, 6)
+    rows = payload["results"]
+    assert [(row["seed"], row["planner"]) for row in rows] == [(s, p) for s in (3, 4) for p in planners.split(",")]
+    for row in rows:
+        assert set(row) == {"seed", "planner", "energy_j", "boundary_violations", "solve_time_s"}
+        assert row["energy_j"] > 0
+        assert row["boundary_violations"] == 0 or row["planner"] == "random"  # random moves do cross the edge
+    hover = [row["energy_j"] for row in rows if row["planner"] == "hover"]
+    env = UavMecEnv(**SMALL)
+    from envs.mec_baselines import Hover
+
+    assert hover == [Hover().evaluate(env, env.sample_instance(seed=s), seed=s)["episode_energy_j"] for s in (3, 4)]
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--seeds", "1,x"], "--seeds must be comma-separated integers"),
+        (["--seeds", "-1"], "--seeds entries"),
+        (["--seeds", "1", "--planners", "hover,bogus"], "--planners must be distinct names"),
+        (["--seeds", "1", "--n-ues", "0"], "--n-ues must be in"),
+        (["--seeds", "1", "--n-uavs", "8", "--planners", "moves"], "--planners moves cannot fly this mission"),
+        ([], "--scenario mec needs --seeds"),
+    ],
+)
+def test_solve_mec_refuses_bad_arguments_with_one_line(tmp_path, capsys, extra, message):
+    argv = ["solve", "--scenario", "mec", "--json", str(tmp_path / "o.json"), *extra]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]
+    assert not (tmp_path / "o.json").exists()
