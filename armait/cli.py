@@ -17,6 +17,7 @@ import argparse
 import importlib
 import os
 import sys
+import warnings
 from collections.abc import Sequence
 from typing import Any, NoReturn
 
@@ -84,14 +85,41 @@ def _fail(command: str, message: str, status: int) -> int:
     return status
 
 
+def _interrupted(prog: str) -> int:
+    """Say ``<prog>: interrupted`` (Ctrl-C), no traceback, and return the shell's status of a SIGINT death, 130."""
+    print(f"{prog}: interrupted", file=sys.stderr)
+    return 130
+
+
+def armait_warnings(command: str, shown: Any) -> Any:
+    """A ``warnings.showwarning`` that prints a warning of a class armait defines as one ``armait <command>: warning:
+    ...`` line, like its errors (Python's format adds a file, a line number and a source line).
+
+    :param command: the running command.
+    :param shown: the ``showwarning`` that shows every other warning.
+    :return: the function.
+    """
+
+    def show(message: Warning | str, category: type[Warning], *args: Any, **kwargs: Any) -> None:
+        if category.__module__.split(".")[0] == "armait":
+            print(f"armait {command}: warning: {message}", file=sys.stderr)
+        else:
+            shown(message, category, *args, **kwargs)
+
+    return show
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse ``argv`` and run the command.
 
     :param argv: the arguments without the program name (default: ``sys.argv[1:]``).
     :return: the exit status: 0, 2 for a bad argument or input, 1 for an unexpected error.
     """
-    parser = build_parser()
-    args, extra = parser.parse_known_args(sys.argv[1:] if argv is None else list(argv))
+    try:  # registering the commands imports their modules, which takes seconds: Ctrl-C there is no error either
+        parser = build_parser()
+        args, extra = parser.parse_known_args(sys.argv[1:] if argv is None else list(argv))
+    except KeyboardInterrupt:
+        return _interrupted("armait")
     command = str(args.command)
     if extra:
         if not getattr(args, "pass_through", False):
@@ -99,11 +127,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.extra_args = extra
     elif getattr(args, "pass_through", False):
         args.extra_args = []
+    shown = warnings.showwarning
+    warnings.showwarning = armait_warnings(command, shown)
     try:
         return int(args.handler(args) or 0)
     except KeyboardInterrupt:
-        print(f"armait {command}: interrupted", file=sys.stderr)
-        return 130
+        return _interrupted(f"armait {command}")
     except (ValueError, OSError) as error:  # bad input: a value, a missing or unreadable file
         return _fail(command, str(error) or type(error).__name__, USAGE_ERROR)
     except Exception as error:
@@ -118,6 +147,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"unexpected {type(error).__name__}: {error} (ARMAIT_DEBUG=1 shows the traceback)",
             INTERNAL_ERROR,
         )
+    finally:  # main may run again in the same process (the tests do)
+        warnings.showwarning = shown
 
 
 if __name__ == "__main__":

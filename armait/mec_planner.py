@@ -18,7 +18,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
-from armait.planner import read_checkpoint, write_checkpoint
+from armait.planner import load_weights, read_checkpoint, write_checkpoint
 from envs.baselines import Baseline
 from envs.mec import UavMecEnv
 from envs.mec_moves import MecMoveChoice, fly_choices
@@ -115,11 +115,20 @@ class MecLearnedPlanner(Baseline):
 
     @classmethod
     def from_payload(cls, payload: dict[str, Any], source: str = "checkpoint") -> MecLearnedPlanner:
-        """The planner of a checkpoint already read by :func:`armait.planner.read_checkpoint`."""
+        """The planner of a checkpoint already read by :func:`armait.planner.read_checkpoint`.
+
+        :param source: how errors name the checkpoint (its path)
+        :raises ValueError: when it is not a complete move-choice planner checkpoint or its weights do not fit
+        """
         if payload.get("planner") != PLANNER_KIND:
             raise ValueError(f"{source!r} is not a Case 1 ({PLANNER_KIND}) planner checkpoint")
+        if not isinstance(payload.get("move_kwargs"), dict):
+            raise ValueError(f"{source!r} is incomplete: it has no move_kwargs")
         env_kwargs, move_kwargs = dict(payload["env_kwargs"]), dict(payload["move_kwargs"])
-        policy = make_mec_policy(env_kwargs, move_kwargs, dict(payload["policy_kwargs"]))
-        policy.load_state_dict(payload["state_dict"])
+        try:
+            policy = make_mec_policy(env_kwargs, move_kwargs, dict(payload["policy_kwargs"]))
+        except TypeError as error:  # an argument the env or the policy does not take
+            raise ValueError(f"{source!r} records arguments its planner does not take: {error}") from error
+        load_weights(policy, payload["state_dict"], source)
         policy.set_training_mode(False)
         return cls(policy, env_kwargs, move_kwargs, payload["metadata"])

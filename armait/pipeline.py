@@ -28,17 +28,18 @@ DEFAULT_MISSION = (
 )
 
 
-def plan(mission: str, out: Path, qdrant_path: str | None = None) -> tuple[Any, Path]:
+def plan(mission: str, out: Path, qdrant_path: str | None = None) -> tuple[Any, Path, list[str]]:
     """Run the offline agentic planner; write spec.yaml, hyperparams.yml and trace.json to ``out``.
 
     :param mission: the mission in plain language.
     :param out: the folder of the three files.
     :param qdrant_path: the knowledge base's Qdrant folder (default: under the user's cache directory).
-    :return: the spec and the path of the hyperparameter file.
+    :return: the spec, the path of the hyperparameter file and the reader's notes (what it read differently from
+        the words, or did not use), for the console.
     :raises ValueError: naming the mission or the folder that is wrong (a ``MissionError`` for the mission).
     """
     from rag.agent import plan_mission
-    from rag.cli import check_qdrant_path, render_outputs, write_outputs
+    from rag.cli import check_qdrant_path, mission_notes, render_outputs, write_outputs
     from rag.knowledge_base import KnowledgeBase
     from rag.mission import validate_mission
 
@@ -48,7 +49,7 @@ def plan(mission: str, out: Path, qdrant_path: str | None = None) -> tuple[Any, 
         kb.ingest()
         result = plan_mission(mission, kb, ask=None)
     write_outputs(out, render_outputs(result))
-    return result.spec, out / "hyperparams.yml"
+    return result.spec, out / "hyperparams.yml", mission_notes(result.trace)
 
 
 def train(
@@ -216,11 +217,13 @@ def run_demo(args: argparse.Namespace) -> int:
         )
     out = Path(args.out)
     # MissionError is a ValueError: armait.cli reports it as "armait demo: error: ..." with exit status 2
-    spec, hyperparams = plan(args.mission, out / "plan", args.qdrant_path)
+    spec, hyperparams, notes = plan(args.mission, out / "plan", args.qdrant_path)
     print(
         f"[1/3] plan: {spec.env_id} {spec.env_kwargs}; MAIT {spec.model.n_layers} layers at "
         f"{spec.model.attention_ratio} attention, {spec.model.head} head; T-GRPO G={spec.training.group_size}"
     )
+    for note in notes:
+        print(f"      note: {note}")
     learned = None if args.train else shipped_planner(spec, args.search)
     if learned is not None:
         meta = learned.metadata

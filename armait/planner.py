@@ -23,13 +23,17 @@ Devices a first pass leaves uncollected (a battery too small for a sector's tour
 left on the ground.
 
 Checkpoints are one ``.pt`` file of tensors and plain values, loaded with ``torch.load(weights_only=True)``, so a
-checkpoint cannot run code (SB3's ``.zip`` models unpickle Python objects: load only trusted ones).
+checkpoint cannot run code (SB3's ``.zip`` models unpickle Python objects: load only trusted ones). Each records the
+SHA-256 of its weights (:func:`weights_sha256`), checked on every read; a shipped file is checked against the
+package's ``SHA256SUMS`` first (:func:`armait.checkpoints.verify_shipped`).
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -46,6 +50,13 @@ from envs.solvers import RoutePolisher, plan_cost_j
 
 SEARCHES = ("greedy", "sample", "augment", "augment-sample")
 CHECKPOINT_FORMAT = "armait-planner-1"
+#: The mappings every checkpoint holds (a kind of planner may add its own fields).
+CHECKPOINT_FIELDS = ("env_kwargs", "policy_kwargs", "metadata", "state_dict")
+
+
+class UncheckedCheckpointWarning(UserWarning):
+    """A checkpoint written before checkpoints recorded the SHA-256 of their weights, which is not a shipped file or
+    an exact copy of one: an alteration of its weights cannot be detected."""
 
 
 @dataclass(frozen=True)
@@ -294,7 +305,7 @@ class LearnedPlanner(RouteSolver):
         :param options: the other options of :meth:`from_payload`
         :raises ValueError: when the file is missing or not an armait planner checkpoint
         """
-        return cls.from_payload(read_checkpoint(path), search, **options)
+        return cls.from_payload(read_checkpoint(path), search, **options, source=str(path))
 
     @classmethod
     def from_payload(
@@ -307,6 +318,7 @@ class LearnedPlanner(RouteSolver):
         polish: int = 0,
         distance_bias: float | None = None,
         direct_devices: int | None = None,
+        source: str = "checkpoint",
     ) -> LearnedPlanner:
         """The planner of a checkpoint already read by :func:`read_checkpoint`.
 
@@ -320,18 +332,28 @@ class LearnedPlanner(RouteSolver):
         :param distance_bias: alpha of the pointer's distance prior in place of the checkpoint's own (which is 0
             unless it was trained or tuned with one); it has no weights, so any alpha >= 0 loads
         :param direct_devices: the most devices planned as one instance (default: the rebuilt policy's token slots)
+        :param source: how errors name the checkpoint (its path)
+        :raises ValueError: when the payload is not a Case 2 planner checkpoint, or its weights do not fit the policy
+            its arguments build
         """
+        from armait.prior import check_distance_bias
+
+        trained_max_devices(payload, source)  # a Case 2 checkpoint, before anything is built
         env_kwargs, policy_kwargs = dict(payload["env_kwargs"]), dict(payload["policy_kwargs"])
         if distance_bias is not None:
-            policy_kwargs["distance_bias"] = float(distance_bias)
+            policy_kwargs["distance_bias"] = check_distance_bias(distance_bias)
         if max_devices is not None:
-            policy_kwargs["max_steps"] = int(
-                payload["state_dict"]["features_extractor.embedding.temporal.weight"].shape[0]
-            )
+            temporal = payload["state_dict"].get("features_extractor.embedding.temporal.weight")
+            if temporal is None:
+                raise ValueError(f"{source!r} lacks the MAIT temporal table a larger policy is rebuilt with")
+            policy_kwargs["max_steps"] = int(temporal.shape[0])
             env_kwargs["max_devices"] = int(max_devices)
             env_kwargs["n_devices"] = min(int(env_kwargs["n_devices"]), int(max_devices))
-        policy = make_policy(env_kwargs, policy_kwargs)
-        policy.load_state_dict(payload["state_dict"])
+        try:
+            policy = make_policy(env_kwargs, policy_kwargs)
+        except TypeError as error:  # an argument the policy does not take
+            raise ValueError(f"{source!r} records policy arguments MAIT does not take: {error}") from error
+        load_weights(policy, payload["state_dict"], source)
         return cls(
             policy, env_kwargs, search, n_samples, n_starts, payload["metadata"], polish, direct_devices=direct_devices
         )
@@ -349,12 +371,14 @@ def write_checkpoint(
     :param fields: further plain values of the payload (a kind of planner's own settings)
     """
     path = Path(path)
+    state_dict = {key: value.detach().cpu() for key, value in policy.state_dict().items()}
     payload = {
         "format": CHECKPOINT_FORMAT,
         "env_kwargs": env_kwargs,
         "policy_kwargs": metadata.get("policy_kwargs", {}),
         "metadata": metadata,
-        "state_dict": {key: value.detach().cpu() for key, value in policy.state_dict().items()},
+        "state_dict": state_dict,
+        "weights_sha256": weights_sha256(state_dict),
         **fields,
     }
     buffer = io.BytesIO()
@@ -363,27 +387,95 @@ def write_checkpoint(
     return path
 
 
-def read_checkpoint(path: str | Path) -> dict[str, Any]:
-    """The contents of a planner checkpoint, read weights only (no code runs).
+def weights_sha256(state_dict: dict[str, th.Tensor]) -> str:
+    """SHA-256 (hex) of a state dict: every tensor's name, dtype, shape and bytes, in name order.
 
-    :raises ValueError: when the file is missing or not an armait planner checkpoint
+    :param state_dict: the weights
     """
+    digest = hashlib.sha256()
+    for key in sorted(state_dict):
+        tensor = state_dict[key].detach().cpu().contiguous()
+        digest.update(f"{key}|{tensor.dtype}|{tuple(tensor.shape)}|".encode())
+        digest.update(tensor.reshape(-1).view(th.uint8).numpy().tobytes())
+    return digest.hexdigest()
+
+
+def read_checkpoint(path: str | Path) -> dict[str, Any]:
+    """The contents of a planner checkpoint, read weights only (no code runs), with its weights checked.
+
+    A file of the shipped folder must match the package's ``SHA256SUMS``; a checkpoint that records the SHA-256 of
+    its weights must match it. One that records none (written before checkpoints did) and is no exact copy of a
+    shipped file loads with an :class:`UncheckedCheckpointWarning`.
+
+    :raises ValueError: when the file is missing, altered, or not a complete armait planner checkpoint
+    """
+    from armait.checkpoints import verify_shipped  # the package imports this module
+
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"checkpoint {str(path)!r} does not exist")
+    data = path.read_bytes()
+    if not data:
+        raise ValueError(f"checkpoint {str(path)!r} is an empty file, not a planner checkpoint")
+    shipped = verify_shipped(path, hashlib.sha256(data).hexdigest())
     try:
-        payload = th.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:  # a corrupt or foreign file: say which, not a pickle traceback
-        raise ValueError(f"checkpoint {str(path)!r} is not a weights-only armait checkpoint: {error}") from error
+        with warnings.catch_warnings():  # torch warns of a pickle protocol in text that suggests weights_only=False
+            warnings.simplefilter("ignore")
+            payload = th.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except Exception as error:
+        # A corrupt or foreign file. torch's own text suggests weights_only=False, which would run the file's code.
+        message = f"checkpoint {str(path)!r} is not a planner checkpoint (not a weights-only armait file)"
+        raise ValueError(message) from error
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"checkpoint {str(path)!r} is not an {CHECKPOINT_FORMAT} checkpoint")
+        raise ValueError(f"checkpoint {str(path)!r} is not a planner checkpoint (no {CHECKPOINT_FORMAT!r} format)")
+    absent = [key for key in CHECKPOINT_FIELDS if not isinstance(payload.get(key), dict)]
+    if absent:
+        raise ValueError(f"checkpoint {str(path)!r} is incomplete: it has no {', '.join(absent)}")
+    if not all(isinstance(value, th.Tensor) for value in payload["state_dict"].values()):
+        raise ValueError(f"checkpoint {str(path)!r} is incomplete: its state_dict holds values that are not tensors")
+    recorded = payload.get("weights_sha256")
+    if recorded is not None and recorded != weights_sha256(payload["state_dict"]):
+        raise ValueError(f"checkpoint {str(path)!r} is altered: its weights differ from their recorded SHA-256")
+    if recorded is None and not shipped:
+        warnings.warn(
+            f"checkpoint {str(path)!r} records no SHA-256 of its weights (written before armait recorded one) and "
+            "is no copy of a shipped file, so an alteration cannot be detected; resave a file you trust with "
+            "`armait set-prior` to record one",
+            UncheckedCheckpointWarning,
+            stacklevel=2,
+        )
     return payload
 
 
-def trained_max_devices(payload: dict[str, Any]) -> int:
-    """The token slots a checkpoint's policy was trained with."""
+def trained_max_devices(payload: dict[str, Any], source: str = "checkpoint") -> int:
+    """The token slots a Case 2 checkpoint's policy was trained with.
+
+    :param source: how errors name the checkpoint (its path)
+    :raises ValueError: when the payload is another kind of planner's (a Case 1 one) or records no device count
+    """
+    if payload.get("planner") is not None:
+        raise ValueError(f"{source!r} is a {payload['planner']!r} (Case 1) checkpoint, not a Case 2 planner's")
     env_kwargs = payload["env_kwargs"]
-    return int(env_kwargs.get("max_devices") or env_kwargs["n_devices"])
+    try:
+        return int(env_kwargs.get("max_devices") or env_kwargs["n_devices"])
+    except (KeyError, TypeError, ValueError) as error:
+        raise ValueError(f"{source!r} records no device count (n_devices) of a Case 2 planner") from error
+
+
+def load_weights(policy: th.nn.Module, state_dict: dict[str, th.Tensor], source: str = "checkpoint") -> None:
+    """Load a checkpoint's weights into the policy its arguments built.
+
+    :param source: how errors name the checkpoint (its path)
+    :raises ValueError: naming the first missing, unexpected or misshapen weights (torch's error spans many lines)
+    """
+    try:
+        result = policy.load_state_dict(state_dict, strict=False)
+    except RuntimeError as error:  # a weight of another shape
+        detail = " ".join(str(error).split("\n\t")[1:2]) or str(error).splitlines()[0]
+        raise ValueError(f"{source!r} does not fit its policy: {detail.strip()}") from error
+    for kind, keys in (("lacks", result.missing_keys), ("has unexpected", result.unexpected_keys)):
+        if keys:
+            raise ValueError(f"{source!r} {kind} weights {keys[:3]}{' ...' if len(keys) > 3 else ''}")
 
 
 def make_policy(env_kwargs: dict[str, Any], policy_kwargs: dict[str, Any]) -> Any:

@@ -1,11 +1,13 @@
 """``armait set-prior``: give a planner checkpoint the pointer's distance prior, ``u - alpha log d``.
 
-    armait set-prior runs/dc50-l6/planner.pt --distance-bias 1 --out armait/checkpoints/dc50.pt
+    armait set-prior runs/dc50-l6/planner.pt --distance-bias 1 --out runs/dc50-l6/planner-prior.pt
 
 The prior (:class:`armait_policies.heads.PointerHead`) has no weights, so the copy holds the same tensors and plans
 with ``exp(u) d^-alpha`` from then on. ``benchmarks/distance_prior.py`` measures alpha on validation instances. The
 copy records the alpha in its ``policy_kwargs`` and its metadata (``distance_bias``, and ``distance_bias_of``: the
-source file's name); it is written atomically, so a failed call leaves ``--out`` as it was.
+source file's name); it is written atomically, so a failed call leaves ``--out`` as it was. The shipped
+checkpoints (``armait/checkpoints``) are read SHA-256 checked and never written: replacing one means copying the new
+file there and updating ``SHA256SUMS`` (docs/pretrained.md).
 """
 
 from __future__ import annotations
@@ -18,9 +20,14 @@ from typing import Any
 
 from armait.planner import LearnedPlanner, read_checkpoint, write_checkpoint
 
+#: The largest alpha accepted. The pointer's logits are clipped to |u| <= 10 and distances to >= 1e-6, so at 1,000
+#: the prior already decides every step (greedy decoding is nearest-neighbour); far larger ones overflow the float32
+#: logits into inf and nan (1e308 did).
+MAX_DISTANCE_BIAS = 1000.0
+
 
 def check_distance_bias(alpha: Any, name: str = "distance_bias") -> float:
-    """``alpha`` as a float, when it is a finite number >= 0.
+    """``alpha`` as a float, when it is a number in [0, :data:`MAX_DISTANCE_BIAS`].
 
     :param alpha: the prior's exponent
     :param name: the argument's name in the error (``--distance-bias`` for a command line)
@@ -28,6 +35,10 @@ def check_distance_bias(alpha: Any, name: str = "distance_bias") -> float:
     """
     if isinstance(alpha, bool) or not isinstance(alpha, int | float) or not (math.isfinite(alpha) and alpha >= 0):
         raise ValueError(f"{name} must be a finite number >= 0, got {alpha!r}")
+    if alpha > MAX_DISTANCE_BIAS:
+        raise ValueError(
+            f"{name} must be at most {MAX_DISTANCE_BIAS:g} (there the prior already decides every step), got {alpha!r}"
+        )
     return float(alpha)
 
 
@@ -36,15 +47,20 @@ def set_distance_bias(source: str | Path, alpha: float, out: str | Path) -> Path
 
     :param source: the checkpoint to copy
     :param alpha: the prior's exponent, a finite number >= 0 (0 removes it)
-    :param out: the ``.pt`` file to write (may be ``source`` itself)
+    :param out: the ``.pt`` file to write (may be ``source`` itself, unless that is a shipped file)
     :return: ``out``
-    :raises ValueError: naming the argument, when alpha is not a finite number >= 0, the source is not a planner
-        checkpoint or ``out`` is a folder
+    :raises ValueError: naming the argument, when alpha is not a number in [0, :data:`MAX_DISTANCE_BIAS`], the source
+        is not a planner checkpoint or fails its SHA-256 check, or ``out`` is a folder or in the shipped checkpoint
+        folder
     """
+    from armait.checkpoints import is_shipped
+
     alpha = check_distance_bias(alpha)
     out = Path(out)
     if out.is_dir():
         raise ValueError(f"out {str(out)!r} is a folder, not a .pt file")
+    if is_shipped(out):  # its SHA256SUMS would no longer match, and every later read would refuse it
+        raise ValueError(f"out {str(out)!r} is in the shipped checkpoint folder, which only the package writes")
     payload = read_checkpoint(source)
     policy_kwargs = {**payload["policy_kwargs"], "distance_bias": alpha}
     metadata = {
@@ -54,8 +70,10 @@ def set_distance_bias(source: str | Path, alpha: float, out: str | Path) -> Path
         "distance_bias_of": Path(source).name,
     }
     try:
-        planner = LearnedPlanner.from_payload({**payload, "policy_kwargs": policy_kwargs, "metadata": metadata})
-    except (TypeError, ValueError, KeyError) as error:  # a Case 1 checkpoint has no pointer head
+        planner = LearnedPlanner.from_payload(
+            {**payload, "policy_kwargs": policy_kwargs, "metadata": metadata}, source=str(source)
+        )
+    except ValueError as error:  # a Case 1 checkpoint has no pointer head
         raise ValueError(f"{str(source)!r} is not a Case 2 planner checkpoint with a pointer head: {error}") from error
     return write_checkpoint(out, planner.policy, payload["env_kwargs"], metadata)
 
@@ -76,5 +94,7 @@ def register(subparsers: Any) -> None:
     parser = subparsers.add_parser("set-prior", help="give a planner checkpoint the pointer's distance prior")
     parser.add_argument("checkpoint", help="the planner checkpoint (.pt) to copy")
     parser.add_argument("--distance-bias", type=float, required=True, help="alpha of u - alpha log d (>= 0)")
-    parser.add_argument("--out", required=True, help="the .pt file to write (may be the checkpoint itself)")
+    parser.add_argument(
+        "--out", required=True, help="the .pt file to write (may be the checkpoint itself, unless it is a shipped one)"
+    )
     parser.set_defaults(handler=run)

@@ -200,6 +200,7 @@ class Recipe:
             section, dot, name = key.partition(".")
             tables = {"env": "env_kwargs", "policy": "policy_kwargs", "tgrpo": "tgrpo_kwargs"}
             if dot and section in tables:
+                check_assignment(section, name, value, recipe.case)
                 table = dict(getattr(recipe, tables[section]))
                 table[name] = value
                 recipe = replace(recipe, **{tables[section]: table})
@@ -212,6 +213,71 @@ class Recipe:
                     f"--set {key!r}: not a recipe field ({', '.join(NUMERIC_FIELDS)}, env.*, policy.*, tgrpo.*)"
                 )
         return recipe
+
+
+#: The smallest value of each size a ``--set policy.*`` or ``tgrpo.*`` may give; the largest are
+#: :data:`rag.spec.COUNT_BOUNDS`' (checked before anything is built: 100,000 layers took 15 GB and minutes to fail).
+SIZE_MINIMA: dict[str, int] = {
+    "d_model": 8,
+    "n_heads": 1,
+    "n_layers": 1,
+    "n_decoder_layers": 0,
+    "max_steps": 1,
+    "n_steps": 1,
+    "batch_size": 1,
+    "n_epochs": 1,
+    "group_size": 2,
+}
+
+
+def _settable(section: str, case: str) -> dict[str, Any]:
+    """What ``--set SECTION.NAME`` may name: the env's parameters by name (``env``), else the keyword arguments
+    (``inspect.Parameter``) of ``MaitPolicy`` (``policy``) or ``TGRPO`` (``tgrpo``) that a recipe does not fix."""
+    import inspect
+
+    if section == "env":
+        if case == "data_collection":
+            return {param.name: param for param in UavDataCollectionEnv.PARAMS}
+        from envs.mec import UavMecEnv
+
+        return {param.name: param for param in UavMecEnv.PARAMS}
+    if section == "policy":
+        from armait_policies.policies import MaitPolicy
+
+        target, fixed = MaitPolicy.__init__, {"observation_space", "action_space", "lr_schedule"}
+    else:
+        from sb3_tgrpo import TGRPO
+
+        # make_model passes these itself
+        target, fixed = TGRPO.__init__, {"policy", "env", "seed", "device", "policy_kwargs", "_init_setup_model"}
+    parameters = inspect.signature(target).parameters
+    return {name: parameter for name, parameter in parameters.items() if name not in fixed | {"self"}}
+
+
+def check_assignment(section: str, name: str, value: Any, case: str) -> None:
+    """Refuse a ``--set SECTION.NAME=VALUE`` that names nothing or a size out of bounds, before anything is built.
+
+    :param section: ``env``, ``policy`` or ``tgrpo``.
+    :param name: the key in that section.
+    :param value: the parsed value.
+    :param case: the recipe's case (which env ``env.*`` configures).
+    :raises ValueError: naming the key, and the value and its bound where it is out of bounds.
+    """
+    from rag.spec import check_counts
+
+    key = f"{section}.{name}"
+    settable = _settable(section, case)
+    if name not in settable:
+        raise ValueError(f"--set {key!r}: unknown {section} key; known: {', '.join(sorted(settable))}")
+    if section == "env":
+        check_counts({name: value}, settable, where="--set env.")
+        return
+    # None is a size where the argument takes it (TGRPO's batch_size: the whole rollout)
+    if name not in SIZE_MINIMA or (value is None and "None" in str(settable[name].annotation)):
+        return
+    if isinstance(value, bool) or not isinstance(value, int) or value < SIZE_MINIMA[name]:
+        raise ValueError(f"--set {key} must be an integer >= {SIZE_MINIMA[name]}, got {value!r}")
+    check_counts({name: value}, where=f"--set {section}.")
 
 
 def annealed(

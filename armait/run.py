@@ -10,13 +10,16 @@
    hold the table and ``DIR/run.log`` a plain log of the run.
 
 The steps are ``armait demo``'s (:mod:`armait.pipeline`); this command adds the report, progress and the log.
+``DIR`` must be empty or absent unless ``--force``; the run is written into a hidden sibling folder that replaces
+``DIR`` only once it is complete, so an interrupted or failed run leaves ``DIR`` as it was, never a mix of two runs.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
+import os
+import shutil
 import sys
 import tempfile
 import time
@@ -69,26 +72,70 @@ class RunLog:
                 stream.write(line)
 
 
-def prepare_out(out: Path) -> bool:
-    """Create ``out`` if needed and check a file can be written there; return whether it was created.
+def check_out(out: str, force: bool) -> Path:
+    """Check ``--out`` before any work: a folder that can be made and written, empty unless ``--force``.
 
-    :raises RunError: when ``out`` is a file or cannot be written
+    :param out: the ``--out`` value.
+    :param force: whether a folder holding files (another run's) may be replaced.
+    :return: the folder.
+    :raises RunError: naming the folder and what is wrong.
     """
-    created = not out.exists()
+    from envs.cli import check_output_folder
+
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-test."):
-            pass
-    except OSError as error:
-        raise RunError(f"--out {str(out)!r}: cannot write there ({error.strerror or error})") from error
-    return created
+        folder = check_output_folder(out, "--out")
+    except ValueError as error:
+        raise RunError(str(error)) from error
+    if folder.is_dir() and any(folder.iterdir()) and not force:
+        raise RunError(f"--out {out!r} already holds files (another run's?); pass --force to replace them")
+    return folder
 
 
-def remove_if_empty(out: Path) -> None:
-    """Remove a folder this run created when a failure left nothing of value in it (only empty folders)."""
-    for folder in sorted((p for p in [out, *out.rglob("*")] if p.is_dir()), key=lambda p: -len(p.parts)):
-        with contextlib.suppress(OSError):  # not empty: keep it and whatever is in it
-            folder.rmdir()
+@dataclass(frozen=True)
+class RunFolder:
+    """Where a run writes, a temporary folder, and where its files end up, ``--out``.
+
+    :param work: the temporary folder, hidden, in the nearest existing folder above ``out`` (its parent when that
+        exists): the folders in between do not exist yet, so renaming it to ``out`` stays on one file system.
+    :param out: the ``--out`` folder.
+    """
+
+    work: Path
+    out: Path
+
+    @classmethod
+    def create(cls, out: Path) -> RunFolder:
+        """A new temporary folder for a run into ``out`` (which :func:`check_out` checked)."""
+        from envs.cli import current_umask
+
+        existing = out.absolute().parent
+        while not existing.exists():
+            existing = existing.parent
+        work = Path(tempfile.mkdtemp(prefix=f".{out.name or 'out'}.armait-run.", dir=existing))
+        # mkdtemp makes the folder 0700; the run's folder gets the mode any folder the user makes would get
+        work.chmod(0o777 & ~current_umask())
+        return cls(work, out)
+
+    def final(self, path: Path) -> Path:
+        """Where ``path``, under :attr:`work`, will be once the run is published."""
+        return self.out / path.relative_to(self.work)
+
+    def publish(self) -> None:
+        """Move the finished run to ``out``, replacing what was there (``--force``): the folder holds one whole run,
+        the old or the new, never a mix of both."""
+        self.out.parent.mkdir(parents=True, exist_ok=True)
+        if not self.out.exists():
+            os.rename(self.work, self.out)
+            return
+        old = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.replaced.", dir=self.work.parent))
+        os.rename(self.out, old / self.out.name)
+        try:
+            os.rename(self.work, self.out)
+        except BaseException:
+            os.rename(old / self.out.name, self.out)  # the old run stays where it was
+            old.rmdir()
+            raise
+        shutil.rmtree(old, ignore_errors=True)
 
 
 def validate_args(args: argparse.Namespace) -> None:
@@ -155,8 +202,8 @@ def architecture(policy: Any) -> str:
     return f"MAIT in its {describe_layout(policy.n_layers, policy.attention_ratio)}"
 
 
-def learned_planner(spec: Any, hyperparams: Path, args: argparse.Namespace, out: Path, log: RunLog) -> Learned:
-    """The shipped checkpoint's planner that serves ``spec``, or a T-GRPO model trained here."""
+def learned_planner(spec: Any, hyperparams: Path, args: argparse.Namespace, folder: RunFolder, log: RunLog) -> Learned:
+    """The shipped checkpoint's planner that serves ``spec``, or a T-GRPO model trained here (into ``folder``)."""
     from armait.pipeline import TrainedPlanner, shipped_planner, train
 
     train_here = args.train or args.timesteps is not None
@@ -181,13 +228,12 @@ def learned_planner(spec: Any, hyperparams: Path, args: argparse.Namespace, out:
 
     timesteps = args.timesteps or DEFAULT_TIMESTEPS
     why = "as asked" if train_here else "no shipped checkpoint serves this mission"
-    log(f"[2/4] train: T-GRPO + MAIT for {timesteps} steps through rl-zoo ({why}), logs in {out / 'logs'}")
+    log(f"[2/4] train: T-GRPO + MAIT for {timesteps} steps through rl-zoo ({why}), logs in {folder.out / 'logs'}")
     start = time.perf_counter()
     # rl-zoo's own tables would interleave with the progress bar; the learning curve in the report replaces them.
-    model_path = train(
-        spec.env_id, hyperparams, out / "logs", timesteps, args.seed, args.threads, ["--progress", "--verbose", "0"]
-    )
-    log(f"      trained in {time.perf_counter() - start:.0f} s: {model_path}")
+    quiet = ["--progress", "--verbose", "0"]
+    model_path = train(spec.env_id, hyperparams, folder.work / "logs", timesteps, args.seed, args.threads, quiet)
+    log(f"      trained in {time.perf_counter() - start:.0f} s: {folder.final(model_path)}")
     planner = TrainedPlanner(TGRPO.load(model_path, device="cpu"))
     label = f"{architecture(planner.model.policy)}, trained here for {timesteps} steps"
     return Learned(planner, label, run_folder=model_path.parent)
@@ -227,7 +273,7 @@ def compare(learned: Baseline, spec: Any, args: argparse.Namespace, log: Callabl
 
 
 def build_blocks(
-    args: argparse.Namespace, out: Path, comparison: dict[str, Any], learned: Learned, wall_s: float
+    args: argparse.Namespace, folder: RunFolder, comparison: dict[str, Any], learned: Learned, wall_s: float
 ) -> tuple[list[Any], str, list[dict[str, Any]], list[list[str]]]:
     """The report's blocks, its summary sentence, the table's rows (unformatted) and its cells (header first)."""
     import yaml
@@ -252,9 +298,10 @@ def build_blocks(
     cells = format_cells(rows, columns)
     summary = summary_sentence(header, cells, routing, len(instances), learned.label)
 
-    spec = yaml.safe_load((out / "plan" / "spec.yaml").read_text())
-    hyperparams = (out / "plan" / "hyperparams.yml").read_text()
-    trace_path = out / "plan" / "trace.json"
+    plan = folder.work / "plan"
+    spec = yaml.safe_load((plan / "spec.yaml").read_text())
+    hyperparams = (plan / "hyperparams.yml").read_text()
+    trace_path = plan / "trace.json"
     trace = json.loads(trace_path.read_text()) if trace_path.is_file() else {}
     model, training = spec.get("model", {}), spec.get("training", {})
 
@@ -284,7 +331,7 @@ def build_blocks(
             )
         )
     else:
-        blocks.append(Block("p", f"Learned planner: {learned.label} (rl-zoo run {learned.run_folder})."))
+        blocks.append(Block("p", f"Learned planner: {learned.label} (rl-zoo run {folder.final(learned.run_folder)})."))
     blocks.append(Block("p", "Hyperparameters (plan/hyperparams.yml, rl-zoo format):"))
     blocks.append(Block("code", hyperparams))
 
@@ -341,48 +388,64 @@ def build_blocks(
 
 
 def execute(args: argparse.Namespace) -> int:
-    """The run, raising :class:`RunError` for what the user can fix."""
+    """The run, raising :class:`RunError` for what the user can fix.
+
+    Everything is written into a temporary folder, which becomes ``--out`` only when the run is complete: a run that
+    fails or is interrupted leaves ``--out`` as it was (absent, or another run's whole folder).
+    """
+    validate_args(args)
     # rag's modules switch Haystack's telemetry off before they import it (rag.offline)
-    from armait.pipeline import plan
-    from armait.report import markdown_table, write_report
-    from envs.cli import write_tables
-    from rag.agent import PlanningError
     from rag.mission import MissionError, validate_mission
 
-    validate_args(args)
     try:
         mission = validate_mission(args.mission)
     except MissionError as error:
         raise RunError(str(error)) from error
-    out = Path(args.out)
-    created = prepare_out(out)
+    out = check_out(args.out, args.force)
+    folder = RunFolder.create(out)
+    try:
+        write_run(args, mission, folder)
+        folder.publish()
+    finally:
+        shutil.rmtree(folder.work, ignore_errors=True)  # gone already once published
+    return 0
+
+
+def write_run(args: argparse.Namespace, mission: str, folder: RunFolder) -> None:
+    """Plan, get the learned planner, compare and write the report, all into ``folder.work``."""
+    from armait.pipeline import plan
+    from armait.report import markdown_table, write_report
+    from envs.cli import write_tables
+    from rag.agent import PlanningError
+    from rag.mission import MissionError
+
+    out, work = folder.out, folder.work
     log = RunLog()
     log(f"armait run: {mission}")
     log("[1/4] plan: the offline agentic planner reads the mission")
     try:
-        spec, hyperparams = plan(mission, out / "plan", args.qdrant_path)
+        spec, hyperparams, notes = plan(mission, work / "plan", args.qdrant_path)
     except (MissionError, PlanningError, ValueError) as error:
-        if created:
-            remove_if_empty(out)
         raise RunError(str(error)) from error
-    log.open(out / "run.log")
+    log.open(work / "run.log")
     log(
         f"      {spec.env_id} {spec.env_kwargs}; MAIT {spec.model.n_layers} layers at "
         f"{spec.model.attention_ratio} attention, {spec.model.head} head; T-GRPO G={spec.training.group_size} "
         f"({out / 'plan'})"
     )
-    learned = learned_planner(spec, hyperparams, args, out, log)
+    for note in notes:  # what the planner read differently or not at all: said here, not only in trace.json
+        log(f"      note: {note}")
+    learned = learned_planner(spec, hyperparams, args, folder, log)
     comparison = compare(learned.planner, spec, args, log)
     wall_s = time.perf_counter() - log.start
-    blocks, summary, rows, table = build_blocks(args, out, comparison, learned, wall_s)
+    blocks, summary, rows, table = build_blocks(args, folder, comparison, learned, wall_s)
     log("[4/4] report")
     log(markdown_table(table))
-    write_tables(out, rows, comparison["env"].ROW_COLUMNS, label="planner")
-    written = write_report(out, "armait run report", blocks)
+    write_tables(work, rows, comparison["env"].ROW_COLUMNS, label="planner")
+    written = write_report(work, "armait run report", blocks)
     log(summary)
-    log(f"wrote {', '.join(str(path) for path in written)}, {out / 'energy.md'}, {out / 'energy.csv'}")
+    log(f"wrote {', '.join(str(folder.final(path)) for path in written)}, {out / 'energy.md'}, {out / 'energy.csv'}")
     log(f"done in {time.perf_counter() - log.start:.0f} s")
-    return 0
 
 
 def run_command(args: argparse.Namespace) -> int:
@@ -407,6 +470,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     run.add_argument("mission", nargs="?", default=DEFAULT_MISSION, help="the mission in plain language")
     run.add_argument("--out", default="demo_out", help="output folder (default: demo_out)")
+    run.add_argument("--force", action="store_true", help="replace an --out folder that already holds files")
     run.add_argument("--train", action="store_true", help="train from scratch even when a shipped checkpoint serves")
     run.add_argument(
         "--timesteps",

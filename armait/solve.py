@@ -25,8 +25,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 PLANNERS = ("learned", "pyvrp", "greedy", "sweep", "sweep-tours")
 POLISH_SUFFIX = "+ls"
 INSTANCE_KEYS = ("depot_xy", "devices_xy", "data_mb")
@@ -37,23 +35,65 @@ MAX_DEVICES = 5000
 MAX_UAVS = 64
 
 
+#: Bytes an ``--instances`` file may hold: about 100 instances of :data:`MAX_DEVICES` devices or 10,000 of 50. Read
+#: as JSON, a file takes about 20 times its size in memory, so the bound keeps that under 1 GB (docs/limits.md).
+MAX_INSTANCES_BYTES = 32 * 2**20
+#: Instances an ``--instances`` file may list (each gets its own env and one plan per planner).
+MAX_INSTANCES = 10_000
+#: Digits of a JSON integer beyond which it cannot be a float64 (about 1.8e308) and is not converted.
+MAX_INTEGER_DIGITS = 309
+
+
 class InputError(ValueError):
     """Bad command-line input: reported on stderr with exit status 2."""
+
+
+class LongInteger:
+    """A JSON integer of more than :data:`MAX_INTEGER_DIGITS` digits, left unconverted (converting thousands of digits
+    is slow and Python refuses it above 4,300) so that the field that holds it is refused by name.
+
+    :param digits: the integer as written in the file
+    """
+
+    def __init__(self, digits: str) -> None:
+        self.digits = len(digits.lstrip("-"))
+
+    def __repr__(self) -> str:
+        return f"<an integer of {self.digits} digits>"
+
+
+def json_integer(digits: str) -> int | LongInteger:
+    """A JSON integer as ``int``, or as a :class:`LongInteger` when no float64 could hold it."""
+    return LongInteger(digits) if len(digits.lstrip("-")) > MAX_INTEGER_DIGITS else int(digits)
 
 
 def read_instances(path: Path) -> list[dict[str, Any]]:
     """Parse and check an instances file; every problem names the instance index and the field.
 
-    :raises InputError: on a missing or unreadable file, bad JSON, or a bad instance
+    The file may hold at most :data:`MAX_INSTANCES_BYTES` bytes and :data:`MAX_INSTANCES` instances, checked before
+    any instance is converted (one more byte than allowed is read, so a device or a pipe is refused as quickly).
+
+    :raises InputError: on a missing, unreadable or too large file, bad JSON, or a bad instance
     """
+    from envs.params import real_array
+
     try:
-        data = json.loads(path.read_text())
+        with path.open("rb") as file:
+            text = file.read(MAX_INSTANCES_BYTES + 1)
     except OSError as error:
         raise InputError(f"--instances {str(path)!r}: cannot read it ({error.strerror})") from error
-    except json.JSONDecodeError as error:
+    if len(text) > MAX_INSTANCES_BYTES:
+        raise InputError(f"--instances {str(path)!r} is larger than {MAX_INSTANCES_BYTES // 2**20} MiB")
+    try:
+        data = json.loads(text, parse_int=json_integer)
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
         raise InputError(f"--instances {str(path)!r} is not JSON: {error}") from error
+    except RecursionError as error:  # the decoder recurses once per level of nesting
+        raise InputError(f"--instances {str(path)!r} nests its JSON too deeply for an instances file") from error
     if not isinstance(data, list) or not data:
         raise InputError(f"--instances {str(path)!r} must hold a non-empty JSON list of instance objects")
+    if len(data) > MAX_INSTANCES:
+        raise InputError(f"--instances {str(path)!r} lists {len(data)} instances, more than {MAX_INSTANCES}")
     instances = []
     for k, item in enumerate(data):
         where = f"instances[{k}]"
@@ -63,19 +103,16 @@ def read_instances(path: Path) -> list[dict[str, Any]]:
         missing = [key for key in INSTANCE_KEYS if key not in item]
         if unknown or missing:
             raise InputError(f"{where}: missing key(s) {missing}, unknown key(s) {unknown}")
-        try:
-            arrays = {key: np.asarray(item[key], dtype=np.float64) for key in INSTANCE_KEYS}
-        except (TypeError, ValueError) as error:
-            raise InputError(f"{where}: depot_xy, devices_xy and data_mb must be numbers ({error})") from error
+        try:  # strings and booleans are refused, not cast to numbers
+            arrays = {key: real_array(item[key], f"{where}.{key}") for key in INSTANCE_KEYS}
+        except ValueError as error:
+            raise InputError(str(error)) from error
         n = arrays["data_mb"].shape[0] if arrays["data_mb"].ndim == 1 else -1
         if arrays["devices_xy"].shape != (n, 2) or not 1 <= n <= MAX_DEVICES:
             raise InputError(
                 f"{where}: devices_xy must have shape (N, 2) and data_mb shape (N,) with 1 <= N <= {MAX_DEVICES}, got "
                 f"{arrays['devices_xy'].shape} and {arrays['data_mb'].shape}"
             )
-        for key, value in arrays.items():
-            if not np.isfinite(value).all():
-                raise InputError(f"{where}.{key} must be finite numbers")
         options = {key: item[key] for key in OPTIONAL_KEYS if key in item}
         for key, value in options.items():
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:

@@ -394,8 +394,11 @@ def run(args: argparse.Namespace) -> int:
     """Handler of ``armait train-planner``."""
     import sys
 
+    from envs.cli import check_output_folder
+
     try:
         recipe = get_recipe(args.recipe).with_overrides(args.set)
+        check_output_folder(args.out, "--out")  # before the reference solves and the model are built
         for name in ("timesteps", "chunk", "threads"):
             if getattr(args, name) < 1:
                 raise ValueError(f"--{name} must be >= 1, got {getattr(args, name)}")

@@ -52,6 +52,46 @@ OPTIONAL_KEYS = ("depot", "step", "action_mask")
 DEFAULT_MAX_STEPS = 1024
 
 
+class PairFeatures(NamedTuple):
+    """Per-(agent, stop) features ``x_mk`` (B, M, K, p) of ``node_state="pairs"``, kept in two factors: the stops'
+    own features, the same for every agent, and the agent-to-stop geometry. The (B, M, K, p) tensor itself is never
+    built: at training batch sizes its copies and skinny products cost most of the decoder's time.
+
+    :param stop: (B, K, q) the first q features of ``x_mk``, those of stop k alone
+    :param geometry: (B, M, K, 3) the last three: the offset from agent m to stop k (2) and their distance
+    """
+
+    stop: th.Tensor
+    geometry: th.Tensor
+
+    @property
+    def width(self) -> int:
+        """p, the number of features of ``x_mk``."""
+        return self.stop.shape[-1] + self.geometry.shape[-1]
+
+    @property
+    def offsets(self) -> th.Tensor:
+        """(B, M, K, 2) the offset from agent m to stop k."""
+        return self.geometry[..., :2]
+
+    def dense(self) -> th.Tensor:
+        """``x_mk`` as one (B, M, K, p) tensor."""
+        stop = self.stop.unsqueeze(1).expand(-1, self.geometry.shape[1], -1, -1)
+        return th.cat([stop, self.geometry], dim=-1)
+
+    def project(self, weight: th.Tensor) -> th.Tensor:
+        """``x_mk @ weight^T`` for a (c, p) weight: (B, M, K, c)."""
+        n_stop = self.stop.shape[-1]
+        return (self.stop @ weight[:, :n_stop].T).unsqueeze(1) + self.geometry @ weight[:, n_stop:].T
+
+    def attend(self, weights: th.Tensor) -> th.Tensor:
+        """``sum_k a_hmk x_mk`` for attention weights (B, H, M, K): (B, H, M, p)."""
+        batch, n_heads, n_agents, n_stops = weights.shape
+        stop = (weights.reshape(batch, n_heads * n_agents, n_stops) @ self.stop).view(batch, n_heads, n_agents, -1)
+        geometry = th.einsum("bhmk,bmkg->bhmg", weights, self.geometry)
+        return th.cat([stop, geometry], dim=-1)
+
+
 class MaitTokens(NamedTuple):
     """The extractor's token outputs.
 
@@ -63,7 +103,7 @@ class MaitTokens(NamedTuple):
     :param groups: the map from batch rows to the instances of ``stops`` (``node_state="mask"`` only)
     :param distances: (B, M, K) Euclidean distance from each agent to each stop, in the observation's position units
         (Dict observations with ``locate_agents`` or ``agent_distances``; otherwise None)
-    :param pairs: (B, M, K, p) the pair features of ``node_state="pairs"`` (otherwise None)
+    :param pairs: the pair features of ``node_state="pairs"`` (otherwise None)
     """
 
     stops: th.Tensor
@@ -72,7 +112,7 @@ class MaitTokens(NamedTuple):
     pooled: th.Tensor
     groups: InstanceGroups | None = None
     distances: th.Tensor | None = None
-    pairs: th.Tensor | None = None
+    pairs: PairFeatures | None = None
 
 
 class ParsedObservation(NamedTuple):
@@ -128,7 +168,7 @@ class DecoderLayer(nn.Module):
         stops: th.Tensor,
         groups: InstanceGroups,
         key_mask: th.Tensor,
-        pairs: th.Tensor | None = None,
+        pairs: PairFeatures | None = None,
     ) -> th.Tensor:
         """The same layer with per-instance stop tokens: their keys and values are computed once per instance.
 
@@ -136,7 +176,7 @@ class DecoderLayer(nn.Module):
         :param stops: (U, K, d) stop tokens of the distinct instances
         :param groups: the instance of each row
         :param key_mask: (B, M, K) bool, the stops each agent may attend to
-        :param pairs: (B, M, K, p) per-(agent, stop) features, for a layer built with ``pair_features = p``
+        :param pairs: per-(agent, stop) features, for a layer built with ``pair_features = p``
         :return: (B, M, d) updated agent tokens
         """
         batch, n_agents, d_model = agents.shape
@@ -153,15 +193,15 @@ class DecoderLayer(nn.Module):
         )
         stop_scores = stop_scores * scale
         if pairs is not None:
-            stop_scores = stop_scores + self.pair_bias(pairs).permute(0, 3, 1, 2)
-        stop_scores = stop_scores.masked_fill(~key_mask.unsqueeze(1), float("-inf"))
+            stop_scores = stop_scores + pairs.project(self.pair_bias.weight).permute(0, 3, 1, 2)
+        if not key_mask.all():  # a full pass over the scores, only where a stop is hidden (padding, an action mask)
+            stop_scores = stop_scores.masked_fill(~key_mask.unsqueeze(1), float("-inf"))
         weights = th.softmax(th.cat([stop_scores, q @ agent_k.transpose(-1, -2) * scale], dim=-1), dim=-1)
         n_stops = stops.shape[1]
         z = groups.apply(head_matmul, weights[..., :n_stops], stop_v, th.matmul)
         z = z + weights[..., n_stops:] @ agent_v
         if pairs is not None:
-            attended = th.einsum("bhmk,bmkp->bhmp", weights[..., :n_stops], pairs)
-            z = z + th.einsum("bhmp,hpd->bhmd", attended, self.pair_value)
+            z = z + th.einsum("bhmp,hpd->bhmd", pairs.attend(weights[..., :n_stops]), self.pair_value)
         agents = agents + self.out(z.transpose(1, 2).reshape(batch, n_agents, d_model))
         return agents + self.mlp(self.mlp_norm(agents))
 
@@ -461,14 +501,13 @@ class MaitExtractor(BaseFeaturesExtractor):
 
     def _pair_features(
         self, obs: ParsedObservation, stop_positions: th.Tensor, distances: th.Tensor | None
-    ) -> th.Tensor:
-        """Per-(agent, stop) features of ``node_state="pairs"``: (B, M, K, p), zero dynamic part on the depot."""
+    ) -> PairFeatures:
+        """Per-(agent, stop) features of ``node_state="pairs"``, zero dynamic part on the depot."""
         assert distances is not None
         dynamic = _pad_front(obs.nodes[..., self.embedding.static_node_features :], stop_positions.shape[1])
         dynamic = th.cat([dynamic, th.log(dynamic.clamp_min(PAIR_LOG_FLOOR))], dim=-1)
-        n_agents = obs.agents.shape[1]
         offsets = stop_positions.unsqueeze(1) - obs.agent_positions.unsqueeze(2)
-        return th.cat([dynamic.unsqueeze(1).expand(-1, n_agents, -1, -1), offsets, distances.unsqueeze(-1)], dim=-1)
+        return PairFeatures(dynamic, th.cat([offsets, distances.unsqueeze(-1)], dim=-1))
 
     def _static_stop_tokens(self, obs: ParsedObservation, rows: th.Tensor | None = None) -> th.Tensor:
         """Embedded static stop tokens (depot first, if any) of all rows or of ``rows``: (B or len(rows), K, d)."""

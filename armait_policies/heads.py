@@ -11,7 +11,7 @@ tokens; the policy builds it (see :class:`armait_policies.policies.MaitPolicy`).
 from __future__ import annotations
 
 import math
-from typing import TypeVar
+from typing import TYPE_CHECKING, TypeVar
 
 import torch as th
 from stable_baselines3.common.distributions import Distribution
@@ -19,6 +19,9 @@ from torch import nn
 from torch.nn import functional as F
 
 from armait_policies.grouped import InstanceGroups, transposed_product
+
+if TYPE_CHECKING:  # the extractor imports this module
+    from armait_policies.extractor import PairFeatures
 
 #: Logit given to masked stops: finite, so entropies stay free of ``0 * inf``; its probability underflows to 0.
 MASKED_LOGIT = -1e8
@@ -142,14 +145,14 @@ class OffsetHead(nn.Module):
         self.linear = nn.Linear(d_model, 2)
 
     def forward(
-        self, agents: th.Tensor, stops: th.Tensor, stop_mask: th.Tensor, groups: InstanceGroups, pairs: th.Tensor
+        self, agents: th.Tensor, stops: th.Tensor, stop_mask: th.Tensor, groups: InstanceGroups, pairs: PairFeatures
     ) -> th.Tensor:
         """
         :param agents: UAV tokens (B, M, d)
         :param stops: stop tokens of the distinct instances (U, K, d)
         :param stop_mask: (U, K) bool, True for real stops
         :param groups: the instance of each row
-        :param pairs: (B, M, K, p) pair features, ending with the offset (2) and the distance (1)
+        :param pairs: the pair features
         :return: the pre-tanh means (B, M, 2)
         """
         query = self.query(agents)
@@ -157,10 +160,10 @@ class OffsetHead(nn.Module):
         scores = groups.apply(
             lambda rows, keys: (rows.flatten(0, 1) @ keys.T).view(*rows.shape[:2], -1), query, key, transposed_product
         )
-        scores = scores / math.sqrt(query.shape[-1]) + self.pair_bias(pairs).squeeze(-1)
+        scores = scores / math.sqrt(query.shape[-1]) + pairs.project(self.pair_bias.weight).squeeze(-1)
         mask = groups.per_row(stop_mask).unsqueeze(1)
         weights = th.softmax(scores.masked_fill(~mask, float("-inf")), dim=-1)
-        attended = th.einsum("bmk,bmkc->bmc", weights, pairs[..., -3:-1])
+        attended = th.einsum("bmk,bmkc->bmc", weights, pairs.offsets)
         return self.gain * self.offset_scale * attended + self.linear(agents)
 
 

@@ -31,6 +31,35 @@ def atomic_write_bytes(path: Path, payload: bytes) -> None:
         raise
 
 
+def check_output_folder(folder: str | os.PathLike[str], option: str) -> Path:
+    """Refuse, before any work, an output folder that could not be made or written: an empty name (which would mean
+    the current folder), an existing file, a path under a file, a place without write permission.
+
+    The probe creates (and removes) a folder in the nearest existing folder on the way, the one test that holds for
+    every cause: permissions, a read-only file system, ``/proc``. Nothing is left behind.
+
+    :param folder: the folder; it need not exist.
+    :param option: the option that named it (``--out``), for the message.
+    :return: ``folder`` as a path.
+    :raises ValueError: naming the option, the path and what is wrong.
+    """
+    if not str(folder).strip():
+        raise ValueError(f"{option} is empty: name a folder")
+    path = Path(folder)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{option} {str(path)!r} exists and is not a folder")
+    existing = path.resolve()
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ValueError(f"{option} {str(path)!r} cannot be created: {str(existing)!r} is a file, not a folder")
+    try:
+        Path(tempfile.mkdtemp(prefix=".armait-write-test.", dir=existing)).rmdir()
+    except OSError as error:
+        raise ValueError(f"{option} {str(path)!r} is not writable: {error.strerror or error} ({existing})") from None
+    return path
+
+
 def current_umask() -> int:
     """The process's umask (reading it means setting it, so it is set straight back)."""
     mask = os.umask(0o022)

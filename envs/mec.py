@@ -28,7 +28,7 @@ from envs.mec_model import (
     propulsion_power,
     slot_costs,
 )
-from envs.params import MAX_SLOTS, MAX_UAVS, MAX_UES, Param, instance_arrays, resolve_params
+from envs.params import MAX_SLOTS, MAX_UAVS, MAX_UES, Param, instance_arrays, real_array, resolve_params
 
 INSTANCE_KEYS = ("ue_xy", "uav_xy", "task_kb", "task_cycles")
 BOUNDARY_TOLERANCE_M = 1e-3
@@ -62,11 +62,11 @@ class UavMecEnv(ArmaitEnv):
        ``ue_xy`` (N, 2) and ``uav_xy`` (M, 2) in metres, ``task_kb`` and ``task_cycles`` (n_slots, N), with any
        1 <= N <= ``max_ues`` (``n_ues`` is the N of random instances; ``env.n_ues`` is the current episode's).
     3. Headings are in [-pi, pi] (the paper writes [0, 2 pi], the same directions). Actions outside the Box are
-       clipped to it; a non-finite action raises ``ValueError``. Constants whose combination overflows (a local
-       energy, rate, reward or propulsion power that is not finite) raise ``ValueError`` naming them at
-       construction (:func:`envs.mec_model.check_finite_model`), an instance whose tasks overflow at ``reset``, and
-       a slot whose reward is not finite at ``step``. Counts are bounded by ``envs.params.MAX_UES``, ``MAX_UAVS``
-       and ``MAX_SLOTS``.
+       clipped to it; a non-finite, complex, boolean or text action raises ``ValueError``. Constants whose
+       combination overflows (a local energy, rate, reward or propulsion power that is not finite) raise
+       ``ValueError`` naming them at construction (:func:`envs.mec_model.check_finite_model`), an instance whose
+       tasks overflow at ``reset``, and a slot whose reward is not finite at ``step``. Counts are bounded by
+       ``envs.params.MAX_UES``, ``MAX_UAVS`` and ``MAX_SLOTS``.
     4. A move that would leave [0, X^max] x [0, Y^max] (eqs. 7-8) is not applied: the UAV hovers for that slot,
        the violation is counted, and eq. (40)'s penalty p is charged once in any slot with a violation (the
        paper only gives p; rejecting the move follows its TCCN companion paper). Overshoots below 1 mm (float32
@@ -413,11 +413,9 @@ class UavMecEnv(ArmaitEnv):
 
     def _move(self, action: Any) -> int:
         """Apply eqs. (5)-(9) and (51)-(52) in place; return the number of rejected (out-of-area) moves."""
-        action = np.asarray(action, dtype=np.float64)
+        action = real_array(action, "action")  # complex, boolean or text entries are refused, not cast
         if action.shape != (self.n_uavs, 2):
             raise ValueError(f"action must have shape ({self.n_uavs}, 2), got {action.shape}")
-        if not np.all(np.isfinite(action)):
-            raise ValueError(f"action must be finite, got {action.tolist()}")
         heading, distance = np.clip(action, self._action_low, self._action_high).T
         target = self._uav_xy + distance[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=1)  # eqs. (5)-(6)
         inside = ((target >= -BOUNDARY_TOLERANCE_M) & (target <= self.area + BOUNDARY_TOLERANCE_M)).all(axis=1)

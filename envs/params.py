@@ -128,8 +128,40 @@ def check_keys(kind: str, given: Iterable[str], allowed: Iterable[str]) -> None:
         raise ValueError(f"unknown {kind} key(s) {unknown}; allowed: {sorted(allowed)}")
 
 
+def real_array(value: Any, name: str) -> np.ndarray:
+    """``value`` as a float64 array of finite real numbers.
+
+    :param value: an array or a nested sequence of numbers
+    :param name: how the error names the value (``instance['data_mb']``, ``action``)
+    :raises ValueError: naming ``name``, for complex, boolean, text or non-finite entries or a ragged nesting
+    """
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError) as error:  # ragged nesting
+        raise ValueError(f"{name} must be a numeric array: {error}") from None
+    # Casting to float64 would silently drop an imaginary part or parse strings and booleans as numbers.
+    if raw.dtype.kind == "c":
+        raise ValueError(f"{name} must be real, got complex dtype {raw.dtype}")
+    if raw.dtype.kind not in _NUMERIC_KINDS:
+        raise ValueError(f"{name} must be a numeric array, got dtype {raw.dtype}")
+    # A sequence that mixes booleans with numbers is already cast to numbers (``[True, 2.0]`` is ``[1.0, 2.0]``), so
+    # its elements are looked at as they were given.
+    elements = raw if raw.dtype.kind == "O" or isinstance(value, np.ndarray) else np.asarray(value, dtype=object)
+    if elements.dtype.kind == "O":
+        for element in elements.reshape(-1):  # not .flat, which stops at 32 dimensions
+            if isinstance(element, (bool, np.bool_)) or not isinstance(element, numbers.Real):
+                raise ValueError(f"{name} must hold real numbers only, got {element!r}")
+    try:
+        array = np.array(raw, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError) as error:  # an integer beyond float64's range overflows
+        raise ValueError(f"{name} must be a numeric array: {error}") from None
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite")
+    return array
+
+
 def instance_arrays(instance: Any, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
-    """The float64 arrays of an explicit instance mapping holding exactly ``keys``, each finite.
+    """The float64 arrays of an explicit instance mapping holding exactly ``keys``, each finite (:func:`real_array`).
 
     Shapes and ranges are the env's to check; this is the part every env shares.
 
@@ -141,25 +173,4 @@ def instance_arrays(instance: Any, keys: tuple[str, ...]) -> dict[str, np.ndarra
     missing = [key for key in keys if key not in instance]
     if missing:
         raise ValueError(f"instance is missing key(s) {missing}; required: {list(keys)}")
-    arrays = {}
-    for key in keys:
-        try:
-            raw = np.asarray(instance[key])
-        except (TypeError, ValueError) as error:  # ragged nesting
-            raise ValueError(f"instance[{key!r}] must be a numeric array: {error}") from None
-        # Casting to float64 would silently drop an imaginary part or parse strings and booleans as numbers.
-        if raw.dtype.kind == "c":
-            raise ValueError(f"instance[{key!r}] must be real, got complex dtype {raw.dtype}")
-        if raw.dtype.kind not in _NUMERIC_KINDS:
-            raise ValueError(f"instance[{key!r}] must be a numeric array, got dtype {raw.dtype}")
-        if raw.dtype.kind == "O":
-            for value in raw.flat:
-                if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-                    raise ValueError(f"instance[{key!r}] must hold real numbers only, got {value!r}")
-        try:
-            arrays[key] = np.array(raw, dtype=np.float64)
-        except (TypeError, ValueError) as error:
-            raise ValueError(f"instance[{key!r}] must be a numeric array: {error}") from None
-        if not np.all(np.isfinite(arrays[key])):
-            raise ValueError(f"instance[{key!r}] must be finite")
-    return arrays
+    return {key: real_array(instance[key], f"instance[{key!r}]") for key in keys}

@@ -110,9 +110,16 @@ def _answer(questions: list[Question], ask: AskFn | None) -> dict[str, Any]:
 
 def _resolve_choices(query: Any, overrides: dict[str, Any], ask: AskFn | None) -> dict[str, Any]:
     """Scenario and objective: from the mission, ``overrides``, or the user."""
-    # --set has the last word, and is always taken out of the overrides: they are env parameters from here on.
+    # --set fills what the mission does not say (a contradiction is refused), and is always taken out of the
+    # overrides: they are env parameters from here on.
     stated = {"scenario": query.scenario, "objective": query.objective}
     choices = {name: overrides.pop(name, None) or stated[name] for name in stated}
+    for name, value in choices.items():
+        if stated[name] is not None and value != stated[name]:
+            raise MissionError(
+                f"--set {name}={value} contradicts the mission, which reads as {name} {stated[name]!r} "
+                f"({query.sources.get(name, '')!r}): change the mission or drop the --set"
+            )
     questions = []
     if choices["scenario"] is None:
         questions.append(_choice_question("scenario", SCENARIOS, "Which scenario is this mission"))
@@ -149,6 +156,24 @@ def _battery_from_energy(
     words = query.sources.get("uav_energy_j", "")
     query.notes.append(f"battery {words!r} = {given['battery_mah']:g} mAh at {volts:g} V (the env's battery_v)")
     return [{"field": "uav_energy_j", "env_param": "battery_mah", "value": given["battery_mah"], "words": words}]
+
+
+def _check_collectable(given: Mapping[str, Any], read: list[dict[str, Any]]) -> None:
+    """Refuse a mission whose devices hold more data than a UAV can store: a device's data is collected whole
+    (the env masks a device whose data does not fit), so such a device could never be collected.
+
+    :param given: the env parameters known so far.
+    :param read: where each came from (``words``: the mission's words or ``--set``).
+    :raises MissionError: naming both values and the words they came from.
+    """
+    if not {"storage_mb", "data_mb_high"} <= set(given) or given["data_mb_high"] <= given["storage_mb"]:
+        return
+    words = {item["env_param"]: item["words"] for item in read}
+    raise MissionError(
+        f"the mission contradicts itself: a device holds up to {float(given['data_mb_high']):g} MB of data "
+        f"({words.get('data_mb_high', 'your answer')!r}) but a UAV stores only {float(given['storage_mb']):g} MB "
+        f"({words.get('storage_mb', 'your answer')!r}), so that device's data could never be collected"
+    )
 
 
 def clarify(
@@ -207,6 +232,10 @@ def clarify(
                 }
             )
     read.extend(_battery_from_energy(query, fields, params, given))
+    # the sides of the area come in as area_m (noted when they differ) and an energy as the battery (noted above)
+    unused = set(query.values) - {name for name, param in fields.items() if param in params}
+    for name in sorted(unused - {"area_width_m", "area_height_m", "uav_energy_j"}):
+        query.notes.append(f"{query.sources.get(name, name)!r} is not used: {card.env_id} has no parameter for it")
     unclear: dict[str, str] = {}
     for issue in query.issues:
         env_param = fields.get(issue.field)
@@ -215,12 +244,22 @@ def clarify(
         elif issue.field not in ("objective", "scenario"):
             query.notes.append(f"not used ({issue.field} is no parameter of {card.env_id}): {issue.message}")
     for name, value in overrides.items():
+        if name in given and float(given[name]) != float(value):
+            # --set fills what the mission leaves out or unclear; silently winning over it would plan a mission
+            # other than the one written (and spec.yaml's mission text would still say the other value)
+            words = next(item["words"] for item in read if item["env_param"] == name)
+            raise MissionError(
+                f"--set {name}={float(value):g} contradicts the mission's {words!r} ({name}={float(given[name]):g}): "
+                f"change the mission or drop the --set"
+            )
         given[name] = value
         read.append({"field": name, "env_param": name, "value": value, "words": "--set"})
+    _check_collectable(given, read)  # before anyone is asked for what cannot help
     missing = [name for name in scenario["critical"] if name not in given and name not in unclear]
     questions = [_param_question(params[name], card.env_id, message) for name, message in unclear.items()]
     questions += [_param_question(params[name], card.env_id) for name in missing]
     given.update(_answer(questions, ask))
+    _check_collectable(given, read)
     try:
         for name, value in given.items():
             if params[name].integer and float(value).is_integer():

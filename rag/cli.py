@@ -26,7 +26,7 @@ import yaml
 # Both are leaf modules (no import of rag or the application), so rag stays below the application layer.
 from armait.redact import redact_text, redact_url
 from armait.zoo.hyperparams import check_literal
-from envs.cli import current_umask
+from envs.cli import check_output_folder, current_umask
 from rag.mission import MissionError, to_number, validate_mission
 from rag.session import Question
 
@@ -113,27 +113,20 @@ def prompt_user(questions: list[Question]) -> dict[str, str]:
     return answers
 
 
-def _check_output(folder: Path, force: bool) -> None:
-    """Refuse an output folder the plan could not be written to, before planning starts.
+def _check_output(output: str, force: bool) -> Path:
+    """Refuse an output folder the plan could not be written to, or would overwrite without ``force``, before
+    planning starts (:func:`envs.cli.check_output_folder`).
 
-    The probe creates (and removes) a folder where the staging folder will go, which is the one test that holds for
-    every cause: permissions, a read-only file system, a parent that is a file, ``/proc``.
+    :param output: the ``-o/--output`` value.
+    :param force: whether existing plan files may be overwritten.
+    :return: the folder.
+    :raises ValueError: naming the folder and what is wrong.
     """
-    if folder.exists() and not folder.is_dir():
-        raise ValueError(f"output {str(folder)!r} exists and is not a folder")
+    folder = check_output_folder(output, "-o/--output")
     clashes = [name for name in OUTPUT_FILES if (folder / name).exists()]
     if clashes and not force:
         raise ValueError(f"output folder {str(folder)!r} already holds {clashes}; pass --force to overwrite")
-    existing = folder.resolve()
-    while not existing.exists():
-        existing = existing.parent
-    if not existing.is_dir():
-        raise ValueError(f"output {str(folder)!r} cannot be created: {str(existing)!r} is a file")
-    probe_in = existing if existing == folder.resolve() else existing
-    try:
-        Path(tempfile.mkdtemp(prefix=".armait-write-test.", dir=probe_in)).rmdir()
-    except OSError as error:
-        raise ValueError(f"output {str(folder)!r} is not writable: {error.strerror or error} ({probe_in})") from None
+    return folder
 
 
 def write_outputs(folder: Path, texts: dict[str, str]) -> None:
@@ -168,6 +161,16 @@ def render_outputs(result: Any) -> dict[str, str]:
     return {"spec.yaml": spec_text, "hyperparams.yml": text, "trace.json": json.dumps(result.trace, indent=2) + "\n"}
 
 
+def mission_notes(trace: dict[str, Any]) -> list[str]:
+    """What the mission reader read differently from the words (a thousands separator, a non-square area) or did not
+    use (a percentage, a value no parameter takes): the commands print these, so nothing is dropped unseen.
+
+    :param trace: a plan's trace (``trace.json``).
+    :return: the notes, in the order they were made.
+    """
+    return list(trace.get("structured_query", {}).get("notes", []))
+
+
 def _fail(code: int, message: str, command: str = "plan") -> int:
     # errors of the Qdrant client or an LLM endpoint may quote its URL, password included
     print(f"armait {command}: error: {redact_text(message)}", file=sys.stderr)
@@ -197,8 +200,7 @@ def run_plan(args: argparse.Namespace) -> int:
         overrides = _parse_sets(args.set or [])
         _check_store(args.qdrant_url, args.collection)
         check_qdrant_path(args.qdrant_path)
-        output = Path(args.output)
-        _check_output(output, args.force)
+        output = _check_output(args.output, args.force)
         from rag.llm import LLMConfig
 
         llm = LLMConfig.from_env(args.llm_url, args.llm_model, timeout_s=args.llm_timeout, seed=args.seed)
@@ -246,6 +248,8 @@ def run_plan(args: argparse.Namespace) -> int:
         f"{spec.model.head} head, T-GRPO G={spec.training.group_size}; "
         f"{result.trace['rounds']} round(s); wrote {', '.join(OUTPUT_FILES)} to {output}"
     )
+    for note in mission_notes(result.trace):
+        print(f"note: {note}")
     return 0
 
 

@@ -1,18 +1,22 @@
 """Mission intake (Algorithm 1, lines 1-2): validate the plain-language mission, parse it into a structured query and
 rewrite it in the paper's query form.
 
-The reader never guesses. It finds every number in the text (digits, ``1,000``, ``2 × 10^9``, ``1e6``, ``10k``,
-number words such as "three" or "two hundred and fifty"), reads its unit (m, km, MB, GB, KB, mAh, Ah, Wh, kWh, J,
-V, m/s, km/h, cycles, km²) or the thing it counts (drones, UAVs, quadcopters; sensors, IoT devices, nodes; users,
-UEs; time slots), and assigns it to a canonical field from the words around it ("a 400 m square", "2 km by 2 km",
-"each drone can carry 200 MB"). A count noun the word lists do not know ("120 smart meters") is matched by meaning
-against each field's description with the shipped MiniLM sentence embedding, and used only when the match is clear.
+The reader never guesses. It finds every number in the text (digits, ``1,000``, ``1.000.000``, ``2 × 10^9``,
+``1e6``, ``10k``, number words such as "three" or "two hundred and fifty"), reads its unit (m, km, MB, GB, KB, mAh,
+Ah, Wh, kWh, J, V, m/s, km/h, cycles, km²) or the thing it counts (drones, UAVs, quadcopters; sensors, IoT devices,
+nodes; users, UEs; time slots), and assigns it to a canonical field from the words around it ("a 400 m square",
+"2 km by 2 km", "each drone can carry 200 MB"). A count noun the word lists do not know ("120 smart meters") is
+matched by meaning against each field's description with the shipped MiniLM sentence embedding, and used only when the
+match is clear. A count written ``1.000`` is one thousand (a European thousands separator: nobody writes one drone as
+``1.000``); any other quantity written so (``2.500 MB``, a last digit 0) could be either reading and is asked about.
 
 A value the text states but that cannot be planned with is an :class:`Issue`, never rewritten: a negative, zero,
-fractional or exponent-form count, a value above its bound (:data:`rag.spec.COUNT_BOUNDS`,
-:data:`rag.spec.MISSION_BOUNDS`), a quantity stated twice with different values, an area given as one length. The
-clarification step turns each issue into a question (or, non-interactive, an exit-2 finding). Every value taken from
-the text is kept with the words it came from (:attr:`StructuredQuery.sources`), which the trace lists.
+fractional or exponent-form count, a count given as a range ("between 3 and 5 UAVs"), a value above its bound
+(:data:`rag.spec.COUNT_BOUNDS`, :data:`rag.spec.MISSION_BOUNDS`), a quantity stated twice with different values, an
+area given as one length. The clarification step turns each issue into a question (or, non-interactive, an exit-2
+finding). A mission that contradicts itself (a device holding more data than a UAV can store) is refused. Every value
+taken from the text is kept with the words it came from (:attr:`StructuredQuery.sources`), which the trace lists; what
+the reader saw but did not use is a note (:attr:`StructuredQuery.notes`), which the commands print.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ import functools
 import math
 import re
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 from rag.spec import COUNT_BOUNDS, MISSION_BOUNDS
@@ -109,7 +113,8 @@ _POW = r"(?<![\d.])10\s*(?:\^|\*\*)\s*\{?[-+]?\d+\}?"
 _NUMBER = re.compile(
     rf"(?P<sign>(?<![\w.)])-(?=\d)|\bminus\s+|\bnegative\s+)?"
     rf"(?:(?P<sci>{_SCI})|(?P<pow>{_POW})|(?P<e>\d+(?:\.\d+)?e[-+]?\d+)"
-    rf"|(?P<comma>\d{{1,3}}(?:,\d{{3}})+(?:\.\d+)?)|(?P<plain>\d+(?:\.\d+)?)(?P<k>k(?![a-z/²2]))?|(?P<words>{_WORDS}))",
+    rf"|(?P<comma>\d{{1,3}}(?:,\d{{3}})+(?:\.\d+)?)|(?P<dots>[1-9]\d{{0,2}}(?:\.\d{{3}})+(?!\d|[.,]\d))"
+    rf"|(?P<plain>\d+(?:\.\d+)?)(?P<k>k(?![a-z/²2]))?|(?P<words>{_WORDS}))",
 )
 #: Kept for callers that build patterns from it: a number as the reader accepts it.
 NUM = rf"(?:{_SCI}|{_POW}|\d{{1,3}}(?:,\d{{3}})+|\d+(?:\.\d+)?(?:[eE][-+]?\d+)?|{_NUMBER_WORD})"
@@ -146,6 +151,8 @@ _NODE = r"(?:nodes?|devices?|ground\s+devices?|ground\s+nodes?|terminals?|ground
 _SLOT = r"(?:time[\s-]+slots?|timeslots?|slots?|time[\s-]*steps?|decision\s+steps?|decision\s+epochs?)"
 #: Count nouns by kind, most specific first (a "mobile device" is a user, a "sensor node" an IoT device).
 _COUNT_NOUNS = (("uav", _UAV), ("ue", _UE), ("iot", _IOT), ("node", _NODE), ("slot", _SLOT), ("task", r"tasks?"))
+#: The field each kind of count fills (tasks only as a limit, see :meth:`_Reader.count_field`).
+_COUNT_FIELDS = {"uav": "n_uavs", "ue": "n_nodes", "iot": "n_nodes", "node": "n_nodes", "slot": "n_slots"}
 #: Words that may stand between a count and its noun ("4 identical rotary-wing UAVs", "500 randomly deployed ...").
 _STOP = r"(?:of|to|in|with|and|or|for|from|at|on|by|per|each|the|a|an|is|are|that|which|over|under|within|than)"
 _ADJ = rf"(?:(?!{_STOP}\b)[a-z][a-z-]*\s+){{0,3}}?"
@@ -192,7 +199,8 @@ _STORAGE_WORDS = re.compile(
 )
 _DEVICE_DATA_WORDS = re.compile(
     r"\b(?:each|every|per)\s+(?:iot\s*)?(?:device|sensor|node|iotd|ue|user|meter)s?\b|\bgenerat\w*|\bproduc\w*|"
-    r"\bupload\w*|\bdata\s+(?:volume|size|amount)s?\b|\bcollected\s+by\s+each\b|\breadings?\b|\bamount\s+of\s+data\b"
+    r"\bupload\w*|\bdata\s+(?:volume|size|amount)s?\b|\bcollected\s+by\s+each\b|\breadings?\b|\bamount\s+of\s+data\b|"
+    r"\bdata\s+(?:each|apiece)\b"
 )
 _HEIGHT_BEFORE = re.compile(
     r"(?:altitude|height|elevation|fl(?:y|ies|ying|ight\s+level)\s+(?:at|@)|hover\w*\s+at|cruis\w*\s+at|"
@@ -279,6 +287,9 @@ class _Number:
     exponent: bool
     negative: bool
     words: bool
+    #: ``1.000`` or ``2.500`` read with a thousands separator, where that reading is as likely as the decimal one in
+    #: ``value`` (see :func:`_number_of`)
+    thousands: float | None = None
 
 
 def _words_value(text: str) -> float:
@@ -321,6 +332,7 @@ def to_number(text: str) -> float:
 def _number_of(match: re.Match[str]) -> _Number:
     groups = match.groupdict()
     exponent = False
+    thousands = None
     if groups["sci"]:
         mantissa, power = re.fullmatch(
             r"(\d+(?:\.\d+)?)\s*(?:x|\*|\\times)\s*10\s*(?:\^|\*\*)\s*\{?([-+]?\d+)\}?", groups["sci"]
@@ -333,6 +345,15 @@ def _number_of(match: re.Match[str]) -> _Number:
         value, exponent = float(groups["e"]), True
     elif groups["comma"]:
         value = float(groups["comma"].replace(",", ""))
+    elif groups["dots"]:
+        grouped = float(groups["dots"].replace(".", ""))
+        if groups["dots"].count(".") > 1:  # "1.000.000": only a thousands separator repeats
+            value = grouped
+        else:
+            value = float(groups["dots"])
+            # "1.000", "2.500": a decimal rarely ends in a zero, a European thousand always may; the reader decides
+            # (a count) or asks. "28.305" stays a decimal (and a count so written is not whole: asked too).
+            thousands = grouped if groups["dots"].endswith("0") else None
     elif groups["plain"]:
         value = float(groups["plain"]) * (1000.0 if groups["k"] else 1.0)
     else:
@@ -346,6 +367,7 @@ def _number_of(match: re.Match[str]) -> _Number:
         exponent=exponent,
         negative=negative,
         words=bool(groups["words"]),
+        thousands=thousands,
     )
 
 
@@ -479,6 +501,11 @@ class _Reader:
             return f"{number.text.strip()!r} is a count in exponent form"
         if count and not float(number.value).is_integer():
             return f"{number.text.strip()!r} is not a whole number"
+        if number.thousands is not None:
+            return (
+                f"{number.text.strip()!r} could be {number.value:g} or {number.thousands:g} (a thousands separator): "
+                f"write {number.value:g} or {number.thousands:g}"
+            )
         return None
 
     def bound_problem(self, name: str, value: float) -> str | None:
@@ -545,13 +572,15 @@ class _Reader:
             )
             if not link:
                 continue
+            head = self.head(first, 30)
+            if link.group(0).strip() == "and" and not re.search(r"\bbetween\s*$", head):
+                continue
+            if not link.group(1) and self.read_count_range(first, second, head):
+                continue
             if link.group(0).strip() in ("or",):
                 continue
             data, cycles = _DATA.match(self.low, second.end), _CYCLES.match(self.low, second.end)
             if data is None and cycles is None:
-                continue
-            head = self.head(first, 30)
-            if link.group(0).strip() in ("and",) and not re.search(r"\bbetween\s*$", head):
                 continue
             end = (data or cycles).end()
             lead = re.search(r"(?:between|from)\s*$", head)
@@ -582,6 +611,19 @@ class _Reader:
             self.put(names[0], low_value, words, problem)
             self.put(names[1], high_value, words, problem)
             self.used.update((first.start, second.start))
+
+    def read_count_range(self, first: _Number, second: _Number, head: str) -> bool:
+        """A count given as a range ("between 3 and 5 UAVs", "3-5 drones", "3 or 4 UAVs"): an issue of its field,
+        never the upper end; return whether it was one."""
+        kind, match = self.count_noun(second)
+        name = None if kind is None else self.count_field(kind, second)
+        if name is None or match is None:
+            return False
+        lead = re.search(r"(?:between|from)\s*$", head)
+        words = self.words(first.start - (len(lead.group(0)) if lead else 0), second.end + match.end())
+        self.put(name, 0.0, words, f"{words!r} gives a range: say how many")
+        self.used.update((first.start, second.start))
+        return True
 
     def read_single(self, number: _Number) -> None:
         at = number.end
@@ -630,8 +672,13 @@ class _Reader:
         if unit.startswith("k"):
             self.notes.append(f"{words!r} is not used (a single task size; give a range 'between A and B KB')")
             return
-        if _STORAGE_WORDS.search(clause) and not _DEVICE_DATA_WORDS.search(clause):
+        device_data = _DEVICE_DATA_WORDS.search(clause)
+        if _STORAGE_WORDS.search(clause) and not device_data:
             self.add("storage_mb", number, number.value * _DATA_MB[unit], words)
+            return
+        if device_data:  # "each device holds 500 MB of data": every device holds that much, a range of one value
+            for name in ("data_mb_low", "data_mb_high"):
+                self.add(name, number, number.value * _DATA_MB[unit], words)
             return
         self.notes.append(f"{words!r} is not used: it does not say it is the UAV storage or the device data range")
 
@@ -657,11 +704,10 @@ class _Reader:
         else:
             self.notes.append(f"{words!r} is not used: it does not say what the length is")
 
-    def read_count(self, number: _Number) -> None:
+    def count_noun(self, number: _Number) -> tuple[str | None, re.Match[str] | None]:
+        """The kind of thing ``number`` counts by the word lists (:data:`_COUNT_NOUNS`) and the match of its noun."""
         rest = self.low[number.end :]
-        if _NOT_COUNTED.match(rest.lstrip(" -")):
-            return
-        kind, match = next(
+        return next(
             (
                 (name, found)
                 for name, noun in _COUNT_NOUNS
@@ -669,20 +715,37 @@ class _Reader:
             ),
             (None, None),
         )
+
+    def count_field(self, kind: str, number: _Number) -> str | None:
+        """The field a count of ``kind`` fills (tasks only as a limit: "at most 5 tasks"), or ``None``."""
+        if kind == "task":
+            return "max_tasks_per_uav" if _TASKS_BEFORE.search(self.head(number, 30)) else None
+        return _COUNT_FIELDS.get(kind)
+
+    def read_count(self, number: _Number) -> None:
+        rest = self.low[number.end :]
+        if share := re.match(r"\s*(?:%|per\s*cent\b)", rest):
+            # a share (a collection target, a battery level) sets no parameter of the envs: say so, never drop it
+            words = self.words(number.start, number.end + share.end())
+            self.notes.append(f"{words!r} is not used: no parameter of the planner takes a percentage")
+            return
+        if _NOT_COUNTED.match(rest.lstrip(" -")):
+            return
+        kind, match = self.count_noun(number)
         if match is None:
             kind, match = self.semantic_kind(number)
             if kind is None or match is None:
                 return
         words = self.words(number.start, number.end + match.end())
-        if kind == "uav":
-            self.add("n_uavs", number, number.value, words, count=True)
-        elif kind in ("iot", "ue", "node"):
+        name = self.count_field(kind, number)
+        if name is None:
+            return
+        if number.thousands is not None:  # "1.000 IoT devices": a count is never the decimal 1.000
+            self.notes.append(f"{words!r} is read as {number.thousands:g} (a thousands separator)")
+            number = replace(number, value=number.thousands, thousands=None)
+        if name == "n_nodes":
             self.node_kinds.append(kind)
-            self.add("n_nodes", number, number.value, words, count=True)
-        elif kind == "slot":
-            self.add("n_slots", number, number.value, words, count=True)
-        elif kind == "task" and _TASKS_BEFORE.search(self.head(number, 30)):
-            self.add("max_tasks_per_uav", number, number.value, words, count=True)
+        self.add(name, number, number.value, words, count=True)
 
     def semantic_kind(self, number: _Number) -> tuple[str | None, re.Match[str] | None]:
         """The kind of an unknown count noun by meaning (``None`` without an embedder or a clear match)."""

@@ -29,6 +29,10 @@ Number = StrictInt | StrictFloat
 #: - ``n_envs`` 4096, ``batch_size`` 1e6, ``n_steps`` 1e6, ``n_epochs`` 1000, ``n_timesteps`` 1e10: a few orders
 #:   above any recipe of the project (``armait/zoo_configs/``), well below what exhausts a machine.
 #: - ``group_size`` 1024 and ``max_tasks_per_uav``/``v_max`` 5000 for the same reasons.
+#: - MAIT's sizes: ``n_layers`` and ``n_decoder_layers`` 48, ``d_model`` 1024, ``n_heads`` 64 (the paper's deepest
+#:   stack has 15 layers, the shipped planners 6 at width 128); 48 layers at width 1024 are about 600M parameters,
+#:   some 10 GB with Adam's state, the most one machine trains. ``max_steps`` (rows of the temporal table) 1e6, as
+#:   ``n_steps``.
 COUNT_BOUNDS: dict[str, int] = {
     "n_devices": 5000,
     "max_devices": 5000,
@@ -45,6 +49,11 @@ COUNT_BOUNDS: dict[str, int] = {
     "n_epochs": 1000,
     "n_steps": 10**6,
     "group_size": 1024,
+    "n_layers": 48,
+    "n_decoder_layers": 48,
+    "d_model": 1024,
+    "n_heads": 64,
+    "max_steps": 10**6,
 }
 
 #: Plausibility bounds of the physical quantities a mission states (canonical units of :data:`rag.mission.FIELDS`):
@@ -134,11 +143,11 @@ class ModelSpec(_Strict):
 
     policy: Literal["MaitPolicy"] = "MaitPolicy"
     head: Literal["discrete_masked", "continuous_tanh"]
-    n_layers: StrictInt = Field(ge=1, le=64)
+    n_layers: StrictInt = Field(ge=1, le=COUNT_BOUNDS["n_layers"])
     attention_ratio: Number = Field(ge=0.0, le=1.0)
-    d_model: StrictInt = Field(ge=8, le=4096)
-    n_heads: StrictInt = Field(ge=1, le=64)
-    n_decoder_layers: StrictInt | None = Field(default=None, ge=0, le=64)
+    d_model: StrictInt = Field(ge=8, le=COUNT_BOUNDS["d_model"])
+    n_heads: StrictInt = Field(ge=1, le=COUNT_BOUNDS["n_heads"])
+    n_decoder_layers: StrictInt | None = Field(default=None, ge=0, le=COUNT_BOUNDS["n_decoder_layers"])
     extractor_kwargs: ExtractorSpec | None = None
     encoder: Literal["mait"] = "mait"
     order: Literal["hilbert", "none", "random"] = "hilbert"

@@ -83,3 +83,82 @@ def test_console_script_enjoy_without_a_run_has_no_traceback(tmp_path: Path) -> 
     assert result.returncode == 2, result.stderr
     assert result.stderr.startswith("armait enjoy: error: no run of tgrpo"), result.stderr
     assert "Traceback" not in result.stderr and result.stdout == ""
+
+
+# ------------------------------------------------------------------ issue 26: refused up front, one line each
+def error_line(capsys: pytest.CaptureFixture[str], command: str) -> str:
+    """The one stderr line of a refused ``armait <command>``, checked to have the error form."""
+    err = capsys.readouterr().err
+    assert err.startswith(f"armait {command}: error: ") and len(err.splitlines()) == 1, err
+    assert "Traceback" not in err and "unexpected" not in err, err
+    return err
+
+
+def test_ctrl_c_while_the_commands_load_is_no_traceback(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    def interrupted() -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("armait.cli.build_parser", interrupted)
+    assert main(["plan", "x"]) == 130  # before: a KeyboardInterrupt traceback
+    assert capsys.readouterr().err == "armait: interrupted\n"
+
+
+@pytest.mark.parametrize(
+    ("assignment", "words"),
+    [
+        ("policy.n_layers=100000", "--set policy.n_layers=100000 is above its upper bound 48"),
+        ("policy.d_model=1000000", "--set policy.d_model=1000000 is above its upper bound 1024"),
+        ("policy.n_layers=0", "--set policy.n_layers must be an integer >= 1"),
+        ("tgrpo.n_epochs=1000000000", "--set tgrpo.n_epochs=1000000000 is above its upper bound 1000"),
+        ("tgrpo.bogus=1", "--set 'tgrpo.bogus': unknown tgrpo key"),
+        ("env.n_devices=99999", "--set env.n_devices=99999 is above its upper bound 5000"),
+    ],
+)
+def test_train_planner_refuses_a_bad_set_before_building_anything(
+    assignment: str, words: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "run"
+    # before: 100,000 layers reached 15 GB and still ran at 120 s; the others ended in "unexpected ..."
+    assert main(["train-planner", "--recipe", "dc50-l6", "--out", str(out), "--set", assignment]) == 2
+    assert words in error_line(capsys, "train-planner")
+    assert not out.exists()
+
+
+def test_train_planner_refuses_an_out_under_a_file_first(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "a-file").write_text("")
+    out = tmp_path / "a-file" / "run"
+    assert main(["train-planner", "--recipe", "dc50-l6", "--out", str(out), "--timesteps", "1"]) == 2
+    assert "is a file, not a folder" in error_line(capsys, "train-planner")  # before: "File exists" after PyVRP
+
+
+def test_reproduce_refuses_a_seed_numpy_cannot_take(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["reproduce", "table5", "--dry-run", "--out", str(tmp_path / "r"), "--seeds", "99999999999999999999999"]
+    assert main(argv) == 2  # before: accepted, and the run failed naming no option
+    assert "--seeds must be distinct integers in [0, 2^32 - 1]" in error_line(capsys, "reproduce")
+
+
+def test_tune_refuses_no_trials(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["tune", "--env", "armait/UavMec-v0", "--n-trials", "0", "-f", str(tmp_path / "logs")]) == 2
+    assert "--n-trials must be >= 1, got 0" in error_line(capsys, "tune")  # before: exit 0, an empty report
+
+
+@pytest.mark.parametrize(
+    ("storage", "words"),
+    [
+        ("postgresql://armait:hunter2@127.0.0.1:1/studies", "cannot reach the study storage postgresql://armait:***@"),
+        ("sqlite:///{tmp}/a-file/studies.db", "cannot reach the study storage sqlite:///"),
+        ("{tmp}/a-file/study.log", "the journal's folder '{tmp}/a-file' exists and is not a folder"),
+    ],
+)
+def test_tune_refuses_a_storage_it_cannot_use_before_any_trial(
+    storage: str, words: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "a-file").write_text("")
+    argv = ["tune", "--env", "armait/UavMec-v0", "--n-trials", "1", "-f", str(tmp_path / "logs")]
+    # before: "unexpected OperationalError" (port 1 has no server) and "File exists"
+    assert main([*argv, "--storage", storage.format(tmp=tmp_path)]) == 2
+    err = error_line(capsys, "tune")
+    assert words.format(tmp=tmp_path) in err and "hunter2" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"]

@@ -193,7 +193,7 @@ def test_checkpoint_round_trip_is_weights_only(tmp_path):
     assert planner.solve(instance, env) == loaded.solve(instance, env)
     assert loaded.metadata["seed"] == 3
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(ValueError, match="is not a weights-only armait checkpoint"):
+    with pytest.raises(ValueError, match="is not a planner checkpoint"):
         LearnedPlanner.load(tmp_path / "junk.pt")
     with pytest.raises(ValueError, match="does not exist"):
         LearnedPlanner.load(tmp_path / "missing.pt")

@@ -169,7 +169,33 @@ def test_mec_rejects_complex_instance_arrays(key):
         env.reset(options={"instance": {**instance, key: instance[key] + 0j}})
 
 
+def test_a_boolean_among_numbers_is_refused_not_cast():
+    """Regression: numpy casts ``[True, 2.0]`` to ``[1.0, 2.0]`` before the dtype is seen."""
+    env = UavDataCollectionEnv(n_devices=2, n_uavs=1)
+    with pytest.raises(ValueError, match="instance\\['data_mb'\\] must hold real numbers only, got True"):
+        env.reset(options={"instance": {**two_devices([1.0, 1.0]), "data_mb": [True, 2.0]}})
+
+
 # --- actions --------------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("action", "fragment"),
+    [
+        (np.array([[0.5 + 1j, 10.0], [0.0, 10.0]]), "must be real, got complex"),
+        (np.array([[0.5 + 0j, 10.0], [0.0, 10.0]]), "must be real, got complex"),
+        ([[True, 10.0], [0.0, 10.0]], "must hold real numbers only, got True"),
+        ([["0.5", "10"], ["0", "10"]], "must be a numeric array"),
+    ],
+    ids=["complex", "complex-zero-imaginary", "bool", "str"],
+)
+def test_mec_refuses_actions_that_are_not_real_numbers(action, fragment):
+    """Regression: a complex action lost its imaginary part (with a ComplexWarning) and the UAVs flew."""
+    env = UavMecEnv(n_ues=3, n_uavs=2, n_slots=2)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=f"action {fragment}"):
+        env.step(action)
+
 
 NOT_A_STOP = [1.5, float("nan"), float("inf"), "1", "abc", b"1", True, np.True_, None, 1 + 0j, -1, 3, 2**70]
 

@@ -12,7 +12,7 @@ import torch as th
 
 from armait.cli import main
 from armait.mec_continuous import MecContinuousPlanner, make_continuous_policy
-from armait_policies.extractor import DecoderLayer
+from armait_policies.extractor import DecoderLayer, PairFeatures
 from armait_policies.grouped import InstanceGroups
 from envs.mec import UavMecEnv
 
@@ -25,6 +25,9 @@ TINY = {
     "extractor_kwargs": {"node_state": "pairs"},
 }
 SMALL = {"n_ues": 15, "n_uavs": 3, "n_slots": 6}
+#: The learning check's instances, and how far below hovering its trained policy must end.
+LEARNING_ENV = {"n_ues": 40, "n_uavs": 2, "n_slots": 15}
+LEARNED_BELOW_HOVER = 0.95
 
 
 @pytest.fixture(scope="module")
@@ -78,11 +81,13 @@ def test_one_file_flies_more_ues_and_fewer_uavs_and_refuses_more(planner):
 def test_pair_features_enter_as_attention_biases_and_value_terms():
     """DecoderLayer.forward_grouped with pairs against a direct float64 computation of one agent and head."""
     th.manual_seed(3)
-    layer = DecoderLayer(8, 2, pair_features=3).double()
+    layer = DecoderLayer(8, 2, pair_features=5).double()
     batch, n_agents, n_stops = 3, 2, 5
     agents = th.randn(batch, n_agents, 8, dtype=th.float64)
     stops = th.randn(2, n_stops, 8, dtype=th.float64)
-    pairs = th.randn(batch, n_agents, n_stops, 3, dtype=th.float64)
+    pairs = PairFeatures(
+        th.randn(batch, n_stops, 2, dtype=th.float64), th.randn(batch, n_agents, n_stops, 3, dtype=th.float64)
+    )
     index = th.tensor([0, 1, 1])
     mask = th.ones(batch, n_agents, n_stops, dtype=th.bool)
     mask[2, :, 4] = False
@@ -94,14 +99,16 @@ def test_pair_features_enter_as_attention_biases_and_value_terms():
     keys, values = layer.key_value(context).split(8, dim=-1)
     keys, values = keys[:, h * hd : (h + 1) * hd], values[:, h * hd : (h + 1) * hd]
     logits = keys @ query / math.sqrt(hd)
-    logits[:n_stops] += pairs[b, m] @ layer.pair_bias.weight[h]
+    dense = pairs.dense()
+    assert dense.shape == (batch, n_agents, n_stops, 5)
+    logits[:n_stops] += dense[b, m] @ layer.pair_bias.weight[h]
     logits[4] = -math.inf  # the masked stop
     weights = th.softmax(logits, dim=0)
-    head = weights @ values + (weights[:n_stops] @ pairs[b, m]) @ layer.pair_value[h]
+    head = weights @ values + (weights[:n_stops] @ dense[b, m]) @ layer.pair_value[h]
     # The layer's attention output for head h is ``head``; compare the update it makes through ``out``.
     z = th.zeros(8, dtype=th.float64)
     z[h * hd : (h + 1) * hd] = head
-    layer_without = DecoderLayer(8, 2, pair_features=3).double()
+    layer_without = DecoderLayer(8, 2, pair_features=5).double()
     layer_without.load_state_dict(layer.state_dict())
     with th.no_grad():  # zero the other head's share of the output projection to isolate head h
         layer_without.out.weight[:, (1 - h) * hd : (2 - h) * hd] = 0.0
@@ -150,3 +157,30 @@ def test_solve_mec_refuses_bad_arguments_with_one_line(tmp_path, capsys, extra, 
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0]
     assert not (tmp_path / "o.json").exists()
+
+
+@pytest.mark.slow
+def test_t_grpo_learns_to_move_below_hovering(tmp_path):
+    """A seeded short run of the continuous recipe's algorithm on a small instance family: the policy starts at
+    hovering (its mean is the zero displacement) and must end clearly below the hover baseline's energy."""
+    from armait.recipes import Recipe
+    from armait.training import train_planner, validation_instances
+    from envs.mec_baselines import Hover
+
+    recipe = Recipe(
+        "learning-check",
+        LEARNING_ENV,
+        group_size=8,
+        n_groups=16,
+        learning_rate=1e-3,
+        policy_kwargs={**TINY, "d_model": 32, "n_decoder_layers": 2, "log_std_init": -1.0},
+        tgrpo_kwargs={"batch_size": 512, "n_epochs": 2, "gamma": 0.7},
+        n_validation=4,
+        case="mec-continuous",
+    )
+    state = train_planner(recipe, tmp_path, 80_000, seed=0, chunk_timesteps=40_000, pyvrp_s=0.0)
+    env = UavMecEnv(**LEARNING_ENV)
+    hover = [Hover().evaluate(env, inst, seed=0)["episode_energy_j"] for inst in validation_instances(recipe)]
+    learned = state["curve"][-1]["energy_j"]
+    assert state["curve"][-1]["episode_boundary_violations"] == 0
+    assert np.mean(learned) < LEARNED_BELOW_HOVER * np.mean(hover)

@@ -611,3 +611,54 @@ def test_unreachable_qdrant_server_is_a_message_not_a_traceback(tmp_path, capsys
     err = capsys.readouterr().err
     assert "cannot use the Qdrant server at http://user:***@127.0.0.1" in err and "secret" not in err
     assert not (tmp_path / "plan").exists()
+
+
+# ------------------------------------------------------------------ issue 26: --set against the mission, contradictions
+@pytest.mark.parametrize(
+    ("option", "words"),
+    [
+        ("n_uavs=6", "--set n_uavs=6 contradicts the mission's '4 UAVs' (n_uavs=4)"),
+        ("scenario=mec", "--set scenario=mec"),
+    ],
+)
+def test_a_set_that_contradicts_the_mission_is_refused(kb_path, tmp_path, capsys, option, words):
+    out = tmp_path / "plan"
+    args = _plan_args(
+        CASE_2_DATA_COLLECTION, "-o", str(out), "--qdrant-path", str(kb_path), "--non-interactive", "--set", option
+    )
+    assert args.handler(args) == 2  # before: planned 6 UAVs while spec.yaml's mission said 4
+    err = capsys.readouterr().err
+    assert err.startswith("armait plan: error: ") and words in err and "contradicts" in err
+    assert not out.exists()
+
+
+def test_a_device_holding_more_than_a_uav_stores_is_refused(kb_path, tmp_path, capsys):
+    mission = (
+        "Dispatch 4 UAVs to collect data from 50 IoT devices in a 1000 x 1000 m area; each device holds 500 MB of "
+        "data, UAV storage is 200 MB, 2550 mAh battery, minimise energy"
+    )
+    args = _plan_args(mission, "-o", str(tmp_path / "plan"), "--qdrant-path", str(kb_path), "--non-interactive")
+    assert args.handler(args) == 2  # before: exit 0, the 500 MB dropped with a note in trace.json only
+    err = capsys.readouterr().err
+    assert "contradicts itself" in err and "500 MB of data" in err and "200 MB" in err
+    assert not (tmp_path / "plan").exists()
+
+
+def test_what_the_reader_did_not_take_as_written_is_printed(kb_path, tmp_path, capsys):
+    mission = (
+        "Dispatch 4 UAVs to collect 80% of the data from 50 IoT devices in a 500 m x 0.3 km area, 150 MB storage "
+        "per UAV, 2550 mAh battery, minimising total energy consumption"
+    )
+    args = _plan_args(mission, "-o", str(tmp_path / "plan"), "--qdrant-path", str(kb_path), "--non-interactive")
+    assert args.handler(args) == 0
+    out = capsys.readouterr().out  # before: both only in trace.json
+    assert "note: area is 500 x 300 m; a square-area env uses the larger side 500 m" in out
+    assert "note: '80%' is not used" in out
+
+
+def test_an_empty_output_name_is_refused(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    args = _plan_args(CASE_2_DATA_COLLECTION, "-o", "", "--qdrant-path", str(tmp_path / "never-opened"))
+    assert args.handler(args) == 2  # before: the plan went into the current folder
+    assert "armait plan: error: -o/--output is empty" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []

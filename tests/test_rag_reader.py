@@ -135,3 +135,52 @@ def test_the_labelled_missions_are_read_right():
     assert right / total >= 0.97, {slot: vars(entry) for slot, entry in scores.items()}
     for slot, entry in scores.items():
         assert entry.total == 0 or entry.right / entry.total >= 0.9, (slot, vars(entry))
+
+
+# ------------------------------------------------------------------ issue 26: silent misreadings
+@pytest.mark.parametrize(("written", "count"), [("1.000", 1000), ("1,000", 1000), ("4.500", 4500)])
+def test_a_thousands_separator_in_a_count_is_read_as_such(written, count):
+    query = parse_mission(f"Dispatch 4 UAVs to collect data from {written} IoT devices", embedder=None)
+    # before: "1.000 IoT devices" became n_nodes 1, and "4.500" a fractional count, with no note
+    assert query.values["n_nodes"] == count
+    if "." in written:
+        assert f"'{written} IoT devices' is read as {count} (a thousands separator)" in query.notes
+    assert to_number("1.000.000") == 1e6  # only a thousands separator repeats
+
+
+def test_a_quantity_with_a_dot_every_three_digits_is_asked():
+    query = parse_mission("Dispatch 4 UAVs to collect data; each UAV can store 2.500 MB", embedder=None)
+    assert "storage_mb" not in query.values  # 2.5 MB or 2500 MB: never one of them silently
+    assert "'2.500' could be 2.5 or 2500" in query.issue_for("storage_mb").message
+    query = parse_mission("Dispatch 4 UAVs with 28.305 Wh batteries to collect data from 1.234 sensors", embedder=None)
+    assert query.values["uav_energy_j"] == pytest.approx(28.305 * 3600)  # a last digit other than 0: a decimal
+    assert "'1.234' is not a whole number" in query.issue_for("n_nodes").message  # so never one sensor silently
+
+
+@pytest.mark.parametrize(
+    ("phrase", "words"),
+    [("between 3 and 5 UAVs", "between 3 and 5 UAVs"), ("3-5 drones", "3-5 drones"), ("3 or 4 UAVs", "3 or 4 UAVs")],
+)
+def test_a_count_given_as_a_range_is_asked(phrase, words):
+    query = parse_mission(f"Dispatch {phrase} to collect data from 50 IoT devices", embedder=None)
+    assert "n_uavs" not in query.values  # before: 5, the upper end, with no note
+    assert query.issue_for("n_uavs").message == f"{words!r} gives a range: say how many"
+    assert query.values["n_nodes"] == 50
+
+
+def test_a_percentage_is_noted_as_not_used():
+    query = parse_mission("4 UAVs collect 80% of the data from 50 sensors; keep the battery at 50 %", embedder=None)
+    assert query.values == {"n_uavs": 4, "n_nodes": 50}
+    assert "'80%' is not used: no parameter of the planner takes a percentage" in query.notes  # before: silent
+    assert "'50 %' is not used: no parameter of the planner takes a percentage" in query.notes
+
+
+@pytest.mark.parametrize(
+    ("data", "low", "high"),
+    [("each device holds 500 MB of data", 500.0, 500.0), ("holding between 300 and 500 MB of data each", 300.0, 500.0)],
+)
+def test_the_data_a_device_holds_is_not_taken_for_the_storage(data, low, high):
+    query = parse_mission(f"4 UAVs collect data from 50 IoT devices {data}, UAV storage is 200 MB", embedder=None)
+    # before: the first was dropped (a note in the trace only), the second asked about as a storage range
+    assert (query.values["data_mb_low"], query.values["data_mb_high"]) == (low, high)
+    assert query.values["storage_mb"] == 200.0 and query.issues == []

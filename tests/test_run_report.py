@@ -312,3 +312,80 @@ def test_run_trains_when_asked_and_reports_the_learning_curve(tmp_path: Path, qd
     assert "trained here for 64 steps" in summary_of(markdown) and "(learning_curve.png)" in markdown
     assert "[2/4] train: T-GRPO + MAIT for 64 steps" in (out / "run.log").read_text()
     assert float(planner_rows(out)[LEARNED]["invalid_actions"]) == 0.0
+
+
+# ------------------------------------------------------------------ issue 26: one run per folder, whole or not at all
+def old_run(out: Path) -> dict[str, str]:
+    """A finished run of another mission in ``out``; returns its files' text by relative path."""
+    (out / "plan").mkdir(parents=True)
+    (out / "report.md").write_text("# armait run report\n\n50 devices\n")
+    (out / "plan" / "spec.yaml").write_text("env_kwargs: {n_devices: 50}\n")
+    return {str(path.relative_to(out)): path.read_text() for path in out.rglob("*") if path.is_file()}
+
+
+def files_of(out: Path) -> dict[str, str]:
+    return {str(path.relative_to(out)): path.read_text() for path in out.rglob("*") if path.is_file()}
+
+
+def test_run_refuses_a_folder_holding_another_run_without_force(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "report"
+    before = old_run(out)
+    assert main(["run", MISSION, "--out", str(out), "--qdrant-path", str(tmp_path / "never-opened")]) == 2
+    err = capsys.readouterr().err  # before: planned into it and overwrote its report.md
+    assert err.startswith("armait run: error: --out") and "--force" in err and len(err.splitlines()) == 1
+    assert files_of(out) == before and sorted(p.name for p in tmp_path.iterdir()) == ["report"]
+
+
+def test_an_interrupted_run_leaves_the_old_folder_whole(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
+    out = tmp_path / "report"
+    before = old_run(out)
+
+    def plan_then_interrupt(mission: str, folder: Path, qdrant_path: str | None) -> None:
+        folder.mkdir(parents=True)
+        (folder / "spec.yaml").write_text("env_kwargs: {n_devices: 100}\n")  # the new run's plan, half-way
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("armait.pipeline.plan", plan_then_interrupt)
+    assert main(["run", MISSION, "--out", str(out), "--force"]) == 130
+    assert "armait run: interrupted" in capsys.readouterr().err
+    # before: the old report.md beside the new plan/spec.yaml
+    assert files_of(out) == before and sorted(p.name for p in tmp_path.iterdir()) == ["report"]
+
+
+def test_a_forced_run_replaces_the_whole_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import armait.run
+
+    out = tmp_path / "report"
+    old_run(out)
+    monkeypatch.setattr(
+        armait.run, "write_run", lambda args, mission, folder: (folder.work / "report.md").write_text("new")
+    )
+    assert main(["run", MISSION, "--out", str(out), "--force"]) == 0
+    assert files_of(out) == {"report.md": "new"} and sorted(p.name for p in tmp_path.iterdir()) == ["report"]
+
+
+def test_ctrl_c_while_planning_leaves_no_folder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
+    def interrupted(*args: object) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("armait.pipeline.plan", interrupted)
+    assert main(["run", MISSION, "--out", str(tmp_path / "a" / "new")]) == 130
+    assert "Traceback" not in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []  # before: an empty --out folder
+
+
+def test_run_out_under_a_file_or_empty_is_refused_clearly(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "a-file").write_text("")
+    assert main(["run", MISSION, "--out", "a-file/sub/out"]) == 2
+    err = capsys.readouterr().err  # before: "[Errno 17] File exists"
+    assert "'a-file/sub/out' cannot be created:" in err and "is a file, not a folder" in err
+    assert main(["run", MISSION, "--out", ""]) == 2  # before: the run went into the current folder
+    assert capsys.readouterr().err.startswith("armait run: error: --out is empty")
+    assert [p.name for p in tmp_path.iterdir()] == ["a-file"]

@@ -83,7 +83,7 @@ def test_solve_instances_writes_every_planner_scored_by_the_env(tmp_path, checkp
             lambda items: items[0].update(devices_xy=[[5000.0, 1.0]] * 6),
             "instances[0]: instance['devices_xy'] must lie",
         ),
-        (lambda items: items[1].update(depot_xy=["a", 1]), "instances[1]: depot_xy, devices_xy and data_mb must be"),
+        (lambda items: items[1].update(depot_xy=["a", 1]), "instances[1].depot_xy must be a numeric array"),
     ],
 )
 def test_solve_rejects_bad_instances_with_the_field(tmp_path, capsys, checkpoint, edit, fragment):

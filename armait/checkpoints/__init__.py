@@ -2,12 +2,13 @@
 
 Each checkpoint was trained by one recorded command (docs/pretrained.md). :func:`checkpoint_for` picks the one that
 serves an instance size: the smallest ``max_devices`` that holds it. Every shipped file's SHA-256 is listed in
-``SHA256SUMS`` (the format of ``sha256sum -c``) and checked before the file is read.
+``SHA256SUMS`` (the format of ``sha256sum -c``) and checked whenever the file is read
+(:func:`armait.planner.read_checkpoint`); the package's files are written by no command (``armait set-prior`` refuses
+an ``--out`` here).
 """
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -77,17 +78,30 @@ def shipped_digests() -> dict[str, str]:
     return digests
 
 
-def verify_shipped(path: Path) -> None:
-    """Check a file of this folder against ``SHA256SUMS``.
+def verify_shipped(path: Path, digest: str) -> bool:
+    """Check a checkpoint file against ``SHA256SUMS`` (every read does: :func:`armait.planner.read_checkpoint`).
 
-    :raises ValueError: naming the file when it is not listed or its content differs from the recorded digest
+    :param path: the file (a link is followed: a link to a shipped file is checked as that file)
+    :param digest: the SHA-256 (hex) of its content
+    :return: whether it is a shipped file or an exact copy of one
+    :raises ValueError: naming the file when it lies in this folder and is not listed or its content differs from
+        the recorded digest
     """
-    expected = shipped_digests().get(path.name)
+    digests = shipped_digests()
+    resolved = Path(path).resolve()
+    if resolved.parent != FOLDER:
+        return digest in digests.values()
+    expected = digests.get(resolved.name)
     if expected is None:
         raise ValueError(f"{str(path)!r} is in the shipped checkpoint folder but not listed in its SHA256SUMS")
-    actual = hashlib.sha256(path.read_bytes()).hexdigest()
-    if actual != expected:
-        raise ValueError(f"shipped checkpoint {str(path)!r} is altered: SHA-256 {actual}, expected {expected}")
+    if digest != expected:
+        raise ValueError(f"shipped checkpoint {str(path)!r} is altered: SHA-256 {digest}, expected {expected}")
+    return True
+
+
+def is_shipped(path: str | Path) -> bool:
+    """Whether ``path`` (links followed) lies in the shipped checkpoint folder, where only the package writes."""
+    return Path(path).resolve().parent == FOLDER
 
 
 def checkpoint_for(n_devices: int) -> Path:
@@ -113,8 +127,6 @@ def load_mec_planner(path: str | Path | None = None) -> MecLearnedPlanner:
     :raises ValueError: when a shipped file fails its check, or the file is not a Case 1 planner checkpoint
     """
     path = shipped_path(MEC_SHIPPED) if path is None else Path(path)
-    if path.resolve().parent == FOLDER and path.is_file():
-        verify_shipped(path.resolve())
     planner = MecLearnedPlanner.load(path)
     planner.metadata["checkpoint"] = path.name
     return planner
@@ -127,8 +139,6 @@ def load_mec_continuous_planner(path: str | Path | None = None) -> MecContinuous
     :raises ValueError: when a shipped file fails its check, or the file is not a continuous Case 1 checkpoint
     """
     path = shipped_path(MEC_CONTINUOUS_SHIPPED) if path is None else Path(path)
-    if path.resolve().parent == FOLDER and path.is_file():
-        verify_shipped(path.resolve())
     planner = MecContinuousPlanner.load(path)
     planner.metadata["checkpoint"] = path.name
     return planner
@@ -162,10 +172,8 @@ def load_planner(
     if n_devices is not None and (isinstance(n_devices, bool) or not isinstance(n_devices, int) or n_devices < 1):
         raise ValueError(f"n_devices must be None or a positive integer, got {n_devices!r}")
     path = Path(path)
-    if path.resolve().parent == FOLDER and path.is_file():
-        verify_shipped(path.resolve())
     payload = read_checkpoint(path)
-    trained = trained_max_devices(payload)
+    trained = trained_max_devices(payload, str(path))
     direct = max(trained, serve or 0)
     slots = None
     if n_devices is not None and n_devices > trained and direct > trained:
@@ -182,6 +190,7 @@ def load_planner(
         polish=polished,
         distance_bias=distance_bias,
         direct_devices=direct,
+        source=str(path),
     )
     planner.metadata["checkpoint"] = path.name
     return planner

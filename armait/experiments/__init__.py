@@ -75,8 +75,13 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         mode = mode_of(args)
-        if not args.seeds or len(set(args.seeds)) != len(args.seeds) or min(args.seeds) < 0:
-            raise ValueError(f"--seeds must be distinct integers >= 0, got {args.seeds}")
+        # numpy's and torch's generators take a seed below 2^32: a larger one fails only once the run starts
+        if (
+            not args.seeds
+            or len(set(args.seeds)) != len(args.seeds)
+            or not 0 <= min(args.seeds) <= max(args.seeds) < 2**32
+        ):
+            raise ValueError(f"--seeds must be distinct integers in [0, 2^32 - 1], got {args.seeds}")
         if args.workers is not None and args.workers < 1:
             raise ValueError(f"--workers must be >= 1, got {args.workers}")
         if args.out.exists() and not args.out.is_dir():

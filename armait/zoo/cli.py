@@ -85,13 +85,15 @@ def tune_handler(args: argparse.Namespace) -> int:
     import sys
 
     from armait.zoo.experiment import run_train
-    from armait.zoo.tune import StudyOptions, resolve_storage, storage_kind
+    from armait.zoo.tune import StudyOptions, check_storage, resolve_storage
 
     storage = resolve_storage(args.storage)
     try:
+        if args.n_trials < 1:
+            raise ValueError(f"--n-trials must be >= 1, got {args.n_trials}")
         if storage is not None:
             try:
-                storage_kind(storage)
+                check_storage(storage)
             except ValueError as error:
                 source = "--storage" if args.storage is not None else STORAGE_ENV
                 raise ValueError(f"{source}: {error}") from None

@@ -39,7 +39,7 @@ from optuna.storages.journal import JournalFileBackend
 from optuna.study import MaxTrialsCallback
 from optuna.trial import TrialState
 
-from armait.redact import redact_url, redacted_command
+from armait.redact import redact_text, redact_url, redacted_command
 
 #: the environment variable that gives the storage when ``--storage`` is absent
 STORAGE_ENV = "ARMAIT_STORAGE"
@@ -137,6 +137,39 @@ def make_storage(url: str | Path, options: StudyOptions | None = None) -> BaseSt
         grace_period=options.grace_period,
         heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=options.max_retry),
     )
+
+
+def check_storage(url: str) -> None:
+    """Check, before any trial, that the storage ``url`` names can be used: a journal file's folder can be written, an
+    RDB storage answers a connection. The connection creates nothing, so workers starting together still race only in
+    :func:`join_study`, which absorbs the races.
+
+    :param url: a journal file path ending in ``.log``, or an SQLAlchemy URL.
+    :raises ValueError: naming the storage (its password redacted) and why it cannot be used.
+    """
+    from sqlalchemy import create_engine
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from envs.cli import check_output_folder
+
+    if storage_kind(url) == "journal":
+        if Path(url).is_dir():
+            raise ValueError(f"storage {url!r} is a folder, not a journal file")
+        check_output_folder(Path(url).parent, "the journal's folder")
+        return
+    scheme = url.split(":", 1)[0].split("+", 1)[0]
+    # a server that drops packets would otherwise hold the worker for minutes
+    engine = create_engine(
+        _with_postgres_driver(url), connect_args={"connect_timeout": 10} if scheme == "postgresql" else {}
+    )
+    try:
+        with engine.connect():
+            pass
+    except SQLAlchemyError as error:
+        reason = str(getattr(error, "orig", None) or error).strip().splitlines()[0]
+        raise ValueError(f"cannot reach the study storage {redact_url(url)}: {redact_text(reason)}") from None
+    finally:
+        engine.dispose()
 
 
 def _with_postgres_driver(url: str) -> str:
