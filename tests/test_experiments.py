@@ -305,8 +305,8 @@ def test_dry_run_prints_the_estimate(tmp_path: Path, capsys: pytest.CaptureFixtu
     ("arguments", "message"),
     [
         (["table5", "--quick", "--paper-scale"], "--quick and --paper-scale exclude each other"),
-        (["table5", "--seeds", "0", "0"], "--seeds must be distinct integers >= 0"),
-        (["table5", "--seeds", "-1"], "--seeds must be distinct integers >= 0"),
+        (["table5", "--seeds", "0", "0"], "--seeds must be distinct integers in [0, 2^32 - 1]"),
+        (["table5", "--seeds", "-1"], "--seeds must be distinct integers in [0, 2^32 - 1]"),
         (["highway", "--workers", "0"], "--workers must be >= 1, got 0"),
     ],
 )
