@@ -261,10 +261,15 @@ def run_solve(args: argparse.Namespace) -> int:
             return solve_mec(args)
         if args.seeds is not None:
             raise InputError("--seeds is for --scenario mec; data-collection instances come from --instances or --seed")
-        if args.planners is None:
-            args.planners = ",".join(PLANNERS)
         if args.instances is None:
             from envs.cli import run_random_instance
+
+            # The random mode runs every classical solver into --out; silently ignoring these would lose a result.
+            for option, value in (("--planners", args.planners), ("--json", args.json)):
+                if value is not None:
+                    raise InputError(
+                        f"{option} needs --instances; without it, solve plans one random instance into --out"
+                    )
 
             # Bounded before anything is allocated: the solvers build dense (N + 1)^2 matrices (at 100,000 devices
             # they would need about 150 GB).
@@ -274,6 +279,8 @@ def run_solve(args: argparse.Namespace) -> int:
                 raise InputError(f"--n-uavs must be in [1, {MAX_UAVS}], got {args.n_uavs}")
 
             return run_random_instance(args)
+        if args.planners is None:
+            args.planners = ",".join(PLANNERS)
         if args.json is None:
             raise InputError("--instances needs --json OUT.json")
         return solve_instances(args)

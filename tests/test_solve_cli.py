@@ -203,6 +203,18 @@ def test_random_solve_bounds_its_size_before_allocating(tmp_path, capsys, flag, 
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.parametrize(("flag", "value"), [("--planners", "greedy"), ("--json", "out.json")])
+def test_random_solve_refuses_the_options_it_would_ignore(tmp_path, capsys, monkeypatch, flag, value):
+    monkeypatch.chdir(tmp_path)
+    assert main(["solve", "--n-devices", "20", flag, value, "--out", "o"]) == 2
+    # before: exit 0, every classical solver run into --out, and no out.json written
+    assert (
+        capsys.readouterr().err == f"armait solve: error: {flag} needs --instances; without it, solve plans one "
+        "random instance into --out\n"
+    )
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_a_plan_that_leaves_devices_uncollected_says_so_on_the_console(tmp_path, capsys):
     items = write_instances(tmp_path / "in.json", n_devices=(10,), n_uavs=1)
     items[0]["storage_mb"] = 0.1  # no device's data fits
