@@ -1,10 +1,16 @@
 """The continuous Case 1 planner: a MAIT policy with the tanh-Gaussian head, trained by T-GRPO in the paper's action
 space (a heading and a distance per UAV and slot, parametrised as a displacement, :mod:`envs.mec_actions`).
 
-:class:`MecContinuousPlanner` flies the policy's mean action (``deterministic=True``) through
-:class:`envs.mec_actions.DisplacementActions` on the env that scores it, so its figures are the env's episode figures,
-as for every other baseline. MAIT's weights depend on neither N nor M: the UE tokens are a set, and the action head
-maps each UAV token to its own move. The one M-sized table is the UAV index embedding, so a checkpoint trained with M
+:class:`MecContinuousPlanner` flies through :class:`envs.mec_actions.DisplacementActions` on the env that scores it,
+so its figures are the env's episode figures, as for every other baseline. Its search is one of :data:`SEARCHES`:
+``"mean"`` flies the policy's mean action (``deterministic=True``); ``"priced"`` is learned proposals plus search: at
+every slot, one UAV after the other, it prices the policy's mean move and ``n_samples - 1`` moves drawn from the
+policy on the coming slot with the env's own costs and matching (eqs. (10)-(19),
+:meth:`envs.mec_batched.MecVecEnv.price`, the other UAVs at their choice so far), keeps the cheapest, then replays the
+chosen moves on the scoring env.
+
+MAIT's weights depend on neither N nor M: the UE tokens are a set, and the action head maps each UAV token to its own
+move. The one M-sized table is the UAV index embedding, so a checkpoint trained with M
 UAVs serves any N and any M up to its own (the first rows of the table); more UAVs are refused with a message.
 
 Checkpoints share the Case 2 planner's weights-only format (:func:`armait.planner.write_checkpoint`), with
@@ -27,6 +33,10 @@ from envs.mec import UavMecEnv
 from envs.mec_actions import DisplacementActions
 
 PLANNER_KIND = "mec-continuous"
+#: How the planner turns its policy into moves (see the module docstring).
+SEARCHES = ("mean", "priced")
+#: The most joint moves ``"priced"`` compares per slot.
+MAX_SAMPLES = 1024
 #: The state-dict entries whose rows are the trained UAVs (sliced for a smaller fleet): the UAV index embedding, under
 #: each name SB3 gives the shared features extractor.
 UAV_INDEX_SUFFIX = "features_extractor.embedding.uav_index.weight"
@@ -47,16 +57,29 @@ class MecContinuousPlanner(Baseline):
     :param env_kwargs: the training env's arguments
     :param metadata: what the checkpoint records about its training
     :param threads: torch threads while planning, restored after (``None``: leave torch's setting)
+    :param search: one of :data:`SEARCHES`
+    :param n_samples: ``"priced"``: the moves priced per UAV and slot, the policy's mean among them
     """
 
     name = "continuous"
     description = "the continuous planner (a heading and a distance per UAV and slot, the paper's action space)"
 
     def __init__(
-        self, policy: Any, env_kwargs: dict[str, Any], metadata: dict[str, Any] | None = None, threads: int | None = 1
+        self,
+        policy: Any,
+        env_kwargs: dict[str, Any],
+        metadata: dict[str, Any] | None = None,
+        threads: int | None = 1,
+        search: str = "priced",
+        n_samples: int = 32,
     ) -> None:
         if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
             raise ValueError(f"threads must be None or an integer >= 1, got {threads!r}")
+        if search not in SEARCHES:
+            raise ValueError(f"search must be one of {list(SEARCHES)}, got {search!r}")
+        if isinstance(n_samples, bool) or not isinstance(n_samples, int) or not 2 <= n_samples <= MAX_SAMPLES:
+            raise ValueError(f"n_samples must be an integer in [2, {MAX_SAMPLES}], got {n_samples!r}")
+        self.search, self.n_samples = search, n_samples
         self.env_kwargs = dict(env_kwargs)
         self.metadata = dict(metadata or {})
         self.threads = threads
@@ -111,14 +134,45 @@ class MecContinuousPlanner(Baseline):
             flight = DisplacementActions(env)
             obs, _ = flight.reset(seed=seed, options={"instance": instance})
             start = time.perf_counter()
+            moves = self._priced_moves(policy, base, seed) if self.search == "priced" else None
             done, info = False, {}
             while not done:
-                action, _ = policy.predict(obs, deterministic=True)
+                action = moves[base.slot] if moves is not None else policy.predict(obs, deterministic=True)[0]
                 obs, _, terminated, truncated, info = flight.step(action)
                 done = terminated or truncated
             return {**info, "solve_time_s": time.perf_counter() - start}
         finally:
             th.set_num_threads(saved_threads)
+
+    def _priced_moves(self, policy: Any, base: UavMecEnv, seed: int | None) -> np.ndarray:
+        """The displacement actions (T, M, 2) of the ``"priced"`` search on the episode ``base`` was just reset to."""
+        from envs.mec_batched import MecVecEnv
+
+        if base.config.get("matching", "greedy") != "greedy":
+            raise ValueError(
+                f"search='priced' prices with the greedy matching, got matching={base.config['matching']!r}"
+            )
+        instance = base.instance
+        config = {**base.config, "n_ues": len(instance["ue_xy"]), "max_ues": base.max_ues}
+        venv = MecVecEnv(self.n_samples, **config)  # every row flies the chosen moves: one state, K rows to price
+        venv.set_options({"instance": instance})
+        obs = venv.reset()
+        shape = venv.action_space.shape
+        moves = np.zeros((base.n_slots, *shape))
+        with th.random.fork_rng(devices=[]), th.no_grad():
+            th.manual_seed(0 if seed is None else seed)
+            for slot in range(base.n_slots):
+                distribution = policy.get_distribution(policy.obs_to_tensor(obs)[0])
+                samples = np.clip(distribution.sample().numpy(), -1.0, 1.0).reshape(self.n_samples, *shape)
+                chosen = np.clip(distribution.mode().numpy(), -1.0, 1.0).reshape(self.n_samples, *shape)[0]
+                # One UAV at a time: its mean move and K - 1 sampled ones, the others kept at their choice so far.
+                for uav in range(shape[0]):
+                    candidates = np.repeat(chosen[None], self.n_samples, axis=0)
+                    candidates[1:, uav] = samples[1:, uav]
+                    chosen = candidates[int(np.argmin(venv.price(candidates)))]
+                moves[slot] = chosen
+                obs = venv.step(np.repeat(chosen[None], self.n_samples, axis=0))[0]
+        return moves
 
     # ------------------------------------------------------------------ checkpoints
     def save(self, path: str | Path) -> Path:
@@ -126,20 +180,25 @@ class MecContinuousPlanner(Baseline):
         return write_checkpoint(path, self.policy, self.env_kwargs, self.metadata, planner=PLANNER_KIND)
 
     @classmethod
-    def load(cls, path: str | Path) -> MecContinuousPlanner:
-        """Load a checkpoint written by :meth:`save` (weights only: no code runs).
+    def load(cls, path: str | Path, search: str = "priced") -> MecContinuousPlanner:
+        """Load a checkpoint written by :meth:`save` (weights only: no code runs), planning with ``search``.
 
         :raises ValueError: when the file is missing, not an armait checkpoint, or not a continuous planner
         """
-        return cls.from_payload(read_checkpoint(path), str(path))
+        if search not in SEARCHES:  # before the file is read
+            raise ValueError(f"search must be one of {list(SEARCHES)}, got {search!r}")
+        return cls.from_payload(read_checkpoint(path), str(path), search)
 
     @classmethod
-    def from_payload(cls, payload: dict[str, Any], source: str = "checkpoint") -> MecContinuousPlanner:
-        """The planner of a checkpoint already read by :func:`armait.planner.read_checkpoint`."""
+    def from_payload(
+        cls, payload: dict[str, Any], source: str = "checkpoint", search: str = "priced"
+    ) -> MecContinuousPlanner:
+        """The planner of a checkpoint already read by :func:`armait.planner.read_checkpoint`, with ``search``."""
         if payload.get("planner") != PLANNER_KIND:
             raise ValueError(f"{source!r} is not a continuous Case 1 ({PLANNER_KIND}) planner checkpoint")
         env_kwargs = dict(payload["env_kwargs"])
         policy = make_continuous_policy(env_kwargs, dict(payload["policy_kwargs"]))
         policy.load_state_dict(payload["state_dict"])
         policy.set_training_mode(False)
-        return cls(policy, env_kwargs, {**payload["metadata"], "policy_kwargs": dict(payload["policy_kwargs"])})
+        metadata = {**payload["metadata"], "policy_kwargs": dict(payload["policy_kwargs"])}
+        return cls(policy, env_kwargs, metadata, search=search)

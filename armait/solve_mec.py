@@ -5,7 +5,9 @@
 
 - ``continuous``: the shipped continuous planner (:data:`armait.checkpoints.MEC_CONTINUOUS_SHIPPED`, or
   ``--checkpoint``), the paper's heading-and-distance actions through the geofenced displacement of
-  :mod:`envs.mec_actions`;
+  :mod:`envs.mec_actions`, with its ``"priced"`` search (learned proposals priced on each coming slot,
+  :mod:`armait.mec_continuous`);
+- ``continuous-mean``: the same policy's mean moves alone, the search's ablation;
 - ``moves``: the shipped move-choice planner (:data:`armait.checkpoints.MEC_SHIPPED`);
 - ``greedy_move``, ``kmeans_hover``, ``hover``, ``random`` (uniform random moves): the classical baselines.
 
@@ -23,7 +25,7 @@ from typing import Any
 from armait.solve import InputError
 from envs.params import MAX_SLOTS, MAX_UAVS, MAX_UES
 
-MEC_PLANNERS = ("continuous", "moves", "greedy_move", "kmeans_hover", "hover", "random")
+MEC_PLANNERS = ("continuous", "continuous-mean", "moves", "greedy_move", "kmeans_hover", "hover", "random")
 DEFAULT_MEC_PLANNERS = ",".join(MEC_PLANNERS)
 #: Seeds one command accepts (each is a full episode of every planner).
 MAX_SEEDS = 1000
@@ -70,8 +72,8 @@ def make_mec_planners(names: list[str], args: argparse.Namespace, config: dict[s
     planners: dict[str, Any] = {}
     for name in names:
         try:
-            if name == "continuous":
-                planner = load_mec_continuous_planner(args.checkpoint)
+            if name in ("continuous", "continuous-mean"):
+                planner = load_mec_continuous_planner(args.checkpoint, "mean" if name.endswith("-mean") else "priced")
             elif name == "moves":
                 planner = load_mec_planner()
             else:

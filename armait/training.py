@@ -174,7 +174,8 @@ class MecContinuousCase(TrainingCase):
     reference = MecCase.reference
 
     def planner(self, policy: Any, recipe: Recipe, metadata: dict[str, Any]) -> MecContinuousPlanner:
-        return MecContinuousPlanner(policy, recipe.env_kwargs, metadata=metadata)
+        # The policy's own mean moves: the curve measures what training learned, without the search.
+        return MecContinuousPlanner(policy, recipe.env_kwargs, metadata=metadata, search="mean")
 
     def warm_start(self, model: Any, recipe: Recipe, seed: int) -> None:
         """Behaviour cloning of ``greedy_move`` on ``imitation_episodes`` episodes drawn from ``seed``: the mean

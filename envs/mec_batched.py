@@ -137,31 +137,50 @@ class MecVecEnv(SharedConfigVecEnv):
             raise ValueError(f"actions must be finite, got {actions[row].tolist()} for sub-env {row}")
         self._actions = actions
 
-    def _move(self) -> None:
-        """UavMecEnv._move on every sub-env, after the geofenced displacement of :mod:`envs.mec_actions`."""
+    def _moved(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Where every sub-env's UAVs end after ``actions`` (UavMecEnv._move after the geofenced displacement of
+        :mod:`envs.mec_actions`), the distance each flew, and which moves the geofence stopped; no state changes."""
         t = self.template
-        polar, stopped = displacement_moves(self._actions, self.uav_xy, t.d_max, t.area)
+        polar, stopped = displacement_moves(actions, self.uav_xy, t.d_max, t.area)
         heading, distance = np.clip(polar, t._action_low, t._action_high).transpose(2, 0, 1)
         target = self.uav_xy + distance[..., None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
         inside = ((target >= -BOUNDARY_TOLERANCE_M) & (target <= t.area + BOUNDARY_TOLERANCE_M)).all(axis=-1)
-        self.uav_xy = np.where(inside[..., None], np.clip(target, 0.0, t.area), self.uav_xy)
-        speed = np.where(inside, distance, 0.0) / t.t_max  # eq. (9)
-        power = propulsion_power(speed, **self._propulsion)  # eq. (51)
+        return (
+            np.where(inside[..., None], np.clip(target, 0.0, t.area), self.uav_xy),
+            np.where(inside, distance, 0.0),
+            stopped,
+        )
+
+    def _move(self) -> None:
+        t = self.template
+        self.uav_xy, distance, stopped = self._moved(self._actions)
+        power = propulsion_power(distance / t.t_max, **self._propulsion)  # eqs. (9), (51)
         self.uav_energy = np.maximum(self.uav_energy - power * t.t_max, 0.0)  # eq. (52)
         self.counts["stops"] += stopped.sum(axis=1)
+
+    def _slot_costs(self, uav_xy: np.ndarray) -> tuple[Any, np.ndarray]:
+        """The coming slot's costs (eqs. (10)-(19)) with the UAVs at ``uav_xy``, and the greedy matching of them."""
+        rows = np.arange(self.num_envs)
+        slot = np.minimum(self.slot, self.n_slots - 1)
+        costs = slot_costs(
+            horizontal_distance(self.ue_xy, uav_xy),
+            self.task_kb[rows, slot] * BITS_PER_KB,
+            self.task_cycles[rows, slot],
+            **self._cost_kwargs,
+        )
+        return costs, greedy_matching_batch(costs, self.template.v_max, self.template.f_max)
+
+    def price(self, actions: np.ndarray) -> np.ndarray:
+        """Every sub-env's UE energy of the coming slot (J) if it took ``actions`` (n_envs, M, 2): what
+        :meth:`step` would charge, with no state changed (a search compares moves with it)."""
+        actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, *self.action_space.shape)
+        costs, assignment = self._slot_costs(self._moved(actions)[0])
+        return costs.energies(assignment).sum(axis=1)
 
     def step_wait(self) -> VecEnvStepReturn:
         rows = np.arange(self.num_envs)
         self._move()
-        slot = np.minimum(self.slot, self.n_slots - 1)
-        cycles = self.task_cycles[rows, slot]
-        costs = slot_costs(
-            horizontal_distance(self.ue_xy, self.uav_xy),
-            self.task_kb[rows, slot] * BITS_PER_KB,
-            cycles,
-            **self._cost_kwargs,
-        )
-        assignment = greedy_matching_batch(costs, self.template.v_max, self.template.f_max)
+        costs, assignment = self._slot_costs(self.uav_xy)
         energy = costs.energies(assignment)
         offloaded = assignment >= 0
         energy_offload = np.where(offloaded, energy, 0.0).sum(axis=1)

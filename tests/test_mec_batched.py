@@ -117,6 +117,21 @@ def test_matches_the_single_env_step_for_step(kwargs):
     assert finished == 2 * n_envs
 
 
+def test_price_is_what_the_step_charges_and_changes_nothing():
+    batched = MecVecEnv(3, **SMALL)
+    set_reset_seeds(batched, [5, 5, 5])
+    batched.reset()
+    rng = np.random.default_rng(1)
+    for _ in range(SMALL["n_slots"]):
+        actions = rng.uniform(-1.2, 1.2, (3, SMALL["n_uavs"], 2))
+        before = {name: getattr(batched, name).copy() for name in ("uav_xy", "uav_energy", "covered", "slot")}
+        priced = batched.price(actions)
+        for name, value in before.items():
+            np.testing.assert_array_equal(getattr(batched, name), value, err_msg=name)
+        _, _, _, infos = batched.step(actions)
+        np.testing.assert_allclose(priced, [info["energy_step_j"] for info in infos], rtol=1e-12)
+
+
 def test_bad_arguments_are_refused():
     with pytest.raises(ValueError, match="greedy"):
         MecVecEnv(2, matching="min_cost", **SMALL)

@@ -15,6 +15,7 @@ from armait.mec_continuous import MecContinuousPlanner, make_continuous_policy
 from armait_policies.extractor import DecoderLayer, PairFeatures
 from armait_policies.grouped import InstanceGroups
 from envs.mec import UavMecEnv
+from envs.mec_actions import DisplacementActions
 
 TINY = {
     "d_model": 16,
@@ -34,7 +35,7 @@ LEARNED_BELOW_HOVER = 0.95
 def planner():
     th.manual_seed(0)
     policy = make_continuous_policy(SMALL, TINY)
-    return MecContinuousPlanner(policy, SMALL, metadata={"policy_kwargs": TINY})
+    return MecContinuousPlanner(policy, SMALL, metadata={"policy_kwargs": TINY}, search="mean")
 
 
 def test_an_untrained_policy_hovers(planner):
@@ -53,7 +54,7 @@ def test_checkpoint_round_trip_flies_the_same_plan(planner, tmp_path):
     env = UavMecEnv(**SMALL)
     instance = env.sample_instance(seed=1)
     path = planner.save(tmp_path / "c.pt")
-    loaded = MecContinuousPlanner.load(path)
+    loaded = MecContinuousPlanner.load(path, search="mean")
     assert loaded.evaluate(env, instance)["episode_energy_j"] == planner.evaluate(env, instance)["episode_energy_j"]
     from armait.mec_planner import MecLearnedPlanner
 
@@ -76,6 +77,57 @@ def test_one_file_flies_more_ues_and_fewer_uavs_and_refuses_more(planner):
     assert planner.mismatches(bigger.config) == ["n_uavs=5 is more than the 3 UAVs the checkpoint was trained with"]
     with pytest.raises(ValueError, match="n_uavs=5"):
         planner.evaluate(bigger, bigger.sample_instance(seed=0))
+
+
+def priced(planner: MecContinuousPlanner, n_samples: int = 8) -> MecContinuousPlanner:
+    return MecContinuousPlanner(planner.policy, SMALL, planner.metadata, search="priced", n_samples=n_samples)
+
+
+def test_the_priced_search_flies_its_choices_reproducibly_and_beats_the_mean(planner):
+    env = UavMecEnv(**SMALL)
+    for seed in (2, 3):
+        instance = env.sample_instance(seed=seed)
+        search = priced(planner)
+        moves = search._priced_moves(search.policy_for(env), env_reset(env, instance), seed)
+        info = search.evaluate(env, instance, seed=seed)
+        # The replay on the scoring env charges what the search priced: re-fly its moves on a fresh env.
+        flight, total = DisplacementActions(UavMecEnv(**SMALL)), 0.0
+        flight.reset(options={"instance": instance})
+        for action in moves:
+            total += flight.step(action)[4]["energy_step_j"]
+        assert info["episode_energy_j"] == pytest.approx(total, rel=1e-12)
+        assert info["episode_boundary_violations"] == 0
+        assert search.evaluate(env, instance, seed=seed)["episode_energy_j"] == info["episode_energy_j"]
+        # Each slot keeps the cheapest of moves that include the mean's, so the first slot costs no more than the
+        # mean's; over these seeded episodes the search is cheaper than the mean alone.
+        obs, _ = env.reset(options={"instance": instance})
+        mean_action = planner.policy_for(env).predict(obs, deterministic=True)[0]
+        assert first_slot_energy(instance, moves[0]) <= first_slot_energy(instance, mean_action)
+        assert info["episode_energy_j"] < planner.evaluate(env, instance, seed=seed)["episode_energy_j"]
+
+
+def first_slot_energy(instance: dict[str, np.ndarray], action: np.ndarray) -> float:
+    flight = DisplacementActions(UavMecEnv(**SMALL))
+    flight.reset(options={"instance": instance})
+    return flight.step(action)[4]["energy_step_j"]
+
+
+def env_reset(env: UavMecEnv, instance: dict[str, np.ndarray]) -> UavMecEnv:
+    env.reset(options={"instance": instance})
+    return env
+
+
+def test_the_search_settings_are_checked():
+    policy = make_continuous_policy(SMALL, TINY)
+    for bad in ({"search": "beam"}, {"n_samples": 1}, {"n_samples": True}, {"n_samples": 4096}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            MecContinuousPlanner(policy, SMALL, search=bad.get("search", "priced"), n_samples=bad.get("n_samples", 8))
+    with pytest.raises(ValueError, match="search must be one of"):
+        MecContinuousPlanner.load("never-read.pt", search="beam")
+    with pytest.raises(ValueError, match="greedy matching"):
+        priced(MecContinuousPlanner(policy, SMALL)).evaluate(
+            UavMecEnv(**SMALL, matching="min_cost"), UavMecEnv(**SMALL).sample_instance(seed=0)
+        )
 
 
 def test_pair_features_enter_as_attention_biases_and_value_terms():

@@ -132,14 +132,14 @@ def load_mec_planner(path: str | Path | None = None) -> MecLearnedPlanner:
     return planner
 
 
-def load_mec_continuous_planner(path: str | Path | None = None) -> MecContinuousPlanner:
+def load_mec_continuous_planner(path: str | Path | None = None, search: str = "priced") -> MecContinuousPlanner:
     """Load a continuous Case 1 checkpoint (default: the shipped :data:`MEC_CONTINUOUS_SHIPPED`), SHA-256 checked
-    when it is shipped.
+    when it is shipped, planning with ``search`` (:data:`armait.mec_continuous.SEARCHES`).
 
     :raises ValueError: when a shipped file fails its check, or the file is not a continuous Case 1 checkpoint
     """
     path = shipped_path(MEC_CONTINUOUS_SHIPPED) if path is None else Path(path)
-    planner = MecContinuousPlanner.load(path)
+    planner = MecContinuousPlanner.load(path, search)
     planner.metadata["checkpoint"] = path.name
     return planner
 
