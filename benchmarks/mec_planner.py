@@ -1,14 +1,22 @@
-"""The learned Case 1 planner against the MEC baselines on held-out instances (the Case 1 target of issue 10).
+"""The learned Case 1 planners against the MEC baselines on held-out instances (issues 10 and 24).
 
     python benchmarks/mec_planner.py --instances 20
     python benchmarks/mec_planner.py --checkpoint runs/mec100/planner.pt --instances 10
     python benchmarks/mec_planner.py --n-ues 200          # the paper's Case 1 text: 200 UEs (trained at 100)
+    python benchmarks/mec_planner.py --continuous rl=runs/mec-rl/planner.pt --continuous bc=runs/mec-bc/planner.pt
+
+Rows: ``learned`` (the move-choice planner ``--checkpoint``, default ``mec100.pt``), its one-step pricing expert, the
+baselines, and per continuous checkpoint (``--continuous LABEL=PATH``, default the shipped
+``mec100-continuous.pt``) its ``"priced"`` search and its mean moves alone. ``priced, untrained`` is the same search
+over a freshly initialised policy of the first continuous checkpoint's architecture (torch seed 0): what the search
+does without learning. A planner that cannot fly the env (more UAVs than it was trained with, say) is a row with
+its refusal.
 
 Held-out instances are ``UavMecEnv().sample_instance(seed)`` with seeds from 2^31 + 1000 on (training rounds draw
 seeds below 2^31 - 1, the run's validation set 2^31 .. 2^31 + 99). Every episode is scored by the env. Reported per
 planner: mean episode UE energy, its mean per-instance gap to ``greedy_move`` (negative: less energy), boundary
 violations per episode and the decision time per episode. The figures go to stdout (a markdown table) and to
-``benchmarks/results/mec_planner_N<n_ues>.json``.
+``benchmarks/results/mec_planner_N<n_ues>.json`` (``..._M<n_uavs>.json`` when M is not 4).
 """
 
 from __future__ import annotations
@@ -21,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch as th
 
+from armait.mec_continuous import MecContinuousPlanner, make_continuous_policy
 from armait.mec_planner import MecLearnedPlanner
 from envs.mec import UavMecEnv
 from envs.mec_baselines import MEC_BASELINES
@@ -28,7 +37,28 @@ from envs.mec_moves import OneStepPricing
 
 HELD_OUT_SEED = 2**31 + 1000
 RESULTS = Path(__file__).resolve().parent / "results"
-DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "armait" / "checkpoints" / "mec100.pt"
+CHECKPOINTS = Path(__file__).resolve().parents[1] / "armait" / "checkpoints"
+DEFAULT_CHECKPOINT = CHECKPOINTS / "mec100.pt"
+DEFAULT_CONTINUOUS = CHECKPOINTS / "mec100-continuous.pt"
+
+
+def continuous_planners(entries: list[str]) -> dict[str, MecContinuousPlanner]:
+    """Per ``LABEL=PATH`` entry its priced and mean-only planners, then the priced search over an untrained policy."""
+    if not entries:
+        entries = [f"continuous={DEFAULT_CONTINUOUS}"] if DEFAULT_CONTINUOUS.is_file() else []
+    planners = {}
+    for entry in entries:
+        label, sep, path = entry.partition("=")
+        if not sep:
+            raise SystemExit(f"--continuous expects LABEL=PATH, got {entry!r}")
+        planners[f"{label} (priced)"] = MecContinuousPlanner.load(path)
+        planners[f"{label}, mean only"] = MecContinuousPlanner.load(path, search="mean")
+    if planners:
+        first = next(iter(planners.values()))
+        th.manual_seed(0)
+        untrained = make_continuous_policy(first.env_kwargs, first.metadata["policy_kwargs"])
+        planners["priced, untrained"] = MecContinuousPlanner(untrained, first.env_kwargs, first.metadata)
+    return planners
 
 
 def main() -> None:
@@ -37,37 +67,66 @@ def main() -> None:
     parser.add_argument("--checkpoint", type=Path, default=DEFAULT_CHECKPOINT)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--n-ues", type=int, default=None, help="UEs per instance (default: the checkpoint's)")
+    parser.add_argument("--n-uavs", type=int, default=None, help="UAVs (default: the checkpoint's)")
+    parser.add_argument("--continuous", action="append", default=[], metavar="LABEL=PATH")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     learned = MecLearnedPlanner.load(args.checkpoint)
-    env = UavMecEnv(**{**learned.env_kwargs, **({} if args.n_ues is None else {"n_ues": args.n_ues})})
+    sizes = {"n_ues": args.n_ues, "n_uavs": args.n_uavs}
+    env = UavMecEnv(**{**learned.env_kwargs, **{key: value for key, value in sizes.items() if value is not None}})
     instances = [env.sample_instance(seed=HELD_OUT_SEED + k) for k in range(args.instances)]
     planners = {"learned": learned, "one_step_pricing": OneStepPricing()}
     planners.update({name: factory() for name, factory in MEC_BASELINES.items()})
-    runs = {name: [planner.evaluate(env, inst, seed=0) for inst in instances] for name, planner in planners.items()}
-    reference = np.array([info["episode_energy_j"] for info in runs["greedy_move"]])
-    table = {}
+    planners.update(continuous_planners(args.continuous))
+    table: dict[str, dict] = {}
+    runs = {}
+    for name, planner in planners.items():
+        refusal = planner.mismatches(env.config) if hasattr(planner, "mismatches") else []
+        if refusal:
+            table[name] = {"refused": "; ".join(refusal)}
+            continue
+        runs[name] = [planner.evaluate(env, inst, seed=0) for inst in instances]
+
+    def energies(name: str) -> np.ndarray:
+        return np.array([info["episode_energy_j"] for info in runs[name]])
+
+    reference, static = energies("greedy_move"), np.minimum(energies("hover"), energies("kmeans_hover"))
     for name, infos in runs.items():
         energy = np.array([info["episode_energy_j"] for info in infos])
         table[name] = {
             "energy_j": float(energy.mean()),
             "gap_to_greedy_move": float(np.mean(energy / reference - 1.0)),
             "instances_below_greedy_move": int((energy < reference).sum()),
+            "instances_below_hover_and_kmeans_hover": int((energy < static).sum()),
             "boundary_violations": statistics.mean(info["episode_boundary_violations"] for info in infos),
             "time_s": statistics.median(info["solve_time_s"] for info in infos),
         }
-    print(f"{args.instances} held-out instances of {env.n_ues} UEs, checkpoint {args.checkpoint.name}\n")
-    print("| planner | energy (J) | vs greedy_move | below greedy_move | boundary viol. | time (s) |")
-    print("|---|---|---|---|---|---|")
+    print(f"{args.instances} held-out instances of {env.n_ues} UEs and {env.n_uavs} UAVs\n")
+    print(
+        "| planner | energy (J) | vs greedy_move | below greedy_move | below both hovers | boundary viol. | time (s) |"
+    )
+    print("|---|---|---|---|---|---|---|")
     for name, row in table.items():
+        if "refused" in row:
+            print(f"| {name} | refused: {row['refused']} | | | | | |")
+            continue
         print(
             f"| {name} | {row['energy_j']:,.0f} | {100 * row['gap_to_greedy_move']:+.2f} % | "
-            f"{row['instances_below_greedy_move']}/{args.instances} | {row['boundary_violations']:.2f} | "
+            f"{row['instances_below_greedy_move']}/{args.instances} | "
+            f"{row['instances_below_hover_and_kmeans_hover']}/{args.instances} | {row['boundary_violations']:.2f} | "
             f"{row['time_s']:.2f} |"
         )
     RESULTS.mkdir(exist_ok=True)
-    payload = {"checkpoint": args.checkpoint.name, "instances": args.instances, "n_ues": env.n_ues, "rows": table}
-    (RESULTS / f"mec_planner_N{env.n_ues}.json").write_text(json.dumps(payload, indent=1))
+    payload = {
+        "checkpoint": args.checkpoint.name,
+        "continuous": args.continuous or [DEFAULT_CONTINUOUS.name],
+        "instances": args.instances,
+        "n_ues": env.n_ues,
+        "n_uavs": env.n_uavs,
+        "rows": table,
+    }
+    suffix = "" if env.n_uavs == 4 else f"_M{env.n_uavs}"
+    (RESULTS / f"mec_planner_N{env.n_ues}{suffix}.json").write_text(json.dumps(payload, indent=1))
 
 
 if __name__ == "__main__":
