@@ -100,9 +100,10 @@ class Recipe:
     :param shared_state: ``"mec-continuous"`` only: the members of a group share one state at every slot
         (:class:`envs.mec_batched.MecVecEnv`'s ``shared_state_group``), so the per-slot group baseline compares G
         actions in one state
-    :param init_from: a planner checkpoint (``.pt``, relative to the repository root) whose weights start the run: a
-        curriculum over N, since MAIT's weights do not depend on N (the temporal table is resized, see
-        :func:`armait.training.initial_weights`)
+    :param init_from: a planner checkpoint (``.pt``) whose weights start the run, relative to the working directory:
+        an earlier recipe's output, ``runs/<recipe>/planner.pt``, where its recorded command writes it
+        (docs/pretrained.md). A curriculum over N, since MAIT's weights do not depend on N (the temporal table is
+        resized, see :func:`armait.training.initial_weights`)
     """
 
     name: str
@@ -297,8 +298,8 @@ def annealed(
 
 RECIPES: dict[str, Recipe] = {
     # The shipped planners (docs/pretrained.md): the 6-layer model (mait-cpu-6). dc50.pt: N = 50 from scratch in one
-    # run, the rate falling from 1e-3 to 1e-5 over 30M steps (stopped after 31.2M: training_state/dc50-l6_31164400.pt);
-    # dc100.pt: N = 100 from that snapshot (a curriculum over N); dc200.pt: N = 200 from the N = 100 run, serving the
+    # run, the rate falling from 1e-3 to 1e-5 over 30M steps (stopped after 31.2M: --timesteps 31164400);
+    # dc100.pt: N = 100 from its planner (a curriculum over N); dc200.pt: N = 200 from the N = 100 run, serving the
     # paper's N = 500. Depth moved the greedy gaps where the 3-layer stages below had stopped: +10.5 %, +13.2 % and
     # +27.8 % held out at N = 50, 100 and 500, against +12.2 %, +16.3 % and +38.3 % for 3 layers. The shipped files are
     # these runs' weights with the pointer's distance prior set afterwards (armait set-prior, alpha 2, 1.5 and 3).
@@ -309,20 +310,23 @@ RECIPES: dict[str, Recipe] = {
         decay_timesteps=30_000_000,
         policy_kwargs=dict(DEEP_CPU_POLICY),
     ),
-    "dc100-l6": annealed(
-        "dc100-l6", 100, "training_state/dc50-l6_31164400.pt", 14_000_000, policy_kwargs=dict(DEEP_CPU_POLICY)
-    ),
-    "dc200-l6": annealed(
-        "dc200-l6", 200, "training_state/dc100-l6_15103200.pt", 2_000_000, policy_kwargs=dict(DEEP_CPU_POLICY)
-    ),
+    "dc100-l6": annealed("dc100-l6", 100, "runs/dc50-l6/planner.pt", 14_000_000, policy_kwargs=dict(DEEP_CPU_POLICY)),
+    "dc200-l6": annealed("dc200-l6", 200, "runs/dc100-l6/planner.pt", 2_000_000, policy_kwargs=dict(DEEP_CPU_POLICY)),
     # The MAIT hybrid (mait-cpu-6-h67: 4 attention and 2 Mamba layers) on the shipped planners' curriculum, which
-    # the rule recommends above N = 500 (docs/scale.md). Stage 1 is dc50-l6 with policy.attention_ratio=0.67 (the
-    # same policy kwargs); its final planner.pt is training_state/hyb-dc50-a0.67_31159400.pt. Stages 2 and 3 follow
+    # the rule recommends above N = 500 (docs/scale.md). Stage 1 is dc50-l6 with the hybrid (run for 31,159,400
+    # steps, as --recipe dc50-l6 --set policy.attention_ratio=0.67: the same settings). Stages 2 and 3 follow
     # dc100-l6 and dc200-l6; not run yet, so not shipped.
+    "dc50-h67": Recipe(
+        "dc50-h67",
+        {"n_devices": 50, "n_uavs": 4},
+        final_learning_rate=1e-5,
+        decay_timesteps=30_000_000,
+        policy_kwargs=data_collection_policy("mait-cpu-6-h67"),
+    ),
     "dc100-h67": annealed(
         "dc100-h67",
         100,
-        "training_state/hyb-dc50-a0.67_31159400.pt",
+        "runs/dc50-h67/planner.pt",
         14_000_000,
         policy_kwargs=data_collection_policy("mait-cpu-6-h67"),
     ),
@@ -336,7 +340,7 @@ RECIPES: dict[str, Recipe] = {
     "dc50-dar": annealed(
         "dc50-dar",
         50,
-        "training_state/dc50-l6_31164400.pt",
+        "runs/dc50-l6/planner.pt",
         12_000_000,
         learning_rate=1e-4,
         policy_kwargs=dict(DEEP_CPU_POLICY, distance_bias=1.0),
@@ -344,7 +348,7 @@ RECIPES: dict[str, Recipe] = {
     "dc100-dar": annealed(
         "dc100-dar",
         100,
-        "training_state/dc100-l6_15103200.pt",
+        "runs/dc100-l6/planner.pt",
         5_000_000,
         learning_rate=1e-4,
         policy_kwargs=dict(DEEP_CPU_POLICY, distance_bias=1.0),
@@ -355,14 +359,14 @@ RECIPES: dict[str, Recipe] = {
     "dc50-l8": annealed(
         "dc50-l8",
         50,
-        "training_state/dc50-l6_31164400.pt",
+        "runs/dc50-l6/planner.pt",
         8_000_000,
         policy_kwargs=data_collection_policy("mait-cpu-8"),
     ),
     "dc100-l8": annealed(
         "dc100-l8",
         100,
-        "training_state/dc100-l6_15103200.pt",
+        "runs/dc100-l6/planner.pt",
         4_000_000,
         policy_kwargs=data_collection_policy("mait-cpu-8"),
     ),
@@ -381,43 +385,38 @@ RECIPES: dict[str, Recipe] = {
     "dc50-l6-anneal": annealed(
         "dc50-l6-anneal",
         50,
-        "training_state/dc50-l6_31164400.pt",
+        "runs/dc50-l6/planner.pt",
         8_000_000,
         learning_rate=1e-4,
         n_groups=8,
         policy_kwargs=dict(DEEP_CPU_POLICY),
     ),
-    # The 3-layer planners (mait-cpu) the 6-layer ones replaced, kept so their runs can be redone and compared (their
-    # final weights are in training_state/).
-    # Stage 1 at N = 50, from scratch at 1e-3; its snapshots (training_state/) start the later 3-layer stages.
+    # The 3-layer planners (mait-cpu) the 6-layer ones replaced, kept so their runs can be redone and compared.
+    # Stage 1 at N = 50, from scratch at 1e-3; run to 2,872,000 steps it starts dc100, resumed to 6,143,400 dc50.
     "dc50-base": Recipe("dc50-base", {"n_devices": 50, "n_uavs": 4}),
     # Stage 2: the N = 50 planner, fine-tuned at 2e-4 from stage 1 after 6.1M steps (the gap had stopped
     # falling at 1e-3: +15 % to +19 % between 5.7M and 6.1M steps).
-    "dc50": Recipe(
-        "dc50", {"n_devices": 50, "n_uavs": 4}, learning_rate=2e-4, init_from="training_state/dc50-base_6143400.pt"
-    ),
+    "dc50": Recipe("dc50", {"n_devices": 50, "n_uavs": 4}, learning_rate=2e-4, init_from="runs/dc50-base/planner.pt"),
     # Curriculum over N: from stage 1 after 2.87M steps, fine-tuned at 2e-4 (at 1e-3 the first updates at N = 100
     # undid the N = 50 start: +31 % before training, +56 % after 200k steps).
     "dc100": Recipe(
-        "dc100", {"n_devices": 100, "n_uavs": 4}, learning_rate=2e-4, init_from="training_state/dc50-base_2872000.pt"
+        "dc100", {"n_devices": 100, "n_uavs": 4}, learning_rate=2e-4, init_from="runs/dc50-base/planner.pt"
     ),
     # Stage 3: anneal each fine-tuned planner (its last snapshot) with twice the instances per round and a step size
     # falling linearly to 1e-5; at a constant 2e-4 the validation gap kept jumping by 2-3 points between chunks.
-    "dc50-anneal": annealed("dc50-anneal", 50, "training_state/dc50_5916000.pt", 6_000_000, n_groups=8),
-    "dc100-anneal": annealed("dc100-anneal", 100, "training_state/dc100_6875400.pt", 9_000_000, n_groups=8),
+    "dc50-anneal": annealed("dc50-anneal", 50, "runs/dc50/planner.pt", 6_000_000, n_groups=8),
+    "dc100-anneal": annealed("dc100-anneal", 100, "runs/dc100/planner.pt", 9_000_000, n_groups=8),
     # A stage 4 that did not help (not shipped): dc50-anneal's planner (the 3-layer dc50.pt shipped until the 6-layer
     # one replaced it) trained on with more instances per update (16 groups of 50, 800 rollouts) and 1e-4 falling to
     # 1e-5 over 36M steps; stopped after 11.2M steps, its validation gap still between +11.3 % and +13.1 % and its
     # held-out greedy gap +12.09 % (its start: +12.2 %); docs/benchmarks.md.
-    "dc50-long": annealed(
-        "dc50-long", 50, "training_state/dc50-anneal_6124800.pt", 36_000_000, learning_rate=1e-4, n_groups=16
-    ),
+    "dc50-long": annealed("dc50-long", 50, "runs/dc50-anneal/planner.pt", 36_000_000, learning_rate=1e-4, n_groups=16),
     # N = 200, the smallest size whose best plans fly two tours (PyVRP: two of the four UAVs), so the policy learns
     # when to end a tour; it serves the paper's N = 500 (three tours), where the N = 100 planner never had to.
-    "dc200": annealed("dc200", 200, "training_state/dc100_6875400.pt", 2_000_000),
+    "dc200": annealed("dc200", 200, "runs/dc100/planner.pt", 2_000_000),
     # The paper's N = 500 itself (three tours), from the N = 200 planner: at 500 slots the N = 200 planner's greedy
     # plans were still 38 % above PyVRP, no better than the greedy heuristic.
-    "dc500": annealed("dc500", 500, "training_state/dc200_2021400.pt", 4_000_000, n_groups=2, learning_rate=1e-4),
+    "dc500": annealed("dc500", 500, "runs/dc200/planner.pt", 4_000_000, n_groups=2, learning_rate=1e-4),
     # Case 1 at the paper's Table I (N = 100 UEs, M = 4, 60 slots): behaviour cloning of the one-step pricing expert,
     # then T-GRPO with process supervision against a per-step group baseline, G = 8 rollouts of 4 instances a round.
     # One pass of decisions per slot from hovering: two passes from greedy_move's end points made a no better expert

@@ -296,6 +296,26 @@ def initial_weights(policy: Any, path: Path) -> None:
         block.start_as_identity()
 
 
+def start_checkpoint(recipe: Recipe) -> Path | None:
+    """The checkpoint whose weights start ``recipe`` (its ``init_from``, relative to the working directory), or None.
+
+    :raises ValueError: when the file is missing, naming it and, for another recipe's run folder, how to make it
+    """
+    if recipe.init_from is None:
+        return None
+    path = Path(recipe.init_from)
+    if not path.is_file():
+        hint = ""
+        if len(path.parts) == 3 and path.parts[0] == "runs" and path.name == "planner.pt":
+            stage = path.parts[1]
+            hint = (
+                f": it is recipe {stage!r}'s output, so train that first (armait train-planner --recipe {stage} "
+                f"--out runs/{stage} ..., with the steps docs/pretrained.md records)"
+            )
+        raise ValueError(f"init_from {recipe.init_from!r} is not a file{hint}")
+    return path
+
+
 def make_model(recipe: Recipe, seed: int, out: Path):
     from sb3_tgrpo import TGRPO
 
@@ -308,14 +328,17 @@ def make_model(recipe: Recipe, seed: int, out: Path):
     model = TGRPO(
         "MaitPolicy", venv, seed=seed, device="cpu", policy_kwargs=recipe.policy_kwargs, **recipe.tgrpo_arguments()
     )
-    if recipe.init_from is not None:
-        initial_weights(model.policy, Path(__file__).resolve().parents[1] / recipe.init_from)
+    start = start_checkpoint(recipe)
+    if start is not None:
+        initial_weights(model.policy, start)
     else:
         case.warm_start(model, recipe, seed)
     return model
 
 
 def train_planner(recipe: Recipe, out: Path, total_timesteps: int, seed: int, chunk_timesteps: int, pyvrp_s: float):
+    if not (out / "model.zip").is_file():
+        start_checkpoint(recipe)  # a missing start fails before the run folder is made
     out.mkdir(parents=True, exist_ok=True)
     case = CASES[recipe.case]
     state_path = out / "state.json"

@@ -133,6 +133,16 @@ def test_train_planner_refuses_an_out_under_a_file_first(tmp_path: Path, capsys:
     assert "is a file, not a folder" in error_line(capsys, "train-planner")  # before: "File exists" after PyVRP
 
 
+def test_train_planner_names_the_missing_stage_before_making_the_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)  # init_from is relative to the working directory, which holds no runs/
+    assert main(["train-planner", "--recipe", "dc100-l6", "--out", "runs/dc100-l6", "--timesteps", "1"]) == 2
+    line = error_line(capsys, "train-planner")
+    assert "init_from 'runs/dc50-l6/planner.pt' is not a file" in line and "--recipe dc50-l6" in line
+    assert not (tmp_path / "runs").exists()
+
+
 def test_reproduce_refuses_a_seed_numpy_cannot_take(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     argv = ["reproduce", "table5", "--dry-run", "--out", str(tmp_path / "r"), "--seeds", "99999999999999999999999"]
     assert main(argv) == 2  # before: accepted, and the run failed naming no option

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import hashlib
 import shutil
-from pathlib import Path
 
 import pytest
 
@@ -26,8 +25,6 @@ from envs.mec_baselines import GreedyMove
 from envs.solvers import GreedySolver, tours_needed
 from rag.knowledge_base import architecture_rules
 from rag.spec import pick_architecture
-
-ROOT = Path(__file__).resolve().parents[1]
 
 #: Fixed instances: seeds outside every training and validation range (training draws seeds below 2^31 - 1).
 SEEDS = (2**31 + 5000, 2**31 + 5001, 2**31 + 5002)
@@ -120,28 +117,15 @@ def test_an_altered_shipped_checkpoint_is_refused_before_it_is_read(tmp_path, mo
         load_planner(folder / "extra.pt")
 
 
-def kept_start(recipe) -> bool:
-    return recipe.init_from is not None and not recipe.init_from.startswith("runs/")
-
-
-def test_a_recipe_that_starts_from_a_run_names_an_earlier_recipes_output():
-    """A later stage may start from an earlier stage's run folder (``runs/<recipe>/planner.pt``, written by the
-    documented command) instead of a kept snapshot."""
-    for name, recipe in RECIPES.items():
-        if recipe.init_from is not None and recipe.init_from.startswith("runs/"):
-            folder, _, file = recipe.init_from.removeprefix("runs/").partition("/")
-            assert file == "planner.pt" and folder in RECIPES and folder != name, name
-            assert RECIPES[folder].policy_kwargs == recipe.policy_kwargs, name
-
-
-@pytest.mark.parametrize("name", sorted(name for name, recipe in RECIPES.items() if kept_start(recipe)))
-def test_every_recipe_starts_from_a_snapshot_of_its_own_model(name):
-    """A recipe that starts from a snapshot names a kept file with the recipe's architecture, or one it grows deeper
-    (a shipped file can be replaced by a deeper model, so the stages start from ``training_state/`` copies). The
-    distance prior has no weights, so a recipe may set another one than its snapshot's."""
+@pytest.mark.parametrize("name", sorted(name for name, recipe in RECIPES.items() if recipe.init_from is not None))
+def test_a_recipe_that_starts_from_another_names_its_run_and_model(name):
+    """A later stage starts from an earlier recipe's output (``runs/<recipe>/planner.pt``, where that recipe's recorded
+    command writes it; no snapshot is kept in git), with the stage's architecture or one the stage grows deeper. The
+    distance prior has no weights, so a stage may set another one."""
     recipe = RECIPES[name]
-    saved = dict(read_checkpoint(ROOT / recipe.init_from)["policy_kwargs"])
-    wanted = dict(recipe.policy_kwargs)
+    folder, _, file = recipe.init_from.removeprefix("runs/").partition("/")
+    assert recipe.init_from.startswith("runs/") and file == "planner.pt" and folder in RECIPES and folder != name
+    saved, wanted = dict(RECIPES[folder].policy_kwargs), dict(recipe.policy_kwargs)
     for kwargs in (saved, wanted):
         kwargs.pop("distance_bias", None)
     assert saved.pop("n_layers") <= wanted.pop("n_layers")
