@@ -23,3 +23,13 @@ def torch_single_thread() -> Iterator[None]:
     th.set_num_threads(1)
     yield
     th.set_num_threads(previous)
+
+
+#: Per-test limit of the slow learning checks (``-m slow``); the others get pyproject's ``timeout``.
+SLOW_TIMEOUT_S = 3600
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if item.get_closest_marker("slow") is not None and item.get_closest_marker("timeout") is None:
+            item.add_marker(pytest.mark.timeout(SLOW_TIMEOUT_S))
