@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from armait import evaluation
 from armait.mec_continuous import MecContinuousPlanner
 from armait.mec_planner import MecLearnedPlanner
 from armait.planner import LearnedPlanner, read_checkpoint
@@ -30,8 +31,6 @@ from envs.contract import EPISODE_ENERGY_KEY
 from envs.data_collection import UavDataCollectionEnv
 from envs.mec import UavMecEnv
 from envs.mec_moves import MecMoveChoice, best_saving_choice
-
-VALIDATION_SEED = 2**31
 
 
 def write_json(path: Path, data: Any) -> None:
@@ -225,7 +224,7 @@ CASES: dict[str, TrainingCase] = {
 
 def validation_instances(recipe: Recipe) -> list[dict[str, np.ndarray]]:
     env = CASES[recipe.case].validation_env(recipe)
-    return [env.sample_instance(seed=VALIDATION_SEED + i) for i in range(recipe.n_validation)]
+    return evaluation.validation_instances(env, recipe.n_validation)
 
 
 def reference_energies(recipe: Recipe, instances: list[dict[str, np.ndarray]], time_limit_s: float) -> list[float]:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import torch as th
 
-from armait.training import VALIDATION_SEED
+from armait.evaluation import validation_instances
 from envs.data_collection import UavDataCollectionEnv
 
 
@@ -38,7 +38,7 @@ def main() -> None:
     alphas = sorted(set(args.alphas) | {0.0})
     for n in args.sizes:
         env = UavDataCollectionEnv(n_devices=n, n_uavs=4)
-        validation = [env.sample_instance(seed=VALIDATION_SEED + i) for i in range(args.instances)]
+        validation = validation_instances(env, args.instances)
         sweep = [SweepSolver().evaluate(env, instance, seed=0)["energy_j"] for instance in validation]
         path = Path(args.checkpoint) if args.checkpoint else checkpoint_for(n)
         print(f"\n### N = {n}, M = 4: {args.instances} validation instances; checkpoint {path.name}\n")

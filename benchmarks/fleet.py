@@ -17,7 +17,7 @@ from pathlib import Path
 
 import torch as th
 
-from armait.experiments.routing import HELD_OUT_SEED
+from armait.evaluation import held_out_instances
 from envs.data_collection import UavDataCollectionEnv
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
@@ -42,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
         planners["pyvrp"] = PyVrpSolver(args.pyvrp_s)
         for m in args.fleets:
             env = UavDataCollectionEnv(n_devices=n, n_uavs=m)
-            instances = [env.sample_instance(seed=HELD_OUT_SEED + k) for k in range(args.instances)]
+            instances = held_out_instances(env, args.instances)
             infos = {name: [p.evaluate(env, inst, seed=0) for inst in instances] for name, p in planners.items()}
             for name, runs in infos.items():
                 gaps = [100 * (a["energy_wh"] / b["energy_wh"] - 1) for a, b in zip(runs, infos["pyvrp"], strict=True)]

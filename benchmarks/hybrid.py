@@ -35,7 +35,7 @@ from typing import Any
 
 import torch as th
 
-from armait.experiments.routing import HELD_OUT_SEED
+from armait.evaluation import held_out_instances
 from envs.data_collection import UavDataCollectionEnv
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
@@ -122,7 +122,7 @@ def measure(name: str, path: Path, n: int, count: int) -> dict[str, Any]:
     from armait.checkpoints import load_planner
 
     env = UavDataCollectionEnv(n_devices=n, n_uavs=FLEETS[n])
-    instances = [env.sample_instance(seed=HELD_OUT_SEED + k) for k in range(count)]
+    instances = held_out_instances(env, count)
     reference = reference_wh(n)
     row: dict[str, Any] = {"run": name, "n": n, "m": FLEETS[n], "instances": count}
     for search in ("greedy", "augment"):

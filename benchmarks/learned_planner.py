@@ -24,16 +24,16 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from armait.evaluation import held_out_instances
 from envs.data_collection import UavDataCollectionEnv
 
-HELD_OUT_SEED = 2**31 + 1000
 RESULTS = Path(__file__).resolve().parent / "results"
 SEARCHES = ("greedy", "sample", "augment", "augment-sample")
 
 
 def instances(n: int, count: int) -> list[dict[str, np.ndarray]]:
     env = UavDataCollectionEnv(n_devices=n, n_uavs=4)
-    return [env.sample_instance(seed=HELD_OUT_SEED + i) for i in range(count)]
+    return held_out_instances(env, count)
 
 
 def figures(info: dict[str, Any]) -> dict[str, float]:

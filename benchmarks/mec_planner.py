@@ -29,13 +29,13 @@ from pathlib import Path
 import numpy as np
 import torch as th
 
+from armait.evaluation import held_out_instances
 from armait.mec_continuous import MecContinuousPlanner, make_continuous_policy
 from armait.mec_planner import MecLearnedPlanner
 from envs.mec import UavMecEnv
 from envs.mec_baselines import MEC_BASELINES
 from envs.mec_moves import OneStepPricing
 
-HELD_OUT_SEED = 2**31 + 1000
 RESULTS = Path(__file__).resolve().parent / "results"
 CHECKPOINTS = Path(__file__).resolve().parents[1] / "armait" / "checkpoints"
 DEFAULT_CHECKPOINT = CHECKPOINTS / "mec100.pt"
@@ -74,7 +74,7 @@ def main() -> None:
     learned = MecLearnedPlanner.load(args.checkpoint)
     sizes = {"n_ues": args.n_ues, "n_uavs": args.n_uavs}
     env = UavMecEnv(**{**learned.env_kwargs, **{key: value for key, value in sizes.items() if value is not None}})
-    instances = [env.sample_instance(seed=HELD_OUT_SEED + k) for k in range(args.instances)]
+    instances = held_out_instances(env, args.instances)
     planners = {"learned": learned, "one_step_pricing": OneStepPricing()}
     planners.update({name: factory() for name, factory in MEC_BASELINES.items()})
     planners.update(continuous_planners(args.continuous))

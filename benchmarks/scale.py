@@ -28,7 +28,7 @@ from typing import Any
 
 import torch as th
 
-from armait.experiments.routing import HELD_OUT_SEED
+from armait.evaluation import HELD_OUT_SEED
 from envs.data_collection import UavDataCollectionEnv
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from armait.evaluation import HELD_OUT_SEED, held_out_instances
 from armait.experiments.framework import (
     Experiment,
     Unit,
@@ -38,7 +39,6 @@ from armait.experiments.framework import (
     write_json,
 )
 
-HELD_OUT_SEED = 2**31 + 1000
 MEC_ENV = "armait/UavMec-v0"
 HIGHWAY_ENV = "highway-fast-v0"
 #: Paper Table III: episode UE energy (J) per algorithm (PPO is not in the paper's table).
@@ -303,7 +303,7 @@ def mec_score(model: Any, env_kwargs: dict[str, Any], count: int) -> dict[str, A
     from envs.mec import UavMecEnv
 
     env = UavMecEnv(**env_kwargs)
-    cases = [env.sample_instance(seed=HELD_OUT_SEED + i) for i in range(count)]
+    cases = held_out_instances(env, count)
     _, infos = evaluate(TrainedPlanner(model), env, cases, "learned", seed=0)
     return {
         "energy_j": float(np.mean([info["episode_energy_j"] for info in infos])),
@@ -372,7 +372,7 @@ def anchor_unit(name: str, env_kwargs: dict[str, Any], count: int) -> dict[str, 
     from envs.mec_baselines import MEC_BASELINES
 
     env = UavMecEnv(**env_kwargs)
-    cases = [env.sample_instance(seed=HELD_OUT_SEED + i) for i in range(count)]
+    cases = held_out_instances(env, count)
     row, _ = evaluate(MEC_BASELINES[name](), env, cases, name, seed=0)
     return {"energy_j": row["episode_energy_j"], "inference_s": row["solve_time_s"]}
 

@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from armait.evaluation import HELD_OUT_SEED, held_out_instances, held_out_seeds
 from armait.experiments.framework import Experiment, Unit, figure_png, format_mean_std, mean_std, report_header
 from envs.cli import atomic_write_bytes
 
@@ -55,10 +56,6 @@ METHODS: dict[str, dict[str, Any]] = {
 }
 ANCHORS = ("pyvrp", "sweep", "greedy")
 REFERENCE = "MAIT-shipped"
-#: The held-out instances of benchmarks/learned_planner.py (seeds 2^31 + 1000 on): training draws seeds below
-#: 2^31 - 1 and validation uses 2^31 .. 2^31 + 99, so none was seen in training, and the anchors are comparable with
-#: docs/pretrained.md's.
-HELD_OUT_SEED = 2**31 + 1000
 N_UAVS = 4
 #: A curve whose energies change by less than this share over the paper's storage range is called flat.
 FLAT = 0.01
@@ -183,7 +180,7 @@ def settings(mode: str) -> dict[str, Any]:
         "eval_env": {"n_devices": budget["eval_n"], "n_uavs": N_UAVS},
         # the training size shows the encoders in distribution, the paper's size how they generalise
         "eval_sizes": sorted({budget["train_n"], budget["eval_n"]}),
-        "held_out_seeds": [HELD_OUT_SEED + i for i in range(budget["n_instances"])],
+        "held_out_seeds": held_out_seeds(budget["n_instances"]),
         "decoding": "greedy, 1 torch thread",
         "note": (
             f"trained at N = {budget['train_n']}, evaluated at N = {budget['eval_n']}"
@@ -203,7 +200,7 @@ def instances(n_devices: int, count: int) -> list[dict[str, np.ndarray]]:
     from envs.data_collection import UavDataCollectionEnv
 
     env = UavDataCollectionEnv(n_devices=n_devices, n_uavs=N_UAVS)
-    return [env.sample_instance(seed=HELD_OUT_SEED + i) for i in range(count)]
+    return held_out_instances(env, count)
 
 
 def scores(planner: Any, env_kwargs: dict[str, Any], count: int) -> list[dict[str, Any]]:

@@ -1,0 +1,28 @@
+"""The evaluation protocol's instance seeds, shared by training, ``armait reproduce`` and ``benchmarks/``.
+
+Training rounds draw their instances from seeds below 2^31 - 1 (SB3's seeding of the vec envs). A training run's
+validation instances are the seeds from :data:`VALIDATION_SEED` on, and every held-out comparison uses the seeds from
+:data:`HELD_OUT_SEED` on, so the three sets never meet (a run validates on at most 1,000 instances).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+VALIDATION_SEED = 2**31
+HELD_OUT_SEED = 2**31 + 1000
+
+
+def held_out_seeds(count: int) -> list[int]:
+    """The seeds of the first ``count`` held-out instances."""
+    return [HELD_OUT_SEED + k for k in range(count)]
+
+
+def held_out_instances(env: Any, count: int) -> list[Any]:
+    """The first ``count`` held-out instances of ``env`` (its ``sample_instance(seed)``)."""
+    return [env.sample_instance(seed=seed) for seed in held_out_seeds(count)]
+
+
+def validation_instances(env: Any, count: int) -> list[Any]:
+    """The first ``count`` validation instances of ``env``."""
+    return [env.sample_instance(seed=VALIDATION_SEED + k) for k in range(count)]
