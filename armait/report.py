@@ -37,8 +37,9 @@ ROUTE_REPORT_COLUMNS = UavDataCollectionEnv.ROW_COLUMNS
 #: Columns of the MEC table, those of the env's result rows.
 MEC_REPORT_COLUMNS = UavMecEnv.ROW_COLUMNS
 
-#: The classical baseline each scenario's summary is measured against first, and the table's energy column.
-ROUTE_REFERENCES = ("pyvrp", "greedy")
+#: The classical baseline each scenario's summary is measured against first; data collection then names the best
+#: of the other classical rows (the heuristics: savings, nearest, sweep, ...).
+ROUTE_REFERENCE = "pyvrp"
 MEC_REFERENCE = "greedy_move"
 
 
@@ -73,8 +74,9 @@ def summary_sentence(
 ) -> str:
     """The report's first sentence, read from the table's formatted cells.
 
-    Data collection: the learned planner's mean energy in Wh, its gap to PyVRP and to greedy, and its mean solve
-    time. MEC: its mean episode UE energy in J against greedy_move, then against the other baselines.
+    Data collection: the learned planner's mean energy in Wh, its gap to PyVRP and to the best classical heuristic
+    of the run (the lowest mean energy of the other rows), and its mean solve time. MEC: its mean episode UE energy
+    in J against greedy_move, then against the other baselines.
 
     :param header: the table's header ("planner", then one header per column).
     :param cells: the table's rows as formatted by :func:`format_cells`, the learned planner's among them.
@@ -88,12 +90,16 @@ def summary_sentence(
     energy = float(learned[energy_col])
     instances = f"{n_instances} held-out instance{'s' if n_instances != 1 else ''}"
     if routing:
-        pyvrp, greedy = (float(by_name[name][energy_col]) for name in ROUTE_REFERENCES)
+        pyvrp = by_name[ROUTE_REFERENCE][energy_col]
+        heuristics = [name for name in by_name if name not in (LEARNED, ROUTE_REFERENCE)]
+        against = f"{_relative(energy, float(pyvrp), 'PyVRP')} ({pyvrp} Wh)"
+        if heuristics:
+            best = min(heuristics, key=lambda name: float(by_name[name][energy_col]))
+            best_energy = by_name[best][energy_col]
+            against += f" and {_relative(energy, float(best_energy), 'the best heuristic')}, {best} ({best_energy} Wh)"
         return (
             f"The learned planner (MAIT + T-GRPO, {learned_label}) uses {learned[energy_col]} Wh on average over "
-            f"{instances}, {_relative(energy, pyvrp, 'PyVRP')} ({by_name['pyvrp'][energy_col]} Wh) and "
-            f"{_relative(energy, greedy, 'greedy')} ({by_name['greedy'][energy_col]} Wh), "
-            f"in {learned[time_col]} s per instance."
+            f"{instances}, {against}, in {learned[time_col]} s per instance."
         )
     others = [name for name in by_name if name not in (LEARNED, MEC_REFERENCE)]
     against = ", ".join(_relative(energy, float(by_name[name][energy_col]), name) for name in others)

@@ -2,7 +2,7 @@
 
 (``armait solve --scenario mec`` compares the Case 1 planners instead: :mod:`armait.solve_mec`.)
 
-- ``armait solve --instances FILE.json --planners learned,pyvrp,greedy,sweep --json OUT.json``: explicit instances
+- ``armait solve --instances FILE.json --planners learned,pyvrp,savings,nearest --json OUT.json``: explicit instances
   (a list of objects with ``depot_xy``, ``devices_xy`` and ``data_mb`` in metres and MB, and optional ``n_uavs``,
   ``storage_mb``, ``battery_mah``, ``area_m``); OUT.json holds, per instance and planner, ``energy_wh``,
   ``route_length_m`` (total horizontal length), ``n_routes``, ``uncollected``, ``invalid_actions`` and
@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-PLANNERS = ("learned", "pyvrp", "greedy", "sweep", "sweep-tours")
+PLANNERS = ("learned", "pyvrp", "savings", "nearest", "greedy", "sweep", "sweep-tours")
 POLISH_SUFFIX = "+ls"
 INSTANCE_KEYS = ("depot_xy", "devices_xy", "data_mb")
 OPTIONAL_KEYS = ("n_uavs", "storage_mb", "battery_mah", "area_m")

@@ -1,13 +1,15 @@
-"""The learned planner against PyVRP, sweep and greedy on held-out Case 2 instances (the learned-planner targets).
+"""The learned planner against PyVRP and the classical heuristics on held-out Case 2 instances.
 
     python benchmarks/learned_planner.py --sizes 50 100 500 --instances 20 --pyvrp-s 30
+    python benchmarks/learned_planner.py --sizes 50 100 500 --searches      # the classical rows only
     python benchmarks/learned_planner.py --references-only --sizes 50      # only compute / cache PyVRP
 
 Held-out instances are ``sample_instance(seed)`` with seeds from 2^31 + 1000 on: the training rounds draw seeds below
 2^31 - 1 and the runs' validation sets use 2^31 .. 2^31 + 99, so none of these was seen in training. PyVRP's
 energies and route lengths are cached in ``benchmarks/results/pyvrp_N<n>_<s>s.json`` (computing them is most of the
 cost). Every plan is scored by the env. Reported: mean gap of energy and of route length (total horizontal length)
-to PyVRP, uncollected devices, invalid actions and solve time per instance, for greedy decoding and each search.
+to PyVRP, uncollected devices, invalid actions and solve time per instance, for the heuristics (savings, nearest
+neighbour, the four-tour greedy, sweep) and the learned planner's greedy decoding and each search.
 ``--polish`` adds rows polished by PyVRP's local search (``+ls``): the heuristics' plans, and the learned planner's
 cheapest few candidates, so the learned starts are compared with the heuristic starts under the same polishing.
 """
@@ -80,7 +82,7 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[50, 100, 500])
     parser.add_argument("--instances", type=int, default=20)
     parser.add_argument("--pyvrp-s", type=float, default=30.0)
-    parser.add_argument("--searches", nargs="+", default=list(SEARCHES))
+    parser.add_argument("--searches", nargs="*", default=list(SEARCHES), help="none: the classical rows only")
     parser.add_argument("--checkpoint", default=None, help="a checkpoint for every size (default: the shipped ones)")
     parser.add_argument(
         "--serve", type=int, default=None, help="--checkpoint's largest N when above its trained size (default: none)"
@@ -94,7 +96,7 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     from armait.checkpoints import checkpoint_for, load_planner
-    from envs.solvers import GreedySolver, LocalSearchPolish, SweepSolver
+    from envs.solvers import GreedySolver, LocalSearchPolish, NearestSolver, SavingsSolver, SweepSolver
 
     for n in args.sizes:
         refs = references(n, args.instances, args.pyvrp_s)
@@ -116,13 +118,19 @@ def main() -> None:
             "| time (s, median) |"
         )
         print("|---|---|---|---|---|---|---|---|")
-        rows: list[tuple[str, object]] = [("greedy heuristic", GreedySolver()), ("sweep", SweepSolver())]
+        rows: list[tuple[str, object]] = [
+            ("savings (Clarke-Wright)", SavingsSolver()),
+            ("nearest neighbour, one tour at a time", NearestSolver()),
+            ("greedy, four interleaved tours", GreedySolver()),
+            ("sweep", SweepSolver()),
+        ]
+        classical = list(rows)
         for search in args.searches:
             planner = load_planner(path, search, n_devices=n, serve=args.serve, distance_bias=args.distance_bias)
             label = f"learned, {search}" + (f" ({planner.n_samples} samples)" if "sample" in search else "")
             rows.append((label + (f", {planner.n_starts} starts" if planner.n_starts > 1 else ""), planner))
         if args.polish:
-            rows += [(f"{label} +ls", LocalSearchPolish(solver)) for label, solver in rows[:2]]
+            rows += [(f"{label} +ls", LocalSearchPolish(solver)) for label, solver in classical]
             for search in args.searches:
                 planner = load_planner(
                     path, search, n_devices=n, polish=True, serve=args.serve, distance_bias=args.distance_bias

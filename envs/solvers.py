@@ -2,20 +2,26 @@
 
 - :class:`PyVrpSolver`: hybrid genetic search (PyVRP), the near-optimal anchor. Energy is PyVRP's duration: edge
   duration = flight energy, client service duration = hover energy, shift duration = battery, unit duration cost.
-- :class:`GreedySolver`: every UAV in turn flies to its nearest feasible device.
+- :class:`GreedySolver`: every UAV in turn flies to its nearest feasible device (four interleaved tours at M = 4).
+- :class:`NearestSolver`: single-tour nearest neighbour: one UAV flies to its nearest feasible device until battery
+  or storage sends it home, then the next one takes off.
+- :class:`SavingsSolver`: Clarke-Wright savings (OR-Tools' parallel savings construction, no search after it) under
+  the battery and storage limits.
 - :class:`SweepSolver`: cluster first (angular sectors around the depot with equal data), route second (nearest
   neighbour inside each sector): one sector per UAV (``sweep``), or one per tour the data needs (``sweep-tours``, the
   partition the learned planner decomposes large instances with, :mod:`armait.decomposition`).
 - :class:`LocalSearchPolish`: any solver's plan, improved by one descent of PyVRP's local search
   (:class:`RoutePolisher`; named ``base.name + "+ls"``).
 
-The greedy and sweep solvers drive a private copy of the environment, so feasibility comes from the env's own mask.
+The greedy, nearest and sweep solvers drive a private copy of the environment, so feasibility comes from the env's
+own mask; PyVRP and OR-Tools see the same integer model of the instance (:func:`integer_model`).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -47,6 +53,47 @@ def sweep_sectors(instance: dict[str, np.ndarray], n_sectors: int, start_angle: 
     sector = np.empty(len(order), dtype=np.int64)
     sector[order] = np.minimum((share * n_sectors - 1e-12).astype(np.int64), n_sectors - 1)
     return sector
+
+
+@dataclass(frozen=True)
+class IntegerModel:
+    """An instance in the integer units PyVRP and OR-Tools work in (location 0 is the depot, i + 1 is device i).
+
+    Energies are rounded up and the limits down, so a plan feasible here is feasible in the env's float arithmetic.
+
+    :param flight: (N + 1, N + 1) flight energy of each edge, with the take-off climb on edges leaving the depot and
+        the landing descent on edges entering it (``ENERGY_UNIT_J``)
+    :param hover: (N,) hover energy of charging and collecting at each device
+    :param demand: (N,) data of each device (``DATA_UNIT_MB``)
+    :param storage: a UAV's storage; ``battery``: its battery
+    :param prize: the env's penalty for a device left uncollected
+    """
+
+    flight: np.ndarray
+    hover: np.ndarray
+    demand: np.ndarray
+    storage: int
+    battery: int
+    prize: int
+
+
+def integer_model(instance: dict[str, np.ndarray], env: UavDataCollectionEnv) -> IntegerModel:
+    """The env's energy model of ``instance`` in integer units."""
+    model = env.model
+    xy = np.vstack([instance["depot_xy"], instance["devices_xy"]])
+    energy = model.flight_j(np.linalg.norm(xy[:, None, :] - xy[None, :, :], axis=2))
+    energy[0, 1:] += model.climb_j
+    energy[1:, 0] += model.climb_j
+    flight = np.ceil(energy / ENERGY_UNIT_J).astype(np.int64)
+    np.fill_diagonal(flight, 0)
+    return IntegerModel(
+        flight=flight,
+        hover=np.ceil(model.hover_j(instance["data_mb"]) / ENERGY_UNIT_J).astype(np.int64),
+        demand=np.ceil(instance["data_mb"] / DATA_UNIT_MB).astype(np.int64),
+        storage=int(math.floor(float(env.config["storage_mb"]) / DATA_UNIT_MB)),
+        battery=int(math.floor(env.battery_j / ENERGY_UNIT_J)),
+        prize=int(math.ceil(env.uncollected_penalty_j / ENERGY_UNIT_J)),
+    )
 
 
 def _private_env(env: UavDataCollectionEnv) -> UavDataCollectionEnv:
@@ -89,6 +136,66 @@ class GreedySolver(RouteSolver):
             return int(allowed[np.argmin(dist)])
 
         return _drive(env, env.validate_instance(instance), nearest)
+
+
+class NearestSolver(RouteSolver):
+    """Single-tour nearest neighbour: the current UAV flies to the closest device it can still serve and return from;
+    when none is left (battery or storage), it flies home and the next UAV takes off (the sequential env's order)."""
+
+    name = "nearest"
+
+    def solve(self, instance, env, seed=None):
+        sim = UavDataCollectionEnv(construction="sequential", **env.config)
+        sim.reset(options={"instance": env.validate_instance(instance)})
+        terminated = truncated = False
+        while not (terminated or truncated):
+            allowed = np.flatnonzero(sim.action_masks()[1 : sim.n_devices + 1])
+            action = 0
+            if len(allowed):
+                dist = np.linalg.norm(sim.devices_xy[allowed] - sim.uav_xy[min(sim.current, sim.n_uavs - 1)], axis=1)
+                action = int(allowed[np.argmin(dist)]) + 1
+            _, _, terminated, truncated, _ = sim.step(action)
+        return [list(route) for route in sim.routes]
+
+
+class SavingsSolver(RouteSolver):
+    """Clarke-Wright savings: from one route per device, merge the route ends whose join saves the most energy while
+    the storage and battery limits hold (OR-Tools' ``PARALLEL_SAVINGS`` first solution, stopped there: no local
+    search). At most ``n_uavs`` routes; a device that fits none is left uncollected (its env penalty is its cost in
+    the model). Deterministic."""
+
+    name = "savings"
+
+    def solve(self, instance, env, seed=None):
+        from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+
+        ints = integer_model(env.validate_instance(instance), env)
+        n_locations = len(ints.flight)
+        manager = pywrapcp.RoutingIndexManager(n_locations, env.n_uavs, 0)
+        routing = pywrapcp.RoutingModel(manager)
+        # An edge costs its flight plus the hover at the device it leaves, so a route's cost is its energy.
+        transit = ints.flight + np.concatenate([[0], ints.hover])[:, None]
+        energy = routing.RegisterTransitMatrix(transit.tolist())
+        routing.SetArcCostEvaluatorOfAllVehicles(energy)
+        routing.AddDimension(energy, 0, ints.battery, True, "battery")
+        demand = routing.RegisterUnaryTransitVector([0, *map(int, ints.demand)])
+        routing.AddDimension(demand, 0, ints.storage, True, "storage")
+        for node in range(1, n_locations):
+            routing.AddDisjunction([manager.NodeToIndex(node)], ints.prize)
+        parameters = pywrapcp.DefaultRoutingSearchParameters()
+        parameters.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PARALLEL_SAVINGS
+        parameters.solution_limit = 1
+        solution = routing.SolveWithParameters(parameters)
+        if solution is None:
+            raise RuntimeError(f"OR-Tools found no savings plan (status {routing.status()})")
+        routes = []
+        for uav in range(env.n_uavs):
+            route, index = [], solution.Value(routing.NextVar(routing.Start(uav)))
+            while not routing.IsEnd(index):
+                route.append(manager.IndexToNode(index) - 1)
+                index = solution.Value(routing.NextVar(index))
+            routes.append(route)
+        return routes
 
 
 class SweepSolver(RouteSolver):
@@ -153,33 +260,22 @@ class PyVrpSolver(RouteSolver):
         """The PyVRP ``ProblemData`` of an instance: location 0 is the depot, location i + 1 is device i."""
         import pyvrp
 
-        model = env.model
+        ints = integer_model(instance, env)
         xy = np.vstack([instance["depot_xy"], instance["devices_xy"]])
-        n_locations = len(xy)
-        distance = np.linalg.norm(xy[:, None, :] - xy[None, :, :], axis=2)
-        energy = model.flight_j(distance)
-        # Take-off climb on edges leaving the depot, landing descent on edges entering it.
-        energy[0, 1:] += model.climb_j
-        energy[1:, 0] += model.climb_j
-        energy_matrix = np.ceil(energy / ENERGY_UNIT_J).astype(np.int64)
-        np.fill_diagonal(energy_matrix, 0)
-        hover = np.ceil(model.hover_j(instance["data_mb"]) / ENERGY_UNIT_J).astype(np.int64)
-        demand = np.ceil(instance["data_mb"] / DATA_UNIT_MB).astype(np.int64)
-        prize = int(math.ceil(env.uncollected_penalty_j / ENERGY_UNIT_J))
         locations = [pyvrp.Location(float(x), float(y)) for x, y in xy]
         clients = [
-            pyvrp.Client(i + 1, delivery=[int(demand[i])], service_duration=int(hover[i]), prize=prize, required=False)
-            for i in range(n_locations - 1)
+            pyvrp.Client(i + 1, delivery=[int(demand)], service_duration=int(hover), prize=ints.prize, required=False)
+            for i, (demand, hover) in enumerate(zip(ints.demand, ints.hover, strict=True))
         ]
         vehicle = pyvrp.VehicleType(
             num_available=env.n_uavs,
-            capacity=[int(math.floor(float(env.config["storage_mb"]) / DATA_UNIT_MB))],
-            shift_duration=int(math.floor(env.battery_j / ENERGY_UNIT_J)),
+            capacity=[ints.storage],
+            shift_duration=ints.battery,
             unit_distance_cost=0,
             unit_duration_cost=1,
         )
         return pyvrp.ProblemData(
-            locations, clients, [pyvrp.Depot(0)], [vehicle], [np.zeros_like(energy_matrix)], [energy_matrix]
+            locations, clients, [pyvrp.Depot(0)], [vehicle], [np.zeros_like(ints.flight)], [ints.flight]
         )
 
     def solve(self, instance, env, seed=None):
@@ -276,6 +372,8 @@ class LocalSearchPolish(RouteSolver):
 SOLVERS: dict[str, Callable[[], RouteSolver]] = {
     "pyvrp": PyVrpSolver,
     "greedy": GreedySolver,
+    "nearest": NearestSolver,
+    "savings": SavingsSolver,
     "sweep": SweepSolver,
     "sweep-tours": lambda: SweepSolver(per_tour=True),
 }

@@ -39,7 +39,8 @@ MISSION = (
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 SUMMARY = re.compile(
     r"uses (?P<x>[\d.]+) Wh on average over (?P<n>\d+) held-out instances?, (?P<y>[\d.]+) % (?P<ydir>above|below) "
-    r"PyVRP \((?P<pyvrp>[\d.]+) Wh\) and (?P<z>[\d.]+) % (?P<zdir>above|below) greedy \((?P<greedy>[\d.]+) Wh\), "
+    r"PyVRP \((?P<pyvrp>[\d.]+) Wh\) and (?P<z>[\d.]+) % (?P<zdir>above|below) the best heuristic, "
+    r"(?P<best>[a-z+-]+) \((?P<best_wh>[\d.]+) Wh\), "
     r"in (?P<t>[\d.]+) s per instance\."
 )
 
@@ -87,7 +88,7 @@ def planner_rows(out: Path) -> dict[str, dict[str, str]]:
 
 def test_run_writes_the_report_files(shipped_run: Path) -> None:
     names = {path.name for path in shipped_run.iterdir()}
-    planners = [LEARNED, "pyvrp", "greedy", "sweep", "sweep-tours"]
+    planners = [LEARNED, "pyvrp", "greedy", "nearest", "savings", "sweep", "sweep-tours"]
     expected = {"report.md", "report.html", "run.log", "energy.md", "energy.csv", "energy.png", "plan"}
     assert expected | {f"routes_{name}.png" for name in planners} <= names
     assert list(planner_rows(shipped_run)) == planners
@@ -115,14 +116,16 @@ def test_summary_sentence_agrees_with_the_table(shipped_run: Path) -> None:
     header, rows = report_table(markdown)
     energy, solve_time = header.index("energy (Wh)"), header.index("solve time (s)")
     learned = float(rows[LEARNED][energy])
-    pyvrp, greedy = float(rows["pyvrp"][energy]), float(rows["greedy"][energy])
+    pyvrp = float(rows["pyvrp"][energy])
+    heuristics = {name: float(row[energy]) for name, row in rows.items() if name not in (LEARNED, "pyvrp")}
+    best = min(heuristics, key=heuristics.get)
     assert float(match["x"]) == learned and match["t"] == rows[LEARNED][solve_time]
-    assert float(match["pyvrp"]) == pyvrp and float(match["greedy"]) == greedy
+    assert float(match["pyvrp"]) == pyvrp and match["best"] == best and float(match["best_wh"]) == heuristics[best]
     assert int(match["n"]) == 2
     above_pyvrp = 100 * (learned - pyvrp) / pyvrp
-    below_greedy = 100 * (greedy - learned) / greedy
+    above_best = 100 * (learned - heuristics[best]) / heuristics[best]
     assert match["y"] == f"{abs(above_pyvrp):.1f}" and match["ydir"] == ("below" if above_pyvrp < 0 else "above")
-    assert match["z"] == f"{abs(below_greedy):.1f}" and match["zdir"] == ("below" if below_greedy > 0 else "above")
+    assert match["z"] == f"{abs(above_best):.1f}" and match["zdir"] == ("below" if above_best < 0 else "above")
     page = (shipped_run / "report.html").read_text()
     first = re.search(r'<p class="summary">(.*?)</p>', page, flags=re.S)
     assert first and html.unescape(first[1]) == summary
@@ -249,10 +252,12 @@ def test_a_mission_the_planner_cannot_complete_leaves_no_folder(
 
 def test_summary_sentence_says_below_and_rejects_a_zero_reference() -> None:
     header = ["planner", "energy (Wh)", "solve time (s)"]
-    cells = [[LEARNED, "9.00", "1.50"], ["pyvrp", "10.00", "2.00"], ["greedy", "9.00", "0.01"]]
+    cells = [[LEARNED, "9.00", "1.50"], ["pyvrp", "10.00", "2.00"], ["greedy", "12.00", "0.01"]]
+    cells += [["savings", "9.00", "0.01"], ["nearest", "9.90", "0.01"]]
     sentence = summary_sentence(header, cells, True, 1, "test")
     assert "9.00 Wh on average over 1 held-out instance," in sentence
-    assert "10.0 % below PyVRP (10.00 Wh)" in sentence and "0.0 % above greedy (9.00 Wh)" in sentence
+    assert "10.0 % below PyVRP (10.00 Wh)" in sentence
+    assert "0.0 % above the best heuristic, savings (9.00 Wh)" in sentence and "greedy" not in sentence
     with pytest.raises(ValueError, match="positive"):
         percent_change(1.0, 0.0)
 

@@ -11,7 +11,7 @@ from armait.cli import main
 from armait.planner import LearnedPlanner, make_policy
 from armait.recipes import CPU_POLICY
 from envs.data_collection import UavDataCollectionEnv
-from envs.solvers import GreedySolver
+from envs.solvers import SOLVERS, GreedySolver
 
 TINY_POLICY = {**CPU_POLICY, "d_model": 32, "n_heads": 4, "n_layers": 1}
 OUTPUT_KEYS = {"energy_wh", "route_length_m", "n_routes", "uncollected", "invalid_actions", "solve_time_s"}
@@ -33,6 +33,12 @@ def checkpoint(tmp_path):
     return planner.save(tmp_path / "tiny.pt")
 
 
+def test_solve_offers_every_classical_solver():
+    from armait.solve import PLANNERS
+
+    assert set(PLANNERS) == {"learned", *SOLVERS}
+
+
 def test_solve_distance_bias_replaces_the_checkpoints_prior(tmp_path, checkpoint):
     write_instances(tmp_path / "in.json")
     plans = []
@@ -49,14 +55,15 @@ def test_solve_distance_bias_replaces_the_checkpoints_prior(tmp_path, checkpoint
 def test_solve_instances_writes_every_planner_scored_by_the_env(tmp_path, checkpoint):
     items = write_instances(tmp_path / "in.json")
     out = tmp_path / "out.json"
-    argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "learned,learned+ls,pyvrp,greedy,sweep"]
+    planners = "learned,learned+ls,pyvrp,savings,nearest,greedy,sweep"
+    argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", planners]
     argv += ["--checkpoint", str(checkpoint), "--time-limit", "0.1", "--search", "greedy", "--json", str(out)]
     assert main(argv) == 0
     results = json.loads(out.read_text())["results"]
     assert [row["n_devices"] for row in results] == [6, 7]
     assert len(results) == len(items)
     for row in results:
-        for name in ("learned", "pyvrp", "greedy", "sweep"):
+        for name in ("learned", "pyvrp", "savings", "nearest", "greedy", "sweep"):
             assert set(row[name]) == OUTPUT_KEYS
             assert row[name]["invalid_actions"] == 0 and row[name]["uncollected"] == 0
         assert row["pyvrp"]["energy_wh"] <= row["greedy"]["energy_wh"] + 1e-9

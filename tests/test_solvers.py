@@ -2,13 +2,23 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
 import pytest
 
 from envs.data_collection import UavDataCollectionEnv
-from envs.solvers import SOLVERS, GreedySolver, PyVrpSolver, SweepSolver, sweep_sectors, tours_needed
+from envs.solvers import (
+    SOLVERS,
+    GreedySolver,
+    NearestSolver,
+    PyVrpSolver,
+    SavingsSolver,
+    SweepSolver,
+    sweep_sectors,
+    tours_needed,
+)
 
 
 def naive_route_energy(instance: dict[str, np.ndarray], routes: list[list[int]]) -> float:
@@ -65,7 +75,7 @@ def test_pyvrp_beats_greedy_and_sweep(env_and_instance):
 def test_tight_battery_leaves_devices_uncollected_but_feasible():
     env = UavDataCollectionEnv(n_devices=30, n_uavs=2, battery_mah=40.0)
     instance = env.sample_instance(5)
-    for solver in (PyVrpSolver(time_limit_s=0.3), GreedySolver(), SweepSolver()):
+    for solver in (PyVrpSolver(time_limit_s=0.3), GreedySolver(), SweepSolver(), NearestSolver(), SavingsSolver()):
         info = solver.evaluate(env, instance, seed=0)
         assert info["invalid_actions"] == 0
         assert 0 < info["uncollected"] < 30
@@ -106,3 +116,46 @@ def test_sweep_tours_cuts_one_sector_per_tour_the_data_needs():
     # a fleet smaller than the tours: one sector per UAV
     small = UavDataCollectionEnv(n_devices=1000, n_uavs=3)
     assert len(np.unique(solver.sectors(instance, small))) == 3
+
+
+def line_instance(xs: list[float], data_mb: float = 1.0) -> dict[str, np.ndarray]:
+    """Devices on the horizontal line through the depot (500 m, 500 m), at offsets ``xs`` (m) from it."""
+    xy = np.array([[500.0 + x, 500.0] for x in xs])
+    return {"depot_xy": np.array([500.0, 500.0]), "devices_xy": xy, "data_mb": np.full(len(xs), data_mb)}
+
+
+def test_nearest_flies_one_tour_in_nearest_neighbour_order():
+    env = UavDataCollectionEnv(n_devices=3, n_uavs=2)
+    # Hand-worked: from the depot 10 m (device 0); from there 15 m to device 2 beats 22 m to device 1; then device 1.
+    routes = NearestSolver().solve(line_instance([10.0, -12.0, 25.0]), env)
+    assert routes == [[0, 2, 1], []]
+
+
+def test_nearest_starts_the_next_uav_when_storage_sends_the_first_home():
+    env = UavDataCollectionEnv(n_devices=4, n_uavs=3, storage_mb=2.5)
+    routes = NearestSolver().solve(line_instance([10.0, 20.0, 30.0, 40.0]), env)
+    assert routes == [[0, 1], [2, 3], []]  # two 1 MB devices fill 2.5 MB; the second UAV flies the rest
+
+
+def test_savings_matches_the_brute_force_optimum_on_a_line_and_is_deterministic():
+    env = UavDataCollectionEnv(n_devices=6, n_uavs=2)
+    instance = line_instance([30.0, -40.0, 80.0, -90.0, 150.0, 10.0])
+    routes = SavingsSolver().solve(instance, env)
+    assert routes == SavingsSolver().solve(instance, env)
+    optimum = min(
+        naive_route_energy(instance, [list(order[:cut]), list(order[cut:])])
+        for order in itertools.permutations(range(6))
+        for cut in range(7)
+    )
+    # On a line the savings of joining the two sides beat flying two climbs and descents: one out-and-back tour.
+    assert naive_route_energy(instance, routes) == pytest.approx(optimum, rel=1e-9)
+
+
+def test_savings_splits_the_tours_the_storage_needs():
+    env = UavDataCollectionEnv(n_devices=30, n_uavs=4, storage_mb=12.0)
+    instance = env.sample_instance(7)
+    info = SavingsSolver().evaluate(env, instance, seed=0)
+    served = [route for route in info["routes"] if route]
+    assert info["uncollected"] == 0 and info["invalid_actions"] == 0
+    assert len(served) >= tours_needed(instance, env) >= 2
+    assert all(instance["data_mb"][route].sum() <= 12.0 for route in served)
