@@ -25,7 +25,7 @@ from typing import Any, NoReturn
 COMMAND_MODULES = (
     "armait.run",
     "armait.pipeline",
-    "rag.cli",
+    "armait.plan_cli",
     "armait.zoo.cli",
     "armait.solve",
     "armait.prior",
@@ -78,7 +78,7 @@ def build_parser() -> ArmaitArgumentParser:
 
 
 def _fail(command: str, message: str, status: int) -> int:
-    from armait.redact import redact_text
+    from rag.redact import redact_text
 
     # an error of a storage or LLM client may quote its URL, password included
     print(f"armait {command}: error: {redact_text(message)}", file=sys.stderr)

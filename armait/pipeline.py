@@ -38,8 +38,8 @@ def plan(mission: str, out: Path, qdrant_path: str | None = None) -> tuple[Any, 
         the words, or did not use), for the console.
     :raises ValueError: naming the mission or the folder that is wrong (a ``MissionError`` for the mission).
     """
+    from armait.plan_cli import check_qdrant_path, mission_notes, render_outputs, write_outputs
     from rag.agent import plan_mission
-    from rag.cli import check_qdrant_path, mission_notes, render_outputs, write_outputs
     from rag.knowledge_base import KnowledgeBase
     from rag.mission import validate_mission
 
@@ -185,7 +185,7 @@ def compare(learned: Baseline, spec: Any, out: Path, n_instances: int, seed: int
     data-collection env, one route plot per planner)."""
     import gymnasium as gym
 
-    from envs.cli import ROUTE_COLUMNS, save_route_plot, write_tables
+    from armait.outputs import ROUTE_COLUMNS, save_route_plot, write_tables
 
     env = unwrapped_armait_env(gym.make(spec.env_id, **spec.env_kwargs))
     instances = held_out_instances(env, n_instances, seed)

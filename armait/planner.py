@@ -43,8 +43,8 @@ import torch as th
 from stable_baselines3.common.utils import obs_as_tensor
 
 from armait.decomposition import Decomposition, decompose
+from armait.outputs import atomic_write_bytes
 from envs.baselines import RouteSolver
-from envs.cli import atomic_write_bytes
 from envs.data_collection import UavDataCollectionEnv, dihedral_instance
 from envs.solvers import RoutePolisher, plan_cost_j
 

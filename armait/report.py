@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from envs.cli import atomic_write_bytes
+from armait.outputs import atomic_write_bytes
 from envs.data_collection import UavDataCollectionEnv
 from envs.mec import UavMecEnv
 

@@ -80,7 +80,7 @@ def check_out(out: str, force: bool) -> Path:
     :return: the folder.
     :raises RunError: naming the folder and what is wrong.
     """
-    from envs.cli import check_output_folder
+    from armait.outputs import check_output_folder
 
     try:
         folder = check_output_folder(out, "--out")
@@ -106,7 +106,7 @@ class RunFolder:
     @classmethod
     def create(cls, out: Path) -> RunFolder:
         """A new temporary folder for a run into ``out`` (which :func:`check_out` checked)."""
-        from envs.cli import current_umask
+        from armait.outputs import current_umask
 
         existing = out.absolute().parent
         while not existing.exists():
@@ -413,9 +413,9 @@ def execute(args: argparse.Namespace) -> int:
 
 def write_run(args: argparse.Namespace, mission: str, folder: RunFolder) -> None:
     """Plan, get the learned planner, compare and write the report, all into ``folder.work``."""
+    from armait.outputs import write_tables
     from armait.pipeline import plan
     from armait.report import markdown_table, write_report
-    from envs.cli import write_tables
     from rag.agent import PlanningError
     from rag.mission import MissionError
 

@@ -227,7 +227,7 @@ def solve_instances(args: argparse.Namespace) -> int:
         results.append(row)
         progress.write(f"instance {k}: " + ", ".join(plan_line(name, row[name], row["n_devices"]) for name in planners))
     progress.close()
-    from envs.cli import atomic_write_bytes
+    from armait.outputs import atomic_write_bytes
 
     payload = {"planners": names, "search": args.search, "time_limit_s": args.time_limit, "results": results}
     try:
@@ -235,6 +235,32 @@ def solve_instances(args: argparse.Namespace) -> int:
     except OSError as error:
         raise InputError(f"--json {str(out)!r}: cannot write it ({error.strerror})") from error
     print(f"wrote {out}")
+    return 0
+
+
+def run_random_instance(args: argparse.Namespace) -> int:
+    """``armait solve`` without ``--instances``: one random instance, every classical solver, plots and a table."""
+    import gymnasium as gym
+
+    import envs  # noqa: F401
+    from armait.outputs import ROUTE_COLUMNS, save_route_plot, write_tables
+    from envs.contract import evaluate
+    from envs.solvers import make_solvers
+
+    try:
+        env = gym.make("armait/UavDataCollection-v0", n_devices=args.n_devices, n_uavs=args.n_uavs)
+    except ValueError as error:
+        print(f"armait solve: {error}", file=sys.stderr)
+        return 2
+    instance = env.unwrapped.sample_instance(args.seed)
+    out = Path(args.out)
+    rows = []
+    for name, solver in make_solvers(args.time_limit).items():
+        row, (info,) = evaluate(solver, env, [instance], name, seed=args.seed, label="solver")
+        rows.append(row)
+        save_route_plot(out / f"routes_{name}.png", instance, info, name)
+    print(write_tables(out, rows, ROUTE_COLUMNS))
+    print(f"wrote {out}/routes_*.png, {out}/energy.md, {out}/energy.csv")
     return 0
 
 
@@ -262,8 +288,6 @@ def run_solve(args: argparse.Namespace) -> int:
         if args.seeds is not None:
             raise InputError("--seeds is for --scenario mec; data-collection instances come from --instances or --seed")
         if args.instances is None:
-            from envs.cli import run_random_instance
-
             # The random mode runs every classical solver into --out; silently ignoring these would lose a result.
             for option, value in (("--planners", args.planners), ("--json", args.json)):
                 if value is not None:

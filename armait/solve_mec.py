@@ -136,7 +136,7 @@ def solve_mec(args: argparse.Namespace) -> int:
             progress.update()
         progress.write(f"seed {seed}: " + ", ".join(line))
     progress.close()
-    from envs.cli import atomic_write_bytes
+    from armait.outputs import atomic_write_bytes
 
     payload = {"scenario": "mec", **kwargs, "seeds": seeds, "planners": names, "results": rows}
     try:

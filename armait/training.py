@@ -24,17 +24,13 @@ import torch as th
 from armait import evaluation
 from armait.mec_continuous import MecContinuousPlanner
 from armait.mec_planner import MecLearnedPlanner
+from armait.outputs import atomic_write_bytes, write_json
 from armait.planner import LearnedPlanner, read_checkpoint
 from armait.recipes import Recipe, get_recipe
-from envs.cli import atomic_write_bytes
 from envs.contract import EPISODE_ENERGY_KEY
 from envs.data_collection import UavDataCollectionEnv
 from envs.mec import UavMecEnv
 from envs.mec_moves import MecMoveChoice, best_saving_choice
-
-
-def write_json(path: Path, data: Any) -> None:
-    atomic_write_bytes(path, json.dumps(data, indent=1).encode())
 
 
 class TrainingCase(abc.ABC):
@@ -417,7 +413,7 @@ def run(args: argparse.Namespace) -> int:
     """Handler of ``armait train-planner``."""
     import sys
 
-    from envs.cli import check_output_folder
+    from armait.outputs import check_output_folder
 
     try:
         recipe = get_recipe(args.recipe).with_overrides(args.set)

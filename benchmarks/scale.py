@@ -259,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
     warm_up()
 
     def save() -> None:
-        from envs.cli import atomic_write_bytes
+        from armait.outputs import atomic_write_bytes
 
         atomic_write_bytes(json_path, (json.dumps(state, indent=1) + "\n").encode())
 

@@ -16,9 +16,9 @@ import os
 from dataclasses import dataclass
 from typing import Any
 
-from armait.redact import redact_text, redact_url
 from rag.offline import quiet_haystack
 from rag.planner import OfflinePlanner
+from rag.redact import redact_text, redact_url
 from rag.session import Session
 
 quiet_haystack()  # before Haystack's first import, which reads the telemetry switch

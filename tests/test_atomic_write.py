@@ -1,4 +1,4 @@
-"""``envs.cli.atomic_write_bytes``: whole files or none, with the permissions an ordinary write gives."""
+"""``armait.outputs.atomic_write_bytes``: whole files or none, with the permissions an ordinary write gives."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from envs.cli import atomic_write_bytes
+from armait.outputs import atomic_write_bytes
 
 
 def test_a_new_file_follows_the_umask(tmp_path: Path) -> None:

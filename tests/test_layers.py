@@ -1,5 +1,6 @@
-"""The layering rules: ``sb3_tgrpo`` is only the algorithm, ``rag`` sits below the application, and the shipped rl-zoo
-configs resolve without the working directory.
+"""The layering rules: ``envs``, ``rag``, ``armait_policies`` and ``sb3_tgrpo`` sit below the application (none
+imports ``armait``), ``sb3_tgrpo`` is only the algorithm, and the shipped rl-zoo configs resolve without the working
+directory.
 
 Imports are read from the source with :mod:`ast`, every ``import`` statement included (those inside functions too),
 so a lazy import cannot hide a dependency.
@@ -21,8 +22,8 @@ ROOT = Path(__file__).resolve().parents[1]
 ALGORITHM_MODULES = {"__init__.py", "tgrpo.py", "buffers.py", "kl.py", "policies.py"}
 #: Project packages (and rl-zoo) the algorithm package must not import.
 NOT_IN_ALGORITHM = {"envs", "rag", "armait", "armait_cli", "rl_zoo3"}
-#: Modules of the application package that ``rag`` may import: leaves, which import nothing of the project.
-RAG_MAY_IMPORT = {"armait.redact", "armait.zoo.hyperparams"}
+#: The packages below the application: none may import ``armait``.
+LOWER_PACKAGES = ("envs", "rag", "armait_policies", "sb3_tgrpo")
 PROJECT_PACKAGES = {"armait", "armait_policies", "envs", "rag", "sb3_tgrpo"}
 
 
@@ -51,7 +52,7 @@ def imported_modules(path: Path) -> set[str]:
             else:
                 module = node.module or ""
             names.add(module)
-            # "from armait import cli" imports the module armait.cli; "from armait.redact import redact_url" does not
+            # "from armait import cli" imports the module armait.cli; "from rag.redact import redact_url" does not
             names.update(
                 f"{module}.{alias.name}" for alias in node.names if is_project_module(f"{module}.{alias.name}")
             )
@@ -79,31 +80,23 @@ def test_algorithm_imports_nothing_of_the_application(path: Path) -> None:
         assert "armait_policies" not in imported, f"{path.name} imports armait_policies"
 
 
-def test_rag_imports_only_leaf_modules_of_the_application() -> None:
-    reached = {}
-    for path in sources("rag"):
-        for name in imported_modules(path):
-            if name.split(".")[0] == "armait" and name != "armait":
-                reached.setdefault(name, []).append(path.name)
-    assert set(reached) <= RAG_MAY_IMPORT, {
-        name: where for name, where in reached.items() if name not in RAG_MAY_IMPORT
+@pytest.mark.parametrize("package", LOWER_PACKAGES)
+def test_a_lower_package_imports_nothing_of_the_application(package: str) -> None:
+    """The envs, rag, the policies and the algorithm are usable without the application: none imports ``armait``."""
+    reached = {
+        path.relative_to(ROOT).as_posix(): sorted(
+            name for name in imported_modules(path) if name.split(".")[0] == "armait"
+        )
+        for path in sources(package)
     }
-    for name in RAG_MAY_IMPORT:
-        leaf = ROOT / Path(*name.split(".")).with_suffix(".py")
-        project = top_level(imported_modules(leaf)) & PROJECT_PACKAGES
-        assert not project, f"{name} must stay a leaf (rag imports it), but imports {sorted(project)}"
-
-
-def test_zoo_layer_does_not_import_rag() -> None:
-    """With rag importing armait.zoo.hyperparams, a rag import in the zoo layer would close a cycle."""
-    for path in sources("armait/zoo"):
-        assert "rag" not in top_level(imported_modules(path)), path.name
+    assert {where: names for where, names in reached.items() if names} == {}
 
 
 def test_importing_rag_loads_no_application_module() -> None:
-    """The import-time check: rag's modules load neither the zoo layer's trainer nor the application."""
+    """The import-time check: rag's modules (and the ``armait plan`` command on top of them) load neither the zoo
+    layer's trainer nor the main job."""
     code = (
-        "import sys, rag.cli, rag.agent, rag.spec, rag.mission, rag.cards\n"
+        "import sys, armait.plan_cli, rag.agent, rag.spec, rag.mission, rag.cards, rag.redact\n"
         "bad = sorted(m for m in sys.modules if m in ('rl_zoo3', 'armait.pipeline', 'armait.run', 'armait.cli')"
         " or m.startswith(('armait.zoo.experiment', 'armait.zoo.tune', 'armait.zoo.enjoy')))\n"
         "print(','.join(bad))\n"

@@ -22,9 +22,9 @@ import yaml
 from haystack import Document
 from haystack.dataclasses import ChatMessage, ToolCall
 
+from armait.plan_cli import register
 from rag import planner
 from rag.agent import MissingParameters, PlanningError, plan_mission
-from rag.cli import register
 from rag.examples import CASE_1_MEC, CASE_2_DATA_COLLECTION, PAPER_EXAMPLE
 from rag.knowledge_base import KnowledgeBase, default_embedders, parse_rules
 from rag.llm import LLMConfig, LLMReplyError, usable_reply

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from armait.redact import redact_argv, redact_text, redact_url, redacted_command
+from rag.redact import redact_argv, redact_text, redact_url, redacted_command
 
 PASSWORD = "s3cret"
 

@@ -36,8 +36,8 @@ from armait.experiments.framework import (
     format_mean_std,
     mean_std,
     report_header,
-    write_json,
 )
+from armait.outputs import write_json
 
 MEC_ENV = "armait/UavMec-v0"
 HIGHWAY_ENV = "highway-fast-v0"

@@ -1,14 +1,14 @@
 """The machinery every ``armait reproduce`` experiment shares: resumable units of work and the result files.
 
-An experiment is a list of :class:`Unit` objects (one trained method and seed, one evaluation, one anchor solver).
-Each unit writes its own small JSON file atomically (``envs.cli.atomic_write_bytes``) when it finishes; a killed run
-restarted with the same command skips every unit whose file exists, so at most the unit in progress is redone (a
-training unit resumes from its own last chunk too). A unit may also leave files of its own beside its JSON file (a
-training unit's final weights, which the evaluation units read), so a results folder committed part-way resumes on
-another machine without the git-ignored training runs. A unit file records the unit's configuration; a file written by
-another configuration is refused rather than silently reused. When every unit is done, the experiment's summary is
-written as ``<name>.json`` (settings, machine, every unit's numbers, mean +- std over seeds), ``<name>.md`` and
-``<name>.png``.
+An experiment is a list of :class:`Unit` objects (one trained method and seed, one evaluation, one anchor solver). Each
+unit writes its own small JSON file atomically (``armait.outputs.write_json``) when it finishes; a killed run restarted
+with the same command skips every unit whose file exists, so at most the unit in progress is redone (a training unit
+resumes from its own last chunk too). A unit may also leave files of its own beside its JSON file (a training unit's
+final weights, which the evaluation units read); the unit counts as done only with them, so on a fresh clone (git keeps
+no weights) the training units run again before an evaluation that needs them. A unit file records the unit's
+configuration; a file written by another configuration is refused rather than silently reused. When every unit is done,
+the experiment's summary is written as ``<name>.json`` (settings, machine, every unit's numbers, mean +- std over
+seeds), ``<name>.md`` and ``<name>.png``.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from envs.cli import atomic_write_bytes
+from armait.outputs import atomic_write_bytes, write_json
 
 #: The budgets every experiment offers: ``tiny`` is the test suite's (hidden from ``--help``).
 MODES = ("tiny", "quick", "default", "paper")
@@ -84,11 +84,6 @@ class Experiment:
     markdown: Callable[[dict[str, Any]], str]
     plot: Callable[[dict[str, Any]], bytes]
     workers: int = 1
-
-
-def write_json(path: Path, data: Any) -> None:
-    """Write ``data`` as indented JSON, atomically."""
-    atomic_write_bytes(path, (json.dumps(data, indent=1) + "\n").encode())
 
 
 def run_unit(unit: Unit, config: Any, folder: Path) -> float:

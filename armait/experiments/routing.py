@@ -35,7 +35,7 @@ import numpy as np
 
 from armait.evaluation import HELD_OUT_SEED, held_out_instances, held_out_seeds
 from armait.experiments.framework import Experiment, Unit, figure_png, format_mean_std, mean_std, report_header
-from envs.cli import atomic_write_bytes
+from armait.outputs import atomic_write_bytes
 
 if TYPE_CHECKING:
     from armait.recipes import Recipe

@@ -35,7 +35,6 @@ from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 from stable_baselines3.common.vec_env import VecEnv
 
-from armait.redact import redact_argv, redact_url, redacted_command
 from armait.zoo.hyperparams import check_literal, parse_literal
 from armait.zoo.registry import DEFAULT_ALGO, DEFAULT_ENV, register_zoo, zoo_config_dir
 from armait.zoo.tune import (
@@ -49,6 +48,7 @@ from armait.zoo.tune import (
     run_study,
     write_report,
 )
+from rag.redact import redact_argv, redact_url, redacted_command
 
 
 def merge_policy_kwargs(base: Mapping[str, Any] | str | None, update: dict[str, Any]) -> dict[str, Any]:

@@ -20,12 +20,13 @@ from __future__ import annotations
 
 import ast
 import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import yaml
+
+from armait.outputs import atomic_write_bytes
 
 #: Keys whose string values rl-zoo3 passes to ``eval()`` (``ExperimentManager._preprocess_hyperparams``).
 EVALUATED_KEYS = frozenset(
@@ -183,17 +184,7 @@ def dump_hyperparams(path: str | os.PathLike, config: Mapping) -> None:
     path = Path(path)
     check_literal(config, where=path.name)
     text = yaml.safe_dump(_plain(config), sort_keys=False, default_flow_style=False)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    descriptor, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(descriptor, "w") as stream:
-            stream.write(text)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+    atomic_write_bytes(path, text.encode())
 
 
 def _plain(value: Any) -> Any:

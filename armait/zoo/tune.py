@@ -13,7 +13,7 @@ Storages (Optuna's documented routes, no home-made scheduler):
 
 The storage comes from ``--storage``, else from the ``ARMAIT_STORAGE`` environment variable (which keeps a database
 password off the command line), else the default journal. Every URL this module writes or prints has its password
-redacted (:mod:`armait.redact`).
+redacted (:mod:`rag.redact`).
 
 Workers started together on one new study all join it (:func:`join_study` retries the duplicate-study and
 unique-constraint errors of concurrent creation). With a journal, :func:`fail_running_trials` (``armait tune
@@ -39,7 +39,7 @@ from optuna.storages.journal import JournalFileBackend
 from optuna.study import MaxTrialsCallback
 from optuna.trial import TrialState
 
-from armait.redact import redact_text, redact_url, redacted_command
+from rag.redact import redact_text, redact_url, redacted_command
 
 #: the environment variable that gives the storage when ``--storage`` is absent
 STORAGE_ENV = "ARMAIT_STORAGE"
@@ -150,7 +150,7 @@ def check_storage(url: str) -> None:
     from sqlalchemy import create_engine
     from sqlalchemy.exc import SQLAlchemyError
 
-    from envs.cli import check_output_folder
+    from armait.outputs import check_output_folder
 
     if storage_kind(url) == "journal":
         if Path(url).is_dir():

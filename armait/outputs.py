@@ -1,13 +1,12 @@
-"""Route tables and plots for data-collection plans, and ``armait solve``'s random-instance mode (the command itself
-lives in :mod:`armait.solve`)."""
+"""The files armait writes: whole or not at all (:func:`atomic_write_bytes`, :func:`write_json`), into output folders
+checked before any work (:func:`check_output_folder`), and the route tables and plots of data-collection plans."""
 
 from __future__ import annotations
 
-import argparse
 import csv
 import io
+import json
 import os
-import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -24,11 +23,18 @@ def atomic_write_bytes(path: Path, payload: bytes) -> None:
     try:
         with os.fdopen(handle, "wb") as stream:
             stream.write(payload)
+            stream.flush()
+            os.fsync(stream.fileno())  # on disk before the rename, so a crash leaves the old file or the new one
         os.chmod(temporary, path.stat().st_mode & 0o7777 if path.exists() else 0o666 & ~current_umask())
         os.replace(temporary, path)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)
         raise
+
+
+def write_json(path: Path, data: Any) -> None:
+    """Write ``data`` as indented JSON, atomically."""
+    atomic_write_bytes(path, (json.dumps(data, indent=1) + "\n").encode())
 
 
 def check_output_folder(folder: str | os.PathLike[str], option: str) -> Path:
@@ -118,28 +124,3 @@ def write_tables(
     writer.writerows(rows)
     atomic_write_bytes(out / "energy.csv", buffer.getvalue().encode())
     return table
-
-
-def run_random_instance(args: argparse.Namespace) -> int:
-    """``armait solve`` without ``--instances``: one random instance, every classical solver, plots and a table."""
-    import gymnasium as gym
-
-    import envs  # noqa: F401
-    from envs.contract import evaluate
-    from envs.solvers import make_solvers
-
-    try:
-        env = gym.make("armait/UavDataCollection-v0", n_devices=args.n_devices, n_uavs=args.n_uavs)
-    except ValueError as error:
-        print(f"armait solve: {error}", file=sys.stderr)
-        return 2
-    instance = env.unwrapped.sample_instance(args.seed)
-    out = Path(args.out)
-    rows = []
-    for name, solver in make_solvers(args.time_limit).items():
-        row, (info,) = evaluate(solver, env, [instance], name, seed=args.seed, label="solver")
-        rows.append(row)
-        save_route_plot(out / f"routes_{name}.png", instance, info, name)
-    print(write_tables(out, rows, ROUTE_COLUMNS))
-    print(f"wrote {out}/routes_*.png, {out}/energy.md, {out}/energy.csv")
-    return 0

@@ -23,11 +23,10 @@ from typing import Any
 
 import yaml
 
-# Both are leaf modules (no import of rag or the application), so rag stays below the application layer.
-from armait.redact import redact_text, redact_url
+from armait.outputs import check_output_folder, current_umask
 from armait.zoo.hyperparams import check_literal
-from envs.cli import check_output_folder, current_umask
 from rag.mission import MissionError, to_number, validate_mission
+from rag.redact import redact_text, redact_url
 from rag.session import Question
 
 OUTPUT_FILES = ("spec.yaml", "hyperparams.yml", "trace.json")
@@ -115,7 +114,7 @@ def prompt_user(questions: list[Question]) -> dict[str, str]:
 
 def _check_output(output: str, force: bool) -> Path:
     """Refuse an output folder the plan could not be written to, or would overwrite without ``force``, before
-    planning starts (:func:`envs.cli.check_output_folder`).
+    planning starts (:func:`armait.outputs.check_output_folder`).
 
     :param output: the ``-o/--output`` value.
     :param force: whether existing plan files may be overwritten.
