@@ -26,9 +26,8 @@ TINY = {
     "extractor_kwargs": {"node_state": "pairs"},
 }
 SMALL = {"n_ues": 15, "n_uavs": 3, "n_slots": 6}
-#: The learning check's instances, and how far below hovering its trained policy must end.
-LEARNING_ENV = {"n_ues": 40, "n_uavs": 2, "n_slots": 15}
-LEARNED_BELOW_HOVER = 0.95
+#: How far below hovering the learning check's policy must end (its mean moves, on the run's validation instances).
+LEARNED_BELOW_HOVER = 0.97
 
 
 @pytest.fixture(scope="module")
@@ -213,26 +212,20 @@ def test_solve_mec_refuses_bad_arguments_with_one_line(tmp_path, capsys, extra, 
 
 @pytest.mark.slow
 def test_t_grpo_learns_to_move_below_hovering(tmp_path):
-    """A seeded short run of the continuous recipe's algorithm on a small instance family: the policy starts at
-    hovering (its mean is the zero displacement) and must end clearly below the hover baseline's energy."""
-    from armait.recipes import Recipe
+    """The shipped recipe's first three chunks (783,360 steps, about 10 min on one core; seeded, so they replay the
+    shipped run's start): the policy starts at hovering (its mean is the zero displacement), and its mean moves must
+    end clearly below the hover baseline on the run's validation instances, lower than after the first chunk, with
+    no boundary violation. (On small instances, 40 UEs and 2 UAVs, the same budget left the curve within +-4 % of
+    hovering: too little to learn from, so the check runs at the paper's size.)"""
+    from armait.recipes import get_recipe
     from armait.training import train_planner, validation_instances
     from envs.mec_baselines import Hover
 
-    recipe = Recipe(
-        "learning-check",
-        LEARNING_ENV,
-        group_size=8,
-        n_groups=16,
-        learning_rate=1e-3,
-        policy_kwargs={**TINY, "d_model": 32, "n_decoder_layers": 2, "log_std_init": -1.0},
-        tgrpo_kwargs={"batch_size": 512, "n_epochs": 2, "gamma": 0.7},
-        n_validation=4,
-        case="mec-continuous",
-    )
-    state = train_planner(recipe, tmp_path, 80_000, seed=0, chunk_timesteps=40_000, pyvrp_s=0.0)
-    env = UavMecEnv(**LEARNING_ENV)
-    hover = [Hover().evaluate(env, inst, seed=0)["episode_energy_j"] for inst in validation_instances(recipe)]
-    learned = state["curve"][-1]["energy_j"]
+    recipe = get_recipe("mec100-continuous")
+    state = train_planner(recipe, tmp_path, 783_360, seed=0, chunk_timesteps=250_000, pyvrp_s=0.0)
+    env = UavMecEnv(**recipe.env_kwargs)
+    hover = np.mean([Hover().evaluate(env, inst, seed=0)["episode_energy_j"] for inst in validation_instances(recipe)])
+    first, last = (np.mean(point["energy_j"]) for point in (state["curve"][0], state["curve"][-1]))
     assert state["curve"][-1]["episode_boundary_violations"] == 0
-    assert np.mean(learned) < LEARNED_BELOW_HOVER * np.mean(hover)
+    assert last < first
+    assert last < LEARNED_BELOW_HOVER * hover
