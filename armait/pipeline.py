@@ -110,7 +110,7 @@ def mec_row(name: str, infos: list[dict[str, Any]]) -> dict[str, Any]:
 
 def shipped_planner(spec: Any, search: str) -> Baseline | None:
     """The shipped checkpoint's planner for a spec it serves, else None. Case 1 flies the continuous planner where it
-    serves the mission, else the move-choice one, both greedily (``search`` is for Case 2's route searches)."""
+    serves the mission (with its priced search), else the move-choice one (greedy); ``search`` is for Case 2."""
     from armait.checkpoints import (
         MEC_CONTINUOUS_SHIPPED,
         MEC_SHIPPED,
