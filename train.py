@@ -1,6 +1,6 @@
 """rl-baselines3-zoo's trainer with T-GRPO and the armait envs registered.
 
-    python train.py --algo tgrpo --env armait/UavDataCollection-v0      # config: armait/zoo_configs/tgrpo.yml
+    python train.py --algo tgrpo --env armait/UavDataCollection-v0      # config: zoo_configs/tgrpo.yml
     python train.py --algo ppo --env armait/UavMec-v0 -n 20000          # baselines: zoo_configs/<algo>.yml
     python train.py --algo tgrpo --env armait/UavMec-v0 -optimize --n-trials 20 --storage postgresql://host/db
 

@@ -4,7 +4,7 @@
 - :mod:`armait.run` and :mod:`armait.pipeline`: the main job (plan, learned planner, comparison) and its report
   (:mod:`armait.report`);
 - :mod:`armait.zoo`: the rl-baselines3-zoo layer (``armait train``/``tune``/``enjoy``), with its hyperparameter
-  files as package data in ``armait/zoo_configs/``;
+  files in the top-level ``zoo_configs/`` package;
 - trained planners: recipes, training runs, checkpoints and their inference search.
 
 ``sb3_tgrpo`` stays a pure SB3 algorithm package and ``armait_policies`` a pure policy package; this package puts them

@@ -2,7 +2,7 @@
 
 Both live in one file, :data:`ARCHITECTURES_FILE` (``armait_policies/architectures.yml``), so that the agentic
 planner (``armait plan``, which ingests the rules into its knowledge base), the learned planners' recipes
-(:mod:`armait.recipes`) and the rl-zoo configs (``armait/zoo_configs/*.yml``, checked against it by
+(:mod:`armait.recipes`) and the rl-zoo configs (``zoo_configs/*.yml``, checked against it by
 ``tests/test_architectures.py``) build the same model for the same env. :func:`load_architecture_rules` reads and
 validates the file; a malformed file raises a ``ValueError`` that names the field.
 """

@@ -1,7 +1,7 @@
 # The one source of MAIT's recommended architecture. `armait plan` reads it (rag ingests its rules into the
 # knowledge section "Architecture rule" of rag/knowledge/mait_architecture.md), the learned planners' recipes read it
 # (armait.recipes.CPU_POLICY, PAPER_ENCODERS), and tests/test_architectures.py checks every MaitPolicy section of
-# armait/zoo_configs/*.yml against it. Change a recommendation here, after measuring it, and nowhere else.
+# zoo_configs/*.yml against it. Change a recommendation here, after measuring it, and nowhere else.
 #
 # architectures: named MaitPolicy policy_kwargs. An architecture fixes the keys it lists; a key it leaves out takes
 # MaitPolicy's default. Env facts (static_node_features) and run settings (encoding, order) are not architecture.

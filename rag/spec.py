@@ -27,7 +27,7 @@ Number = StrictInt | StrictFloat
 #:   5000 keeps a planned run under 1 GiB of masks.
 #: - ``n_uavs`` 64, ``n_slots`` 10,000: one token per UAV and one decision per slot; far above the paper (4, 60).
 #: - ``n_envs`` 4096, ``batch_size`` 1e6, ``n_steps`` 1e6, ``n_epochs`` 1000, ``n_timesteps`` 1e10: a few orders
-#:   above any recipe of the project (``armait/zoo_configs/``), well below what exhausts a machine.
+#:   above any recipe of the project (``zoo_configs/``), well below what exhausts a machine.
 #: - ``group_size`` 1024 and ``max_tasks_per_uav``/``v_max`` 5000 for the same reasons.
 #: - MAIT's sizes: ``n_layers`` and ``n_decoder_layers`` 48, ``d_model`` 1024, ``n_heads`` 64 (the paper's deepest
 #:   stack has 15 layers, the shipped planners 6 at width 128); 48 layers at width 1024 are about 600M parameters,

@@ -121,14 +121,18 @@ def test_zoo_configs_resolve_without_the_working_directory(tmp_path: Path) -> No
 
 
 def test_zoo_configs_are_declared_package_data() -> None:
-    """What a wheel ships: pyproject's package data of armait covers every shipped config."""
+    """What a wheel ships: the top-level zoo_configs package and its package data cover every shipped config."""
     import fnmatch
 
     tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
 
-    patterns = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["armait"]
-    for path in (ROOT / "armait" / "zoo_configs").glob("*.yml"):
-        relative = path.relative_to(ROOT / "armait").as_posix()
+    patterns = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["zoo_configs"]
+    assert (
+        "zoo_configs"
+        in tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]["include"]
+    )
+    for path in (ROOT / "zoo_configs").glob("*.yml"):
+        relative = path.relative_to(ROOT / "zoo_configs").as_posix()
         assert any(fnmatch.fnmatch(relative, pattern) for pattern in patterns), relative
 
 

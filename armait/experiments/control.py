@@ -4,7 +4,7 @@
   ``armait/UavMec-v0``, each with the same MAIT features extractor (A2C, PPO and T-GRPO: ``MaitPolicy``, with the
   algorithm's critic where it has one; DDPG and SAC: SB3's ``MultiInputPolicy`` with
   :class:`armait_policies.extractor.MaitExtractor` feeding their own actor and critic networks). Each algorithm's
-  other hyperparameters are its rl-zoo config's (``armait/zoo_configs/<algo>.yml``), read when the run starts and
+  other hyperparameters are its rl-zoo config's (``zoo_configs/<algo>.yml``), read when the run starts and
   recorded in the results. The convergence figure plots the held-out episode energy after every chunk against env
   steps and against training wall time.
 - **Table II** (``armait reproduce table2``): T-GRPO on the same env with the encoder swapped: Transformer,
@@ -59,7 +59,7 @@ ENCODER_METHODS: dict[str, dict[str, Any]] = {
     "MAIT-1": {"encoder": "mait", "attention_ratio": 0.7},
     "MAIT-2": {"encoder": "mait", "attention_ratio": 0.3},
 }
-#: algorithm name -> its rl-zoo config file (``armait/zoo_configs/<file>.yml``).
+#: algorithm name -> its rl-zoo config file (``zoo_configs/<file>.yml``).
 ZOO_NAMES = {"A2C": "a2c", "DDPG": "ddpg", "SAC": "sac", "PPO": "ppo", "T-GRPO": "tgrpo"}
 OFF_POLICY = ("DDPG", "SAC")
 #: rl-zoo keys that are not constructor arguments of the algorithm.

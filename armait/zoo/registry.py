@@ -15,9 +15,9 @@ from pathlib import Path
 DEFAULT_ALGO = "tgrpo"
 DEFAULT_ENV = "armait/UavDataCollection-v0"
 
-#: The shipped hyperparameter files, package data of :mod:`armait` (rl-zoo reads them by path, so the package must
-#: live on disk, as pip installs it, not in a zip).
-ZOO_CONFIG_DIR = Path(str(resources.files("armait").joinpath("zoo_configs")))
+#: The shipped hyperparameter files, package data of the top-level :mod:`zoo_configs` (rl-zoo reads them by path, so
+#: the package must live on disk, as pip installs it, not in a zip).
+ZOO_CONFIG_DIR = Path(str(resources.files("zoo_configs")))
 
 #: The environment variable that names another folder of ``<algo>.yml`` files for the default ``--conf-file``.
 ZOO_CONFIGS_ENV = "ARMAIT_ZOO_CONFIGS"
@@ -26,8 +26,8 @@ ZOO_CONFIGS_ENV = "ARMAIT_ZOO_CONFIGS"
 def zoo_config_dir() -> Path:
     """The folder of rl-zoo hyperparameter files (``<algo>.yml``) that gives ``train.py`` its default ``--conf-file``.
 
-    ``$ARMAIT_ZOO_CONFIGS`` when it is set, else the ``zoo_configs`` package data of :mod:`armait`, which a checkout,
-    an editable install and a wheel all hold at the same place inside the package.
+    ``$ARMAIT_ZOO_CONFIGS`` when it is set, else the files of the top-level ``zoo_configs`` package, which a checkout,
+    an editable install and a wheel all hold at the same place.
 
     :return: the folder.
     :raises ValueError: when ``$ARMAIT_ZOO_CONFIGS`` is set but is not a folder.
