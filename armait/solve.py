@@ -227,11 +227,16 @@ def solve_instances(args: argparse.Namespace) -> int:
         results.append(row)
         progress.write(f"instance {k}: " + ", ".join(plan_line(name, row[name], row["n_devices"]) for name in planners))
     progress.close()
-    from armait.outputs import atomic_write_bytes
-
     payload = {"planners": names, "search": args.search, "time_limit_s": args.time_limit, "results": results}
+    return write_results(out, payload)
+
+
+def write_results(out: Path, payload: dict[str, Any]) -> int:
+    """Write the ``--json`` file (atomically); a failure is an input error that names the file."""
+    from armait.outputs import write_json
+
     try:
-        atomic_write_bytes(out, (json.dumps(payload, indent=1) + "\n").encode())
+        write_json(out, payload)
     except OSError as error:
         raise InputError(f"--json {str(out)!r}: cannot write it ({error.strerror})") from error
     print(f"wrote {out}")

@@ -18,11 +18,10 @@ Instance ``s`` is ``UavMecEnv(...).sample_instance(seed=s)``. Every plan is flow
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
 
-from armait.solve import InputError
+from armait.solve import InputError, write_results
 from envs.params import MAX_SLOTS, MAX_UAVS, MAX_UES
 
 MEC_PLANNERS = ("continuous", "continuous-mean", "moves", "greedy_move", "kmeans_hover", "hover", "random")
@@ -136,12 +135,5 @@ def solve_mec(args: argparse.Namespace) -> int:
             progress.update()
         progress.write(f"seed {seed}: " + ", ".join(line))
     progress.close()
-    from armait.outputs import atomic_write_bytes
-
     payload = {"scenario": "mec", **kwargs, "seeds": seeds, "planners": names, "results": rows}
-    try:
-        atomic_write_bytes(out, (json.dumps(payload, indent=1) + "\n").encode())
-    except OSError as error:
-        raise InputError(f"--json {str(out)!r}: cannot write it ({error.strerror})") from error
-    print(f"wrote {out}")
-    return 0
+    return write_results(out, payload)

@@ -39,6 +39,17 @@ class SharedConfigVecEnv(VecEnv):
     def get_images(self) -> Sequence[np.ndarray | None]:
         return [None] * self.num_envs
 
+    def _instance(self, i: int, seed: int | None, options: dict[str, Any] | None) -> tuple[dict[str, Any], bool]:
+        """The instance sub-env ``i`` resets to, picked as the template env's ``reset(seed=seed, options=options)``
+        picks it (``self._rngs[i]`` reseeded when ``seed`` is given), and whether the options gave it."""
+        options = options or {}
+        check_keys("option", options, OPTION_KEYS)
+        if seed is not None or self._rngs[i] is None:
+            self._rngs[i] = seeding.np_random(seed)[0]
+        if options.get("instance") is not None:
+            return self.template.validate_instance(options["instance"]), True
+        return self.template._draw_instance(self._rngs[i]), False
+
     def _indices(self, indices: VecEnvIndices) -> list[int]:
         if indices is None:
             return list(range(self.num_envs))
@@ -127,14 +138,7 @@ class DataCollectionVecEnv(SharedConfigVecEnv):
     # ------------------------------------------------------------------ instances
     def _load(self, i: int, seed: int | None, options: dict[str, Any] | None) -> None:
         """Reset sub-env ``i`` as ``UavDataCollectionEnv.reset(seed=seed, options=options)`` would."""
-        options = options or {}
-        check_keys("option", options, OPTION_KEYS)
-        if seed is not None or self._rngs[i] is None:
-            self._rngs[i] = seeding.np_random(seed)[0]
-        if options.get("instance") is not None:
-            instance = self.template.validate_instance(options["instance"])
-        else:
-            instance = self.template._draw_instance(self._rngs[i])
+        instance, _ = self._instance(i, seed, options)
         instance = dihedral_instance(instance, self.template.area_m, self.symmetries[i])
         k = len(instance["data_mb"])
         model = self.model

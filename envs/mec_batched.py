@@ -16,16 +16,14 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
 from envs.batched import MAX_ENVS, SharedConfigVecEnv
-from envs.contract import OPTION_KEYS
 from envs.mec import BOUNDARY_TOLERANCE_M, UavMecEnv
 from envs.mec_actions import displacement_moves
 from envs.mec_matching import greedy_matching_batch
 from envs.mec_model import BITS_PER_KB, horizontal_distance, propulsion_power, slot_costs
-from envs.params import MAX_VEC_CELLS, check_keys
+from envs.params import MAX_VEC_CELLS
 
 
 class MecVecEnv(SharedConfigVecEnv):
@@ -96,19 +94,12 @@ class MecVecEnv(SharedConfigVecEnv):
     # ------------------------------------------------------------------ instances
     def _load(self, i: int, seed: int | None, options: dict[str, Any] | None) -> None:
         """Reset sub-env ``i`` as ``UavMecEnv.reset(seed=seed, options=options)`` would."""
-        options = options or {}
-        check_keys("option", options, OPTION_KEYS)
-        if seed is not None or self._rngs[i] is None:
-            self._rngs[i] = seeding.np_random(seed)[0]
-        if options.get("instance") is not None:
-            instance = self.template.validate_instance(options["instance"])
-            if len(instance["ue_xy"]) != self.n_ues:
-                raise ValueError(
-                    f"MecVecEnv instances must have n_ues={self.n_ues} UEs, got {len(instance['ue_xy'])} in "
-                    "options['instance']['ue_xy']"
-                )
-        else:
-            instance = self.template._draw_instance(self._rngs[i])
+        instance, given = self._instance(i, seed, options)
+        if given and len(instance["ue_xy"]) != self.n_ues:
+            raise ValueError(
+                f"MecVecEnv instances must have n_ues={self.n_ues} UEs, got {len(instance['ue_xy'])} in "
+                "options['instance']['ue_xy']"
+            )
         self.ue_xy[i] = instance["ue_xy"]
         self.uav_xy[i] = instance["uav_xy"]
         self.task_kb[i] = instance["task_kb"]
