@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 
 from armait.cli import main
+from envs.solvers import SOLVERS
 
 MISSION = (
     "Dispatch 2 UAVs to collect data from 8 IoT devices in a 300 x 300 m area, 20 MB storage per UAV, "
@@ -20,7 +21,7 @@ def test_demo_plans_trains_and_compares(tmp_path):
     assert {p.name for p in (out / "plan").iterdir()} == {"spec.yaml", "hyperparams.yml", "trace.json"}
     with (out / "energy.csv").open() as stream:
         rows = list(csv.DictReader(stream))
-    assert [row["planner"] for row in rows] == ["mait+tgrpo", "pyvrp", "greedy", "sweep", "sweep-tours"]
+    assert [row["planner"] for row in rows] == ["mait+tgrpo", *SOLVERS]
     pyvrp, learned = float(rows[1]["energy_wh"]), float(rows[0]["energy_wh"])
     assert pyvrp > 0 and learned > 0
     for row in rows:
@@ -41,8 +42,8 @@ def test_solve_writes_plots_and_table_and_rejects_bad_input(tmp_path):
     out = tmp_path / "solve"
     assert main(["solve", "--n-devices", "12", "--n-uavs", "2", "--time-limit", "0.1", "--out", str(out)]) == 0
     with (out / "energy.csv").open() as stream:
-        assert [row["solver"] for row in csv.DictReader(stream)] == ["pyvrp", "greedy", "sweep", "sweep-tours"]
-    assert all((out / f"routes_{name}.png").is_file() for name in ("pyvrp", "greedy", "sweep", "sweep-tours"))
+        assert [row["solver"] for row in csv.DictReader(stream)] == list(SOLVERS)
+    assert all((out / f"routes_{name}.png").is_file() for name in SOLVERS)
     assert main(["solve", "--n-devices", "0", "--out", str(tmp_path / "bad")]) == 2
     assert not (tmp_path / "bad").exists()
 
