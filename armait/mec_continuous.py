@@ -94,6 +94,13 @@ class MecContinuousPlanner(Baseline):
         """The policy at its trained shape."""
         return next(iter(self._policies.values()))
 
+    @property
+    def decoding(self) -> str:
+        """How the planner turns the policy into moves, in plain words (for reports)."""
+        if self.search == "mean":
+            return "the policy's mean moves"
+        return f"priced search (the mean and {self.n_samples - 1} sampled moves per UAV and slot, the cheapest kept)"
+
     def mismatches(self, config: dict[str, Any]) -> list[str]:
         """Why this planner cannot fly an env of ``config`` (``UavMecEnv.config``), as messages; empty when it can."""
         problems = []

@@ -49,6 +49,7 @@ class MecLearnedPlanner(Baseline):
 
     name = "learned"
     description = "the move-choice planner (one of hovering and 32 candidate end points per UAV and slot)"
+    decoding = "greedy decoding"
 
     def __init__(
         self,

@@ -213,8 +213,8 @@ def learned_planner(spec: Any, hyperparams: Path, args: argparse.Namespace, fold
         raise RunError(str(error)) from error
     if learned is not None:
         meta = learned.metadata
-        # Only the route planners search; the MEC planner decodes greedily.
-        decoding = f"{args.search} search + local search" if spec.scenario == "data_collection" else "greedy decoding"
+        # --search is for the route planners; each MEC planner says how it decodes.
+        decoding = f"{args.search} search + local search" if spec.scenario == "data_collection" else learned.decoding
         log(
             f"[2/4] learned planner: shipped checkpoint {meta.get('checkpoint')} (recipe {meta.get('recipe')}, "
             f"{meta.get('timesteps')} training "

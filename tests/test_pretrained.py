@@ -9,9 +9,11 @@ import shutil
 import pytest
 
 from armait.checkpoints import (
+    MEC_CONTINUOUS_SHIPPED,
     MEC_SHIPPED,
     SHIPPED,
     checkpoint_for,
+    load_mec_continuous_planner,
     load_mec_planner,
     load_planner,
     shipped_digests,
@@ -21,7 +23,7 @@ from armait.planner import read_checkpoint
 from armait.recipes import RECIPES
 from envs.data_collection import UavDataCollectionEnv
 from envs.mec import UavMecEnv
-from envs.mec_baselines import GreedyMove
+from envs.mec_baselines import GreedyMove, Hover, KMeansHover
 from envs.solvers import GreedySolver, tours_needed
 from rag.knowledge_base import architecture_rules
 from rag.spec import pick_architecture
@@ -60,6 +62,21 @@ def test_mec_checkpoint_beats_greedy_move_on_fixed_instances():
         assert learned["episode_energy_j"] < greedy["episode_energy_j"], seed
 
 
+def test_continuous_checkpoint_beats_greedy_move_and_both_hovers_on_fixed_instances():
+    """The paper's action space (issue 24's target): the priced search over the shipped continuous policy."""
+    path = shipped_path(MEC_CONTINUOUS_SHIPPED)
+    assert path.is_file(), f"shipped checkpoint {path} is missing"
+    assert path.stat().st_size <= 10 * 2**20
+    planner = load_mec_continuous_planner()
+    env = UavMecEnv(**planner.env_kwargs)
+    for seed in SEEDS:
+        instance = env.sample_instance(seed=seed)
+        learned = planner.evaluate(env, instance, seed=0)
+        assert learned["episode_boundary_violations"] == 0
+        for baseline in (GreedyMove(), KMeansHover(), Hover()):
+            assert learned["episode_energy_j"] < baseline.evaluate(env, instance)["episode_energy_j"], (baseline, seed)
+
+
 def test_checkpoint_for_picks_the_smallest_that_serves():
     assert checkpoint_for(20).stem == "dc50"
     assert checkpoint_for(51).stem == "dc100"
@@ -94,7 +111,7 @@ def test_the_n200_checkpoint_serves_the_papers_scale_in_sectors():
 
 def test_shipped_checkpoints_match_their_recorded_sha256():
     digests = shipped_digests()
-    names = [*SHIPPED, MEC_SHIPPED]
+    names = [*SHIPPED, MEC_SHIPPED, MEC_CONTINUOUS_SHIPPED]
     assert sorted(digests) == sorted(f"{name}.pt" for name in names)
     for name in names:
         assert hashlib.sha256(shipped_path(name).read_bytes()).hexdigest() == digests[f"{name}.pt"]

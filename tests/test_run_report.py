@@ -262,6 +262,20 @@ def test_summary_sentence_says_below_and_rejects_a_zero_reference() -> None:
         percent_change(1.0, 0.0)
 
 
+def test_an_mec_mission_flies_the_continuous_planner_and_the_report_names_it(tmp_path: Path, qdrant: str) -> None:
+    """Issue 24: a mission the continuous checkpoint serves (M = 4 UAVs) is flown in the paper's action space."""
+    mission = (
+        "Deploy 4 UAVs as mobile edge computing servers for 100 users over 60 slots in a 1000 x 1000 m area, "
+        "minimising the users' energy"
+    )
+    out = tmp_path / "mec"
+    assert main(["run", mission, "--out", str(out), "--instances", "1", "--qdrant-path", qdrant]) == 0
+    summary = summary_of((out / "report.md").read_text())
+    assert summary.startswith("The learned planner (MAIT + T-GRPO, the continuous planner (a heading and a distance")
+    assert "shipped checkpoint mec100-continuous.pt" in summary and "priced search" in summary
+    assert "[2/4] learned planner: shipped checkpoint mec100-continuous.pt" in (out / "run.log").read_text()
+
+
 def test_mec_comparison_records_trajectories_and_summarises_in_joules() -> None:
     from armait.pipeline import mec_row
     from armait.run import compare
