@@ -132,12 +132,22 @@ def test_the_report_records_the_learned_flight() -> None:
     np.testing.assert_allclose(path[-1], info["uav_xy"])
 
 
-def test_the_shipped_mec_planner_serves_missions_of_its_fleet_and_horizon() -> None:
+def test_the_shipped_mec_planners_serve_missions_of_their_fleets_and_horizons(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The continuous planner first (any N and horizon, up to its 4 UAVs), then the move-choice one (M = 4, 60
+    slots); a mission neither serves gets None (and is trained for)."""
     from types import SimpleNamespace
 
+    import armait.checkpoints
+    from armait.mec_continuous import MecContinuousPlanner
     from armait.pipeline import shipped_planner
 
-    served = shipped_planner(SimpleNamespace(scenario="mec", env_kwargs={"n_ues": 200, "n_uavs": 4}), "greedy")
-    assert isinstance(served, MecLearnedPlanner)
-    for other in ({"n_uavs": 3}, {"n_uavs": 4, "n_slots": 30}):
-        assert shipped_planner(SimpleNamespace(scenario="mec", env_kwargs=other), "greedy") is None
+    def served(**kwargs: int):
+        return shipped_planner(SimpleNamespace(scenario="mec", env_kwargs=kwargs), "greedy")
+
+    for kwargs in ({"n_ues": 200, "n_uavs": 4}, {"n_uavs": 3}, {"n_uavs": 4, "n_slots": 30}):
+        assert isinstance(served(**kwargs), MecContinuousPlanner), kwargs
+    assert served(n_uavs=8) is None
+    monkeypatch.setattr(armait.checkpoints, "MEC_CONTINUOUS_SHIPPED", "no-such-checkpoint")
+    assert isinstance(served(n_ues=200, n_uavs=4), MecLearnedPlanner)
+    for kwargs in ({"n_uavs": 3}, {"n_uavs": 4, "n_slots": 30}):
+        assert served(**kwargs) is None
