@@ -16,7 +16,7 @@ CHECKPOINTS = PurePosixPath("armait/checkpoints")
 
 def tracked_files() -> list[PurePosixPath]:
     if not (ROOT / ".git").exists() or shutil.which("git") is None:
-        pytest.skip("not a git checkout (an installed copy): nothing is tracked")
+        pytest.skip(reason="not a git checkout (an installed copy): nothing is tracked")
     listing = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, capture_output=True, check=True).stdout
     return [PurePosixPath(name) for name in listing.decode().split("\0") if name]
 
