@@ -144,11 +144,6 @@ def shipped_planner(spec: Any, search: str) -> Baseline | None:
     return load_planner(path, search, n_devices=n_devices, polish=True)
 
 
-def held_out_instances(env: Any, n_instances: int, seed: int) -> list[dict[str, Any]]:
-    """The comparison's instances: seeds ``seed + 10_000 + k``, apart from the seeds training draws from."""
-    return [env.sample_instance(seed + 10_000 + k) for k in range(n_instances)]
-
-
 def comparison_planners(learned: Baseline, env: Any, time_limit: float) -> dict[str, Baseline]:
     """The learned planner first, then the classical baselines of the env's case study."""
     from envs.mec_baselines import MEC_BASELINES
@@ -185,10 +180,11 @@ def compare(learned: Baseline, spec: Any, out: Path, n_instances: int, seed: int
     data-collection env, one route plot per planner)."""
     import gymnasium as gym
 
+    from armait.evaluation import mission_instances
     from armait.outputs import ROUTE_COLUMNS, save_route_plot, write_tables
 
     env = unwrapped_armait_env(gym.make(spec.env_id, **spec.env_kwargs))
-    instances = held_out_instances(env, n_instances, seed)
+    instances = mission_instances(env, n_instances, seed)
     routing = env.PLAN_KIND == "routes"
     results = fly(comparison_planners(learned, env, time_limit), env, instances, seed)
     rows = []

@@ -244,14 +244,15 @@ def compare(learned: Baseline, spec: Any, args: argparse.Namespace, log: Callabl
     per planner and (MEC) the first instance's UAV paths per planner."""
     from tqdm import tqdm
 
-    from armait.pipeline import comparison_planners, fly, held_out_instances
+    from armait.evaluation import mission_instances
+    from armait.pipeline import comparison_planners, fly
 
     try:
         env = unwrapped_armait_env(gym.make(spec.env_id, **spec.env_kwargs))
     except ValueError as error:
         raise RunError(f"the planned env {spec.env_id} {spec.env_kwargs} cannot be built: {error}") from error
     routing = env.PLAN_KIND == "routes"
-    instances = held_out_instances(env, args.instances, args.seed)
+    instances = mission_instances(env, args.instances, args.seed)
     planners = comparison_planners(learned, env, args.time_limit)
     recorder = None if routing else PathRecorder(env)
     paths: dict[str, np.ndarray] = {}
