@@ -259,9 +259,9 @@ def main(argv: list[str] | None = None) -> int:
     warm_up()
 
     def save() -> None:
-        from armait.outputs import atomic_write_bytes
+        from armait.outputs import write_json
 
-        atomic_write_bytes(json_path, (json.dumps(state, indent=1) + "\n").encode())
+        write_json(json_path, state)
 
     for n in args.sizes:
         runs = state["runs"].setdefault(str(n), [])
