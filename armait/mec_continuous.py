@@ -122,8 +122,21 @@ class MecContinuousPlanner(Baseline):
             }
             policy.load_state_dict(state)
             policy.set_training_mode(False)
-            self._policies[shape] = policy
+            self._policies[shape] = policy.to(self.policy.device)
         return self._policies[shape]
+
+    def to(self, device: str | th.device) -> MecContinuousPlanner:
+        """Move the policy (and its copies for other fleet shapes) to ``device``; checkpoints stay device-independent.
+
+        On CUDA the ``"priced"`` search draws its moves from CUDA's generator, so its plans differ from the CPU's
+        (each is reproducible on its device); the mean moves agree to float precision.
+
+        :param device: a torch device (``"cpu"``, ``"cuda"``, see :func:`armait.devices.resolve_device`)
+        :return: this planner
+        """
+        for policy in self._policies.values():
+            policy.to(device)
+        return self
 
     def evaluate(self, env: gym.Env, instance: dict[str, np.ndarray], seed: int | None = None) -> dict[str, Any]:
         base = env.unwrapped
@@ -166,12 +179,14 @@ class MecContinuousPlanner(Baseline):
         obs = venv.reset()
         shape = venv.action_space.shape
         moves = np.zeros((base.n_slots, *shape))
-        with th.random.fork_rng(devices=[]), th.no_grad():
+        # The seed reaches the generator of the policy's device, whose state is restored afterwards, as the CPU's.
+        forked = [policy.device] if policy.device.type == "cuda" else []
+        with th.random.fork_rng(devices=forked), th.no_grad():
             th.manual_seed(0 if seed is None else seed)
             for slot in range(base.n_slots):
                 distribution = policy.get_distribution(policy.obs_to_tensor(obs)[0])
-                samples = np.clip(distribution.sample().numpy(), -1.0, 1.0).reshape(self.n_samples, *shape)
-                chosen = np.clip(distribution.mode().numpy(), -1.0, 1.0).reshape(self.n_samples, *shape)[0]
+                samples = np.clip(distribution.sample().cpu().numpy(), -1.0, 1.0).reshape(self.n_samples, *shape)
+                chosen = np.clip(distribution.mode().cpu().numpy(), -1.0, 1.0).reshape(self.n_samples, *shape)[0]
                 # One UAV at a time: its mean move and K - 1 sampled ones, the others kept at their choice so far.
                 for uav in range(shape[0]):
                     candidates = np.repeat(chosen[None], self.n_samples, axis=0)

@@ -69,6 +69,16 @@ class MecLearnedPlanner(Baseline):
         trained = UavMecEnv(**self.env_kwargs).config
         self.trained_settings = {name: trained[name] for name in MATCHED_SETTINGS}
 
+    def to(self, device: str | th.device) -> MecLearnedPlanner:
+        """Move the policy to ``device`` (its ``predict`` takes the observations there); checkpoints stay
+        device-independent.
+
+        :param device: a torch device (``"cpu"``, ``"cuda"``, see :func:`armait.devices.resolve_device`)
+        :return: this planner
+        """
+        self.policy.to(device)
+        return self
+
     def mismatches(self, config: dict[str, Any]) -> list[str]:
         """The settings of an env ``config`` (``UavMecEnv.config``) that differ from the checkpoint's, as messages;
         empty when the planner serves that env."""

@@ -9,6 +9,8 @@
    all of them: PyVRP, sweep and greedy routes for data collection (with one route plot per planner, PNG), the
    all-local, random, k-means-hover and greedy-move baselines for MEC. The table lands in ``--out`` as Markdown
    and CSV.
+
+``--device`` is where the learned planner plans and T-GRPO trains (``auto``: CUDA when torch sees one).
 """
 
 from __future__ import annotations
@@ -59,10 +61,12 @@ def train(
     timesteps: int,
     seed: int,
     threads: int,
+    device: str = "cpu",
     extra_args: Sequence[str] = (),
 ) -> Path:
     """Train T-GRPO through rl-zoo (the same path as ``python train.py -conf ...``); return the saved model.
 
+    :param device: the torch device it trains on (:func:`armait.devices.resolve_device`).
     :param extra_args: more ``train.py`` arguments, e.g. ``--progress`` for a progress bar.
     """
     from rl_zoo3.utils import EnvironmentName
@@ -72,6 +76,7 @@ def train(
 
     argv = ["--algo", "tgrpo", "--env", env_id, "-conf", str(hyperparams), "-n", str(timesteps)]
     argv += ["--seed", str(seed), "-f", str(log_folder), "--num-threads", str(threads), "--eval-freq", "-1"]
+    argv += ["--device", device]
     run_train([*argv, *extra_args])
     return find_run(log_folder, "tgrpo", env_id) / f"{EnvironmentName(env_id)}.zip"
 
@@ -108,9 +113,14 @@ def mec_row(name: str, infos: list[dict[str, Any]]) -> dict[str, Any]:
     return UavMecEnv.result_row(name, infos)
 
 
-def shipped_planner(spec: Any, search: str) -> Baseline | None:
+def shipped_planner(spec: Any, search: str, device: str = "cpu") -> Baseline | None:
     """The shipped checkpoint's planner for a spec it serves, else None. Case 1 flies the continuous planner where it
-    serves the mission (with its priced search), else the move-choice one (greedy); ``search`` is for Case 2."""
+    serves the mission (with its priced search), else the move-choice one (greedy).
+
+    :param spec: the planned spec (its ``scenario`` and ``env_kwargs``).
+    :param search: the Case 2 search preset.
+    :param device: the torch device the planner runs on (:func:`armait.devices.resolve_device`).
+    """
     from armait.checkpoints import (
         MEC_CONTINUOUS_SHIPPED,
         MEC_SHIPPED,
@@ -130,7 +140,7 @@ def shipped_planner(spec: Any, search: str) -> Baseline | None:
         config = UavMecEnv(**kwargs).config
         for name, load in ((MEC_CONTINUOUS_SHIPPED, load_mec_continuous_planner), (MEC_SHIPPED, load_mec_planner)):
             if shipped_path(name).is_file():
-                planner = load()
+                planner = load(device=device)
                 if not planner.mismatches(config):
                     return planner
         return None
@@ -141,7 +151,7 @@ def shipped_planner(spec: Any, search: str) -> Baseline | None:
         path = checkpoint_for(n_devices)
     except ValueError:
         return None
-    return load_planner(path, search, n_devices=n_devices, polish=True)
+    return load_planner(path, search, n_devices=n_devices, polish=True, device=device)
 
 
 def comparison_planners(learned: Baseline, env: Any, time_limit: float) -> dict[str, Baseline]:
@@ -203,7 +213,9 @@ def run_demo(args: argparse.Namespace) -> int:
     :raises ValueError: naming the option or the mission that is wrong.
     """
     from armait.checkpoints import SEARCH_PRESETS
+    from armait.devices import resolve_device
 
+    device = resolve_device(args.device)  # first: a device this machine lacks fails before anything is written
     if args.search not in SEARCH_PRESETS:
         raise ValueError(f"--search must be one of {list(SEARCH_PRESETS)}, got {args.search!r}")
     if args.timesteps < 1 or args.instances < 1 or not args.time_limit > 0:
@@ -220,7 +232,7 @@ def run_demo(args: argparse.Namespace) -> int:
     )
     for note in notes:
         print(f"      note: {note}")
-    learned = None if args.train else shipped_planner(spec, args.search)
+    learned = None if args.train else shipped_planner(spec, args.search, device)
     if learned is not None:
         meta = learned.metadata
         print(
@@ -233,8 +245,8 @@ def run_demo(args: argparse.Namespace) -> int:
         from sb3_tgrpo import TGRPO
 
         print(f"[2/3] train: T-GRPO for {args.timesteps} steps (rl-zoo, {hyperparams})", flush=True)
-        model_path = train(spec.env_id, hyperparams, out / "logs", args.timesteps, args.seed, args.threads)
-        learned = TrainedPlanner(TGRPO.load(model_path, device="cpu"))
+        model_path = train(spec.env_id, hyperparams, out / "logs", args.timesteps, args.seed, args.threads, device)
+        learned = TrainedPlanner(TGRPO.load(model_path, device=device))
     print(f"[3/3] compare on {args.instances} held-out instances", flush=True)
     print(compare(learned, spec, out, args.instances, args.seed, args.time_limit))
     logs = f"{out}/logs/, " if (out / "logs").exists() else ""
@@ -244,6 +256,8 @@ def run_demo(args: argparse.Namespace) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``armait demo``."""
+    from armait.devices import add_device_argument
+
     demo = subparsers.add_parser("demo", help="plan a mission, train MAIT with T-GRPO, compare with classical solvers")
     demo.add_argument("--mission", default=DEFAULT_MISSION, help="the mission in plain language")
     demo.add_argument("--train", action="store_true", help="train from scratch even when a checkpoint serves")
@@ -255,4 +269,5 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     demo.add_argument("--threads", type=int, default=-1, help="torch threads (-1: torch default)")
     demo.add_argument("--out", default="demo_out", help="output folder")
     demo.add_argument("--qdrant-path", default=None, help="knowledge-base folder (default: the user cache dir)")
+    add_device_argument(demo)
     demo.set_defaults(handler=run_demo)

@@ -113,13 +113,17 @@ def build_plans(
     first = np.array([-1 if c.first_device is None else c.first_device for c in plan])
     done = np.zeros(len(plan), dtype=bool)
     infos: list[dict[str, Any]] = [{} for _ in plan]
+    # The logits come back to the CPU and are sampled there with a CPU generator: a seed draws the same rollouts
+    # whichever device the policy runs on.
     generator = th.Generator().manual_seed(int(seed))
+    # Any joint action: the first UAV's logits condition on no earlier UAV's choice.
+    placeholder_actions = th.zeros(len(plan), 1, dtype=th.long, device=policy.device)
     policy.set_training_mode(False)
     first_step = True
     while not done.all():
         with th.no_grad():
             distribution = policy.get_distribution(obs_as_tensor(observations, policy.device))
-            logits = distribution.conditional_logits(th.zeros(len(plan), 1, dtype=th.long))[:, 0].cpu()
+            logits = distribution.conditional_logits(placeholder_actions)[:, 0].cpu()
         greedy = logits.argmax(dim=-1)
         sampled = th.multinomial(th.softmax(logits, dim=-1), 1, generator=generator).squeeze(-1)
         actions = th.where(deterministic, greedy, sampled).numpy()
@@ -202,8 +206,18 @@ class LearnedPlanner(RouteSolver):
             parameters["max_steps"] = int(self.policy.features_extractor.embedding.temporal.weight.shape[0])
             copy = type(self.policy)(**parameters)
             copy.load_state_dict(self.policy.state_dict())
-            self._policies[size] = copy
+            self._policies[size] = copy.to(self.policy.device)
         return self._policies[size]
+
+    def to(self, device: str | th.device) -> LearnedPlanner:
+        """Move the policy (and its copies for other sizes) to ``device``; checkpoints stay device-independent.
+
+        :param device: a torch device (``"cpu"``, ``"cuda"``, see :func:`armait.devices.resolve_device`)
+        :return: this planner
+        """
+        for policy in self._policies.values():
+            policy.to(device)
+        return self
 
     def decomposition(
         self, instance: dict[str, np.ndarray], env: UavDataCollectionEnv, fleet: int | None = None

@@ -10,6 +10,8 @@
    hold the table and ``DIR/run.log`` a plain log of the run.
 
 The steps are ``armait demo``'s (:mod:`armait.pipeline`); this command adds the report, progress and the log.
+``--device`` is where the learned planner plans and, with ``--train``, where T-GRPO trains (``auto``: CUDA when torch
+sees one); the classical baselines run on the CPU.
 ``DIR`` must be empty or absent unless ``--force``; the run is written into a hidden sibling folder that replaces
 ``DIR`` only once it is complete, so an interrupted or failed run leaves ``DIR`` as it was, never a mix of two runs.
 """
@@ -139,9 +141,17 @@ class RunFolder:
 
 
 def validate_args(args: argparse.Namespace) -> None:
-    """:raises RunError: naming the bad option"""
-    from armait.checkpoints import SEARCH_PRESETS
+    """Check the options, and resolve ``--device`` (``args.device`` becomes ``"cpu"`` or ``"cuda"``).
 
+    :raises RunError: naming the bad option
+    """
+    from armait.checkpoints import SEARCH_PRESETS
+    from armait.devices import resolve_device
+
+    try:  # first: a device this machine lacks fails before anything is planned or written
+        args.device = resolve_device(args.device)
+    except ValueError as error:
+        raise RunError(str(error)) from error
     if args.search not in SEARCH_PRESETS:
         raise RunError(f"--search must be one of {list(SEARCH_PRESETS)}, got {args.search!r}")
     if args.timesteps is not None and args.timesteps < 1:
@@ -208,7 +218,7 @@ def learned_planner(spec: Any, hyperparams: Path, args: argparse.Namespace, fold
 
     train_here = args.train or args.timesteps is not None
     try:
-        learned = None if train_here else shipped_planner(spec, args.search)
+        learned = None if train_here else shipped_planner(spec, args.search, args.device)
     except ValueError as error:  # a shipped file failing its SHA-256 check
         raise RunError(str(error)) from error
     if learned is not None:
@@ -232,9 +242,11 @@ def learned_planner(spec: Any, hyperparams: Path, args: argparse.Namespace, fold
     start = time.perf_counter()
     # rl-zoo's own tables would interleave with the progress bar; the learning curve in the report replaces them.
     quiet = ["--progress", "--verbose", "0"]
-    model_path = train(spec.env_id, hyperparams, folder.work / "logs", timesteps, args.seed, args.threads, quiet)
+    model_path = train(
+        spec.env_id, hyperparams, folder.work / "logs", timesteps, args.seed, args.threads, args.device, quiet
+    )
     log(f"      trained in {time.perf_counter() - start:.0f} s: {folder.final(model_path)}")
-    planner = TrainedPlanner(TGRPO.load(model_path, device="cpu"))
+    planner = TrainedPlanner(TGRPO.load(model_path, device=args.device))
     label = f"{architecture(planner.model.policy)}, trained here for {timesteps} steps"
     return Learned(planner, label, run_folder=model_path.parent)
 
@@ -460,6 +472,7 @@ def run_command(args: argparse.Namespace) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``armait run``."""
+    from armait.devices import add_device_argument
     from armait.pipeline import DEFAULT_MISSION
 
     run = subparsers.add_parser(
@@ -467,7 +480,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="the main job: plan a mission, get a learned planner, compare with classical baselines, write a report",
         description="Plan a mission with the agentic planner, use the shipped checkpoint that serves it (or train "
         "with --train/--timesteps), compare it with the classical baselines on held-out instances, and write "
-        "report.md, a self-contained report.html, energy.{md,csv} and run.log into --out.",
+        "report.md, a self-contained report.html, energy.{md,csv} and run.log into --out. The learned planner "
+        "plans, and trains, on --device.",
     )
     run.add_argument("mission", nargs="?", default=DEFAULT_MISSION, help="the mission in plain language")
     run.add_argument("--out", default="demo_out", help="output folder (default: demo_out)")
@@ -485,4 +499,5 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     run.add_argument("--time-limit", type=float, default=2.0, help="PyVRP search seconds per instance")
     run.add_argument("--threads", type=int, default=-1, help="torch threads while training (-1: torch default)")
     run.add_argument("--qdrant-path", default=None, help="knowledge-base folder (default: the user cache dir)")
+    add_device_argument(run)
     run.set_defaults(handler=run_command)

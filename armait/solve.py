@@ -13,7 +13,8 @@ A planner name with the suffix ``+ls`` (``learned+ls``, ``greedy+ls``, ...) poli
 descent of PyVRP's local search (:class:`envs.solvers.RoutePolisher`); ``learned+ls`` polishes its cheapest few
 candidates (:func:`armait.checkpoints.polish_count`) and keeps the best. Every plan is scored by the env. The learned
 planner uses the shipped checkpoint that serves the instance's size (:func:`armait.checkpoints.checkpoint_for`) unless
-``--checkpoint`` names one.
+``--checkpoint`` names one. The learned planners run on ``--device`` (``auto``: CUDA when torch sees one); the
+classical solvers on the CPU.
 """
 
 from __future__ import annotations
@@ -179,6 +180,7 @@ def make_planners(names: list[str], args: argparse.Namespace, max_n: int) -> dic
                 n_devices=max_n,
                 polish=name.endswith(POLISH_SUFFIX),
                 distance_bias=args.distance_bias,
+                device=args.device,
             )
         else:
             planner = solvers[base_name(name)]
@@ -271,10 +273,15 @@ def run_random_instance(args: argparse.Namespace) -> int:
 
 def run_solve(args: argparse.Namespace) -> int:
     """Handler of ``armait solve``."""
+    from armait.devices import resolve_device
     from armait.planner import SEARCHES
     from armait.prior import check_distance_bias
 
     try:
+        try:  # first: a device this machine lacks fails before anything is read or written
+            args.device = resolve_device(args.device)
+        except ValueError as error:
+            raise InputError(str(error)) from error
         if args.search not in SEARCHES:
             raise InputError(f"--search must be one of {list(SEARCHES)}, got {args.search!r}")
         if not args.time_limit > 0:
@@ -320,6 +327,7 @@ def run_solve(args: argparse.Namespace) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``armait solve``."""
+    from armait.devices import add_device_argument
     from armait.solve_mec import DEFAULT_MEC_PLANNERS
 
     solve = subparsers.add_parser("solve", help="plan missions with the learned and classical planners")
@@ -357,4 +365,5 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     solve.add_argument("--seed", type=int, default=0)
     solve.add_argument("--time-limit", type=float, default=10.0, help="PyVRP search time in seconds")
     solve.add_argument("--out", default="solve_out", help="folder for routes_*.png, energy.md and energy.csv")
+    add_device_argument(solve)
     solve.set_defaults(handler=run_solve)

@@ -11,7 +11,8 @@
 - ``moves``: the shipped move-choice planner (:data:`armait.checkpoints.MEC_SHIPPED`);
 - ``greedy_move``, ``kmeans_hover``, ``hover``, ``random`` (uniform random moves): the classical baselines.
 
-Instance ``s`` is ``UavMecEnv(...).sample_instance(seed=s)``. Every plan is flown and scored by the env; a row holds
+The learned planners run on ``--device`` (resolved by ``armait solve``'s handler). Instance ``s`` is
+``UavMecEnv(...).sample_instance(seed=s)``. Every plan is flown and scored by the env; a row holds
 ``energy_j`` (episode UE energy), ``boundary_violations`` and ``solve_time_s``.
 """
 
@@ -72,9 +73,10 @@ def make_mec_planners(names: list[str], args: argparse.Namespace, config: dict[s
     for name in names:
         try:
             if name in ("continuous", "continuous-mean"):
-                planner = load_mec_continuous_planner(args.checkpoint, "mean" if name.endswith("-mean") else "priced")
+                search = "mean" if name.endswith("-mean") else "priced"
+                planner = load_mec_continuous_planner(args.checkpoint, search, args.device)
             elif name == "moves":
-                planner = load_mec_planner()
+                planner = load_mec_planner(device=args.device)
             else:
                 planner = MEC_BASELINES[BASELINE_NAMES.get(name, name)]()
         except ValueError as error:

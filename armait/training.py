@@ -5,6 +5,9 @@ of held-out validation instances against PyVRP, appends a point to the learning 
 atomically: ``model.zip`` (the SB3 model, to resume), ``planner.pt`` (weights only, to ship) and ``state.json``
 (timesteps, wall time, curve). Killed and restarted with the same command, it resumes from the last chunk. The
 validation instances are drawn with seeds from 2^31 on, which the training rounds (seeds below 2^31 - 1) never use.
+
+``--device`` picks where the model trains (``auto``: CUDA when torch sees one). The saved files hold no device:
+``planner.pt`` is written from CPU copies of the weights, and a run resumes from ``model.zip`` on any device.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import numpy as np
 import torch as th
 
 from armait import evaluation
+from armait.devices import add_device_argument, resolve_device
 from armait.mec_continuous import MecContinuousPlanner
 from armait.mec_planner import MecLearnedPlanner
 from armait.outputs import atomic_write_bytes, write_json
@@ -136,13 +140,13 @@ class MecCase(TrainingCase):
                 obs, _, terminated, truncated, _ = moves.step(action)
                 done = terminated or truncated
         policy = model.policy
-        batch = {key: th.as_tensor(np.stack([o[key] for o in observations])) for key in observations[0]}
-        targets = th.as_tensor(actions)
+        batch = observation_batch(observations, policy.device)
+        targets = th.as_tensor(actions, device=policy.device)
         optimizer = th.optim.Adam(policy.parameters(), lr=1e-3)
-        generator = th.Generator().manual_seed(seed)
+        generator = th.Generator().manual_seed(seed)  # on the CPU: the same minibatches on every device
         policy.set_training_mode(True)
         for _ in range(recipe.imitation_steps):
-            rows = th.randint(0, len(targets), (512,), generator=generator)
+            rows = th.randint(0, len(targets), (512,), generator=generator).to(policy.device)
             loss = -policy.get_distribution({key: value[rows] for key, value in batch.items()}).log_prob(targets[rows])
             optimizer.zero_grad()
             loss.mean().backward()
@@ -196,19 +200,28 @@ class MecContinuousCase(TrainingCase):
                 obs, _, terminated, truncated, _ = env.step(action)
                 done = terminated or truncated
         policy = model.policy
-        batch = {key: th.as_tensor(np.stack([o[key] for o in observations])) for key in observations[0]}
-        targets = th.as_tensor(np.stack(actions)).flatten(1)
+        batch = observation_batch(observations, policy.device)
+        targets = th.as_tensor(np.stack(actions), device=policy.device).flatten(1)
         optimizer = th.optim.Adam(policy.parameters(), lr=1e-3)
-        generator = th.Generator().manual_seed(seed)
+        generator = th.Generator().manual_seed(seed)  # on the CPU: the same minibatches on every device
         policy.set_training_mode(True)
         for _ in range(recipe.imitation_steps):
-            rows = th.randint(0, len(targets), (512,), generator=generator)
+            rows = th.randint(0, len(targets), (512,), generator=generator).to(policy.device)
             mean = policy.get_distribution({key: value[rows] for key, value in batch.items()}).mode()
             loss = ((mean - targets[rows]) ** 2).sum(dim=1).mean()
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
         policy.set_training_mode(False)
+
+
+def observation_batch(observations: list[dict[str, np.ndarray]], device: th.device) -> dict[str, th.Tensor]:
+    """Observations stacked key by key into one batch of tensors on ``device`` (the policy's).
+
+    :param observations: one observation dict per decision
+    :param device: where the policy is
+    """
+    return {key: th.as_tensor(np.stack([o[key] for o in observations]), device=device) for key in observations[0]}
 
 
 CASES: dict[str, TrainingCase] = {
@@ -311,7 +324,14 @@ def start_checkpoint(recipe: Recipe) -> Path | None:
     return path
 
 
-def make_model(recipe: Recipe, seed: int, out: Path):
+def make_model(recipe: Recipe, seed: int, out: Path, device: str = "cpu") -> Any:
+    """The run's T-GRPO model on ``device``: resumed from ``out/model.zip``, or fresh (warm-started).
+
+    :param recipe: the run's recipe
+    :param seed: the training seed
+    :param out: the run folder
+    :param device: a torch device (:func:`armait.devices.resolve_device`)
+    """
     from sb3_tgrpo import TGRPO
 
     case = CASES[recipe.case]
@@ -319,9 +339,9 @@ def make_model(recipe: Recipe, seed: int, out: Path):
     venv.seed(seed)
     saved = out / "model.zip"
     if saved.is_file():
-        return TGRPO.load(saved, env=venv, device="cpu")
+        return TGRPO.load(saved, env=venv, device=device)
     model = TGRPO(
-        "MaitPolicy", venv, seed=seed, device="cpu", policy_kwargs=recipe.policy_kwargs, **recipe.tgrpo_arguments()
+        "MaitPolicy", venv, seed=seed, device=device, policy_kwargs=recipe.policy_kwargs, **recipe.tgrpo_arguments()
     )
     start = start_checkpoint(recipe)
     if start is not None:
@@ -331,7 +351,26 @@ def make_model(recipe: Recipe, seed: int, out: Path):
     return model
 
 
-def train_planner(recipe: Recipe, out: Path, total_timesteps: int, seed: int, chunk_timesteps: int, pyvrp_s: float):
+def train_planner(
+    recipe: Recipe,
+    out: Path,
+    total_timesteps: int,
+    seed: int,
+    chunk_timesteps: int,
+    pyvrp_s: float,
+    device: str = "cpu",
+) -> dict[str, Any]:
+    """Train (or resume) the run in ``out`` until ``total_timesteps``, evaluating and saving after every chunk.
+
+    :param recipe: the run's recipe
+    :param out: the run folder
+    :param total_timesteps: env steps of the whole run
+    :param seed: the training seed
+    :param chunk_timesteps: env steps between evaluations and saves
+    :param pyvrp_s: PyVRP seconds per validation reference
+    :param device: the torch device the model trains on (:func:`armait.devices.resolve_device`)
+    :return: the run's state (``state.json``)
+    """
     if not (out / "model.zip").is_file():
         start_checkpoint(recipe)  # a missing start fails before the run folder is made
     out.mkdir(parents=True, exist_ok=True)
@@ -352,7 +391,7 @@ def train_planner(recipe: Recipe, out: Path, total_timesteps: int, seed: int, ch
         write_json(state_path, state)
     fresh = not (out / "model.zip").is_file()
     start = time.perf_counter()
-    model = make_model(recipe, seed, out)
+    model = make_model(recipe, seed, out, device)
     if fresh:  # the warm start (Case 1's behaviour cloning) is training time too
         state["warm_start_s"] = round(time.perf_counter() - start, 1)
         state["wall_s"] += state["warm_start_s"]
@@ -407,6 +446,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pyvrp-s", type=float, default=5.0, help="PyVRP seconds per validation reference")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a recipe entry")
+    add_device_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -416,6 +456,7 @@ def run(args: argparse.Namespace) -> int:
     from armait.outputs import check_output_folder
 
     try:
+        device = resolve_device(args.device)  # first: a device this machine lacks fails before anything is written
         recipe = get_recipe(args.recipe).with_overrides(args.set)
         check_output_folder(args.out, "--out")  # before the reference solves and the model are built
         for name in ("timesteps", "chunk", "threads"):
@@ -428,7 +469,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     th.set_num_threads(args.threads)
     try:
-        train_planner(recipe, args.out, args.timesteps, args.seed, args.chunk, args.pyvrp_s)
+        train_planner(recipe, args.out, args.timesteps, args.seed, args.chunk, args.pyvrp_s, device)
     except ValueError as error:
         print(f"armait train-planner: error: {error}", file=sys.stderr)
         return 2

@@ -31,7 +31,7 @@ ENCODER_KWARGS: dict[str, int | bool | None] = {
     "expand": 2,  # "mait": d_inner / d_model
     "mamba_headdim": 64,  # "mait": channels per SSM head (expand * d_model must be divisible by it)
     "chunk_size": 32,  # "mait": SSD chunk length
-    "use_cuda_kernel": False,  # "mait": mamba_ssm's Triton scan for CUDA tensors
+    "use_cuda_kernel": None,  # "mait": mamba_ssm's Triton scan for CUDA tensors (None: when it imports)
     "linformer_k": 64,  # "linformer": projected length k
     "max_tokens": 2048,  # "linformer": longest sequence the projection covers
     "performer_features": None,  # "performer": random features m per head (None: int(d_head * ln d_head))
@@ -168,8 +168,8 @@ def _encoder_options(encoder_kwargs: dict) -> dict:
     _check_int("seed", options["seed"], minimum=0)
     if options["performer_features"] is not None:
         _check_int("performer_features", options["performer_features"])
-    if not isinstance(options["use_cuda_kernel"], bool):
-        raise ValueError(f"use_cuda_kernel must be a bool, got {options['use_cuda_kernel']!r}")
+    if options["use_cuda_kernel"] is not None and not isinstance(options["use_cuda_kernel"], bool):
+        raise ValueError(f"use_cuda_kernel must be None or a bool, got {options['use_cuda_kernel']!r}")
     return options
 
 

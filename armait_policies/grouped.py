@@ -100,7 +100,9 @@ class InstanceGroups:
         self.keys = keys
         self.memo = memo
         #: every row its own instance, in row order (a decomposed instance's sectors): no grouping to do
-        self.one_per_row = n_instances == len(index) and bool(th.equal(index, th.arange(n_instances)))
+        self.one_per_row = n_instances == len(index) and bool(
+            th.equal(index, th.arange(n_instances, device=index.device))
+        )
 
     def derived(self, module: nn.Module, compute: Callable[[th.Tensor], th.Tensor], per_instance: th.Tensor):
         """``compute(per_instance)`` for the (U, ...) instance tensor, served from the memo where one is set.

@@ -5,7 +5,8 @@ depthwise convolution + SiLU over (x, B, C); the selective SSM with a scalar ``A
 ``dt = softplus(dt + dt_bias)``; a skip ``D x``; a gated RMSNorm ``RMSNorm(y * SiLU(z))``; an output projection.
 The SSM is discretised as in Mamba-2: ``exp(dt A)`` is the state decay of eq. (7) and ``dt B`` stands in for the
 zero-order-hold ``B_bar`` of eq. (8) (their first-order agreement for small ``dt A``), and the chunked scan of
-``armait_policies.ssd`` evaluates eqs. (9)-(13).
+``armait_policies.ssd`` evaluates eqs. (9)-(13): mamba_ssm's fused Triton kernels on CUDA when that package imports,
+the pure-PyTorch scan otherwise (:func:`armait_policies.ssd.ssd_scan`).
 
 Padded tokens contribute nothing to the state: their (x, B, C) are zeroed before the convolution and their ``dt``
 is zero, so they neither decay nor feed the state (exact for padding anywhere in the sequence).
@@ -20,20 +21,11 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from armait_policies.attention import RMS_EPS, ResidualBlock, TokenContext, masked_fill_padding
-from armait_policies.ssd import ssd_with_state
+from armait_policies.ssd import fused_chunk_scan, ssd_scan
 
 DT_MIN, DT_MAX, DT_FLOOR = 1e-3, 1e-1, 1e-4
 A_INIT_RANGE = (1.0, 16.0)
 SEGMENT_ROWS = 2048  # batch x tokens per streamed segment of the mixer
-
-
-def _cuda_chunk_scan():
-    """The fused Triton SSD of ``mamba_ssm``, or None when the package (or its dependencies) is missing."""
-    try:
-        from mamba_ssm.ops.triton.ssd_combined import mamba_chunk_scan_combined
-    except Exception:  # an absent or half-built mamba_ssm raises ImportError, RuntimeError, ...
-        return None
-    return mamba_chunk_scan_combined
 
 
 class Mamba2Mixer(nn.Module):
@@ -45,8 +37,9 @@ class Mamba2Mixer(nn.Module):
     :param expand: inner width ``d_inner = expand * d_model``
     :param headdim: channels P per SSM head; there are ``H = d_inner / headdim`` heads
     :param chunk_size: chunk length of the SSD scan
-    :param use_cuda_kernel: use ``mamba_ssm``'s Triton scan for CUDA tensors (ValueError if it cannot be imported);
-        the pure-PyTorch scan is the reference and always serves CPU tensors
+    :param use_cuda_kernel: ``mamba_ssm``'s Triton scan for CUDA tensors: ``None`` when it imports (else the
+        pure-PyTorch scan), ``True`` required (ValueError here if it cannot be imported), ``False`` never. The
+        pure-PyTorch scan is the reference and always serves CPU tensors
     """
 
     def __init__(
@@ -57,7 +50,7 @@ class Mamba2Mixer(nn.Module):
         expand: int = 2,
         headdim: int = 64,
         chunk_size: int = 32,
-        use_cuda_kernel: bool = False,
+        use_cuda_kernel: bool | None = None,
     ) -> None:
         super().__init__()
         d_inner = expand * d_model
@@ -66,9 +59,9 @@ class Mamba2Mixer(nn.Module):
         n_heads = d_inner // headdim
         self.d_inner, self.n_heads, self.d_state, self.chunk_size = d_inner, n_heads, d_state, chunk_size
         self.head_dim = headdim
-        self.cuda_scan = _cuda_chunk_scan() if use_cuda_kernel else None
-        if use_cuda_kernel and self.cuda_scan is None:
+        if use_cuda_kernel and fused_chunk_scan() is None:  # at construction, not on the first CUDA batch
             raise ValueError("use_cuda_kernel=True but mamba_ssm.ops.triton.ssd_combined cannot be imported")
+        self.use_cuda_kernel = use_cuda_kernel
 
         conv_dim = d_inner + 2 * d_state  # x, then B and C shared by all heads (one group)
         self.in_proj = nn.Linear(d_model, d_inner + conv_dim + n_heads, bias=False)  # [z, x, B, C, dt]
@@ -115,13 +108,8 @@ class Mamba2Mixer(nn.Module):
         dt = F.softplus(dt.to(work_dtype) + self.dt_bias.to(work_dtype))  # (b, L, H)
         dt = masked_fill_padding(dt, mask)  # dt = 0: padded tokens neither decay nor feed the state
         A = -torch.exp(self.A_log.to(work_dtype))  # eq. (7): one scalar decay rate per head
-        if self.cuda_scan is not None and u.is_cuda:
-            y, state = self.cuda_scan(
-                x, dt.to(x.dtype), A, B, C, self.chunk_size, initial_states=state, return_final_states=True
-            )
-        else:
-            # eqs. (9)-(13): h_t = exp(dt_t A) h_{t-1} + dt_t x_t B_t^T, y_t = h_t C_t.
-            y, state = ssd_with_state(x * dt.unsqueeze(-1), dt * A, B, C, self.chunk_size, state)
+        # eqs. (9)-(13): h_t = exp(dt_t A) h_{t-1} + dt_t x_t B_t^T, y_t = h_t C_t.
+        y, state = ssd_scan(x, dt, A, B, C, self.chunk_size, state, self.use_cuda_kernel)
         y = y + self.D[:, None] * x  # skip connection D x
         y = y.reshape(batch, length, self.d_inner)
         return self.out_proj(self.norm(y * F.silu(z))), conv_inputs, state
@@ -158,7 +146,7 @@ def mamba_layer(
     expand: int = 2,
     headdim: int = 64,
     chunk_size: int = 32,
-    use_cuda_kernel: bool = False,
+    use_cuda_kernel: bool | None = None,
 ) -> ResidualBlock:
     """One MAIT Mamba layer: pre-RMSNorm Mamba-2 mixer + residual, RMSNorm + MLP + residual."""
 

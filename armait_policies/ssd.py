@@ -10,9 +10,17 @@ L[t, s] = exp(a_{s+1} + ... + a_t) for t >= s: the global convolution of eqs. (1
 (Dao & Gu 2024, the functional form of Mamba's ``ssd_minimal``) splits the sequence into chunks of ``chunk_size``
 tokens, evaluates the quadratic form inside each chunk, and passes states between chunks, so the cost is linear
 in the length for a fixed chunk size and no matrix larger than (chunk_size x chunk_size) per chunk is built.
+
+:func:`ssd_scan` is the entry point of the Mamba-2 layers: it runs the fused Triton kernels of the optional
+``mamba_ssm`` package on CUDA tensors when that package imports (:func:`scan_backend` says which backend a device
+gets), and the pure-PyTorch scan of this module everywhere else; the pure scan is the reference.
 """
 
 from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -148,3 +156,72 @@ def ssd(x: Tensor, a: Tensor, B: Tensor, C: Tensor, chunk_size: int = 32) -> Ten
     :return: y (batch, length, heads, headdim)
     """
     return ssd_with_state(x, a, B, C, chunk_size)[0]
+
+
+#: The backends of :func:`ssd_scan`: mamba_ssm's fused Triton kernels, or this module's pure-PyTorch scan.
+SCAN_BACKENDS = ("mamba_ssm", "pytorch")
+
+
+@functools.cache
+def fused_chunk_scan() -> Callable[..., Any] | None:
+    """``mamba_ssm.ops.triton.ssd_combined.mamba_chunk_scan_combined``, or None when it cannot be imported.
+
+    Imported once, on the first CUDA scan: importing it loads Triton, which costs seconds a CPU run never pays.
+    """
+    try:
+        from mamba_ssm.ops.triton.ssd_combined import mamba_chunk_scan_combined
+    except Exception:  # an absent or half-built mamba_ssm (or Triton) raises ImportError, RuntimeError, ...
+        return None
+    return mamba_chunk_scan_combined
+
+
+def scan_backend(device: torch.device | str, fused: bool | None = None) -> str:
+    """The backend :func:`ssd_scan` runs for tensors on ``device``, one of :data:`SCAN_BACKENDS`.
+
+    :param device: where the scan's tensors are
+    :param fused: ``None``: mamba_ssm's kernels on CUDA when they import, else the pure scan; ``True``: mamba_ssm's
+        kernels on CUDA, required; ``False``: always the pure scan. A CPU device always gets the pure scan.
+    :return: ``"mamba_ssm"`` or ``"pytorch"``
+    :raises ValueError: for ``fused=True`` on CUDA when mamba_ssm's kernels cannot be imported
+    """
+    if fused is False or torch.device(device).type != "cuda":
+        return "pytorch"
+    if fused_chunk_scan() is not None:
+        return "mamba_ssm"
+    if fused:
+        raise ValueError("fused=True but mamba_ssm.ops.triton.ssd_combined cannot be imported")
+    return "pytorch"
+
+
+def ssd_scan(
+    x: Tensor,
+    dt: Tensor,
+    A: Tensor,
+    B: Tensor,
+    C: Tensor,
+    chunk_size: int = 32,
+    initial_state: Tensor | None = None,
+    fused: bool | None = None,
+) -> tuple[Tensor, Tensor]:
+    """The Mamba-2 SSM ``h_t = exp(dt_t A) h_{t-1} + dt_t x_t B_t^T``, ``y_t = h_t C_t``, on the backend
+    :func:`scan_backend` picks for ``x``'s device.
+
+    :param x: inputs (batch, length, heads, headdim), not discretised
+    :param dt: step sizes (batch, length, heads), >= 0 (after the softplus; 0 on padded tokens)
+    :param A: decay rates (heads,), < 0
+    :param B: input matrices (batch, length, 1, d_state): one group shared by all heads (or one per head)
+    :param C: output matrices, same shape as ``B``
+    :param chunk_size: tokens per chunk (any length works)
+    :param initial_state: h_0 (batch, heads, headdim, d_state); zeros when None
+    :param fused: see :func:`scan_backend`
+    :return: y (batch, length, heads, headdim) in the dtype of ``x``, and h_T (batch, heads, headdim, d_state)
+    """
+    if scan_backend(x.device, fused) == "mamba_ssm":
+        scan = fused_chunk_scan()
+        assert scan is not None  # scan_backend checked it
+        # The kernel discretises itself, with dt as given (no dt_bias, no softplus, and the default dt_limit
+        # (0, inf) clamps nothing): its decay is exp(dt_t A) and its input dt_t x_t, the two products the pure
+        # scan below is handed, and its states have the same (batch, heads, headdim, d_state) layout.
+        y, state = scan(x, dt, A, B, C, chunk_size, initial_states=initial_state, return_final_states=True)
+        return y.to(x.dtype), state.to(x.dtype)
+    return ssd_with_state(x * dt.unsqueeze(-1), dt * A, B, C, chunk_size, initial_state)

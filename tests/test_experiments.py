@@ -25,7 +25,7 @@ def results(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """One folder for the module: the storage sweep reuses Table V's trained units, as it does for a user."""
     out = tmp_path_factory.mktemp("results")
     for name in ("table5", "storage"):
-        assert main(["reproduce", name, "--budget", "tiny", "--seeds", "0", "1", "--out", str(out)]) == 0
+        assert main(["reproduce", name, "--smoke", "--seeds", "0", "1", "--out", str(out)]) == 0
     return out
 
 
@@ -34,8 +34,8 @@ def test_names_are_the_registered_experiments() -> None:
 
 
 def test_table5_files_parse(results: Path) -> None:
-    summary = json.loads((results / "table5-tiny.json").read_text())
-    assert summary["seeds"] == [0, 1] and summary["mode"] == "tiny"
+    summary = json.loads((results / "table5-smoke.json").read_text())
+    assert summary["seeds"] == [0, 1] and summary["mode"] == "smoke"
     # evaluated at the training size and at the target size
     assert [size["n_devices"] for size in summary["sizes"]] == [6, 12]
     for size in summary["sizes"]:
@@ -50,14 +50,14 @@ def test_table5_files_parse(results: Path) -> None:
     assert summary["settings"]["recipes"]["ATOM"]["policy_kwargs"]["encoder"] == "atom"
     assert summary["settings"]["tgrpo"]["MAIT"]["group_size"] == summary["settings"]["budget"]["group_size"]
     assert summary["machine"]["torch_threads"] == 1
-    table = (results / "table5-tiny.md").read_text()
+    table = (results / "table5-smoke.md").read_text()
     assert "| MAIT |" in table and "Ordering by cost" in table and "trained at N = 6, evaluated at N = 12" in table
     assert "## N = 6 (the training size)" in table and "## N = 12 (the paper's size)" in table
-    assert (results / "table5-tiny.png").read_bytes().startswith(b"\x89PNG")
+    assert (results / "table5-smoke.png").read_bytes().startswith(b"\x89PNG")
 
 
 def test_storage_files_parse(results: Path) -> None:
-    summary = json.loads((results / "storage-tiny.json").read_text())
+    summary = json.loads((results / "storage-smoke.json").read_text())
     assert [(p["range"], p["storage_mb"]) for p in summary["points"]] == [("paper", 340.0), ("binding", 4.0)]
     for point in summary["points"]:
         assert [row["method"] for row in point["rows"]] == ["GNN", "GPN", "ATOM", "MAIT", "pyvrp", "sweep", "greedy"]
@@ -65,8 +65,8 @@ def test_storage_files_parse(results: Path) -> None:
             assert 0 <= row["storage_use"] <= 1 and 0 <= row["battery_use"] <= 1
     binding = summary["points"][1]["rows"]
     assert max(row["storage_use"] for row in binding) > 0.5  # 4 MB per UAV: storage is what ends the routes
-    assert "| binding | 4 |" in (results / "storage-tiny.md").read_text()
-    assert (results / "storage-tiny.png").read_bytes().startswith(b"\x89PNG")
+    assert "| binding | 4 |" in (results / "storage-smoke.md").read_text()
+    assert (results / "storage-smoke.png").read_bytes().startswith(b"\x89PNG")
 
 
 @pytest.mark.parametrize(
@@ -79,8 +79,8 @@ def test_storage_files_parse(results: Path) -> None:
     ],
 )
 def test_control_experiment_files_parse(name: str, methods: list[str], metric: str, tmp_path: Path) -> None:
-    assert main(["reproduce", name, "--budget", "tiny", "--seeds", "0", "--out", str(tmp_path)]) == 0
-    summary = json.loads((tmp_path / f"{name}-tiny.json").read_text())
+    assert main(["reproduce", name, "--smoke", "--seeds", "0", "--out", str(tmp_path)]) == 0
+    summary = json.loads((tmp_path / f"{name}-smoke.json").read_text())
     assert [row["method"] for row in summary["rows"]] == methods
     for row in summary["rows"]:
         assert row[metric]["n"] == 1
@@ -89,8 +89,8 @@ def test_control_experiment_files_parse(name: str, methods: list[str], metric: s
     # every method records its algorithm, policy and hyperparameters, so one row can be re-run alone
     for spec in summary["settings"]["methods"].values():
         assert {"algo", "policy", "policy_kwargs", "hyperparameters", "env_kwargs"} <= set(spec)
-    assert "| method |" in (tmp_path / f"{name}-tiny.md").read_text()
-    assert (tmp_path / f"{name}-tiny.png").read_bytes().startswith(b"\x89PNG")
+    assert "| method |" in (tmp_path / f"{name}-smoke.md").read_text()
+    assert (tmp_path / f"{name}-smoke.png").read_bytes().startswith(b"\x89PNG")
 
 
 def test_every_table3_algorithm_shares_the_mait_extractor() -> None:
@@ -105,9 +105,9 @@ def test_every_table3_algorithm_shares_the_mait_extractor() -> None:
 
 
 def test_a_killed_run_resumes_with_the_missing_unit_only(results: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    (results / "units/table5-tiny/eval/N12/GPN-s1.json").unlink()
+    (results / "units/table5-smoke/eval/N12/GPN-s1.json").unlink()
     capsys.readouterr()
-    assert main(["reproduce", "table5", "--budget", "tiny", "--seeds", "0", "1", "--out", str(results)]) == 0
+    assert main(["reproduce", "table5", "--smoke", "--seeds", "0", "1", "--out", str(results)]) == 0
     lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("[")]
     rerun = [line for line in lines if not line.endswith("done before, skipped")]
     assert len(rerun) == 1 and "eval/N12/GPN-s1.json" in rerun[0]
@@ -121,9 +121,9 @@ def test_the_units_folder_alone_resumes_without_the_training_runs(
 
     clone = tmp_path / "clone"
     shutil.copytree(results / "units", clone / "units")
-    (clone / "units/table5-tiny/eval/N12/MAIT-s0.json").unlink()
+    (clone / "units/table5-smoke/eval/N12/MAIT-s0.json").unlink()
     capsys.readouterr()
-    assert main(["reproduce", "table5", "--budget", "tiny", "--seeds", "0", "1", "--out", str(clone)]) == 0
+    assert main(["reproduce", "table5", "--smoke", "--seeds", "0", "1", "--out", str(clone)]) == 0
     lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("[")]
     assert (
         [line for line in lines if not line.endswith("done before, skipped")][0]
@@ -131,8 +131,8 @@ def test_the_units_folder_alone_resumes_without_the_training_runs(
         .endswith("eval/N12/MAIT-s0.json")
     )
     assert not (clone / "runs").exists()
-    rerun = json.loads((clone / "units/table5-tiny/eval/N12/MAIT-s0.json").read_text())["result"]
-    original = json.loads((results / "units/table5-tiny/eval/N12/MAIT-s0.json").read_text())["result"]
+    rerun = json.loads((clone / "units/table5-smoke/eval/N12/MAIT-s0.json").read_text())["result"]
+    original = json.loads((results / "units/table5-smoke/eval/N12/MAIT-s0.json").read_text())["result"]
     assert [p["energy_wh"] for p in rerun["plans"]] == [p["energy_wh"] for p in original["plans"]]
 
 
@@ -166,6 +166,7 @@ def test_the_committed_units_match_the_current_configuration(name: str, mode: st
     experiment = experiments()[name]
     settings = experiment.settings(mode)
     settings["runs_folder"], settings["units_folder"] = str(RESULTS / "runs"), str(RESULTS / "units")
+    settings["device"] = "cpu"
     units = experiment.units(settings, [0, 1, 2])
     saved = [(unit, RESULTS / "units" / unit.path) for unit in units if (RESULTS / "units" / unit.path).is_file()]
     assert saved, f"results/units/{name}-{mode} holds no unit of the current configuration"
@@ -174,13 +175,13 @@ def test_the_committed_units_match_the_current_configuration(name: str, mode: st
 
 
 def test_a_unit_of_another_configuration_is_refused(results: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    path = results / "units/table5-tiny/eval/N12/greedy.json"
+    path = results / "units/table5-smoke/eval/N12/greedy.json"
     saved = path.read_text()
     unit = json.loads(saved)
     unit["config"]["instances"] = 99
     path.write_text(json.dumps(unit))
     try:
-        assert main(["reproduce", "table5", "--budget", "tiny", "--seeds", "0", "1", "--out", str(results)]) == 2
+        assert main(["reproduce", "table5", "--smoke", "--seeds", "0", "1", "--out", str(results)]) == 2
         assert "holds a result of another configuration" in capsys.readouterr().err
     finally:
         path.write_text(saved)

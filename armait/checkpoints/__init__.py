@@ -5,6 +5,9 @@ serves an instance size: the smallest ``max_devices`` that holds it. Every shipp
 ``SHA256SUMS`` (the format of ``sha256sum -c``) and checked whenever the file is read
 (:func:`armait.planner.read_checkpoint`); the package's files are written by no command (``armait set-prior`` refuses
 an ``--out`` here).
+
+The loaders read every file onto the CPU (``map_location="cpu"``) and then move the planner to their ``device``, so
+a checkpoint holds no device and one written on either loads on both.
 """
 
 from __future__ import annotations
@@ -121,25 +124,32 @@ def checkpoint_for(n_devices: int) -> Path:
     return shipped_path(next((name for name in ordered if available[name] >= n_devices), ordered[-1]))
 
 
-def load_mec_planner(path: str | Path | None = None) -> MecLearnedPlanner:
+def load_mec_planner(path: str | Path | None = None, device: str = "cpu") -> MecLearnedPlanner:
     """Load a Case 1 checkpoint (default: the shipped :data:`MEC_SHIPPED`), SHA-256 checked when it is shipped.
 
+    :param path: the checkpoint (default: the shipped one)
+    :param device: the torch device the planner runs on (:func:`armait.devices.resolve_device`)
     :raises ValueError: when a shipped file fails its check, or the file is not a Case 1 planner checkpoint
     """
     path = shipped_path(MEC_SHIPPED) if path is None else Path(path)
-    planner = MecLearnedPlanner.load(path)
+    planner = MecLearnedPlanner.load(path).to(device)
     planner.metadata["checkpoint"] = path.name
     return planner
 
 
-def load_mec_continuous_planner(path: str | Path | None = None, search: str = "priced") -> MecContinuousPlanner:
+def load_mec_continuous_planner(
+    path: str | Path | None = None, search: str = "priced", device: str = "cpu"
+) -> MecContinuousPlanner:
     """Load a continuous Case 1 checkpoint (default: the shipped :data:`MEC_CONTINUOUS_SHIPPED`), SHA-256 checked
     when it is shipped, planning with ``search`` (:data:`armait.mec_continuous.SEARCHES`).
 
+    :param path: the checkpoint (default: the shipped one)
+    :param search: ``"priced"`` or ``"mean"``
+    :param device: the torch device the planner runs on (:func:`armait.devices.resolve_device`)
     :raises ValueError: when a shipped file fails its check, or the file is not a continuous Case 1 checkpoint
     """
     path = shipped_path(MEC_CONTINUOUS_SHIPPED) if path is None else Path(path)
-    planner = MecContinuousPlanner.load(path, search)
+    planner = MecContinuousPlanner.load(path, search).to(device)
     planner.metadata["checkpoint"] = path.name
     return planner
 
@@ -151,6 +161,7 @@ def load_planner(
     polish: bool = False,
     serve: int | None = None,
     distance_bias: float | None = None,
+    device: str = "cpu",
 ) -> LearnedPlanner:
     """Load a checkpoint with a search preset of :data:`SEARCH_PRESETS`.
 
@@ -164,6 +175,7 @@ def load_planner(
         with that many token slots, up to ``n_devices``): a checkpoint evaluated as a whole at more devices than it
         was trained on
     :param distance_bias: alpha of the pointer's distance prior instead of the file's own (``None``: the file's)
+    :param device: the torch device the planner runs on (:func:`armait.devices.resolve_device`)
     :raises ValueError: when a shipped checkpoint fails its SHA-256 check, or the file is not a planner checkpoint
     """
     search_preset(search, 1)  # a bad name fails before the file is read
@@ -191,6 +203,6 @@ def load_planner(
         distance_bias=distance_bias,
         direct_devices=direct,
         source=str(path),
-    )
+    ).to(device)
     planner.metadata["checkpoint"] = path.name
     return planner

@@ -8,13 +8,16 @@
 - ``table2``: Table II, T-GRPO on Case 1 with the Transformer, Linformer, Performer, MAIT-1 and MAIT-2 encoders;
 - ``highway``: ``highway-fast-v0``, T-GRPO + MAIT against PPO + MLP and PPO + MAIT.
 
-Each takes ``--quick`` (<= 10 minutes on a 2-core CPU), the default budget (<= 3 hours) or ``--paper-scale`` (the
-paper's scale; its estimated time is printed first), ``--seeds``, ``--out`` (default ``results``), ``--workers``
-(units run at once, each in a process of its own; 2 for highway, whose default budget takes over 3 hours one unit
-at a time, and 1 for the others) and ``--dry-run`` (list the units and the estimated time). Results:
-``<out>/<name>.{json,md,png}`` for the default budget, ``<out>/<name>-quick.*`` and ``<out>/<name>-paper.*`` for the
-others; the units of work under ``<out>/units/`` (one small JSON file each, and a Case 2 training unit's final weights
-beside it), training runs under ``<out>/runs/``.
+Each takes ``--smoke`` (every unit and code path on tiny sizes, <= 2 minutes on a 2-core CPU: a check of the engine
+and the resumption, whose numbers mean nothing), ``--quick`` (<= 10 minutes), the default budget (<= 3 hours) or
+``--paper-scale`` (the paper's scale; its estimated time is printed first), ``--seeds``, ``--out`` (default
+``results``), ``--workers`` (units run at once; 2 for highway, whose default budget takes over 3 hours one unit at a
+time, and 1 for the others), ``--engine fork|ray`` and ``--ray-address`` (where the units run:
+:mod:`armait.experiments.engines`, docs/cluster.md), ``--device`` (the training units' torch device) and
+``--dry-run`` (list the units and the estimated time). Results: ``<out>/<name>.{json,md,png}`` for the default
+budget, ``<out>/<name>-<mode>.*`` for the others (``smoke``, ``quick``, ``paper``); the units of work under
+``<out>/units/`` (one small JSON file each, and a Case 2 training unit's final weights beside it), training runs
+under ``<out>/runs/``.
 """
 
 from __future__ import annotations
@@ -24,7 +27,9 @@ import shlex
 import sys
 from pathlib import Path
 
-from armait.experiments.framework import MODES, Experiment
+from armait.devices import add_device_argument
+from armait.experiments.engines import ENGINES
+from armait.experiments.framework import Experiment
 
 
 def experiments() -> dict[str, Experiment]:
@@ -39,17 +44,20 @@ def experiments() -> dict[str, Experiment]:
 NAMES = ("table5", "storage", "table3", "table2", "highway")
 
 
+#: The flag of each budget but the default.
+BUDGET_FLAGS = {"smoke": "--smoke", "quick": "--quick", "paper": "--paper-scale"}
+
+
 def mode_of(args: argparse.Namespace) -> str:
     """The budget the flags select.
 
     :param args: the parsed arguments
-    :raises ValueError: when ``--quick`` and ``--paper-scale`` are both given
+    :raises ValueError: when two budget flags are given
     """
-    if args.quick and args.paper_scale:
-        raise ValueError("--quick and --paper-scale exclude each other")
-    if args.budget is not None:
-        return args.budget
-    return "quick" if args.quick else "paper" if args.paper_scale else "default"
+    given = [mode for mode, flag in BUDGET_FLAGS.items() if getattr(args, flag[2:].replace("-", "_"))]
+    if len(given) > 1:
+        raise ValueError(f"{' and '.join(BUDGET_FLAGS[mode] for mode in given)} exclude each other")
+    return given[0] if given else "default"
 
 
 def command_arguments(args: argparse.Namespace) -> list[str]:
@@ -57,10 +65,15 @@ def command_arguments(args: argparse.Namespace) -> list[str]:
 
     :param args: the parsed arguments
     """
-    flags = {"quick": ["--quick"], "paper": ["--paper-scale"], "default": [], "tiny": ["--budget", "tiny"]}
+    mode = mode_of(args)
+    flags = [BUDGET_FLAGS[mode]] if mode in BUDGET_FLAGS else []
     seeds = ["--seeds", *map(str, args.seeds)]
     workers = [] if args.workers is None else ["--workers", str(args.workers)]
-    return [args.name, *flags[mode_of(args)], *seeds, *workers, "--out", str(args.out)]
+    engine = [] if args.engine == "fork" else ["--engine", args.engine]
+    if args.ray_address is not None:
+        engine += ["--ray-address", args.ray_address]
+    device = [] if args.device == "auto" else ["--device", args.device]
+    return [args.name, *flags, *seeds, *workers, *engine, *device, "--out", str(args.out)]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -71,10 +84,17 @@ def run(args: argparse.Namespace) -> int:
     """
     import torch as th
 
+    from armait.devices import resolve_device
+    from armait.experiments.engines import import_ray
     from armait.experiments.framework import reproduce
 
     try:
         mode = mode_of(args)
+        device = resolve_device(args.device)
+        if args.engine == "ray":
+            import_ray()
+        elif args.ray_address is not None:
+            raise ValueError(f"--ray-address {args.ray_address!r} needs --engine ray")
         # numpy's and torch's generators take a seed below 2^32: a larger one fails only once the run starts
         if (
             not args.seeds
@@ -93,7 +113,18 @@ def run(args: argparse.Namespace) -> int:
     th.set_num_threads(1)
     command = shlex.join(["armait", "reproduce", *command_arguments(args)])
     experiment = experiments()[args.name]
-    reproduce(experiment, mode, list(args.seeds), args.out, command, dry_run=args.dry_run, workers=args.workers)
+    reproduce(
+        experiment,
+        mode,
+        list(args.seeds),
+        args.out,
+        command,
+        dry_run=args.dry_run,
+        workers=args.workers,
+        engine=args.engine,
+        ray_address=args.ray_address,
+        device=device,
+    )
     return 0
 
 
@@ -104,6 +135,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """
     parser = subparsers.add_parser("reproduce", help="reproduce one of the paper's experiments (resumable)")
     parser.add_argument("name", choices=NAMES, help="the experiment")
+    parser.add_argument(
+        "--smoke", action="store_true", help="every unit on tiny sizes (<= 2 min): checks the engine, not results"
+    )
     parser.add_argument("--quick", action="store_true", help="the <= 10 min budget")
     parser.add_argument("--paper-scale", action="store_true", help="the paper's scale (its time estimate first)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds (default: 0 1 2)")
@@ -112,9 +146,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--workers",
         type=int,
         default=None,
-        help="units run at once, each in its own process (default: 2 for highway, 1 for the others)",
+        help="units run at once (default: 2 for highway, 1 for the others)",
     )
+    parser.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default="fork",
+        help="where the units run: fork (processes of this machine, the default) or ray (Ray tasks; armait[cluster])",
+    )
+    parser.add_argument(
+        "--ray-address",
+        default=None,
+        help="with --engine ray, the cluster to join (ray start --head prints it); default: a local Ray of --workers",
+    )
+    add_device_argument(parser)
     parser.add_argument("--dry-run", action="store_true", help="list the units and the estimated time, run nothing")
-    # The test suite's budget (seconds per experiment); not part of the interface.
-    parser.add_argument("--budget", choices=MODES, default=None, help=argparse.SUPPRESS)
     parser.set_defaults(handler=run)

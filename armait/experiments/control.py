@@ -34,6 +34,7 @@ from armait.experiments.framework import (
     Unit,
     figure_png,
     format_mean_std,
+    gpus_for,
     mean_std,
     report_header,
 )
@@ -74,7 +75,7 @@ ZOO_ONLY_KEYS = ("n_envs", "n_timesteps", "policy", "policy_kwargs", "env_kwargs
 #: so the quick and default budgets take one step of 64 samples every 8 env steps;
 #: ``steps_per_s``: the rough training speeds the time estimate uses (2-core CPU; ``paper`` extrapolated).
 MEC_BUDGETS: dict[str, dict[str, Any]] = {
-    "tiny": {
+    "smoke": {
         "env": {"n_ues": 8, "n_uavs": 2, "n_slots": 4},
         "policy": {
             "d_model": 32,
@@ -127,7 +128,7 @@ MEC_BUDGETS: dict[str, dict[str, Any]] = {
 #: Table II trains T-GRPO only, at about 300 env steps/s here with the evaluations, so its budgets are longer than
 #: Table III's (whose off-policy methods set the pace); multiples of 1,920 steps as above.
 TABLE2_STEPS: dict[str, dict[str, int]] = {
-    "tiny": {},
+    "smoke": {},
     "quick": {"timesteps": 9_600, "chunk": 1_920},
     "default": {"timesteps": 192_000, "chunk": 38_400},
     "paper": {},
@@ -137,7 +138,7 @@ TABLE2_STEPS: dict[str, dict[str, int]] = {
 #: at about 33 steps/s here (two units at a time), so the default budget is far below the rl-zoo config's 200k steps
 #: (``--paper-scale``).
 HIGHWAY_BUDGETS: dict[str, dict[str, Any]] = {
-    "tiny": {"timesteps": 64, "chunk": 32, "n_episodes": 1, "steps_per_s": 30.0},
+    "smoke": {"timesteps": 64, "chunk": 32, "n_episodes": 1, "steps_per_s": 30.0},
     "quick": {"timesteps": 2_048, "chunk": 1_024, "n_episodes": 5, "steps_per_s": 40.0},
     "default": {"timesteps": 40_960, "chunk": 10_240, "n_episodes": 20, "steps_per_s": 33.0},
     "paper": {"timesteps": 200_000, "chunk": 20_000, "n_episodes": 50, "steps_per_s": 40.0},
@@ -223,12 +224,13 @@ def algorithm_class(algo: str) -> type:
     return {"A2C": sb3.A2C, "DDPG": sb3.DDPG, "SAC": sb3.SAC, "PPO": sb3.PPO, "T-GRPO": TGRPO}[algo]
 
 
-def make_model(spec: dict[str, Any], seed: int, venv: Any) -> Any:
+def make_model(spec: dict[str, Any], seed: int, venv: Any, device: str = "cpu") -> Any:
     """A fresh model of the spec (the spec's literal values turned into the objects SB3 takes).
 
     :param spec: the method (:func:`spec_for`)
     :param seed: the model's seed
     :param venv: its training VecEnv
+    :param device: the torch device it trains on
     """
     policy_kwargs = dict(spec["policy_kwargs"])
     if "features_extractor" in policy_kwargs:
@@ -249,11 +251,17 @@ def make_model(spec: dict[str, Any], seed: int, venv: Any) -> Any:
         shape = venv.action_space.shape
         hyper["action_noise"] = NormalActionNoise(np.zeros(shape), spec["noise"]["noise_std"] * np.ones(shape))
     cls = algorithm_class(spec["algo"])
-    return cls(policy, venv, seed=seed, device="cpu", policy_kwargs=policy_kwargs, **hyper)
+    return cls(policy, venv, seed=seed, device=device, policy_kwargs=policy_kwargs, **hyper)
 
 
 def train_sb3(
-    spec: dict[str, Any], seed: int, timesteps: int, chunk: int, run_dir: Path, score: Callable[[Any], dict]
+    spec: dict[str, Any],
+    seed: int,
+    timesteps: int,
+    chunk: int,
+    run_dir: Path,
+    score: Callable[[Any], dict],
+    device: str = "cpu",
 ) -> dict[str, Any]:
     """Train in chunks of ``chunk`` env steps, scoring the held-out episodes after each; resumable by chunk.
 
@@ -263,6 +271,7 @@ def train_sb3(
     :param chunk: env steps between evaluations and saves
     :param run_dir: where ``model.zip``, the replay buffer and ``state.json`` live
     :param score: ``score(model) -> dict`` of the held-out episodes (the curve's points)
+    :param device: the torch device it trains on (the saved model loads on any)
     :return: the final state: timesteps, training wall time and the curve
     """
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -271,11 +280,11 @@ def train_sb3(
     state = {"timesteps": 0, "wall_s": 0.0, "curve": []}
     if state_path.is_file() and model_path.is_file():
         state = json.loads(state_path.read_text())
-        model = algorithm_class(spec["algo"]).load(model_path, env=venv, device="cpu")
+        model = algorithm_class(spec["algo"]).load(model_path, env=venv, device=device)
         if spec["algo"] in OFF_POLICY and buffer_path.is_file():
             model.load_replay_buffer(buffer_path)
     else:
-        model = make_model(spec, seed, venv)
+        model = make_model(spec, seed, venv, device)
     while state["timesteps"] < timesteps:
         start = time.perf_counter()
         model.learn(min(chunk, timesteps - state["timesteps"]), reset_num_timesteps=state["timesteps"] == 0)
@@ -346,7 +355,7 @@ def evaluation_count(budget: dict[str, Any], scorer: str) -> int:
     return int(budget["n_episodes"] if scorer == "highway" else budget["n_instances"])
 
 
-def train_unit(spec: dict, seed: int, budget: dict, run_dir: Path, scorer: str) -> dict[str, Any]:
+def train_unit(spec: dict, seed: int, budget: dict, run_dir: Path, scorer: str, device: str) -> dict[str, Any]:
     """One (method, seed): train, scoring after every chunk; the result is the final state.
 
     :param spec: the method (:func:`spec_for`)
@@ -354,10 +363,11 @@ def train_unit(spec: dict, seed: int, budget: dict, run_dir: Path, scorer: str) 
     :param budget: the mode's budget
     :param run_dir: the training run's folder
     :param scorer: ``"mec"`` (held-out MEC instances) or ``"highway"`` (held-out highway episodes)
+    :param device: the torch device it trains on
     """
     scores = {"mec": mec_score, "highway": highway_score}
     score = partial(scores[scorer], env_kwargs=spec["env_kwargs"], count=evaluation_count(budget, scorer))
-    return train_sb3(spec, seed, budget["timesteps"], budget["chunk"], run_dir, score)
+    return train_sb3(spec, seed, budget["timesteps"], budget["chunk"], run_dir, score, device)
 
 
 def anchor_unit(name: str, env_kwargs: dict[str, Any], count: int) -> dict[str, Any]:
@@ -436,12 +446,13 @@ def control_units(name: str, scorer: str, anchors: tuple[str, ...]) -> Callable[
                 # what the result depends on (not the budget's time-estimate speeds)
                 config = {"spec": spec, "seed": seed, "timesteps": budget["timesteps"], "chunk": budget["chunk"]}
                 config["evaluation"] = evaluation_count(budget, scorer)
-                run = partial(train_unit, spec, seed, budget, runs / f"{method}-s{seed}", scorer)
+                run = partial(train_unit, spec, seed, budget, runs / f"{method}-s{seed}", scorer, settings["device"])
                 speed = budget["steps_per_s"]
                 if isinstance(speed, dict):
                     speed = speed["off_policy" if spec["algo"] in OFF_POLICY else "on_policy"]
                 estimate = budget["timesteps"] / speed
-                out.append(Unit(f"{name}-{mode}/train/{method}-s{seed}.json", config, run, estimate))
+                path = f"{name}-{mode}/train/{method}-s{seed}.json"
+                out.append(Unit(path, config, run, estimate, gpus=gpus_for(settings["device"])))
         env_kwargs = next(iter(settings["methods"].values()))["env_kwargs"]
         for anchor in anchors:
             config = {"env": env_kwargs, "instances": budget["n_instances"], "held_out_seed": HELD_OUT_SEED}

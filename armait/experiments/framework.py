@@ -16,23 +16,22 @@ from __future__ import annotations
 import io
 import json
 import math
-import multiprocessing
-import multiprocessing.connection
 import os
 import platform
 import statistics
 import sys
-import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from armait.experiments.engines import Launcher, open_launcher, schedule
 from armait.outputs import atomic_write_bytes, write_json
 
-#: The budgets every experiment offers: ``tiny`` is the test suite's (hidden from ``--help``).
-MODES = ("tiny", "quick", "default", "paper")
+#: The budgets every experiment offers: ``smoke`` runs every unit and code path on tiny sizes (<= 2 min on 2 cores),
+#: to check an engine, a machine or resumption end to end; its numbers mean nothing.
+MODES = ("smoke", "quick", "default", "paper")
 
 
 @dataclass(frozen=True)
@@ -47,6 +46,7 @@ class Unit:
         done only when they exist too
     :param needs: the paths of the units whose files this one reads (an evaluation needs its training unit); with
         several workers it starts only once they are done
+    :param gpus: the GPUs the unit holds while it runs (Ray's ``num_gpus``; a training unit set to run on CUDA)
     """
 
     path: str
@@ -55,6 +55,7 @@ class Unit:
     estimate_s: float
     outputs: tuple[str, ...] = ()
     needs: tuple[str, ...] = ()
+    gpus: float = 0.0
 
     def done(self, folder: Path) -> bool:
         """Whether the unit's result file and every output are in ``folder``."""
@@ -86,84 +87,33 @@ class Experiment:
     workers: int = 1
 
 
-def run_unit(unit: Unit, config: Any, folder: Path) -> float:
-    """Compute one unit and write its result file; return its wall time.
-
-    :param unit: the unit
-    :param config: its configuration as JSON reads it back
-    :param folder: where the unit files live
-    """
-    start = time.perf_counter()
-    result = unit.run()
-    wall_s = round(time.perf_counter() - start, 2)
-    write_json(folder / unit.path, {"config": config, "result": result, "wall_s": wall_s})
-    return wall_s
-
-
-def work_in_child(unit: Unit, config: Any, folder: Path, parent: int) -> None:
-    """A worker process's body: :func:`run_unit`, ending the process if its parent goes away (a killed command must
-    not leave units running that a restarted one would start again)."""
-
-    def exit_with_parent() -> None:
-        while os.getppid() == parent:
-            time.sleep(0.5)
-        os._exit(1)
-
-    threading.Thread(target=exit_with_parent, daemon=True).start()
-    run_unit(unit, config, folder)
-
-
-def run_in_workers(units: Sequence[Unit], configs: Sequence[Any], folder: Path, workers: int, log: Callable) -> None:
-    """Run ``units`` in up to ``workers`` forked processes at once, in order, each once the units it needs are done.
-
-    Fork, not spawn: a unit's ``run`` is a closure over the experiment's settings. A child that fails, or an
-    interrupt, stops the others; each resumes from its last saved chunk when the command runs again.
-
-    :raises RuntimeError: naming the unit whose process failed
-    """
-    context = multiprocessing.get_context("fork")
-    waiting = list(range(len(units)))
-    running: dict[int, Any] = {}
-    by_path = {unit.path: unit for unit in units}
-    try:
-        while waiting or running:
-            for k in list(waiting):
-                if len(running) == workers:
-                    break
-                if all(by_path[need].done(folder) for need in units[k].needs if need in by_path):
-                    arguments = (units[k], configs[k], folder, os.getpid())
-                    running[k] = context.Process(target=work_in_child, args=arguments, name=units[k].path)
-                    running[k].start()
-                    waiting.remove(k)
-            if not running:
-                raise RuntimeError(f"unit {units[waiting[0]].path} needs units that finished without their files")
-            multiprocessing.connection.wait([process.sentinel for process in running.values()])
-            for k, process in list(running.items()):
-                if process.is_alive():
-                    continue
-                process.join()
-                del running[k]
-                if process.exitcode != 0:
-                    raise RuntimeError(f"unit {units[k].path} failed (its process exited with code {process.exitcode})")
-                log(f"{units[k].path}: {json.loads((folder / units[k].path).read_text())['wall_s']:.1f} s")
-    finally:
-        for process in running.values():
-            process.terminate()
-            process.join()
+def gpus_for(device: str) -> float:
+    """The GPUs a training unit on ``device`` holds while it runs (:attr:`Unit.gpus`): a whole one on CUDA, since
+    the units' models are small but their memory peaks are not known in advance."""
+    return 1.0 if device == "cuda" else 0.0
 
 
 def run_units(
-    units: Sequence[Unit], folder: Path, log: Callable[[str], None] = print, workers: int = 1
+    units: Sequence[Unit],
+    folder: Path,
+    log: Callable[[str], None] = print,
+    workers: int = 1,
+    launcher: Launcher | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Run every unit whose result file is missing; return every unit's result, keyed by its path.
 
     The arguments and errors are those of :func:`unit_records`.
     """
-    return {path: record["result"] for path, record in unit_records(units, folder, log, workers).items()}
+    records = unit_records(units, folder, log, workers, launcher)
+    return {path: record["result"] for path, record in records.items()}
 
 
 def unit_records(
-    units: Sequence[Unit], folder: Path, log: Callable[[str], None] = print, workers: int = 1
+    units: Sequence[Unit],
+    folder: Path,
+    log: Callable[[str], None] = print,
+    workers: int = 1,
+    launcher: Launcher | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Run every unit whose result file is missing; return every unit's file (``config``, ``result``, ``wall_s``),
     keyed by its path.
@@ -171,7 +121,9 @@ def unit_records(
     :param units: the units, in order
     :param folder: where the unit files live
     :param log: receives one line per unit
-    :param workers: units run at once (above 1: in forked processes, see :func:`run_in_workers`)
+    :param workers: units run at once
+    :param launcher: where the units run (:mod:`armait.experiments.engines`); ``None``: in this process for one
+        worker, in forked processes for more
     :raises ValueError: when a unit file holds a result of another configuration, a unit needs one that is not
         among ``units`` or comes after it, or ``workers`` is below 1
     """
@@ -198,12 +150,11 @@ def unit_records(
             )
         records[unit.path] = saved
         log(f"[{k + 1}/{len(units)}] {unit.path}: done before, skipped")
-    if workers == 1:
-        for k in todo:
-            log(f"[{k + 1}/{len(units)}] {units[k].path}: {run_unit(units[k], canonical[k], folder):.1f} s")
-    else:
-        log(f"running {len(todo)} units, {workers} at a time")
-        run_in_workers([units[k] for k in todo], [canonical[k] for k in todo], folder, workers, log)
+    if todo:
+        if workers > 1:
+            log(f"running {len(todo)} units, {workers} at a time")
+        launcher = open_launcher("fork", workers) if launcher is None else launcher
+        schedule([units[k] for k in todo], [canonical[k] for k in todo], folder, workers, launcher, log)
     for k in todo:
         records[units[k].path] = json.loads((folder / units[k].path).read_text())
     return {unit.path: records[unit.path] for unit in units}
@@ -320,6 +271,9 @@ def reproduce(
     dry_run: bool = False,
     log: Callable[[str], None] = print,
     workers: int | None = None,
+    engine: str = "fork",
+    ray_address: str | None = None,
+    device: str = "cpu",
 ) -> dict[str, Any] | None:
     """Run (or resume) an experiment and write its result files.
 
@@ -331,12 +285,17 @@ def reproduce(
     :param dry_run: list the units and the estimated time only
     :param log: receives the progress lines
     :param workers: units run at once (default: the experiment's :attr:`Experiment.workers`)
+    :param engine: where the units run (:data:`armait.experiments.engines.ENGINES`)
+    :param ray_address: the Ray cluster to join (``None``: a local Ray started on demand)
+    :param device: the torch device the training units use (``cpu`` or ``cuda``); it is no part of a unit's
+        configuration, like the machine
     :return: the summary (``None`` for a dry run)
     """
     settings = experiment.settings(mode)
     folder = out / "units"
     settings["runs_folder"] = str(out / "runs")
     settings["units_folder"] = str(folder)
+    settings["device"] = device
     units = experiment.units(settings, seeds)
     done = {unit.path for unit in units if unit.done(folder)}
     workers = experiment.workers if workers is None else workers
@@ -351,7 +310,12 @@ def reproduce(
         return None
     start = time.perf_counter()
     started = machine()
-    records = unit_records(units, folder, log, workers)
+    launcher = open_launcher(engine, workers, ray_address)
+    try:
+        records = unit_records(units, folder, log, workers, launcher)
+        engine_record = launcher.describe()
+    finally:
+        launcher.close()
     results = {path: record["result"] for path, record in records.items()}
     summary = experiment.summarise(settings, results)
     unit_wall = {path: record["wall_s"] for path, record in records.items()}
@@ -361,6 +325,7 @@ def reproduce(
         "mode": mode,
         "seeds": seeds,
         "workers": workers,
+        "engine": engine_record,
         "command": command,
         "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
         "settings": settings,

@@ -34,7 +34,15 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from armait.evaluation import HELD_OUT_SEED, held_out_instances, held_out_seeds
-from armait.experiments.framework import Experiment, Unit, figure_png, format_mean_std, mean_std, report_header
+from armait.experiments.framework import (
+    Experiment,
+    Unit,
+    figure_png,
+    format_mean_std,
+    gpus_for,
+    mean_std,
+    report_header,
+)
 from armait.outputs import atomic_write_bytes
 
 if TYPE_CHECKING:
@@ -66,7 +74,7 @@ BINDING = 0.95
 #: rough costs the time estimate uses (training env steps/s and seconds per greedy decode at ``eval_n``, measured on
 #: the 2-core machine while it was shared; ``paper`` is extrapolated).
 BUDGETS: dict[str, dict[str, Any]] = {
-    "tiny": {
+    "smoke": {
         "train_n": 6,
         "group_size": 6,
         "n_groups": 2,
@@ -233,7 +241,7 @@ def scores(planner: Any, env_kwargs: dict[str, Any], count: int) -> list[dict[st
 
 
 def train(
-    recipe_dict: dict[str, Any], seed: int, budget: dict[str, Any], run_dir: Path, weights: Path
+    recipe_dict: dict[str, Any], seed: int, budget: dict[str, Any], run_dir: Path, weights: Path, device: str
 ) -> dict[str, Any]:
     """Train one method and seed with :func:`armait.training.train_planner` (resumable by chunk), and keep the final
     ``planner.pt`` as ``weights`` (beside the unit's file, so the evaluations need nothing from the training run).
@@ -243,12 +251,19 @@ def train(
     :param budget: the mode's budget
     :param run_dir: the training run's folder
     :param weights: where the final weights go
+    :param device: the torch device it trains on
     """
     from armait.recipes import Recipe
     from armait.training import train_planner
 
     state = train_planner(
-        Recipe(**recipe_dict), run_dir, budget["timesteps"], seed, budget["chunk"], budget["validation_pyvrp_s"]
+        Recipe(**recipe_dict),
+        run_dir,
+        budget["timesteps"],
+        seed,
+        budget["chunk"],
+        budget["validation_pyvrp_s"],
+        device=device,
     )
     atomic_write_bytes(weights, (run_dir / "planner.pt").read_bytes())
     curve = [{key: point[key] for key in ("timesteps", "wall_s", "energy_gap")} for point in state["curve"]]
@@ -323,8 +338,9 @@ def train_units(settings: dict[str, Any], seeds: list[int]) -> list[Unit]:
             config["validation_pyvrp_s"] = budget["validation_pyvrp_s"]
             stem = training_unit(mode, method, seed)
             weights = f"{stem}.pt"
-            run = partial(train, recipe, seed, budget, runs / f"{method}-s{seed}", units_folder(settings) / weights)
-            units.append(Unit(f"{stem}.json", config, run, estimate, (weights,)))
+            run_dir, weights_path = runs / f"{method}-s{seed}", units_folder(settings) / weights
+            run = partial(train, recipe, seed, budget, run_dir, weights_path, settings["device"])
+            units.append(Unit(f"{stem}.json", config, run, estimate, (weights,), gpus=gpus_for(settings["device"])))
     return units
 
 
