@@ -135,6 +135,10 @@ def test_the_engine_arguments_are_checked_before_anything_runs(
     )
     assert main([*argv, "--quick"]) == 2
     assert "--smoke and --quick exclude each other" in capsys.readouterr().err
+    monkeypatch.setattr("torch.cuda.is_available", lambda: False)
+    assert main([*argv, "--device", "cuda"]) == 2
+    error = capsys.readouterr().err.strip()
+    assert error.startswith("armait reproduce: error: --device cuda: torch") and "\n" not in error
     assert not out.exists()
 
 
