@@ -156,3 +156,14 @@ def test_a_failed_ray_task_names_its_unit(tmp_path: Path) -> None:
     finally:
         launcher.close()
     assert json.loads((tmp_path / "ok.json").read_text())["result"] == {"value": 1}
+
+
+def test_the_default_install_pulls_in_neither_ray_nor_mamba_ssm() -> None:
+    """Ray and mamba_ssm are the extras ``cluster`` and ``cuda``: every requirement that names them is an extra's."""
+    from importlib.metadata import requires
+
+    from packaging.requirements import Requirement
+
+    requirements = [Requirement(line) for line in requires("armait") or []]
+    by_extra = {name: [str(r.marker) for r in requirements if r.name == name] for name in ("ray", "mamba-ssm")}
+    assert by_extra == {"ray": ['extra == "cluster"'], "mamba-ssm": ['extra == "cuda"']}
