@@ -8,6 +8,7 @@ import io
 import json
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -32,9 +33,12 @@ def atomic_write_bytes(path: Path, payload: bytes) -> None:
         raise
 
 
-def write_json(path: Path, data: Any) -> None:
-    """Write ``data`` as indented JSON, atomically."""
-    atomic_write_bytes(path, (json.dumps(data, indent=1) + "\n").encode())
+def write_json(path: Path, data: Any, default: Callable[[Any], Any] | None = None) -> None:
+    """Write ``data`` as indented JSON, atomically.
+
+    :param default: turns a value JSON cannot hold into one it can (``json.dumps``'s ``default``)
+    """
+    atomic_write_bytes(path, (json.dumps(data, indent=1, default=default) + "\n").encode())
 
 
 def check_output_folder(folder: str | os.PathLike[str], option: str) -> Path:

@@ -15,7 +15,6 @@ from __future__ import annotations
 import abc
 import argparse
 import json
-import os
 import re
 import time
 from pathlib import Path
@@ -31,6 +30,7 @@ from armait.mec_planner import MecLearnedPlanner
 from armait.outputs import atomic_write_bytes, write_json
 from armait.planner import LearnedPlanner, read_checkpoint
 from armait.recipes import Recipe, get_recipe
+from armait.resumable import learn_in_chunks
 from envs.contract import EPISODE_ENERGY_KEY
 from envs.data_collection import UavDataCollectionEnv
 from envs.mec import UavMecEnv
@@ -396,13 +396,13 @@ def train_planner(
         state["warm_start_s"] = round(time.perf_counter() - start, 1)
         state["wall_s"] += state["warm_start_s"]
     reference = np.array(state["reference_energy_j"])
-    while state["timesteps"] < total_timesteps:
-        model.learning_rate = recipe.learning_rate_at(state["timesteps"], chunk_timesteps)
+    latest: dict[str, Any] = {}  # the chunk's planner, saved once the model is
+
+    def schedule_step_size(model: Any, timesteps: int) -> None:
+        model.learning_rate = recipe.learning_rate_at(timesteps, chunk_timesteps)
         model._setup_lr_schedule()
-        start = time.perf_counter()
-        model.learn(chunk_timesteps, reset_num_timesteps=state["timesteps"] == 0)
-        state["wall_s"] += time.perf_counter() - start
-        state["timesteps"] = int(model.num_timesteps)
+
+    def evaluate(model: Any, state: dict[str, Any]) -> dict[str, Any]:
         metadata = {
             "recipe": recipe.name,
             "seed": seed,
@@ -413,28 +413,24 @@ def train_planner(
         planner = case.planner(model.policy, recipe, metadata)
         scores = case.score(planner, recipe, instances)
         gap = float(np.mean(np.array(scores["energy_j"]) / reference - 1.0))
-        state["curve"].append(
-            {
-                "timesteps": state["timesteps"],
-                "wall_s": round(state["wall_s"], 1),
-                "learning_rate": model.learning_rate,
-                "energy_gap": gap,
-                **scores,
-            }
-        )
-        model.save(out / "model.partial.zip")
-        os.replace(out / "model.partial.zip", out / "model.zip")
         planner.metadata["energy_gap_greedy"] = gap
-        planner.save(out / "planner.pt")
-        write_json(state_path, state)
+        latest["planner"], latest["scores"] = planner, scores
+        return {"learning_rate": model.learning_rate, "energy_gap": gap, **scores}
+
+    def save_planner(model: Any, state: dict[str, Any]) -> None:
+        latest["planner"].save(out / "planner.pt")
         plot_curve(state, out / "curve.png")
-        validity = ", ".join(f"{key} {scores[key]:.2f}" for key in case.validity_keys)
+        validity = ", ".join(f"{key} {latest['scores'][key]:.2f}" for key in case.validity_keys)
+        gap = state["curve"][-1]["energy_gap"]
         print(
             f"{recipe.name}: {state['timesteps']} steps, {state['wall_s']:.0f} s, greedy energy gap {100 * gap:+.2f} % "
             f"to {state['reference']}, {validity}",
             flush=True,
         )
-    return state
+
+    return learn_in_chunks(
+        model, state, out, total_timesteps, chunk_timesteps, evaluate, schedule_step_size, save_planner
+    )
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

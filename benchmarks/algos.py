@@ -23,6 +23,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from armait.outputs import write_json
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 TGRPO_SETTINGS: dict[str, dict[str, Any]] = {
@@ -167,7 +169,7 @@ def main(argv: list[str] | None = None) -> None:
                 results.append(row)
     print(summarise(results))
     if args.out is not None:
-        args.out.write_text(json.dumps(results, indent=1))
+        write_json(args.out, results)
 
 
 if __name__ == "__main__":

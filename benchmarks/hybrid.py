@@ -36,6 +36,7 @@ from typing import Any
 import torch as th
 
 from armait.evaluation import held_out_instances
+from armait.outputs import write_json
 from envs.data_collection import UavDataCollectionEnv
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
@@ -180,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.train_speed:
         speeds = training_speed(args.train_speed, args.repeats)
         print(json.dumps({"steps_per_s": speeds}))
-        (RESULTS / "hybrid_train_speed.json").write_text(json.dumps({"steps_per_s": speeds}, indent=1) + "\n")
+        write_json(RESULTS / "hybrid_train_speed.json", {"steps_per_s": speeds})
         return 0
     if not args.run:
         parser.error("give --run NAME=PLANNER.pt (one or more) or --train-speed")

@@ -27,6 +27,7 @@ import numpy as np
 import torch as th
 
 from armait.evaluation import held_out_instances
+from armait.outputs import write_json
 from envs.data_collection import UavDataCollectionEnv
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -61,7 +62,7 @@ def references(n: int, count: int, pyvrp_s: float) -> list[dict[str, float]]:
             continue
         cached.append(figures(PyVrpSolver(pyvrp_s).evaluate(env, instance, seed=0)))
         RESULTS.mkdir(exist_ok=True)
-        path.write_text(json.dumps(cached, indent=1))
+        write_json(path, cached)
         print(f"  pyvrp N={n} instance {k}: {cached[-1]['energy_j'] / 3600:.2f} Wh", flush=True)
     return cached[:count]
 

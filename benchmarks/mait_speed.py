@@ -26,6 +26,8 @@ import sys
 import time
 from pathlib import Path
 
+from armait.outputs import write_json
+
 ROOT = Path(__file__).resolve().parents[1]
 
 # name -> (scope, build_encoder arguments); "layer" times encoder.layers[0] alone, "encoder" the whole stack.
@@ -175,7 +177,7 @@ def main() -> None:
         print(f"Targets ({label}):")
         report_targets(results, layer_sizes, metric)
     if opts.json:
-        opts.json.write_text(json.dumps([{**r, "name": k[0]} for k, r in results.items()], indent=1))
+        write_json(opts.json, [{**r, "name": k[0]} for k, r in results.items()])
 
 
 if __name__ == "__main__":

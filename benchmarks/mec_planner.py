@@ -22,7 +22,6 @@ violations per episode and the decision time per episode. The figures go to stdo
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 from pathlib import Path
 
@@ -32,6 +31,7 @@ import torch as th
 from armait.evaluation import held_out_instances
 from armait.mec_continuous import MecContinuousPlanner, make_continuous_policy
 from armait.mec_planner import MecLearnedPlanner
+from armait.outputs import write_json
 from envs.mec import UavMecEnv
 from envs.mec_baselines import MEC_BASELINES
 from envs.mec_moves import OneStepPricing
@@ -126,7 +126,7 @@ def main() -> None:
         "rows": table,
     }
     suffix = "" if env.n_uavs == 4 else f"_M{env.n_uavs}"
-    (RESULTS / f"mec_planner_N{env.n_ues}{suffix}.json").write_text(json.dumps(payload, indent=1))
+    write_json(RESULTS / f"mec_planner_N{env.n_ues}{suffix}.json", payload)
 
 
 if __name__ == "__main__":

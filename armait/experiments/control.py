@@ -19,8 +19,6 @@ unit resumes from its last chunk; held-out episodes start from seeds 2^31 + 1000
 from __future__ import annotations
 
 import json
-import os
-import time
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
@@ -38,7 +36,7 @@ from armait.experiments.framework import (
     mean_std,
     report_header,
 )
-from armait.outputs import write_json
+from armait.resumable import learn_in_chunks, save_atomically
 
 MEC_ENV = "armait/UavMec-v0"
 HIGHWAY_ENV = "highway-fast-v0"
@@ -285,17 +283,12 @@ def train_sb3(
             model.load_replay_buffer(buffer_path)
     else:
         model = make_model(spec, seed, venv, device)
-    while state["timesteps"] < timesteps:
-        start = time.perf_counter()
-        model.learn(min(chunk, timesteps - state["timesteps"]), reset_num_timesteps=state["timesteps"] == 0)
-        state["wall_s"] += time.perf_counter() - start
-        state["timesteps"] = int(model.num_timesteps)
-        state["curve"].append({"timesteps": state["timesteps"], "wall_s": round(state["wall_s"], 2), **score(model)})
-        model.save(run_dir / "model.partial.zip")
-        os.replace(run_dir / "model.partial.zip", model_path)
+
+    def save_replay_buffer(model: Any, state: dict[str, Any]) -> None:
         if spec["algo"] in OFF_POLICY:
-            model.save_replay_buffer(buffer_path)
-        write_json(state_path, state)
+            save_atomically(model.save_replay_buffer, buffer_path)
+
+    state = learn_in_chunks(model, state, run_dir, timesteps, chunk, lambda m, _: score(m), None, save_replay_buffer)
     venv.close()
     return state
 

@@ -22,7 +22,6 @@ unique-constraint errors of concurrent creation). With a journal, :func:`fail_ru
 
 from __future__ import annotations
 
-import json
 import os
 import random
 import time
@@ -39,6 +38,7 @@ from optuna.storages.journal import JournalFileBackend
 from optuna.study import MaxTrialsCallback
 from optuna.trial import TrialState
 
+from armait.outputs import write_json
 from rag.redact import redact_text, redact_url, redacted_command
 
 #: the environment variable that gives the storage when ``--storage`` is absent
@@ -331,7 +331,7 @@ def write_report(
     }
     paths = {"csv": out_dir / f"{stem}.csv", "json": out_dir / f"{stem}.json", "md": out_dir / f"{stem}.md"}
     study.trials_dataframe().to_csv(paths["csv"])
-    paths["json"].write_text(json.dumps(summary, indent=2, default=str) + "\n")
+    write_json(paths["json"], summary, default=str)
     if any("attention_ratio" in trial.params for trial in complete):
         paths["png"] = out_dir / f"{stem}.png"
         plot_objective_vs_ratio(complete, best, paths["png"], title=study.study_name)
