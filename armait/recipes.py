@@ -296,13 +296,11 @@ def annealed(
     )
 
 
+#: Every recipe here is shipped or recorded: a shipped checkpoint's, or one whose run's state is kept in
+#: training_state/<name>_state.json (or whose next run docs/scale.md records), with its command in docs/pretrained.md,
+#: docs/benchmarks.md (docs/log/benchmarks.md) or docs/scale.md. What each run found is in docs/log/recipes.md.
 RECIPES: dict[str, Recipe] = {
-    # The shipped planners (docs/pretrained.md): the 6-layer model (mait-cpu-6). dc50.pt: N = 50 from scratch in one
-    # run, the rate falling from 1e-3 to 1e-5 over 30M steps (stopped after 31.2M: --timesteps 31164400);
-    # dc100.pt: N = 100 from its planner (a curriculum over N); dc200.pt: N = 200 from the N = 100 run, serving the
-    # paper's N = 500. Depth moved the greedy gaps where the 3-layer stages below had stopped: +10.5 %, +13.2 % and
-    # +27.8 % held out at N = 50, 100 and 500, against +12.2 %, +16.3 % and +38.3 % for 3 layers. The shipped files are
-    # these runs' weights with the pointer's distance prior set afterwards (armait set-prior, alpha 2, 1.5 and 3).
+    # Shipped: dc50.pt, and with dc100-l6 and dc200-l6, dc100.pt and dc200.pt (the 6-layer curriculum over N).
     "dc50-l6": Recipe(
         "dc50-l6",
         {"n_devices": 50, "n_uavs": 4},
@@ -312,10 +310,8 @@ RECIPES: dict[str, Recipe] = {
     ),
     "dc100-l6": annealed("dc100-l6", 100, "runs/dc50-l6/planner.pt", 14_000_000, policy_kwargs=dict(DEEP_CPU_POLICY)),
     "dc200-l6": annealed("dc200-l6", 200, "runs/dc100-l6/planner.pt", 2_000_000, policy_kwargs=dict(DEEP_CPU_POLICY)),
-    # The MAIT hybrid (mait-cpu-6-h67: 4 attention and 2 Mamba layers) on the shipped planners' curriculum, which
-    # the rule recommends above N = 500 (docs/scale.md). Stage 1 is dc50-l6 with the hybrid (run for 31,159,400
-    # steps, as --recipe dc50-l6 --set policy.attention_ratio=0.67: the same settings). Stages 2 and 3 follow
-    # dc100-l6 and dc200-l6; not run yet, so not shipped.
+    # Recorded, not shipped: the MAIT hybrid mait-cpu-6-h67 on the same curriculum (stage 1 run; stages 2 and 3
+    # are the next runs docs/scale.md records).
     "dc50-h67": Recipe(
         "dc50-h67",
         {"n_devices": 50, "n_uavs": 4},
@@ -333,10 +329,7 @@ RECIPES: dict[str, Recipe] = {
     "dc200-h67": annealed(
         "dc200-h67", 200, "runs/dc100-h67/planner.pt", 2_000_000, policy_kwargs=data_collection_policy("mait-cpu-6-h67")
     ),
-    # Not shipped: the 6-layer planners fine-tuned with the pointer's distance prior (alpha = 1, PointerHead), from
-    # 1e-4. They started as the prior-reshaped policy (validation +5.91 % and +6.68 %) and did not improve on it:
-    # +5.76 % after 6.0M steps (dc50-dar, stopped) and +6.92 % after 5.0M (dc100-dar). The shipped files carry the
-    # prior without this training (armait set-prior, docs/pretrained.md).
+    # Recorded, not shipped: the 6-layer planners fine-tuned with the distance prior trained in.
     "dc50-dar": annealed(
         "dc50-dar",
         50,
@@ -353,9 +346,7 @@ RECIPES: dict[str, Recipe] = {
         learning_rate=1e-4,
         policy_kwargs=dict(DEEP_CPU_POLICY, distance_bias=1.0),
     ),
-    # Not shipped: the 6-layer planners grown to 8 layers (mait-cpu-8; the two new ones start as identity blocks,
-    # armait.training.initial_weights), then annealed from 2e-4. Held out: dc50-l8 +11.89 % after 5.0M steps
-    # (stopped; its start +10.52 %), dc100-l8 +13.06 % after 4.0M (its start +13.22 %), within the noise.
+    # Recorded, not shipped: the 6-layer planners grown to 8 layers.
     "dc50-l8": annealed(
         "dc50-l8",
         50,
@@ -370,8 +361,7 @@ RECIPES: dict[str, Recipe] = {
         4_000_000,
         policy_kwargs=data_collection_policy("mait-cpu-8"),
     ),
-    # Not shipped: 10 layers from scratch (mait-cpu-10). At dc50-l6's 1e-3 it did not learn (+322 % after 2M steps);
-    # at 5e-4 it learned twice as fast per env step early on, then stalled: +13.87 % held out after 27.2M steps.
+    # Recorded, not shipped: 10 layers from scratch.
     "dc50-l10": Recipe(
         "dc50-l10",
         {"n_devices": 50, "n_uavs": 4},
@@ -380,8 +370,7 @@ RECIPES: dict[str, Recipe] = {
         decay_timesteps=26_000_000,
         policy_kwargs=data_collection_policy("mait-cpu-10"),
     ),
-    # Not shipped: dc50.pt annealed again with twice the instances per round from 1e-4 (stopped after 7.1M steps:
-    # +10.89 % held out against its start's +10.52 %).
+    # Recorded, not shipped: dc50-l6 annealed again with twice the instances per round.
     "dc50-l6-anneal": annealed(
         "dc50-l6-anneal",
         50,
@@ -391,36 +380,24 @@ RECIPES: dict[str, Recipe] = {
         n_groups=8,
         policy_kwargs=dict(DEEP_CPU_POLICY),
     ),
-    # The 3-layer planners (mait-cpu) the 6-layer ones replaced, kept so their runs can be redone and compared.
-    # Stage 1 at N = 50, from scratch at 1e-3; run to 2,872,000 steps it starts dc100, resumed to 6,143,400 dc50.
+    # Recorded: the replaced 3-layer planners (mait-cpu), stage 1 at N = 50 from scratch.
     "dc50-base": Recipe("dc50-base", {"n_devices": 50, "n_uavs": 4}),
-    # Stage 2: the N = 50 planner, fine-tuned at 2e-4 from stage 1 after 6.1M steps (the gap had stopped
-    # falling at 1e-3: +15 % to +19 % between 5.7M and 6.1M steps).
+    # Stage 2 of the 3-layer planners at N = 50.
     "dc50": Recipe("dc50", {"n_devices": 50, "n_uavs": 4}, learning_rate=2e-4, init_from="runs/dc50-base/planner.pt"),
-    # Curriculum over N: from stage 1 after 2.87M steps, fine-tuned at 2e-4 (at 1e-3 the first updates at N = 100
-    # undid the N = 50 start: +31 % before training, +56 % after 200k steps).
+    # Stage 2 at N = 100, from stage 1 (a curriculum over N).
     "dc100": Recipe(
         "dc100", {"n_devices": 100, "n_uavs": 4}, learning_rate=2e-4, init_from="runs/dc50-base/planner.pt"
     ),
-    # Stage 3: anneal each fine-tuned planner (its last snapshot) with twice the instances per round and a step size
-    # falling linearly to 1e-5; at a constant 2e-4 the validation gap kept jumping by 2-3 points between chunks.
+    # Stage 3: each stage-2 planner annealed with twice the instances per round.
     "dc50-anneal": annealed("dc50-anneal", 50, "runs/dc50/planner.pt", 6_000_000, n_groups=8),
     "dc100-anneal": annealed("dc100-anneal", 100, "runs/dc100/planner.pt", 9_000_000, n_groups=8),
-    # A stage 4 that did not help (not shipped): dc50-anneal's planner (the 3-layer dc50.pt shipped until the 6-layer
-    # one replaced it) trained on with more instances per update (16 groups of 50, 800 rollouts) and 1e-4 falling to
-    # 1e-5 over 36M steps; stopped after 11.2M steps, its validation gap still between +11.3 % and +13.1 % and its
-    # held-out greedy gap +12.09 % (its start: +12.2 %); docs/benchmarks.md.
+    # Recorded, not shipped: a longer stage 4 with more instances per update.
     "dc50-long": annealed("dc50-long", 50, "runs/dc50-anneal/planner.pt", 36_000_000, learning_rate=1e-4, n_groups=16),
-    # N = 200, the smallest size whose best plans fly two tours (PyVRP: two of the four UAVs), so the policy learns
-    # when to end a tour; it serves the paper's N = 500 (three tours), where the N = 100 planner never had to.
+    # N = 200 from the 3-layer N = 100 planner: the smallest N whose best plans fly two tours.
     "dc200": annealed("dc200", 200, "runs/dc100/planner.pt", 2_000_000),
-    # The paper's N = 500 itself (three tours), from the N = 200 planner: at 500 slots the N = 200 planner's greedy
-    # plans were still 38 % above PyVRP, no better than the greedy heuristic.
+    # N = 500 (three tours), from the N = 200 planner.
     "dc500": annealed("dc500", 500, "runs/dc200/planner.pt", 4_000_000, n_groups=2, learning_rate=1e-4),
-    # Case 1 at the paper's Table I (N = 100 UEs, M = 4, 60 slots): behaviour cloning of the one-step pricing expert,
-    # then T-GRPO with process supervision against a per-step group baseline, G = 8 rollouts of 4 instances a round.
-    # One pass of decisions per slot from hovering: two passes from greedy_move's end points made a no better expert
-    # on the validation set (-2.51 % against -2.48 %) at twice the cost (docs/benchmarks.md).
+    # Shipped: mec100.pt, Case 1 move choice (the pricing expert cloned, then T-GRPO).
     "mec100": Recipe(
         "mec100",
         {"n_ues": 100, "n_uavs": 4, "n_slots": 60},
@@ -432,9 +409,7 @@ RECIPES: dict[str, Recipe] = {
         case="mec",
         imitation_episodes=40,
     ),
-    # Case 1 in the paper's action space (a heading and a distance per UAV and slot, as geofenced displacements):
-    # T-GRPO with process supervision against a per-step group baseline, G = 16 rollouts of 16 instances a round in
-    # the batched MecVecEnv; gamma < 1 because a move's effect on the energy fades within a few slots.
+    # Shipped: mec100-continuous.pt, Case 1 in the paper's action space (T-GRPO from scratch).
     "mec100-continuous": Recipe(
         "mec100-continuous",
         {"n_ues": 100, "n_uavs": 4, "n_slots": 60},

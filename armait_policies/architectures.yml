@@ -32,7 +32,7 @@ architectures:
       locate_agents: true
       node_state: mask
   # mait-cpu-6 grown to 8 attention layers (1.8M parameters, about 7.3 MB a checkpoint): the trained 6 layers, then
-  # two that start as identity blocks; not recommended: annealed, it did no better (docs/benchmarks.md).
+  # two that start as identity blocks; not recommended: annealed, it did no better (docs/log/benchmarks.md).
   mait-cpu-8:
     d_model: 128
     n_heads: 8
@@ -43,7 +43,7 @@ architectures:
       locate_agents: true
       node_state: mask
   # mait-cpu-6 with 10 attention layers (2.2M parameters, about 9 MB a checkpoint), trained from scratch at half
-  # the 6-layer rate (at 1e-3 it did not learn); not recommended: it ended behind mait-cpu-6 (docs/benchmarks.md).
+  # the 6-layer rate (at 1e-3 it did not learn); not recommended: it ended behind mait-cpu-6 (docs/log/benchmarks.md).
   mait-cpu-10:
     d_model: 128
     n_heads: 8

@@ -18,7 +18,7 @@ from gymnasium.envs.registration import load_env_creator
 
 import envs  # noqa: F401 - registers the armait env ids
 from armait.recipes import CPU_POLICY, DEEP_CPU_POLICY, PAPER_ENCODERS
-from armait.zoo.hyperparams import load_hyperparams
+from armait.zoo.hyperparams import load_hyperparams, resolve_section
 from armait.zoo.registry import ZOO_CONFIG_DIR
 from armait_policies.architectures import (
     ARCHITECTURE_KEYS,
@@ -112,6 +112,8 @@ def test_the_rule_recommends_the_measured_model_for_data_collection() -> None:
 
 
 def test_every_zoo_config_of_maitpolicy_follows_the_rule() -> None:
+    """Each section names the rule's architecture and copies none of it: its keys come from architectures.yml and
+    the static node features from the env (:func:`armait.zoo.hyperparams.resolve_section`)."""
     by_entry_point = scenarios()
     blocks = [architecture_rules()]
     uncovered, checked = set(), 0
@@ -124,17 +126,14 @@ def test_every_zoo_config_of_maitpolicy_follows_the_rule() -> None:
         n_nodes = {**registered.kwargs, **section.get("env_kwargs", {})}[card["node_param"]]
         rule = pick_architecture(blocks, card["scenario"], n_nodes)
         where = f"{file_name} {env_id} (N = {n_nodes})"
-        assert architecture_of(section.get("policy_kwargs", {})) == rule["policy_kwargs"], (
-            f"{where}: policy_kwargs disagree with {rule['architecture']} of {ARCHITECTURES_FILE.name}"
-        )
+        assert section.get("architecture") == rule["architecture"], where
+        copies = set(section.get("policy_kwargs") or {}) & {*ARCHITECTURE_KEYS, "static_node_features"}
+        assert not copies, f"{where}: policy_kwargs copies {sorted(copies)}"
+        kwargs = resolve_section(section, env_id)["policy_kwargs"]
+        assert architecture_of(kwargs) == rule["policy_kwargs"], where
         # With node_state "mask" the dynamic node features never reach the decoder: the static ones must be all there.
-        expected_static = load_env_creator(registered.entry_point).N_STATIC_NODE_FEATURES
-        kwargs = section["policy_kwargs"]
-        if kwargs.get("extractor_kwargs", {}).get("node_state") == "mask":
-            assert kwargs.get("static_node_features") == expected_static, where
-        assert kwargs.get("static_node_features", expected_static) == expected_static, where
+        assert kwargs["static_node_features"] == load_env_creator(registered.entry_point).N_STATIC_NODE_FEATURES
         checked += 1
-    assert uncovered == NOT_A_SCENARIO
     assert checked >= 5  # tgrpo.yml and ppo.yml: MEC, N = 100 and N = 500 data collection
 
 

@@ -9,7 +9,7 @@ import optuna
 import pytest
 import yaml
 
-from armait.zoo.hyperparams import check_literal, dump_hyperparams, load_hyperparams, parse_literal
+from armait.zoo.hyperparams import check_literal, dump_hyperparams, load_hyperparams, parse_literal, resolve_section
 from armait.zoo.registry import ZOO_CONFIG_DIR
 from armait.zoo.samplers import convert_tgrpo_params, group_size_choices, sample_tgrpo_params
 
@@ -116,25 +116,55 @@ def test_shipped_zoo_configs_are_literal() -> None:
 
 
 def test_case_study_architectures_in_tgrpo_config() -> None:
-    """Case 1: the paper's 10-layer 0.7 stack; Case 2: the measured CPU-sized model, 6 layers at N = 100
-    (tests/test_architectures.py checks every config against armait_policies/architectures.yml)."""
-    config = load_hyperparams(ZOO_CONFIG_DIR / "tgrpo.yml")
+    """Case 1: the paper's 10-layer 0.7 stack; Case 2: the shipped planners' recipe and 6-layer model at N = 100 and
+    500 (tests/test_architectures.py checks every config against armait_policies/architectures.yml)."""
+    raw = load_hyperparams(ZOO_CONFIG_DIR / "tgrpo.yml")
+    config = {env_id: resolve_section(section, env_id) for env_id, section in raw.items()}
     case1, case2 = config["armait/UavMec-v0"], config["armait/UavDataCollection-v0"]
     assert (case1["policy_kwargs"]["n_layers"], case1["policy_kwargs"]["attention_ratio"], case1["group_size"]) == (
         10,
         0.7,
         4,
     )
-    assert (case2["policy_kwargs"]["n_layers"], case2["policy_kwargs"]["attention_ratio"], case2["group_size"]) == (
-        6,
-        1.0,
-        8,
-    )
+    assert (case2["policy_kwargs"]["n_layers"], case2["policy_kwargs"]["attention_ratio"]) == (6, 1.0)
     assert case2["policy_kwargs"]["extractor_kwargs"]["node_state"] == "mask"
+    assert case2["policy_kwargs"]["static_node_features"] == 3  # from the env, not the file
     assert case2["env_kwargs"]["n_devices"] == 100
     assert config["armait/UavDataCollection500-v0"]["env_kwargs"]["n_devices"] == 500
     for section in config.values():
         assert section["n_envs"] % section["group_size"] == 0
+
+
+def test_case2_zoo_sections_carry_the_shipped_recipe() -> None:
+    """`armait train --algo tgrpo` on data collection trains with the shipped planners' T-GRPO settings."""
+    from armait.recipes import RECIPES
+
+    recipe = RECIPES["dc50-l6"]
+    shipped = recipe.tgrpo_arguments()
+    raw = load_hyperparams(ZOO_CONFIG_DIR / "tgrpo.yml")
+    for env_id, groups in (("armait/UavDataCollection-v0", recipe.n_groups), ("armait/UavDataCollection500-v0", 2)):
+        section = resolve_section(raw[env_id], env_id)
+        assert section["group_size"] == recipe.group_size and section["n_envs"] == groups * recipe.group_size
+        assert section["learning_rate"] == recipe.learning_rate
+        for key in ("batch_size", "n_epochs", "gamma", "kl_coef", "max_grad_norm", "loss_aggregation"):
+            assert section[key] == shipped[key], (env_id, key)
+        assert section["distinct_first_actions"] is shipped["distinct_first_actions"] is True
+        assert section["policy_kwargs"] == recipe.policy_kwargs, env_id
+
+
+def test_resolve_section_names_the_architecture_and_lets_an_override_win() -> None:
+    section = {"policy": "MaitPolicy", "architecture": "mait-cpu", "policy_kwargs": {"n_layers": 2}}
+    resolved = resolve_section(section, "armait/UavDataCollection-v0", "x.yml:dc")
+    assert "architecture" not in resolved
+    assert resolved["policy_kwargs"]["n_layers"] == 2 and resolved["policy_kwargs"]["d_model"] == 128
+    assert resolved["policy_kwargs"]["static_node_features"] == 3
+    assert section["policy_kwargs"] == {"n_layers": 2}  # the caller's mapping is left as it was
+    text = resolve_section({**section, "policy_kwargs": "dict(n_layers=4)"}, "armait/UavDataCollection-v0")
+    assert text["policy_kwargs"]["n_layers"] == 4
+    mlp = resolve_section({"policy": "MultiInputPolicy", "n_envs": 2}, "armait/UavMec-v0")
+    assert mlp == {"policy": "MultiInputPolicy", "n_envs": 2}  # nothing added to a policy that is not MAIT
+    with pytest.raises(ValueError, match=r"x\.yml:dc\.architecture: architecture must be one of \[.*'mait-cpu-6'"):
+        resolve_section({**section, "architecture": "mait-99"}, "armait/UavDataCollection-v0", "x.yml:dc")
 
 
 def test_group_size_choices_are_the_divisors() -> None:

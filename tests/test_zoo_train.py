@@ -94,11 +94,17 @@ def test_default_config_then_enjoy(tmp_path: Path) -> None:
         "n_devices:8",
         "max_devices:8",
     ]
-    argv += ["-params", "n_envs:8", TINY_MAIT]
+    argv += ["-params", "n_envs:8", "group_size:4", TINY_MAIT]
     assert run_train(argv) == 0
     run = tmp_path / "tgrpo" / "armait-UavDataCollection-v0_1"
     config = read_run_config(run / "armait-UavDataCollection-v0" / "config.yml")
-    assert config["group_size"] == 8 and config["policy"] == "MaitPolicy"  # from zoo_configs/tgrpo.yml
+    # from zoo_configs/tgrpo.yml: the shipped recipe's settings, and its named architecture under the override
+    assert config["n_epochs"] == 1 and config["distinct_first_actions"] is True and config["policy"] == "MaitPolicy"
+    policy_kwargs = (
+        parse_literal(config["policy_kwargs"]) if isinstance(config["policy_kwargs"], str) else config["policy_kwargs"]
+    )
+    assert policy_kwargs["n_layers"] == 2 and policy_kwargs["extractor_kwargs"]["node_state"] == "mask"
+    assert policy_kwargs["static_node_features"] == 3
     png = enjoy("tgrpo", "armait/UavDataCollection-v0", log_folder=tmp_path, seed=1)
     assert png == run / "trajectory_seed1.png" and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

@@ -2,13 +2,14 @@
 # algorithm. PPO itself knows no action mask, but MaitPolicy applies the observation's action_mask in its
 # distribution, so it never picks a masked stop (an MlpPolicy can; the env then counts an invalid action and
 # returns that UAV to the depot).
-# The MaitPolicy architecture keys follow the rule of armait_policies/architectures.yml for each env's scenario and
-# N, as in tgrpo.yml (tests/test_architectures.py checks them): mait-10-0.7 for MEC at N = 100, mait-cpu-6 for data
-# collection.
+# The MaitPolicy architecture is named (`architecture:`) from the rule of armait_policies/architectures.yml for each
+# env's scenario and N, as in tgrpo.yml (tests/test_architectures.py checks it): mait-10-0.7 for MEC at N = 100,
+# mait-cpu-6 for data collection. The static node features come from the env.
 armait/UavMec-v0:
   n_envs: 8
   n_timesteps: !!float 1e6
   policy: armait_policies.policies.MaitPolicy
+  architecture: mait-10-0.7
   n_steps: 240
   batch_size: 480
   n_epochs: 4
@@ -17,11 +18,6 @@ armait/UavMec-v0:
   gae_lambda: 0.95
   clip_range: 0.2
   ent_coef: 0.0
-  policy_kwargs:
-    n_layers: 10
-    attention_ratio: 0.7
-    d_model: 128
-    n_heads: 8
   env_kwargs:
     n_ues: 100
     n_uavs: 4
@@ -31,6 +27,7 @@ armait/UavDataCollection-v0:
   n_envs: 16
   n_timesteps: !!float 2e6
   policy: armait_policies.policies.MaitPolicy
+  architecture: mait-cpu-6
   n_steps: 128
   batch_size: 512
   n_epochs: 4
@@ -39,16 +36,6 @@ armait/UavDataCollection-v0:
   gae_lambda: 0.95
   clip_range: 0.2
   ent_coef: 0.01
-  policy_kwargs:
-    n_layers: 6
-    attention_ratio: 1.0
-    d_model: 128
-    n_heads: 8
-    n_decoder_layers: 1
-    extractor_kwargs:
-      locate_agents: true
-      node_state: mask
-    static_node_features: 3
   env_kwargs:
     n_devices: 100
     max_devices: 100
@@ -58,6 +45,7 @@ armait/UavDataCollection500-v0:
   n_envs: 8
   n_timesteps: !!float 4e6
   policy: armait_policies.policies.MaitPolicy
+  architecture: mait-cpu-6
   n_steps: 512
   batch_size: 1024
   n_epochs: 4
@@ -66,16 +54,6 @@ armait/UavDataCollection500-v0:
   gae_lambda: 0.95
   clip_range: 0.2
   ent_coef: 0.01
-  policy_kwargs:
-    n_layers: 6
-    attention_ratio: 1.0
-    d_model: 128
-    n_heads: 8
-    n_decoder_layers: 1
-    extractor_kwargs:
-      locate_agents: true
-      node_state: mask
-    static_node_features: 3
   env_kwargs:
     n_devices: 500
     max_devices: 500

@@ -145,15 +145,28 @@ HIGHWAY_BUDGETS: dict[str, dict[str, Any]] = {
 
 # ---------------------------------------------------------------------------------------------------- models
 def zoo_section(algo: str, env_id: str) -> dict[str, Any]:
-    """An algorithm's rl-zoo hyperparameters for an env (checked literal-only by :mod:`armait.zoo.hyperparams`).
+    """An algorithm's rl-zoo hyperparameters for an env, checked literal-only and resolved as rl-zoo's runs resolve
+    them (:func:`armait.zoo.hyperparams.resolve_section`).
 
     :param algo: a key of :data:`ZOO_NAMES`
     :param env_id: the section's env id
     """
-    from armait.zoo.hyperparams import load_hyperparams
+    from armait.zoo.hyperparams import load_hyperparams, resolve_section
     from armait.zoo.registry import zoo_config_dir
 
-    return dict(load_hyperparams(zoo_config_dir() / f"{ZOO_NAMES[algo]}.yml")[env_id])
+    name = f"{ZOO_NAMES[algo]}.yml"
+    return resolve_section(load_hyperparams(zoo_config_dir() / name)[env_id], env_id, f"{name}:{env_id}")
+
+
+def episode_length(env_id: str, env_kwargs: dict[str, Any]) -> int:
+    """The longest episode of an armait env with these arguments (its ``max_episode_length``)."""
+    import gymnasium as gym
+
+    env = gym.make(env_id, **env_kwargs)
+    try:
+        return int(env.unwrapped.max_episode_length)
+    finally:
+        env.close()
 
 
 def spec_for(algo: str, env_id: str, env_kwargs: dict[str, Any], mait: dict[str, Any] | None, budget: dict) -> dict:
@@ -167,6 +180,9 @@ def spec_for(algo: str, env_id: str, env_kwargs: dict[str, Any], mait: dict[str,
     """
     section = zoo_section(algo, env_id)
     hyper = {key: value for key, value in section.items() if key not in ZOO_ONLY_KEYS}
+    if algo == "T-GRPO" and "n_steps" not in hyper:
+        # recorded as the env's longest episode, the horizon T-GRPO would take from the env anyway
+        hyper["n_steps"] = episode_length(env_id, env_kwargs)
     policy_kwargs = dict(section.get("policy_kwargs") or {})
     if mait is None:
         policy = section["policy"]

@@ -3,7 +3,8 @@
 :class:`ArmaitExperimentManager` is rl-zoo3's ``ExperimentManager`` with these changes:
 
 - the hyperparameter section a run uses is checked with :func:`~armait.zoo.hyperparams.check_literal` before
-  rl-zoo eval()s its strings;
+  rl-zoo eval()s its strings, and resolved with :func:`~armait.zoo.hyperparams.resolve_section` (``architecture:``
+  from ``architectures.yml``, the env's static node features);
 - ``--trial-id`` loads every trial id, 0 included (rl-zoo tests ``if self.trial_id:`` and so skips trial 0), and
   takes the default storage and study name when they are not given;
 - the YAML's ``env_kwargs`` also build the evaluation env (rl-zoo gives it the env's defaults);
@@ -35,7 +36,7 @@ from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 from stable_baselines3.common.vec_env import VecEnv
 
-from armait.zoo.hyperparams import check_literal, parse_literal
+from armait.zoo.hyperparams import check_literal, parse_literal, resolve_section
 from armait.zoo.registry import DEFAULT_ALGO, DEFAULT_ENV, register_zoo, zoo_config_dir
 from armait.zoo.tune import (
     StudyOptions,
@@ -106,11 +107,13 @@ class ArmaitExperimentManager(ExperimentManager):
             check_literal(section, where=f"{Path(self.config).name}:{key}")
         trial_id, self.trial_id = self.trial_id, None
         try:
-            hyperparams, saved = super().read_hyperparameters()
+            hyperparams, _ = super().read_hyperparameters()
         finally:
             self.trial_id = trial_id
+        where = f"{Path(str(self.config)).name}:{self.env_name.gym_id}"
+        hyperparams = resolve_section(hyperparams, self.env_name.gym_id, where)
         if trial_id is None:
-            return hyperparams, saved
+            return hyperparams, OrderedDict((key, hyperparams[key]) for key in sorted(hyperparams))
         print(
             f"Loading trial {trial_id} of study {self.resolved_study_name!r} from {redact_url(self.resolved_storage)}"
         )

@@ -152,6 +152,56 @@ def check_literal(config: Mapping, where: str = "") -> None:
     _check_value(config, where)
 
 
+#: The key of a zoo section that names its MAIT architecture (``armait_policies/architectures.yml``).
+ARCHITECTURE_KEY = "architecture"
+
+
+def env_static_node_features(env_id: str) -> int | None:
+    """The leading static node features of a registered env (its class's ``N_STATIC_NODE_FEATURES``), or None for
+    an env that declares none (highway-env's)."""
+    import gymnasium as gym
+    from gymnasium.envs.registration import load_env_creator
+
+    from armait.zoo.registry import register_envs
+
+    register_envs()
+    entry_point = gym.spec(env_id).entry_point
+    creator = load_env_creator(entry_point) if isinstance(entry_point, str) else entry_point
+    value = getattr(creator, "N_STATIC_NODE_FEATURES", None)
+    return None if value is None else int(value)
+
+
+def resolve_section(section: Mapping[str, Any], env_id: str, where: str = "") -> dict[str, Any]:
+    """A zoo section as the algorithm is built from it: ``architecture: NAME`` becomes that architecture's
+    ``MaitPolicy`` keywords under ``policy_kwargs``, and a ``MaitPolicy`` gets the env's static node features from
+    the env itself, so the YAML holds neither as a copy (T-GRPO takes its horizon from the env too, so ``n_steps``
+    may be left out). Keys the section's ``policy_kwargs`` set themselves (a ``--hyperparams`` override) win.
+
+    :param section: the section as read (literal-only)
+    :param env_id: its env id
+    :param where: the file and section, for errors
+    :raises ValueError: naming the known architectures, for an unknown one
+    """
+    from armait_policies.architectures import load_architecture_rules
+
+    resolved = dict(section)
+    name = resolved.pop(ARCHITECTURE_KEY, None)
+    given = resolved.get("policy_kwargs") or {}
+    policy_kwargs = parse_literal(given, f"{where}.policy_kwargs") if isinstance(given, str) else dict(given)
+    if name is not None:
+        try:
+            policy_kwargs = {**load_architecture_rules().policy_kwargs(str(name)), **policy_kwargs}
+        except ValueError as error:
+            raise ValueError(f"{where}.{ARCHITECTURE_KEY}: {error}") from None
+    if str(resolved.get("policy", "")).endswith("MaitPolicy") and "static_node_features" not in policy_kwargs:
+        static = env_static_node_features(env_id)
+        if static is not None:
+            policy_kwargs["static_node_features"] = static
+    if policy_kwargs:
+        resolved["policy_kwargs"] = policy_kwargs
+    return resolved
+
+
 def load_hyperparams(path: str | os.PathLike) -> dict[str, Any]:
     """Read an rl-zoo YAML hyperparameter file and check it holds literals only.
 
