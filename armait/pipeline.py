@@ -6,9 +6,9 @@
    (data collection: with its inference search); with ``--train``, or for any other mission, rl-zoo's trainer runs
    T-GRPO with the planned MAIT architecture on the YAML.
 3. **Compare**: the learned planner and the classical baselines fly the same held-out instances and the env scores
-   all of them: PyVRP, sweep and greedy routes for data collection (with one route plot per planner, PNG), the
-   all-local, random, k-means-hover and greedy-move baselines for MEC. The table lands in ``--out`` as Markdown
-   and CSV.
+   all of them: PyVRP, savings, nearest, sweep and greedy4 routes for data collection (with one route plot per
+   planner, PNG), the all-local, random, k-means-hover and greedy-move baselines for MEC. The table lands in
+   ``--out`` as Markdown and CSV.
 
 ``--device`` is where the learned planner plans and T-GRPO trains (``auto``: CUDA when torch sees one).
 """

@@ -26,7 +26,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-PLANNERS = ("learned", "pyvrp", "savings", "nearest", "greedy", "sweep", "sweep-tours")
+PLANNERS = ("learned", "pyvrp", "savings", "nearest", "greedy4", "sweep", "sweep-tours")
+#: Planner names that were renamed, with the name that replaced them.
+RENAMED = {"greedy": "greedy4"}
 POLISH_SUFFIX = "+ls"
 INSTANCE_KEYS = ("depot_xy", "devices_xy", "data_mb")
 OPTIONAL_KEYS = ("n_uavs", "storage_mb", "battery_mah", "area_m")
@@ -190,6 +192,13 @@ def make_planners(names: list[str], args: argparse.Namespace, max_n: int) -> dic
 
 def solve_instances(args: argparse.Namespace) -> int:
     names = [name.strip() for name in args.planners.split(",") if name.strip()]
+    for name in names:
+        if base_name(name) in RENAMED:
+            new = RENAMED[base_name(name)] + name[len(base_name(name)) :]
+            raise InputError(
+                f"--planners: {name!r} is now {new!r} (four interleaved nearest-neighbour tours; 'nearest' is the "
+                "single-tour one)"
+            )
     bad = [name for name in names if base_name(name) not in PLANNERS]
     if bad or not names:
         raise InputError(

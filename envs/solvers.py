@@ -125,10 +125,11 @@ def _drive(
 
 
 class GreedySolver(RouteSolver):
-    """Nearest feasible neighbour: each step, each UAV (in index order) takes the closest device it can still serve
-    and return from; a UAV with nothing feasible flies home."""
+    """Four interleaved nearest-neighbour tours (``greedy4``): each step, each UAV (in index order) takes the closest
+    device it can still serve and return from; a UAV with nothing feasible flies home. All UAVs fly at once, so the
+    tours cross; ``nearest`` is the single-tour nearest neighbour a routing reader expects."""
 
-    name = "greedy"
+    name = "greedy4"
 
     def solve(self, instance, env, seed=None):
         def nearest(sim: UavDataCollectionEnv, uav: int, allowed: np.ndarray) -> int:
@@ -371,7 +372,7 @@ class LocalSearchPolish(RouteSolver):
 
 SOLVERS: dict[str, Callable[[], RouteSolver]] = {
     "pyvrp": PyVrpSolver,
-    "greedy": GreedySolver,
+    "greedy4": GreedySolver,
     "nearest": NearestSolver,
     "savings": SavingsSolver,
     "sweep": SweepSolver,

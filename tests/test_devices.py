@@ -98,7 +98,7 @@ def test_every_command_with_a_model_takes_device() -> None:
 @pytest.mark.parametrize(
     "argv",
     [
-        ["solve", "--instances", "in.json", "--planners", "greedy", "--json", "out.json"],
+        ["solve", "--instances", "in.json", "--planners", "greedy4", "--json", "out.json"],
         ["solve", "--scenario", "mec", "--seeds", "1", "--planners", "hover", "--json", "out.json"],
         ["solve", "--n-devices", "5", "--out", "solve_out"],
         ["train-planner", "--recipe", "dc50-base", "--out", "run", "--timesteps", "1"],
@@ -123,7 +123,7 @@ def test_solve_on_the_cpu_plans_as_the_planner_does(tmp_path: Path) -> None:
     checkpoint = tiny_planner().save(tmp_path / "tiny.pt")
     write_instances(tmp_path / "in.json")
     out = tmp_path / "out.json"
-    argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "learned,greedy", "--search", "greedy"]
+    argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "learned,greedy4", "--search", "greedy"]
     assert main([*argv, "--checkpoint", str(checkpoint), "--json", str(out), "--device", "cpu"]) == 0
     rows = json.loads(out.read_text())["results"]
     planner = load_planner(checkpoint, "greedy", n_devices=8, device="cpu")

@@ -40,7 +40,7 @@ def test_table5_files_parse(results: Path) -> None:
     assert [size["n_devices"] for size in summary["sizes"]] == [6, 12]
     for size in summary["sizes"]:
         assert [row["method"] for row in size["rows"]] == ["GNN", "GPN", "ATOM", "MAIT"]
-        assert [row["method"] for row in size["anchors"]] == ["pyvrp", "sweep", "greedy"]
+        assert [row["method"] for row in size["anchors"]] == ["pyvrp", "sweep", "greedy4"]
         assert size["reference"]["checkpoint"] == "dc50.pt"
         for row in size["rows"]:
             assert row["energy_wh"]["n"] == 2 and row["energy_wh"]["mean"] > 0
@@ -60,7 +60,7 @@ def test_storage_files_parse(results: Path) -> None:
     summary = json.loads((results / "storage-smoke.json").read_text())
     assert [(p["range"], p["storage_mb"]) for p in summary["points"]] == [("paper", 340.0), ("binding", 4.0)]
     for point in summary["points"]:
-        assert [row["method"] for row in point["rows"]] == ["GNN", "GPN", "ATOM", "MAIT", "pyvrp", "sweep", "greedy"]
+        assert [row["method"] for row in point["rows"]] == ["GNN", "GPN", "ATOM", "MAIT", "pyvrp", "sweep", "greedy4"]
         for row in point["rows"]:
             assert 0 <= row["storage_use"] <= 1 and 0 <= row["battery_use"] <= 1
     binding = summary["points"][1]["rows"]
@@ -175,7 +175,7 @@ def test_the_committed_units_match_the_current_configuration(name: str, mode: st
 
 
 def test_a_unit_of_another_configuration_is_refused(results: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    path = results / "units/table5-smoke/eval/N12/greedy.json"
+    path = results / "units/table5-smoke/eval/N12/greedy4.json"
     saved = path.read_text()
     unit = json.loads(saved)
     unit["config"]["instances"] = 99

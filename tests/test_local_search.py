@@ -79,11 +79,11 @@ def test_solve_cli_accepts_polished_planner_names(tmp_path, capsys):
         items.append({key: value.tolist() for key, value in inst.items()} | {"n_uavs": 2})
     (tmp_path / "in.json").write_text(json.dumps(items))
     out = tmp_path / "out.json"
-    argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "greedy,greedy+ls", "--json", str(out)]
+    argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "greedy4,greedy4+ls", "--json", str(out)]
     assert main(argv) == 0
     for row in json.loads(out.read_text())["results"]:
-        assert row["greedy+ls"]["energy_wh"] <= row["greedy"]["energy_wh"] + 1e-12
-        assert row["greedy+ls"]["uncollected"] == 0
+        assert row["greedy4+ls"]["energy_wh"] <= row["greedy4"]["energy_wh"] + 1e-12
+        assert row["greedy4+ls"]["uncollected"] == 0
     bad = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "greedy+2opt", "--json", str(out)]
     assert main(bad) == 2
     assert "optionally with the suffix '+ls'" in capsys.readouterr().err

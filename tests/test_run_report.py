@@ -88,7 +88,7 @@ def planner_rows(out: Path) -> dict[str, dict[str, str]]:
 
 def test_run_writes_the_report_files(shipped_run: Path) -> None:
     names = {path.name for path in shipped_run.iterdir()}
-    planners = [LEARNED, "pyvrp", "greedy", "nearest", "savings", "sweep", "sweep-tours"]
+    planners = [LEARNED, "pyvrp", "greedy4", "nearest", "savings", "sweep", "sweep-tours"]
     expected = {"report.md", "report.html", "run.log", "energy.md", "energy.csv", "energy.png", "plan"}
     assert expected | {f"routes_{name}.png" for name in planners} <= names
     assert list(planner_rows(shipped_run)) == planners
@@ -172,7 +172,7 @@ def test_learned_planner_and_baselines_on_the_fixed_instances(shipped_run: Path)
     assert float(rows["pyvrp"]["uncollected"]) == 0.0
     pyvrp = float(rows["pyvrp"]["energy_wh"])
     assert 0 < pyvrp < float(rows["sweep"]["energy_wh"])
-    assert pyvrp < float(rows["greedy"]["energy_wh"])
+    assert pyvrp < float(rows["greedy4"]["energy_wh"])
 
 
 def chromium() -> str | None:
@@ -252,12 +252,12 @@ def test_a_mission_the_planner_cannot_complete_leaves_no_folder(
 
 def test_summary_sentence_says_below_and_rejects_a_zero_reference() -> None:
     header = ["planner", "energy (Wh)", "solve time (s)"]
-    cells = [[LEARNED, "9.00", "1.50"], ["pyvrp", "10.00", "2.00"], ["greedy", "12.00", "0.01"]]
+    cells = [[LEARNED, "9.00", "1.50"], ["pyvrp", "10.00", "2.00"], ["greedy4", "12.00", "0.01"]]
     cells += [["savings", "9.00", "0.01"], ["nearest", "9.90", "0.01"]]
     sentence = summary_sentence(header, cells, True, 1, "test")
     assert "9.00 Wh on average over 1 held-out instance," in sentence
     assert "10.0 % below PyVRP (10.00 Wh)" in sentence
-    assert "0.0 % above the best heuristic, savings (9.00 Wh)" in sentence and "greedy" not in sentence
+    assert "0.0 % above the best heuristic, savings (9.00 Wh)" in sentence and "greedy4" not in sentence
     with pytest.raises(ValueError, match="positive"):
         percent_change(1.0, 0.0)
 

@@ -55,7 +55,7 @@ def test_solve_distance_bias_replaces_the_checkpoints_prior(tmp_path, checkpoint
 def test_solve_instances_writes_every_planner_scored_by_the_env(tmp_path, checkpoint):
     items = write_instances(tmp_path / "in.json")
     out = tmp_path / "out.json"
-    planners = "learned,learned+ls,pyvrp,savings,nearest,greedy,sweep"
+    planners = "learned,learned+ls,pyvrp,savings,nearest,greedy4,sweep"
     argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", planners]
     argv += ["--checkpoint", str(checkpoint), "--time-limit", "0.1", "--search", "greedy", "--json", str(out)]
     assert main(argv) == 0
@@ -63,21 +63,21 @@ def test_solve_instances_writes_every_planner_scored_by_the_env(tmp_path, checkp
     assert [row["n_devices"] for row in results] == [6, 7]
     assert len(results) == len(items)
     for row in results:
-        for name in ("learned", "pyvrp", "savings", "nearest", "greedy", "sweep"):
+        for name in ("learned", "pyvrp", "savings", "nearest", "greedy4", "sweep"):
             assert set(row[name]) == OUTPUT_KEYS
             assert row[name]["invalid_actions"] == 0 and row[name]["uncollected"] == 0
-        assert row["pyvrp"]["energy_wh"] <= row["greedy"]["energy_wh"] + 1e-9
+        assert row["pyvrp"]["energy_wh"] <= row["greedy4"]["energy_wh"] + 1e-9
         assert row["learned+ls"]["energy_wh"] <= row["learned"]["energy_wh"] + 1e-12
         assert row["learned+ls"]["uncollected"] == 0 and row["learned+ls"]["invalid_actions"] == 0
         assert 1 <= row["learned"]["n_routes"] <= 2 and row["learned"]["route_length_m"] > 0
         # Energy is flight (7.5 J per metre) plus climbs and hovers, so it is at least the flight of the route length.
-        for name in ("learned", "greedy"):
+        for name in ("learned", "greedy4"):
             assert row[name]["energy_wh"] * 3600 >= 7.5 * row[name]["route_length_m"]
     greedy = UavDataCollectionEnv(n_devices=6, n_uavs=2)
     instance = {key: np.asarray(items[0][key]) for key in ("depot_xy", "devices_xy", "data_mb")}
     info = GreedySolver().evaluate(greedy, instance)
-    assert results[0]["greedy"]["energy_wh"] == pytest.approx(info["energy_wh"], rel=1e-12)
-    assert results[0]["greedy"]["route_length_m"] == pytest.approx(sum(info["route_lengths_m"]), rel=1e-12)
+    assert results[0]["greedy4"]["energy_wh"] == pytest.approx(info["energy_wh"], rel=1e-12)
+    assert results[0]["greedy4"]["route_length_m"] == pytest.approx(sum(info["route_lengths_m"]), rel=1e-12)
 
 
 @pytest.mark.parametrize(
@@ -99,7 +99,7 @@ def test_solve_rejects_bad_instances_with_the_field(tmp_path, capsys, checkpoint
     (tmp_path / "in.json").write_text(json.dumps(items))
     out = tmp_path / "out.json"
     out.write_text("previous")
-    argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "greedy", "--json", str(out)]
+    argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "greedy4", "--json", str(out)]
     assert main(argv) == 2
     assert fragment in capsys.readouterr().err
     assert out.read_text() == "previous"  # nothing already written is lost
@@ -113,22 +113,21 @@ def test_solve_names_the_checkpoint_limit_and_other_bad_arguments(tmp_path, caps
     rng = np.random.default_rng(0)
     huge = {**items[0], "devices_xy": rng.uniform(0, 1000, (2500, 2)).tolist(), "data_mb": [0.5] * 2500, "n_uavs": 1}
     (tmp_path / "huge.json").write_text(json.dumps([huge]))
-    argv_huge = ["solve", "--instances", str(tmp_path / "huge.json"), "--planners", "greedy,learned"]
+    argv_huge = ["solve", "--instances", str(tmp_path / "huge.json"), "--planners", "greedy4,learned"]
     assert main([*argv_huge, "--json", str(tmp_path / "h.json")]) == 2
     assert "instances[0]: n_uavs=1 is too small for 2500 devices" in capsys.readouterr().err
     assert not (tmp_path / "h.json").exists()  # refused before any planner ran
     assert main([*argv, "--planners", "learned,bogus", "--json", str(tmp_path / "o.json")]) == 2
     assert "--planners must be a comma-separated subset" in capsys.readouterr().err
-    assert main([*argv, "--planners", "greedy", "--search", "beam", "--json", str(tmp_path / "o.json")]) == 2
+    assert main([*argv, "--planners", "greedy4", "--search", "beam", "--json", str(tmp_path / "o.json")]) == 2
     assert "--search must be one of" in capsys.readouterr().err
     assert main([*argv, "--planners", "learned", "--distance-bias", "-1", "--json", str(tmp_path / "o.json")]) == 2
     assert "--distance-bias must be a finite number >= 0, got -1.0" in capsys.readouterr().err
     (tmp_path / "bad.json").write_text("{not json")
     assert main(["solve", "--instances", str(tmp_path / "bad.json"), "--json", str(tmp_path / "o.json")]) == 2
     assert "is not JSON" in capsys.readouterr().err
-    assert (
-        main(["solve", "--instances", str(tmp_path / "big.json"), "--planners", "greedy", "--json", str(tmp_path)]) == 2
-    )
+    argv = ["solve", "--instances", str(tmp_path / "big.json"), "--planners", "greedy4", "--json", str(tmp_path)]
+    assert main(argv) == 2
     assert "is a folder" in capsys.readouterr().err
 
 
@@ -210,7 +209,7 @@ def test_random_solve_bounds_its_size_before_allocating(tmp_path, capsys, flag, 
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.parametrize(("flag", "value"), [("--planners", "greedy"), ("--json", "out.json")])
+@pytest.mark.parametrize(("flag", "value"), [("--planners", "greedy4"), ("--json", "out.json")])
 def test_random_solve_refuses_the_options_it_would_ignore(tmp_path, capsys, monkeypatch, flag, value):
     monkeypatch.chdir(tmp_path)
     assert main(["solve", "--n-devices", "20", flag, value, "--out", "o"]) == 2
@@ -226,9 +225,9 @@ def test_a_plan_that_leaves_devices_uncollected_says_so_on_the_console(tmp_path,
     items = write_instances(tmp_path / "in.json", n_devices=(10,), n_uavs=1)
     items[0]["storage_mb"] = 0.1  # no device's data fits
     (tmp_path / "in.json").write_text(json.dumps(items))
-    argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "greedy", "--json", str(tmp_path / "o")]
+    argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "greedy4", "--json", str(tmp_path / "o")]
     assert main(argv) == 0
-    assert "greedy 0.00 Wh (10 of 10 devices uncollected)" in capsys.readouterr().out
+    assert "greedy4 0.00 Wh (10 of 10 devices uncollected)" in capsys.readouterr().out
 
 
 def test_solve_refuses_to_write_over_its_input_or_into_a_missing_folder_before_solving(tmp_path, capsys):
@@ -236,13 +235,25 @@ def test_solve_refuses_to_write_over_its_input_or_into_a_missing_folder_before_s
     before = (tmp_path / "in.json").read_text()
     (tmp_path / "link.json").symlink_to(tmp_path / "in.json")
     for target in ("in.json", "link.json"):
-        argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "greedy", "--json"]
+        argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "greedy4", "--json"]
         assert main([*argv, str(tmp_path / target)]) == 2
         assert "is the --instances file: writing it would destroy the input" in capsys.readouterr().err
     assert (tmp_path / "in.json").read_text() == before
-    argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "greedy"]
+    argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "greedy4"]
     assert main([*argv, "--json", str(tmp_path / "in.json" / "o.json")]) == 2
     err = capsys.readouterr()
     assert "lies under the file" in err.err and "instance 0" not in err.out  # refused before any planner ran
     assert main([*argv, "--json", str(tmp_path / "new" / "o.json")]) == 0  # a missing folder is created
     assert (tmp_path / "new" / "o.json").is_file()
+
+
+def test_the_renamed_greedy_planner_names_its_new_name(tmp_path, capsys):
+    write_instances(tmp_path / "in.json")
+    argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "savings,greedy+ls"]
+    assert main([*argv, "--json", str(tmp_path / "o.json")]) == 2
+    error = capsys.readouterr().err.strip()
+    assert error == (
+        "armait solve: error: --planners: 'greedy+ls' is now 'greedy4+ls' (four interleaved nearest-neighbour "
+        "tours; 'nearest' is the single-tour one)"
+    )
+    assert not (tmp_path / "o.json").exists()

@@ -22,7 +22,7 @@ def refused(tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str | None
         path.write_text(text)
     out = tmp_path / "out.json"
     out.write_text("previous")
-    assert main(["solve", "--instances", str(path), "--planners", "greedy", "--json", str(out)]) == 2
+    assert main(["solve", "--instances", str(path), "--planners", "greedy4", "--json", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("armait solve: error: "), err
     assert out.read_text() == "previous"
@@ -36,7 +36,7 @@ def test_the_file_size_and_the_instance_count_are_bounded(tmp_path, capsys, monk
     assert "is larger than" in refused(tmp_path, capsys, None, Path("/dev/zero"))  # an endless file: 4,097 bytes read
     assert "lists 4 instances, more than 3" in refused(tmp_path, capsys, json.dumps([INSTANCE] * 4))
     (tmp_path / "in.json").write_text(json.dumps([INSTANCE] * 3))
-    argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "greedy", "--json", str(tmp_path / "o")]
+    argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", "greedy4", "--json", str(tmp_path / "o")]
     assert main(argv) == 0  # at the bounds
 
 

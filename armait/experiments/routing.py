@@ -3,7 +3,8 @@
 **Table V** (``armait reproduce table5``): GNN, GPN, ATOM and MAIT as the policy's encoder, each trained by the same
 T-GRPO recipe machinery (:class:`armait.recipes.Recipe`, :func:`armait.training.train_planner`) with the same
 env-step budget and seeds, then evaluated by greedy decoding on the same held-out instances at the target N, with
-PyVRP, sweep and greedy as absolute anchors. Only the encoder differs between the methods:
+PyVRP, sweep and greedy4 (four interleaved nearest-neighbour tours) as absolute anchors. Only the encoder differs
+between the methods:
 
 - ``GNN``: the k-nearest-neighbour message-passing encoder (``encoder="gnn"``);
 - ``GPN``: the graph pointer network's recurrent encoder, an LSTM over the devices in scan order
@@ -62,7 +63,7 @@ METHODS: dict[str, dict[str, Any]] = {
     "ATOM": {"encoder": "atom"},
     "MAIT": {"encoder": "mait", "attention_ratio": 0.3},
 }
-ANCHORS = ("pyvrp", "sweep", "greedy")
+ANCHORS = ("pyvrp", "sweep", "greedy4")
 REFERENCE = "MAIT-shipped"
 N_UAVS = 4
 #: A curve whose energies change by less than this share over the paper's storage range is called flat.
@@ -311,7 +312,7 @@ def evaluate_shipped(env_kwargs: dict[str, Any], count: int) -> dict[str, Any]:
 def evaluate_anchor(name: str, pyvrp_s: float, env_kwargs: dict[str, Any], count: int) -> dict[str, Any]:
     """Plans of one classical solver (:func:`envs.solvers.make_solvers`).
 
-    :param name: ``pyvrp``, ``sweep`` or ``greedy``
+    :param name: ``pyvrp``, ``sweep`` or ``greedy4``
     :param pyvrp_s: PyVRP's search time per instance
     :param env_kwargs: the scoring env's arguments
     :param count: held-out instances
