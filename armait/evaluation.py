@@ -1,5 +1,6 @@
-"""The evaluation protocol's instance seeds, shared by training, ``armait reproduce``, ``armait run`` and
-``benchmarks/``.
+"""The evaluation protocol, shared by training, ``armait solve``, ``armait reproduce``, ``armait run`` and
+``benchmarks/``: the instance seeds, the figures of a plan (:func:`plan_figures`) and the PyVRP references of the
+held-out instances, cached (:func:`pyvrp_references`).
 
 Training rounds draw their instances from seeds below 2^31 - 1 (SB3's seeding of the vec envs). A training run's
 validation instances are the seeds from :data:`VALIDATION_SEED` on, and every held-out comparison of the shipped
@@ -10,6 +11,9 @@ instances). ``armait run`` and ``armait demo`` compare on :func:`mission_instanc
 
 from __future__ import annotations
 
+import json
+from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 VALIDATION_SEED = 2**31
@@ -34,3 +38,44 @@ def validation_instances(env: Any, count: int) -> list[Any]:
 def mission_instances(env: Any, count: int, seed: int) -> list[Any]:
     """The ``count`` comparison instances of an ``armait run`` with ``--seed seed``: seeds ``seed + 10_000 + k``."""
     return [env.sample_instance(seed + 10_000 + k) for k in range(count)]
+
+
+def plan_figures(info: dict[str, Any]) -> dict[str, Any]:
+    """The figures every report gives of one data-collection plan, from the episode's final ``info``: energy (Wh),
+    route length (m), routes flown, devices left uncollected, invalid actions and the planner's time (s)."""
+    return {
+        "energy_wh": float(info["energy_wh"]),
+        "route_length_m": float(sum(info["route_lengths_m"])),
+        "n_routes": sum(1 for route in info["routes"] if route),
+        "uncollected": int(info["uncollected"]),
+        "invalid_actions": int(info["invalid_actions"]),
+        "solve_time_s": float(info["solve_time_s"]),
+    }
+
+
+def pyvrp_references(
+    n_devices: int, count: int, pyvrp_s: float, folder: Path, log: Callable[[str], None] = print
+) -> list[dict[str, Any]]:
+    """PyVRP's :func:`plan_figures` on the first ``count`` held-out instances of N devices (M = 4), each computed
+    once: ``folder/pyvrp_N<n>_<s>s.json`` keeps them, one instance at a time, so a longer list extends a shorter one.
+
+    :param n_devices: N
+    :param count: held-out instances
+    :param pyvrp_s: PyVRP's search time per instance
+    :param folder: where the cache files live
+    :param log: receives a line per instance computed
+    """
+    from armait.outputs import write_json
+    from envs.data_collection import UavDataCollectionEnv
+    from envs.solvers import PyVrpSolver
+
+    path = folder / f"pyvrp_N{n_devices}_{pyvrp_s:g}s.json"
+    cached = json.loads(path.read_text()) if path.is_file() else []
+    env = UavDataCollectionEnv(n_devices=n_devices, n_uavs=4)
+    for k, instance in enumerate(held_out_instances(env, count)):
+        if k < len(cached):
+            continue
+        cached.append(plan_figures(PyVrpSolver(pyvrp_s).evaluate(env, instance, seed=0)))
+        write_json(path, cached)
+        log(f"  pyvrp N={n_devices} instance {k}: {cached[-1]['energy_wh']:.2f} Wh")
+    return cached[:count]

@@ -141,18 +141,6 @@ def make_env(instance: dict[str, Any], where: str):
     return env
 
 
-def score(info: dict[str, Any]) -> dict[str, Any]:
-    """The reported figures of one plan (a final ``info``)."""
-    return {
-        "energy_wh": float(info["energy_wh"]),
-        "route_length_m": float(sum(info["route_lengths_m"])),
-        "n_routes": sum(1 for route in info["routes"] if route),
-        "uncollected": int(info["uncollected"]),
-        "invalid_actions": int(info["invalid_actions"]),
-        "solve_time_s": float(info["solve_time_s"]),
-    }
-
-
 def plan_line(name: str, figures: dict[str, Any], n_devices: int) -> str:
     """'greedy 12.34 Wh', naming the devices left uncollected, so a plan that served nothing never reads as cheap."""
     missed = figures["uncollected"]
@@ -191,6 +179,8 @@ def make_planners(names: list[str], args: argparse.Namespace, max_n: int) -> dic
 
 
 def solve_instances(args: argparse.Namespace) -> int:
+    from armait.evaluation import plan_figures
+
     names = [name.strip() for name in args.planners.split(",") if name.strip()]
     for name in names:
         if base_name(name) in RENAMED:
@@ -233,7 +223,7 @@ def solve_instances(args: argparse.Namespace) -> int:
         row: dict[str, Any] = {"instance": k, "n_devices": len(instance["arrays"]["data_mb"])}
         for name, planner in planners.items():
             progress.set_postfix_str(f"instance {k}, {name}")
-            row[name] = score(planner.evaluate(env, instance["arrays"], seed=args.seed))
+            row[name] = plan_figures(planner.evaluate(env, instance["arrays"], seed=args.seed))
             progress.update()
         results.append(row)
         progress.write(f"instance {k}: " + ", ".join(plan_line(name, row[name], row["n_devices"]) for name in planners))

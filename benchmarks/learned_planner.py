@@ -17,7 +17,6 @@ cheapest few candidates, so the learned starts are compared with the heuristic s
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 from pathlib import Path
@@ -26,8 +25,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from armait.evaluation import held_out_instances
-from armait.outputs import write_json
+from armait.evaluation import held_out_instances, plan_figures, pyvrp_references
 from envs.data_collection import UavDataCollectionEnv
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -39,42 +37,14 @@ def instances(n: int, count: int) -> list[dict[str, np.ndarray]]:
     return held_out_instances(env, count)
 
 
-def figures(info: dict[str, Any]) -> dict[str, float]:
-    return {
-        "energy_j": float(info["energy_j"]),
-        "length_m": float(sum(info["route_lengths_m"])),
-        "uncollected": int(info["uncollected"]),
-        "invalid": int(info["invalid_actions"]),
-        "time_s": float(info["solve_time_s"]),
-        "routes": sum(1 for route in info["routes"] if route),
-    }
-
-
-def references(n: int, count: int, pyvrp_s: float) -> list[dict[str, float]]:
-    """PyVRP's figures on the held-out instances, from the cache where it has them."""
-    from envs.solvers import PyVrpSolver
-
-    path = RESULTS / f"pyvrp_N{n}_{pyvrp_s:g}s.json"
-    cached = json.loads(path.read_text()) if path.is_file() else []
-    env = UavDataCollectionEnv(n_devices=n, n_uavs=4)
-    for k, instance in enumerate(instances(n, count)):
-        if k < len(cached):
-            continue
-        cached.append(figures(PyVrpSolver(pyvrp_s).evaluate(env, instance, seed=0)))
-        RESULTS.mkdir(exist_ok=True)
-        write_json(path, cached)
-        print(f"  pyvrp N={n} instance {k}: {cached[-1]['energy_j'] / 3600:.2f} Wh", flush=True)
-    return cached[:count]
-
-
-def row(name: str, runs: list[dict[str, float]], refs: list[dict[str, float]]) -> str:
-    energy = statistics.mean(r["energy_j"] / ref["energy_j"] - 1 for r, ref in zip(runs, refs, strict=True))
-    length = statistics.mean(r["length_m"] / ref["length_m"] - 1 for r, ref in zip(runs, refs, strict=True))
-    mean_wh = statistics.mean(r["energy_j"] for r in runs) / 3600
+def row(name: str, runs: list[dict[str, Any]], refs: list[dict[str, Any]]) -> str:
+    energy = statistics.mean(r["energy_wh"] / ref["energy_wh"] - 1 for r, ref in zip(runs, refs, strict=True))
+    length = statistics.mean(r["route_length_m"] / ref["route_length_m"] - 1 for r, ref in zip(runs, refs, strict=True))
+    mean_wh = statistics.mean(r["energy_wh"] for r in runs)
     return (
         f"| {name} | {100 * energy:+.2f} % | {100 * length:+.2f} % | {mean_wh:.2f}"
-        f" | {statistics.mean(r['routes'] for r in runs):.2f} | {sum(r['uncollected'] for r in runs)} | "
-        f"{sum(r['invalid'] for r in runs)} | {statistics.median(r['time_s'] for r in runs):.2f} |"
+        f" | {statistics.mean(r['n_routes'] for r in runs):.2f} | {sum(r['uncollected'] for r in runs)} | "
+        f"{sum(r['invalid_actions'] for r in runs)} | {statistics.median(r['solve_time_s'] for r in runs):.2f} |"
     )
 
 
@@ -100,7 +70,7 @@ def main() -> None:
     from envs.solvers import GreedySolver, LocalSearchPolish, NearestSolver, SavingsSolver, SweepSolver
 
     for n in args.sizes:
-        refs = references(n, args.instances, args.pyvrp_s)
+        refs = pyvrp_references(n, args.instances, args.pyvrp_s, RESULTS)
         if args.references_only:
             continue
         env = UavDataCollectionEnv(n_devices=n, n_uavs=4)
@@ -111,8 +81,8 @@ def main() -> None:
             f"checkpoint {path.name}"
         )
         print(
-            f"PyVRP: {statistics.mean(r['energy_j'] for r in refs) / 3600:.2f} Wh, "
-            f"{statistics.mean(r['routes'] for r in refs):.2f} routes\n"
+            f"PyVRP: {statistics.mean(r['energy_wh'] for r in refs):.2f} Wh, "
+            f"{statistics.mean(r['n_routes'] for r in refs):.2f} routes\n"
         )
         print(
             "| planner | energy gap | length gap | energy (Wh) | routes | uncollected (sum) | invalid (sum) "
@@ -122,7 +92,7 @@ def main() -> None:
         rows: list[tuple[str, object]] = [
             ("savings (Clarke-Wright)", SavingsSolver()),
             ("nearest neighbour, one tour at a time", NearestSolver()),
-            ("greedy, four interleaved tours", GreedySolver()),
+            ("greedy4, four interleaved tours", GreedySolver()),
             ("sweep", SweepSolver()),
         ]
         classical = list(rows)
@@ -139,7 +109,7 @@ def main() -> None:
                 rows.append((f"learned, {search} +ls (best {planner.polish} polished)", planner))
         for label, solver in rows:
             start = time.perf_counter()
-            runs = [figures(solver.evaluate(env, inst, seed=0)) for inst in held_out]
+            runs = [plan_figures(solver.evaluate(env, inst, seed=0)) for inst in held_out]
             print(row(label, runs, refs) + f" <!-- {time.perf_counter() - start:.0f} s -->", flush=True)
 
 

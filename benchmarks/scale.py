@@ -28,23 +28,13 @@ from typing import Any
 
 import torch as th
 
-from armait.evaluation import HELD_OUT_SEED
+from armait.evaluation import HELD_OUT_SEED, plan_figures
 from envs.data_collection import UavDataCollectionEnv
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 #: N -> (M, held-out instances) of the full run.
 SIZES = {500: (4, 4), 1000: (10, 4), 2000: (20, 3), 5000: (50, 2)}
 LADDER = (1.0, 2.0, 5.0, 10.0, 30.0, 60.0, 120.0)
-
-
-def figures(info: dict[str, Any]) -> dict[str, Any]:
-    return {
-        "energy_wh": float(info["energy_wh"]),
-        "time_s": float(info["solve_time_s"]),
-        "routes": sum(1 for route in info["routes"] if route),
-        "uncollected": int(info["uncollected"]),
-        "invalid": int(info["invalid_actions"]),
-    }
 
 
 def methods(n: int, args: argparse.Namespace) -> dict[str, Any]:
@@ -77,22 +67,22 @@ def run_instance(
     for limit in args.ladder:
         if f"pyvrp@{limit:g}s" not in done:
             done[f"pyvrp@{limit:g}s"] = {
-                **figures(PyVrpSolver(limit).evaluate(env, instance, seed=0)),
+                **plan_figures(PyVrpSolver(limit).evaluate(env, instance, seed=0)),
                 "limit_s": limit,
             }
             save()
     # PyVRP's time beyond its limit (building the problem, reading the result), from its shortest run: the equal-time
     # runs take it off their limit so that their wall time matches the learned planner's.
     shortest = done[f"pyvrp@{min(args.ladder):g}s"]
-    overhead = max(0.0, shortest["time_s"] - shortest["limit_s"])
+    overhead = max(0.0, shortest["solve_time_s"] - shortest["limit_s"])
     for name, planner in planners.items():
         if name not in done:
-            done[name] = figures(planner.evaluate(env, instance, seed=0))
+            done[name] = plan_figures(planner.evaluate(env, instance, seed=0))
             save()
         if name.startswith("learned:") and name.endswith("+ls") and f"pyvrp@same:{name}" not in done:
-            limit = max(0.05, done[name]["time_s"] - overhead)
+            limit = max(0.05, done[name]["solve_time_s"] - overhead)
             same = PyVrpSolver(limit).evaluate(env, instance, seed=0)
-            done[f"pyvrp@same:{name}"] = {**figures(same), "limit_s": limit}
+            done[f"pyvrp@same:{name}"] = {**plan_figures(same), "limit_s": limit}
             save()
 
 
@@ -123,8 +113,8 @@ def summary(state: dict[str, Any]) -> tuple[list[dict[str, Any]], list[dict[str,
                     "instances": len(have),
                     "gap_pct": statistics.mean(gaps),
                     "energy_wh": statistics.mean(run[name]["energy_wh"] for run in have),
-                    "time_s": statistics.mean(run[name]["time_s"] for run in have),
-                    "routes": statistics.mean(run[name]["routes"] for run in have),
+                    "time_s": statistics.mean(run[name]["solve_time_s"] for run in have),
+                    "routes": statistics.mean(run[name]["n_routes"] for run in have),
                     "uncollected": sum(run[name]["uncollected"] for run in have),
                 }
             )
@@ -135,8 +125,8 @@ def summary(state: dict[str, Any]) -> tuple[list[dict[str, Any]], list[dict[str,
                     "n": int(n_text),
                     "method": name,
                     "instances": len(pairs),
-                    "time_s": statistics.mean(a["time_s"] for a, _ in pairs),
-                    "pyvrp_time_s": statistics.mean(b["time_s"] for _, b in pairs),
+                    "time_s": statistics.mean(a["solve_time_s"] for a, _ in pairs),
+                    "pyvrp_time_s": statistics.mean(b["solve_time_s"] for _, b in pairs),
                     "learned_wh": statistics.mean(a["energy_wh"] for a, _ in pairs),
                     "pyvrp_wh": statistics.mean(b["energy_wh"] for _, b in pairs),
                     "wins": sum(a["energy_wh"] < b["energy_wh"] for a, b in pairs),

@@ -213,14 +213,14 @@ def instances(n_devices: int, count: int) -> list[dict[str, np.ndarray]]:
 
 
 def scores(planner: Any, env_kwargs: dict[str, Any], count: int) -> list[dict[str, Any]]:
-    """Every plan's figures on the held-out instances, scored by the env: :func:`armait.solve.score` plus the share of
-    the storage and of the battery the fullest route used (1.0: that limit binds).
+    """Every plan's figures on the held-out instances, scored by the env: :func:`armait.evaluation.plan_figures` plus
+    the share of the storage and of the battery the fullest route used (1.0: that limit binds).
 
     :param planner: a route planner (``evaluate(env, instance, seed)``)
     :param env_kwargs: the scoring env's arguments
     :param count: held-out instances
     """
-    from armait.solve import score
+    from armait.evaluation import plan_figures
     from envs.contract import evaluate
     from envs.data_collection import WH_PER_J, UavDataCollectionEnv
 
@@ -232,7 +232,7 @@ def scores(planner: Any, env_kwargs: dict[str, Any], count: int) -> list[dict[st
         storage = float(env.config["storage_mb"])
         rows.append(
             {
-                **score(info),
+                **plan_figures(info),
                 "cost_wh": float(info["energy_wh"] + info["penalty_j"] * WH_PER_J),
                 "storage_use": max((1 - info["storage_left_mb"][k] / storage for k in used), default=0.0),
                 "battery_use": max((1 - info["battery_left_j"][k] / env.battery_j for k in used), default=0.0),
