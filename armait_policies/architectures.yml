@@ -78,6 +78,24 @@ architectures:
     n_layers: 10
     attention_ratio: 0.7
 
+  # The CPU budgets of `armait reproduce table3|table2` (armait.experiments.budgets): the paper's attention-heavy
+  # 0.7 mix at d = 64, 4 layers (default) and 3 (quick); mait-32-2 is the smoke budget's, which only runs the code.
+  mait-64-4-0.7:
+    d_model: 64
+    n_heads: 4
+    n_layers: 4
+    attention_ratio: 0.7
+  mait-64-3-0.7:
+    d_model: 64
+    n_heads: 4
+    n_layers: 3
+    attention_ratio: 0.7
+  mait-32-2:
+    d_model: 32
+    n_heads: 2
+    n_layers: 2
+    attention_ratio: 0.7
+
   # The learned Case 1 planner's model (armait.recipes.MEC_POLICY): it points at 33 candidate moves per decision,
   # not at UEs, so a narrow 2-layer encoder is enough (docs/pretrained.md).
   mait-mec-moves:

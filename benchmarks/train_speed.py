@@ -79,7 +79,7 @@ def default_model(n_devices: int, seed: int) -> Any:
 def old_mec_model(seed: int) -> Any:
     from armait.experiments.control import MEC_BUDGETS, MEC_ENV, make_model, make_venv, spec_for
 
-    budget = MEC_BUDGETS["default"]
+    budget = MEC_BUDGETS["default"].as_dict()
     spec = spec_for("T-GRPO", MEC_ENV, budget["env"], budget["policy"], budget)
     return make_model(spec, seed, make_venv(spec, seed))
 

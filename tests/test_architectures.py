@@ -70,12 +70,29 @@ def test_the_file_names_the_cpu_models_and_the_papers_stacks() -> None:
         "mait-mec-continuous",
         "mait-15-0.3",
         "mait-10-0.7",
+        "mait-64-4-0.7",
+        "mait-64-3-0.7",
+        "mait-32-2",
     }
     # a rule for every scenario of rag's knowledge base, and no other (a misspelt scenario would match no spec)
     assert {rule.scenario for rule in rules.rules} == {card["scenario"] for card in scenarios().values()}
     assert all(rule.why.strip() for rule in rules.rules)
     # rag's spec checks the same keys that the file may set
     assert set(ARCHITECTURE_FIELDS) == set(ARCHITECTURE_KEYS)
+
+
+def test_the_reproduce_budgets_name_their_architectures() -> None:
+    """Tables II and III share one named MAIT per budget; Table V's encoders take mait-cpu's width."""
+    from armait.experiments.control import MEC_BUDGETS, TABLE2_BUDGETS
+    from armait.experiments.routing import BUDGETS
+
+    rules = load_architecture_rules()
+    for budgets in (MEC_BUDGETS, TABLE2_BUDGETS):
+        for budget in budgets.values():
+            policy = {key: value for key, value in budget.as_dict()["policy"].items() if key != "encoder_kwargs"}
+            assert policy == rules.policy_kwargs(budget.architecture)
+    assert MEC_BUDGETS["paper"].architecture == "mait-10-0.7"  # the paper's Case 1 stack
+    assert {budget.architecture for budget in BUDGETS.values()} == {"mait-cpu"}
 
 
 def test_recipes_take_their_models_from_the_file() -> None:

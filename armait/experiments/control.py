@@ -18,6 +18,7 @@ unit resumes from its last chunk; held-out episodes start from seeds 2^31 + 1000
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Callable
 from functools import partial
@@ -27,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from armait.evaluation import HELD_OUT_SEED, held_out_instances
+from armait.experiments.budgets import ControlBudget, HighwayBudget
 from armait.experiments.framework import (
     Experiment,
     Unit,
@@ -64,82 +66,70 @@ OFF_POLICY = ("DDPG", "SAC")
 #: rl-zoo keys that are not constructor arguments of the algorithm.
 ZOO_ONLY_KEYS = ("n_envs", "n_timesteps", "policy", "policy_kwargs", "env_kwargs", "noise_type", "noise_std")
 
-#: Case 1 budgets, in multiples of 1,920 env steps (one PPO rollout of the rl-zoo config: 8 envs x 240 steps, also a
-#: whole number of A2C and T-GRPO rounds), so the on-policy methods, which stop only after a whole rollout, take
-#: the same env steps as the others. ``policy``: the MAIT size every method shares (the paper's is 10 layers,
-#: d = 128); ``env``: the MEC env; ``off_policy``: what replaces DDPG's and SAC's config (a 256-sample minibatch and
-#: one gradient step per env step) below the paper's scale: on this CPU one of their gradient steps runs the MAIT
-#: extractors of actor, critic and targets six times and takes about 0.17 s even on 64 samples (3 layers, d = 64),
-#: so the quick and default budgets take one step of 64 samples every 8 env steps;
-#: ``steps_per_s``: the rough training speeds the time estimate uses (2-core CPU; ``paper`` extrapolated).
-MEC_BUDGETS: dict[str, dict[str, Any]] = {
-    "smoke": {
-        "env": {"n_ues": 8, "n_uavs": 2, "n_slots": 4},
-        "policy": {
-            "d_model": 32,
-            "n_heads": 2,
-            "n_layers": 2,
-            "attention_ratio": 0.7,
-            "encoder_kwargs": {"mamba_headdim": 16, "chunk_size": 8, "d_state": 8},
-        },
-        "timesteps": 64,
-        "chunk": 32,
-        "n_instances": 1,
-        "learning_starts": 8,
-        "off_policy": {"batch_size": 16, "train_freq": 4},
-        "steps_per_s": {"on_policy": 100.0, "off_policy": 20.0},
-    },
-    "quick": {
-        "env": {"n_ues": 100, "n_uavs": 4, "n_slots": 60},
-        "policy": {"d_model": 64, "n_heads": 4, "n_layers": 3, "attention_ratio": 0.7},
-        "timesteps": 1_920,
-        "chunk": 960,
-        "n_instances": 2,
-        "learning_starts": 480,
-        "off_policy": {"batch_size": 64, "train_freq": 8},
-        "steps_per_s": {"on_policy": 400.0, "off_policy": 25.0},
-    },
-    # 11,520 steps: DDPG made 11,520 steps in 1,105 s here (4 layers, 10 steps/s), so the six off-policy runs take
-    # about 1 h 50 min of the <= 3 h (19,200 steps would have needed about 3 h 20 min in all)
-    "default": {
-        "env": {"n_ues": 100, "n_uavs": 4, "n_slots": 60},
-        "policy": {"d_model": 64, "n_heads": 4, "n_layers": 4, "attention_ratio": 0.7},
-        "timesteps": 11_520,
-        "chunk": 3_840,
-        "n_instances": 5,
-        "learning_starts": 1_000,
-        "off_policy": {"batch_size": 64, "train_freq": 8},
-        "steps_per_s": {"on_policy": 300.0, "off_policy": 10.0},
-    },
-    "paper": {
-        "env": {"n_ues": 100, "n_uavs": 4, "n_slots": 60},
-        "policy": {"d_model": 128, "n_heads": 8, "n_layers": 10, "attention_ratio": 0.7},
-        "timesteps": 998_400,
-        "chunk": 49_920,
-        "n_instances": 10,
-        "learning_starts": 1_000,
-        "off_policy": {},
-        "steps_per_s": {"on_policy": 40.0, "off_policy": 1.5},
-    },
+#: Case 1 budgets. Every method shares the budget's MAIT (the paper's is mait-10-0.7: 10 layers, d = 128). Below the
+#: paper's scale, ``off_policy`` replaces DDPG's and SAC's config (a 256-sample minibatch and one gradient step per env
+#: step): on this CPU one of their gradient steps runs the MAIT extractors of actor, critic and targets six times and
+#: takes about 0.17 s even on 64 samples (3 layers, d = 64), so the quick and default budgets take one step of 64
+#: samples every 8 env steps. Default: 11,520 steps, since DDPG made 11,520 steps in 1,105 s here (4 layers, 10
+#: steps/s), so the six off-policy runs take about 1 h 50 min of the <= 3 h (19,200 would have needed 3 h 20 min).
+MEC_BUDGETS: dict[str, ControlBudget] = {
+    "smoke": ControlBudget(
+        env={"n_ues": 8, "n_uavs": 2, "n_slots": 4},
+        architecture="mait-32-2",
+        encoder_kwargs={"mamba_headdim": 16, "chunk_size": 8, "d_state": 8},
+        timesteps=64,
+        chunk=32,
+        n_instances=1,
+        learning_starts=8,
+        off_policy={"batch_size": 16, "train_freq": 4},
+        steps_per_s={"on_policy": 100.0, "off_policy": 20.0},
+    ),
+    "quick": ControlBudget(
+        env={"n_ues": 100, "n_uavs": 4, "n_slots": 60},
+        architecture="mait-64-3-0.7",
+        timesteps=1_920,
+        chunk=960,
+        n_instances=2,
+        learning_starts=480,
+        off_policy={"batch_size": 64, "train_freq": 8},
+        steps_per_s={"on_policy": 400.0, "off_policy": 25.0},
+    ),
+    "default": ControlBudget(
+        env={"n_ues": 100, "n_uavs": 4, "n_slots": 60},
+        architecture="mait-64-4-0.7",
+        timesteps=11_520,
+        chunk=3_840,
+        n_instances=5,
+        learning_starts=1_000,
+        off_policy={"batch_size": 64, "train_freq": 8},
+        steps_per_s={"on_policy": 300.0, "off_policy": 10.0},
+    ),
+    "paper": ControlBudget(
+        env={"n_ues": 100, "n_uavs": 4, "n_slots": 60},
+        architecture="mait-10-0.7",
+        timesteps=998_400,
+        chunk=49_920,
+        n_instances=10,
+        learning_starts=1_000,
+        steps_per_s={"on_policy": 40.0, "off_policy": 1.5},
+    ),
 }
 
 #: Table II trains T-GRPO only, at about 300 env steps/s here with the evaluations, so its budgets are longer than
 #: Table III's (whose off-policy methods set the pace); multiples of 1,920 steps as above.
-TABLE2_STEPS: dict[str, dict[str, int]] = {
-    "smoke": {},
-    "quick": {"timesteps": 9_600, "chunk": 1_920},
-    "default": {"timesteps": 192_000, "chunk": 38_400},
-    "paper": {},
+TABLE2_BUDGETS: dict[str, ControlBudget] = {
+    **MEC_BUDGETS,
+    "quick": dataclasses.replace(MEC_BUDGETS["quick"], timesteps=9_600, chunk=1_920),
+    "default": dataclasses.replace(MEC_BUDGETS["default"], timesteps=192_000, chunk=38_400),
 }
 
-#: highway budgets, in multiples of 1,024 env steps (one rollout of the PPO config, 8 envs x 128 steps). The env runs
-#: at about 33 steps/s here (two units at a time), so the default budget is far below the rl-zoo config's 200k steps
-#: (``--paper-scale``).
-HIGHWAY_BUDGETS: dict[str, dict[str, Any]] = {
-    "smoke": {"timesteps": 64, "chunk": 32, "n_episodes": 1, "steps_per_s": 30.0},
-    "quick": {"timesteps": 2_048, "chunk": 1_024, "n_episodes": 5, "steps_per_s": 40.0},
-    "default": {"timesteps": 40_960, "chunk": 10_240, "n_episodes": 20, "steps_per_s": 33.0},
-    "paper": {"timesteps": 200_000, "chunk": 20_000, "n_episodes": 50, "steps_per_s": 40.0},
+#: highway budgets. The env runs at about 33 steps/s here (two units at a time), so the default budget is far below
+#: the rl-zoo config's 200k steps (``--paper-scale``).
+HIGHWAY_BUDGETS: dict[str, HighwayBudget] = {
+    "smoke": HighwayBudget(timesteps=64, chunk=32, n_episodes=1, steps_per_s=30.0),
+    "quick": HighwayBudget(timesteps=2_048, chunk=1_024, n_episodes=5, steps_per_s=40.0),
+    "default": HighwayBudget(timesteps=40_960, chunk=10_240, n_episodes=20, steps_per_s=33.0),
+    "paper": HighwayBudget(timesteps=200_000, chunk=20_000, n_episodes=50, steps_per_s=40.0),
 }
 
 
@@ -405,7 +395,7 @@ def table3_settings(mode: str) -> dict[str, Any]:
 
     :param mode: one of :data:`armait.experiments.framework.MODES`
     """
-    budget = MEC_BUDGETS[mode]
+    budget = MEC_BUDGETS[mode].as_dict()
     methods = {algo: spec_for(algo, MEC_ENV, budget["env"], budget["policy"], budget) for algo in ZOO_NAMES}
     return {"mode": mode, "budget": budget, "methods": methods}
 
@@ -415,7 +405,7 @@ def table2_settings(mode: str) -> dict[str, Any]:
 
     :param mode: one of :data:`armait.experiments.framework.MODES`
     """
-    budget = {**MEC_BUDGETS[mode], **TABLE2_STEPS[mode]}
+    budget = TABLE2_BUDGETS[mode].as_dict()
     methods = {}
     for name, encoder in ENCODER_METHODS.items():
         methods[name] = spec_for("T-GRPO", MEC_ENV, budget["env"], {**budget["policy"], **encoder}, budget)
@@ -427,7 +417,7 @@ def highway_settings(mode: str) -> dict[str, Any]:
 
     :param mode: one of :data:`armait.experiments.framework.MODES`
     """
-    budget = HIGHWAY_BUDGETS[mode]
+    budget = HIGHWAY_BUDGETS[mode].as_dict()
     tgrpo = zoo_section("T-GRPO", HIGHWAY_ENV)
     env_kwargs, mait = tgrpo["env_kwargs"], dict(tgrpo["policy_kwargs"])
     methods = {

@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from armait.evaluation import HELD_OUT_SEED, held_out_instances, held_out_seeds
+from armait.experiments.budgets import RoutingBudget
 from armait.experiments.framework import (
     Experiment,
     Unit,
@@ -74,83 +75,83 @@ BINDING = 0.95
 #: Per mode: the training size and budget, the evaluation size and instances, the anchors' search time, and the
 #: rough costs the time estimate uses (training env steps/s and seconds per greedy decode at ``eval_n``, measured on
 #: the 2-core machine while it was shared; ``paper`` is extrapolated).
-BUDGETS: dict[str, dict[str, Any]] = {
-    "smoke": {
-        "train_n": 6,
-        "group_size": 6,
-        "n_groups": 2,
-        "n_layers": 1,
-        "timesteps": 240,
-        "chunk": 120,
-        "n_validation": 1,
-        "validation_pyvrp_s": 0.05,
-        "eval_n": 12,
-        "n_instances": 1,
-        "pyvrp_s": 0.1,
-        "storage_paper_mb": [340.0],
-        "storage_binding_mb": [4.0],
-        "storage_instances": 1,
-        "storage_pyvrp_s": 0.1,
-        "steps_per_s": 1000.0,
-        "decode_s": 0.1,
-    },
-    "quick": {
-        "train_n": 20,
-        "group_size": 20,
-        "n_groups": 4,
-        "n_layers": 3,
-        "timesteps": 100_000,
-        "chunk": 50_000,
-        "n_validation": 2,
-        "validation_pyvrp_s": 0.5,
-        "eval_n": 500,
-        "n_instances": 5,
-        "pyvrp_s": 5.0,
-        "storage_paper_mb": [340.0, 512.0],
-        "storage_binding_mb": [110.0, 150.0, 200.0],
-        "storage_instances": 2,
-        "storage_pyvrp_s": 2.0,
-        "steps_per_s": 4000.0,
-        "decode_s": 0.8,
-    },
-    "default": {
-        "train_n": 200,
-        "group_size": 50,
-        "n_groups": 4,
-        "n_layers": 3,
-        "timesteps": 1_200_000,
-        "chunk": 200_000,
-        "n_validation": 5,
-        "validation_pyvrp_s": 2.0,
-        "eval_n": 500,
-        "n_instances": 20,
-        "pyvrp_s": 30.0,
-        "storage_paper_mb": [340.0, 383.0, 426.0, 469.0, 512.0],
-        "storage_binding_mb": [110.0, 125.0, 150.0, 175.0, 200.0],
-        "storage_instances": 5,
-        "storage_pyvrp_s": 10.0,
-        "steps_per_s": 2500.0,
-        "decode_s": 0.8,
-    },
-    "paper": {
-        "train_n": 500,
-        "group_size": 8,
-        "n_groups": 8,
-        "n_layers": 15,
-        "timesteps": 4_000_000,
-        "chunk": 200_000,
-        "n_validation": 5,
-        "validation_pyvrp_s": 5.0,
-        "eval_n": 500,
-        "n_instances": 20,
-        "pyvrp_s": 30.0,
-        "storage_paper_mb": [340.0, 383.0, 426.0, 469.0, 512.0],
-        "storage_binding_mb": [110.0, 125.0, 150.0, 175.0, 200.0],
-        "storage_instances": 20,
-        "storage_pyvrp_s": 30.0,
-        "steps_per_s": 100.0,
-        "decode_s": 8.0,
-    },
+BUDGETS: dict[str, RoutingBudget] = {
+    "smoke": RoutingBudget(
+        train_n=6,
+        group_size=6,
+        n_groups=2,
+        n_layers=1,
+        timesteps=240,
+        chunk=120,
+        n_validation=1,
+        validation_pyvrp_s=0.05,
+        eval_n=12,
+        n_instances=1,
+        pyvrp_s=0.1,
+        storage_paper_mb=(340.0,),
+        storage_binding_mb=(4.0,),
+        storage_instances=1,
+        storage_pyvrp_s=0.1,
+        steps_per_s=1000.0,
+        decode_s=0.1,
+    ),
+    "quick": RoutingBudget(
+        train_n=20,
+        group_size=20,
+        n_groups=4,
+        n_layers=3,
+        timesteps=100_000,
+        chunk=50_000,
+        n_validation=2,
+        validation_pyvrp_s=0.5,
+        eval_n=500,
+        n_instances=5,
+        pyvrp_s=5.0,
+        storage_paper_mb=(340.0, 512.0),
+        storage_binding_mb=(110.0, 150.0, 200.0),
+        storage_instances=2,
+        storage_pyvrp_s=2.0,
+        steps_per_s=4000.0,
+        decode_s=0.8,
+    ),
+    "default": RoutingBudget(
+        train_n=200,
+        group_size=50,
+        n_groups=4,
+        n_layers=3,
+        timesteps=1_200_000,
+        chunk=200_000,
+        n_validation=5,
+        validation_pyvrp_s=2.0,
+        eval_n=500,
+        n_instances=20,
+        pyvrp_s=30.0,
+        storage_paper_mb=(340.0, 383.0, 426.0, 469.0, 512.0),
+        storage_binding_mb=(110.0, 125.0, 150.0, 175.0, 200.0),
+        storage_instances=5,
+        storage_pyvrp_s=10.0,
+        steps_per_s=2500.0,
+        decode_s=0.8,
+    ),
+    "paper": RoutingBudget(
+        train_n=500,
+        group_size=8,
+        n_groups=8,
+        n_layers=15,
+        timesteps=4_000_000,
+        chunk=200_000,
+        n_validation=5,
+        validation_pyvrp_s=5.0,
+        eval_n=500,
+        n_instances=20,
+        pyvrp_s=30.0,
+        storage_paper_mb=(340.0, 383.0, 426.0, 469.0, 512.0),
+        storage_binding_mb=(110.0, 125.0, 150.0, 175.0, 200.0),
+        storage_instances=20,
+        storage_pyvrp_s=30.0,
+        steps_per_s=100.0,
+        decode_s=8.0,
+    ),
 }
 
 
@@ -162,9 +163,9 @@ def recipe_for(method: str, budget: dict[str, Any]) -> Recipe:
     :param method: a key of :data:`METHODS`
     :param budget: the mode's budget
     """
-    from armait.recipes import CPU_POLICY, Recipe
+    from armait.recipes import Recipe, data_collection_policy
 
-    policy = {**CPU_POLICY, "n_layers": budget["n_layers"], **METHODS[method]}
+    policy = {**data_collection_policy(budget["architecture"]), "n_layers": budget["n_layers"], **METHODS[method]}
     return Recipe(
         f"table5-{method}",
         {"n_devices": budget["train_n"], "n_uavs": N_UAVS},
@@ -180,7 +181,7 @@ def settings(mode: str) -> dict[str, Any]:
 
     :param mode: one of :data:`armait.experiments.framework.MODES`
     """
-    budget = dict(BUDGETS[mode])
+    budget = BUDGETS[mode].as_dict()
     return {
         "mode": mode,
         "budget": budget,
