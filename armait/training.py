@@ -17,6 +17,7 @@ import argparse
 import json
 import re
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -127,31 +128,17 @@ class MecCase(TrainingCase):
         from ``seed`` (cross-entropy, Adam at 1e-3, minibatches of 512 decisions)."""
         if recipe.imitation_episodes <= 0:
             return
-        moves = self.moves(recipe)
-        observations: list[dict[str, np.ndarray]] = []
-        actions: list[int] = []
-        for episode in range(recipe.imitation_episodes):
-            obs, _ = moves.reset(seed=seed * 100_003 + episode)
-            done = False
-            while not done:
-                action = best_saving_choice(obs)
-                observations.append(obs)
-                actions.append(action)
-                obs, _, terminated, truncated, _ = moves.step(action)
-                done = terminated or truncated
-        policy = model.policy
-        batch = observation_batch(observations, policy.device)
-        targets = th.as_tensor(actions, device=policy.device)
-        optimizer = th.optim.Adam(policy.parameters(), lr=1e-3)
-        generator = th.Generator().manual_seed(seed)  # on the CPU: the same minibatches on every device
-        policy.set_training_mode(True)
-        for _ in range(recipe.imitation_steps):
-            rows = th.randint(0, len(targets), (512,), generator=generator).to(policy.device)
-            loss = -policy.get_distribution({key: value[rows] for key, value in batch.items()}).log_prob(targets[rows])
-            optimizer.zero_grad()
-            loss.mean().backward()
-            optimizer.step()
-        policy.set_training_mode(False)
+        observations, actions = expert_episodes(
+            self.moves(recipe), recipe.imitation_episodes, seed, lambda env, obs: best_saving_choice(obs)
+        )
+        behaviour_clone(
+            model.policy,
+            observations,
+            th.as_tensor(actions),
+            recipe.imitation_steps,
+            seed,
+            lambda distribution, target: -distribution.log_prob(target),
+        )
 
 
 class MecContinuousCase(TrainingCase):
@@ -186,33 +173,80 @@ class MecContinuousCase(TrainingCase):
         from envs.mec_baselines import GreedyMove
 
         env = DisplacementActions(UavMecEnv(**recipe.env_kwargs))
-        base, expert = env.unwrapped, GreedyMove()
-        observations: list[dict[str, np.ndarray]] = []
-        actions: list[np.ndarray] = []
-        for episode in range(recipe.imitation_episodes):
-            obs, _ = env.reset(seed=seed * 100_003 + episode)
-            expert.reset(base)
-            done = False
-            while not done:
-                action = displacement_toward(base.uav_xy, expert.targets(base), base.d_max)
-                observations.append(obs)
-                actions.append(action)
-                obs, _, terminated, truncated, _ = env.step(action)
-                done = terminated or truncated
-        policy = model.policy
-        batch = observation_batch(observations, policy.device)
-        targets = th.as_tensor(np.stack(actions), device=policy.device).flatten(1)
-        optimizer = th.optim.Adam(policy.parameters(), lr=1e-3)
-        generator = th.Generator().manual_seed(seed)  # on the CPU: the same minibatches on every device
-        policy.set_training_mode(True)
-        for _ in range(recipe.imitation_steps):
-            rows = th.randint(0, len(targets), (512,), generator=generator).to(policy.device)
-            mean = policy.get_distribution({key: value[rows] for key, value in batch.items()}).mode()
-            loss = ((mean - targets[rows]) ** 2).sum(dim=1).mean()
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-        policy.set_training_mode(False)
+        expert = GreedyMove()
+
+        def act(env: Any, obs: dict[str, np.ndarray]) -> np.ndarray:
+            base = env.unwrapped
+            return displacement_toward(base.uav_xy, expert.targets(base), base.d_max)
+
+        observations, actions = expert_episodes(
+            env, recipe.imitation_episodes, seed, act, lambda env: expert.reset(env.unwrapped)
+        )
+        behaviour_clone(
+            model.policy,
+            observations,
+            th.as_tensor(np.stack(actions)).flatten(1),
+            recipe.imitation_steps,
+            seed,
+            lambda distribution, target: ((distribution.mode() - target) ** 2).sum(dim=1),
+        )
+
+
+def expert_episodes(
+    env: Any,
+    episodes: int,
+    seed: int,
+    act: Callable[[Any, dict[str, np.ndarray]], Any],
+    on_reset: Callable[[Any], None] | None = None,
+) -> tuple[list[dict[str, np.ndarray]], list[Any]]:
+    """An expert's (observation, action) pairs over ``episodes`` episodes of ``env``, episode ``k`` from seed
+    ``seed * 100_003 + k``.
+
+    :param act: ``act(env, obs)``: the expert's action
+    :param on_reset: ``on_reset(env)`` after each reset (an expert that plans per episode)
+    """
+    observations: list[dict[str, np.ndarray]] = []
+    actions: list[Any] = []
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=seed * 100_003 + episode)
+        if on_reset is not None:
+            on_reset(env)
+        done = False
+        while not done:
+            action = act(env, obs)
+            observations.append(obs)
+            actions.append(action)
+            obs, _, terminated, truncated, _ = env.step(action)
+            done = terminated or truncated
+    return observations, actions
+
+
+def behaviour_clone(
+    policy: Any,
+    observations: list[dict[str, np.ndarray]],
+    targets: th.Tensor,
+    steps: int,
+    seed: int,
+    loss: Callable[[Any, th.Tensor], th.Tensor],
+) -> None:
+    """Fit ``policy`` to an expert's actions: Adam at 1e-3 on ``steps`` minibatches of 512 decisions, drawn by a CPU
+    generator seeded with ``seed`` (the same minibatches on every device).
+
+    :param targets: the expert's action per observation
+    :param loss: ``loss(distribution, targets)``: the loss per decision, averaged over the minibatch
+    """
+    batch = observation_batch(observations, policy.device)
+    targets = targets.to(policy.device)
+    optimizer = th.optim.Adam(policy.parameters(), lr=1e-3)
+    generator = th.Generator().manual_seed(seed)
+    policy.set_training_mode(True)
+    for _ in range(steps):
+        rows = th.randint(0, len(targets), (512,), generator=generator).to(policy.device)
+        value = loss(policy.get_distribution({key: value[rows] for key, value in batch.items()}), targets[rows])
+        optimizer.zero_grad()
+        value.mean().backward()
+        optimizer.step()
+    policy.set_training_mode(False)
 
 
 def observation_batch(observations: list[dict[str, np.ndarray]], device: th.device) -> dict[str, th.Tensor]:
