@@ -13,16 +13,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from armait.outputs import plain
 from armait_policies.architectures import load_architecture_rules
-
-
-def plain(value: Any) -> Any:
-    """Mappings as dicts and tuples as lists, as JSON gives them back."""
-    if isinstance(value, Mapping):
-        return {key: plain(item) for key, item in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [plain(item) for item in value]
-    return value
 
 
 @dataclass(frozen=True)

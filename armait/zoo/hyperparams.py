@@ -26,7 +26,7 @@ from typing import Any
 
 import yaml
 
-from armait.outputs import atomic_write_bytes
+from armait.outputs import atomic_write_bytes, plain
 
 #: Keys whose string values rl-zoo3 passes to ``eval()`` (``ExperimentManager._preprocess_hyperparams``).
 EVALUATED_KEYS = frozenset(
@@ -233,14 +233,5 @@ def dump_hyperparams(path: str | os.PathLike, config: Mapping) -> None:
     """
     path = Path(path)
     check_literal(config, where=path.name)
-    text = yaml.safe_dump(_plain(config), sort_keys=False, default_flow_style=False)
+    text = yaml.safe_dump(plain(config), sort_keys=False, default_flow_style=False)
     atomic_write_bytes(path, text.encode())
-
-
-def _plain(value: Any) -> Any:
-    """Mappings to dicts and tuples to lists, which is what ``yaml.safe_load`` gives back."""
-    if isinstance(value, Mapping):
-        return {key: _plain(item) for key, item in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(item) for item in value]
-    return value
