@@ -116,6 +116,16 @@ architectures:
     n_decoder_layers: 2
     extractor_kwargs:
       node_state: pairs
+  # Tables II and III's shared model (armait reproduce, default budget): the same decoder over four encoder layers,
+  # so that the encoders differ and MAIT-1 (3 attention + 1 Mamba-2 layers) and MAIT-2 (1 + 3) are two layouts.
+  mait-mec-continuous-4:
+    d_model: 64
+    n_heads: 4
+    n_layers: 4
+    attention_ratio: 0.7
+    n_decoder_layers: 2
+    extractor_kwargs:
+      node_state: pairs
 
 rules:
   - scenario: data_collection

@@ -45,6 +45,8 @@ from armait_policies.heads import masked_mean
 
 ENCODINGS = ("per_step", "uncached", "cached")
 NODE_STATES = ("features", "mask", "pairs")
+#: What ``MaitExtractor.forward`` returns (see its ``features`` parameter).
+FEATURES = ("pooled", "agents")
 #: Floor of the dynamic node features before their log enters the pair features (``node_state="pairs"``).
 PAIR_LOG_FLOOR = 1e-3
 DICT_KEYS = ("nodes", "node_mask", "uavs")
@@ -237,6 +239,10 @@ class MaitExtractor(BaseFeaturesExtractor):
         every decoder layer as per-(agent, stop) attention biases and value terms (:class:`DecoderLayer`): the
         step's state at O(M K) a row instead of re-projecting K stop tokens (the MEC env's per-slot tasks)
     :param encoder_kwargs: extra keyword arguments for ``build_encoder``
+    :param features: what :meth:`forward` returns: ``"pooled"``, ``[mean of stops ; mean of agents]`` (2 d, a value
+        head's input), or ``"agents"``, ``[mean of stops ; agent 1 ; ... ; agent M]`` ((1 + M) d), for an SB3 policy
+        that maps features to the whole (M, k) action with an MLP (DDPG's and SAC's actors), which the agents' mean
+        would leave unable to tell one agent's move from another's
     """
 
     def __init__(
@@ -259,8 +265,11 @@ class MaitExtractor(BaseFeaturesExtractor):
         agent_distances: bool = False,
         node_state: str = "features",
         encoder_kwargs: dict[str, Any] | None = None,
+        features: str = "pooled",
     ) -> None:
         super().__init__(observation_space, features_dim=2 * d_model)
+        if features not in FEATURES:
+            raise ValueError(f"features must be one of {FEATURES}, got {features!r}")
         if encoding not in ENCODINGS:
             raise ValueError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
         if node_state not in NODE_STATES:
@@ -287,6 +296,9 @@ class MaitExtractor(BaseFeaturesExtractor):
         node_features, agent_features, n_agents, has_depot, step_space = self._check_space(observation_space)
         self.has_depot = has_depot
         self.n_agents = n_agents
+        self.features = features
+        if features == "agents":
+            self._features_dim = (1 + n_agents) * d_model
         if static_node_features is None:
             static_node_features = node_features if self.is_box else min(2, node_features)
         if max_steps is None:
@@ -403,9 +415,12 @@ class MaitExtractor(BaseFeaturesExtractor):
     def forward(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
         """
         :param observations: preprocessed observation batch
-        :return: (B, 2 d) pooled features
+        :return: (B, 2 d) pooled features, or (B, (1 + M) d) with ``features="agents"``
         """
-        return self.encode(observations).pooled
+        tokens = self.encode(observations)
+        if self.features == "agents":
+            return th.cat([tokens.pooled[:, : self.d_model], tokens.agents.flatten(1)], dim=-1)
+        return tokens.pooled
 
     def encode(self, observations: th.Tensor | dict[str, th.Tensor]) -> MaitTokens:
         """Embed (eq. 1), encode and decode an observation batch.

@@ -15,7 +15,7 @@ Two settings side by side in one run, each timed over whole rounds after a warm-
 
 With ``--scenario mec`` (Case 1, the continuous env):
 
-- ``old``: the Table II/III path (:mod:`armait.experiments.control`, default budget): T-GRPO with its rl-zoo config
+- ``old``: the Table II/III path as it was before they moved onto this recipe (issue 24): T-GRPO with its rl-zoo config
   (8 ``UavMecEnv`` in a ``DummyVecEnv``, 4 epochs of 480 samples) and the budget's 4-layer MAIT, whose dynamic UE
   features are added to the stop tokens (``node_state="features"``), so the decoder re-projects every UE each step;
 - ``default``: the continuous planner's recipe (``mec100-continuous``): the batched ``MecVecEnv`` of geofenced
@@ -77,11 +77,19 @@ def default_model(n_devices: int, seed: int) -> Any:
 
 
 def old_mec_model(seed: int) -> Any:
-    from armait.experiments.control import MEC_BUDGETS, MEC_ENV, make_model, make_venv, spec_for
+    """The Table II/III path as it was measured (its rl-zoo config and budget before issue 24), written out here
+    since the experiments no longer build it."""
+    from stable_baselines3.common.env_util import make_vec_env
 
-    budget = MEC_BUDGETS["default"].as_dict()
-    spec = spec_for("T-GRPO", MEC_ENV, budget["env"], budget["policy"], budget)
-    return make_model(spec, seed, make_venv(spec, seed))
+    import envs  # noqa: F401 - registers armait/UavMec-v0
+    from armait_policies.architectures import load_architecture_rules
+    from sb3_tgrpo import TGRPO
+
+    env = make_vec_env("armait/UavMec-v0", n_envs=8, seed=seed, env_kwargs={"n_ues": 100, "n_uavs": 4, "n_slots": 60})
+    settings = {"group_size": 4, "n_steps": 60, "batch_size": 480, "n_epochs": 4, "learning_rate": 1e-4}
+    settings.update(gamma=1.0, clip_range=0.2, kl_coef=0.04)
+    policy = load_architecture_rules().policy_kwargs("mait-64-4-0.7")
+    return TGRPO("MaitPolicy", env, seed=seed, device="cpu", policy_kwargs=policy, **settings)
 
 
 def default_mec_model(seed: int) -> Any:

@@ -68,6 +68,7 @@ def test_the_file_names_the_cpu_models_and_the_papers_stacks() -> None:
         "mait-cpu-6-h67",
         "mait-mec-moves",
         "mait-mec-continuous",
+        "mait-mec-continuous-4",
         "mait-15-0.3",
         "mait-10-0.7",
         "mait-64-4-0.7",

@@ -93,15 +93,37 @@ def test_control_experiment_files_parse(name: str, methods: list[str], metric: s
     assert (tmp_path / f"{name}-smoke.png").read_bytes().startswith(b"\x89PNG")
 
 
-def test_every_table3_algorithm_shares_the_mait_extractor() -> None:
-    from armait.experiments.control import table3_settings
+@pytest.mark.parametrize("mode", ["quick", "default"])
+def test_every_table3_algorithm_shares_the_mait_extractor(mode: str) -> None:
+    from armait.experiments.control import DISPLACEMENT_WRAPPER, table3_settings
 
-    methods = table3_settings("quick")["methods"]
+    methods = table3_settings(mode)["methods"]
     mait = methods["T-GRPO"]["policy_kwargs"]
     assert methods["PPO"]["policy_kwargs"] == mait and methods["A2C"]["policy_kwargs"] == mait
+    # DDPG and SAC take the extractor alone: MaitPolicy's extractor options laid flat, the head's log-std dropped
+    flat = {key: value for key, value in mait.items() if key not in ("extractor_kwargs", "log_std_init")}
+    flat.update(mait.get("extractor_kwargs", {}), features="agents")
     for algo in ("SAC", "DDPG"):
         assert methods[algo]["policy"] == "MultiInputPolicy"
-        assert methods[algo]["policy_kwargs"]["features_extractor"] == mait
+        assert methods[algo]["policy_kwargs"]["features_extractor"] == flat
+    # every method acts in the paper's heading and distance as geofenced displacements
+    assert {spec["env_wrapper"] for spec in methods.values()} == {DISPLACEMENT_WRAPPER}
+
+
+def test_table3_reads_its_t_grpo_runs_from_table2s_mait_1(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from armait.experiments.control import table2_settings, table3_settings
+
+    assert table3_settings("default")["shared"] == {"T-GRPO": ("table2", "MAIT-1")}
+    assert table3_settings("default")["methods"]["T-GRPO"] == table2_settings("default")["methods"]["MAIT-1"]
+    assert main(["reproduce", "table2", "--smoke", "--seeds", "0", "--out", str(tmp_path)]) == 0
+    capsys.readouterr()
+    assert main(["reproduce", "table3", "--smoke", "--seeds", "0", "--out", str(tmp_path)]) == 0
+    assert "table2-smoke/train/MAIT-1-s0.json: done before, skipped" in capsys.readouterr().out
+    table2 = json.loads((tmp_path / "table2-smoke.json").read_text())
+    table3 = json.loads((tmp_path / "table3-smoke.json").read_text())
+    (mait1,) = [row for row in table2["rows"] if row["method"] == "MAIT-1"]
+    (tgrpo,) = [row for row in table3["rows"] if row["method"] == "T-GRPO"]
+    assert tgrpo["energy_j"] == mait1["energy_j"] and tgrpo["curves"] == mait1["curves"]
 
 
 def test_a_killed_run_resumes_with_the_missing_unit_only(results: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -340,3 +362,12 @@ def test_atom_attention_sees_only_its_graph_neighbours() -> None:
         before, after = layer(x, ctx), layer(changed, ctx)
     assert torch.allclose(before[0, :3], after[0, :3])
     assert not torch.allclose(before[0, 3], after[0, 3])
+
+
+def test_a_case_1_row_says_seed_by_seed_whether_it_beat_hovering() -> None:
+    from armait.experiments.control import learned
+
+    row = {"curves": [[{"energy_j": 990.0}, {"energy_j": 900.0}], [{"energy_j": 1001.0}]]}
+    assert learned(row, 1000.0) == "no: did not learn in 1 / 2 seeds"
+    assert learned(row, 1002.0) == "yes (2 / 2 seeds)"
+    assert learned(row, None) == "-"

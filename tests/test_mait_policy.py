@@ -385,3 +385,22 @@ def test_runs_on_highway_env_kinematics():
         action, _ = policy.predict(obs, deterministic=True)
         assert env.action_space.contains(int(action))
         obs, *_ = env.step(action)
+
+
+def test_agents_features_keep_each_uav_token_where_pooled_features_average_them():
+    """``features="agents"``: [mean of stops ; agent 1 ; ... ; agent M], so an MLP actor can tell the UAVs apart."""
+    env = gym.make("armait/UavMec-v0", n_ues=6, n_uavs=3, n_slots=4)
+    obs, _ = env.reset(seed=0)
+    batch = {key: th.as_tensor(value).unsqueeze(0) for key, value in obs.items()}
+    th.manual_seed(0)
+    pooled = MaitExtractor(env.observation_space, d_model=16, n_heads=2, n_layers=1)
+    th.manual_seed(0)
+    agents = MaitExtractor(env.observation_space, d_model=16, n_heads=2, n_layers=1, features="agents")
+    assert (pooled.features_dim, agents.features_dim) == (32, 64)
+    with th.no_grad():
+        mean, flat = pooled(batch), agents(batch)
+    assert flat.shape == (1, 64)
+    th.testing.assert_close(flat[:, :16], mean[:, :16])  # the same stops' mean
+    th.testing.assert_close(flat[:, 16:].view(1, 3, 16).mean(dim=1), mean[:, 16:])  # whose mean is the pooled half
+    with pytest.raises(ValueError, match="features must be one of"):
+        MaitExtractor(env.observation_space, d_model=16, n_heads=2, n_layers=1, features="tokens")

@@ -1,17 +1,20 @@
-# A2C baselines, rl-zoo format, with SB3's plain MLP over the flattened Dict observation (MultiInputPolicy).
+# A2C baselines, rl-zoo format (Case 1: the MAIT policy; the other envs: SB3's plain MLP over the flattened Dict observation).
 armait/UavMec-v0:
-  n_envs: 8
-  n_timesteps: !!float 1e6
-  policy: MultiInputPolicy
-  n_steps: 20
-  learning_rate: !!float 3e-4
-  gamma: 0.99
+  # Case 1 with displacement actions (as tgrpo.yml) and the MAIT policy of ppo.yml (a critic on the pooled
+  # features); SB3's A2C update, 10 slots of 256 episodes per update, at T-GRPO's discount.
+  n_envs: 256
+  n_timesteps: !!float 5e6
+  policy: armait_policies.policies.MaitPolicy
+  architecture: mait-10-0.7
+  env_wrapper: envs.mec_actions.DisplacementActions
+  n_steps: 10
+  learning_rate: !!float 7e-4
+  gamma: 0.7
   gae_lambda: 0.95
   ent_coef: 0.0
+  max_grad_norm: 0.5
   policy_kwargs:
-    net_arch:
-      pi: [256, 256]
-      vf: [256, 256]
+    log_std_init: -1.0
   env_kwargs:
     n_ues: 100
     n_uavs: 4

@@ -6,18 +6,24 @@
 # env's scenario and N, as in tgrpo.yml (tests/test_architectures.py checks it): mait-10-0.7 for MEC at N = 100,
 # mait-cpu-6 for data collection. The static node features come from the env.
 armait/UavMec-v0:
-  n_envs: 8
-  n_timesteps: !!float 1e6
+  # Case 1 with displacement actions (as tgrpo.yml), T-GRPO's rollout, step size, discount and minibatches, so
+  # that Table III compares a learned critic with T-GRPO's group baseline.
+  n_envs: 256
+  n_timesteps: !!float 5e6
   policy: armait_policies.policies.MaitPolicy
   architecture: mait-10-0.7
-  n_steps: 240
-  batch_size: 480
-  n_epochs: 4
-  learning_rate: !!float 1e-4
-  gamma: 0.99
+  env_wrapper: envs.mec_actions.DisplacementActions
+  n_steps: 60
+  batch_size: 2048
+  n_epochs: 2
+  learning_rate: !!float 1e-3
+  gamma: 0.7
   gae_lambda: 0.95
   clip_range: 0.2
   ent_coef: 0.0
+  max_grad_norm: 1.0
+  policy_kwargs:
+    log_std_init: -1.0
   env_kwargs:
     n_ues: 100
     n_uavs: 4

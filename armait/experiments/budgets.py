@@ -71,12 +71,14 @@ class ControlBudget:
 
     :param env: the MEC env's arguments
     :param architecture: the MAIT every method shares
-    :param timesteps: env steps per method and seed (multiples of 1,920: one PPO rollout of the rl-zoo config, 8
-        envs x 240 steps, also a whole number of A2C and T-GRPO rounds)
+    :param timesteps: env steps per on-policy method and seed (whole rounds of its envs' episodes)
     :param chunk: env steps between held-out evaluations and saves
     :param n_instances: held-out instances
     :param learning_starts: at most this many steps before DDPG and SAC learn
+    :param on_policy: what replaces A2C's, PPO's and T-GRPO's rl-zoo settings (``n_envs`` included)
     :param off_policy: what replaces DDPG's and SAC's rl-zoo settings below the paper's scale
+    :param timesteps_of: env steps per run of the algorithms named here, where not ``timesteps`` (their chunk is the
+        smaller of the two), for algorithms whose step costs far more here
     :param steps_per_s: training speeds (``on_policy``, ``off_policy``), for the time estimate
     :param encoder_kwargs: further ``encoder_kwargs`` of the MAIT (the smoke budget's small Mamba layers)
     """
@@ -87,7 +89,9 @@ class ControlBudget:
     chunk: int
     n_instances: int
     learning_starts: int
+    on_policy: Mapping[str, int] = field(default_factory=dict)
     off_policy: Mapping[str, int] = field(default_factory=dict)
+    timesteps_of: Mapping[str, int] = field(default_factory=dict)
     steps_per_s: Mapping[str, float] = field(default_factory=dict)
     encoder_kwargs: Mapping[str, int] = field(default_factory=dict)
 

@@ -18,7 +18,7 @@ unit resumes from its last chunk; held-out episodes start from seeds 2^31 + 1000
 
 from __future__ import annotations
 
-import dataclasses
+import inspect
 import json
 from collections.abc import Callable
 from functools import partial
@@ -39,6 +39,7 @@ from armait.experiments.framework import (
     report_header,
 )
 from armait.resumable import learn_in_chunks, save_atomically
+from armait_policies.architectures import ARCHITECTURE_KEYS
 
 MEC_ENV = "armait/UavMec-v0"
 HIGHWAY_ENV = "highway-fast-v0"
@@ -57,21 +58,37 @@ ENCODER_METHODS: dict[str, dict[str, Any]] = {
     "Transformer": {"encoder": "transformer"},
     "Linformer": {"encoder": "linformer"},
     "Performer": {"encoder": "performer"},
-    "MAIT-1": {"encoder": "mait", "attention_ratio": 0.7},
+    # the budget's own MAIT (its architecture's ratio is 0.7), so that Table III's T-GRPO run is this one
+    "MAIT-1": {"attention_ratio": 0.7},
     "MAIT-2": {"encoder": "mait", "attention_ratio": 0.3},
 }
 #: algorithm name -> its rl-zoo config file (``zoo_configs/<file>.yml``).
 ZOO_NAMES = {"A2C": "a2c", "DDPG": "ddpg", "SAC": "sac", "PPO": "ppo", "T-GRPO": "tgrpo"}
 OFF_POLICY = ("DDPG", "SAC")
 #: rl-zoo keys that are not constructor arguments of the algorithm.
-ZOO_ONLY_KEYS = ("n_envs", "n_timesteps", "policy", "policy_kwargs", "env_kwargs", "noise_type", "noise_std")
+ZOO_ONLY_KEYS = (
+    "n_envs",
+    "n_timesteps",
+    "policy",
+    "policy_kwargs",
+    "env_kwargs",
+    "env_wrapper",
+    "noise_type",
+    "noise_std",
+)
+#: The env wrapper of the Case 1 sections: the paper's heading and distance as a geofenced displacement whose zero
+#: hovers. Its vectorised equal, stepped in one numpy call, is :class:`envs.mec_batched.MecVecEnv`.
+DISPLACEMENT_WRAPPER = "envs.mec_actions.DisplacementActions"
 
-#: Case 1 budgets. Every method shares the budget's MAIT (the paper's is mait-10-0.7: 10 layers, d = 128). Below the
-#: paper's scale, ``off_policy`` replaces DDPG's and SAC's config (a 256-sample minibatch and one gradient step per env
-#: step): on this CPU one of their gradient steps runs the MAIT extractors of actor, critic and targets six times and
-#: takes about 0.17 s even on 64 samples (3 layers, d = 64), so the quick and default budgets take one step of 64
-#: samples every 8 env steps. Default: 11,520 steps, since DDPG made 11,520 steps in 1,105 s here (4 layers, 10
-#: steps/s), so the six off-policy runs take about 1 h 50 min of the <= 3 h (19,200 would have needed 3 h 20 min).
+#: Case 1 budgets, one for both tables: Table III's T-GRPO run is Table II's MAIT-1 run. Every method shares the
+#: budget's MAIT (the paper's is mait-10-0.7: 10 layers, d = 128); the default's, mait-mec-continuous-4, is the
+#: shipped continuous planner's model with four encoder layers. Methods take ``timesteps`` (multiples of one round of
+#: the rl-zoo configs, 256 episodes x 60 slots = 15,360 steps); ``on_policy`` and ``off_policy`` replace settings of
+#: the configs (``n_envs`` included) where the budget is smaller than a config's round. ``timesteps_of`` gives fewer
+#: steps to the algorithms whose steps cost far more on this CPU, so that a run takes 10 to 20 min as T-GRPO's and
+#: A2C's do: one gradient step of DDPG or SAC runs the MAIT extractors of actor, critic and targets six times (about
+#: 0.9 s on 64 samples with two runs sharing the cores; 640 steps in 10,240 env steps), and PPO took about 15 min per
+#: 261,120 steps against T-GRPO's 3.5 min and A2C's 7 min (measured, not profiled).
 MEC_BUDGETS: dict[str, ControlBudget] = {
     "smoke": ControlBudget(
         env={"n_ues": 8, "n_uavs": 2, "n_slots": 4},
@@ -81,47 +98,44 @@ MEC_BUDGETS: dict[str, ControlBudget] = {
         chunk=32,
         n_instances=1,
         learning_starts=8,
-        off_policy={"batch_size": 16, "train_freq": 4},
+        on_policy={"n_envs": 8, "n_steps": 4, "batch_size": 32, "group_size": 4},
+        off_policy={"n_envs": 2, "batch_size": 16, "train_freq": 4},
         steps_per_s={"on_policy": 100.0, "off_policy": 20.0},
     ),
     "quick": ControlBudget(
         env={"n_ues": 100, "n_uavs": 4, "n_slots": 60},
         architecture="mait-64-3-0.7",
-        timesteps=1_920,
-        chunk=960,
+        timesteps=7_680,
+        chunk=3_840,
         n_instances=2,
         learning_starts=480,
-        off_policy={"batch_size": 64, "train_freq": 8},
-        steps_per_s={"on_policy": 400.0, "off_policy": 25.0},
+        on_policy={"n_envs": 64, "batch_size": 960},
+        off_policy={"batch_size": 64, "train_freq": 2},
+        timesteps_of={"DDPG": 1_920, "SAC": 1_920},
+        steps_per_s={"on_policy": 800.0, "off_policy": 40.0},
     ),
     "default": ControlBudget(
         env={"n_ues": 100, "n_uavs": 4, "n_slots": 60},
-        architecture="mait-64-4-0.7",
-        timesteps=11_520,
-        chunk=3_840,
+        architecture="mait-mec-continuous-4",
+        timesteps=783_360,
+        chunk=261_120,
         n_instances=5,
         learning_starts=1_000,
-        off_policy={"batch_size": 64, "train_freq": 8},
-        steps_per_s={"on_policy": 300.0, "off_policy": 10.0},
+        off_policy={"batch_size": 64},
+        timesteps_of={"DDPG": 10_240, "SAC": 10_240, "PPO": 261_120},
+        steps_per_s={"on_policy": 1_300.0, "off_policy": 18.0},
     ),
     "paper": ControlBudget(
         env={"n_ues": 100, "n_uavs": 4, "n_slots": 60},
         architecture="mait-10-0.7",
         timesteps=998_400,
-        chunk=49_920,
+        chunk=76_800,
         n_instances=10,
         learning_starts=1_000,
         steps_per_s={"on_policy": 40.0, "off_policy": 1.5},
     ),
 }
-
-#: Table II trains T-GRPO only, at about 300 env steps/s here with the evaluations, so its budgets are longer than
-#: Table III's (whose off-policy methods set the pace); multiples of 1,920 steps as above.
-TABLE2_BUDGETS: dict[str, ControlBudget] = {
-    **MEC_BUDGETS,
-    "quick": dataclasses.replace(MEC_BUDGETS["quick"], timesteps=9_600, chunk=1_920),
-    "default": dataclasses.replace(MEC_BUDGETS["default"], timesteps=192_000, chunk=38_400),
-}
+TABLE2_BUDGETS = MEC_BUDGETS
 
 #: highway budgets. The env runs at about 33 steps/s here (two units at a time), so the default budget is far below
 #: the rl-zoo config's 200k steps (``--paper-scale``).
@@ -177,22 +191,32 @@ def spec_for(algo: str, env_id: str, env_kwargs: dict[str, Any], mait: dict[str,
     if mait is None:
         policy = section["policy"]
     elif algo in OFF_POLICY:
-        # their actor and critic keep the config's MLP heads, each on its own MAIT features extractor
+        # their actor and critic keep the config's MLP heads, each on its own MAIT features extractor: T-GRPO's
         policy = "MultiInputPolicy"
-        policy_kwargs = {"net_arch": policy_kwargs.get("net_arch", [256, 256]), "features_extractor": dict(mait)}
+        shared = spec_for("T-GRPO", env_id, env_kwargs, mait, budget)["policy_kwargs"]
+        policy_kwargs = {"net_arch": policy_kwargs.get("net_arch", [256, 256]), "features_extractor": extractor(shared)}
     else:
         policy = "MaitPolicy" if algo == "T-GRPO" else "armait_policies.policies.MaitPolicy"
-        policy_kwargs = dict(mait)
+        # the budget's MAIT replaces the config's architecture; the config's other policy settings stay
+        kept = {key: value for key, value in policy_kwargs.items() if key not in ARCHITECTURE_KEYS}
+        policy_kwargs = {**kept, **mait}
+    timesteps, _ = unit_budget(budget, algo)
+    replaced = dict(budget.get("off_policy" if algo in OFF_POLICY else "on_policy") or {})
+    n_envs = int(replaced.pop("n_envs", section.get("n_envs", 1)))
+    # one dict serves A2C, PPO and T-GRPO: each takes the settings its constructor has (A2C has no minibatches)
+    accepted = inspect.signature(algorithm_class(algo).__init__).parameters
+    replaced = {key: value for key, value in replaced.items() if key in accepted}
     if algo in OFF_POLICY:
-        hyper["buffer_size"] = min(int(hyper.get("buffer_size", 1_000_000)), int(budget["timesteps"]))
+        hyper["buffer_size"] = min(int(hyper.get("buffer_size", 1_000_000)), timesteps)
         hyper["learning_starts"] = min(int(hyper.get("learning_starts", 100)), int(budget["learning_starts"]))
-        hyper.update(budget["off_policy"])
+    hyper.update(replaced)
     noise = {key: section[key] for key in ("noise_type", "noise_std") if key in section}
     return {
         "algo": algo,
         "env_id": env_id,
         "env_kwargs": env_kwargs,
-        "n_envs": int(section.get("n_envs", 1)),
+        "env_wrapper": section.get("env_wrapper"),
+        "n_envs": n_envs,
         "policy": policy,
         "policy_kwargs": policy_kwargs,
         "hyperparameters": hyper,
@@ -200,8 +224,17 @@ def spec_for(algo: str, env_id: str, env_kwargs: dict[str, Any], mait: dict[str,
     }
 
 
+def extractor(mait: dict[str, Any]) -> dict[str, Any]:
+    """``MaitExtractor`` arguments of a ``MaitPolicy``'s MAIT keywords (its ``extractor_kwargs`` laid flat), for a
+    policy that takes the extractor alone (DDPG's and SAC's); the head's keywords (``log_std_init``) are dropped, and
+    the features are every UAV's token (``features="agents"``), since their MLP actor maps one vector to all moves."""
+    arguments = {key: value for key, value in mait.items() if key not in ("extractor_kwargs", "log_std_init")}
+    return {**arguments, **dict(mait.get("extractor_kwargs") or {}), "features": "agents"}
+
+
 def make_venv(spec: dict[str, Any], seed: int) -> Any:
-    """The spec's training VecEnv.
+    """The spec's training VecEnv: Case 1 with displacement actions as the batched ``MecVecEnv`` (the same episodes
+    as a ``DummyVecEnv`` of wrapped envs, tests/test_mec_batched.py), anything else through SB3's ``make_vec_env``.
 
     :param spec: the method (:func:`spec_for`)
     :param seed: seeds the envs
@@ -209,6 +242,15 @@ def make_venv(spec: dict[str, Any], seed: int) -> Any:
     from stable_baselines3.common.env_util import make_vec_env
 
     register_envs()
+    wrapper = spec.get("env_wrapper")
+    if wrapper == DISPLACEMENT_WRAPPER and spec["env_id"] == MEC_ENV:
+        from envs.mec_batched import MecVecEnv
+
+        venv = MecVecEnv(spec["n_envs"], **spec["env_kwargs"])
+        venv.seed(seed)
+        return venv
+    if wrapper is not None:
+        raise ValueError(f"env_wrapper {wrapper!r} is not one the experiments build (only {DISPLACEMENT_WRAPPER!r})")
     return make_vec_env(spec["env_id"], n_envs=spec["n_envs"], seed=seed, env_kwargs=spec["env_kwargs"])
 
 
@@ -299,19 +341,22 @@ def train_sb3(
     return state
 
 
-def mec_score(model: Any, env_kwargs: dict[str, Any], count: int) -> dict[str, Any]:
+def mec_score(model: Any, env_kwargs: dict[str, Any], count: int, env_wrapper: str | None = None) -> dict[str, Any]:
     """Deterministic episodes of a model on the held-out MEC instances, scored by the env.
 
     :param model: the SB3 model
     :param env_kwargs: the MEC env's arguments
     :param count: held-out instances
+    :param env_wrapper: the spec's env wrapper (:data:`DISPLACEMENT_WRAPPER` or ``None``)
     """
     from armait.pipeline import TrainedPlanner
     from envs.contract import evaluate
     from envs.mec import UavMecEnv
+    from envs.mec_actions import DisplacementActions
 
-    env = UavMecEnv(**env_kwargs)
-    cases = held_out_instances(env, count)
+    base = UavMecEnv(**env_kwargs)
+    env = DisplacementActions(base) if env_wrapper == DISPLACEMENT_WRAPPER else base
+    cases = held_out_instances(base, count)
     _, infos = evaluate(TrainedPlanner(model), env, cases, "learned", seed=0)
     return {
         "energy_j": float(np.mean([info["episode_energy_j"] for info in infos])),
@@ -354,6 +399,16 @@ def evaluation_count(budget: dict[str, Any], scorer: str) -> int:
     return int(budget["n_episodes"] if scorer == "highway" else budget["n_instances"])
 
 
+def unit_budget(budget: dict[str, Any], algo: str) -> tuple[int, int]:
+    """(timesteps, chunk) of one method's runs: the budget's ``timesteps_of`` for the algorithms it names.
+
+    :param budget: the mode's budget
+    :param algo: a key of :data:`ZOO_NAMES`
+    """
+    timesteps = int(budget.get("timesteps_of", {}).get(algo, budget["timesteps"]))
+    return timesteps, min(int(budget["chunk"]), timesteps)
+
+
 def train_unit(spec: dict, seed: int, budget: dict, run_dir: Path, scorer: str, device: str) -> dict[str, Any]:
     """One (method, seed): train, scoring after every chunk; the result is the final state.
 
@@ -364,9 +419,13 @@ def train_unit(spec: dict, seed: int, budget: dict, run_dir: Path, scorer: str, 
     :param scorer: ``"mec"`` (held-out MEC instances) or ``"highway"`` (held-out highway episodes)
     :param device: the torch device it trains on
     """
-    scores = {"mec": mec_score, "highway": highway_score}
-    score = partial(scores[scorer], env_kwargs=spec["env_kwargs"], count=evaluation_count(budget, scorer))
-    return train_sb3(spec, seed, budget["timesteps"], budget["chunk"], run_dir, score, device)
+    count = evaluation_count(budget, scorer)
+    if scorer == "mec":
+        score = partial(mec_score, env_kwargs=spec["env_kwargs"], count=count, env_wrapper=spec.get("env_wrapper"))
+    else:
+        score = partial(highway_score, env_kwargs=spec["env_kwargs"], count=count)
+    timesteps, chunk = unit_budget(budget, spec["algo"])
+    return train_sb3(spec, seed, timesteps, chunk, run_dir, score, device)
 
 
 def anchor_unit(name: str, env_kwargs: dict[str, Any], count: int) -> dict[str, Any]:
@@ -387,17 +446,34 @@ def anchor_unit(name: str, env_kwargs: dict[str, Any], count: int) -> dict[str, 
 
 
 # ---------------------------------------------------------------------------------------------------- experiments
-MEC_ANCHORS = ("greedy_move", "kmeans_hover", "random_moves", "all_local")
+MEC_ANCHORS = ("greedy_move", "kmeans_hover", "hover", "random_moves", "all_local")
+#: The anchor a learned row must beat to count as having learned (issue 24): every UAV hovers where it starts.
+NO_LEARNING_ANCHOR = "hover"
 
 
 def table3_settings(mode: str) -> dict[str, Any]:
-    """The budget and every method's spec of a mode.
+    """The budget and every method's spec of a mode. T-GRPO's spec is Table II's MAIT-1 spec, so its runs are
+    shared (``shared``: method -> (experiment, method) whose units it reads).
 
     :param mode: one of :data:`armait.experiments.framework.MODES`
     """
     budget = MEC_BUDGETS[mode].as_dict()
     methods = {algo: spec_for(algo, MEC_ENV, budget["env"], budget["policy"], budget) for algo in ZOO_NAMES}
-    return {"mode": mode, "budget": budget, "methods": methods}
+    shared = {}
+    if methods["T-GRPO"] == table2_settings(mode)["methods"]["MAIT-1"]:
+        shared["T-GRPO"] = ("table2", "MAIT-1")
+    return {"mode": mode, "budget": budget, "methods": methods, "shared": shared}
+
+
+def run_source(settings: dict[str, Any], name: str, method: str) -> tuple[str, str]:
+    """The (experiment, method) whose units hold a method's runs: its own, or the shared one's.
+
+    :param settings: the experiment's settings
+    :param name: the experiment
+    :param method: one of its methods
+    """
+    experiment, source = settings.get("shared", {}).get(method, (name, method))
+    return str(experiment), str(source)
 
 
 def table2_settings(mode: str) -> dict[str, Any]:
@@ -438,19 +514,21 @@ def control_units(name: str, scorer: str, anchors: tuple[str, ...]) -> Callable[
 
     def units(settings: dict[str, Any], seeds: list[int]) -> list[Unit]:
         budget, mode = settings["budget"], settings["mode"]
-        runs = Path(settings["runs_folder"]) / f"{name}-{mode}"
         out = []
         for method, spec in settings["methods"].items():
+            experiment, source = run_source(settings, name, method)
             for seed in seeds:
                 # what the result depends on (not the budget's time-estimate speeds)
-                config = {"spec": spec, "seed": seed, "timesteps": budget["timesteps"], "chunk": budget["chunk"]}
+                timesteps, chunk = unit_budget(budget, spec["algo"])
+                config = {"spec": spec, "seed": seed, "timesteps": timesteps, "chunk": chunk}
                 config["evaluation"] = evaluation_count(budget, scorer)
-                run = partial(train_unit, spec, seed, budget, runs / f"{method}-s{seed}", scorer, settings["device"])
+                run_dir = Path(settings["runs_folder"]) / f"{experiment}-{mode}" / f"{source}-s{seed}"
+                run = partial(train_unit, spec, seed, budget, run_dir, scorer, settings["device"])
                 speed = budget["steps_per_s"]
                 if isinstance(speed, dict):
                     speed = speed["off_policy" if spec["algo"] in OFF_POLICY else "on_policy"]
-                estimate = budget["timesteps"] / speed
-                path = f"{name}-{mode}/train/{method}-s{seed}.json"
+                estimate = timesteps / speed
+                path = f"{experiment}-{mode}/train/{source}-s{seed}.json"
                 out.append(Unit(path, config, run, estimate, gpus=gpus_for(settings["device"])))
         env_kwargs = next(iter(settings["methods"].values()))["env_kwargs"]
         for anchor in anchors:
@@ -476,7 +554,9 @@ def control_summary(
         mode = settings["mode"]
         rows = []
         for method in settings["methods"]:
-            runs = [result for path, result in results.items() if path.startswith(f"{name}-{mode}/train/{method}-s")]
+            experiment, source = run_source(settings, name, method)
+            prefix = f"{experiment}-{mode}/train/{source}-s"
+            runs = [result for path, result in results.items() if path.startswith(prefix)]
             row: dict[str, Any] = {"method": method, "train_wall_s": mean_std([run["wall_s"] for run in runs])}
             # on-policy methods stop after whole rollouts (T-GRPO: rounds of whole episodes), so record what they took
             row["timesteps"] = mean_std([run["timesteps"] for run in runs])
@@ -492,10 +572,16 @@ def control_summary(
 def control_header(summary: dict[str, Any], what: str) -> list[str]:
     """:func:`armait.experiments.framework.report_header` with the budget line of a control experiment."""
     budget = summary["settings"]["budget"]
+    steps = f"{budget['timesteps']:,} env steps per method and seed"
+    algos = {spec["algo"] for spec in summary["settings"]["methods"].values()}
+    fewer = {algo: value for algo, value in budget.get("timesteps_of", {}).items() if algo in algos}
+    if fewer:
+        listed = ", ".join(f"{algo} {value:,}" for algo, value in fewer.items())
+        steps += f" ({listed}: their steps cost far more here)"
     return report_header(
         summary,
-        f"{what}; seeds {summary['seeds']}; {budget['timesteps']:,} env steps per method and seed; deterministic "
-        f"held-out episodes after every chunk of {budget['chunk']:,} steps",
+        f"{what}; seeds {summary['seeds']}; {steps}; deterministic held-out episodes after every chunk of "
+        f"{budget['chunk']:,} steps",
     )
 
 
@@ -513,6 +599,22 @@ def energy_ordering(rows: list[dict[str, Any]], paper: dict[str, Any]) -> str:
     return f"Ordering by energy (least first): ours {ours}; the paper's {paper_order}. Ours {verdict} the paper's."
 
 
+def learned(row: dict[str, Any], hover: float | None) -> str:
+    """Whether a method's runs ended below hovering, seed by seed: ``"yes (2 / 2 seeds)"``, or ``"no: ..."`` saying
+    how many did not (a row that did not learn says so in its own cell).
+
+    :param row: a summary row (its ``curves``, one per seed)
+    :param hover: the hover anchor's energy, or ``None`` where the experiment did not score it
+    """
+    if hover is None:
+        return "-"
+    finals = [curve[-1]["energy_j"] for curve in row["curves"]]
+    below = sum(energy < hover for energy in finals)
+    if below == len(finals):
+        return f"yes ({below} / {len(finals)} seeds)"
+    return f"no: did not learn in {len(finals) - below} / {len(finals)} seeds"
+
+
 def mec_markdown(paper: dict[str, Any], what: str) -> Callable[[dict[str, Any]], str]:
     """The Markdown report of a Case 1 table.
 
@@ -524,23 +626,25 @@ def mec_markdown(paper: dict[str, Any], what: str) -> Callable[[dict[str, Any]],
         env = summary["settings"]["budget"]["env"]
         lines = control_header(summary, what) + [
             f"Episode UE energy (J) on {summary['settings']['budget']['n_instances']} held-out instances of "
-            f"armait/UavMec-v0 (N = {env['n_ues']} UEs, M = {env['n_uavs']}, {env['n_slots']} slots), scored by the "
-            "env, mean +- std over seeds. Our env's energy scale is not the paper's (see docs/mec.md).",
+            f"armait/UavMec-v0 (N = {env['n_ues']} UEs, M = {env['n_uavs']}, {env['n_slots']} slots; every method "
+            "acts in displacement actions, docs/mec.md), scored by the env, mean +- std over seeds. Our env's energy "
+            "scale is not the paper's (see docs/mec.md).",
             "",
-            "| method | energy (J) | paper (J) | boundary violations | inference per episode (s) | training (s) | "
-            "env steps |",
-            "|---|---|---|---|---|---|---|",
+            "| method | energy (J) | paper (J) | learned: below hover | boundary violations | inference per episode "
+            "(s) | training (s) | env steps |",
+            "|---|---|---|---|---|---|---|---|",
         ]
+        hover = next((row["energy_j"] for row in summary["anchors"] if row["method"] == NO_LEARNING_ANCHOR), None)
         for row in summary["rows"]:
             value = paper.get(row["method"])
             theirs = "-" if value is None else f"{value[0] if isinstance(value, tuple) else value:.2f}"
             lines.append(
-                f"| {row['method']} | {format_mean_std(row['energy_j'], 0)} | {theirs} | "
+                f"| {row['method']} | {format_mean_std(row['energy_j'], 0)} | {theirs} | {learned(row, hover)} | "
                 f"{row['boundary_violations']['mean']:.1f} | {format_mean_std(row['inference_s'])} | "
                 f"{row['train_wall_s']['mean']:.0f} | {row['timesteps']['mean']:,.0f} |"
             )
         for row in summary["anchors"]:
-            lines.append(f"| {row['method']} | {row['energy_j']:.0f} | - | - | {row['inference_s']:.2f} | - | - |")
+            lines.append(f"| {row['method']} | {row['energy_j']:.0f} | - | - | - | {row['inference_s']:.2f} | - | - |")
         lines += ["", energy_ordering(summary["rows"], paper), ""]
         return "\n".join(lines)
 
