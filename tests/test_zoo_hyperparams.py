@@ -116,7 +116,8 @@ def test_shipped_zoo_configs_are_literal() -> None:
 
 
 def test_case_study_architectures_in_tgrpo_config() -> None:
-    """Case 1: the paper's 10-layer 0.7 stack; Case 2: the shipped planners' recipe and 6-layer model at N = 100 and
+    """Case 1: the paper's 10-layer 0.7 stack, in displacement actions with the continuous planner's groups; Case 2:
+    the shipped planners' recipe and 6-layer model at N = 100 and
     500 (tests/test_architectures.py checks every config against armait_policies/architectures.yml)."""
     raw = load_hyperparams(ZOO_CONFIG_DIR / "tgrpo.yml")
     config = {env_id: resolve_section(section, env_id) for env_id, section in raw.items()}
@@ -124,8 +125,9 @@ def test_case_study_architectures_in_tgrpo_config() -> None:
     assert (case1["policy_kwargs"]["n_layers"], case1["policy_kwargs"]["attention_ratio"], case1["group_size"]) == (
         10,
         0.7,
-        4,
+        16,
     )
+    assert case1["env_wrapper"] == "envs.mec_actions.DisplacementActions"
     assert (case2["policy_kwargs"]["n_layers"], case2["policy_kwargs"]["attention_ratio"]) == (6, 1.0)
     assert case2["policy_kwargs"]["extractor_kwargs"]["node_state"] == "mask"
     assert case2["policy_kwargs"]["static_node_features"] == 3  # from the env, not the file

@@ -197,8 +197,9 @@ def spec_for(algo: str, env_id: str, env_kwargs: dict[str, Any], mait: dict[str,
         policy_kwargs = {"net_arch": policy_kwargs.get("net_arch", [256, 256]), "features_extractor": extractor(shared)}
     else:
         policy = "MaitPolicy" if algo == "T-GRPO" else "armait_policies.policies.MaitPolicy"
-        # the budget's MAIT replaces the config's architecture; the config's other policy settings stay
-        kept = {key: value for key, value in policy_kwargs.items() if key not in ARCHITECTURE_KEYS}
+        # the budget's MAIT replaces the config's architecture; a MAIT config's other policy settings stay
+        own = str(section["policy"]).endswith("MaitPolicy")
+        kept = {key: value for key, value in policy_kwargs.items() if own and key not in ARCHITECTURE_KEYS}
         policy_kwargs = {**kept, **mait}
     timesteps, _ = unit_budget(budget, algo)
     replaced = dict(budget.get("off_policy" if algo in OFF_POLICY else "on_policy") or {})
@@ -211,17 +212,19 @@ def spec_for(algo: str, env_id: str, env_kwargs: dict[str, Any], mait: dict[str,
         hyper["learning_starts"] = min(int(hyper.get("learning_starts", 100)), int(budget["learning_starts"]))
     hyper.update(replaced)
     noise = {key: section[key] for key in ("noise_type", "noise_std") if key in section}
-    return {
+    spec = {
         "algo": algo,
         "env_id": env_id,
         "env_kwargs": env_kwargs,
-        "env_wrapper": section.get("env_wrapper"),
         "n_envs": n_envs,
         "policy": policy,
         "policy_kwargs": policy_kwargs,
         "hyperparameters": hyper,
         "noise": noise,
     }
+    if section.get("env_wrapper") is not None:
+        spec["env_wrapper"] = section["env_wrapper"]
+    return spec
 
 
 def extractor(mait: dict[str, Any]) -> dict[str, Any]:
