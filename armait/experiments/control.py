@@ -193,14 +193,11 @@ def spec_for(algo: str, env_id: str, env_kwargs: dict[str, Any], mait: dict[str,
     elif algo in OFF_POLICY:
         # their actor and critic keep the config's MLP heads, each on its own MAIT features extractor: T-GRPO's
         policy = "MultiInputPolicy"
-        shared = spec_for("T-GRPO", env_id, env_kwargs, mait, budget)["policy_kwargs"]
+        shared = maitpolicy_kwargs(zoo_section("T-GRPO", env_id), mait)
         policy_kwargs = {"net_arch": policy_kwargs.get("net_arch", [256, 256]), "features_extractor": extractor(shared)}
     else:
         policy = "MaitPolicy" if algo == "T-GRPO" else "armait_policies.policies.MaitPolicy"
-        # the budget's MAIT replaces the config's architecture; a MAIT config's other policy settings stay
-        own = str(section["policy"]).endswith("MaitPolicy")
-        kept = {key: value for key, value in policy_kwargs.items() if own and key not in ARCHITECTURE_KEYS}
-        policy_kwargs = {**kept, **mait}
+        policy_kwargs = maitpolicy_kwargs(section, mait)
     timesteps, _ = unit_budget(budget, algo)
     replaced = dict(budget.get("off_policy" if algo in OFF_POLICY else "on_policy") or {})
     n_envs = int(replaced.pop("n_envs", section.get("n_envs", 1)))
@@ -225,6 +222,18 @@ def spec_for(algo: str, env_id: str, env_kwargs: dict[str, Any], mait: dict[str,
     if section.get("env_wrapper") is not None:
         spec["env_wrapper"] = section["env_wrapper"]
     return spec
+
+
+def maitpolicy_kwargs(section: dict[str, Any], mait: dict[str, Any]) -> dict[str, Any]:
+    """A ``MaitPolicy``'s arguments: the budget's MAIT in place of the section's architecture, and the section's other
+    policy settings where the section's own policy is a ``MaitPolicy`` (its head's ``log_std_init``, say).
+
+    :param section: the rl-zoo section (:func:`zoo_section`)
+    :param mait: the MAIT arguments every method shares
+    """
+    own = str(section["policy"]).endswith("MaitPolicy")
+    settings = dict(section.get("policy_kwargs") or {}) if own else {}
+    return {**{key: value for key, value in settings.items() if key not in ARCHITECTURE_KEYS}, **mait}
 
 
 def extractor(mait: dict[str, Any]) -> dict[str, Any]:
