@@ -55,43 +55,53 @@ DEFAULT_MAX_STEPS = 1024
 
 
 class PairFeatures(NamedTuple):
-    """Per-(agent, stop) features ``x_mk`` (B, M, K, p) of ``node_state="pairs"``, kept in two factors: the stops'
-    own features, the same for every agent, and the agent-to-stop geometry. The (B, M, K, p) tensor itself is never
-    built: at training batch sizes its copies and skinny products cost most of the decoder's time.
+    """Per-(agent, stop) features ``x_mk = [f_k, p_k - a_m, |p_k - a_m|]`` (p wide) of ``node_state="pairs"``: stop
+    k's own features ``f_k``, its offset from agent m and their distance. The (B, M, K, p) tensor itself is never built:
+    at training batch sizes its copies and skinny products would cost most of the decoder's time. Since the offset is
+    a difference of positions, every product with ``x_mk`` splits into a per-stop part, a per-agent part and the
+    distance, and only the distance term is per pair.
 
-    :param stop: (B, K, q) the first q features of ``x_mk``, those of stop k alone
-    :param geometry: (B, M, K, 3) the last three: the offset from agent m to stop k (2) and their distance
+    :param stop: (B, K, q + 2) ``[f_k, p_k]``, the stop's features followed by its position
+    :param agent_positions: (B, M, 2) ``a_m``
+    :param distances: (B, M, K) ``|p_k - a_m|``
     """
 
     stop: th.Tensor
-    geometry: th.Tensor
+    agent_positions: th.Tensor
+    distances: th.Tensor
 
     @property
     def width(self) -> int:
         """p, the number of features of ``x_mk``."""
-        return self.stop.shape[-1] + self.geometry.shape[-1]
-
-    @property
-    def offsets(self) -> th.Tensor:
-        """(B, M, K, 2) the offset from agent m to stop k."""
-        return self.geometry[..., :2]
+        return self.stop.shape[-1] + 1
 
     def dense(self) -> th.Tensor:
         """``x_mk`` as one (B, M, K, p) tensor."""
-        stop = self.stop.unsqueeze(1).expand(-1, self.geometry.shape[1], -1, -1)
-        return th.cat([stop, self.geometry], dim=-1)
+        n_agents = self.agent_positions.shape[1]
+        stop = self.stop.unsqueeze(1).expand(-1, n_agents, -1, -1)
+        agent = F.pad(self.agent_positions, (stop.shape[-1] - 2, 0)).unsqueeze(2)
+        return th.cat([stop - agent, self.distances.unsqueeze(-1)], dim=-1)
 
-    def project(self, weight: th.Tensor) -> th.Tensor:
-        """``x_mk @ weight^T`` for a (c, p) weight: (B, M, K, c)."""
-        n_stop = self.stop.shape[-1]
-        return (self.stop @ weight[:, :n_stop].T).unsqueeze(1) + self.geometry @ weight[:, n_stop:].T
+    def project(self, weight: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """``x_mk @ weight^T`` for a (c, p) weight, as ``pair[b, c, m, k] - agent[b, c, m]``: the per-agent term is
+        kept apart, as a softmax over the stops alone does not see it.
 
-    def attend(self, weights: th.Tensor) -> th.Tensor:
-        """``sum_k a_hmk x_mk`` for attention weights (B, H, M, K): (B, H, M, p)."""
+        :return: pair (B, c, M, K) and agent (B, c, M)
+        """
+        per_stop = (self.stop @ weight[:, :-1].T).mT.unsqueeze(2)
+        pair = th.addcmul(per_stop, self.distances.unsqueeze(1), weight[:, -1].view(1, -1, 1, 1))
+        agent = (self.agent_positions @ weight[:, -3:-1].T).mT
+        return pair, agent
+
+    def attend(self, weights: th.Tensor, total: th.Tensor) -> th.Tensor:
+        """``sum_k a_hmk x_mk`` for attention weights (B, H, M, K) whose sum over k is ``total`` (B, H, M):
+        (B, H, M, p)."""
         batch, n_heads, n_agents, n_stops = weights.shape
         stop = (weights.reshape(batch, n_heads * n_agents, n_stops) @ self.stop).view(batch, n_heads, n_agents, -1)
-        geometry = th.einsum("bhmk,bmkg->bhmg", weights, self.geometry)
-        return th.cat([stop, geometry], dim=-1)
+        agent = total.unsqueeze(-1) * self.agent_positions.unsqueeze(1)
+        stop = th.cat([stop[..., :-2], stop[..., -2:] - agent], dim=-1)
+        distance = (weights * self.distances.unsqueeze(1)).sum(dim=-1, keepdim=True)
+        return th.cat([stop, distance], dim=-1)
 
 
 class MaitTokens(NamedTuple):
@@ -169,7 +179,7 @@ class DecoderLayer(nn.Module):
         agents: th.Tensor,
         stops: th.Tensor,
         groups: InstanceGroups,
-        key_mask: th.Tensor,
+        key_mask: th.Tensor | None,
         pairs: PairFeatures | None = None,
     ) -> th.Tensor:
         """The same layer with per-instance stop tokens: their keys and values are computed once per instance.
@@ -177,33 +187,39 @@ class DecoderLayer(nn.Module):
         :param agents: (B, M, d) agent tokens
         :param stops: (U, K, d) stop tokens of the distinct instances
         :param groups: the instance of each row
-        :param key_mask: (B, M, K) bool, the stops each agent may attend to
+        :param key_mask: (B, M, K) bool, the stops each agent may attend to; None: every stop
         :param pairs: per-(agent, stop) features, for a layer built with ``pair_features = p``
         :return: (B, M, d) updated agent tokens
         """
         batch, n_agents, d_model = agents.shape
         n_heads, head_dim = self.n_heads, d_model // self.n_heads
         q = self.query(self.query_norm(agents)).view(batch, n_agents, n_heads, head_dim).transpose(1, 2)
+        q = q * head_dim**-0.5  # the scaled dot product, applied to the (small) queries rather than the scores
         stop_kv = groups.derived(self, lambda tokens: self.key_value(self.context_norm(tokens)), stops)
         stop_k, stop_v = stop_kv.unflatten(-1, (2, n_heads, head_dim)).permute(2, 0, 3, 1, 4)  # (U, H, K, hd) each
         agent_k, agent_v = (
             self.key_value(self.context_norm(agents)).unflatten(-1, (2, n_heads, head_dim)).permute(2, 0, 3, 1, 4)
         )  # (B, H, M, hd) each
-        scale = head_dim**-0.5
         stop_scores = groups.apply(
             lambda rows, keys: head_matmul(rows, keys.transpose(-1, -2)), q, stop_k, transposed_product
         )
-        stop_scores = stop_scores * scale
+        agent_scores = q @ agent_k.transpose(-1, -2)
         if pairs is not None:
-            stop_scores = stop_scores + pairs.project(self.pair_bias.weight).permute(0, 3, 1, 2)
-        if not key_mask.all():  # a full pass over the scores, only where a stop is hidden (padding, an action mask)
+            pair_bias, agent_bias = pairs.project(self.pair_bias.weight)
+            stop_scores = stop_scores + pair_bias
+            # -agent_bias is the same for every stop of a row: adding +agent_bias to the agent keys' scores instead
+            # gives the same softmax and costs (B, H, M, M) rather than (B, H, M, K).
+            agent_scores = agent_scores + agent_bias.unsqueeze(-1)
+        if key_mask is not None:  # a full pass over the scores, only where a stop is hidden (padding, an action mask)
             stop_scores = stop_scores.masked_fill(~key_mask.unsqueeze(1), float("-inf"))
-        weights = th.softmax(th.cat([stop_scores, q @ agent_k.transpose(-1, -2) * scale], dim=-1), dim=-1)
+        weights = th.softmax(th.cat([stop_scores, agent_scores], dim=-1), dim=-1)
         n_stops = stops.shape[1]
-        z = groups.apply(head_matmul, weights[..., :n_stops], stop_v, th.matmul)
-        z = z + weights[..., n_stops:] @ agent_v
+        stop_weights, agent_weights = weights[..., :n_stops], weights[..., n_stops:]
+        z = groups.apply(head_matmul, stop_weights, stop_v, th.matmul)
+        z = z + agent_weights @ agent_v
         if pairs is not None:
-            z = z + th.einsum("bhmp,hpd->bhmd", pairs.attend(weights[..., :n_stops]), self.pair_value)
+            attended = pairs.attend(stop_weights, 1.0 - agent_weights.sum(dim=-1))
+            z = z + th.einsum("bhmp,hpd->bhmd", attended, self.pair_value)
         agents = agents + self.out(z.transpose(1, 2).reshape(batch, n_agents, d_model))
         return agents + self.mlp(self.mlp_norm(agents))
 
@@ -497,6 +513,8 @@ class MaitExtractor(BaseFeaturesExtractor):
         if "action_mask" in observations:
             allowed = observations["action_mask"] > 0.5
             key_mask = key_mask & allowed.reshape(key_mask.shape)
+        if key_mask.all():
+            key_mask = None
         if self.locate_agents:
             assert distances is not None
             agents = agents + unique[index.unsqueeze(1), _nearest_stops(stop_mask, distances)]
@@ -520,9 +538,8 @@ class MaitExtractor(BaseFeaturesExtractor):
         """Per-(agent, stop) features of ``node_state="pairs"``, zero dynamic part on the depot."""
         assert distances is not None
         dynamic = _pad_front(obs.nodes[..., self.embedding.static_node_features :], stop_positions.shape[1])
-        dynamic = th.cat([dynamic, th.log(dynamic.clamp_min(PAIR_LOG_FLOOR))], dim=-1)
-        offsets = stop_positions.unsqueeze(1) - obs.agent_positions.unsqueeze(2)
-        return PairFeatures(dynamic, th.cat([offsets, distances.unsqueeze(-1)], dim=-1))
+        stop = th.cat([dynamic, th.log(dynamic.clamp_min(PAIR_LOG_FLOOR)), stop_positions], dim=-1)
+        return PairFeatures(stop, obs.agent_positions, distances)
 
     def _static_stop_tokens(self, obs: ParsedObservation, rows: th.Tensor | None = None) -> th.Tensor:
         """Embedded static stop tokens (depot first, if any) of all rows or of ``rows``: (B or len(rows), K, d)."""

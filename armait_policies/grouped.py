@@ -94,8 +94,10 @@ class InstanceGroups:
             raise ValueError(f"a memo needs one key per instance ({n_instances})")
         self.index = index
         self.n_instances = n_instances
-        self.order = th.argsort(index, stable=True)
-        self.inverse = th.argsort(self.order)
+        # Rows already in instance order (a batched rollout's groups, a T-GRPO minibatch) need no gather to undo.
+        in_order = bool((index[1:] >= index[:-1]).all())
+        self.order = None if in_order else th.argsort(index, stable=True)
+        self.inverse = None if self.order is None else th.argsort(self.order)
         self.counts = th.bincount(index, minlength=n_instances).tolist()
         self.keys = keys
         self.memo = memo
@@ -137,6 +139,6 @@ class InstanceGroups:
         """
         if batched is not None and self.one_per_row:
             return batched(rows, per_instance)
-        chunks = rows[self.order].split(self.counts)
-        outputs = [fn(chunk, per_instance[u]) for u, chunk in enumerate(chunks)]
-        return th.cat(outputs)[self.inverse]
+        chunks = (rows if self.order is None else rows[self.order]).split(self.counts)
+        outputs = th.cat([fn(chunk, per_instance[u]) for u, chunk in enumerate(chunks)])
+        return outputs if self.inverse is None else outputs[self.inverse]

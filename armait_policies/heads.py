@@ -160,10 +160,14 @@ class OffsetHead(nn.Module):
         scores = groups.apply(
             lambda rows, keys: (rows.flatten(0, 1) @ keys.T).view(*rows.shape[:2], -1), query, key, transposed_product
         )
-        scores = scores / math.sqrt(query.shape[-1]) + pairs.project(self.pair_bias.weight).squeeze(-1)
+        # The per-agent part of the pair bias is the same for every stop of a row, so the softmax drops it.
+        scores = scores / math.sqrt(query.shape[-1]) + pairs.project(self.pair_bias.weight)[0].squeeze(1)
         mask = groups.per_row(stop_mask).unsqueeze(1)
-        weights = th.softmax(scores.masked_fill(~mask, float("-inf")), dim=-1)
-        attended = th.einsum("bmk,bmkc->bmc", weights, pairs.offsets)
+        if not mask.all():
+            scores = scores.masked_fill(~mask, float("-inf"))
+        weights = th.softmax(scores, dim=-1)
+        # sum_k w_mk (p_k - a_m) = sum_k w_mk p_k - a_m, as the weights sum to 1
+        attended = weights @ pairs.stop[..., -2:] - pairs.agent_positions
         return self.gain * self.offset_scale * attended + self.linear(agents)
 
 

@@ -258,6 +258,7 @@ class GroupRolloutBuffer(BaseBuffer):
         self.returns = np.zeros(self.n_envs, dtype=np.float64)
         self.group_std = np.zeros(self.n_groups, dtype=np.float64)
         self._flat: dict[str, np.ndarray] | None = None
+        self._flat_envs = np.zeros(0, dtype=np.int64)  # the env of each row of _flat
         super().reset()
 
     def _store_observation(self, key: str, value: np.ndarray) -> None:
@@ -361,11 +362,15 @@ class GroupRolloutBuffer(BaseBuffer):
             else:
                 flat["obs"] = self.observations
             self._flat = {key: value[: self.pos][mask] for key, value in flat.items()}
+            self._flat_envs = np.nonzero(mask)[1]
         n_samples = self.n_trainable
         batch_size = n_samples if batch_size is None else batch_size
         indices = np.random.permutation(n_samples)
         for start in range(0, n_samples, batch_size):
-            yield self._get_samples(indices[start : start + batch_size])
+            batch = indices[start : start + batch_size]
+            # A minibatch's loss is a mean, so its order is free: by env, a group's rows (one instance) lie together,
+            # and a per-instance decoder need not gather them (armait_policies.grouped.InstanceGroups).
+            yield self._get_samples(batch[np.argsort(self._flat_envs[batch], kind="stable")])
 
     def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> GroupRolloutBufferSamples:
         # Observations are stored as the agent saw them (already normalised by a VecNormalize), so ``env`` is unused,

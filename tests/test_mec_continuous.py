@@ -14,6 +14,7 @@ from armait.cli import main
 from armait.mec_continuous import MecContinuousPlanner, make_continuous_policy
 from armait_policies.extractor import DecoderLayer, PairFeatures
 from armait_policies.grouped import InstanceGroups
+from armait_policies.heads import OffsetHead
 from envs.mec import UavMecEnv
 from envs.mec_actions import DisplacementActions
 
@@ -137,7 +138,9 @@ def test_pair_features_enter_as_attention_biases_and_value_terms():
     agents = th.randn(batch, n_agents, 8, dtype=th.float64)
     stops = th.randn(2, n_stops, 8, dtype=th.float64)
     pairs = PairFeatures(
-        th.randn(batch, n_stops, 2, dtype=th.float64), th.randn(batch, n_agents, n_stops, 3, dtype=th.float64)
+        th.randn(batch, n_stops, 4, dtype=th.float64),
+        th.randn(batch, n_agents, 2, dtype=th.float64),
+        th.rand(batch, n_agents, n_stops, dtype=th.float64),
     )
     index = th.tensor([0, 1, 1])
     mask = th.ones(batch, n_agents, n_stops, dtype=th.bool)
@@ -168,6 +171,64 @@ def test_pair_features_enter_as_attention_biases_and_value_terms():
     expected_mid = agents[b, m] + layer.out(z)
     expected = expected_mid + layer.mlp(layer.mlp_norm(expected_mid))
     th.testing.assert_close(out[b, m], expected)
+
+
+def random_pairs(batch: int, n_agents: int, n_stops: int, n_stop_features: int) -> PairFeatures:
+    return PairFeatures(
+        th.randn(batch, n_stops, n_stop_features, dtype=th.float64),
+        th.randn(batch, n_agents, 2, dtype=th.float64),
+        th.rand(batch, n_agents, n_stops, dtype=th.float64),
+    )
+
+
+def test_pair_features_dense_holds_the_stop_features_the_offset_and_the_distance():
+    pairs = random_pairs(2, 3, 4, 5)
+    dense = pairs.dense()
+    assert dense.shape == (2, 3, 4, pairs.width) and pairs.width == 6
+    b, m, k = 1, 2, 3
+    th.testing.assert_close(dense[b, m, k, :3], pairs.stop[b, k, :3])
+    th.testing.assert_close(dense[b, m, k, 3:5], pairs.stop[b, k, 3:] - pairs.agent_positions[b, m])
+    assert dense[b, m, k, 5] == pairs.distances[b, m, k]
+
+
+def test_decoder_layer_without_a_key_mask_and_with_rows_in_instance_order_equals_the_general_path():
+    th.manual_seed(4)
+    layer = DecoderLayer(8, 2, pair_features=5).double()
+    stops = th.randn(3, 6, 8, dtype=th.float64)
+    index = th.tensor([0, 0, 1, 2, 2])
+    agents = th.randn(5, 2, 8, dtype=th.float64)
+    pairs = random_pairs(5, 2, 6, 4)
+    in_order = layer.forward_grouped(agents, stops, InstanceGroups(index, 3), None, pairs)
+    every_stop = th.ones(5, 2, 6, dtype=th.bool)
+    th.testing.assert_close(in_order, layer.forward_grouped(agents, stops, InstanceGroups(index, 3), every_stop, pairs))
+    shuffle = th.tensor([3, 0, 4, 2, 1])
+    shuffled_pairs = PairFeatures(*(part[shuffle] for part in pairs))
+    shuffled = layer.forward_grouped(agents[shuffle], stops, InstanceGroups(index[shuffle], 3), None, shuffled_pairs)
+    th.testing.assert_close(shuffled, in_order[shuffle])
+
+
+def test_offset_head_is_a_gain_times_the_attended_offsets_plus_a_linear_map():
+    """OffsetHead against eq. 16's mean written out per row in float64: g C sum_k softmax_k(u_mk) r_mk + W h_m."""
+    th.manual_seed(5)
+    head = OffsetHead(8, pair_features=5, offset_scale=3.0).double()
+    with th.no_grad():
+        head.gain.fill_(0.7)
+    stops = th.randn(2, 6, 8, dtype=th.float64)
+    index = th.tensor([1, 0, 1])
+    agents = th.randn(3, 2, 8, dtype=th.float64)
+    pairs = random_pairs(3, 2, 6, 4)
+    stop_mask = th.ones(2, 6, dtype=th.bool)
+    stop_mask[0, 5] = False
+    mean = head(agents, stops, stop_mask, InstanceGroups(index, 2), pairs)
+    dense = pairs.dense()
+    for b in range(3):
+        for m in range(2):
+            scores = head.key(stops[index[b]]) @ head.query(agents[b, m]) / math.sqrt(8)
+            scores = scores + dense[b, m] @ head.pair_bias.weight[0]
+            scores[~stop_mask[index[b]]] = -math.inf
+            offsets = dense[b, m, :, 2:4]
+            expected = 0.7 * 3.0 * th.softmax(scores, dim=0) @ offsets + head.linear(agents[b, m])
+            th.testing.assert_close(mean[b, m], expected)
 
 
 def test_solve_mec_writes_one_row_per_seed_and_planner(planner, tmp_path):
