@@ -213,8 +213,8 @@ class DecoderLayer(nn.Module):
         if key_mask is not None:  # a full pass over the scores, only where a stop is hidden (padding, an action mask)
             stop_scores = stop_scores.masked_fill(~key_mask.unsqueeze(1), float("-inf"))
         weights = th.softmax(th.cat([stop_scores, agent_scores], dim=-1), dim=-1)
-        n_stops = stops.shape[1]
-        stop_weights, agent_weights = weights[..., :n_stops], weights[..., n_stops:]
+        # split, not two slices: a slice's backward fills a zero tensor of the whole width
+        stop_weights, agent_weights = weights.split([stops.shape[1], n_agents], dim=-1)
         z = groups.apply(head_matmul, stop_weights, stop_v, th.matmul)
         z = z + agent_weights @ agent_v
         if pairs is not None:

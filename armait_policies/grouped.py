@@ -16,10 +16,18 @@ from torch import nn
 
 def head_matmul(rows: th.Tensor, per_instance: th.Tensor) -> th.Tensor:
     """``rows @ per_instance`` for rows (R, H, M, a) and one instance's (H, a, b): (R, H, M, b), as one GEMM per head
-    (broadcasting the instance over the rows would run R small products)."""
-    n_rows, n_heads, n_agents, width = rows.shape
-    flat = rows.permute(1, 0, 2, 3).reshape(n_heads, n_rows * n_agents, width)
-    return (flat @ per_instance).reshape(n_heads, n_rows, n_agents, -1).permute(1, 0, 2, 3)
+    (broadcasting the instance over the rows would run R small products). With a leading instance dimension, rows
+    (U, R, H, M, a) and (U, H, a, b), one batched GEMM serves every instance.
+    """
+    *instances, n_rows, n_heads, n_agents, width = rows.shape
+    flat = rows.transpose(-4, -3).reshape(*instances, n_heads, n_rows * n_agents, width)
+    return (flat @ per_instance).unflatten(-2, (n_rows, n_agents)).transpose(-4, -3)
+
+
+def keys_product(rows: th.Tensor, keys: th.Tensor) -> th.Tensor:
+    """``rows @ keys^T`` for rows (R, M, d) and one instance's keys (K, d): (R, M, K); with a leading instance
+    dimension, rows (U, R, M, d) and keys (U, K, d)."""
+    return (rows.flatten(-3, -2) @ keys.mT).unflatten(-2, rows.shape[-3:-1])
 
 
 def transposed_product(rows: th.Tensor, keys: th.Tensor) -> th.Tensor:
@@ -99,6 +107,8 @@ class InstanceGroups:
         self.order = None if in_order else th.argsort(index, stable=True)
         self.inverse = None if self.order is None else th.argsort(self.order)
         self.counts = th.bincount(index, minlength=n_instances).tolist()
+        #: rows in instance order, the same number per instance (a batched rollout's groups): one batched product
+        self.equal_blocks = in_order and n_instances > 0 and len(set(self.counts)) == 1
         self.keys = keys
         self.memo = memo
         #: every row its own instance, in row order (a decomposed instance's sectors): no grouping to do
@@ -129,7 +139,8 @@ class InstanceGroups:
     ) -> th.Tensor:
         """``fn(rows of instance u, per_instance[u])`` for every instance, reassembled in row order.
 
-        :param fn: maps (R_u, ...) rows and one instance's (...) tensor to (R_u, ...) outputs
+        :param fn: maps (R_u, ...) rows and one instance's (...) tensor to (R_u, ...) outputs, and (U, R, ...) rows
+            with the (U, ...) instance tensor to (U, R, ...) outputs
         :param rows: (B, ...) row tensor
         :param per_instance: (U, ...) instance tensor
         :param batched: the same map over a leading batch dimension, (B, ...) rows and (B, ...) instance tensors:
@@ -139,6 +150,8 @@ class InstanceGroups:
         """
         if batched is not None and self.one_per_row:
             return batched(rows, per_instance)
+        if self.equal_blocks:
+            return fn(rows.unflatten(0, (self.n_instances, -1)), per_instance).flatten(0, 1)
         chunks = (rows if self.order is None else rows[self.order]).split(self.counts)
         outputs = th.cat([fn(chunk, per_instance[u]) for u, chunk in enumerate(chunks)])
         return outputs if self.inverse is None else outputs[self.inverse]

@@ -18,7 +18,7 @@ from stable_baselines3.common.distributions import Distribution
 from torch import nn
 from torch.nn import functional as F
 
-from armait_policies.grouped import InstanceGroups, transposed_product
+from armait_policies.grouped import InstanceGroups, keys_product, transposed_product
 
 if TYPE_CHECKING:  # the extractor imports this module
     from armait_policies.extractor import PairFeatures
@@ -100,12 +100,7 @@ class PointerHead(nn.Module):
             scores = query @ self.key(stops).transpose(1, 2)
         else:
             key = groups.derived(self.key, self.key, stops)
-            scores = groups.apply(
-                lambda rows, keys: (rows.flatten(0, 1) @ keys.T).view(*rows.shape[:2], -1),
-                query,
-                key,
-                transposed_product,
-            )
+            scores = groups.apply(keys_product, query, key, transposed_product)
         scores = scores / math.sqrt(query.shape[-1])  # scaled dot product
         if self.tanh_clipping > 0:
             scores = self.tanh_clipping * th.tanh(scores)
@@ -157,9 +152,7 @@ class OffsetHead(nn.Module):
         """
         query = self.query(agents)
         key = groups.derived(self.key, self.key, stops)
-        scores = groups.apply(
-            lambda rows, keys: (rows.flatten(0, 1) @ keys.T).view(*rows.shape[:2], -1), query, key, transposed_product
-        )
+        scores = groups.apply(keys_product, query, key, transposed_product)
         # The per-agent part of the pair bias is the same for every stop of a row, so the softmax drops it.
         scores = scores / math.sqrt(query.shape[-1]) + pairs.project(self.pair_bias.weight)[0].squeeze(1)
         mask = groups.per_row(stop_mask).unsqueeze(1)

@@ -64,6 +64,23 @@ def test_one_row_per_instance_takes_the_batched_path_and_equals_the_per_row_laye
     )
 
 
+def test_rows_in_equal_instance_blocks_take_one_batched_product_and_equal_the_per_row_layer_and_head():
+    th.manual_seed(5)
+    layer, head = DecoderLayer(16, 4), PointerHead(16)
+    stops, _, _, stop_mask = grouped_batch(5)
+    index = th.tensor([0, 0, 1, 1, 2, 2])
+    agents = th.randn(len(index), 2, 16, generator=th.Generator().manual_seed(6))
+    groups = InstanceGroups(index, 3)
+    assert groups.equal_blocks and not InstanceGroups(th.tensor([0, 0, 1, 2, 2, 2]), 3).equal_blocks
+    assert not InstanceGroups(th.tensor([0, 1, 0, 1]), 2).equal_blocks
+    key_mask = stop_mask[index].unsqueeze(1).expand(-1, 2, -1)
+    per_row = layer(agents, stops[index], stop_mask[index])
+    th.testing.assert_close(layer.forward_grouped(agents, stops, groups, key_mask), per_row, rtol=1e-5, atol=1e-6)
+    th.testing.assert_close(
+        head(agents, stops, stop_mask, groups), head(agents, stops[index], stop_mask[index]), rtol=1e-5, atol=1e-5
+    )
+
+
 def test_instance_memo_serves_a_repeated_batch_without_recomputing_and_drops_it_after_a_weight_change():
     layer = DecoderLayer(16, 4)
     memo = InstanceMemo(capacity=1)  # smaller than the batch: the repeated batch is still served whole
