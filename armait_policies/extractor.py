@@ -61,7 +61,8 @@ class PairFeatures(NamedTuple):
     a difference of positions, every product with ``x_mk`` splits into a per-stop part, a per-agent part and the
     distance, and only the distance term is per pair.
 
-    :param stop: (B, K, q + 2) ``[f_k, p_k]``, the stop's features followed by its position
+    :param stop: (B, q + 2, K) ``[f_k, p_k]``, the stop's features followed by its position, one row per feature
+        (the layout in which the products with the stops' axis run fastest)
     :param agent_positions: (B, M, 2) ``a_m``
     :param distances: (B, M, K) ``|p_k - a_m|``
     """
@@ -73,35 +74,39 @@ class PairFeatures(NamedTuple):
     @property
     def width(self) -> int:
         """p, the number of features of ``x_mk``."""
-        return self.stop.shape[-1] + 1
+        return self.stop.shape[-2] + 1
 
     def dense(self) -> th.Tensor:
         """``x_mk`` as one (B, M, K, p) tensor."""
         n_agents = self.agent_positions.shape[1]
-        stop = self.stop.unsqueeze(1).expand(-1, n_agents, -1, -1)
+        stop = self.stop.mT.unsqueeze(1).expand(-1, n_agents, -1, -1)
         agent = F.pad(self.agent_positions, (stop.shape[-1] - 2, 0)).unsqueeze(2)
         return th.cat([stop - agent, self.distances.unsqueeze(-1)], dim=-1)
 
-    def project(self, weight: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """``x_mk @ weight^T`` for a (c, p) weight, as ``pair[b, c, m, k] - agent[b, c, m]``: the per-agent term is
-        kept apart, as a softmax over the stops alone does not see it.
+    def add_projection(self, scores: th.Tensor, weight: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """``scores[b, c, m, k] + x_mk @ weight[c]`` for scores (B, c, M, K) and a (c, p) weight, less the per-agent
+        part of the product, ``-a_m @ weight[c, q : q + 2]``, which a softmax over the stops alone does not see.
 
-        :return: pair (B, c, M, K) and agent (B, c, M)
+        :return: the biased scores (B, c, M, K) and the per-agent part's negative, ``a_m @ weight[c, q : q + 2]``
+            (B, c, M)
         """
-        per_stop = (self.stop @ weight[:, :-1].T).mT.unsqueeze(2)
-        pair = th.addcmul(per_stop, self.distances.unsqueeze(1), weight[:, -1].view(1, -1, 1, 1))
-        agent = (self.agent_positions @ weight[:, -3:-1].T).mT
-        return pair, agent
+        per_stop = (weight[:, :-1] @ self.stop).unsqueeze(2)
+        biased = th.addcmul(scores + per_stop, self.distances.unsqueeze(1), weight[:, -1].view(1, -1, 1, 1))
+        return biased, (self.agent_positions @ weight[:, -3:-1].T).mT
 
     def attend(self, weights: th.Tensor, total: th.Tensor) -> th.Tensor:
         """``sum_k a_hmk x_mk`` for attention weights (B, H, M, K) whose sum over k is ``total`` (B, H, M):
         (B, H, M, p)."""
         batch, n_heads, n_agents, n_stops = weights.shape
-        stop = (weights.reshape(batch, n_heads * n_agents, n_stops) @ self.stop).view(batch, n_heads, n_agents, -1)
+        stop = (self.stop @ weights.reshape(batch, n_heads * n_agents, n_stops).mT).mT
+        stop = stop.reshape(batch, n_heads, n_agents, -1)
         agent = total.unsqueeze(-1) * self.agent_positions.unsqueeze(1)
-        stop = th.cat([stop[..., :-2], stop[..., -2:] - agent], dim=-1)
-        distance = (weights * self.distances.unsqueeze(1)).sum(dim=-1, keepdim=True)
-        return th.cat([stop, distance], dim=-1)
+        distance = th.linalg.vecdot(weights, self.distances.unsqueeze(1)).unsqueeze(-1)
+        return th.cat([stop[..., :-2], stop[..., -2:] - agent, distance], dim=-1)
+
+    def attend_positions(self, weights: th.Tensor) -> th.Tensor:
+        """``sum_k w_mk p_k`` for weights (B, M, K): (B, M, 2)."""
+        return (self.stop[:, -2:] @ weights.mT).mT
 
 
 class MaitTokens(NamedTuple):
@@ -205,8 +210,7 @@ class DecoderLayer(nn.Module):
         )
         agent_scores = q @ agent_k.transpose(-1, -2)
         if pairs is not None:
-            pair_bias, agent_bias = pairs.project(self.pair_bias.weight)
-            stop_scores = stop_scores + pair_bias
+            stop_scores, agent_bias = pairs.add_projection(stop_scores, self.pair_bias.weight)
             # -agent_bias is the same for every stop of a row: adding +agent_bias to the agent keys' scores instead
             # gives the same softmax and costs (B, H, M, M) rather than (B, H, M, K).
             agent_scores = agent_scores + agent_bias.unsqueeze(-1)
@@ -539,7 +543,7 @@ class MaitExtractor(BaseFeaturesExtractor):
         assert distances is not None
         dynamic = _pad_front(obs.nodes[..., self.embedding.static_node_features :], stop_positions.shape[1])
         stop = th.cat([dynamic, th.log(dynamic.clamp_min(PAIR_LOG_FLOOR)), stop_positions], dim=-1)
-        return PairFeatures(stop, obs.agent_positions, distances)
+        return PairFeatures(stop.mT.contiguous(), obs.agent_positions, distances)
 
     def _static_stop_tokens(self, obs: ParsedObservation, rows: th.Tensor | None = None) -> th.Tensor:
         """Embedded static stop tokens (depot first, if any) of all rows or of ``rows``: (B or len(rows), K, d)."""

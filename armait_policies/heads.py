@@ -154,13 +154,14 @@ class OffsetHead(nn.Module):
         key = groups.derived(self.key, self.key, stops)
         scores = groups.apply(keys_product, query, key, transposed_product)
         # The per-agent part of the pair bias is the same for every stop of a row, so the softmax drops it.
-        scores = scores / math.sqrt(query.shape[-1]) + pairs.project(self.pair_bias.weight)[0].squeeze(1)
+        scores = pairs.add_projection(scores.unsqueeze(1) / math.sqrt(query.shape[-1]), self.pair_bias.weight)[0]
+        scores = scores.squeeze(1)
         mask = groups.per_row(stop_mask).unsqueeze(1)
         if not mask.all():
             scores = scores.masked_fill(~mask, float("-inf"))
         weights = th.softmax(scores, dim=-1)
         # sum_k w_mk (p_k - a_m) = sum_k w_mk p_k - a_m, as the weights sum to 1
-        attended = weights @ pairs.stop[..., -2:] - pairs.agent_positions
+        attended = pairs.attend_positions(weights) - pairs.agent_positions
         return self.gain * self.offset_scale * attended + self.linear(agents)
 
 

@@ -138,7 +138,7 @@ def test_pair_features_enter_as_attention_biases_and_value_terms():
     agents = th.randn(batch, n_agents, 8, dtype=th.float64)
     stops = th.randn(2, n_stops, 8, dtype=th.float64)
     pairs = PairFeatures(
-        th.randn(batch, n_stops, 4, dtype=th.float64),
+        th.randn(batch, 4, n_stops, dtype=th.float64),
         th.randn(batch, n_agents, 2, dtype=th.float64),
         th.rand(batch, n_agents, n_stops, dtype=th.float64),
     )
@@ -175,7 +175,7 @@ def test_pair_features_enter_as_attention_biases_and_value_terms():
 
 def random_pairs(batch: int, n_agents: int, n_stops: int, n_stop_features: int) -> PairFeatures:
     return PairFeatures(
-        th.randn(batch, n_stops, n_stop_features, dtype=th.float64),
+        th.randn(batch, n_stop_features, n_stops, dtype=th.float64),
         th.randn(batch, n_agents, 2, dtype=th.float64),
         th.rand(batch, n_agents, n_stops, dtype=th.float64),
     )
@@ -186,8 +186,8 @@ def test_pair_features_dense_holds_the_stop_features_the_offset_and_the_distance
     dense = pairs.dense()
     assert dense.shape == (2, 3, 4, pairs.width) and pairs.width == 6
     b, m, k = 1, 2, 3
-    th.testing.assert_close(dense[b, m, k, :3], pairs.stop[b, k, :3])
-    th.testing.assert_close(dense[b, m, k, 3:5], pairs.stop[b, k, 3:] - pairs.agent_positions[b, m])
+    th.testing.assert_close(dense[b, m, k, :3], pairs.stop[b, :3, k])
+    th.testing.assert_close(dense[b, m, k, 3:5], pairs.stop[b, 3:, k] - pairs.agent_positions[b, m])
     assert dense[b, m, k, 5] == pairs.distances[b, m, k]
 
 
