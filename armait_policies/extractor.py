@@ -90,7 +90,7 @@ class PairFeatures(NamedTuple):
         :return: the biased scores (B, c, M, K) and the per-agent part's negative, ``a_m @ weight[c, q : q + 2]``
             (B, c, M)
         """
-        per_stop = (weight[:, :-1] @ self.stop).unsqueeze(2)
+        per_stop = th.einsum("cf,bfk->bck", weight[:, :-1], self.stop).unsqueeze(2)  # as a matmul it copies the stops
         biased = th.addcmul(scores + per_stop, self.distances.unsqueeze(1), weight[:, -1].view(1, -1, 1, 1))
         return biased, (self.agent_positions @ weight[:, -3:-1].T).mT
 

@@ -18,8 +18,10 @@ With ``--scenario mec`` (Case 1, the continuous env):
 - ``old``: the Table II/III path as it was before they moved onto this recipe (issue 24): T-GRPO with its rl-zoo config
   (8 ``UavMecEnv`` in a ``DummyVecEnv``, 4 epochs of 480 samples) and the budget's 4-layer MAIT, whose dynamic UE
   features are added to the stop tokens (``node_state="features"``), so the decoder re-projects every UE each step;
+- ``two epochs``: the continuous planner's recipe as Tables II and III ran it: the same, with two epochs per round;
 - ``default``: the continuous planner's recipe (``mec100-continuous``): the batched ``MecVecEnv`` of geofenced
-  displacement actions, ``mait-mec-continuous`` (UE encodings once per instance, the slot's tasks as pair features).
+  displacement actions, ``mait-mec-continuous`` (UE encodings once per instance, the slot's tasks as pair features),
+  one epoch per round.
 
 Steps are SB3's count (every sub-env step of a round). Reported: the median of the repeats and the ratio.
 """
@@ -92,12 +94,14 @@ def old_mec_model(seed: int) -> Any:
     return TGRPO("MaitPolicy", env, seed=seed, device="cpu", policy_kwargs=policy, **settings)
 
 
-def default_mec_model(seed: int) -> Any:
+def default_mec_model(seed: int, n_epochs: int | None = None) -> Any:
     from armait.recipes import get_recipe
     from armait.training import CASES
     from sb3_tgrpo import TGRPO
 
     recipe = get_recipe("mec100-continuous")
+    if n_epochs is not None:
+        recipe = recipe.with_overrides([f"tgrpo.n_epochs={n_epochs}"])
     env = CASES[recipe.case].make_venv(recipe)
     env.seed(seed)
     return TGRPO(
@@ -125,11 +129,14 @@ def main() -> None:
     th.set_num_threads(args.threads)
     if args.scenario == "mec":
         print(f"torch {th.__version__}, {args.threads} thread(s), median of {args.repeats} repeats")
-        old = [steps_per_second(old_mec_model(seed), 1 if args.quick else 2) for seed in range(args.repeats)]
-        new = [steps_per_second(default_mec_model(seed), 1 if args.quick else 2) for seed in range(args.repeats)]
-        old_m, new_m = statistics.median(old), statistics.median(new)
-        print("| N, M, T | old (steps/s) | default (steps/s) | ratio |\n|---|---|---|---|")
-        print(f"| 100, 4, 60 | {old_m:,.0f} | {new_m:,.0f} | {new_m / old_m:.1f}x |", flush=True)
+        rounds = 1 if args.quick else 2
+        old = [steps_per_second(old_mec_model(seed), rounds) for seed in range(args.repeats)]
+        two = [steps_per_second(default_mec_model(seed, n_epochs=2), rounds) for seed in range(args.repeats)]
+        new = [steps_per_second(default_mec_model(seed), rounds) for seed in range(args.repeats)]
+        old_m, two_m, new_m = (statistics.median(values) for values in (old, two, new))
+        print("| N, M, T | old (steps/s) | two epochs (steps/s) | default (steps/s) | default / old |")
+        print("|---|---|---|---|---|")
+        print(f"| 100, 4, 60 | {old_m:,.0f} | {two_m:,.0f} | {new_m:,.0f} | {new_m / old_m:.1f}x |", flush=True)
         return
     sizes = [50] if args.quick else [50, 100]
     print(f"torch {th.__version__}, {args.threads} thread(s), median of {args.repeats} repeats")
