@@ -18,10 +18,11 @@ With ``--scenario mec`` (Case 1, the continuous env):
 - ``old``: the Table II/III path as it was before they moved onto this recipe (issue 24): T-GRPO with its rl-zoo config
   (8 ``UavMecEnv`` in a ``DummyVecEnv``, 4 epochs of 480 samples) and the budget's 4-layer MAIT, whose dynamic UE
   features are added to the stop tokens (``node_state="features"``), so the decoder re-projects every UE each step;
-- ``two epochs``: the continuous planner's recipe as Tables II and III ran it: the same, with two epochs per round;
 - ``default``: the continuous planner's recipe (``mec100-continuous``): the batched ``MecVecEnv`` of geofenced
   displacement actions, ``mait-mec-continuous`` (UE encodings once per instance, the slot's tasks as pair features),
-  one epoch per round.
+  two epochs per round;
+- ``one epoch``: the same recipe with one epoch per round, the cheaper update that was tried and learned less per
+  step (docs/benchmarks.md).
 
 Steps are SB3's count (every sub-env step of a round). Reported: the median of the repeats and the ratio.
 """
@@ -131,12 +132,12 @@ def main() -> None:
         print(f"torch {th.__version__}, {args.threads} thread(s), median of {args.repeats} repeats")
         rounds = 1 if args.quick else 2
         old = [steps_per_second(old_mec_model(seed), rounds) for seed in range(args.repeats)]
-        two = [steps_per_second(default_mec_model(seed, n_epochs=2), rounds) for seed in range(args.repeats)]
         new = [steps_per_second(default_mec_model(seed), rounds) for seed in range(args.repeats)]
-        old_m, two_m, new_m = (statistics.median(values) for values in (old, two, new))
-        print("| N, M, T | old (steps/s) | two epochs (steps/s) | default (steps/s) | default / old |")
+        one = [steps_per_second(default_mec_model(seed, n_epochs=1), rounds) for seed in range(args.repeats)]
+        old_m, new_m, one_m = (statistics.median(values) for values in (old, new, one))
+        print("| N, M, T | old (steps/s) | default (steps/s) | default / old | one epoch (steps/s) |")
         print("|---|---|---|---|---|")
-        print(f"| 100, 4, 60 | {old_m:,.0f} | {two_m:,.0f} | {new_m:,.0f} | {new_m / old_m:.1f}x |", flush=True)
+        print(f"| 100, 4, 60 | {old_m:,.0f} | {new_m:,.0f} | {new_m / old_m:.1f}x | {one_m:,.0f} |", flush=True)
         return
     sizes = [50] if args.quick else [50, 100]
     print(f"torch {th.__version__}, {args.threads} thread(s), median of {args.repeats} repeats")

@@ -110,6 +110,18 @@ def test_every_table3_algorithm_shares_the_mait_extractor(mode: str) -> None:
     assert {spec["env_wrapper"] for spec in methods.values()} == {DISPLACEMENT_WRAPPER}
 
 
+def test_a_budget_setting_no_algorithm_of_its_kind_takes_is_refused_by_name() -> None:
+    from armait.experiments.control import MEC_BUDGETS, MEC_ENV, spec_for
+
+    budget = MEC_BUDGETS["smoke"].as_dict()
+    # batch_size is A2C-less but PPO's and T-GRPO's: A2C's spec drops it, and nothing is refused
+    assert "batch_size" not in spec_for("A2C", MEC_ENV, budget["env"], budget["policy"], budget)["hyperparameters"]
+    for kind, algo, typo in (("on_policy", "PPO", "n_epoch"), ("off_policy", "SAC", "train_frequency")):
+        bad = {**budget, kind: {**(budget[kind] or {}), typo: 2}}
+        with pytest.raises(ValueError, match=rf"budget {kind} settings \['{typo}'\] are arguments of none of"):
+            spec_for(algo, MEC_ENV, bad["env"], bad["policy"], bad)
+
+
 def test_table3_reads_its_t_grpo_runs_from_table2s_mait_1(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from armait.experiments.control import table2_settings, table3_settings
 

@@ -199,11 +199,16 @@ def spec_for(algo: str, env_id: str, env_kwargs: dict[str, Any], mait: dict[str,
         policy = "MaitPolicy" if algo == "T-GRPO" else "armait_policies.policies.MaitPolicy"
         policy_kwargs = maitpolicy_kwargs(section, mait)
     timesteps, _ = unit_budget(budget, algo)
-    replaced = dict(budget.get("off_policy" if algo in OFF_POLICY else "on_policy") or {})
+    kind = "off_policy" if algo in OFF_POLICY else "on_policy"
+    replaced = dict(budget.get(kind) or {})
     n_envs = int(replaced.pop("n_envs", section.get("n_envs", 1)))
     # one dict serves A2C, PPO and T-GRPO: each takes the settings its constructor has (A2C has no minibatches)
-    accepted = inspect.signature(algorithm_class(algo).__init__).parameters
-    replaced = {key: value for key, value in replaced.items() if key in accepted}
+    kin = [name for name in ZOO_NAMES if (name in OFF_POLICY) == (algo in OFF_POLICY)]
+    taken = {name: inspect.signature(algorithm_class(name).__init__).parameters for name in kin}
+    unknown = sorted(key for key in replaced if not any(key in parameters for parameters in taken.values()))
+    if unknown:
+        raise ValueError(f"budget {kind} settings {unknown} are arguments of none of {kin}")
+    replaced = {key: value for key, value in replaced.items() if key in taken[algo]}
     if algo in OFF_POLICY:
         hyper["buffer_size"] = min(int(hyper.get("buffer_size", 1_000_000)), timesteps)
         hyper["learning_starts"] = min(int(hyper.get("learning_starts", 100)), int(budget["learning_starts"]))
