@@ -21,8 +21,8 @@ With ``--scenario mec`` (Case 1, the continuous env):
 - ``default``: the continuous planner's recipe (``mec100-continuous``): the batched ``MecVecEnv`` of geofenced
   displacement actions, ``mait-mec-continuous`` (UE encodings once per instance, the slot's tasks as pair features),
   two epochs per round;
-- ``one epoch``: the same recipe with one epoch per round, the cheaper update that was tried and learned less per
-  step (docs/benchmarks.md).
+- ``one epoch`` and ``one decoder layer``: the same recipe with one epoch per round, or with one decoder layer instead
+  of two: the cheaper updates that were tried, and learned less (docs/benchmarks.md).
 
 Steps are SB3's count (every sub-env step of a round). Reported: the median of the repeats and the ratio.
 """
@@ -35,6 +35,13 @@ import time
 from typing import Any
 
 import torch as th
+
+#: The Case 1 recipe and its cheaper variants, as ``--set`` overrides of ``mec100-continuous``.
+MEC_VARIANTS: dict[str, tuple[str, ...]] = {
+    "default": (),
+    "one epoch": ("tgrpo.n_epochs=1",),
+    "one decoder layer": ("policy.n_decoder_layers=1",),
+}
 
 
 def old_model(n_devices: int, seed: int) -> Any:
@@ -95,14 +102,13 @@ def old_mec_model(seed: int) -> Any:
     return TGRPO("MaitPolicy", env, seed=seed, device="cpu", policy_kwargs=policy, **settings)
 
 
-def default_mec_model(seed: int, n_epochs: int | None = None) -> Any:
+def default_mec_model(seed: int, overrides: tuple[str, ...] = ()) -> Any:
+    """The ``mec100-continuous`` recipe's model, with ``--set`` style ``overrides``."""
     from armait.recipes import get_recipe
     from armait.training import CASES
     from sb3_tgrpo import TGRPO
 
-    recipe = get_recipe("mec100-continuous")
-    if n_epochs is not None:
-        recipe = recipe.with_overrides([f"tgrpo.n_epochs={n_epochs}"])
+    recipe = get_recipe("mec100-continuous").with_overrides(list(overrides))
     env = CASES[recipe.case].make_venv(recipe)
     env.seed(seed)
     return TGRPO(
@@ -132,12 +138,17 @@ def main() -> None:
         print(f"torch {th.__version__}, {args.threads} thread(s), median of {args.repeats} repeats")
         rounds = 1 if args.quick else 2
         old = [steps_per_second(old_mec_model(seed), rounds) for seed in range(args.repeats)]
-        new = [steps_per_second(default_mec_model(seed), rounds) for seed in range(args.repeats)]
-        one = [steps_per_second(default_mec_model(seed, n_epochs=1), rounds) for seed in range(args.repeats)]
-        old_m, new_m, one_m = (statistics.median(values) for values in (old, new, one))
-        print("| N, M, T | old (steps/s) | default (steps/s) | default / old | one epoch (steps/s) |")
-        print("|---|---|---|---|---|")
-        print(f"| 100, 4, 60 | {old_m:,.0f} | {new_m:,.0f} | {new_m / old_m:.1f}x | {one_m:,.0f} |", flush=True)
+        speeds = {
+            name: statistics.median(
+                steps_per_second(default_mec_model(seed, overrides), rounds) for seed in range(args.repeats)
+            )
+            for name, overrides in MEC_VARIANTS.items()
+        }
+        old_m = statistics.median(old)
+        print("| N, M, T | old (steps/s) | " + " | ".join(f"{name} (steps/s) | / old" for name in speeds) + " |")
+        print("|---|---|" + "---|---|" * len(speeds))
+        cells = " | ".join(f"{speed:,.0f} | {speed / old_m:.1f}x" for speed in speeds.values())
+        print(f"| 100, 4, 60 | {old_m:,.0f} | {cells} |", flush=True)
         return
     sizes = [50] if args.quick else [50, 100]
     print(f"torch {th.__version__}, {args.threads} thread(s), median of {args.repeats} repeats")
