@@ -84,14 +84,13 @@ def test_the_file_names_the_cpu_models_and_the_papers_stacks() -> None:
 
 def test_the_reproduce_budgets_name_their_architectures() -> None:
     """Tables II and III share one named MAIT per budget; Table V's encoders take mait-cpu's width."""
-    from armait.experiments.control import MEC_BUDGETS, TABLE2_BUDGETS
+    from armait.experiments.control import MEC_BUDGETS
     from armait.experiments.routing import BUDGETS
 
     rules = load_architecture_rules()
-    for budgets in (MEC_BUDGETS, TABLE2_BUDGETS):
-        for budget in budgets.values():
-            policy = {key: value for key, value in budget.as_dict()["policy"].items() if key != "encoder_kwargs"}
-            assert policy == rules.policy_kwargs(budget.architecture)
+    for budget in MEC_BUDGETS.values():  # Table II's budgets too: both tables train on MEC_BUDGETS
+        policy = {key: value for key, value in budget.as_dict()["policy"].items() if key != "encoder_kwargs"}
+        assert policy == rules.policy_kwargs(budget.architecture)
     assert MEC_BUDGETS["paper"].architecture == "mait-10-0.7"  # the paper's Case 1 stack
     assert {budget.architecture for budget in BUDGETS.values()} == {"mait-cpu"}
 

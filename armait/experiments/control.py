@@ -135,7 +135,6 @@ MEC_BUDGETS: dict[str, ControlBudget] = {
         steps_per_s={"on_policy": 40.0, "off_policy": 1.5},
     ),
 }
-TABLE2_BUDGETS = MEC_BUDGETS
 
 #: highway budgets. The env runs at about 33 steps/s here (two units at a time), so the default budget is far below
 #: the rl-zoo config's 200k steps (``--paper-scale``).
@@ -498,7 +497,7 @@ def table2_settings(mode: str) -> dict[str, Any]:
 
     :param mode: one of :data:`armait.experiments.framework.MODES`
     """
-    budget = TABLE2_BUDGETS[mode].as_dict()
+    budget = MEC_BUDGETS[mode].as_dict()
     methods = {}
     for name, encoder in ENCODER_METHODS.items():
         methods[name] = spec_for("T-GRPO", MEC_ENV, budget["env"], {**budget["policy"], **encoder}, budget)
