@@ -51,9 +51,12 @@ MEC_POLICY: dict[str, Any] = {
 }
 
 #: The continuous Case 1 policy: the rule's ``mait-mec-continuous`` (per-instance UE encodings, the slot's tasks as
-#: pair features), exploring with a pre-tanh std of e^-1 around a mean that starts at hovering.
+#: pair features), exploring with a pre-tanh std of e^-1 around a mean that starts at hovering. Its decoder layers
+#: train through ``torch.compile`` (the recipe's minibatches are balanced, so they hold equal instance blocks).
+_MEC_CONTINUOUS = ARCHITECTURE_RULES.policy_kwargs("mait-mec-continuous")
 MEC_CONTINUOUS_POLICY: dict[str, Any] = {
-    **ARCHITECTURE_RULES.policy_kwargs("mait-mec-continuous"),
+    **_MEC_CONTINUOUS,
+    "extractor_kwargs": {**_MEC_CONTINUOUS["extractor_kwargs"], "compile_decoder": True},
     "log_std_init": -1.0,
 }
 
@@ -417,7 +420,7 @@ RECIPES: dict[str, Recipe] = {
         n_groups=16,
         learning_rate=1e-3,
         policy_kwargs=dict(MEC_CONTINUOUS_POLICY),
-        tgrpo_kwargs={"batch_size": 2048, "n_epochs": 2, "gamma": 0.7},
+        tgrpo_kwargs={"batch_size": 2048, "n_epochs": 2, "gamma": 0.7, "balanced_batches": True},
         n_validation=10,
         case="mec-continuous",
     ),

@@ -26,6 +26,7 @@ pooled vector ``[mean of real stops ; mean of UAVs]`` (``features_dim = 2 d``) f
 
 from __future__ import annotations
 
+import warnings
 from collections import OrderedDict
 from typing import Any, NamedTuple
 
@@ -263,6 +264,11 @@ class MaitExtractor(BaseFeaturesExtractor):
         head's input), or ``"agents"``, ``[mean of stops ; agent 1 ; ... ; agent M]`` ((1 + M) d), for an SB3 policy
         that maps features to the whole (M, k) action with an MLP (DDPG's and SAC's actors), which the agents' mean
         would leave unable to tell one agent's move from another's
+    :param compile_decoder: run the per-instance decoder layers (``node_state="mask"`` or ``"pairs"``) through
+        ``torch.compile`` in the passes that build a graph and hold equal instance blocks (T-GRPO with
+        ``balanced_batches``), which fuses their elementwise work; everything else stays eager. The first such pass
+        compiles (seconds, cached on disk by torch); where compiling fails (no C++ compiler, say) a warning says so
+        and the decoder runs eagerly. The compiled layers compute the same function up to float rounding.
     """
 
     def __init__(
@@ -286,6 +292,7 @@ class MaitExtractor(BaseFeaturesExtractor):
         node_state: str = "features",
         encoder_kwargs: dict[str, Any] | None = None,
         features: str = "pooled",
+        compile_decoder: bool = False,
     ) -> None:
         super().__init__(observation_space, features_dim=2 * d_model)
         if features not in FEATURES:
@@ -317,6 +324,8 @@ class MaitExtractor(BaseFeaturesExtractor):
         self.has_depot = has_depot
         self.n_agents = n_agents
         self.features = features
+        self.compile_decoder = bool(compile_decoder)
+        self._compiled_decoder: list[Any] | None = None
         if features == "agents":
             self._features_dim = (1 + n_agents) * d_model
         if static_node_features is None:
@@ -513,18 +522,20 @@ class MaitExtractor(BaseFeaturesExtractor):
         groups = InstanceGroups(index, unique.shape[0], keys=keys, memo=memo)
         unique_mask = th.zeros(unique.shape[:2], dtype=th.bool, device=unique.device)
         unique_mask[index] = stop_mask
-        key_mask = stop_mask.unsqueeze(1).expand(-1, agents.shape[1], -1)
+        # None where every stop is visible to every agent; tested on the unexpanded masks, as the (B, M, K) pass
+        # costs a few percent of a training step
+        key_mask = None if stop_mask.all() else stop_mask.unsqueeze(1).expand(-1, agents.shape[1], -1)
         if "action_mask" in observations:
             allowed = observations["action_mask"] > 0.5
-            key_mask = key_mask & allowed.reshape(key_mask.shape)
-        if key_mask.all():
-            key_mask = None
+            if not allowed.all():
+                allowed = allowed.reshape(*agents.shape[:2], -1)
+                key_mask = allowed if key_mask is None else key_mask & allowed
         if self.locate_agents:
             assert distances is not None
             agents = agents + unique[index.unsqueeze(1), _nearest_stops(stop_mask, distances)]
         pairs = self._pair_features(obs, stop_positions, distances) if self.node_state == "pairs" else None
-        for layer in self.decoder:
-            agents = layer.forward_grouped(agents, unique, groups, key_mask, pairs)
+        for index in range(len(self.decoder)):
+            agents = self._decoder_layer(index, groups)(agents, unique, groups, key_mask, pairs)
         pooled = th.cat([groups.per_row(masked_mean(unique, unique_mask)), agents.mean(dim=1)], dim=-1)
         return MaitTokens(
             stops=unique,
@@ -535,6 +546,25 @@ class MaitExtractor(BaseFeaturesExtractor):
             distances=distances,
             pairs=pairs,
         )
+
+    def _decoder_layer(self, index: int, groups: InstanceGroups) -> Any:
+        """Decoder layer ``index``'s ``forward_grouped``, compiled where ``compile_decoder`` applies to the pass."""
+        layer = self.decoder[index]
+        if not (self.compile_decoder and groups.equal_blocks and th.is_grad_enabled()):
+            return layer.forward_grouped
+        if self._compiled_decoder is None:
+            self._compiled_decoder = [th.compile(each.forward_grouped) for each in self.decoder]
+        compiled = self._compiled_decoder[index]
+
+        def forward(*args: Any) -> th.Tensor:
+            try:
+                return compiled(*args)
+            except Exception as error:  # a missing compiler or an op inductor cannot lower: train on, eagerly
+                warnings.warn(f"compile_decoder: torch.compile failed, the decoder runs eagerly: {error}", stacklevel=2)
+                self.compile_decoder = False
+                return layer.forward_grouped(*args)
+
+        return forward
 
     def _pair_features(
         self, obs: ParsedObservation, stop_positions: th.Tensor, distances: th.Tensor | None

@@ -156,9 +156,8 @@ class OffsetHead(nn.Module):
         # The per-agent part of the pair bias is the same for every stop of a row, so the softmax drops it.
         scores = pairs.add_projection(scores.unsqueeze(1) / math.sqrt(query.shape[-1]), self.pair_bias.weight)[0]
         scores = scores.squeeze(1)
-        mask = groups.per_row(stop_mask).unsqueeze(1)
-        if not mask.all():
-            scores = scores.masked_fill(~mask, float("-inf"))
+        if not stop_mask.all():  # every instance has a row, so its rows see padding only where it has some
+            scores = scores.masked_fill(~groups.per_row(stop_mask).unsqueeze(1), float("-inf"))
         weights = th.softmax(scores, dim=-1)
         # sum_k w_mk (p_k - a_m) = sum_k w_mk p_k - a_m, as the weights sum to 1
         attended = pairs.attend_positions(weights) - pairs.agent_positions

@@ -20,9 +20,10 @@ With ``--scenario mec`` (Case 1, the continuous env):
   features are added to the stop tokens (``node_state="features"``), so the decoder re-projects every UE each step;
 - ``default``: the continuous planner's recipe (``mec100-continuous``): the batched ``MecVecEnv`` of geofenced
   displacement actions, ``mait-mec-continuous`` (UE encodings once per instance, the slot's tasks as pair features),
-  two epochs per round;
-- ``one epoch`` and ``one decoder layer``: the same recipe with one epoch per round, or with one decoder layer instead
-  of two: the cheaper updates that were tried, and learned less (docs/benchmarks.md).
+  two epochs per round of balanced minibatches (equal instance blocks), the decoder layers through ``torch.compile``;
+- ``eager``: the same with the decoder run eagerly (``compile_decoder`` off);
+- ``previous``: the recipe as it was before those two (eager, uniform random minibatches), on today's env and
+  decoder code.
 
 Steps are SB3's count (every sub-env step of a round). Reported: the median of the repeats and the ratio.
 """
@@ -36,11 +37,13 @@ from typing import Any
 
 import torch as th
 
-#: The Case 1 recipe and its cheaper variants, as ``--set`` overrides of ``mec100-continuous``.
+EAGER = "policy.extractor_kwargs={'node_state': 'pairs', 'compile_decoder': False}"
+#: The Case 1 recipe and what it was before its compiled decoder and balanced minibatches, as ``--set`` overrides of
+#: ``mec100-continuous``.
 MEC_VARIANTS: dict[str, tuple[str, ...]] = {
     "default": (),
-    "one epoch": ("tgrpo.n_epochs=1",),
-    "one decoder layer": ("policy.n_decoder_layers=1",),
+    "eager": (EAGER,),
+    "previous": (EAGER, "tgrpo.balanced_batches=False"),
 }
 
 

@@ -11,7 +11,7 @@ deadline-tight CPU share f^C_ij of eq. (27). Every solver respects, per UAV j (e
 Solvers:
 
 - :func:`greedy_matching`: Algorithm 3 of the TMC paper (the default, and what RAT and its baselines use);
-  :func:`greedy_matching_batch` runs it on a batch of slots in one numpy loop (the batched env's).
+  :func:`greedy_matching_batch` runs it on a batch of slots in compiled code (the batched env's).
 - :func:`min_cost_matching`: the exact optimum of the slot's association problem, a mixed-integer linear program
   (scipy's HiGHS ``milp``). The f^max row is a knapsack constraint, so a slot-expanded
   ``linear_sum_assignment`` (which can only express the V^max count) cannot respect it; a MILP can.
@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+import numba
 import numpy as np
 from scipy.optimize import Bounds, LinearConstraint, milp
 from scipy.sparse import csr_array, vstack
@@ -95,43 +96,83 @@ def greedy_matching(costs: SlotCosts, v_max: int, f_max: float) -> np.ndarray:
 def greedy_matching_batch(costs: SlotCosts, v_max: int, f_max: float) -> np.ndarray:
     """:func:`greedy_matching` for a batch of independent slots at once, ``costs`` of shapes (B, N, M).
 
-    The same proposals in the same order: in round r every UAV j, in index order, proposes to the r-th UE of its
-    list, so one numpy step per (round, UAV) serves the whole batch and the rounds are at most the longest list.
-    The only difference is arithmetic: a UAV's load drops by the CPU share it loses instead of being re-summed, so
-    a proposal that fits f^max within about 1e-16 relative can differ (MecVecEnv's test compares with the single env).
+    The same proposals in the same order, slot by slot in compiled code (:func:`_greedy_rounds`): the loop is
+    sequential by nature, and as numpy steps over the batch it cost half of a ``MecVecEnv`` step. The only difference
+    is arithmetic: a UAV's load drops by the CPU share it loses instead of being re-summed, so a proposal that fits
+    f^max within about 1e-16 relative can differ (MecVecEnv's test compares with the single env).
 
     :return: assignments (B, N): ``-1`` local, ``j`` UAV j.
     """
-    batch, n_ues, n_uavs = costs.candidate.shape
-    saving = costs.energy_local[..., None] - costs.energy_offload
-    # Each UAV's list: largest saving first, ties by lower UE index (a stable sort), non-candidates last.
-    order = np.argsort(np.where(costs.candidate, -saving, np.inf), axis=1, kind="stable")
-    lengths = costs.candidate.sum(axis=1)
-    rows = np.arange(batch)
+    return _greedy_rounds(
+        np.ascontiguousarray(costs.candidate, dtype=np.bool_),
+        np.ascontiguousarray(costs.energy_local, dtype=np.float64),
+        np.ascontiguousarray(costs.energy_offload, dtype=np.float64),
+        np.ascontiguousarray(costs.cpu_frequency, dtype=np.float64),
+        int(v_max),
+        float(f_max),
+    )
+
+
+@numba.njit(cache=True)
+def _greedy_rounds(
+    candidate: np.ndarray,
+    energy_local: np.ndarray,
+    energy_offload: np.ndarray,
+    cpu_frequency: np.ndarray,
+    v_max: int,
+    f_max: float,
+) -> np.ndarray:
+    """Algorithm 3 (with :func:`greedy_matching`'s termination fix) on each slot of a (B, N, M) batch."""
+    batch, n_ues, n_uavs = candidate.shape
     assignment = np.full((batch, n_ues), -1, dtype=np.int64)
-    assigned_cpu = np.zeros((batch, n_ues))
-    assigned_energy = np.zeros((batch, n_ues))
-    members = np.zeros((batch, n_uavs), dtype=np.int64)
-    load = np.zeros((batch, n_uavs))
-    for position in range(int(lengths.max(initial=0))):
+    lists = np.empty((n_uavs, n_ues), dtype=np.int64)
+    lengths = np.zeros(n_uavs, dtype=np.int64)
+    keys = np.empty(n_ues)
+    assigned_cpu = np.zeros(n_ues)
+    assigned_energy = np.zeros(n_ues)
+    members = np.zeros(n_uavs, dtype=np.int64)
+    load = np.zeros(n_uavs)
+    for b in range(batch):
+        longest = 0
         for j in range(n_uavs):
-            ue = order[:, position, j]
-            cpu = costs.cpu_frequency[rows, ue, j]
-            energy = costs.energy_offload[rows, ue, j]
-            current = assignment[rows, ue]
-            fits = (position < lengths[:, j]) & (members[:, j] < v_max) & (load[:, j] + cpu <= f_max)
-            accept = fits & ((current < 0) | (energy < assigned_energy[rows, ue]))
-            if not accept.any():
-                continue
-            moved = accept & (current >= 0)
-            members[rows[moved], current[moved]] -= 1
-            load[rows[moved], current[moved]] -= assigned_cpu[rows[moved], ue[moved]]
-            taken, ue = rows[accept], ue[accept]
-            assignment[taken, ue] = j
-            assigned_cpu[taken, ue] = cpu[accept]
-            assigned_energy[taken, ue] = energy[accept]
-            members[taken, j] += 1
-            load[taken, j] += cpu[accept]
+            # UAV j's list, largest saving first, ties by lower UE index: an insertion sort of the UEs taken in
+            # index order (a list holds the few covered UEs, and the loop allocates nothing)
+            length = 0
+            for ue in range(n_ues):
+                if not candidate[b, ue, j]:
+                    continue
+                key = energy_offload[b, ue, j] - energy_local[b, ue]
+                slot = length
+                while slot > 0 and keys[lists[j, slot - 1]] > key:
+                    lists[j, slot] = lists[j, slot - 1]
+                    slot -= 1
+                lists[j, slot] = ue
+                keys[ue] = key
+                length += 1
+            lengths[j] = length
+            longest = max(longest, length)
+            members[j] = 0
+            load[j] = 0.0
+        for position in range(longest):
+            for j in range(n_uavs):  # round-robin: UAV j proposes to the next UE of its list
+                if position >= lengths[j]:
+                    continue
+                ue = lists[j, position]
+                cpu = cpu_frequency[b, ue, j]
+                if members[j] >= v_max or load[j] + cpu > f_max:
+                    continue
+                current = assignment[b, ue]
+                energy = energy_offload[b, ue, j]
+                if current >= 0 and not energy < assigned_energy[ue]:
+                    continue
+                if current >= 0:
+                    members[current] -= 1
+                    load[current] -= assigned_cpu[ue]
+                assignment[b, ue] = j
+                assigned_cpu[ue] = cpu
+                assigned_energy[ue] = energy
+                members[j] += 1
+                load[j] += cpu
     return assignment
 
 

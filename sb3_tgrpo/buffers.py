@@ -343,10 +343,16 @@ class GroupRolloutBuffer(BaseBuffer):
             advantages = np.broadcast_to(per_trajectory, valid.shape)  # outcome supervision: every step gets A^(j)
         self.advantages[: self.pos] = np.where(valid, advantages, 0.0)
 
-    def get(self, batch_size: int | None = None) -> Generator[GroupRolloutBufferSamples, None, None]:
+    def get(
+        self, batch_size: int | None = None, balanced: bool = False
+    ) -> Generator[GroupRolloutBufferSamples, None, None]:
         """Minibatches of the trainable (valid, not forced) steps in a random order.
 
         :param batch_size: Samples per minibatch; ``None`` yields all trainable steps at once.
+        :param balanced: split the round into the same number of minibatches, ``ceil(n / batch_size)``, but give
+            each an equal share of every group's steps (a stratified split, so at most ``batch_size`` each). Where
+            the groups hold equal numbers of steps, every minibatch then holds equal blocks of rows per instance,
+            which a per-instance decoder runs as one batched product (:class:`~armait_policies.grouped.InstanceGroups`).
         """
         if self.n_trainable == 0:
             raise ValueError("GroupRolloutBuffer.get: the round has no trainable step")
@@ -365,9 +371,18 @@ class GroupRolloutBuffer(BaseBuffer):
             self._flat_envs = np.nonzero(mask)[1]
         n_samples = self.n_trainable
         batch_size = n_samples if batch_size is None else batch_size
-        indices = np.random.permutation(n_samples)
-        for start in range(0, n_samples, batch_size):
-            batch = indices[start : start + batch_size]
+        if balanced:
+            n_batches = -(-n_samples // batch_size)
+            group_of_step = self._flat_envs // self.group_size
+            shares = [
+                np.array_split(np.random.permutation(np.flatnonzero(group_of_step == group)), n_batches)
+                for group in range(self.n_groups)
+            ]
+            batches = [np.concatenate([share[i] for share in shares]) for i in range(n_batches)]
+        else:
+            indices = np.random.permutation(n_samples)
+            batches = [indices[start : start + batch_size] for start in range(0, n_samples, batch_size)]
+        for batch in batches:
             # A minibatch's loss is a mean, so its order is free: by env, a group's rows (one instance) lie together,
             # and a per-instance decoder need not gather them (armait_policies.grouped.InstanceGroups).
             yield self._get_samples(batch[np.argsort(self._flat_envs[batch], kind="stable")])

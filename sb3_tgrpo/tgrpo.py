@@ -114,6 +114,10 @@ class TGRPO(OnPolicyAlgorithm):
     :param kl_estimator: ``"auto"``: the analytic KL where the distribution has one (see :mod:`sb3_tgrpo.kl`),
         else the k3 estimator; ``"k3"``: always the k3 estimator.
     :param std_delta: delta, the constant inside the square root of eq. 24.
+    :param balanced_batches: give every minibatch of an epoch an equal share of each group's steps (the same number of
+        minibatches, each of at most ``batch_size``) instead of a uniform random split. The loss and its expectation
+        are unchanged; with equal groups a per-instance decoder (MAIT's ``node_state="pairs"`` or ``"mask"``) then
+        runs each minibatch as equal instance blocks, one batched product per head.
     :param stats_window_size: Window size for the rollout logging (episodes).
     :param tensorboard_log: The log location for tensorboard (if None, no logging).
     :param policy_kwargs: Additional arguments passed to the policy on creation.
@@ -152,6 +156,7 @@ class TGRPO(OnPolicyAlgorithm):
         loss_aggregation: str = "trajectory",
         kl_estimator: str = "auto",
         std_delta: float = 1e-8,
+        balanced_batches: bool = False,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -194,6 +199,7 @@ class TGRPO(OnPolicyAlgorithm):
         self.loss_aggregation = loss_aggregation
         self.kl_estimator = kl_estimator
         self.std_delta = std_delta
+        self.balanced_batches = balanced_batches
         if _init_setup_model:
             self._setup_model()
 
@@ -237,6 +243,7 @@ class TGRPO(OnPolicyAlgorithm):
                 self.fixed_start is None or isinstance(self.fixed_start, (int, np.integer)),
             ),
             ("check_shared_start", self.check_shared_start, isinstance(self.check_shared_start, bool)),
+            ("balanced_batches", self.balanced_batches, isinstance(self.balanced_batches, bool)),
         ]
         if self.distinct_first_actions:
             space = self.action_space
@@ -498,7 +505,7 @@ class TGRPO(OnPolicyAlgorithm):
         history: dict[str, list[float]] = {}
         continue_training = True
         for epoch in range(self.n_epochs):
-            for rollout_data in self.rollout_buffer.get(self.batch_size):
+            for rollout_data in self.rollout_buffer.get(self.batch_size, balanced=self.balanced_batches):
                 loss, stats = self.compute_loss(rollout_data, clip_range, steps_per_trajectory)
                 if self.target_kl is not None and stats["approx_kl"] > 1.5 * self.target_kl:
                     continue_training = False

@@ -84,6 +84,22 @@ def test_batched_greedy_matching_equals_algorithm_3(seed):
         np.testing.assert_array_equal(batched[b], greedy_matching(single, v_max, f_max))
 
 
+def test_batched_greedy_matching_breaks_ties_as_algorithm_3():
+    rng = np.random.default_rng(7)
+    batch, n_ues, n_uavs = 9, 16, 3
+    candidate = rng.random((batch, n_ues, n_uavs)) < 0.7
+    # savings on a coarse grid, so many UEs tie on a UAV's list and the lower UE index must come first
+    energy_local = rng.integers(2, 5, (batch, n_ues)).astype(float)
+    energy_offload = rng.integers(0, 4, (batch, n_ues, n_uavs)) * 0.5
+    cpu = rng.integers(1, 4, (batch, n_ues, n_uavs)).astype(float)
+    costs = SlotCosts(candidate, energy_local, energy_offload, cpu, candidate)
+    v_max, f_max = 3, 7.0
+    batched = greedy_matching_batch(costs, v_max, f_max)
+    for b in range(batch):
+        single = SlotCosts(candidate[b], energy_local[b], energy_offload[b], cpu[b], candidate[b])
+        np.testing.assert_array_equal(batched[b], greedy_matching(single, v_max, f_max))
+
+
 @pytest.mark.parametrize("kwargs", [SMALL, {"n_ues": 30, "n_uavs": 4, "n_slots": 4, "max_ues": 40, "v_max": 3}])
 def test_matches_the_single_env_step_for_step(kwargs):
     n_envs = 4

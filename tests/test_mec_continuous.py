@@ -290,3 +290,64 @@ def test_t_grpo_learns_to_move_below_hovering(tmp_path):
     assert state["curve"][-1]["episode_boundary_violations"] == 0
     assert last < first
     assert last < LEARNED_BELOW_HOVER * hover
+
+
+def _pairs_extractor_and_batch(compile_decoder: bool):
+    """A pairs-mode extractor (one decoder layer) and a (2 instances x 3 rows) MecVecEnv observation batch."""
+    from stable_baselines3.common.utils import obs_as_tensor
+
+    from armait_policies.extractor import MaitExtractor
+    from envs.mec_batched import MecVecEnv
+    from sb3_tgrpo.tgrpo import set_reset_seeds
+
+    env = MecVecEnv(6, **SMALL)
+    set_reset_seeds(env, [4, 4, 4, 9, 9, 9])
+    obs = env.reset()
+    obs = env.step(np.random.default_rng(0).uniform(-1, 1, (6, SMALL["n_uavs"], 2)))[0]
+    th.manual_seed(1)
+    kwargs = {key: value for key, value in TINY.items() if key != "extractor_kwargs"}
+    extractor = MaitExtractor(
+        env.observation_space, **kwargs, n_decoder_layers=1, node_state="pairs", compile_decoder=compile_decoder
+    )
+    return extractor, obs_as_tensor(obs, "cpu")
+
+
+def test_compiled_decoder_equals_the_eager_one_in_value_and_gradient():
+    from torch._dynamo.utils import counters
+
+    eager, obs = _pairs_extractor_and_batch(compile_decoder=False)
+    compiled, _ = _pairs_extractor_and_batch(compile_decoder=True)
+    compiled.load_state_dict(eager.state_dict())
+    with th.no_grad():  # inference stays eager: nothing is compiled
+        th.testing.assert_close(compiled.encode(obs).agents, eager.encode(obs).agents)
+    assert compiled._compiled_decoder is None
+    outputs = []
+    for extractor in (eager, compiled):
+        tokens = extractor.encode(obs)
+        assert tokens.groups.equal_blocks
+        (tokens.agents.square().sum() + tokens.pooled.sum()).backward()
+        grads = {name: p.grad.clone() for name, p in extractor.named_parameters() if p.grad is not None}
+        outputs.append((tokens.agents.detach(), grads))
+    assert compiled._compiled_decoder is not None and compiled.compile_decoder
+    assert counters["stats"]["unique_graphs"] > 0  # dynamo traced the layer
+    assert outputs[1][1].keys() == outputs[0][1].keys() and any("decoder" in name for name in outputs[0][1])
+    th.testing.assert_close(outputs[1][0], outputs[0][0], rtol=1e-5, atol=1e-5)
+    for name, grad in outputs[0][1].items():
+        th.testing.assert_close(outputs[1][1][name], grad, rtol=1e-4, atol=1e-5, msg=name)
+
+
+def test_a_decoder_that_fails_to_compile_warns_and_runs_eagerly(monkeypatch):
+    def broken(function):
+        def call(*args):
+            raise RuntimeError("no C++ compiler")
+
+        return call
+
+    monkeypatch.setattr(th, "compile", broken)
+    eager, obs = _pairs_extractor_and_batch(compile_decoder=False)
+    compiled, _ = _pairs_extractor_and_batch(compile_decoder=True)
+    compiled.load_state_dict(eager.state_dict())
+    with pytest.warns(UserWarning, match="no C\\+\\+ compiler"):
+        agents = compiled.encode(obs).agents
+    assert not compiled.compile_decoder
+    th.testing.assert_close(agents, eager.encode(obs).agents)

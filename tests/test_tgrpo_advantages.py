@@ -163,6 +163,31 @@ def test_buffer_outcome_advantages_masked_and_broadcast() -> None:
     assert sorted(steps.tolist()) == sorted([0, 1, 2] + [0, 1, 2, 3, 4] + [0] + [0])
 
 
+@pytest.mark.parametrize("lengths", [[6] * 8, [6, 2, 5, 6, 1, 3, 6, 4]])
+def test_balanced_minibatches_split_every_group_evenly(lengths: list[int]) -> None:
+    buffer = GroupRolloutBuffer(
+        6, spaces.Box(-10, 10, (2,)), spaces.Discrete(3), n_envs=8, group_size=4, gamma=1.0, store_dist_params=False
+    )
+    for t in range(6):
+        valid = np.array([t < length for length in lengths])
+        obs = np.stack([np.arange(8), np.full(8, t)], axis=1).astype(np.float32)  # (env, step) of each sample
+        buffer.add(obs, np.zeros(8), None, np.arange(8.0), valid, th.zeros(8), None)
+    buffer.compute_group_advantages()
+    np.random.seed(0)
+    samples = list(buffer.get(batch_size=10, balanced=True))
+    n_valid = sum(lengths)
+    assert len(samples) == -(-n_valid // 10)  # as many minibatches as the uniform split
+    steps = [s.observations.numpy().astype(int) for s in samples]
+    # every valid step exactly once per epoch
+    assert sorted(map(tuple, np.concatenate(steps))) == sorted((e, t) for e in range(8) for t in range(lengths[e]))
+    for batch in steps:
+        assert len(batch) <= 10
+        assert np.all(np.diff(batch[:, 0]) >= 0)  # in env order: each group's rows lie together
+        for group in range(2):
+            share = sum(lengths[4 * group : 4 * group + 4]) / len(samples)
+            assert abs(np.sum(batch[:, 0] // 4 == group) - share) < 1
+
+
 def test_buffer_process_mode_uses_reward_to_go() -> None:
     buffer = _filled_buffer(process=True)
     # group 0 pools rewards (1, 1, 1, 2, 2, 2, 2, 2): mean 1.625, std sqrt(0.234375 + 1e-8)
