@@ -8,7 +8,7 @@ about 170 steps: the decoding time no longer grows with N, and every sub-instanc
 - **Whole** (one part): an instance of at most ``direct_devices`` devices. It flies ``min(n_uavs, trained_fleet)``
   UAVs when that many can carry its data (extra UAVs stay on the depot, so any fleet is served in the fleet size the
   policy was trained with), else the whole fleet.
-- **Sectors** (otherwise): the sweep partition of :func:`envs.solvers.sweep_sectors`, one sector per tour the data
+- **Sectors** (otherwise): the sweep partition of :func:`envs.sectors.sweep_sectors`, one sector per tour the data
   needs (:func:`envs.solvers.tours_needed`; more when a tour's share would exceed ``direct_devices`` devices; at most
   one per UAV), each flown by one UAV. The policy builds each
   sector's tour (the order of its devices); local search (``polish``) can then move devices between tours.
@@ -24,7 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from envs.data_collection import UavDataCollectionEnv
-from envs.solvers import sweep_sectors, tours_needed
+from envs.sectors import sector_count, sweep_sectors
+from envs.solvers import tours_needed
 
 #: The most devices of one sector. A fleet too small for the data gets larger sectors (each UAV collects what it
 #: can); beyond this size the policy's per-step cost and its distance from the trained sizes make it refuse instead.
@@ -81,7 +82,7 @@ def decompose(
     tours = tours_needed(instance, env)
     if n_devices <= direct_devices:
         return Decomposition((np.arange(n_devices),), min(fleet, trained_fleet) if tours <= trained_fleet else fleet)
-    sector = sweep_sectors(instance, min(fleet, max(tours, -(-n_devices // direct_devices))))
+    sector = sweep_sectors(instance, sector_count(n_devices, tours, fleet, direct_devices))
     parts = tuple(part for k in range(int(sector.max()) + 1) if len(part := np.flatnonzero(sector == k)))
     largest = max(len(part) for part in parts)
     if largest > MAX_PART_DEVICES:

@@ -53,6 +53,33 @@ def plan_figures(info: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def plan_routes(info: dict[str, Any]) -> list[list[int]]:
+    """The plan an episode flew: per UAV, the 0-based indices (into the instance's ``devices_xy``) of the devices it
+    visited, in order; a UAV that stayed on the depot has an empty list."""
+    return [[int(device) for device in route] for route in info["routes"]]
+
+
+def plan_record(instances: list[dict[str, Any]], results: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
+    """``plan.json`` of ``armait run``: every held-out instance (metres, MB) with each planner's routes and figures.
+
+    :param instances: the instances flown
+    :param results: per planner, the final ``info`` of each instance
+    """
+    return {
+        "instances": [
+            {
+                "depot_xy": [float(v) for v in instance["depot_xy"]],
+                "devices_xy": [[float(x), float(y)] for x, y in instance["devices_xy"]],
+                "data_mb": [float(v) for v in instance["data_mb"]],
+                "plans": {
+                    name: {**plan_figures(infos[k]), "routes": plan_routes(infos[k])} for name, infos in results.items()
+                },
+            }
+            for k, instance in enumerate(instances)
+        ]
+    }
+
+
 def pyvrp_references(
     n_devices: int, count: int, pyvrp_s: float, folder: Path, log: Callable[[str], None] = print
 ) -> list[dict[str, Any]]:

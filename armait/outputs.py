@@ -1,5 +1,6 @@
 """The files armait writes: whole or not at all (:func:`atomic_write_bytes`, :func:`write_json`), into output folders
-checked before any work (:func:`check_output_folder`), and the route tables and plots of data-collection plans."""
+checked before any work (:func:`check_output_folder`) whose manifest (:data:`MANIFEST`) says which files are armait's,
+and the route tables and plots of data-collection plans."""
 
 from __future__ import annotations
 
@@ -8,8 +9,8 @@ import io
 import json
 import os
 import tempfile
-from collections.abc import Callable, Mapping
-from pathlib import Path
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 
@@ -77,6 +78,91 @@ def check_output_folder(folder: str | os.PathLike[str], option: str) -> Path:
     except OSError as error:
         raise ValueError(f"{option} {str(path)!r} is not writable: {error.strerror or error} ({existing})") from None
     return path
+
+
+#: The list of the files an armait command wrote into an output folder, kept in that folder. ``--force`` replaces
+#: or overwrites only files it lists, so nothing a user put there is ever deleted.
+MANIFEST = ".armait-manifest.json"
+
+
+def manifest_files(folder: Path) -> set[str]:
+    """The files (paths relative to ``folder``, ``/``-separated) that ``folder``'s manifest lists as armait's; empty
+    when it has none, or one that is not a manifest (then nothing in the folder counts as armait's)."""
+    try:
+        record = json.loads((folder / MANIFEST).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return set()
+    files = record.get("files") if isinstance(record, dict) else None
+    if not isinstance(files, list) or not all(isinstance(name, str) for name in files):
+        return set()
+    return set(files)
+
+
+def foreign_entries(folder: Path, only: Iterable[str] | None = None) -> list[str]:
+    """What in ``folder`` no armait command wrote: entries its manifest does not list, sorted.
+
+    A listed file that has become a link or a folder is foreign too; folders count as armait's only on the way to a
+    listed file. Links are never followed.
+
+    :param folder: an existing folder.
+    :param only: look at these relative paths only (those a command would overwrite); ``None``: everything in it.
+    :return: relative paths, ``/``-separated.
+    """
+    listed = manifest_files(folder) | {MANIFEST}
+    parents = {str(PurePosixPath(name).parent) for name in listed} - {"."}
+    parents |= {str(parent) for name in parents for parent in PurePosixPath(name).parents} - {"."}
+    if only is not None:
+        names = [name for name in only if os.path.lexists(folder / name)]
+    else:
+        names = [
+            str(PurePosixPath(os.path.relpath(os.path.join(root, entry), folder)))
+            for root, dirs, files in os.walk(folder)
+            for entry in dirs + files
+        ]
+    foreign = []
+    for name in names:
+        path = folder / name
+        if path.is_symlink():
+            foreign.append(name)
+        elif path.is_dir():
+            if name not in parents:
+                foreign.append(name)
+        elif name not in listed:
+            foreign.append(name)
+    return sorted(foreign)
+
+
+def refuse_foreign(folder: Path, option: str, only: Iterable[str] | None = None) -> None:
+    """Refuse to replace ``folder``'s files (``--force``) when any is not armait's (:func:`foreign_entries`).
+
+    :raises ValueError: naming the option, the folder, the first foreign entry and how many more there are.
+    """
+    foreign = foreign_entries(folder, only)
+    if foreign:
+        more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
+        raise ValueError(
+            f"{option} {str(folder)!r} holds {foreign[0]!r}{more}, which no armait command wrote there (its "
+            f"{MANIFEST} does not list it); --force replaces only armait's own files: move them or choose another "
+            f"{option}"
+        )
+
+
+def write_manifest(folder: Path, command: str, files: Iterable[str]) -> None:
+    """Record ``files`` (relative to ``folder``) as written by ``command``, besides those the manifest already lists;
+    only files that are there are listed (atomic: the old manifest or the new one, never half of one)."""
+    names = manifest_files(folder) | {str(PurePosixPath(Path(name))) for name in files}
+    names = sorted(name for name in names - {MANIFEST} if (folder / name).is_file())
+    write_json(folder / MANIFEST, {"command": f"armait {command}", "files": names})
+
+
+def files_under(folder: Path) -> list[str]:
+    """Every regular file under ``folder`` (links not followed), relative and ``/``-separated."""
+    return sorted(
+        str(PurePosixPath(os.path.relpath(os.path.join(root, name), folder)))
+        for root, _, files in os.walk(folder)
+        for name in files
+        if not os.path.islink(os.path.join(root, name))
+    )
 
 
 def current_umask() -> int:

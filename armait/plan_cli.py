@@ -23,7 +23,7 @@ from typing import Any
 
 import yaml
 
-from armait.outputs import check_output_folder, current_umask
+from armait.outputs import check_output_folder, current_umask, refuse_foreign, write_manifest
 from armait.zoo.hyperparams import check_literal
 from rag.mission import MissionError, to_number, validate_mission
 from rag.redact import redact_text, redact_url
@@ -114,7 +114,8 @@ def prompt_user(questions: list[Question]) -> dict[str, str]:
 
 def _check_output(output: str, force: bool) -> Path:
     """Refuse an output folder the plan could not be written to, or would overwrite without ``force``, before
-    planning starts (:func:`armait.outputs.check_output_folder`).
+    planning starts (:func:`armait.outputs.check_output_folder`). Even with ``force``, a plan file that no armait
+    command wrote (its folder's manifest does not list it) is refused, never overwritten.
 
     :param output: the ``-o/--output`` value.
     :param force: whether existing plan files may be overwritten.
@@ -122,9 +123,11 @@ def _check_output(output: str, force: bool) -> Path:
     :raises ValueError: naming the folder and what is wrong.
     """
     folder = check_output_folder(output, "-o/--output")
-    clashes = [name for name in OUTPUT_FILES if (folder / name).exists()]
+    clashes = [name for name in OUTPUT_FILES if os.path.lexists(folder / name)]
     if clashes and not force:
         raise ValueError(f"output folder {str(folder)!r} already holds {clashes}; pass --force to overwrite")
+    if clashes:
+        refuse_foreign(folder, "-o/--output", only=clashes)
     return folder
 
 
@@ -138,11 +141,13 @@ def write_outputs(folder: Path, texts: dict[str, str]) -> None:
     try:
         for name, text in texts.items():
             (staging / name).write_text(text, encoding="utf-8")
+        write_manifest(staging, "plan", texts)
         if not folder.exists():
             os.rename(staging, folder)
             return
         for name in texts:
             os.replace(staging / name, folder / name)
+        write_manifest(folder, "plan", texts)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
 
@@ -307,7 +312,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="NAME=VALUE",
         help="an env parameter (or scenario/objective) not stated in the mission; repeatable",
     )
-    parser.add_argument("--force", action="store_true", help="overwrite existing output files")
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="overwrite the plan files of an earlier armait plan (never files it did not write)",
+    )
     parser.add_argument("--qdrant-path", default=None, help="local Qdrant folder (default: the user cache dir)")
     parser.add_argument("--qdrant-url", default=None, help="a Qdrant server instead of local mode")
     parser.add_argument("--collection", default="armait_knowledge", help="Qdrant collection name")

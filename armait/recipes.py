@@ -39,6 +39,10 @@ CPU_POLICY: dict[str, Any] = data_collection_policy("mait-cpu")
 #: The shipped planners' model: the rule's ``mait-cpu-6``.
 DEEP_CPU_POLICY: dict[str, Any] = data_collection_policy("mait-cpu-6")
 
+#: The training instances of the sector planners: one sweep sector of a uniform instance of 500 to 5,000 devices,
+#: flown by one UAV as :mod:`armait.decomposition` flies it; 192 token slots hold every sector (120 to 185 devices).
+SECTOR_ENV: dict[str, Any] = {"n_devices": 192, "n_uavs": 1, "layout": "sectors"}
+
 #: The case studies a recipe trains for.
 CASES = ("data_collection", "mec", "mec-continuous")
 
@@ -331,6 +335,26 @@ RECIPES: dict[str, Recipe] = {
     ),
     "dc200-h67": annealed(
         "dc200-h67", 200, "runs/dc100-h67/planner.pt", 2_000_000, policy_kwargs=data_collection_policy("mait-cpu-6-h67")
+    ),
+    # The sector planners: the N = 200 planners fine-tuned on the sweep sectors they plan above N = 200 (one UAV per
+    # sector, envs.sectors.SectorSampler), the distance prior of dc200.pt kept in.
+    "dcsec-l6": Recipe(
+        "dcsec-l6",
+        SECTOR_ENV,
+        learning_rate=2e-4,
+        final_learning_rate=1e-5,
+        decay_timesteps=8_000_000,
+        init_from="armait/checkpoints/dc200.pt",
+        policy_kwargs=dict(DEEP_CPU_POLICY, distance_bias=3.0),
+    ),
+    "dcsec-h67": Recipe(
+        "dcsec-h67",
+        SECTOR_ENV,
+        learning_rate=2e-4,
+        final_learning_rate=1e-5,
+        decay_timesteps=8_000_000,
+        init_from="runs/dc200-h67/planner.pt",
+        policy_kwargs=dict(data_collection_policy("mait-cpu-6-h67"), distance_bias=3.0),
     ),
     # Recorded, not shipped: the 6-layer planners fine-tuned with the distance prior trained in.
     "dc50-dar": annealed(

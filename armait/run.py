@@ -7,13 +7,16 @@
 3. **Compare**: the learned planner and the classical baselines fly the same held-out instances, scored by the env.
 4. **Report**: ``DIR/report.md`` and a self-contained ``DIR/report.html`` (:mod:`armait.report`) lead with one
    summary sentence, then the plan and why (the planner's trace), the table and PNG plots; ``DIR/energy.{md,csv}``
-   hold the table and ``DIR/run.log`` a plain log of the run.
+   hold the table, ``DIR/plan.json`` (routing missions) every planner's routes on every instance, and
+   ``DIR/run.log`` a plain log of the run.
 
 The steps are ``armait demo``'s (:mod:`armait.pipeline`); this command adds the report, progress and the log.
 ``--device`` is where the learned planner plans and, with ``--train``, where T-GRPO trains (``auto``: CUDA when torch
 sees one); the classical baselines run on the CPU.
-``DIR`` must be empty or absent unless ``--force``; the run is written into a hidden sibling folder that replaces
-``DIR`` only once it is complete, so an interrupted or failed run leaves ``DIR`` as it was, never a mix of two runs.
+``DIR`` must be empty or absent unless ``--force``, which replaces an earlier run's folder and nothing else: every run
+lists its files in ``DIR/.armait-manifest.json``, and a folder holding any file it does not list is refused, naming
+that file. The run is written into a hidden sibling folder that replaces ``DIR`` only once it is complete, so an
+interrupted or failed run leaves ``DIR`` as it was, never a mix of two runs.
 """
 
 from __future__ import annotations
@@ -75,21 +78,30 @@ class RunLog:
 
 
 def check_out(out: str, force: bool) -> Path:
-    """Check ``--out`` before any work: a folder that can be made and written, empty unless ``--force``.
+    """Check ``--out`` before any work: a folder that can be made and written, empty unless ``--force``, and even
+    then holding nothing but an earlier run's files (those its manifest lists, :data:`armait.outputs.MANIFEST`).
 
     :param out: the ``--out`` value.
-    :param force: whether a folder holding files (another run's) may be replaced.
+    :param force: whether a folder holding an earlier run may be replaced.
     :return: the folder.
-    :raises RunError: naming the folder and what is wrong.
+    :raises RunError: naming the folder and what is wrong, and a file that is not an earlier run's.
     """
-    from armait.outputs import check_output_folder
+    from armait.outputs import check_output_folder, foreign_entries, refuse_foreign
 
     try:
         folder = check_output_folder(out, "--out")
+        if folder.is_dir() and any(folder.iterdir()):
+            if not force:
+                foreign = foreign_entries(folder)
+                if not foreign:
+                    raise RunError(f"--out {out!r} holds an earlier armait run; pass --force to replace it")
+                raise RunError(
+                    f"--out {out!r} already holds files that no armait run wrote ({foreign[0]!r}"
+                    f"{f' and {len(foreign) - 1} more' if len(foreign) > 1 else ''}): choose another --out"
+                )
+            refuse_foreign(folder, "--out")
     except ValueError as error:
         raise RunError(str(error)) from error
-    if folder.is_dir() and any(folder.iterdir()) and not force:
-        raise RunError(f"--out {out!r} already holds files (another run's?); pass --force to replace them")
     return folder
 
 
@@ -124,8 +136,20 @@ class RunFolder:
 
     def publish(self) -> None:
         """Move the finished run to ``out``, replacing what was there (``--force``): the folder holds one whole run,
-        the old or the new, never a mix of both."""
+        the old or the new, never a mix of both. The run's manifest lists its files; an ``out`` that came to hold
+        anything else while the run worked is refused, and the old folder stays as it was.
+
+        :raises RunError: naming a file in ``out`` that no armait run wrote.
+        """
+        from armait.outputs import files_under, refuse_foreign, write_manifest
+
+        write_manifest(self.work, "run", files_under(self.work))
         self.out.parent.mkdir(parents=True, exist_ok=True)
+        if self.out.is_dir():
+            try:
+                refuse_foreign(self.out, "--out")
+            except ValueError as error:
+                raise RunError(str(error)) from error
         if not self.out.exists():
             os.rename(self.work, self.out)
             return
@@ -426,7 +450,8 @@ def execute(args: argparse.Namespace) -> int:
 
 def write_run(args: argparse.Namespace, mission: str, folder: RunFolder) -> None:
     """Plan, get the learned planner, compare and write the report, all into ``folder.work``."""
-    from armait.outputs import write_tables
+    from armait.evaluation import plan_record
+    from armait.outputs import write_json, write_tables
     from armait.pipeline import plan
     from armait.report import markdown_table, write_report
     from rag.agent import PlanningError
@@ -455,6 +480,8 @@ def write_run(args: argparse.Namespace, mission: str, folder: RunFolder) -> None
     log("[4/4] report")
     log(markdown_table(table))
     write_tables(work, rows, comparison["env"].ROW_COLUMNS, label="planner")
+    if comparison["routing"]:  # the routes themselves, for a user to fly (docs/usage.md gives the schema)
+        write_json(work / "plan.json", plan_record(comparison["instances"], comparison["results"]))
     written = write_report(work, "armait run report", blocks)
     log(summary)
     log(f"wrote {', '.join(str(folder.final(path)) for path in written)}, {out / 'energy.md'}, {out / 'energy.csv'}")
@@ -485,7 +512,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     run.add_argument("mission", nargs="?", default=DEFAULT_MISSION, help="the mission in plain language")
     run.add_argument("--out", default="demo_out", help="output folder (default: demo_out)")
-    run.add_argument("--force", action="store_true", help="replace an --out folder that already holds files")
+    run.add_argument(
+        "--force", action="store_true", help="replace an --out folder holding an earlier armait run (never other files)"
+    )
     run.add_argument("--train", action="store_true", help="train from scratch even when a shipped checkpoint serves")
     run.add_argument(
         "--timesteps",

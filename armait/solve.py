@@ -5,15 +5,21 @@
 - ``armait solve --instances FILE.json --planners learned,pyvrp,savings,nearest --json OUT.json``: explicit instances
   (a list of objects with ``depot_xy``, ``devices_xy`` and ``data_mb`` in metres and MB, and optional ``n_uavs``,
   ``storage_mb``, ``battery_mah``, ``area_m``); OUT.json holds, per instance and planner, ``energy_wh``,
-  ``route_length_m`` (total horizontal length), ``n_routes``, ``uncollected``, ``invalid_actions`` and
-  ``solve_time_s``.
+  ``route_length_m`` (total horizontal length), ``n_routes``, ``uncollected``, ``invalid_actions``,
+  ``solve_time_s`` and ``routes`` (per UAV, the 0-based indices of the input's devices it visits, in order;
+  docs/usage.md gives the schema).
 - ``armait solve --n-devices 500``: one random instance, the classical solvers, route plots and a table in ``--out``.
 
 A planner name with the suffix ``+ls`` (``learned+ls``, ``greedy+ls``, ...) polishes that planner's plan with one
 descent of PyVRP's local search (:class:`envs.solvers.RoutePolisher`); ``learned+ls`` polishes its cheapest few
 candidates (:func:`armait.checkpoints.polish_count`) and keeps the best. Every plan is scored by the env. The learned
 planner uses the shipped checkpoint that serves the instance's size (:func:`armait.checkpoints.checkpoint_for`) unless
-``--checkpoint`` names one. The learned planners run on ``--device`` (``auto``: CUDA when torch sees one); the
+``--checkpoint`` names one.
+
+``pyvrp-warm`` starts PyVRP from the better of the savings and sweep-tours plans, and ``learned+pyvrp`` (the anytime
+planner) from the learned plan polished by local search; for both, ``--time-limit`` is the whole wall time,
+construction included (for ``pyvrp`` it is the search time after PyVRP's own set-up). The learned planners run on
+``--device`` (``auto``: CUDA when torch sees one); the
 classical solvers on the CPU.
 """
 
@@ -26,7 +32,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-PLANNERS = ("learned", "pyvrp", "savings", "nearest", "greedy4", "sweep", "sweep-tours")
+PLANNERS = ("learned", "pyvrp", "savings", "nearest", "greedy4", "sweep", "sweep-tours", "pyvrp-warm", "learned+pyvrp")
+#: The planners ``armait solve`` runs when ``--planners`` is not given: the learned one and the classical solvers.
+DEFAULT_PLANNERS = PLANNERS[:7]
 #: Planner names that were renamed, with the name that replaced them.
 RENAMED = {"greedy": "greedy4"}
 POLISH_SUFFIX = "+ls"
@@ -155,12 +163,12 @@ def base_name(name: str) -> str:
 
 
 def make_planners(names: list[str], args: argparse.Namespace, max_n: int) -> dict[str, Any]:
-    from envs.solvers import LocalSearchPolish, make_solvers
+    from envs.solvers import LocalSearchPolish, WarmStartPyVrp, make_solvers, warm_pyvrp
 
     solvers: dict[str, Any] = make_solvers(args.time_limit)
     planners = {}
     for name in names:
-        if base_name(name) == "learned":
+        if base_name(name) in ("learned", "learned+pyvrp"):
             from armait.checkpoints import checkpoint_for, load_planner
 
             path = Path(args.checkpoint) if args.checkpoint else checkpoint_for(max_n)
@@ -168,10 +176,14 @@ def make_planners(names: list[str], args: argparse.Namespace, max_n: int) -> dic
                 path,
                 args.search,
                 n_devices=max_n,
-                polish=name.endswith(POLISH_SUFFIX),
+                polish=name.endswith(POLISH_SUFFIX) or base_name(name) == "learned+pyvrp",
                 distance_bias=args.distance_bias,
                 device=args.device,
             )
+            if base_name(name) == "learned+pyvrp":  # the anytime planner: PyVRP from the learned plan, T in all
+                planners[name] = WarmStartPyVrp([planners[name]], args.time_limit, name="learned+pyvrp")
+        elif base_name(name) == "pyvrp-warm":
+            planners[name] = warm_pyvrp(args.time_limit)
         else:
             planner = solvers[base_name(name)]
             planners[name] = LocalSearchPolish(planner) if name.endswith(POLISH_SUFFIX) else planner
@@ -179,7 +191,7 @@ def make_planners(names: list[str], args: argparse.Namespace, max_n: int) -> dic
 
 
 def solve_instances(args: argparse.Namespace) -> int:
-    from armait.evaluation import plan_figures
+    from armait.evaluation import plan_figures, plan_routes
 
     names = [name.strip() for name in args.planners.split(",") if name.strip()]
     for name in names:
@@ -207,11 +219,11 @@ def solve_instances(args: argparse.Namespace) -> int:
     if blocker is not None and not blocker.is_dir():
         raise InputError(f"--json {str(out)!r} lies under the file {str(blocker)!r}, not a folder")
     planners = make_planners(names, args, max(len(inst["arrays"]["data_mb"]) for inst in instances))
-    for name, planner in planners.items():
-        if base_name(name) == "learned":
+    for planner in planners.values():
+        for learned in [part for part in getattr(planner, "starters", [planner]) if hasattr(part, "decomposition")]:
             for k, (instance, env) in enumerate(zip(instances, envs, strict=True)):
                 try:
-                    planner.decomposition(env.validate_instance(instance["arrays"]), env)
+                    learned.decomposition(env.validate_instance(instance["arrays"]), env)
                 except ValueError as error:
                     raise InputError(f"instances[{k}]: {error}") from error
     from tqdm import tqdm
@@ -223,7 +235,8 @@ def solve_instances(args: argparse.Namespace) -> int:
         row: dict[str, Any] = {"instance": k, "n_devices": len(instance["arrays"]["data_mb"])}
         for name, planner in planners.items():
             progress.set_postfix_str(f"instance {k}, {name}")
-            row[name] = plan_figures(planner.evaluate(env, instance["arrays"], seed=args.seed))
+            info = planner.evaluate(env, instance["arrays"], seed=args.seed)
+            row[name] = {**plan_figures(info), "routes": plan_routes(info)}
             progress.update()
         results.append(row)
         progress.write(f"instance {k}: " + ", ".join(plan_line(name, row[name], row["n_devices"]) for name in planners))
@@ -315,7 +328,7 @@ def run_solve(args: argparse.Namespace) -> int:
 
             return run_random_instance(args)
         if args.planners is None:
-            args.planners = ",".join(PLANNERS)
+            args.planners = ",".join(DEFAULT_PLANNERS)
         if args.json is None:
             raise InputError("--instances needs --json OUT.json")
         return solve_instances(args)
@@ -362,7 +375,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     solve.add_argument("--n-devices", type=int, default=500, help="random instance size (without --instances)")
     solve.add_argument("--n-uavs", type=int, default=4)
     solve.add_argument("--seed", type=int, default=0)
-    solve.add_argument("--time-limit", type=float, default=10.0, help="PyVRP search time in seconds")
+    solve.add_argument(
+        "--time-limit",
+        type=float,
+        default=10.0,
+        help="PyVRP search time in seconds; the whole wall time of pyvrp-warm and learned+pyvrp",
+    )
     solve.add_argument("--out", default="solve_out", help="folder for routes_*.png, energy.md and energy.csv")
     add_device_argument(solve)
     solve.set_defaults(handler=run_solve)

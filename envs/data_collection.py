@@ -12,11 +12,14 @@ from gymnasium import spaces
 
 from envs.contract import ArmaitEnv
 from envs.params import MAX_DEVICES, MAX_UAVS, Param, instance_arrays, resolve_params
+from envs.sectors import LAYOUTS, SectorSampler
 from envs.wpt_model import WptEnergyModel
 
 INSTANCE_KEYS = ("depot_xy", "devices_xy", "data_mb")
 WH_PER_J = 1.0 / 3600.0
 CONSTRUCTIONS = ("sequential", "parallel")
+#: ``layout="sectors"``: the planner's trained N, whose sectors the sampler cuts (the shipped dc200.pt's 200 slots).
+SECTOR_DIRECT_DEVICES = 200
 
 
 def dihedral(xy: np.ndarray, area_m: float, k: int) -> np.ndarray:
@@ -55,9 +58,12 @@ class UavDataCollectionEnv(ArmaitEnv):
     """M UAVs leave one depot (the data centre), charge IoT devices by wireless power transfer, collect their data and
     fly back, minimising the total UAV energy under storage and battery limits.
 
-    **Instance.** ``n_devices`` devices uniform in an ``area_m`` square, data per device U[data_mb_low, data_mb_high]
-    MB, the depot at the centre; ``reset(options={"instance": {...}})`` takes an explicit instance instead
-    (``depot_xy`` (2,), ``devices_xy`` (N, 2) in metres, ``data_mb`` (N,), any N <= ``max_devices``).
+    **Instance.** ``layout="uniform"`` (default): ``n_devices`` devices uniform in an ``area_m`` square, data per
+    device U[data_mb_low, data_mb_high] MB, the depot at the centre. ``layout="sectors"``: one sweep sector of a
+    uniform instance of 500 to 5,000 devices, a wedge with the depot at its apex, as the learned planner plans large
+    instances (:class:`envs.sectors.SectorSampler`; at most ``max_devices`` devices, ``n_devices`` unused).
+    ``reset(options={"instance": {...}})`` takes an explicit instance instead (``depot_xy`` (2,), ``devices_xy``
+    (N, 2) in metres, ``data_mb`` (N,), any N <= ``max_devices``).
 
     **Decisions** (``construction``). Stop 0 is the depot (it ends that UAV's route), stop i + 1 is device i.
 
@@ -160,10 +166,15 @@ class UavDataCollectionEnv(ArmaitEnv):
         Param("reward_scale_j", 1000.0, "J", "reward = -energy / reward_scale_j", low=0.0, low_open=True),
     )
 
-    def __init__(self, render_mode: str | None = None, construction: str = "sequential", **kwargs: Any) -> None:
+    def __init__(
+        self, render_mode: str | None = None, construction: str = "sequential", layout: str = "uniform", **kwargs: Any
+    ) -> None:
         if construction not in CONSTRUCTIONS:
             raise ValueError(f"construction must be one of {CONSTRUCTIONS}, got {construction!r}")
+        if layout not in LAYOUTS:
+            raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
         self.construction = construction
+        self.layout = layout
         self.sequential = construction == "sequential"
         config = resolve_params(type(self).__name__, self.PARAMS, kwargs)
         if config["max_devices"] is None:
@@ -189,6 +200,16 @@ class UavDataCollectionEnv(ArmaitEnv):
             penalty += 2.0 * float(self.model.hover_j(config["data_mb_high"]))
         self.uncollected_penalty_j = float(penalty)
         self.reward_scale_j = float(config["reward_scale_j"])
+        self._sectors = None
+        if layout == "sectors":
+            self._sectors = SectorSampler(
+                area_m=self.area_m,
+                data_low=float(config["data_mb_low"]),
+                data_high=float(config["data_mb_high"]),
+                storage_mb=float(config["storage_mb"]),
+                max_devices=int(config["max_devices"]),
+                direct_devices=SECTOR_DIRECT_DEVICES,
+            )
         # Finite parameters can still multiply into inf (and inf - inf into NaN in the battery fraction).
         for quantity, value in (("battery_j", self.battery_j), ("uncollected_penalty_j", self.uncollected_penalty_j)):
             if not math.isfinite(value):
@@ -222,6 +243,8 @@ class UavDataCollectionEnv(ArmaitEnv):
 
     # ------------------------------------------------------------------ instances
     def _draw_instance(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        if self._sectors is not None:
+            return self._sectors(rng)
         n = int(self.config["n_devices"])
         devices_xy = rng.uniform(0.0, self.area_m, size=(n, 2))
         data_mb = rng.uniform(self.config["data_mb_low"], self.config["data_mb_high"], size=n)

@@ -1,6 +1,7 @@
 """Classical route solvers for ``armait/UavDataCollection-v0`` behind the :class:`envs.baselines.RouteSolver` interface.
 
-- :class:`PyVrpSolver`: hybrid genetic search (PyVRP), the near-optimal anchor. Energy is PyVRP's duration: edge
+- :class:`PyVrpSolver`: PyVRP's iterated local search (PyVRP 0.14's ``pyvrp.solve``), the near-optimal anchor.
+  Energy is PyVRP's duration: edge
   duration = flight energy, client service duration = hover energy, shift duration = battery, unit duration cost.
 - :class:`GreedySolver`: every UAV in turn flies to its nearest feasible device (four interleaved tours at M = 4).
 - :class:`NearestSolver`: single-tour nearest neighbour: one UAV flies to its nearest feasible device until battery
@@ -10,6 +11,8 @@
 - :class:`SweepSolver`: cluster first (angular sectors around the depot with equal data), route second (nearest
   neighbour inside each sector): one sector per UAV (``sweep``), or one per tour the data needs (``sweep-tours``, the
   partition the learned planner decomposes large instances with, :mod:`armait.decomposition`).
+- :class:`WarmStartPyVrp`: PyVRP's search started from other solvers' best plan, construction and search within one
+  wall-time budget (``pyvrp-warm``: from savings and sweep-tours).
 - :class:`LocalSearchPolish`: any solver's plan, improved by one descent of PyVRP's local search
   (:class:`RoutePolisher`; named ``base.name + "+ls"``).
 
@@ -20,6 +23,7 @@ own mask; PyVRP and OR-Tools see the same integer model of the instance (:func:`
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -27,32 +31,17 @@ import numpy as np
 
 from envs.baselines import RouteSolver
 from envs.data_collection import UavDataCollectionEnv
+from envs.sectors import sweep_sectors, tours_for_data
 
 #: PyVRP works in integers: energies in millijoules, data in kilobytes-ish (1e-3 MB) units.
 ENERGY_UNIT_J = 1e-3
 DATA_UNIT_MB = 1e-3
-#: Share of a UAV's storage a sector of :func:`tours_needed` may fill, so that a tour's data fits with some slack.
-TOUR_FILL = 0.97
 
 
 def tours_needed(instance: dict[str, np.ndarray], env: UavDataCollectionEnv) -> int:
-    """Tours the instance's data needs when each fills at most :data:`TOUR_FILL` of a UAV's storage (a lower bound on
-    the routes of a complete plan, up to that slack; battery limits can add more)."""
-    storage = float(env.config["storage_mb"])
-    return max(1, math.ceil(float(np.sum(instance["data_mb"])) / (TOUR_FILL * storage)))
-
-
-def sweep_sectors(instance: dict[str, np.ndarray], n_sectors: int, start_angle: float = 0.0) -> np.ndarray:
-    """Sector index of every device: sorted by polar angle around the depot from ``start_angle`` (rad), the circle
-    is cut into ``n_sectors`` consecutive sectors holding equal data."""
-    offset = instance["devices_xy"] - instance["depot_xy"]
-    angle = np.mod(np.arctan2(offset[:, 1], offset[:, 0]) - start_angle, 2 * np.pi)
-    order = np.argsort(angle, kind="stable")
-    cumulative = np.cumsum(instance["data_mb"][order])
-    share = cumulative / cumulative[-1]
-    sector = np.empty(len(order), dtype=np.int64)
-    sector[order] = np.minimum((share * n_sectors - 1e-12).astype(np.int64), n_sectors - 1)
-    return sector
+    """Tours the instance's data needs when each fills at most :data:`envs.sectors.TOUR_FILL` of a UAV's storage (a
+    lower bound on the routes of a complete plan, up to that slack; battery limits can add more)."""
+    return tours_for_data(float(np.sum(instance["data_mb"])), float(env.config["storage_mb"]))
 
 
 @dataclass(frozen=True)
@@ -238,7 +227,8 @@ class SweepSolver(RouteSolver):
 
 
 class PyVrpSolver(RouteSolver):
-    """Energy-minimising routes by PyVRP's hybrid genetic search under the storage and battery limits.
+    """Energy-minimising routes by PyVRP's iterated local search (``pyvrp.solve``) under the storage and battery
+    limits.
 
     Every device is an optional client whose prize is the env's uncollected penalty, so an infeasible instance still
     yields the best partial plan. Durations are rounded up and limits down, so a PyVRP-feasible plan is feasible in the
@@ -280,16 +270,93 @@ class PyVrpSolver(RouteSolver):
         )
 
     def solve(self, instance, env, seed=None):
-        import pyvrp
-        from pyvrp.stop import MaxRuntime, MultipleCriteria, NoImprovement
+        from pyvrp.stop import MaxRuntime
 
-        instance = env.validate_instance(instance)
-        stop = MaxRuntime(self.time_limit_s)
+        return self.search(env.validate_instance(instance), env, MaxRuntime(self.time_limit_s), seed)
+
+    def search(
+        self,
+        instance: dict[str, np.ndarray],
+        env: UavDataCollectionEnv,
+        stop: Callable[[float], bool],
+        seed: int | None = None,
+        initial_routes: list[list[int]] | None = None,
+    ) -> list[list[int]]:
+        """PyVRP's search on a validated instance until ``stop`` (a PyVRP stopping criterion), from a random start
+        or, warm, from ``initial_routes`` (device indices per UAV; a plan that leaves devices out is a valid start).
+
+        :return: the best plan found, device indices per UAV
+        """
+        import pyvrp
+        from pyvrp.stop import MultipleCriteria, NoImprovement
+
         if self.no_improvement is not None:
             stop = MultipleCriteria([stop, NoImprovement(self.no_improvement)])
-        result = pyvrp.solve(self.problem_data(instance, env), stop, seed=0 if seed is None else int(seed))
+        data = self.problem_data(instance, env)
+        initial = None
+        if initial_routes is not None:
+            initial = pyvrp.Solution(data, [[int(device) for device in route] for route in initial_routes if route])
+        result = pyvrp.solve(data, stop, seed=0 if seed is None else int(seed), initial_solution=initial)
         routes = [[activity.idx for activity in route if activity.is_client()] for route in result.best.routes()]
         self.last_energy_j = sum(route.duration() for route in result.best.routes()) * ENERGY_UNIT_J
+        return routes
+
+
+class Deadline:
+    """A PyVRP stopping criterion that stops at a fixed ``time.perf_counter()`` value, so that a whole solve, model
+    building and neighbour computation included, ends by it (PyVRP's ``MaxRuntime`` starts its clock only once the
+    search loop begins)."""
+
+    def __init__(self, deadline: float) -> None:
+        self.deadline = float(deadline)
+
+    def __call__(self, best_cost: float) -> bool:
+        return time.perf_counter() >= self.deadline
+
+
+class WarmStartPyVrp(RouteSolver):
+    """PyVRP's search started from the cheapest plan of some starter solvers, all within one time budget.
+
+    The starters' plans are built and priced by the env, the cheapest one starts PyVRP's iterated local search, and
+    the search stops at the deadline (:class:`Deadline`): the whole call, construction included, takes
+    ``time_limit_s`` plus at most one search iteration. The env prices PyVRP's result too, and the cheaper plan of
+    the two is returned, so the warm start never makes its starting plan worse.
+
+    :param starters: the solvers whose best plan starts the search (``pyvrp-warm``: savings and sweep-tours; the
+        anytime ``learned+pyvrp``: the learned planner with its local search)
+    :param time_limit_s: the whole call's budget
+    :param name: the solver's name
+    """
+
+    name = "pyvrp-warm"
+
+    def __init__(self, starters: list[RouteSolver], time_limit_s: float, name: str = "pyvrp-warm") -> None:
+        if not starters:
+            raise ValueError("starters must name at least one solver")
+        if not time_limit_s > 0 or not math.isfinite(time_limit_s):
+            raise ValueError(f"time_limit_s must be a finite number > 0, got {time_limit_s!r}")
+        self.starters = list(starters)
+        self.time_limit_s = float(time_limit_s)
+        self.name = name
+        #: where the last call's time went: the starters' construction and pricing, and PyVRP's part (s)
+        self.last_split_s: dict[str, float] = {}
+
+    def solve(self, instance, env, seed=None):
+        start = time.perf_counter()
+        deadline = start + self.time_limit_s
+        instance = env.validate_instance(instance)
+        seed = 0 if seed is None else int(seed)
+        plans = [starter.solve(instance, env, seed=seed) for starter in self.starters]
+        costs = [plan_cost_j(env, instance, routes) for routes in plans]
+        best = int(np.argmin(costs))
+        routes, cost = plans[best], costs[best]
+        built = time.perf_counter()
+        if built < deadline:
+            searched = PyVrpSolver(self.time_limit_s).search(instance, env, Deadline(deadline), seed, routes)
+            searched_cost = plan_cost_j(env, instance, searched)
+            if searched_cost < cost:
+                routes = searched
+        self.last_split_s = {"construction_s": built - start, "pyvrp_s": max(0.0, time.perf_counter() - built)}
         return routes
 
 
@@ -378,6 +445,12 @@ SOLVERS: dict[str, Callable[[], RouteSolver]] = {
     "sweep": SweepSolver,
     "sweep-tours": lambda: SweepSolver(per_tour=True),
 }
+
+
+def warm_pyvrp(time_limit_s: float) -> WarmStartPyVrp:
+    """``pyvrp-warm``: PyVRP started from the better of the savings and sweep-tours plans, ``time_limit_s`` seconds in
+    all (the fair non-learned baseline at equal wall time)."""
+    return WarmStartPyVrp([SavingsSolver(), SweepSolver(per_tour=True)], time_limit_s)
 
 
 def make_solvers(time_limit_s: float) -> dict[str, RouteSolver]:

@@ -222,8 +222,17 @@ class Embedders:
             }
             self.document_embedder = SentenceTransformersDocumentEmbedder(batch_size=32, **common)
             self.text_embedder = SentenceTransformersTextEmbedder(**common)
-            self.document_embedder.warm_up()
-            self.text_embedder.warm_up()
+            # transformers 5 draws a "Loading weights" bar on stderr per model load, which the commands must not print
+            from transformers.utils import logging as transformers_logging
+
+            bars = transformers_logging.is_progress_bar_enabled()
+            transformers_logging.disable_progress_bar()
+            try:
+                self.document_embedder.warm_up()
+                self.text_embedder.warm_up()
+            finally:
+                if bars:
+                    transformers_logging.enable_progress_bar()
         self.sparse = SparseEncoder()
         self.fingerprint = f"{Path(self.model_path).name}|{EMBEDDING_DIM}|{SPARSE_VERSION}"
 

@@ -22,6 +22,7 @@ import yaml
 from haystack import Document
 from haystack.dataclasses import ChatMessage, ToolCall
 
+from armait.outputs import MANIFEST, manifest_files
 from armait.plan_cli import register
 from rag import planner
 from rag.agent import MissingParameters, PlanningError, plan_mission
@@ -377,7 +378,7 @@ def test_plan_command_writes_the_three_files(kb_path, tmp_path):
     out = tmp_path / "plan"
     args = _plan_args(CASE_2_DATA_COLLECTION, "-o", str(out), "--qdrant-path", str(kb_path), "--non-interactive")
     assert args.handler(args) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["hyperparams.yml", "spec.yaml", "trace.json"]
+    assert sorted(p.name for p in out.iterdir()) == [MANIFEST, "hyperparams.yml", "spec.yaml", "trace.json"]
     config = yaml.safe_load((out / "hyperparams.yml").read_text())
     policy_kwargs = config["armait/UavDataCollection-v0"]["policy_kwargs"]
     assert {key: policy_kwargs[key] for key in architecture("mait-cpu-6")} == architecture("mait-cpu-6")
@@ -386,6 +387,24 @@ def test_plan_command_writes_the_three_files(kb_path, tmp_path):
     trace = json.loads((out / "trace.json").read_text())
     assert trace["rewritten_queries"] and trace["retrieved_ids"] and trace["steps"][0]["step"] == "receive"
     assert args.handler(args) == 2  # would overwrite without --force
+
+
+def test_plan_force_overwrites_only_its_own_files(kb_path, tmp_path, capsys):
+    out = tmp_path / "plan"
+    out.mkdir()
+    (out / "spec.yaml").write_text("mine: true\n")  # the user's own spec.yaml, not a plan's
+    (out / "notes.md").write_text("notes")
+    argv = (CASE_2_DATA_COLLECTION, "-o", str(out), "--qdrant-path", str(kb_path), "--non-interactive", "--force")
+    args = _plan_args(*argv)
+    assert args.handler(args) == 2
+    assert "'spec.yaml'" in capsys.readouterr().err and (out / "spec.yaml").read_text() == "mine: true\n"
+    (out / "spec.yaml").unlink()
+    assert args.handler(args) == 0  # no clash: the plan is written beside notes.md
+    first = (out / "spec.yaml").read_text()
+    (out / "spec.yaml").write_text("edited by the plan's user\n")
+    assert args.handler(args) == 0  # a file of an earlier plan is armait's, so --force overwrites it
+    assert (out / "spec.yaml").read_text() == first and (out / "notes.md").read_text() == "notes"
+    assert manifest_files(out) == {"spec.yaml", "hyperparams.yml", "trace.json"}
 
 
 def test_plan_command_non_interactive_lists_missing_parameters(kb_path, tmp_path, capsys):

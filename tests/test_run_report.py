@@ -20,6 +20,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from armait.cli import main  # noqa: E402
+from armait.outputs import MANIFEST, files_under, foreign_entries, manifest_files, write_manifest  # noqa: E402
 from armait.report import (  # noqa: E402
     LEARNED,
     MEC_REPORT_COLUMNS,
@@ -60,6 +61,26 @@ def shipped_run(tmp_path_factory: pytest.TempPathFactory, qdrant: str) -> Path:
     return out
 
 
+def test_run_writes_every_plan_it_flew(shipped_run: Path) -> None:
+    import json
+
+    from envs.data_collection import UavDataCollectionEnv
+
+    record = json.loads((shipped_run / "plan.json").read_text())
+    assert len(record["instances"]) == 2
+    rows = planner_rows(shipped_run)
+    for name in rows:
+        energies = []
+        for item in record["instances"]:
+            plan = item["plans"][name]
+            env = UavDataCollectionEnv(n_devices=len(item["data_mb"]), n_uavs=4)
+            instance = {key: np.asarray(item[key]) for key in ("depot_xy", "devices_xy", "data_mb")}
+            info = env.replay_routes(plan["routes"], instance=instance)
+            assert info["energy_wh"] == pytest.approx(plan["energy_wh"], rel=1e-12)
+            energies.append(info["energy_wh"])
+        assert float(rows[name]["energy_wh"]) == pytest.approx(np.mean(energies), abs=0.01)
+
+
 def report_table(markdown: str) -> tuple[list[str], dict[str, list[str]]]:
     """The comparison table of report.md: its header and planner -> cells."""
     lines = [line for line in markdown.splitlines() if line.startswith("| planner |")]
@@ -94,7 +115,9 @@ def test_run_writes_the_report_files(shipped_run: Path) -> None:
     assert list(planner_rows(shipped_run)) == planners
     for name in ["energy.png", *(f"routes_{name}.png" for name in planners)]:
         assert (shipped_run / name).read_bytes().startswith(PNG_MAGIC)
-    assert not any(name.startswith(".") for name in names), "a temporary file of an atomic write was left behind"
+    leftovers = [name for name in names if name.startswith(".") and name != MANIFEST]
+    assert not leftovers, "a temporary file of an atomic write was left behind"
+    assert manifest_files(shipped_run) == set(files_under(shipped_run)) - {MANIFEST}
     log = (shipped_run / "run.log").read_text()
     for step in ("[1/4] plan", "[2/4] learned planner: shipped checkpoint dc50", "[3/4] compare", "[4/4] report"):
         assert step in log
@@ -339,11 +362,15 @@ def old_run(out: Path) -> dict[str, str]:
     (out / "plan").mkdir(parents=True)
     (out / "report.md").write_text("# armait run report\n\n50 devices\n")
     (out / "plan" / "spec.yaml").write_text("env_kwargs: {n_devices: 50}\n")
-    return {str(path.relative_to(out)): path.read_text() for path in out.rglob("*") if path.is_file()}
+    write_manifest(out, "run", ["report.md", "plan/spec.yaml"])
+    return files_of(out)
 
 
 def files_of(out: Path) -> dict[str, str]:
-    return {str(path.relative_to(out)): path.read_text() for path in out.rglob("*") if path.is_file()}
+    """The text of every file under ``out`` but its manifest, by relative path."""
+    return {str(path.relative_to(out)): path.read_text() for path in out.rglob("*") if path.is_file()} | (
+        {MANIFEST: "listed: " + " ".join(sorted(manifest_files(out)))} if (out / MANIFEST).exists() else {}
+    )
 
 
 def test_run_refuses_a_folder_holding_another_run_without_force(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
@@ -382,7 +409,76 @@ def test_a_forced_run_replaces_the_whole_folder(tmp_path: Path, monkeypatch: pyt
         armait.run, "write_run", lambda args, mission, folder: (folder.work / "report.md").write_text("new")
     )
     assert main(["run", MISSION, "--out", str(out), "--force"]) == 0
-    assert files_of(out) == {"report.md": "new"} and sorted(p.name for p in tmp_path.iterdir()) == ["report"]
+    assert files_of(out) == {"report.md": "new", MANIFEST: "listed: report.md"}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report"]
+
+
+# ----------------------------------------------------------- issue 39 item 1: --force deletes nothing of the user's
+def test_a_forced_run_refuses_a_folder_holding_the_users_files(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
+    import armait.run
+
+    out = tmp_path / "victim"
+    out.mkdir()
+    (out / "thesis.tex").write_text("\\section{mine}")
+    (out / "data.csv").write_text("a,b\n")
+    monkeypatch.setattr(armait.run, "write_run", lambda *args: pytest.fail("the run started"))
+    assert main(["run", MISSION, "--out", str(out)]) == 2
+    err = capsys.readouterr().err  # before: the refusal suggested --force, which then deleted both files
+    assert "'data.csv' and 1 more" in err and "--force" not in err
+    assert main(["run", MISSION, "--out", str(out), "--force"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("armait run: error: --out") and "'data.csv' and 1 more" in err and len(err.splitlines()) == 1
+    assert sorted(p.name for p in out.iterdir()) == ["data.csv", "thesis.tex"]
+    assert (out / "thesis.tex").read_text() == "\\section{mine}"
+
+
+def test_a_forced_run_refuses_an_earlier_run_the_user_added_to(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import armait.run
+
+    out = tmp_path / "report"
+    old_run(out)
+    (out / "plan" / "notes.txt").write_text("my notes")  # in a folder the run made
+    (out / "report.md").unlink()
+    (out / "report.md").symlink_to(tmp_path / "elsewhere.md")  # a listed file that is a link now
+    before = {path.name for path in out.rglob("*")}
+    monkeypatch.setattr(armait.run, "write_run", lambda *args: pytest.fail("the run started"))
+    with pytest.raises(armait.run.RunError, match="'plan/notes.txt' and 1 more"):
+        armait.run.check_out(str(out), force=True)
+    assert {path.name for path in out.rglob("*")} == before
+
+
+def test_a_file_added_while_the_run_worked_keeps_the_old_folder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import armait.run
+
+    out = tmp_path / "report"
+    before = old_run(out)
+
+    def write_run(args: object, mission: str, folder: armait.run.RunFolder) -> None:
+        (folder.work / "report.md").write_text("new")
+        (out / "thesis.tex").write_text("mine")  # the user saves into the folder meanwhile
+
+    monkeypatch.setattr(armait.run, "write_run", write_run)
+    assert main(["run", MISSION, "--out", str(out), "--force"]) == 2
+    assert files_of(out) == {**before, "thesis.tex": "mine"} and sorted(p.name for p in tmp_path.iterdir()) == [
+        "report"
+    ]
+
+
+def test_foreign_entries_follow_the_manifest(tmp_path: Path) -> None:
+    (tmp_path / "a" / "b").mkdir(parents=True)
+    (tmp_path / "a" / "b" / "x.png").write_bytes(b"x")
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "y.md").write_text("y")
+    assert foreign_entries(tmp_path) == ["a", "a/b", "a/b/x.png", "empty", "y.md"]  # no manifest: nothing is armait's
+    write_manifest(tmp_path, "run", ["a/b/x.png", "y.md", "gone.txt"])
+    assert foreign_entries(tmp_path) == ["empty"] and manifest_files(tmp_path) == {"a/b/x.png", "y.md"}
+    assert foreign_entries(tmp_path, only=["y.md", "z.md"]) == []
+    (tmp_path / MANIFEST).write_text("[not, a manifest")
+    assert foreign_entries(tmp_path, only=["y.md"]) == ["y.md"]
 
 
 def test_ctrl_c_while_planning_leaves_no_folder(

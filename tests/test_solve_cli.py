@@ -14,7 +14,7 @@ from envs.data_collection import UavDataCollectionEnv
 from envs.solvers import SOLVERS, GreedySolver
 
 TINY_POLICY = {**CPU_POLICY, "d_model": 32, "n_heads": 4, "n_layers": 1}
-OUTPUT_KEYS = {"energy_wh", "route_length_m", "n_routes", "uncollected", "invalid_actions", "solve_time_s"}
+OUTPUT_KEYS = {"energy_wh", "route_length_m", "n_routes", "uncollected", "invalid_actions", "solve_time_s", "routes"}
 
 
 def write_instances(path, n_devices=(6, 7), n_uavs=2):
@@ -36,7 +36,26 @@ def checkpoint(tmp_path):
 def test_solve_offers_every_classical_solver():
     from armait.solve import PLANNERS
 
-    assert set(PLANNERS) == {"learned", *SOLVERS}
+    assert set(PLANNERS) == {"learned", *SOLVERS, "pyvrp-warm", "learned+pyvrp"}
+
+
+def test_solve_routes_replay_to_the_reported_energy(tmp_path, checkpoint):
+    items = write_instances(tmp_path / "in.json")
+    out = tmp_path / "out.json"
+    planners = "learned,learned+pyvrp,pyvrp-warm,savings"
+    argv = ["solve", "--instances", str(tmp_path / "in.json"), "--planners", planners, "--checkpoint", str(checkpoint)]
+    assert main([*argv, "--time-limit", "0.3", "--search", "greedy", "--json", str(out)]) == 0
+    for item, row in zip(items, json.loads(out.read_text())["results"], strict=True):
+        env = UavDataCollectionEnv(n_devices=len(item["data_mb"]), n_uavs=2)
+        instance = {key: np.asarray(item[key]) for key in ("depot_xy", "devices_xy", "data_mb")}
+        for name in planners.split(","):
+            routes = row[name]["routes"]
+            assert sorted(device for route in routes for device in route) == list(range(len(item["data_mb"])))
+            info = env.replay_routes(routes, instance=instance)
+            assert info["energy_wh"] == pytest.approx(row[name]["energy_wh"], rel=1e-12)
+        # the warm starts never end above the plan they start from
+        assert row["pyvrp-warm"]["energy_wh"] <= row["savings"]["energy_wh"] + 1e-9
+        assert row["learned+pyvrp"]["energy_wh"] <= row["learned"]["energy_wh"] + 1e-9
 
 
 def test_solve_distance_bias_replaces_the_checkpoints_prior(tmp_path, checkpoint):

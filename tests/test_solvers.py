@@ -159,3 +159,34 @@ def test_savings_splits_the_tours_the_storage_needs():
     assert info["uncollected"] == 0 and info["invalid_actions"] == 0
     assert len(served) >= tours_needed(instance, env) >= 2
     assert all(instance["data_mb"][route].sum() <= 12.0 for route in served)
+
+
+def test_warm_start_keeps_its_budget_and_never_worsens_its_start():
+    import time
+
+    from envs.solvers import SavingsSolver, WarmStartPyVrp, plan_cost_j, warm_pyvrp
+
+    env = UavDataCollectionEnv(n_devices=60, n_uavs=4)
+    instance = env.sample_instance(seed=5)
+    start = time.perf_counter()
+    solver = warm_pyvrp(0.5)
+    routes = solver.solve(instance, env, seed=0)
+    assert time.perf_counter() - start < 30  # a bound on a hang, not a timing check: the budget is 0.5 s
+    assert set(solver.last_split_s) == {"construction_s", "pyvrp_s"}
+    starts = [plan_cost_j(env, instance, s.solve(instance, env, seed=0)) for s in solver.starters]
+    assert plan_cost_j(env, instance, routes) <= min(starts)
+    with pytest.raises(ValueError, match="time_limit_s"):
+        WarmStartPyVrp([SavingsSolver()], float("inf"))
+    with pytest.raises(ValueError, match="starters"):
+        WarmStartPyVrp([], 1.0)
+
+
+def test_a_warm_search_starts_from_the_given_plan():
+    """PyVRP stopped before its first iteration returns its initial solution: the given plan, not a random one."""
+    from envs.solvers import PyVrpSolver, SavingsSolver
+
+    env = UavDataCollectionEnv(n_devices=30, n_uavs=4)
+    instance = env.sample_instance(seed=2)
+    start = SavingsSolver().solve(instance, env, seed=0)
+    searched = PyVrpSolver().search(instance, env, lambda cost: True, seed=0, initial_routes=start)
+    assert sorted(map(sorted, searched)) == sorted(map(sorted, (route for route in start if route)))
