@@ -190,6 +190,9 @@ class LearnedPlanner(RouteSolver):
         self.polish = polish
         self.last_search_time_s: float | None = None
         self._policies: dict[int, Any] = {self.max_devices: policy}
+        #: the planner whose policy builds the tours of a decomposed instance's sweep sectors (``None``: this one's),
+        #: one trained on sector instances (``layout="sectors"``, recipe ``dcsec-l6``)
+        self.sector_planner: LearnedPlanner | None = None
 
     def policy_for(self, slots: int) -> Any:
         """The policy with room for ``slots`` devices: the trained one when it has at most twice that many token
@@ -217,6 +220,8 @@ class LearnedPlanner(RouteSolver):
         """
         for policy in self._policies.values():
             policy.to(device)
+        if self.sector_planner is not None:
+            self.sector_planner.to(device)
         return self
 
     def decomposition(
@@ -243,7 +248,8 @@ class LearnedPlanner(RouteSolver):
             order = np.argsort(np.linalg.norm(part["devices_xy"] - part["depot_xy"], axis=1), kind="stable")
             starts = min(self.n_starts, len(order)) if len(parts) == 1 else 1
             plan.extend(candidates(self.search, self.n_samples, starts, order, part=k))
-        policy = self.policy_for(decomposition.largest)
+        sectors = len(parts) > 1 and self.sector_planner is not None
+        policy = (self.sector_planner if sectors else self).policy_for(decomposition.largest)
         slots = int(policy.observation_space["nodes"].shape[0])
         kwargs = dict(env.config, n_devices=slots, max_devices=slots, n_uavs=decomposition.fleet)
         built = build_plans(policy, kwargs, parts, plan, seed=seed)

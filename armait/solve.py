@@ -179,6 +179,7 @@ def make_planners(names: list[str], args: argparse.Namespace, max_n: int) -> dic
                 polish=name.endswith(POLISH_SUFFIX) or base_name(name) == "learned+pyvrp",
                 distance_bias=args.distance_bias,
                 device=args.device,
+                sectors=args.sector_checkpoint,
             )
             if base_name(name) == "learned+pyvrp":  # the anytime planner: PyVRP from the learned plan, T in all
                 planners[name] = WarmStartPyVrp([planners[name]], args.time_limit, name="learned+pyvrp")
@@ -207,6 +208,8 @@ def solve_instances(args: argparse.Namespace) -> int:
             f"--planners must be a comma-separated subset of {list(PLANNERS)}, each optionally with the suffix "
             f"{POLISH_SUFFIX!r}, got {args.planners!r}"
         )
+    if args.sector_checkpoint is not None and not any(base_name(n) in ("learned", "learned+pyvrp") for n in names):
+        raise InputError("--sector-checkpoint serves the learned planners; --planners names none")
     instances = read_instances(Path(args.instances))
     envs = [make_env(instance, f"instances[{k}]") for k, instance in enumerate(instances)]
     out = Path(args.json)
@@ -304,6 +307,8 @@ def run_solve(args: argparse.Namespace) -> int:
             except ValueError as error:
                 raise InputError(str(error)) from error
         if args.scenario == "mec":
+            if args.sector_checkpoint is not None:
+                raise InputError("--sector-checkpoint is for data collection; --scenario mec plans no sectors")
             if args.instances is not None:
                 raise InputError("--scenario mec draws its instances from --seeds; --instances is for data collection")
             from armait.solve_mec import solve_mec
@@ -364,6 +369,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--checkpoint",
         default=None,
         help="learned (or, with --scenario mec, continuous) planner checkpoint (.pt); default: the shipped one",
+    )
+    solve.add_argument(
+        "--sector-checkpoint",
+        default=None,
+        help="a checkpoint trained on sweep sectors (recipe dcsec-l6) whose policy builds the sectors' tours of "
+        "instances above the learned planner's trained N; default: the learned planner's own policy",
     )
     solve.add_argument(
         "--distance-bias",

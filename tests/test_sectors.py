@@ -54,3 +54,28 @@ def test_sector_layout_in_the_env_and_its_batched_twin() -> None:
         UavDataCollectionEnv(layout="wedges")
     with pytest.raises(ValueError, match="raise max_devices"):
         UavDataCollectionEnv(n_devices=20, n_uavs=1, layout="sectors").sample_instance(0)
+
+
+def test_a_sector_checkpoint_builds_the_tours_of_a_decomposed_instance(tmp_path) -> None:
+    from armait.checkpoints import load_planner
+    from armait.planner import LearnedPlanner, make_policy
+    from armait.recipes import CPU_POLICY
+
+    tiny = {**CPU_POLICY, "d_model": 32, "n_heads": 4, "n_layers": 1}
+    whole_kwargs, sector_kwargs = {"n_devices": 16, "n_uavs": 4}, {"n_devices": 32, "n_uavs": 1, "layout": "sectors"}
+    whole = LearnedPlanner(make_policy(whole_kwargs, tiny), whole_kwargs, metadata={"policy_kwargs": tiny})
+    nearest = {**tiny, "distance_bias": 1000.0}  # the prior decides every step: nearest-neighbour tours
+    sector = LearnedPlanner(make_policy(sector_kwargs, nearest), sector_kwargs, metadata={"policy_kwargs": nearest})
+    whole_path, sector_path = whole.save(tmp_path / "whole.pt"), sector.save(tmp_path / "sector.pt")
+    env = UavDataCollectionEnv(n_devices=60, n_uavs=8, data_mb_low=4.0, data_mb_high=6.0)  # sectors of ~25 devices
+    instance = env.sample_instance(seed=4)
+    plain = load_planner(whole_path, "greedy", n_devices=60)
+    paired = load_planner(whole_path, "greedy", n_devices=60, sectors=sector_path)
+    assert len(paired.decomposition(instance, env).parts) > 1 and paired.metadata["sector_checkpoint"] == "sector.pt"
+    # the sector policy's plan: nearest neighbour inside each of the same sectors, whatever the whole policy does
+    reference = load_planner(whole_path, "greedy", n_devices=60, distance_bias=1000.0)
+    assert paired.solve(instance, env, seed=0) == reference.solve(instance, env, seed=0)
+    assert plain.solve(instance, env, seed=0) != paired.solve(instance, env, seed=0)
+    small = env.sample_instance(seed=4)
+    small = {key: value[:10] if key != "depot_xy" else value for key, value in small.items()}
+    assert paired.solve(small, env, seed=0) == plain.solve(small, env, seed=0)  # whole instances: its own policy

@@ -148,6 +148,10 @@ def test_solve_names_the_checkpoint_limit_and_other_bad_arguments(tmp_path, caps
     argv = ["solve", "--instances", str(tmp_path / "big.json"), "--planners", "greedy4", "--json", str(tmp_path)]
     assert main(argv) == 2
     assert "is a folder" in capsys.readouterr().err
+    argv = ["solve", "--instances", str(tmp_path / "big.json"), "--planners", "greedy4,pyvrp-warm"]
+    assert main([*argv, "--sector-checkpoint", str(checkpoint), "--json", str(tmp_path / "s.json")]) == 2
+    assert "--sector-checkpoint serves the learned planners" in capsys.readouterr().err  # before: silently ignored
+    assert not (tmp_path / "s.json").exists()
 
 
 def test_train_planner_resumes_and_refuses_another_configuration(tmp_path, capsys):

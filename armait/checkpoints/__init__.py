@@ -162,6 +162,7 @@ def load_planner(
     serve: int | None = None,
     distance_bias: float | None = None,
     device: str = "cpu",
+    sectors: str | Path | None = None,
 ) -> LearnedPlanner:
     """Load a checkpoint with a search preset of :data:`SEARCH_PRESETS`.
 
@@ -176,6 +177,8 @@ def load_planner(
         was trained on
     :param distance_bias: alpha of the pointer's distance prior instead of the file's own (``None``: the file's)
     :param device: the torch device the planner runs on (:func:`armait.devices.resolve_device`)
+    :param sectors: a checkpoint whose policy builds the tours of the sweep sectors (one trained on sector instances);
+        ``None``: this checkpoint's policy builds them too (a sector checkpoint keeps its own distance prior)
     :raises ValueError: when a shipped checkpoint fails its SHA-256 check, or the file is not a planner checkpoint
     """
     search_preset(search, 1)  # a bad name fails before the file is read
@@ -205,4 +208,11 @@ def load_planner(
         source=str(path),
     ).to(device)
     planner.metadata["checkpoint"] = path.name
+    if sectors is not None:
+        sector_path = Path(sectors)
+        sector_payload = read_checkpoint(sector_path)
+        planner.sector_planner = LearnedPlanner.from_payload(sector_payload, "greedy", source=str(sector_path)).to(
+            device
+        )
+        planner.metadata["sector_checkpoint"] = sector_path.name
     return planner
