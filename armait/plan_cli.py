@@ -3,6 +3,8 @@ ingest``: (re)build the knowledge base the planner retrieves from.
 
 Exit status: 0 on success; 2 on bad input (an empty, garbage or overlong mission, a value out of range, missing
 critical parameters under ``--non-interactive``, an output folder that would be overwritten without ``--force``);
+the refusal of missing parameters gives the words that state each in the mission, the ``--set`` options, and
+``--paper-defaults``, which takes the paper's value for each one the mission does not state and records it;
 1 when planning itself fails (no spec passed verification, the Qdrant folder is locked by another process). The
 three files are written into a temporary folder next to DIR and moved into place only when all three are complete.
 """
@@ -33,7 +35,7 @@ OUTPUT_FILES = ("spec.yaml", "hyperparams.yml", "trace.json")
 MAX_ATTEMPTS = 3
 
 
-def _parse_sets(items: list[str]) -> dict[str, Any]:
+def parse_sets(items: list[str]) -> dict[str, Any]:
     """``--set NAME=VALUE`` items as a mapping, each count checked against its bound (:data:`rag.spec.COUNT_BOUNDS`).
 
     :raises ValueError: naming the item on a malformed one, a non-number, or a count above its bound.
@@ -90,7 +92,8 @@ def check_qdrant_path(path: str | os.PathLike | None) -> None:
 def prompt_user(questions: list[Question]) -> dict[str, str]:
     """Ask each question on the terminal until the answer parses (at most three tries each).
 
-    :raises MissionError: when a question gets no valid answer or input ends.
+    :raises MissingParameters: when input ends, with every question (a new run has to answer them all).
+    :raises MissionError: when a question gets no valid answer.
     """
     answers = {}
     print("The mission needs more information (Algorithm 1, task clarification):", file=sys.stderr)
@@ -99,7 +102,9 @@ def prompt_user(questions: list[Question]) -> dict[str, str]:
             try:
                 raw = input(f"{question.name} - {question.prompt}\n> ")
             except EOFError:
-                raise MissionError(f"no answer for {question.name}: input ended") from None
+                from rag.agent import MissingParameters
+
+                raise MissingParameters(questions, reason=f"input ended before {question.name} was answered") from None
             try:
                 question.parse(raw)
             except ValueError as error:
@@ -110,6 +115,59 @@ def prompt_user(questions: list[Question]) -> dict[str, str]:
         else:
             raise MissionError(f"no valid value for {question.name} after {MAX_ATTEMPTS} tries")
     return answers
+
+
+def missing_message(questions: list[Question], why: str) -> str:
+    """The refusal of parameters nobody could be asked for, with each way forward: the words that state the missing
+    ones in the mission, the ``--set`` options, and ``--paper-defaults`` for those the paper gives a value.
+
+    :param questions: the unanswered questions (:attr:`rag.agent.MissingParameters.questions`).
+    :param why: why nobody answered them, e.g. ``"--non-interactive"``.
+    :return: the message, one line per question and per way forward.
+    """
+    missing = [question for question in questions if question.default is not None]
+    unclear = [question.name for question in questions if question.default is None]
+    head = [f"missing critical parameter(s) {[question.name for question in missing]}"] if missing else []
+    head += [f"unclear or not stated: {unclear}"] if unclear else []
+    lines = [f"{'; '.join(head)} ({why}):", *(f"  {question.name}: {question.prompt}" for question in questions)]
+    words = list(dict.fromkeys(question.words for question in questions if question.words))
+    if words:
+        lines.append("add to the mission: " + ", ".join(f'"{text}"' for text in words))
+    sets = " ".join(f"--set {question.name}=VALUE" for question in questions)
+    lines.append(f"{'or ' if words else ''}supply them with {sets}")
+    if missing:
+        values = ", ".join(f"{question.name}={question.default:g}" for question in missing)
+        which = "" if not unclear else " for the missing ones"
+        lines.append(f"or pass --paper-defaults to take the paper's values{which} ({values})")
+    return "\n".join(lines)
+
+
+def plan_with_kb(
+    mission: str,
+    *,
+    qdrant_path: str | os.PathLike | None = None,
+    qdrant_url: str | None = None,
+    collection: str | None = None,
+    **planning: Any,
+) -> Any:
+    """Plan ``mission`` over the knowledge base, ingested first so that it is current: the planning step of
+    ``armait plan`` and, given more than the mission, of ``armait run``.
+
+    :param mission: the mission text.
+    :param qdrant_path: the local Qdrant folder (default: the user cache dir).
+    :param qdrant_url: a Qdrant server instead of local mode.
+    :param collection: the collection name (default: the knowledge base's).
+    :param planning: :func:`rag.agent.plan_mission`'s keyword arguments (``overrides``, ``ask``, ``llm``,
+        ``max_rounds``, ``paper_defaults``).
+    :return: the :class:`rag.agent.PlanResult`.
+    """
+    from rag.agent import plan_mission
+    from rag.knowledge_base import KnowledgeBase
+
+    store = {"collection": collection} if collection else {}
+    with KnowledgeBase(path=qdrant_path, url=qdrant_url, **store) as kb:
+        kb.ingest()
+        return plan_mission(mission, kb, **planning)
 
 
 def _check_output(output: str, force: bool) -> Path:
@@ -201,7 +259,9 @@ def run_plan(args: argparse.Namespace) -> int:
         validate_mission(mission)
         if not 1 <= args.max_rounds <= 10:
             raise ValueError(f"--max-rounds must be in [1, 10], got {args.max_rounds}")
-        overrides = _parse_sets(args.set or [])
+        if not (args.llm_timeout > 0 and math.isfinite(args.llm_timeout)):
+            raise ValueError(f"--llm-timeout must be a finite number of seconds > 0, got {args.llm_timeout}")
+        overrides = parse_sets(args.set or [])
         _check_store(args.qdrant_url, args.collection)
         check_qdrant_path(args.qdrant_path)
         output = _check_output(args.output, args.force)
@@ -210,24 +270,22 @@ def run_plan(args: argparse.Namespace) -> int:
         llm = LLMConfig.from_env(args.llm_url, args.llm_model, timeout_s=args.llm_timeout, seed=args.seed)
     except ValueError as error:
         return _fail(2, str(error))
-    from rag.agent import MissingParameters, PlanningError, plan_mission
-    from rag.knowledge_base import KnowledgeBase
+    from rag.agent import MissingParameters, PlanningError
 
     try:
-        with KnowledgeBase(path=args.qdrant_path, url=args.qdrant_url, collection=args.collection) as kb:
-            kb.ingest()
-            result = plan_mission(
-                mission,
-                kb,
-                overrides=overrides,
-                llm=llm,
-                max_rounds=args.max_rounds,
-                ask=None if args.non_interactive else prompt_user,
-            )
+        result = plan_with_kb(
+            mission,
+            qdrant_path=args.qdrant_path,
+            qdrant_url=args.qdrant_url,
+            collection=args.collection,
+            overrides=overrides,
+            llm=llm,
+            max_rounds=args.max_rounds,
+            ask=None if args.non_interactive else prompt_user,
+            paper_defaults=args.paper_defaults,
+        )
     except MissingParameters as error:
-        listing = "\n".join(f"  {q.name}: {q.prompt}" for q in error.questions)
-        names = " ".join(f"--set {q.name}=VALUE" for q in error.questions)
-        return _fail(2, f"missing or unclear parameters (--non-interactive):\n{listing}\nsupply them with {names}")
+        return _fail(2, missing_message(error.questions, error.reason or "--non-interactive"))
     except MissionError as error:
         return _fail(2, str(error))
     except PlanningError as error:
@@ -285,6 +343,19 @@ def _is_qdrant_error(error: BaseException) -> bool:
     return module.startswith(("qdrant_client", "httpx", "httpcore", "grpc")) or isinstance(error, ConnectionError)
 
 
+def add_paper_defaults_argument(parser: argparse.ArgumentParser) -> None:
+    """Add ``--paper-defaults`` (``armait plan`` and ``armait run``).
+
+    :param parser: the subcommand's parser.
+    """
+    parser.add_argument(
+        "--paper-defaults",
+        action="store_true",
+        help="give each critical parameter the mission does not state the paper's value instead of asking for it; "
+        "spec.yaml (paper_defaults), trace.json and a note list the values taken",
+    )
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``plan`` and ``ingest`` subcommands to an ``argparse`` subparsers object.
 
@@ -312,6 +383,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="NAME=VALUE",
         help="an env parameter (or scenario/objective) not stated in the mission; repeatable",
     )
+    add_paper_defaults_argument(parser)
     parser.add_argument(
         "--force",
         action="store_true",
@@ -322,7 +394,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--collection", default="armait_knowledge", help="Qdrant collection name")
     parser.add_argument("--llm-url", default=None, help="OpenAI-compatible base URL (or ARMAIT_LLM_URL)")
     parser.add_argument("--llm-model", default=None, help="model name at that endpoint (or ARMAIT_LLM_MODEL)")
-    parser.add_argument("--llm-timeout", type=float, default=60.0, help="seconds per LLM request")
+    parser.add_argument(
+        "--llm-timeout",
+        type=float,
+        default=60.0,
+        help="deadline in seconds of each LLM request as a whole, from sending it to the reply's last byte; past it "
+        "the offline planner takes over (default: 60)",
+    )
     parser.add_argument("--max-rounds", type=int, default=3, help="rounds of rewrite, retrieve, generate, verify")
     parser.add_argument(
         "--seed", type=int, default=0, help="sampling seed sent to the LLM (the planner is deterministic)"

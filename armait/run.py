@@ -1,6 +1,9 @@
 """``armait run "<mission>" --out DIR``: the main job in one command, ending in a report a person reads.
 
 1. **Plan**: the offline agentic planner turns the mission into ``DIR/plan/{spec.yaml,hyperparams.yml,trace.json}``.
+   What the mission leaves out is asked for on a terminal, as ``armait plan`` asks; ``--set NAME=VALUE`` supplies
+   it, and ``--paper-defaults`` takes the paper's value for each critical parameter the mission does not state.
+   Off a terminal, a mission missing any is refused (exit 2) with the words that would state each in the mission.
 2. **Learned planner**: the shipped checkpoint that serves the spec, with its inference search; with ``--train`` or
    ``--timesteps``, or when no checkpoint serves the mission (every MEC mission), T-GRPO + MAIT is trained through
    rl-zoo on the planned YAML (``DIR/logs/``), with a progress bar.
@@ -184,6 +187,12 @@ def validate_args(args: argparse.Namespace) -> None:
         raise RunError(f"--instances must be >= 1, got {args.instances}")
     if not args.time_limit > 0:
         raise RunError(f"--time-limit must be > 0, got {args.time_limit}")
+    from armait.plan_cli import parse_sets
+
+    try:
+        args.overrides = parse_sets(getattr(args, "set", None) or [])
+    except ValueError as error:
+        raise RunError(str(error)) from error
 
 
 class PathRecorder(gym.Wrapper):
@@ -344,6 +353,10 @@ def build_blocks(
 
     blocks = [Block("p", summary), Block("h2", "Plan")]
     blocks.append(Block("p", f"Mission: {spec.get('mission', args.mission)}"))
+    from armait.plan_cli import mission_notes
+
+    for note in mission_notes(trace):  # what was read otherwise than written, or taken by --paper-defaults
+        blocks.append(Block("p", f"Note: {note}"))
     sizes = [["setting", "value"], ["env", str(spec.get("env_id"))], ["scenario", str(spec.get("scenario"))]]
     sizes += [[str(key), str(value)] for key, value in spec.get("env_kwargs", {}).items()]
     blocks.append(Block("table", rows=sizes))
@@ -448,13 +461,54 @@ def execute(args: argparse.Namespace) -> int:
     return 0
 
 
+def _on_terminal() -> bool:
+    """Whether someone can be asked: stdin is a terminal."""
+    try:
+        return sys.stdin is not None and sys.stdin.isatty()
+    except (ValueError, OSError):  # a closed or detached stdin
+        return False
+
+
+def plan_step(args: argparse.Namespace, mission: str, folder: Path) -> tuple[Any, Path, list[str]]:
+    """Step 1: plan ``mission`` into ``folder``. On a terminal the planner asks for what the mission leaves out or
+    states unclearly (``armait plan``'s clarification, :func:`armait.plan_cli.prompt_user`); ``--set`` and
+    ``--paper-defaults`` supply it otherwise.
+
+    :param args: the run's options (``overrides``, the parsed ``--set``; ``paper_defaults``; ``qdrant_path``).
+    :param mission: the validated mission.
+    :param folder: where spec.yaml, hyperparams.yml and trace.json go.
+    :return: the spec, the path of the hyperparameter file and the reader's notes.
+    :raises MissingParameters: when parameters are missing or unclear and nobody can be asked.
+    """
+    from armait import pipeline
+    from armait.plan_cli import (
+        check_qdrant_path,
+        mission_notes,
+        plan_with_kb,
+        prompt_user,
+        render_outputs,
+        write_outputs,
+    )
+
+    ask = prompt_user if _on_terminal() else None
+    overrides, paper_defaults = getattr(args, "overrides", {}), getattr(args, "paper_defaults", False)
+    if ask is None and not overrides and not paper_defaults:
+        return pipeline.plan(mission, folder, args.qdrant_path)  # the mission alone: armait demo's plan step
+    check_qdrant_path(args.qdrant_path)
+    result = plan_with_kb(
+        mission, qdrant_path=args.qdrant_path, overrides=overrides, ask=ask, paper_defaults=paper_defaults
+    )
+    write_outputs(folder, render_outputs(result))
+    return result.spec, folder / "hyperparams.yml", mission_notes(result.trace)
+
+
 def write_run(args: argparse.Namespace, mission: str, folder: RunFolder) -> None:
     """Plan, get the learned planner, compare and write the report, all into ``folder.work``."""
     from armait.evaluation import plan_record
     from armait.outputs import write_json, write_tables
-    from armait.pipeline import plan
+    from armait.plan_cli import missing_message
     from armait.report import markdown_table, write_report
-    from rag.agent import PlanningError
+    from rag.agent import MissingParameters, PlanningError
     from rag.mission import MissionError
 
     out, work = folder.out, folder.work
@@ -462,7 +516,10 @@ def write_run(args: argparse.Namespace, mission: str, folder: RunFolder) -> None
     log(f"armait run: {mission}")
     log("[1/4] plan: the offline agentic planner reads the mission")
     try:
-        spec, hyperparams, notes = plan(mission, work / "plan", args.qdrant_path)
+        spec, hyperparams, notes = plan_step(args, mission, work / "plan")
+    except MissingParameters as error:
+        why = error.reason or "stdin is not a terminal, so nobody can be asked"
+        raise RunError(missing_message(error.questions, why)) from error
     except (MissionError, PlanningError, ValueError) as error:
         raise RunError(str(error)) from error
     log.open(work / "run.log")
@@ -501,6 +558,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``armait run``."""
     from armait.devices import add_device_argument
     from armait.pipeline import DEFAULT_MISSION
+    from armait.plan_cli import add_paper_defaults_argument
 
     run = subparsers.add_parser(
         "run",
@@ -528,5 +586,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     run.add_argument("--time-limit", type=float, default=2.0, help="PyVRP search seconds per instance")
     run.add_argument("--threads", type=int, default=-1, help="torch threads while training (-1: torch default)")
     run.add_argument("--qdrant-path", default=None, help="knowledge-base folder (default: the user cache dir)")
+    run.add_argument(
+        "--set",
+        action="append",
+        metavar="NAME=VALUE",
+        help="an env parameter (or scenario/objective) the mission does not state, as in armait plan; repeatable",
+    )
+    add_paper_defaults_argument(run)
     add_device_argument(run)
     run.set_defaults(handler=run_command)

@@ -41,12 +41,12 @@ POLISH_SUFFIX = "+ls"
 INSTANCE_KEYS = ("depot_xy", "devices_xy", "data_mb")
 OPTIONAL_KEYS = ("n_uavs", "storage_mb", "battery_mah", "area_m")
 #: Devices per instance the command accepts (the env's arrays and PyVRP's matrix are allocated for N).
-MAX_DEVICES = 5000
+MAX_DEVICES = 10_000
 #: UAVs per instance the command accepts.
-MAX_UAVS = 64
+MAX_UAVS = 100
 
 
-#: Bytes an ``--instances`` file may hold: about 100 instances of :data:`MAX_DEVICES` devices or 10,000 of 50. Read
+#: Bytes an ``--instances`` file may hold: about 50 instances of :data:`MAX_DEVICES` devices or 10,000 of 50. Read
 #: as JSON, a file takes about 20 times its size in memory, so the bound keeps that under 1 GB (docs/limits.md).
 MAX_INSTANCES_BYTES = 32 * 2**20
 #: Instances an ``--instances`` file may list (each gets its own env and one plan per planner).

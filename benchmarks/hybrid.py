@@ -3,12 +3,15 @@
     python benchmarks/hybrid.py --run attention-only=runs/hyb-dc50-a1.0/planner.pt \\
         --run mait-0.67=runs/hyb-dc50-a0.67/planner.pt --run mait-0.33=runs/hyb-dc50-a0.33/planner.pt
 
-Each run is a planner checkpoint (``armait train-planner`` writes ``planner.pt``); docs/scale.md gives the training
-commands. Per N (500, 1,000, 2,000 with M = 4, 10, 20; held-out seeds from 2^31 + 1000, the instances of
+Each run is a planner checkpoint (``armait train-planner`` writes ``planner.pt``), optionally with a sector checkpoint
+(``NAME=PLANNER.pt,SECTORS.pt``); docs/scale.md gives the training commands. Per N (200, 500, 1,000, 2,000 with
+M = 4, 4, 10, 20; held-out seeds from 2^31 + 1000, the instances of
 benchmarks/scale.py) and run it measures:
 
-- quality: the mean energy of greedy decoding and of the augment search (sectors of one tour each, as the shipped
-  planners plan these sizes), and its gap to PyVRP's longest run in results/scale.json where that file has it;
+- quality: the mean energy of greedy decoding, of the augment search and of greedy decoding polished by local search
+  (sectors of one tour each above the trained N, as the shipped planners plan these sizes; a run given a sector
+  checkpoint plans the sectors' tours with that), and its gap to PyVRP's longest run in results/scale.json where that
+  file has the instances, else to PyVRP 30 s;
 - plan time per instance (greedy, augment);
 - encoder time alone: one forward pass of the encoder over a whole instance of N devices (the encoder's cost grows
   quadratically with N in attention layers and linearly in Mamba ones), and over one sector (about 170 devices);
@@ -40,7 +43,9 @@ from armait.outputs import write_json
 from envs.data_collection import UavDataCollectionEnv
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
-FLEETS = {500: 4, 1000: 10, 2000: 20}
+FLEETS = {200: 4, 500: 4, 1000: 10, 2000: 20}
+#: PyVRP seconds of the references the sizes without one in results/scale.json get (cached in benchmarks/results).
+REFERENCE_S = 30.0
 SECTOR = 170
 
 #: Run in a fresh process: the resident memory before one whole-instance encoding, and its peak during it (Linux:
@@ -107,36 +112,47 @@ def training_speed(ratios: list[float], repeats: int) -> dict[str, float]:
     return {f"{ratio:g}": statistics.median(values) for ratio, values in speeds.items()}
 
 
-def reference_wh(n: int) -> list[float] | None:
-    """PyVRP's longest-run energies per held-out instance of size ``n`` from results/scale.json, if it has them."""
+def reference_wh(n: int, count: int) -> tuple[str, list[float]]:
+    """The reference of size ``n``: PyVRP's longest-run energies per held-out instance from results/scale.json where it
+    has ``count`` of them, else PyVRP :data:`REFERENCE_S` s (M = 4, computed once and cached)."""
+    from armait.evaluation import pyvrp_references
+
     path = RESULTS / "scale.json"
-    if not path.is_file():
-        return None
-    state = json.loads(path.read_text())
-    name = f"pyvrp@{max(state['config']['ladder']):g}s"
-    runs = state["runs"].get(str(n), [])
-    values = [run[name]["energy_wh"] for run in runs if name in run]
-    return values or None
+    if path.is_file():
+        state = json.loads(path.read_text())
+        name = f"pyvrp@{max(state['config']['ladder']):g}s"
+        values = [run[name]["energy_wh"] for run in state["runs"].get(str(n), []) if name in run]
+        if len(values) >= count:
+            return name.replace("pyvrp@", "PyVRP "), values[:count]
+    cached = pyvrp_references(n, count, REFERENCE_S, Path(__file__).resolve().parent / "results")
+    return f"PyVRP {REFERENCE_S:g}s", [figures["energy_wh"] for figures in cached]
 
 
-def measure(name: str, path: Path, n: int, count: int) -> dict[str, Any]:
+#: (search, polish) of each quality column: greedy decoding (the paper's inference), the augment search, and greedy
+#: decoding polished by local search.
+SEARCHES = (("greedy", False), ("augment", False), ("greedy", True))
+
+
+def measure(name: str, path: Path, n: int, count: int, sectors: Path | None = None) -> dict[str, Any]:
+    """One run's row at size ``n``: quality, plan time, encoder time and memory.
+
+    :param sectors: a sector checkpoint building the sectors' tours (``load_planner(sectors=)``), if any
+    """
     from armait.checkpoints import load_planner
 
     env = UavDataCollectionEnv(n_devices=n, n_uavs=FLEETS[n])
     instances = held_out_instances(env, count)
-    reference = reference_wh(n)
     row: dict[str, Any] = {"run": name, "n": n, "m": FLEETS[n], "instances": count}
-    for search in ("greedy", "augment"):
-        planner = load_planner(path, search, n_devices=n)
+    row["reference"], reference = reference_wh(n, count)
+    for search, polish in SEARCHES:
+        label = search + ("+ls" if polish else "")
+        planner = load_planner(path, search, n_devices=n, polish=polish, sectors=sectors)
         infos = [planner.evaluate(env, instance, seed=0) for instance in instances]
         energies = [info["energy_wh"] for info in infos]
-        row[f"{search}_wh"] = statistics.mean(energies)
-        row[f"{search}_time_s"] = statistics.mean(info["solve_time_s"] for info in infos)
-        row[f"{search}_uncollected"] = sum(info["uncollected"] for info in infos)
-        if reference is not None and len(reference) >= count:
-            row[f"{search}_gap_pct"] = statistics.mean(
-                100 * (e / r - 1) for e, r in zip(energies, reference[:count], strict=True)
-            )
+        row[f"{label}_wh"] = statistics.mean(energies)
+        row[f"{label}_time_s"] = statistics.mean(info["solve_time_s"] for info in infos)
+        row[f"{label}_uncollected"] = sum(info["uncollected"] for info in infos)
+        row[f"{label}_gap_pct"] = statistics.mean(100 * (e / r - 1) for e, r in zip(energies, reference, strict=True))
     planner = load_planner(path, "greedy")
     row["encoder_whole_s"] = encoder_seconds(planner, n)
     row["encoder_sector_s"] = encoder_seconds(planner, SECTOR)
@@ -152,25 +168,31 @@ def measure(name: str, path: Path, n: int, count: int) -> dict[str, Any]:
 
 def markdown(rows: list[dict[str, Any]]) -> str:
     lines = [
-        "| N | M | run | greedy gap (%) | augment gap (%) | greedy (Wh) | augment (Wh) "
-        "| plan time greedy / augment (s) | encoder, whole instance (s) | encoder, one sector (s) "
+        "| N | M | run | reference | greedy gap (%) | augment gap (%) | greedy+ls gap (%) "
+        "| plan time greedy / augment / greedy+ls (s) | encoder, whole instance (s) | encoder, one sector (s) "
         "| encoder peak memory, whole (MB) |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
-        gap = {key: f"{row[key]:+.2f}" if key in row else "-" for key in ("greedy_gap_pct", "augment_gap_pct")}
+        gaps = " | ".join(f"{row[f'{label}_gap_pct']:+.2f}" for label in ("greedy", "augment", "greedy+ls"))
+        times = " / ".join(f"{row[f'{label}_time_s']:.2f}" for label in ("greedy", "augment", "greedy+ls"))
         peak = "-" if row["encoder_whole_peak_mb"] is None else f"{row['encoder_whole_peak_mb']:.0f}"
         lines.append(
-            f"| {row['n']} | {row['m']} | {row['run']} | {gap['greedy_gap_pct']} | {gap['augment_gap_pct']} | "
-            f"{row['greedy_wh']:.2f} | {row['augment_wh']:.2f} | {row['greedy_time_s']:.2f} / "
-            f"{row['augment_time_s']:.2f} | {row['encoder_whole_s']:.3f} | {row['encoder_sector_s']:.4f} | {peak} |"
+            f"| {row['n']} | {row['m']} | {row['run']} | {row['reference']} | {gaps} | {times} | "
+            f"{row['encoder_whole_s']:.3f} | {row['encoder_sector_s']:.4f} | {peak} |"
         )
     return "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--run", action="append", default=[], metavar="NAME=PLANNER.pt")
+    parser.add_argument(
+        "--run",
+        action="append",
+        default=[],
+        metavar="NAME=PLANNER.pt[,SECTORS.pt]",
+        help="a planner checkpoint, optionally with a sector checkpoint building the tours of its sectors",
+    )
     parser.add_argument("--train-speed", type=float, nargs="+", metavar="RATIO", help="measure training throughput")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--sizes", type=int, nargs="+", default=sorted(FLEETS), choices=sorted(FLEETS))
@@ -185,20 +207,20 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not args.run:
         parser.error("give --run NAME=PLANNER.pt (one or more) or --train-speed")
-    runs = {}
+    runs: dict[str, tuple[Path, Path | None]] = {}
     for item in args.run:
-        name, sep, path = item.partition("=")
-        if not sep or not Path(path).is_file():
-            parser.error(f"--run expects NAME=PLANNER.pt with an existing file, got {item!r}")
-        runs[name] = Path(path)
+        name, sep, paths = item.partition("=")
+        files = [Path(path) for path in paths.split(",")]
+        if not sep or len(files) > 2 or not all(path.is_file() for path in files):
+            parser.error(f"--run expects NAME=PLANNER.pt[,SECTORS.pt] with existing files, got {item!r}")
+        runs[name] = (files[0], files[1] if len(files) == 2 else None)
     rows = []
     for n in args.sizes:
-        for name, path in runs.items():
-            rows.append(measure(name, path, n, args.instances))
+        for name, (path, sectors) in runs.items():
+            rows.append(measure(name, path, n, args.instances, sectors))
             print(json.dumps(rows[-1]), flush=True)
-    args.out.with_suffix(".json").write_text(
-        json.dumps({"runs": {k: str(v) for k, v in runs.items()}, "rows": rows}, indent=1) + "\n"
-    )
+    record = {"runs": {name: [str(p) for p in paths if p is not None] for name, paths in runs.items()}, "rows": rows}
+    write_json(args.out.with_suffix(".json"), record)
     args.out.with_suffix(".md").write_text(markdown(rows))
     print(markdown(rows))
     return 0

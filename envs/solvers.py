@@ -36,6 +36,8 @@ from envs.sectors import sweep_sectors, tours_for_data
 #: PyVRP works in integers: energies in millijoules, data in kilobytes-ish (1e-3 MB) units.
 ENERGY_UNIT_J = 1e-3
 DATA_UNIT_MB = 1e-3
+#: Rows of the flight-energy matrix computed at once by :func:`integer_model`.
+MODEL_ROW_BLOCK = 512
 
 
 def tours_needed(instance: dict[str, np.ndarray], env: UavDataCollectionEnv) -> int:
@@ -70,10 +72,14 @@ def integer_model(instance: dict[str, np.ndarray], env: UavDataCollectionEnv) ->
     """The env's energy model of ``instance`` in integer units."""
     model = env.model
     xy = np.vstack([instance["depot_xy"], instance["devices_xy"]])
-    energy = model.flight_j(np.linalg.norm(xy[:, None, :] - xy[None, :, :], axis=2))
-    energy[0, 1:] += model.climb_j
-    energy[1:, 0] += model.climb_j
-    flight = np.ceil(energy / ENERGY_UNIT_J).astype(np.int64)
+    flight = np.empty((len(xy), len(xy)), dtype=np.int64)
+    # A block of rows at a time: at N = 10,000 the float intermediates of the whole matrix would take 4 GB.
+    for start in range(0, len(xy), MODEL_ROW_BLOCK):
+        rows = np.arange(start, min(start + MODEL_ROW_BLOCK, len(xy)))
+        energy = model.flight_j(np.linalg.norm(xy[rows, None, :] - xy[None, :, :], axis=2))
+        energy[rows == 0, 1:] += model.climb_j  # take-off climb on edges leaving the depot
+        energy[rows != 0, 0] += model.climb_j  # landing descent on edges entering it
+        flight[rows] = np.ceil(energy / ENERGY_UNIT_J)
     np.fill_diagonal(flight, 0)
     return IntegerModel(
         flight=flight,

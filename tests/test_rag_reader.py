@@ -120,8 +120,9 @@ def test_to_number_reads_exponents_exactly():
     assert to_number("10^9") == 1e9  # before: the reader took the 9
     assert to_number("two hundred and fifty") == 250.0
     assert to_number("10k") == 10_000.0
+    assert to_number("1,2") == 1.2  # before: 12 (a decimal comma since issue 39, never the digits run together)
     with pytest.raises(ValueError):
-        to_number("1,2")  # before: 12
+        to_number("1,2,3")
 
 
 def test_the_labelled_missions_are_read_right():

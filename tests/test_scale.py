@@ -112,17 +112,20 @@ MEMORY_PROBE = """
 import json, resource, sys
 from armait.checkpoints import checkpoint_for, load_planner
 from envs.data_collection import UavDataCollectionEnv
-env = UavDataCollectionEnv(n_devices=5000, n_uavs=50)
+n, m = int(sys.argv[1]), int(sys.argv[2])
+env = UavDataCollectionEnv(n_devices=n, n_uavs=m)
 instance = env.sample_instance(seed=2**31 + 9)
-info = load_planner(checkpoint_for(5000), "greedy", n_devices=5000, polish=True).evaluate(env, instance)
+info = load_planner(checkpoint_for(n), "greedy", n_devices=n, polish=True).evaluate(env, instance)
 peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 print(json.dumps({"peak_gb": peak_kb / 2**20, "uncollected": info["uncollected"], "invalid": info["invalid_actions"]}))
 """
 
 
 @pytest.mark.slow
-def test_planning_5000_devices_with_polish_stays_under_4_gb():
-    done = subprocess.run([sys.executable, "-c", MEMORY_PROBE], capture_output=True, text=True, check=True)
+@pytest.mark.parametrize(("n", "m"), [(5000, 50), (10_000, 100)])
+def test_planning_the_largest_instances_with_polish_stays_under_4_gb(n: int, m: int):
+    probe = [sys.executable, "-c", MEMORY_PROBE, str(n), str(m)]
+    done = subprocess.run(probe, capture_output=True, text=True, check=True)
     result = json.loads(done.stdout.strip().splitlines()[-1])
     assert result["uncollected"] == 0 and result["invalid"] == 0
     assert result["peak_gb"] <= 4.0, result

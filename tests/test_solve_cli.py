@@ -221,9 +221,9 @@ def test_symmetric_groups_give_each_member_its_symmetry_and_train(tmp_path):
 @pytest.mark.parametrize(
     ("flag", "value", "message"),
     [
-        ("--n-devices", "100000", "--n-devices must be in [1, 5000], got 100000"),
-        ("--n-devices", "0", "--n-devices must be in [1, 5000], got 0"),
-        ("--n-uavs", "0", "--n-uavs must be in [1, 64], got 0"),
+        ("--n-devices", "100000", "--n-devices must be in [1, 10000], got 100000"),
+        ("--n-devices", "0", "--n-devices must be in [1, 10000], got 0"),
+        ("--n-uavs", "0", "--n-uavs must be in [1, 100], got 0"),
     ],
 )
 def test_random_solve_bounds_its_size_before_allocating(tmp_path, capsys, flag, value, message):

@@ -190,3 +190,18 @@ def test_a_warm_search_starts_from_the_given_plan():
     start = SavingsSolver().solve(instance, env, seed=0)
     searched = PyVrpSolver().search(instance, env, lambda cost: True, seed=0, initial_routes=start)
     assert sorted(map(sorted, searched)) == sorted(map(sorted, (route for route in start if route)))
+
+
+def test_integer_model_in_row_blocks_equals_the_whole_matrix(monkeypatch):
+    import envs.solvers
+
+    env = UavDataCollectionEnv(n_devices=30, n_uavs=4)
+    instance = env.sample_instance(seed=3)
+    model, xy = env.model, np.vstack([instance["depot_xy"], instance["devices_xy"]])
+    expected = np.zeros((31, 31), dtype=np.int64)
+    for i, j in itertools.product(range(31), repeat=2):  # edge by edge: flight, plus the climb at the depot's edges
+        if i != j:
+            energy = float(model.flight_j(math.dist(xy[i], xy[j]))) + model.climb_j * ((i == 0) + (j == 0))
+            expected[i, j] = math.ceil(energy / envs.solvers.ENERGY_UNIT_J)
+    monkeypatch.setattr(envs.solvers, "MODEL_ROW_BLOCK", 7)  # blocks that do not divide N + 1
+    assert np.array_equal(envs.solvers.integer_model(instance, env).flight, expected)
