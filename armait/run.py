@@ -190,7 +190,7 @@ def validate_args(args: argparse.Namespace) -> None:
     from armait.plan_cli import parse_sets
 
     try:
-        args.overrides = parse_sets(getattr(args, "set", None) or [])
+        args.overrides = parse_sets(args.set or [])
     except ValueError as error:
         raise RunError(str(error)) from error
 
@@ -491,12 +491,11 @@ def plan_step(args: argparse.Namespace, mission: str, folder: Path) -> tuple[Any
     )
 
     ask = prompt_user if _on_terminal() else None
-    overrides, paper_defaults = getattr(args, "overrides", {}), getattr(args, "paper_defaults", False)
-    if ask is None and not overrides and not paper_defaults:
+    if ask is None and not args.overrides and not args.paper_defaults:
         return pipeline.plan(mission, folder, args.qdrant_path)  # the mission alone: armait demo's plan step
     check_qdrant_path(args.qdrant_path)
     result = plan_with_kb(
-        mission, qdrant_path=args.qdrant_path, overrides=overrides, ask=ask, paper_defaults=paper_defaults
+        mission, qdrant_path=args.qdrant_path, overrides=args.overrides, ask=ask, paper_defaults=args.paper_defaults
     )
     write_outputs(folder, render_outputs(result))
     return result.spec, folder / "hyperparams.yml", mission_notes(result.trace)

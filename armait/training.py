@@ -2,9 +2,12 @@
 
 A run trains T-GRPO + MAIT with a :mod:`armait.recipes` recipe in chunks. After each chunk it prices the greedy plans
 of held-out validation instances against PyVRP, appends a point to the learning curve, and writes its state
-atomically: ``model.zip`` (the SB3 model, to resume), ``planner.pt`` (weights only, to ship) and ``state.json``
-(timesteps, wall time, curve). Killed and restarted with the same command, it resumes from the last chunk. The
-validation instances are drawn with seeds from 2^31 on, which the training rounds (seeds below 2^31 - 1) never use.
+atomically: ``model.zip`` (the SB3 model, to resume), ``planner.pt`` (weights only, to ship), ``best.pt`` (the
+planner of the chunk with the lowest validation gap so far) and ``state.json`` (timesteps, wall time, curve).
+Killed and restarted with the same command, it resumes from the last chunk. A run carried to another machine
+needs only ``state.json`` and ``planner.pt`` (under 10 MB, where ``model.zip`` adds the optimiser's moments): it
+resumes at the recorded step from those weights with a fresh optimiser and fresh training draws. The validation
+instances are drawn with seeds from 2^31 on, which the training rounds (seeds below 2^31 - 1) never use.
 
 ``--device`` picks where the model trains (``auto``: CUDA when torch sees one). The saved files hold no device:
 ``planner.pt`` is written from CPU copies of the weights, and a run resumes from ``model.zip`` on any device.
@@ -358,13 +361,16 @@ def start_checkpoint(recipe: Recipe) -> Path | None:
     return path
 
 
-def make_model(recipe: Recipe, seed: int, out: Path, device: str = "cpu") -> Any:
-    """The run's T-GRPO model on ``device``: resumed from ``out/model.zip``, or fresh (warm-started).
+def make_model(recipe: Recipe, seed: int, out: Path, device: str = "cpu", timesteps: int = 0) -> Any:
+    """The run's T-GRPO model on ``device``: resumed from ``out/model.zip``; or, where only the weights survive
+    (``out/planner.pt`` beside a state of ``timesteps`` > 0, as a run carried between machines keeps them), those
+    weights with a fresh optimiser at step ``timesteps``; or fresh (warm-started).
 
     :param recipe: the run's recipe
     :param seed: the training seed
     :param out: the run folder
     :param device: a torch device (:func:`armait.devices.resolve_device`)
+    :param timesteps: the env steps the run's state records
     """
     from sb3_tgrpo import TGRPO
 
@@ -377,6 +383,11 @@ def make_model(recipe: Recipe, seed: int, out: Path, device: str = "cpu") -> Any
     model = TGRPO(
         "MaitPolicy", venv, seed=seed, device=device, policy_kwargs=recipe.policy_kwargs, **recipe.tgrpo_arguments()
     )
+    weights = out / "planner.pt"
+    if timesteps > 0 and weights.is_file():
+        initial_weights(model.policy, weights)
+        model.num_timesteps = timesteps
+        return model
     start = start_checkpoint(recipe)
     if start is not None:
         initial_weights(model.policy, start)
@@ -405,7 +416,7 @@ def train_planner(
     :param device: the torch device the model trains on (:func:`armait.devices.resolve_device`)
     :return: the run's state (``state.json``)
     """
-    if not (out / "model.zip").is_file():
+    if not (out / "model.zip").is_file() and not (out / "planner.pt").is_file():
         start_checkpoint(recipe)  # a missing start fails before the run folder is made
     out.mkdir(parents=True, exist_ok=True)
     case = CASES[recipe.case]
@@ -423,9 +434,9 @@ def train_planner(
         state = {"recipe": recipe.to_dict(), "seed": seed, "timesteps": 0, "wall_s": 0.0, "curve": []}
         state["reference"], state["reference_energy_j"] = case.reference(recipe, instances, pyvrp_s)
         write_json(state_path, state)
-    fresh = not (out / "model.zip").is_file()
+    fresh = state["timesteps"] == 0 and not (out / "model.zip").is_file()
     start = time.perf_counter()
-    model = make_model(recipe, seed, out, device)
+    model = make_model(recipe, seed, out, device, state["timesteps"])
     if fresh:  # the warm start (Case 1's behaviour cloning) is training time too
         state["warm_start_s"] = round(time.perf_counter() - start, 1)
         state["wall_s"] += state["warm_start_s"]
@@ -453,6 +464,8 @@ def train_planner(
 
     def save_planner(model: Any, state: dict[str, Any]) -> None:
         latest["planner"].save(out / "planner.pt")
+        if state["curve"][-1]["energy_gap"] <= min(point["energy_gap"] for point in state["curve"]):
+            latest["planner"].save(out / "best.pt")  # the chunk of the lowest validation gap so far
         plot_curve(state, out / "curve.png")
         validity = ", ".join(f"{key} {latest['scores'][key]:.2f}" for key in case.validity_keys)
         gap = state["curve"][-1]["energy_gap"]

@@ -24,7 +24,7 @@ from typing import Any
 from rag import cards
 from rag.knowledge_base import LIBRARIES, KnowledgeBase
 from rag.llm import LLMConfig, build_chat_generator
-from rag.mission import SCENARIOS, MissionError, parse_mission, rewrite, to_number
+from rag.mission import SCENARIOS, MissionError, mission_words, parse_mission, rewrite, to_number
 from rag.offline import quiet_haystack
 from rag.session import AskFn, Question, Session
 from rag.spec import TaskSpec, check_counts, rules_of, verify_spec
@@ -51,10 +51,12 @@ class MissingParameters(MissionError):
     """Critical parameters are missing and nobody can be asked (``--non-interactive``).
 
     :param questions: one :class:`rag.session.Question` per missing parameter.
+    :param reason: why nobody answered them (say, input ended), or ``None`` when nobody could be asked.
     """
 
-    def __init__(self, questions: list[Question]) -> None:
+    def __init__(self, questions: list[Question], reason: str | None = None) -> None:
         self.questions = questions
+        self.reason = reason
         listing = "; ".join(f"{q.name}: {q.prompt}" for q in questions)
         super().__init__(f"missing critical parameter(s) {[q.name for q in questions]}: {listing}")
 
@@ -71,7 +73,11 @@ class PlanResult:
     trace: dict[str, Any]
 
 
-def _param_question(param: Any, env_id: str, issue: str | None = None) -> Question:
+def _param_question(param: Any, env_id: str, issue: str | None = None, words: str = "") -> Question:
+    """The question for env parameter ``param``: one the mission does not state (``issue`` ``None``; its default is
+    the paper's value, which ``--paper-defaults`` may take, and ``words`` state that value in a mission), or one it
+    states unclearly (``issue`` says how)."""
+
     def parse(raw: str) -> int | float:
         try:
             value = to_number(raw)
@@ -85,8 +91,8 @@ def _param_question(param: Any, env_id: str, issue: str | None = None) -> Questi
 
     prompt = f"{param.describe()} [{env_id}; the default is the paper's value]"
     if issue:
-        prompt = f"{issue}; give {param.name}: {prompt}"
-    return Question(param.name, prompt, parse)
+        return Question(param.name, f"{issue}; give {param.name}: {prompt}", parse)
+    return Question(param.name, prompt, parse, default=param.default, words=words)
 
 
 def _choice_question(name: str, choices: tuple[str, ...], prompt: str) -> Question:
@@ -182,6 +188,7 @@ def clarify(
     overrides: Mapping[str, Any] | None = None,
     ask: AskFn | None = None,
     max_rounds: int = 3,
+    paper_defaults: bool = False,
 ) -> Session:
     """Algorithm 1, lines 1-5: parse, rewrite, consult the scenario card and complete the critical parameters.
 
@@ -191,6 +198,9 @@ def clarify(
         ``objective``.
     :param ask: the user prompt; ``None`` raises :class:`MissingParameters` instead of asking.
     :param max_rounds: the round budget of the agent.
+    :param paper_defaults: give each critical parameter the mission does not state the paper's value (the env's
+        default) instead of asking for it; each is listed in the trace and noted. A value the mission states unclearly
+        is still asked.
     :raises MissionError: on a bad mission, an unsupported objective or a value out of range (naming it).
     """
     if not 1 <= max_rounds <= 10:
@@ -254,10 +264,29 @@ def clarify(
             )
         given[name] = value
         read.append({"field": name, "env_param": name, "value": value, "words": "--set"})
-    _check_collectable(given, read)  # before anyone is asked for what cannot help
     missing = [name for name in scenario["critical"] if name not in given and name not in unclear]
+    taken = [name for name in missing if paper_defaults and params[name].default is not None]
+    for name in taken:
+        param = params[name]
+        given[name] = param.default
+        read.append({"field": name, "env_param": name, "value": param.default, "words": "--paper-defaults"})
+        unit = f" {param.unit}" if param.unit else ""
+        query.notes.append(
+            f"{name} = {param.default:g}{unit}: the mission does not state it; the paper's value, taken by "
+            f"--paper-defaults"
+        )
+    _check_collectable(given, read)  # before anyone is asked for what cannot help
+    # each missing parameter's words state the paper's value, the sides of an area from the same phrase
+    by_field = {field: params[env].default for field, env in fields.items() if env in params}
+    field_of = {env: field for field, env in fields.items()}
     questions = [_param_question(params[name], card.env_id, message) for name, message in unclear.items()]
-    questions += [_param_question(params[name], card.env_id) for name in missing]
+    questions += [
+        _param_question(
+            params[name], card.env_id, words=mission_words(field_of.get(name, name), by_field, query.scenario)
+        )
+        for name in missing
+        if name not in taken
+    ]
     given.update(_answer(questions, ask))
     _check_collectable(given, read)
     try:
@@ -281,6 +310,7 @@ def clarify(
         rules=rules,
         max_rounds=max_rounds,
         ask=ask,
+        paper_defaults={name: given[name] for name in taken},
     )
     session.record("receive", mission=query.mission)
     session.record("read", values=read, issues=[issue.field for issue in query.issues], notes=list(query.notes))
@@ -290,6 +320,7 @@ def clarify(
         scenario_card=[doc_id for doc_id, rule in rules if rule is scenario],
         critical=list(scenario["critical"]),
         missing=missing,
+        paper_defaults=dict(session.paper_defaults),
         env_kwargs=dict(given),
     )
     return session
@@ -392,14 +423,18 @@ def plan_mission(
     ask: AskFn | None = None,
     llm: LLMConfig | None = None,
     max_rounds: int = 3,
+    paper_defaults: bool = False,
 ) -> PlanResult:
     """Run Algorithm 1 on ``mission`` and return the accepted spec with its trace.
+
+    :param paper_defaults: take the paper's value for each critical parameter the mission does not state
+        (:func:`clarify`); the spec's ``paper_defaults`` and the trace list them.
 
     :raises MissionError: bad mission or parameter (:class:`MissingParameters` when values are missing and ``ask``
         is ``None``).
     :raises PlanningError: when no spec passes self-verification within ``max_rounds``.
     """
-    session = clarify(mission, kb, overrides=overrides, ask=ask, max_rounds=max_rounds)
+    session = clarify(mission, kb, overrides=overrides, ask=ask, max_rounds=max_rounds, paper_defaults=paper_defaults)
     schema = json.dumps(TaskSpec.model_json_schema(), separators=(",", ":"))
     agent = Agent(
         chat_generator=build_chat_generator(session, llm),
@@ -416,4 +451,6 @@ def plan_mission(
             [finding.message for finding in session.submissions[-1]] if session.submissions else ["no spec submitted"]
         )
         raise PlanningError(f"no spec passed self-verification in {len(session.submissions)} round(s): {last}")
-    return PlanResult(spec=session.accepted, trace=session.summary())
+    # what clarification took, not what a generator may have written into the field
+    spec = session.accepted.model_copy(update={"paper_defaults": dict(session.paper_defaults)})
+    return PlanResult(spec=spec, trace=session.summary())

@@ -7,12 +7,19 @@ those calls), or a reply with neither a tool call nor a JSON spec. A refusal rai
 ``FallbackChatGenerator`` hands that step to the offline planner; after the first refusal the endpoint is not tried
 again in the same run. A text-only reply that holds a JSON object is turned into a ``submit_spec`` call (for servers
 without tool calling): what an LLM returns is data, validated by ``submit_spec``, never executed.
+
+Each request has a deadline, :attr:`LLMConfig.timeout_s` (``--llm-timeout``), for the request as a whole: the HTTP
+client's own timeout bounds each read, so a server that sends a byte every few seconds would hold it forever. A
+request past its deadline is a refusal like any other; every refusal is recorded in the trace and said on stderr.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
+import sys
+import threading
 from dataclasses import dataclass
 from typing import Any
 
@@ -35,6 +42,10 @@ class LLMReplyError(RuntimeError):
     """The endpoint failed or answered something the agent cannot use."""
 
 
+class LLMDeadlineError(LLMReplyError):
+    """The endpoint's reply was not complete within the request's deadline (:attr:`LLMConfig.timeout_s`)."""
+
+
 @dataclass(frozen=True)
 class LLMConfig:
     """Where the OpenAI-compatible endpoint is.
@@ -42,7 +53,8 @@ class LLMConfig:
     :param url: base URL including ``/v1``, e.g. ``http://127.0.0.1:8000/v1``.
     :param model: the model name the server expects.
     :param api_key: the key (local servers accept any non-empty token).
-    :param timeout_s: per-request timeout; there are no retries, so a dead endpoint falls back quickly.
+    :param timeout_s: the deadline of each request as a whole, from sending it to the last byte of the reply, however
+        the bytes trickle in; there are no retries, so a dead or slow endpoint falls back within it.
     :param seed: sampling seed sent with temperature 0, for servers that honour it.
     """
 
@@ -57,8 +69,8 @@ class LLMConfig:
             raise ValueError(f"llm url must start with http:// or https://, got {redact_url(self.url)!r}")
         if not self.model:
             raise ValueError("llm model must be a non-empty name")
-        if not self.timeout_s > 0:
-            raise ValueError(f"llm timeout_s must be > 0, got {self.timeout_s!r}")
+        if not (self.timeout_s > 0 and math.isfinite(self.timeout_s)):
+            raise ValueError(f"llm timeout_s must be a finite number of seconds > 0, got {self.timeout_s!r}")
 
     @classmethod
     def from_env(cls, url: str | None = None, model: str | None = None, **kwargs: Any) -> LLMConfig | None:
@@ -127,8 +139,42 @@ class GuardedChatGenerator:
 
     def _fail(self, reason: str) -> LLMReplyError:
         self.failure = reason
-        self.session.record("llm_failure", generator=f"llm:{self.config.model}", error=reason)
+        fallback = "the offline planner"
+        self.session.record("llm_failure", generator=f"llm:{self.config.model}", error=reason, fallback=fallback)
+        # said when it happens: the user waiting on the endpoint learns why the plan is not the LLM's
+        print(f"armait: LLM {self.config.model!r} failed: {reason}; {fallback} takes over", file=sys.stderr)
         return LLMReplyError(reason)
+
+    def _request(self, messages: list[ChatMessage], tools: Any) -> dict[str, Any]:
+        """The endpoint's reply, within the deadline.
+
+        The request runs in a worker thread that is waited for at most ``timeout_s``: a client-side read timeout
+        alone restarts with every byte that arrives. A worker still running then is left to end by itself (its
+        reads time out once the server stops sending; a daemon thread never holds up the process's exit) and its
+        reply is dropped: the endpoint is not used again in this run.
+
+        :param messages: the chat so far.
+        :param tools: the agent's tools.
+        :raises LLMDeadlineError: when the reply is not complete within ``timeout_s``.
+        """
+        outcome: dict[str, Any] = {}
+
+        def request() -> None:
+            try:
+                outcome["reply"] = self.generator.run(messages=messages, tools=tools)
+            except BaseException as error:  # noqa: BLE001 - handed over to the waiting thread
+                outcome["error"] = error
+
+        worker = threading.Thread(target=request, name=f"llm-request-{self.config.model}", daemon=True)
+        worker.start()
+        worker.join(self.config.timeout_s)
+        if worker.is_alive():
+            raise LLMDeadlineError(
+                f"no complete reply within {self.config.timeout_s:g} s (the --llm-timeout deadline of a request)"
+            )
+        if "error" in outcome:
+            raise outcome["error"]
+        return outcome["reply"]
 
     @component.output_types(replies=list[ChatMessage])
     def run(
@@ -149,7 +195,9 @@ class GuardedChatGenerator:
         if self.failure is not None:
             raise LLMReplyError(f"endpoint disabled for this run after: {self.failure}")
         try:
-            replies = self.generator.run(messages=messages, tools=tools)["replies"]
+            replies = self._request(messages, tools)["replies"]
+        except LLMDeadlineError as error:
+            raise self._fail(str(error)) from error
         except Exception as error:  # noqa: BLE001 - any transport or server error means: fall back
             # transport errors may quote the endpoint URL, password included; the reason goes into trace.json
             raise self._fail(redact_text(f"{type(error).__name__}: {error}")) from error

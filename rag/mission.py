@@ -9,6 +9,10 @@ nodes; users, UEs; time slots), and assigns it to a canonical field from the wor
 matched by meaning against each field's description with the shipped MiniLM sentence embedding, and used only when the
 match is clear. A count written ``1.000`` is one thousand (a European thousands separator: nobody writes one drone as
 ``1.000``); any other quantity written so (``2.500 MB``, a last digit 0) could be either reading and is asked about.
+A comma before other than three digits is a decimal comma (``150,5 MB`` is 150.5 MB, ``1.000,5`` is 1000.5); digits
+grouped in threes by a space, a thin space (U+2009), a narrow no-break space (U+202F) or an apostrophe (``10 000``,
+``2'550``) are one number; each such reading is a note. A data unit's case decides bytes from bits: ``Mb``, ``Mbit``,
+``megabits`` are megabits (``150 Mb`` is 18.75 MB, noted), ``MB``, ``MiB`` and a lower-case ``mb`` megabytes.
 
 A value the text states but that cannot be planned with is an :class:`Issue`, never rewritten: a negative, zero,
 fractional or exponent-form count, a count given as a range ("between 3 and 5 UAVs"), a value above its bound
@@ -24,7 +28,7 @@ from __future__ import annotations
 import functools
 import math
 import re
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
@@ -110,10 +114,20 @@ _WORDS = (
 )
 _SCI = r"\d+(?:\.\d+)?\s*(?:x|\*|\\times)\s*10\s*(?:\^|\*\*)\s*\{?[-+]?\d+\}?"
 _POW = r"(?<![\d.])10\s*(?:\^|\*\*)\s*\{?[-+]?\d+\}?"
+#: Characters that group the digits of a number in threes: a space, a thin space (U+2009), a narrow no-break space
+#: (U+202F, the SI's separator) and an apostrophe (Swiss usage; the reader turns a right quote into one).
+_GROUP_SEP = "[ '\u2009\u202f]"
+#: What each way of writing a number is called in the note that says how it was read.
+_SEPARATOR_NAMES = {" ": "a space", "'": "an apostrophe", "\u2009": "a thin space", "\u202f": "a narrow no-break space"}
 _NUMBER = re.compile(
     rf"(?P<sign>(?<![\w.)])-(?=\d)|\bminus\s+|\bnegative\s+)?"
-    rf"(?:(?P<sci>{_SCI})|(?P<pow>{_POW})|(?P<e>\d+(?:\.\d+)?e[-+]?\d+)"
-    rf"|(?P<comma>\d{{1,3}}(?:,\d{{3}})+(?:\.\d+)?)|(?P<dots>[1-9]\d{{0,2}}(?:\.\d{{3}})+(?!\d|[.,]\d))"
+    # a number never starts inside another: "1,000,5" holds no 0.5
+    rf"(?<!\d)(?<!\d[,.])(?:(?P<sci>{_SCI})|(?P<pow>{_POW})|(?P<e>\d+(?:\.\d+)?e[-+]?\d+)"
+    rf"|(?P<comma>\d{{1,3}}(?:,\d{{3}})+(?:\.\d+)?(?!\d|,\d))"
+    rf"|(?P<euro>[1-9]\d{{0,2}}(?:\.\d{{3}})+,\d+(?!\d|,\d))"
+    rf"|(?P<dots>[1-9]\d{{0,2}}(?:\.\d{{3}})+(?!\d|[.,]\d))"
+    rf"|(?P<spaced>[1-9]\d{{0,2}}(?:{_GROUP_SEP}\d{{3}})+(?!\d|{_GROUP_SEP}\d)(?:[.,]\d+(?!\d|[.,]\d))?)"
+    rf"|(?P<dcomma>\d+,\d+(?!\d|,\d))"
     rf"|(?P<plain>\d+(?:\.\d+)?)(?P<k>k(?![a-z/²2]))?|(?P<words>{_WORDS}))",
 )
 #: Kept for callers that build patterns from it: a number as the reader accepts it.
@@ -127,12 +141,17 @@ _SPEED = re.compile(
 _SQUARE_AREA = re.compile(
     r"[\s-]*(km2|km\^2|sq\.?\s*km\b|square\s+kilomet(?:er|re)s?|m2|m\^2|sq\.?\s*m\b|square\s+met(?:er|re)s?)"
 )
-_DATA = re.compile(r"[\s-]*(tb|terabytes?|gb|gigabytes?|mb|megabytes?|kb|kilobytes?)\b")
-_CHARGE = re.compile(r"[\s-]*(mah|ah|amp[\s-]?hours?)\b")
+#: A data unit in bytes or bits: TB, GB, MB, KB and their binary (MiB) and bit (Mb, Mbit, megabits) forms.
+_DATA_UNIT = r"[tgmk]i?b(?:its?)?|(?:tera|giga|mega|kilo)(?:bytes?|bits?)"
+_DATA = re.compile(rf"[\s-]*({_DATA_UNIT})\b")
+_CHARGE = re.compile(r"[\s-]*(mah|ma[\s·]h|milliamp(?:ere)?[\s-]?hours?|ah|amp(?:ere)?[\s-]?hours?)\b")
 _ENERGY = re.compile(r"[\s-]*(kwh|wh|watt[\s-]?hours?|kj|kilojoules?|mj|megajoules?|j|joules?)\b")
 _VOLT = re.compile(r"[\s-]*(v|volts?)\b")
 _CYCLES = re.compile(r"[\s-]*(?:cpu\s+)?(gcycles|gigacycles|cycles)\b")
-_DATA_MB = {"tb": 1024.0**2, "terabyte": 1024.0**2, "gb": 1024.0, "gigabyte": 1024.0, "mb": 1.0, "megabyte": 1.0}
+#: Bytes in a unit of each prefix (binary, as the envs' 1 GB = 1024 MB), and the name of its bit unit.
+_DATA_BYTES = {"t": 1024.0**4, "g": 1024.0**3, "m": 1024.0**2, "k": 1024.0}
+_BIT_NAMES = {"t": "terabits", "g": "gigabits", "m": "megabits", "k": "kilobits"}
+_MB, _KB = 1024.0**2, 1024.0
 _ENERGY_J = {"kwh": 3.6e6, "wh": 3600.0, "watt": 3600.0, "kj": 1e3, "kilojoule": 1e3, "mj": 1e6, "megajoule": 1e6}
 
 _UAV = (
@@ -290,6 +309,9 @@ class _Number:
     #: ``1.000`` or ``2.500`` read with a thousands separator, where that reading is as likely as the decimal one in
     #: ``value`` (see :func:`_number_of`)
     thousands: float | None = None
+    #: how a number written another way than plain digits was read ("a decimal comma", "digits grouped by a thin
+    #: space"), for the note that says so
+    reading: str | None = None
 
 
 def _words_value(text: str) -> float:
@@ -316,13 +338,27 @@ def _words_value(text: str) -> float:
     return float(total + current)
 
 
+def _plain(value: float) -> str:
+    """``value`` in digits, never in exponent form (``:g`` writes 2550000.5 as 2.55e+06)."""
+    return f"{value:.15g}" if abs(value) < 1e15 else f"{value:g}"
+
+
+def _normalise(text: str) -> str:
+    """``text`` with look-alike characters made one (a minus sign, a dash, a no-break space, a right quote used as
+    an apostrophe), one character for one so that positions in it are positions in ``text``."""
+    for before, after in (("×", "x"), ("−", "-"), ("–", "-"), ("—", "-"), ("²", "2"), ("\u00a0", " "), ("’", "'")):
+        text = text.replace(before, after)
+    return text
+
+
 def to_number(text: str) -> float:
-    """A number as written in a mission or an answer: ``"1,000"``, ``"2 × 10^9"``, ``"10^9"``, ``"1e6"``, ``"10k"``,
-    ``"four"``, ``"two hundred"``, ``"-5"``.
+    """A number as written in a mission or an answer: ``"1,000"``, ``"150,5"`` (a decimal comma), ``"10 000"`` or
+    ``"2'550"`` (digits grouped by a space, a thin space or an apostrophe), ``"2 × 10^9"``, ``"10^9"``, ``"1e6"``,
+    ``"10k"``, ``"four"``, ``"two hundred"``, ``"-5"``.
 
     :raises ValueError: when ``text`` is not exactly one number.
     """
-    cleaned = text.strip().lower().replace("×", "x").replace("−", "-")
+    cleaned = _normalise(text.strip()).lower()
     match = _NUMBER.fullmatch(cleaned)
     if not match:
         raise ValueError(f"not a number: {text!r}")
@@ -333,6 +369,7 @@ def _number_of(match: re.Match[str]) -> _Number:
     groups = match.groupdict()
     exponent = False
     thousands = None
+    reading = None
     if groups["sci"]:
         mantissa, power = re.fullmatch(
             r"(\d+(?:\.\d+)?)\s*(?:x|\*|\\times)\s*10\s*(?:\^|\*\*)\s*\{?([-+]?\d+)\}?", groups["sci"]
@@ -345,6 +382,18 @@ def _number_of(match: re.Match[str]) -> _Number:
         value, exponent = float(groups["e"]), True
     elif groups["comma"]:
         value = float(groups["comma"].replace(",", ""))
+    elif groups["euro"] or groups["dcomma"]:
+        # "150,5 MB", "1.000,5 mAh": a comma before other than three digits is a decimal comma, never a separator
+        # that cuts the number to its last digits
+        written = groups["euro"] or groups["dcomma"]
+        value, reading = float(written.replace(".", "").replace(",", ".")), "a decimal comma"
+    elif groups["spaced"]:
+        written = groups["spaced"]
+        separator = next(char for char in written if not char.isdigit())
+        value = float(re.sub(_GROUP_SEP, "", written).replace(",", "."))
+        reading = f"digits grouped by {_SEPARATOR_NAMES[separator]}"
+        if "," in written:
+            reading += " and a decimal comma"
     elif groups["dots"]:
         grouped = float(groups["dots"].replace(".", ""))
         if groups["dots"].count(".") > 1:  # "1.000.000": only a thousands separator repeats
@@ -368,6 +417,7 @@ def _number_of(match: re.Match[str]) -> _Number:
         negative=negative,
         words=bool(groups["words"]),
         thousands=thousands,
+        reading=reading,
     )
 
 
@@ -462,9 +512,7 @@ class _Reader:
 
     def __init__(self, text: str, embedder: Embedder | None) -> None:
         self.text = text
-        normalised = text.replace("×", "x").replace("−", "-").replace("–", "-").replace("—", "-")
-        normalised = normalised.replace("²", "2").replace("\u00a0", " ")
-        self.low = normalised.lower()
+        self.low = _normalise(text).lower()
         if len(self.low) != len(text):  # a character whose lower case is longer: quote the lowered text
             self.text = self.low
         self.embedder = embedder
@@ -526,6 +574,10 @@ class _Reader:
         for number in self.numbers:
             if number.start not in self.used:
                 self.read_single(number)
+        for number in self.numbers:
+            if number.reading and number.start in self.used:  # said, so that a misreading is seen
+                written = self.words(number.start, number.end)
+                self.notes.append(f"{written!r} is read as {_plain(number.value)} ({number.reading})")
 
     def read_areas(self) -> None:
         for first, second in zip(self.numbers, self.numbers[1:], strict=False):
@@ -567,7 +619,7 @@ class _Reader:
                 continue
             between = self.low[first.end : second.start]
             link = re.fullmatch(
-                r"\s*(?:(kb|kilobytes?|mb|megabytes?|gb|gigabytes?|(?:cpu\s+)?cycles)\s*)?(?:and|to|-|through|or)\s*",
+                rf"\s*(?:({_DATA_UNIT}|(?:cpu\s+)?cycles)\s*)?(?:and|to|-|through|or)\s*",
                 between,
             )
             if not link:
@@ -588,14 +640,13 @@ class _Reader:
             low_value, high_value = sorted((first.value, second.value))
             if cycles is not None:
                 scale = 1e9 if cycles.group(1).startswith("g") else 1.0
-                names = ("cycles_low", "cycles_high")
+                names, bits = ("cycles_low", "cycles_high"), None
             else:
-                unit = data.group(1)
-                if unit.startswith("k"):
-                    scale, names = 1.0, ("task_kb_low", "task_kb_high")
+                size, bits = self.data_unit(data)
+                if data.group(1).startswith("k"):
+                    scale, names, unit = size / _KB, ("task_kb_low", "task_kb_high"), "KB"
                 else:
-                    scale = _DATA_MB[re.sub(r"s$", "", unit)]
-                    names = ("data_mb_low", "data_mb_high")
+                    scale, names, unit = size / _MB, ("data_mb_low", "data_mb_high"), "MB"
                     clause_start, clause_end = self.clause(first.start, end)
                     clause = self.low[clause_start:clause_end]
                     if _STORAGE_WORDS.search(clause) and not _DEVICE_DATA_WORDS.search(clause):
@@ -607,6 +658,11 @@ class _Reader:
             for number, name in ((first, names[0]), (second, names[1])):
                 problem = problem or self.problem_of(number, name, False)
             low_value, high_value = low_value * scale, high_value * scale
+            if bits:
+                self.notes.append(
+                    f"{words!r} is read as {bits}: {_plain(low_value)} to {_plain(high_value)} {unit} "
+                    f"(write {unit} for {'kilo' if unit == 'KB' else 'mega'}bytes)"
+                )
             problem = problem or self.bound_problem(names[1], high_value)
             self.put(names[0], low_value, words, problem)
             self.put(names[1], high_value, words, problem)
@@ -646,7 +702,7 @@ class _Reader:
             self.read_data(number, match)
             return
         if match := _CHARGE.match(low, at):
-            scale = 1.0 if match.group(1) == "mah" else 1000.0
+            scale = 1.0 if match.group(1).startswith("m") else 1000.0
             self.add("battery_mah", number, number.value * scale, self.words(number.start, match.end()))
             return
         if match := _ENERGY.match(low, at):
@@ -664,21 +720,37 @@ class _Reader:
             return
         self.read_count(number)
 
+    def data_unit(self, match: re.Match[str]) -> tuple[float, str | None]:
+        """Bytes in one unit of the data unit ``match`` found, and the unit's name when it counts bits.
+
+        The case of the mission's own text decides: ``Mb``, ``Mbit``, ``megabits`` are megabits (an eighth of a
+        megabyte), ``MB``, ``MiB``, ``megabytes`` and the all-lower-case ``mb`` (how people type megabytes) are
+        megabytes.
+        """
+        written = self.text[match.start(1) : match.end(1)]
+        low = written.lower()
+        bits = "bit" in low or (low.endswith("b") and not written.islower() and not written.endswith("B"))
+        size = _DATA_BYTES[low[0]]
+        return (size / 8.0, _BIT_NAMES[low[0]]) if bits else (size, None)
+
     def read_data(self, number: _Number, match: re.Match[str]) -> None:
-        unit = re.sub(r"s$", "", match.group(1))
         words = self.words(number.start, match.end())
         clause_start, clause_end = self.clause(number.start, match.end())
         clause = self.low[clause_start:clause_end]
-        if unit.startswith("k"):
+        if match.group(1).startswith("k"):
             self.notes.append(f"{words!r} is not used (a single task size; give a range 'between A and B KB')")
             return
+        size, bits = self.data_unit(match)
+        value = number.value * size / _MB
         device_data = _DEVICE_DATA_WORDS.search(clause)
-        if _STORAGE_WORDS.search(clause) and not device_data:
-            self.add("storage_mb", number, number.value * _DATA_MB[unit], words)
-            return
+        names = ("storage_mb",) if _STORAGE_WORDS.search(clause) and not device_data else ()
         if device_data:  # "each device holds 500 MB of data": every device holds that much, a range of one value
-            for name in ("data_mb_low", "data_mb_high"):
-                self.add(name, number, number.value * _DATA_MB[unit], words)
+            names = ("data_mb_low", "data_mb_high")
+        if names:
+            if bits:
+                self.notes.append(f"{words!r} is read as {bits}: {_plain(value)} MB (write MB for megabytes)")
+            for name in names:
+                self.add(name, number, value, words)
             return
         self.notes.append(f"{words!r} is not used: it does not say it is the UAV storage or the device data range")
 
@@ -892,6 +964,40 @@ class _LazyEmbedder:
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, _LazyEmbedder)
+
+
+#: How a mission states a canonical field, for the words a refusal offers to add to it; ``{nodes}`` is the scenario's
+#: noun for its nodes. The reader reads each back as the same value (tests/test_rag_reader.py).
+_PHRASES = {
+    "n_uavs": "{value} UAVs",
+    "n_nodes": "{value} {nodes}",
+    "area_m": "{value} x {value} m area",
+    "area_width_m": "{value} x {other} m area",
+    "area_height_m": "{other} x {value} m area",
+    "storage_mb": "{value} MB storage",
+    "battery_mah": "{value} mAh battery",
+    "battery_v": "{value} V battery",
+    "speed_mps": "flying at {value} m/s",
+    "height_m": "flying at an altitude of {value} m",
+    "n_slots": "{value} time slots",
+}
+_NODE_NOUNS = {"data_collection": "IoT devices", "mec": "users"}
+_OTHER_SIDE = {"area_width_m": "area_height_m", "area_height_m": "area_width_m"}
+
+
+def mission_words(name: str, values: Mapping[str, float], scenario: str) -> str:
+    """Words that state canonical field ``name`` at ``values[name]`` in a mission, e.g. ``"150 MB storage"``.
+
+    :param name: the canonical field (:data:`FIELDS`).
+    :param values: field -> value; an area's side reads the other side from it too (one phrase states both).
+    :param scenario: the mission's scenario, for the noun of its nodes.
+    :return: the words, or ``""`` for a field no phrase states.
+    """
+    template = _PHRASES.get(name)
+    if template is None or values.get(name) is None:
+        return ""
+    other = values.get(_OTHER_SIDE.get(name, name), values[name])
+    return template.format(value=_plain(values[name]), other=_plain(other), nodes=_NODE_NOUNS.get(scenario, "nodes"))
 
 
 def rewrite(query: StructuredQuery) -> str:

@@ -29,11 +29,16 @@ class Question:
     :param name: the env parameter (or ``scenario`` / ``objective``) it fills.
     :param prompt: the text shown to the user.
     :param parse: turns the raw answer into the value, raising ``ValueError`` (naming the field) when invalid.
+    :param default: the paper's value of a parameter the mission does not state (what ``--paper-defaults`` takes);
+        ``None`` for a value the mission states unclearly, and for a choice.
+    :param words: words that state ``default`` in a mission ("150 MB storage"), or ``""`` when there are none.
     """
 
     name: str
     prompt: str
     parse: Callable[[str], Any]
+    default: Any = None
+    words: str = ""
 
 
 @dataclass
@@ -58,6 +63,8 @@ class Session:
     :param rules: every rule of the knowledge base, for verification (read from the store, not retrieved).
     :param max_rounds: the most rounds of rewrite, retrieve, generate and verify.
     :param ask: the user prompt, or ``None`` when non-interactive.
+    :param paper_defaults: the env parameters the mission does not state that were given the paper's values
+        (``--paper-defaults``), with those values.
     """
 
     query: StructuredQuery
@@ -68,6 +75,7 @@ class Session:
     rules: list[tuple[str, dict[str, Any]]]
     max_rounds: int = 3
     ask: AskFn | None = None
+    paper_defaults: dict[str, int | float] = field(default_factory=dict)
     round: int = 1
     queries: list[str] = field(default_factory=list)
     searches: list[Search] = field(default_factory=list)
@@ -111,6 +119,7 @@ class Session:
             "structured_query": self.query.to_dict(),
             "scenario": self.scenario,
             "env_id": self.env_id,
+            "paper_defaults": dict(self.paper_defaults),
             "rounds": len(self.submissions),
             "accepted": self.accepted is not None,
             "rewritten_queries": self.queries,

@@ -215,6 +215,9 @@ class TaskSpec(_Strict):
     model: ModelSpec
     training: TrainingSpec
     sources: list[str]
+    #: env parameters the mission does not state that ``--paper-defaults`` filled with the paper's values; the
+    #: planner sets it from its clarification step after acceptance, whatever a generator submits
+    paper_defaults: dict[str, Number] = Field(default_factory=dict)
 
     @model_validator(mode="after")
     def _bounded_counts(self) -> TaskSpec:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 
 from armait.cli import main
+from armait.outputs import MANIFEST
 from envs.solvers import SOLVERS
 
 MISSION = (
@@ -18,7 +19,7 @@ def test_demo_plans_trains_and_compares(tmp_path):
     argv = ["demo", "--mission", MISSION, "--timesteps", "64", "--instances", "1", "--time-limit", "0.1"]
     argv += ["--out", str(out), "--qdrant-path", str(tmp_path / "qdrant"), "--threads", "1"]
     assert main(argv) == 0
-    assert {p.name for p in (out / "plan").iterdir()} == {"spec.yaml", "hyperparams.yml", "trace.json"}
+    assert {p.name for p in (out / "plan").iterdir()} == {"spec.yaml", "hyperparams.yml", "trace.json", MANIFEST}
     with (out / "energy.csv").open() as stream:
         rows = list(csv.DictReader(stream))
     assert [row["planner"] for row in rows] == ["mait+tgrpo", *SOLVERS]

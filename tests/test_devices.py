@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch as th
 
+from armait import training
 from armait.checkpoints import load_planner, shipped_path
 from armait.cli import main
 from armait.devices import resolve_device
@@ -164,6 +165,32 @@ def test_a_train_planner_run_loads_on_the_cpu(tmp_path: Path) -> None:
     assert planner.evaluate(env, env.sample_instance(seed=3), seed=0)["uncollected"] >= 0
     model = TGRPO.load(run / "model.zip", device="cpu")
     assert model.policy.device.type == "cpu"
+
+
+def test_a_run_carried_as_weights_only_resumes_at_its_step_from_those_weights(tmp_path: Path) -> None:
+    """state.json and planner.pt alone (what a run carried between machines keeps): the run goes on at the
+    recorded step from those weights, not from the recipe's start, and its curve keeps the earlier points."""
+    run = tmp_path / "run"
+    argv = ["train-planner", "--recipe", "dc50-base", "--out", str(run), "--chunk", "40", "--pyvrp-s", "0.05"]
+    argv += [item for s in TINY_RUN for item in ("--set", s)]
+    assert main([*argv, "--timesteps", "40"]) == 0
+    first = json.loads((run / "state.json").read_text())
+    (run / "model.zip").unlink()
+    resumed = {}
+    original = training.initial_weights
+
+    def record(policy: object, path: Path) -> None:
+        resumed["path"] = path
+        original(policy, path)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(training, "initial_weights", record)
+        assert main([*argv, "--timesteps", "80"]) == 0
+    state = json.loads((run / "state.json").read_text())
+    assert resumed["path"] == run / "planner.pt"
+    assert state["curve"][:1] == first["curve"] and len(state["curve"]) == 2
+    assert first["timesteps"] < state["curve"][1]["timesteps"] == state["timesteps"] <= first["timesteps"] + 80
+    assert "warm_start_s" not in first or state["warm_start_s"] == first["warm_start_s"]
 
 
 # ---------------------------------------------------------------------------------------------- on a GPU

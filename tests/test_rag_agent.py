@@ -681,3 +681,158 @@ def test_an_empty_output_name_is_refused(tmp_path, capsys, monkeypatch):
     assert args.handler(args) == 2  # before: the plan went into the current folder
     assert "armait plan: error: -o/--output is empty" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
+
+
+# ------------------------------------------------------------------ issue 39 item 9: a way forward for missing values
+MISSING_STORAGE_AND_BATTERY = (
+    "Dispatch 4 UAVs to collect data from 100 IoT devices in a 1000 x 1000 m area, minimising energy"
+)
+
+
+def test_the_refusal_names_the_words_the_sets_and_the_paper_defaults(kb_path, tmp_path, capsys):
+    out = tmp_path / "plan"
+    base = ("-o", str(out), "--qdrant-path", str(kb_path), "--non-interactive")
+    args = _plan_args(MISSING_STORAGE_AND_BATTERY, *base)
+    assert args.handler(args) == 2 and not out.exists()
+    err = capsys.readouterr().err
+    # before: the parameters and their defaults, but not how to accept them or state others
+    assert err.startswith("armait plan: error: missing critical parameter(s) ['storage_mb', 'battery_mah']")
+    assert 'add to the mission: "150 MB storage", "2550 mAh battery"' in err
+    assert "or supply them with --set storage_mb=VALUE --set battery_mah=VALUE" in err
+    assert "or pass --paper-defaults to take the paper's values (storage_mb=150, battery_mah=2550)" in err
+    args = _plan_args(f"{MISSING_STORAGE_AND_BATTERY}, 150 MB storage, 2550 mAh battery", *base)
+    assert args.handler(args) == 0  # the words it offers are words the reader reads
+    spec = yaml.safe_load((out / "spec.yaml").read_text())
+    assert (spec["env_kwargs"]["storage_mb"], spec["env_kwargs"]["battery_mah"]) == (150.0, 2550.0)
+    assert spec["paper_defaults"] == {}
+
+
+def test_paper_defaults_are_taken_and_recorded(kb_path, tmp_path, capsys):
+    out = tmp_path / "plan"
+    argv = ("-o", str(out), "--qdrant-path", str(kb_path), "--non-interactive", "--paper-defaults")
+    args = _plan_args(MISSING_STORAGE_AND_BATTERY, *argv)
+    assert args.handler(args) == 0
+    spec = yaml.safe_load((out / "spec.yaml").read_text())
+    assert spec["paper_defaults"] == {"storage_mb": 150.0, "battery_mah": 2550.0}
+    assert spec["env_kwargs"] == {"n_uavs": 4, "n_devices": 100, "area_m": 1000.0, **spec["paper_defaults"]}
+    trace = json.loads((out / "trace.json").read_text())
+    assert trace["paper_defaults"] == spec["paper_defaults"]
+    read = next(step for step in trace["steps"] if step["step"] == "read")
+    assert {item["env_param"]: item["words"] for item in read["values"]}["battery_mah"] == "--paper-defaults"
+    stdout = capsys.readouterr().out
+    assert "note: storage_mb = 150 MB: the mission does not state it; the paper's value, taken by --paper-defaults" in (
+        stdout
+    )
+    assert "note: battery_mah = 2550 mAh:" in stdout
+
+
+def test_set_wins_over_the_paper_defaults_and_an_unclear_value_is_still_asked(kb_path, tmp_path, capsys):
+    out = tmp_path / "plan"
+    base = ("-o", str(out), "--qdrant-path", str(kb_path), "--non-interactive", "--paper-defaults")
+    args = _plan_args(MISSING_STORAGE_AND_BATTERY, *base, "--set", "storage_mb=200")
+    assert args.handler(args) == 0
+    spec = yaml.safe_load((out / "spec.yaml").read_text())
+    assert spec["env_kwargs"]["storage_mb"] == 200.0 and spec["paper_defaults"] == {"battery_mah": 2550.0}
+    capsys.readouterr()
+    unclear = MISSING_STORAGE_AND_BATTERY.replace("4 UAVs", "3 UAVs") + "; the 5 UAVs fly at 10 m/s"
+    args = _plan_args(unclear, *base, "--force")
+    assert args.handler(args) == 2  # a value the mission states twice is not the paper's to choose
+    err = capsys.readouterr().err
+    assert "unclear or not stated: ['n_uavs']" in err and "'3 UAVs'" in err and "'5 UAVs'" in err
+
+
+def test_input_ending_while_asked_gives_the_way_forward(kb_path, tmp_path, capsys, monkeypatch):
+    def ended(prompt):
+        raise EOFError
+
+    monkeypatch.setattr("builtins.input", ended)
+    args = _plan_args(MISSING_STORAGE_AND_BATTERY, "-o", str(tmp_path / "plan"), "--qdrant-path", str(kb_path))
+    assert args.handler(args) == 2
+    err = capsys.readouterr().err  # before: "no answer for storage_mb: input ended", and no way forward
+    assert "(input ended before storage_mb was answered)" in err and "--paper-defaults" in err
+
+
+# ------------------------------------------------------------------ issue 39 item 11: a deadline for the LLM
+class _TrickleServer:
+    """An OpenAI-compatible endpoint that sends its headers, then one byte every 0.2 s and never the reply."""
+
+    def __init__(self):
+        self.stop = threading.Event()
+        stop = self.stop
+
+        class Handler(http.server.BaseHTTPRequestHandler):
+            def do_POST(self):  # noqa: N802 - http.server's naming
+                self.rfile.read(int(self.headers["Content-Length"]))
+                self.send_response(200)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", "100000")
+                self.end_headers()
+                try:
+                    for _ in range(150):  # 30 s at most: the old code waited all of it, then failed otherwise
+                        if stop.wait(0.2):
+                            return
+                        self.wfile.write(b" ")
+                        self.wfile.flush()
+                except OSError:
+                    pass  # the client gave up
+
+            def log_message(self, *args):
+                pass
+
+        self.server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+
+    @property
+    def url(self):
+        return f"http://127.0.0.1:{self.server.server_address[1]}/v1"
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop.set()
+        self.server.shutdown()
+        self.server.server_close()
+
+
+def test_a_trickling_endpoint_meets_the_deadline(capsys):
+    import time
+
+    from rag.llm import GuardedChatGenerator
+    from rag.mission import StructuredQuery
+    from rag.session import Session
+
+    session = Session(StructuredQuery(mission="m"), "m", "mec", "armait/UavMec-v0", {}, [])
+    with _TrickleServer() as server:
+        generator = GuardedChatGenerator(LLMConfig(url=server.url, model="slow", timeout_s=1.0), session)
+        start = time.monotonic()
+        with pytest.raises(LLMReplyError, match=r"no complete reply within 1 s"):
+            generator.run(messages=[ChatMessage.from_user("plan")])
+        assert time.monotonic() - start < 20  # a hang bound: before, it waited for the whole trickle (30 s)
+    (failure,) = [step for step in session.trace if step["step"] == "llm_failure"]
+    assert "--llm-timeout deadline" in failure["error"] and failure["fallback"] == "the offline planner"
+    assert "the offline planner takes over" in capsys.readouterr().err
+
+
+def test_plan_falls_back_to_the_offline_planner_past_the_llm_deadline(kb_path, tmp_path, capsys):
+    out = tmp_path / "plan"
+    with _TrickleServer() as server:
+        args = _plan_args(
+            CASE_1_MEC,
+            *("-o", str(out), "--qdrant-path", str(kb_path), "--non-interactive", "--max-rounds", "1"),
+            *("--llm-url", server.url, "--llm-model", "slow", "--llm-timeout", "1"),
+        )
+        assert args.handler(args) == 0  # before: hung until killed, nothing printed
+    trace = json.loads((out / "trace.json").read_text())
+    failures = [step for step in trace["steps"] if step["step"] == "llm_failure"]
+    assert len(failures) == 1 and "no complete reply within 1 s" in failures[0]["error"]
+    assert {step["generator"] for step in trace["steps"] if step["step"] == "generate"} == {planner.PLANNER_NAME}
+    assert "LLM 'slow' failed: no complete reply within 1 s" in capsys.readouterr().err
+
+
+def test_llm_timeout_must_be_a_finite_positive_number(tmp_path, capsys):
+    for value in ("0", "inf", "nan"):
+        args = _plan_args(CASE_1_MEC, "-o", str(tmp_path / "plan"), "--llm-timeout", value)
+        assert args.handler(args) == 2
+        assert f"--llm-timeout must be a finite number of seconds > 0, got {float(value)}" in capsys.readouterr().err

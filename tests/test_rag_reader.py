@@ -185,3 +185,114 @@ def test_the_data_a_device_holds_is_not_taken_for_the_storage(data, low, high):
     # before: the first was dropped (a note in the trace only), the second asked about as a storage range
     assert (query.values["data_mb_low"], query.values["data_mb_high"]) == (low, high)
     assert query.values["storage_mb"] == 200.0 and query.issues == []
+
+
+# ------------------------------------------------------------------ issue 39 item 10: numbers as people write them
+_BASE = "Dispatch 4 UAVs to collect data from 100 IoT devices in a 1000 x 1000 m area"
+
+
+@pytest.mark.parametrize(
+    ("phrase", "field", "value", "note"),
+    [
+        # before: 5.0, 5.0 and 5 MB, each with exit 0 and no question
+        ("150,5 MB storage", "storage_mb", 150.5, "'150,5' is read as 150.5 (a decimal comma)"),
+        ("2550,5 mAh battery", "battery_mah", 2550.5, "'2550,5' is read as 2550.5 (a decimal comma)"),
+        ("5,5 MB storage", "storage_mb", 5.5, "'5,5' is read as 5.5 (a decimal comma)"),
+        ("1.000,5 MB storage", "storage_mb", 1000.5, "'1.000,5' is read as 1000.5 (a decimal comma)"),
+        ("2,550 mAh battery", "battery_mah", 2550.0, None),  # a thousands separator, as before
+        ("2\u2009550 mAh battery", "battery_mah", 2550.0, "'2 550' is read as 2550 (digits grouped by a thin space)"),
+        (
+            "2\u202f550 mAh battery",
+            "battery_mah",
+            2550.0,
+            "'2 550' is read as 2550 (digits grouped by a narrow no-break space)",
+        ),
+        ("2'550 mAh battery", "battery_mah", 2550.0, '"2\'550" is read as 2550 (digits grouped by an apostrophe)'),
+        (
+            "2\u2019550 mAh battery",
+            "battery_mah",
+            2550.0,
+            "'2\u2019550' is read as 2550 (digits grouped by an apostrophe)",
+        ),
+        ("2 550,5 mAh battery", "battery_mah", 2550.5, "(digits grouped by a space and a decimal comma)"),
+        # 150 megabits = 150 / 8 megabytes
+        ("150 Mb storage", "storage_mb", 18.75, "'150 Mb' is read as megabits: 18.75 MB (write MB for megabytes)"),
+        ("150 Mbit storage", "storage_mb", 18.75, "'150 Mbit' is read as megabits: 18.75 MB"),
+        ("150 megabits of storage", "storage_mb", 18.75, "'150 megabits' is read as megabits: 18.75 MB"),
+        ("1 Gb storage", "storage_mb", 128.0, "'1 Gb' is read as gigabits: 128 MB"),  # 1024 MB / 8
+        ("150 MB storage", "storage_mb", 150.0, None),
+        ("150 mb storage", "storage_mb", 150.0, None),  # how people type megabytes
+        ("150 MiB storage", "storage_mb", 150.0, None),
+        ("0,5 GB storage", "storage_mb", 512.0, "'0,5' is read as 0.5 (a decimal comma)"),
+        ("2550 mA h battery", "battery_mah", 2550.0, None),
+        ("2,55 Ah battery", "battery_mah", 2550.0, "'2,55' is read as 2.55 (a decimal comma)"),
+    ],
+)
+def test_numbers_and_units_as_people_write_them(phrase, field, value, note):
+    query = parse_mission(f"{_BASE}, {phrase}, minimise energy", embedder=None)
+    assert query.values[field] == pytest.approx(value) and query.issues == []
+    if note is None:
+        assert query.notes == []
+    else:
+        assert any(note in line for line in query.notes), query.notes
+
+
+def test_grouped_and_decimal_comma_numbers_elsewhere():
+    query = parse_mission(
+        "Dispatch 4 UAVs to collect data from 1\u202f000 IoT devices in a 1,5 km x 1,5 km area holding between "
+        "0,2 and 1,5 MB of data each, 150 MB storage, 2550 mAh battery",
+        embedder=None,
+    )
+    assert query.values["n_nodes"] == 1000 and query.values["area_m"] == 1500.0  # before: '5 km' gives one length
+    assert (query.values["data_mb_low"], query.values["data_mb_high"]) == (0.2, 1.5)
+    query = parse_mission("Four UAVs serve 50 UEs offloading tasks of between 80 and 400 Kb each", embedder=None)
+    assert (query.values["task_kb_low"], query.values["task_kb_high"]) == (10.0, 50.0)  # kilobits: an eighth
+    assert "'between 80 and 400 Kb' is read as kilobits: 10 to 50 KB (write KB for kilobytes)" in query.notes
+
+
+@pytest.mark.parametrize(("written", "count"), [("10 000", 10000), ("2'000", 2000), ("4\u2009500", 4500)])
+def test_a_count_grouped_by_spaces_says_what_was_read(written, count):
+    query = parse_mission(f"Dispatch 4 UAVs to collect data from {written} IoT devices", embedder=None)
+    # before: "'000' is zero", a question about digits nobody wrote alone
+    assert not any("'000'" in line for line in [*query.notes, *(issue.message for issue in query.issues)])
+    assert any(f"is read as {count}" in note for note in query.notes), query.notes
+    if count <= 5000:
+        assert query.values["n_nodes"] == count
+    else:
+        assert query.issue_for("n_nodes").message == f"{count} is above the bound 5000"
+
+
+def test_a_decimal_comma_in_a_count_is_asked_never_cut():
+    query = parse_mission("Dispatch 3,5 UAVs to collect data from 100 IoT devices", embedder=None)
+    assert "n_uavs" not in query.values  # before: 5 UAVs
+    assert query.issue_for("n_uavs").message == "'3,5' is not a whole number"
+
+
+@pytest.mark.parametrize(
+    ("text", "value"), [("150,5", 150.5), ("10 000", 10_000.0), ("2\u2009550", 2550.0), ("2'550,5", 2550.5)]
+)
+def test_to_number_reads_commas_and_groups(text, value):
+    assert to_number(text) == value  # --set values and the answers to questions read as the mission does
+
+
+def test_the_words_a_refusal_offers_read_back_as_the_papers_values():
+    from rag import cards
+    from rag.knowledge_base import markdown_documents, parse_rules
+    from rag.mission import mission_words
+
+    scenarios = [
+        rule for doc in markdown_documents() for rule in parse_rules(doc.content) if rule["kind"] == "scenario"
+    ]
+    assert {rule["scenario"] for rule in scenarios} == {"data_collection", "mec"}
+    for rule in scenarios:
+        params = cards.env_card(rule["env_id"]).param_map
+        fields = {name: env for name, env in rule["mission_fields"].items() if env in params}
+        defaults = {name: params[env].default for name, env in fields.items()}
+        field_of = {env: name for name, env in fields.items()}
+        assert all(mission_words(field_of[env], defaults, rule["scenario"]) for env in rule["critical"])
+        words = {env: mission_words(name, defaults, rule["scenario"]) for name, env in fields.items()}
+        stated = {env: params[env].default for env, text in words.items() if text}
+        phrases = dict.fromkeys(text for text in words.values() if text)
+        query = parse_mission("Dispatch UAVs, minimise energy, " + ", ".join(phrases), embedder=None)
+        read = {env: query.values[name] for name, env in fields.items() if name in query.values}
+        assert read == stated and query.issues == [], (rule["scenario"], phrases)

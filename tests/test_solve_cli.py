@@ -168,6 +168,8 @@ def test_train_planner_resumes_and_refuses_another_configuration(tmp_path, capsy
     assert state["curve"][: len(first["curve"])] == first["curve"]
     assert (run / "planner.pt").is_file() and (run / "curve.png").is_file()
     LearnedPlanner.load(run / "planner.pt")
+    best = min(range(len(state["curve"])), key=lambda k: (state["curve"][k]["energy_gap"], -k))  # ties: the later
+    assert LearnedPlanner.load(run / "best.pt").metadata["timesteps"] == state["curve"][best]["timesteps"]
     assert main([*argv, "--set", "learning_rate=0.1", "--timesteps", "300"]) == 2
     assert "holds a run of another configuration" in capsys.readouterr().err
     assert main(["train-planner", "--recipe", "nope", "--out", str(run)]) == 2
