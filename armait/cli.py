@@ -85,10 +85,14 @@ def _fail(command: str, message: str, status: int) -> int:
     return status
 
 
-def _interrupted(prog: str) -> int:
-    """Say ``<prog>: interrupted`` (Ctrl-C), no traceback, and return the shell's status of a SIGINT death, 130."""
-    print(f"{prog}: interrupted", file=sys.stderr)
-    return 130
+def _interrupted(prog: str, stop: BaseException | None = None) -> int:
+    """Say ``<prog>: interrupted`` (Ctrl-C) or ``<prog>: terminated`` (SIGTERM), no traceback, and return the shell's
+    status of that signal's death: 130 or 143."""
+    from armait.resumable import stop_status
+
+    status = 130 if stop is None else stop_status(stop)
+    print(f"{prog}: {'terminated (SIGTERM)' if status == 143 else 'interrupted'}", file=sys.stderr)
+    return status
 
 
 def armait_warnings(command: str, shown: Any) -> Any:
@@ -110,16 +114,25 @@ def armait_warnings(command: str, shown: Any) -> Any:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Parse ``argv`` and run the command.
+    """Parse ``argv`` and run the command. SIGTERM stops it as Ctrl-C does (:func:`armait.resumable.stop_signals`):
+    the same cleanups run, one line is printed, and the status is 143 (130 for Ctrl-C).
 
     :param argv: the arguments without the program name (default: ``sys.argv[1:]``).
-    :return: the exit status: 0, 2 for a bad argument or input, 1 for an unexpected error.
+    :return: the exit status: 0, 2 for a bad argument or input, 1 for an unexpected error, 130 / 143 when stopped.
     """
+    from armait.resumable import stop_signals
+
+    with stop_signals():
+        return run_command(argv)
+
+
+def run_command(argv: Sequence[str] | None = None) -> int:
+    """:func:`main` without the SIGTERM handler."""
     try:  # registering the commands imports their modules, which takes seconds: Ctrl-C there is no error either
         parser = build_parser()
         args, extra = parser.parse_known_args(sys.argv[1:] if argv is None else list(argv))
-    except KeyboardInterrupt:
-        return _interrupted("armait")
+    except KeyboardInterrupt as stop:
+        return _interrupted("armait", stop)
     command = str(args.command)
     if extra:
         if not getattr(args, "pass_through", False):
@@ -131,8 +144,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     warnings.showwarning = armait_warnings(command, shown)
     try:
         return int(args.handler(args) or 0)
-    except KeyboardInterrupt:
-        return _interrupted(f"armait {command}")
+    except KeyboardInterrupt as stop:  # Ctrl-C, or SIGTERM (armait.resumable.Terminated)
+        return _interrupted(f"armait {command}", stop)
     except (ValueError, OSError) as error:  # bad input: a value, a missing or unreadable file
         return _fail(command, str(error) or type(error).__name__, USAGE_ERROR)
     except Exception as error:

@@ -7,7 +7,8 @@ so its figures are the env's episode figures, as for every other baseline. Its s
 every slot, one UAV after the other, it prices the policy's mean move and ``n_samples - 1`` moves drawn from the
 policy on the coming slot with the env's own costs and matching (eqs. (10)-(19),
 :meth:`envs.mec_batched.MecVecEnv.price`, the other UAVs at their choice so far), keeps the cheapest, then replays the
-chosen moves on the scoring env.
+chosen moves on the scoring env. The search is :func:`envs.mec_search.priced_search`, which the non-learned
+``grid-priced`` shares with a fixed grid of proposals in place of the policy's.
 
 MAIT's weights depend on neither N nor M: the UE tokens are a set, and the action head maps each UAV token to its own
 move. The one M-sized table is the UAV index embedding, so a checkpoint trained with M
@@ -31,6 +32,7 @@ from armait.planner import read_checkpoint, write_checkpoint
 from envs.baselines import Baseline
 from envs.mec import UavMecEnv
 from envs.mec_actions import DisplacementActions
+from envs.mec_search import priced_search
 
 PLANNER_KIND = "mec-continuous"
 #: How the planner turns its policy into moves (see the module docstring).
@@ -131,9 +133,13 @@ class MecContinuousPlanner(Baseline):
         On CUDA the ``"priced"`` search draws its moves from CUDA's generator, so its plans differ from the CPU's
         (each is reproducible on its device); the mean moves agree to float precision.
 
-        :param device: a torch device (``"cpu"``, ``"cuda"``, see :func:`armait.devices.resolve_device`)
+        :param device: ``"cpu"``, ``"cuda"``, ``"cuda:N"``, ``"auto"`` (:func:`armait.devices.torch_device`)
         :return: this planner
+        :raises ValueError: naming the value, for a device name torch does not know or a device this machine lacks
         """
+        from armait.devices import torch_device
+
+        device = torch_device(device)
         for policy in self._policies.values():
             policy.to(device)
         return self
@@ -165,36 +171,21 @@ class MecContinuousPlanner(Baseline):
             th.set_num_threads(saved_threads)
 
     def _priced_moves(self, policy: Any, base: UavMecEnv, seed: int | None) -> np.ndarray:
-        """The displacement actions (T, M, 2) of the ``"priced"`` search on the episode ``base`` was just reset to."""
-        from envs.mec_batched import MecVecEnv
+        """The displacement actions (T, M, 2) of the ``"priced"`` search on the episode ``base`` was just reset to:
+        :func:`envs.mec_search.priced_search` with the policy's mean move and ``n_samples - 1`` draws from it."""
 
-        if base.config.get("matching", "greedy") != "greedy":
-            raise ValueError(
-                f"search='priced' prices with the greedy matching, got matching={base.config['matching']!r}"
-            )
-        instance = base.instance
-        config = {**base.config, "n_ues": len(instance["ue_xy"]), "max_ues": base.max_ues}
-        venv = MecVecEnv(self.n_samples, **config)  # every row flies the chosen moves: one state, K rows to price
-        venv.set_options({"instance": instance})
-        obs = venv.reset()
-        shape = venv.action_space.shape
-        moves = np.zeros((base.n_slots, *shape))
+        def propose(obs: dict[str, np.ndarray], uav_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            distribution = policy.get_distribution(policy.obs_to_tensor(obs)[0])
+            shape = (self.n_samples, *uav_xy.shape)
+            samples = np.clip(distribution.sample().cpu().numpy(), -1.0, 1.0).reshape(shape)
+            mean = np.clip(distribution.mode().cpu().numpy(), -1.0, 1.0).reshape(shape)[0]
+            return mean, samples
+
         # The seed reaches the generator of the policy's device, whose state is restored afterwards, as the CPU's.
         forked = [policy.device] if policy.device.type == "cuda" else []
         with th.random.fork_rng(devices=forked), th.no_grad():
             th.manual_seed(0 if seed is None else seed)
-            for slot in range(base.n_slots):
-                distribution = policy.get_distribution(policy.obs_to_tensor(obs)[0])
-                samples = np.clip(distribution.sample().cpu().numpy(), -1.0, 1.0).reshape(self.n_samples, *shape)
-                chosen = np.clip(distribution.mode().cpu().numpy(), -1.0, 1.0).reshape(self.n_samples, *shape)[0]
-                # One UAV at a time: its mean move and K - 1 sampled ones, the others kept at their choice so far.
-                for uav in range(shape[0]):
-                    candidates = np.repeat(chosen[None], self.n_samples, axis=0)
-                    candidates[1:, uav] = samples[1:, uav]
-                    chosen = candidates[int(np.argmin(venv.price(candidates)))]
-                moves[slot] = chosen
-                obs = venv.step(np.repeat(chosen[None], self.n_samples, axis=0))[0]
-        return moves
+            return priced_search(base, self.n_samples, propose)
 
     # ------------------------------------------------------------------ checkpoints
     def save(self, path: str | Path) -> Path:

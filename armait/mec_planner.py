@@ -73,9 +73,13 @@ class MecLearnedPlanner(Baseline):
         """Move the policy to ``device`` (its ``predict`` takes the observations there); checkpoints stay
         device-independent.
 
-        :param device: a torch device (``"cpu"``, ``"cuda"``, see :func:`armait.devices.resolve_device`)
+        :param device: ``"cpu"``, ``"cuda"``, ``"cuda:N"``, ``"auto"`` (:func:`armait.devices.torch_device`)
         :return: this planner
+        :raises ValueError: naming the value, for a device name torch does not know or a device this machine lacks
         """
+        from armait.devices import torch_device
+
+        device = torch_device(device)
         self.policy.to(device)
         return self
 

@@ -5,13 +5,18 @@ and the route tables and plots of data-collection plans."""
 from __future__ import annotations
 
 import csv
+import functools
+import importlib.util
 import io
 import json
 import os
+import sys
 import tempfile
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path, PurePosixPath
 from typing import Any
+
+from armait.locks import LOCK_NAME
 
 
 def atomic_write_bytes(path: Path, payload: bytes) -> None:
@@ -53,7 +58,7 @@ def write_json(path: Path, data: Any, default: Callable[[Any], Any] | None = Non
 
 def check_output_folder(folder: str | os.PathLike[str], option: str) -> Path:
     """Refuse, before any work, an output folder that could not be made or written: an empty name (which would mean
-    the current folder), an existing file, a path under a file, a place without write permission.
+    the current folder), a link to nothing, an existing file, a path under a file, a place without write permission.
 
     The probe creates (and removes) a folder in the nearest existing folder on the way, the one test that holds for
     every cause: permissions, a read-only file system, ``/proc``. Nothing is left behind.
@@ -66,6 +71,11 @@ def check_output_folder(folder: str | os.PathLike[str], option: str) -> Path:
     if not str(folder).strip():
         raise ValueError(f"{option} is empty: name a folder")
     path = Path(folder)
+    if path.is_symlink() and not path.exists():  # else the command would run, then fail to make the folder
+        raise ValueError(
+            f"{option} {str(path)!r} is a link to {os.readlink(path)!r}, which does not exist: remove the link or "
+            f"choose another {option}"
+        )
     if path.exists() and not path.is_dir():
         raise ValueError(f"{option} {str(path)!r} exists and is not a folder")
     existing = path.resolve()
@@ -73,11 +83,76 @@ def check_output_folder(folder: str | os.PathLike[str], option: str) -> Path:
         existing = existing.parent
     if not existing.is_dir():
         raise ValueError(f"{option} {str(path)!r} cannot be created: {str(existing)!r} is a file, not a folder")
+    check_output_target(path, option)  # never into the installed package, its shipped checkpoints among its files
     try:
         Path(tempfile.mkdtemp(prefix=".armait-write-test.", dir=existing)).rmdir()
     except OSError as error:
         raise ValueError(f"{option} {str(path)!r} is not writable: {error.strerror or error} ({existing})") from None
     return path
+
+
+#: The packages this project installs: no command writes into them (their files are the program, its shipped
+#: checkpoints and its hyperparameter files), whatever an output option names.
+PACKAGES = ("armait", "envs", "rag", "sb3_tgrpo", "armait_policies", "zoo_configs")
+
+
+@functools.lru_cache(maxsize=1)
+def package_folders() -> tuple[Path, ...]:
+    """The folders of :data:`PACKAGES` as installed (found without importing them, so no command pays for torch)."""
+    folders = []
+    for name in PACKAGES:
+        spec = importlib.util.find_spec(name)
+        if spec is not None and spec.submodule_search_locations:
+            folders.extend(Path(location).resolve() for location in spec.submodule_search_locations)
+    return tuple(folders)
+
+
+def protected_folders() -> list[Path]:
+    """The folders no output may lie in: :func:`package_folders`, and the shipped checkpoint folder wherever
+    :mod:`armait.checkpoints` says it is (tests point it elsewhere)."""
+    folders = list(package_folders())
+    checkpoints = sys.modules.get("armait.checkpoints")
+    if checkpoints is not None and getattr(checkpoints, "FOLDER", None) is not None:
+        folders.append(Path(checkpoints.FOLDER).resolve())
+    return folders
+
+
+def check_output_target(
+    path: str | os.PathLike[str], option: str, inputs: Mapping[str, str | os.PathLike[str] | None] | None = None
+) -> Path:
+    """Refuse an output (a file or a folder) that is, or lies in, an installed package (a shipped checkpoint such as
+    ``armait/checkpoints/dc50.pt`` among its files), or that is one of the same command's input files.
+
+    Links are followed, so a link to a shipped file or to an input is that file. Checked before any work, so
+    nothing is computed for an output that will be refused.
+
+    :param path: the output file or folder; it need not exist.
+    :param option: the option that named it (``--json``), for the message.
+    :param inputs: the command's input files by the option that named them (``{"--instances": ...}``); ``None``
+        values are skipped.
+    :return: ``path`` as a path.
+    :raises ValueError: naming the option, the path, and the package or the input it would overwrite.
+    """
+    target = Path(path).resolve()
+    for folder in protected_folders():
+        if target == folder or folder in target.parents:
+            raise ValueError(
+                f"{option} {str(path)!r} lies in the installed package folder {str(folder)!r}, whose files (the "
+                "shipped checkpoints among them) no armait command writes: choose a path outside it"
+            )
+    for input_option, value in (inputs or {}).items():
+        if value is None or not str(value).strip():
+            continue
+        source = Path(value)
+        same = target == source.resolve()
+        if not same and target.exists() and source.exists():
+            same = os.path.samefile(target, source)  # a hard link is the same file too
+        if same:
+            raise ValueError(
+                f"{option} {str(path)!r} is the {input_option} file: writing it would destroy the input; choose "
+                "another path"
+            )
+    return Path(path)
 
 
 #: The list of the files an armait command wrote into an output folder, kept in that folder. ``--force`` replaces
@@ -108,7 +183,7 @@ def foreign_entries(folder: Path, only: Iterable[str] | None = None) -> list[str
     :param only: look at these relative paths only (those a command would overwrite); ``None``: everything in it.
     :return: relative paths, ``/``-separated.
     """
-    listed = manifest_files(folder) | {MANIFEST}
+    listed = manifest_files(folder) | {MANIFEST, LOCK_NAME}  # the lock is armait's while a command writes here
     parents = {str(PurePosixPath(name).parent) for name in listed} - {"."}
     parents |= {str(parent) for name in parents for parent in PurePosixPath(name).parents} - {"."}
     if only is not None:
@@ -132,9 +207,15 @@ def foreign_entries(folder: Path, only: Iterable[str] | None = None) -> list[str
     return sorted(foreign)
 
 
-def refuse_foreign(folder: Path, option: str, only: Iterable[str] | None = None) -> None:
+def refuse_foreign(
+    folder: Path,
+    option: str,
+    only: Iterable[str] | None = None,
+    rule: str = "--force replaces only armait's own files",
+) -> None:
     """Refuse to replace ``folder``'s files (``--force``) when any is not armait's (:func:`foreign_entries`).
 
+    :param rule: what the command replaces, for the message
     :raises ValueError: naming the option, the folder, the first foreign entry and how many more there are.
     """
     foreign = foreign_entries(folder, only)
@@ -142,16 +223,39 @@ def refuse_foreign(folder: Path, option: str, only: Iterable[str] | None = None)
         more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
         raise ValueError(
             f"{option} {str(folder)!r} holds {foreign[0]!r}{more}, which no armait command wrote there (its "
-            f"{MANIFEST} does not list it); --force replaces only armait's own files: move them or choose another "
-            f"{option}"
+            f"{MANIFEST} does not list it); {rule}: move them or choose another {option}"
         )
+
+
+def replace_folder(work: Path, out: Path) -> None:
+    """Put the finished folder ``work`` at ``out`` (a sibling of it), replacing an earlier ``out`` as a whole: the
+    earlier one is moved aside first and removed only once ``work`` is in place, so a failure leaves it where it was.
+
+    :param work: the folder built in full
+    :param out: where it goes
+    """
+    import shutil
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if not out.exists():
+        os.rename(work, out)
+        return
+    old = Path(tempfile.mkdtemp(prefix=f".{out.name}.replaced.", dir=work.parent))
+    os.rename(out, old / out.name)
+    try:
+        os.rename(work, out)
+    except BaseException:
+        os.rename(old / out.name, out)
+        old.rmdir()
+        raise
+    shutil.rmtree(old, ignore_errors=True)
 
 
 def write_manifest(folder: Path, command: str, files: Iterable[str]) -> None:
     """Record ``files`` (relative to ``folder``) as written by ``command``, besides those the manifest already lists;
     only files that are there are listed (atomic: the old manifest or the new one, never half of one)."""
     names = manifest_files(folder) | {str(PurePosixPath(Path(name))) for name in files}
-    names = sorted(name for name in names - {MANIFEST} if (folder / name).is_file())
+    names = sorted(name for name in names - {MANIFEST, LOCK_NAME} if (folder / name).is_file())
     write_json(folder / MANIFEST, {"command": f"armait {command}", "files": names})
 
 

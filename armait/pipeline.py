@@ -155,15 +155,17 @@ def shipped_planner(spec: Any, search: str, device: str = "cpu") -> Baseline | N
 
 
 def comparison_planners(learned: Baseline, env: Any, time_limit: float) -> dict[str, Baseline]:
-    """The learned planner first, then the classical baselines of the env's case study."""
+    """The learned planner first, then the classical baselines of the env's case study (MEC: with the strongest
+    non-learned ones, which price their moves on the coming slot, :data:`envs.mec_search.PRICED_BASELINES`)."""
     from envs.mec_baselines import MEC_BASELINES
+    from envs.mec_search import PRICED_BASELINES
     from envs.solvers import make_solvers
 
     planners: dict[str, Baseline] = {"mait+tgrpo": learned}
     if unwrapped_armait_env(env).PLAN_KIND == "routes":
         planners.update(make_solvers(time_limit))
     else:
-        planners.update({name: factory() for name, factory in MEC_BASELINES.items()})
+        planners.update({name: factory() for name, factory in {**MEC_BASELINES, **PRICED_BASELINES}.items()})
     return planners
 
 
@@ -223,7 +225,9 @@ def run_demo(args: argparse.Namespace) -> int:
             f"--timesteps and --instances must be >= 1 and --time-limit > 0, got {args.timesteps}, "
             f"{args.instances}, {args.time_limit}"
         )
-    out = Path(args.out)
+    from armait.outputs import check_output_target
+
+    out = check_output_target(args.out, "--out")  # never into the installed package
     # MissionError is a ValueError: armait.cli reports it as "armait demo: error: ..." with exit status 2
     spec, hyperparams, notes = plan(args.mission, out / "plan", args.qdrant_path)
     print(

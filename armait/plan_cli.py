@@ -12,6 +12,7 @@ three files are written into a temporary folder next to DIR and moved into place
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -25,7 +26,7 @@ from typing import Any
 
 import yaml
 
-from armait.outputs import check_output_folder, current_umask, refuse_foreign, write_manifest
+from armait.outputs import check_output_folder, check_output_target, current_umask, refuse_foreign, write_manifest
 from armait.zoo.hyperparams import check_literal
 from rag.mission import MissionError, to_number, validate_mission
 from rag.redact import redact_text, redact_url
@@ -87,6 +88,8 @@ def check_qdrant_path(path: str | os.PathLike | None) -> None:
     """
     if path is not None and Path(path).exists() and not Path(path).is_dir():
         raise ValueError(f"--qdrant-path {str(path)!r} exists and is not a folder")
+    if path is not None:  # the knowledge base writes its store there: never into the installed package
+        check_output_target(path, "--qdrant-path")
 
 
 def prompt_user(questions: list[Question]) -> dict[str, str]:
@@ -252,9 +255,31 @@ def _check_store(qdrant_url: str | None, collection: str | None) -> None:
         raise ValueError(f"--collection must be letters, digits, '_' or '-', got {collection!r}")
 
 
+def read_stdin() -> str:
+    """The mission on stdin, its bytes that are not UTF-8 kept as Python keeps them in ``argv`` (lone surrogates), so
+    that :func:`rag.mission.validate_mission` refuses both the same way, naming the byte (a strict decode raised
+    its own error in a UTF-8 locale; another locale's stdin let them through to the planner)."""
+    stream = getattr(sys.stdin, "buffer", None)
+    if stream is None:  # a replaced stdin (a StringIO) holds text already
+        return sys.stdin.read()
+    return stream.read().decode("utf-8", "surrogateescape")
+
+
 def run_plan(args: argparse.Namespace) -> int:
-    """Handler of ``armait plan``; returns the exit status."""
-    mission = sys.stdin.read() if args.mission == "-" else args.mission
+    """Handler of ``armait plan``; returns the exit status.
+
+    The output folder's lock (:mod:`armait.locks`) is held from the check of its files to the plan's write, so a
+    second plan into the folder is refused (or waits, ``--wait-lock``) instead of overwriting the first unasked.
+    """
+    with contextlib.ExitStack() as held:
+        return _plan(args, held)
+
+
+def _plan(args: argparse.Namespace, held: contextlib.ExitStack) -> int:
+    """:func:`run_plan`, the output folder's lock entered into ``held``."""
+    from armait.locks import folder_lock
+
+    mission = read_stdin() if args.mission == "-" else args.mission
     try:
         validate_mission(mission)
         if not 1 <= args.max_rounds <= 10:
@@ -264,6 +289,9 @@ def run_plan(args: argparse.Namespace) -> int:
         overrides = parse_sets(args.set or [])
         _check_store(args.qdrant_url, args.collection)
         check_qdrant_path(args.qdrant_path)
+        option = "-o/--output"
+        wait = getattr(args, "wait_lock", False)
+        held.enter_context(folder_lock(check_output_folder(args.output, option), option, wait=wait))
         output = _check_output(args.output, args.force)
         from rag.llm import LLMConfig
 
@@ -271,6 +299,7 @@ def run_plan(args: argparse.Namespace) -> int:
     except ValueError as error:
         return _fail(2, str(error))
     from rag.agent import MissingParameters, PlanningError
+    from rag.knowledge_base import KnowledgeBaseBusy
 
     try:
         result = plan_with_kb(
@@ -289,6 +318,8 @@ def run_plan(args: argparse.Namespace) -> int:
     except MissionError as error:
         return _fail(2, str(error))
     except PlanningError as error:
+        return _fail(1, str(error))
+    except KnowledgeBaseBusy as error:  # the message names the holder and the options around it
         return _fail(1, str(error))
     except RuntimeError as error:
         if _is_qdrant_error(error) and args.qdrant_url:
@@ -322,11 +353,13 @@ def run_ingest(args: argparse.Namespace) -> int:
         check_qdrant_path(args.qdrant_path)
     except ValueError as error:
         return _fail(2, str(error), command="ingest")
-    from rag.knowledge_base import KnowledgeBase
+    from rag.knowledge_base import KnowledgeBase, KnowledgeBaseBusy
 
     try:
         with KnowledgeBase(path=args.qdrant_path, url=args.qdrant_url, collection=args.collection) as kb:
             report = kb.ingest()
+    except KnowledgeBaseBusy as error:  # the message names the holder and the options around it
+        return _fail(1, str(error), command="ingest")
     except Exception as error:
         if not (_is_qdrant_error(error) or isinstance(error, (OSError, RuntimeError))):
             raise
@@ -361,6 +394,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     :param subparsers: the object ``ArgumentParser.add_subparsers()`` returned.
     """
+    from armait.locks import add_wait_argument
+
     ingest = subparsers.add_parser(
         "ingest", help="(re)build the planner's knowledge base; only changed documents are embedded"
     )
@@ -389,6 +424,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="overwrite the plan files of an earlier armait plan (never files it did not write)",
     )
+    add_wait_argument(parser)
     parser.add_argument("--qdrant-path", default=None, help="local Qdrant folder (default: the user cache dir)")
     parser.add_argument("--qdrant-url", default=None, help="a Qdrant server instead of local mode")
     parser.add_argument("--collection", default="armait_knowledge", help="Qdrant collection name")

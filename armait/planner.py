@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import os
 import time
 import warnings
 from dataclasses import dataclass
@@ -44,7 +45,7 @@ from stable_baselines3.common.utils import obs_as_tensor
 
 from armait.decomposition import Decomposition, decompose
 from armait.outputs import atomic_write_bytes
-from envs.baselines import RouteSolver
+from envs.baselines import RouteSolver, check_route_env
 from envs.data_collection import UavDataCollectionEnv, dihedral_instance
 from envs.solvers import RoutePolisher, plan_cost_j
 
@@ -215,9 +216,13 @@ class LearnedPlanner(RouteSolver):
     def to(self, device: str | th.device) -> LearnedPlanner:
         """Move the policy (and its copies for other sizes) to ``device``; checkpoints stay device-independent.
 
-        :param device: a torch device (``"cpu"``, ``"cuda"``, see :func:`armait.devices.resolve_device`)
+        :param device: ``"cpu"``, ``"cuda"``, ``"cuda:N"``, ``"auto"`` (:func:`armait.devices.torch_device`)
         :return: this planner
+        :raises ValueError: naming the value, for a device name torch does not know or a device this machine lacks
         """
+        from armait.devices import torch_device
+
+        device = torch_device(device)
         for policy in self._policies.values():
             policy.to(device)
         if self.sector_planner is not None:
@@ -289,6 +294,7 @@ class LearnedPlanner(RouteSolver):
         return (plan_cost_j(env, instance, routes) if repaired else cost), routes
 
     def solve(self, instance, env, seed=None):
+        check_route_env(f"{type(self).__name__} ({self.name})", env)
         env = env.unwrapped
         instance = env.validate_instance(instance)
         start = time.perf_counter()
@@ -429,15 +435,23 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
 
     :raises ValueError: when the file is missing, altered, or not a complete armait planner checkpoint
     """
+    return read_checkpoint_file(path)[0]
+
+
+def read_checkpoint_file(path: str | Path) -> tuple[dict[str, Any], str]:
+    """:func:`read_checkpoint`, with the SHA-256 (hex) of the very bytes it read: what a result records of the
+    checkpoint that flew (hashing the file again could hash another file that replaced it meanwhile).
+
+    :raises ValueError: as :func:`read_checkpoint`
+    """
     from armait.checkpoints import verify_shipped  # the package imports this module
 
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"checkpoint {str(path)!r} does not exist")
+    path = checkpoint_path(path)
     data = path.read_bytes()
     if not data:
         raise ValueError(f"checkpoint {str(path)!r} is an empty file, not a planner checkpoint")
-    shipped = verify_shipped(path, hashlib.sha256(data).hexdigest())
+    digest = hashlib.sha256(data).hexdigest()
+    shipped = verify_shipped(path, digest)
     try:
         with warnings.catch_warnings():  # torch warns of a pickle protocol in text that suggests weights_only=False
             warnings.simplefilter("ignore")
@@ -462,9 +476,34 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
             "is no copy of a shipped file, so an alteration cannot be detected; resave a file you trust with "
             "`armait set-prior` to record one",
             UncheckedCheckpointWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
-    return payload
+    return payload, digest
+
+
+def checkpoint_path(path: Any, name: str = "checkpoint") -> Path:
+    """``path`` as the path of an existing checkpoint file.
+
+    ``Path("")`` is the current folder, and a folder is no file either, so both used to read as a checkpoint that
+    "does not exist".
+
+    :param path: a ``str`` or ``os.PathLike``
+    :param name: how the error names the argument (``checkpoint``, ``sectors``)
+    :raises ValueError: naming ``name`` and the value, for another type, an empty name, a folder or a missing file
+    """
+    if not isinstance(path, (str, os.PathLike)):
+        raise ValueError(f"{name} must be a path (str or os.PathLike), got {path!r} ({type(path).__name__})")
+    if not str(os.fspath(path)).strip():
+        raise ValueError(f"{name} is empty ({path!r}): name a planner checkpoint (.pt) file")
+    path = Path(path)
+    if path.is_dir():
+        inside = sorted(child.name for child in path.glob("*.pt"))[:3]
+        hint = f" (it holds {', '.join(inside)})" if inside else ""
+        raise ValueError(f"{name} {str(path)!r} is a folder, not a checkpoint file: name the .pt file in it{hint}")
+    if not path.is_file():
+        what = "is not a regular file" if path.exists() else "does not exist"
+        raise ValueError(f"{name} {str(path)!r} {what}")
+    return path
 
 
 def trained_max_devices(payload: dict[str, Any], source: str = "checkpoint") -> int:

@@ -47,13 +47,15 @@ def set_distance_bias(source: str | Path, alpha: float, out: str | Path) -> Path
 
     :param source: the checkpoint to copy
     :param alpha: the prior's exponent, a finite number >= 0 (0 removes it)
-    :param out: the ``.pt`` file to write (may be ``source`` itself, unless that is a shipped file)
+    :param out: the ``.pt`` file to write: never ``source`` itself (the copy without the prior would be lost), a
+        shipped file or a file in an installed package
     :return: ``out``
     :raises ValueError: naming the argument, when alpha is not a number in [0, :data:`MAX_DISTANCE_BIAS`], the source
-        is not a planner checkpoint or fails its SHA-256 check, or ``out`` is a folder or in the shipped checkpoint
-        folder
+        is not a planner checkpoint or fails its SHA-256 check, or ``out`` is a folder, ``source`` or in the shipped
+        checkpoint folder
     """
     from armait.checkpoints import is_shipped
+    from armait.outputs import check_output_target
 
     alpha = check_distance_bias(alpha)
     out = Path(out)
@@ -61,6 +63,7 @@ def set_distance_bias(source: str | Path, alpha: float, out: str | Path) -> Path
         raise ValueError(f"out {str(out)!r} is a folder, not a .pt file")
     if is_shipped(out):  # its SHA256SUMS would no longer match, and every later read would refuse it
         raise ValueError(f"out {str(out)!r} is in the shipped checkpoint folder, which only the package writes")
+    check_output_target(out, "out", {"checkpoint": source})
     payload = read_checkpoint(source)
     policy_kwargs = {**payload["policy_kwargs"], "distance_bias": alpha}
     metadata = {
@@ -95,6 +98,6 @@ def register(subparsers: Any) -> None:
     parser.add_argument("checkpoint", help="the planner checkpoint (.pt) to copy")
     parser.add_argument("--distance-bias", type=float, required=True, help="alpha of u - alpha log d (>= 0)")
     parser.add_argument(
-        "--out", required=True, help="the .pt file to write (may be the checkpoint itself, unless it is a shipped one)"
+        "--out", required=True, help="the .pt file to write (never the checkpoint itself or a file of the package)"
     )
     parser.set_defaults(handler=run)

@@ -9,6 +9,8 @@ from ``armait_policies/architectures.yml``, the one source of the recommended ar
 from __future__ import annotations
 
 import ast
+import math
+import os
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
@@ -208,19 +210,208 @@ class Recipe:
             section, dot, name = key.partition(".")
             tables = {"env": "env_kwargs", "policy": "policy_kwargs", "tgrpo": "tgrpo_kwargs"}
             if dot and section in tables:
-                check_assignment(section, name, value, recipe.case)
+                check_assignment(section, name, value, recipe.case, text)
                 table = dict(getattr(recipe, tables[section]))
                 table[name] = value
                 recipe = replace(recipe, **{tables[section]: table})
             elif not dot and key in NUMERIC_FIELDS:
                 if isinstance(value, bool) or not isinstance(value, (int, float)) or value <= 0:
                     raise ValueError(f"--set {key} must be a positive number, got {text!r}")
-                recipe = replace(recipe, **{key: NUMERIC_FIELDS[key](value)})
+                recipe = replace(recipe, **{key: check_field(key, value, text)})
             else:
                 raise ValueError(
                     f"--set {key!r}: not a recipe field ({', '.join(NUMERIC_FIELDS)}, env.*, policy.*, tgrpo.*)"
                 )
+        # the products, once every assignment is in: their order must not matter
+        recipe.check_budget(where="--set " if assignments else "")
         return recipe
+
+    def n_tokens(self) -> int:
+        """The tokens one observation holds, which the encoder attends over: the devices, the depot and the UAV
+        (data collection), the candidate moves (``mec``) or the UEs and UAVs (``mec-continuous``)."""
+        if self.case == "mec":
+            fractions = self.move_kwargs.get("distance_fractions", (0.5, 1.0))
+            return int(self.move_kwargs.get("n_headings", 16)) * len(fractions) + 1
+        if self.case == "mec-continuous":
+            return int(self.env_kwargs.get("n_ues", 100)) + int(self.env_kwargs.get("n_uavs", 4))
+        return self.n_devices + 2
+
+    def memory_estimate(self) -> dict[str, int]:
+        """An estimate, in bytes, of what training this recipe holds at once, made from its settings alone (nothing is
+        built), so that products of settings that are each within bounds but will not fit together are refused first.
+
+        - ``parameters``: the weights (about ``12 d^2`` a layer: attention ``4 d^2``, the MLP ``8 d^2``), counted
+          four times: weights, gradients and Adam's two moments, in float32;
+        - ``activations``: what one minibatch of ``B`` decisions (``batch_size``, else the whole rollout) keeps for
+          the backward pass, about ``16 d + 2 h L`` floats per token and layer over ``L`` tokens: the encoder's over
+          every encoded instance (one per group and symmetry when encodings are cached, one per decision otherwise),
+          the decoder's for one query per decision;
+        - ``rollout``: the rollout buffer, about ``12 L`` floats per observation;
+        - ``imitation``: the expert episodes a warm start holds (``imitation_episodes`` of ``horizon`` decisions).
+
+        It is a conservative estimate of the order of magnitude, not a measurement: it is there to refuse products
+        that are far out of reach (more layers times a wider model, more groups times more tokens).
+
+        :return: ``parameter_count`` and the bytes of each part, and ``total``.
+        """
+        policy = self.policy_kwargs
+        d = int(policy.get("d_model", 128))
+        heads = int(policy.get("n_heads", 8))
+        layers = int(policy.get("n_layers", 6))
+        decoder = int(policy.get("n_decoder_layers") or 0)
+        tokens = self.n_tokens()
+        parameters = (layers + decoder) * (12 * d * d + 13 * d) + 4 * d * d  # + embeddings and heads
+        n_envs = self.group_size * self.n_groups
+        batch = self.tgrpo_arguments().get("batch_size") or n_envs * self.horizon
+        cached = policy.get("encoding", "auto") in ("cached", "auto")  # auto: cached for Dict observations
+        encoded = min(batch, self.n_groups * self.symmetries) if cached else batch
+        per_token = 16 * d + 2 * heads * tokens
+        estimate = {
+            "parameter_count": parameters,
+            "parameters": 16 * parameters,
+            "activations": 4 * (encoded * tokens * layers + batch * decoder) * per_token + 8 * batch * tokens,
+            "rollout": 4 * n_envs * self.horizon * tokens * 12,
+            "imitation": 4 * self.imitation_episodes * self.horizon * tokens * 12 if self.case.startswith("mec") else 0,
+        }
+        estimate["total"] = sum(value for key, value in estimate.items() if key != "parameter_count")
+        return estimate
+
+    def check_budget(self, where: str = "") -> None:
+        """Refuse a recipe whose products of settings will not fit, before anything is built: the training envs
+        (``group_size x n_groups``), their device slots, and the memory estimate (:meth:`memory_estimate`) against
+        :func:`training_memory_limit`.
+
+        :param where: prefix of the settings' names in the envs' messages (``"--set "``).
+        :raises ValueError: naming the settings, their values and the bound.
+        """
+        from envs.params import MAX_VEC_CELLS, MAX_VEC_ENVS
+
+        n_envs = self.group_size * self.n_groups
+        sizes = f"{where}group_size={self.group_size} x n_groups={self.n_groups}"
+        if n_envs > MAX_VEC_ENVS:
+            raise ValueError(f"{sizes} = {n_envs:,} training envs, above the bound {MAX_VEC_ENVS:,}")
+        if self.case == "data_collection" and n_envs * self.n_devices > MAX_VEC_CELLS:
+            raise ValueError(
+                f"{sizes} envs of env.n_devices={self.n_devices} = {n_envs * self.n_devices:,} device slots, above "
+                f"the bound {MAX_VEC_CELLS:,}"
+            )
+        estimate = self.memory_estimate()
+        limit = training_memory_limit()
+        if estimate["total"] > limit:
+            policy = self.policy_kwargs
+            settings = ", ".join(
+                [
+                    *(f"policy.{name}={policy[name]}" for name in ("n_layers", "d_model", "n_heads") if name in policy),
+                    f"group_size={self.group_size}",
+                    f"n_groups={self.n_groups}",
+                    f"tgrpo.batch_size={self.tgrpo_arguments().get('batch_size')}",
+                ]
+            )
+            gib = {name: f"{estimate[name] / 2**30:.2f} GiB" for name in estimate if name != "parameter_count"}
+            raise ValueError(
+                f"recipe {self.name!r} with {settings} ({self.n_tokens()} tokens per observation) would need about "
+                f"{gib['total']} to train: {gib['parameters']} for {estimate['parameter_count'] / 1e6:.3g}M "
+                f"parameters (with their gradients and Adam's moments), {gib['activations']} of activations, "
+                f"{gib['rollout']} of rollouts, {gib['imitation']} of expert episodes; the limit is "
+                f"{limit / 2**30:.3g} GiB ({MEMORY_LIMIT_ENV} raises it): make the model or the batch smaller"
+            )
+
+
+#: The bounds (lowest, highest) of the integer recipe fields ``--set`` may change (each also bounds what it
+#: multiplies: :meth:`Recipe.check_budget` bounds the products). ``n_validation``: each instance is priced by PyVRP
+#: and scored after every chunk; ``imitation_episodes``: the expert's episodes are held in memory.
+INTEGER_BOUNDS: dict[str, tuple[int, int]] = {
+    "group_size": (2, 1024),  # T-GRPO compares at least two rollouts; rag.spec.COUNT_BOUNDS' group_size
+    "n_groups": (1, 65_536),  # envs.params.MAX_VEC_ENVS
+    "decay_timesteps": (1, 10**10),  # armait.bounds.MAX_TIMESTEPS
+    "n_validation": (1, 1000),
+    "imitation_episodes": (1, 10_000),
+    "imitation_steps": (1, 10**6),
+    "symmetries": (1, 8),
+}
+
+#: The bounds (lowest, highest, whether the lowest is allowed) of the real-valued settings ``--set`` may give. Every
+#: real value must be finite too: ``learning_rate=1e999`` is infinite, and a state.json that recorded it would
+#: block the corrected rerun.
+REAL_BOUNDS: dict[str, tuple[float, float, bool]] = {
+    "learning_rate": (0.0, 1.0, False),
+    "final_learning_rate": (0.0, 1.0, False),
+    "tgrpo.learning_rate": (0.0, 1.0, False),
+    "tgrpo.max_grad_norm": (0.0, math.inf, False),
+    "tgrpo.gamma": (0.0, 1.0, True),
+    "tgrpo.clip_range": (0.0, math.inf, False),
+    "tgrpo.kl_coef": (0.0, math.inf, True),
+    "tgrpo.target_kl": (0.0, math.inf, False),
+    "tgrpo.std_delta": (0.0, math.inf, False),
+    "policy.attention_ratio": (0.0, 1.0, True),
+    "policy.tanh_clipping": (0.0, math.inf, False),
+    "policy.distance_bias": (0.0, 1000.0, True),  # armait.prior.MAX_DISTANCE_BIAS
+}
+
+#: What one training run may hold by :meth:`Recipe.memory_estimate`, unless :data:`MEMORY_LIMIT_ENV` says otherwise:
+#: 8 GiB, above every recipe here (dc500 is the largest, at about 3.3 GiB) and below ``policy.n_layers=48`` with
+#: ``policy.d_model=1024`` (about 11 GiB, which reached 4.5 GB in 17 s before it was refused).
+DEFAULT_MEMORY_LIMIT = 8 * 2**30
+#: The environment variable that sets that limit, in GiB (a machine with more memory, a larger GPU).
+MEMORY_LIMIT_ENV = "ARMAIT_TRAINING_MEMORY_GB"
+
+
+def training_memory_limit() -> int:
+    """The bytes one training run may hold: ``$ARMAIT_TRAINING_MEMORY_GB`` GiB, else :data:`DEFAULT_MEMORY_LIMIT`.
+
+    :raises ValueError: when the variable is not a positive finite number.
+    """
+    text = os.environ.get(MEMORY_LIMIT_ENV)
+    if text is None or not text.strip():
+        return DEFAULT_MEMORY_LIMIT
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{MEMORY_LIMIT_ENV} must be a positive number of GiB, got {text!r}")
+    return int(value * 2**30)
+
+
+def check_field(key: str, value: int | float, text: str) -> int | float:
+    """Refuse a ``--set KEY=VALUE`` of a recipe field (:data:`NUMERIC_FIELDS`) outside its bounds.
+
+    :param key: the field.
+    :param value: the parsed value (a positive number).
+    :param text: the value as given, for the message.
+    :return: the value as the field's type.
+    :raises ValueError: naming the field, the value and its bounds.
+    """
+    if not math.isfinite(value):
+        raise ValueError(f"--set {key} must be finite, got {text!r}")
+    if NUMERIC_FIELDS[key] is int:
+        low, high = INTEGER_BOUNDS[key]
+        if value != int(value):
+            raise ValueError(f"--set {key} must be an integer, got {text!r}")
+        if not low <= value <= high:
+            raise ValueError(f"--set {key} must be an integer in [{low:,}, {high:,}], got {text!r}")
+        return int(value)
+    check_real(key, value, text)
+    return float(value)
+
+
+def check_real(key: str, value: Any, text: str) -> None:
+    """Refuse a real-valued setting that is not finite, or outside :data:`REAL_BOUNDS`.
+
+    :param key: the setting (``learning_rate``, ``tgrpo.max_grad_norm``).
+    :param value: the parsed value; only numbers are checked (a bool or a string is the argument's own business).
+    :param text: the value as given, for the message.
+    :raises ValueError: naming the setting, the value and its bounds.
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return
+    if not math.isfinite(value):
+        raise ValueError(f"--set {key} must be finite, got {text!r}")
+    if key in REAL_BOUNDS:
+        low, high, closed = REAL_BOUNDS[key]
+        if not (low <= value if closed else low < value) or value > high:
+            interval = f"{'[' if closed else '('}{low:g}, {high:g}{']' if math.isfinite(high) else ')'}"
+            raise ValueError(f"--set {key} must be a finite number in {interval}, got {text!r}")
 
 
 #: The smallest value of each size a ``--set policy.*`` or ``tgrpo.*`` may give; the largest are
@@ -262,13 +453,14 @@ def _settable(section: str, case: str) -> dict[str, Any]:
     return {name: parameter for name, parameter in parameters.items() if name not in fixed | {"self"}}
 
 
-def check_assignment(section: str, name: str, value: Any, case: str) -> None:
+def check_assignment(section: str, name: str, value: Any, case: str, text: str | None = None) -> None:
     """Refuse a ``--set SECTION.NAME=VALUE`` that names nothing or a size out of bounds, before anything is built.
 
     :param section: ``env``, ``policy`` or ``tgrpo``.
     :param name: the key in that section.
     :param value: the parsed value.
     :param case: the recipe's case (which env ``env.*`` configures).
+    :param text: the value as given, for the messages (default: the value's ``repr``).
     :raises ValueError: naming the key, and the value and its bound where it is out of bounds.
     """
     from rag.spec import check_counts
@@ -277,6 +469,7 @@ def check_assignment(section: str, name: str, value: Any, case: str) -> None:
     settable = _settable(section, case)
     if name not in settable:
         raise ValueError(f"--set {key!r}: unknown {section} key; known: {', '.join(sorted(settable))}")
+    check_real(key, value, repr(value) if text is None else text)
     if section == "env":
         check_counts({name: value}, settable, where="--set env.")
         return

@@ -16,6 +16,7 @@ import csv
 import html
 import io
 import json
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -76,7 +77,7 @@ def summary_sentence(
 
     Data collection: the learned planner's mean energy in Wh, its gap to PyVRP and to the best classical heuristic
     of the run (the lowest mean energy of the other rows), and its mean solve time. MEC: its mean episode UE energy
-    in J against greedy_move, then against the other baselines.
+    in J against greedy_move and the best baseline of the run (where that is another), then against the others.
 
     :param header: the table's header ("planner", then one header per column).
     :param cells: the table's rows as formatted by :func:`format_cells`, the learned planner's among them.
@@ -104,10 +105,16 @@ def summary_sentence(
     others = [name for name in by_name if name not in (LEARNED, MEC_REFERENCE)]
     against = ", ".join(_relative(energy, float(by_name[name][energy_col]), name) for name in others)
     reference = float(by_name[MEC_REFERENCE][energy_col])
+    # The claim that matters is against the strongest non-learned row (issue 36), which need not be the reference.
+    best = min([MEC_REFERENCE, *others], key=lambda name: float(by_name[name][energy_col]))
+    strongest = ""
+    if best != MEC_REFERENCE:
+        best_energy = by_name[best][energy_col]
+        strongest = f" and {_relative(energy, float(best_energy), 'the best baseline')}, {best} ({best_energy} J)"
     return (
         f"The learned planner (MAIT + T-GRPO, {learned_label}) spends {learned[energy_col]} J of episode UE energy "
         f"on average over {instances}, {_relative(energy, reference, MEC_REFERENCE)} "
-        f"({by_name[MEC_REFERENCE][energy_col]} J); against the other baselines it is {against}; "
+        f"({by_name[MEC_REFERENCE][energy_col]} J){strongest}; against the other baselines it is {against}; "
         f"in {learned[time_col]} s per episode."
     )
 
@@ -161,14 +168,30 @@ def route_plot(instance: dict[str, np.ndarray], info: dict[str, Any], name: str)
     return _png(plot_routes(instance, info["routes"], title=title), dpi=80)
 
 
+def geo_route_plot(instance: dict[str, np.ndarray], info: dict[str, Any], name: str, place: Any) -> bytes:
+    """A planner's routes on a geographic instance, on its map (:func:`armait.geomap.route_map`: true scale, north
+    arrow, graticule, no basemap)."""
+    from armait.geomap import route_map
+
+    return _png(route_map(instance, info, name, place), dpi=80)
+
+
 def trajectory_plot(
-    instance: dict[str, np.ndarray], path: np.ndarray, radius: float, area: np.ndarray, name: str, energy_j: float
+    instance: dict[str, np.ndarray],
+    path: np.ndarray,
+    radius: float,
+    area: np.ndarray,
+    name: str,
+    energy_j: float,
+    frame: Any = None,
 ) -> bytes:
     """The UAVs' trajectories over the UE map of an MEC episode, their final coverage discs, the start marked.
 
     :param path: (T + 1, M, 2) UAV positions in metres, from the start through every slot.
     :param radius: the coverage radius in metres.
     :param area: the area's width and height in metres.
+    :param frame: the :class:`armait.geo.LocalFrame` that places the area on the map (adds the scale bar, north arrow
+        and graticule); ``None``: a metric map.
     """
     from envs.plotting import plot_coverage
 
@@ -179,6 +202,10 @@ def trajectory_plot(
     for k in range(path.shape[1]):
         axes.plot(path[:, k, 0], path[:, k, 1], "-", lw=1.0, color=f"C{k % 10}")
         axes.scatter([path[0, k, 0]], [path[0, k, 1]], marker="o", s=25, color=f"C{k % 10}", edgecolors="black")
+    if frame is not None:
+        from armait.geomap import decorate
+
+        decorate(axes, frame)
     return _png(figure, dpi=80)
 
 
@@ -269,9 +296,33 @@ class Block:
     images: list[Image] = field(default_factory=list)
 
 
+#: Characters that start Markdown links and images (``[text](url)``, ``![alt](url)``, which a renderer would fetch):
+#: backslash-escaped in text from outside (a mission, an LLM's reply in the trace).
+_MARKDOWN_LINKS = str.maketrans({"[": "\\[", "]": "\\]", "\\": "\\\\"})
+
+
+def markdown_text(text: str) -> str:
+    """``text`` as inert Markdown: HTML (``<script>``, ``<img onerror=...>``) as entities, link and image brackets
+    escaped, and line breaks as spaces, so nothing from a mission or a trace becomes markup, a heading or a block
+    of HTML. A renderer shows the same characters; report.html escapes the same text with :func:`html.escape`.
+
+    :param text: a paragraph, heading, list item, caption or table cell
+    """
+    return html.escape(" ".join(text.split()), quote=False).translate(_MARKDOWN_LINKS)
+
+
+def markdown_code(text: str) -> str:
+    """``text`` as a fenced code block whose fence is longer than any run of backticks in it, so the text cannot
+    close the block early and continue as Markdown."""
+    longest = max((len(run) for run in re.findall(r"`+", text)), default=0)
+    fence = "`" * max(3, longest + 1)
+    return f"{fence}\n{text.rstrip()}\n{fence}"
+
+
 def markdown_table(rows: list[list[str]]) -> str:
-    """A Markdown table of a header row and data rows; '|' inside a cell is escaped."""
-    escaped = [[cell.replace("|", "\\|") for cell in row] for row in rows]
+    """A Markdown table of a header row and data rows; '|' inside a cell is escaped, and each cell is inert text
+    (:func:`markdown_text`)."""
+    escaped = [[markdown_text(cell).replace("|", "\\|") for cell in row] for row in rows]
     lines = ["| " + " | ".join(escaped[0]) + " |", "|" + "---|" * len(escaped[0])]
     lines += ["| " + " | ".join(row) + " |" for row in escaped[1:]]
     return "\n".join(lines)
@@ -279,21 +330,24 @@ def markdown_table(rows: list[list[str]]) -> str:
 
 def render_markdown(title: str, blocks: list[Block]) -> str:
     """The report as Markdown; images are relative links to their PNG files."""
-    parts = [f"# {title}"]
+    text = markdown_text  # every text of a block is inert: report.html escapes the same text
+    parts = [f"# {text(title)}"]
     for block in blocks:
         if block.kind == "h2":
-            parts.append(f"## {block.text}")
+            parts.append(f"## {text(block.text)}")
         elif block.kind == "p":
-            parts.append(block.text)
+            parts.append(text(block.text))
         elif block.kind == "table":
             parts.append(markdown_table(block.rows))
         elif block.kind == "code":
-            parts.append(f"```\n{block.text.rstrip()}\n```")
+            parts.append(markdown_code(block.text))
         elif block.kind == "list":
-            parts.append("\n".join(f"{k}. {row[0]}" for k, row in enumerate(block.rows, start=1)))
+            parts.append("\n".join(f"{k}. {text(row[0])}" for k, row in enumerate(block.rows, start=1)))
         elif block.kind == "images":
             parts.append(
-                "\n\n".join(f"![{image.caption}]({image.name})\n\n*{image.caption}*" for image in block.images)
+                "\n\n".join(
+                    f"![{text(image.caption)}]({image.name})\n\n*{text(image.caption)}*" for image in block.images
+                )
             )
         else:
             raise ValueError(f"unknown block kind {block.kind!r}")

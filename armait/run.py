@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import sys
 import tempfile
@@ -89,11 +88,13 @@ def check_out(out: str, force: bool) -> Path:
     :return: the folder.
     :raises RunError: naming the folder and what is wrong, and a file that is not an earlier run's.
     """
+    from armait.locks import LOCK_NAME
     from armait.outputs import check_output_folder, foreign_entries, refuse_foreign
 
     try:
         folder = check_output_folder(out, "--out")
-        if folder.is_dir() and any(folder.iterdir()):
+        # the lock file is this run's own (execute takes the folder's lock first)
+        if folder.is_dir() and any(entry.name != LOCK_NAME for entry in folder.iterdir()):
             if not force:
                 foreign = foreign_entries(folder)
                 if not foreign:
@@ -144,27 +145,15 @@ class RunFolder:
 
         :raises RunError: naming a file in ``out`` that no armait run wrote.
         """
-        from armait.outputs import files_under, refuse_foreign, write_manifest
+        from armait.outputs import files_under, refuse_foreign, replace_folder, write_manifest
 
         write_manifest(self.work, "run", files_under(self.work))
-        self.out.parent.mkdir(parents=True, exist_ok=True)
         if self.out.is_dir():
             try:
                 refuse_foreign(self.out, "--out")
             except ValueError as error:
                 raise RunError(str(error)) from error
-        if not self.out.exists():
-            os.rename(self.work, self.out)
-            return
-        old = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.replaced.", dir=self.work.parent))
-        os.rename(self.out, old / self.out.name)
-        try:
-            os.rename(self.work, self.out)
-        except BaseException:
-            os.rename(old / self.out.name, self.out)  # the old run stays where it was
-            old.rmdir()
-            raise
-        shutil.rmtree(old, ignore_errors=True)
+        replace_folder(self.work, self.out)  # the old run stays where it was on a failure
 
 
 def validate_args(args: argparse.Namespace) -> None:
@@ -181,16 +170,35 @@ def validate_args(args: argparse.Namespace) -> None:
         raise RunError(str(error)) from error
     if args.search not in SEARCH_PRESETS:
         raise RunError(f"--search must be one of {list(SEARCH_PRESETS)}, got {args.search!r}")
-    if args.timesteps is not None and args.timesteps < 1:
-        raise RunError(f"--timesteps must be >= 1, got {args.timesteps}")
-    if args.instances < 1:
-        raise RunError(f"--instances must be >= 1, got {args.instances}")
-    if not args.time_limit > 0:
-        raise RunError(f"--time-limit must be > 0, got {args.time_limit}")
+    from armait.bounds import (
+        MAX_RUN_INSTANCES,
+        MAX_THREADS,
+        MAX_TIMESTEPS,
+        check_integer,
+        check_seconds,
+        check_seed,
+    )
+
+    try:  # every budget bounded before anything is planned or allocated
+        if args.timesteps is not None:
+            check_integer(args.timesteps, "--timesteps", 1, MAX_TIMESTEPS)
+        check_integer(args.instances, "--instances", 1, MAX_RUN_INSTANCES)
+        check_seconds(args.time_limit, "--time-limit")
+        check_seed(args.seed, "--seed")
+        if args.threads != -1:
+            check_integer(args.threads, "--threads", 1, MAX_THREADS)
+    except ValueError as error:
+        raise RunError(str(error)) from error
     from armait.plan_cli import parse_sets
 
     try:
         args.overrides = parse_sets(args.set or [])
+    except ValueError as error:
+        raise RunError(str(error)) from error
+    from armait.geo import parse_latlon
+
+    try:  # where the mission lies on the map: mission files and map plots (armait.missions, armait.geomap)
+        args.anchor = None if args.anchor_latlon is None else parse_latlon(args.anchor_latlon, "--anchor-latlon")
     except ValueError as error:
         raise RunError(str(error)) from error
 
@@ -301,6 +309,7 @@ def compare(learned: Baseline, spec: Any, args: argparse.Namespace, log: Callabl
     planners = comparison_planners(learned, env, args.time_limit)
     recorder = None if routing else PathRecorder(env)
     paths: dict[str, np.ndarray] = {}
+    tracks: dict[str, list[np.ndarray]] = {}  # MEC: every episode's path, for the mission files
     plural = "s" if len(instances) != 1 else ""
     held_out = f"{len(instances)} held-out instance{plural} (seeds from {args.seed + 10_000})"
     log(f"[3/4] compare: {', '.join(planners)} on {held_out}")
@@ -309,13 +318,21 @@ def compare(learned: Baseline, spec: Any, args: argparse.Namespace, log: Callabl
         def on_episode(name: str, k: int, info: dict[str, Any]) -> None:
             if recorder is not None:
                 path = recorder.take(instances[k])
+                tracks.setdefault(name, []).append(path)
                 if k == 0:
                     paths[name] = path
             bar.set_postfix_str(name)
             bar.update()
 
         results = fly(planners, env if recorder is None else recorder, instances, args.seed, on_episode)
-    return {"env": env, "routing": routing, "instances": instances, "results": results, "paths": paths}
+    return {
+        "env": env,
+        "routing": routing,
+        "instances": instances,
+        "results": results,
+        "paths": paths,
+        "tracks": tracks,
+    }
 
 
 def build_blocks(
@@ -324,6 +341,7 @@ def build_blocks(
     """The report's blocks, its summary sentence, the table's rows (unformatted) and its cells (header first)."""
     import yaml
 
+    from armait.missions import mec_frame
     from armait.report import (
         Block,
         Image,
@@ -403,7 +421,21 @@ def build_blocks(
     names = [str(row["planner"]) for row in rows]
     bar = energy_bar_chart(names, [float(row[key]) for row in rows], unit)
     blocks.append(Block("images", images=[Image("energy.png", f"mean energy per planner ({unit})", bar)]))
-    if routing:
+    anchor = getattr(args, "anchor", None)
+    if routing and anchor is not None:  # on the map: true scale, north arrow, no basemap (armait.geomap)
+        from armait.geo import anchored_place
+        from armait.report import geo_route_plot
+
+        place = anchored_place(anchor, instances[0]["depot_xy"], instances[0]["devices_xy"], "devices_xy")
+        maps = [
+            Image(
+                f"routes_{name}.png",
+                f"{name}: routes on held-out instance 0, its depot at {anchor[0]:g}, {anchor[1]:g}",
+                geo_route_plot(instances[0], infos[0], name, place),
+            )
+            for name, infos in results.items()
+        ]
+    elif routing:
         maps = [
             Image(
                 f"routes_{name}.png", f"{name}: routes on held-out instance 0", route_plot(instances[0], infos[0], name)
@@ -422,11 +454,23 @@ def build_blocks(
                     env.area,
                     name,
                     infos[0]["episode_energy_j"],
+                    frame=None if anchor is None else mec_frame(anchor, env),
                 ),
             )
             for name, infos in results.items()
         ]
     blocks.append(Block("images", images=maps))
+    if anchor is not None:
+        where = "depot" if routing else "area's centre"
+        blocks.append(
+            Block(
+                "p",
+                f"On the map: the {where} at {anchor[0]:g}, {anchor[1]:g} (WGS84; azimuthal equidistant projection "
+                "centred there). missions/ holds every planner's plan of every instance as mission files for a "
+                'ground station: QGroundControl .plan, QGC WPL 110 .waypoints and GeoJSON (docs/usage.md, "From a '
+                'map to a flight").',
+            )
+        )
     if learned.run_folder is not None:
         steps, returns = read_monitor_episodes(learned.run_folder)
         if len(returns):
@@ -451,13 +495,23 @@ def execute(args: argparse.Namespace) -> int:
         mission = validate_mission(args.mission)
     except MissionError as error:
         raise RunError(str(error)) from error
-    out = check_out(args.out, args.force)
-    folder = RunFolder.create(out)
+    from armait.locks import folder_lock
+    from armait.outputs import check_output_folder
+
     try:
-        write_run(args, mission, folder)
-        folder.publish()
-    finally:
-        shutil.rmtree(folder.work, ignore_errors=True)  # gone already once published
+        out = check_output_folder(args.out, "--out")
+    except ValueError as error:
+        raise RunError(str(error)) from error
+    # One writer per folder: a second run into it is refused (or waits) before it checks or plans anything. The lock
+    # is released once the run is published, or removed with the folder it made when the run fails.
+    with folder_lock(out, "--out", wait=getattr(args, "wait_lock", False)):
+        out = check_out(args.out, args.force)
+        folder = RunFolder.create(out)
+        try:
+            write_run(args, mission, folder)
+            folder.publish()
+        finally:
+            shutil.rmtree(folder.work, ignore_errors=True)  # gone already once published
     return 0
 
 
@@ -529,6 +583,14 @@ def write_run(args: argparse.Namespace, mission: str, folder: RunFolder) -> None
     )
     for note in notes:  # what the planner read differently or not at all: said here, not only in trace.json
         log(f"      note: {note}")
+    anchor = getattr(args, "anchor", None)  # validate_args parsed --anchor-latlon
+    if anchor is not None:  # an area the projection cannot hold is refused before anything is trained
+        from armait.missions import check_run_anchor
+
+        try:
+            check_run_anchor(gym.make(spec.env_id, **spec.env_kwargs))
+        except ValueError as error:
+            raise RunError(str(error)) from error
     learned = learned_planner(spec, hyperparams, args, folder, log)
     comparison = compare(learned.planner, spec, args, log)
     wall_s = time.perf_counter() - log.start
@@ -538,6 +600,11 @@ def write_run(args: argparse.Namespace, mission: str, folder: RunFolder) -> None
     write_tables(work, rows, comparison["env"].ROW_COLUMNS, label="planner")
     if comparison["routing"]:  # the routes themselves, for a user to fly (docs/usage.md gives the schema)
         write_json(work / "plan.json", plan_record(comparison["instances"], comparison["results"]))
+    if anchor is not None:  # the plans as files a ground station flies (docs/usage.md, "From a map to a flight")
+        from armait.missions import run_checkpoint, write_run_missions
+
+        missions = write_run_missions(work / "missions", comparison, anchor, "mait+tgrpo", run_checkpoint(learned))
+        log(f"      {len(missions)} mission files in {out / 'missions'}")
     written = write_report(work, "armait run report", blocks)
     log(summary)
     log(f"wrote {', '.join(str(folder.final(path)) for path in written)}, {out / 'energy.md'}, {out / 'energy.csv'}")
@@ -556,6 +623,7 @@ def run_command(args: argparse.Namespace) -> int:
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``armait run``."""
     from armait.devices import add_device_argument
+    from armait.locks import add_wait_argument
     from armait.pipeline import DEFAULT_MISSION
     from armait.plan_cli import add_paper_defaults_argument
 
@@ -591,6 +659,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="NAME=VALUE",
         help="an env parameter (or scenario/objective) the mission does not state, as in armait plan; repeatable",
     )
+    run.add_argument(
+        "--anchor-latlon",
+        default=None,
+        metavar="LAT,LON",
+        help="place the mission on the map: the depot (data collection) or the area's centre (MEC) at this "
+        "latitude and longitude; adds mission files under OUT/missions/ and maps to the report",
+    )
     add_paper_defaults_argument(run)
     add_device_argument(run)
+    add_wait_argument(run)
     run.set_defaults(handler=run_command)

@@ -7,7 +7,11 @@
   ``storage_mb``, ``battery_mah``, ``area_m``); OUT.json holds, per instance and planner, ``energy_wh``,
   ``route_length_m`` (total horizontal length), ``n_routes``, ``uncollected``, ``invalid_actions``,
   ``solve_time_s`` and ``routes`` (per UAV, the 0-based indices of the input's devices it visits, in order;
-  docs/usage.md gives the schema).
+  docs/usage.md gives the schema), and ``checkpoints``: per learned planner, the ``path`` and ``sha256`` of the
+  checkpoint that flew. No output is a shipped file or an input of the command (docs/limits.md). An instance may
+  give ``depot_latlon`` and ``devices_latlon`` in WGS84 degrees instead (:mod:`armait.geo`: projected around the
+  depot, planned in metres, the routes indexing the same devices);
+  ``--missions DIR`` also writes each plan as mission files for a ground station (:mod:`armait.missions`).
 - ``armait solve --n-devices 500``: one random instance, the classical solvers, route plots and a table in ``--out``.
 
 A planner name with the suffix ``+ls`` (``learned+ls``, ``greedy+ls``, ...) polishes that planner's plan with one
@@ -105,11 +109,22 @@ def read_instances(path: Path) -> list[dict[str, Any]]:
         raise InputError(f"--instances {str(path)!r} must hold a non-empty JSON list of instance objects")
     if len(data) > MAX_INSTANCES:
         raise InputError(f"--instances {str(path)!r} lists {len(data)} instances, more than {MAX_INSTANCES}")
+    from armait.geo import geographic_item, instance_kind
+
     instances = []
     for k, item in enumerate(data):
         where = f"instances[{k}]"
         if not isinstance(item, dict):
             raise InputError(f"{where} must be an object, got {type(item).__name__}")
+        kind, first = instance_kind(item), instance_kind(data[0])
+        if kind and first and kind != first:  # one file, one kind: a plan's files would otherwise mix map and metres
+            raise InputError(f"{where} is {kind} but instances[0] is {first}: one --instances file holds one kind")
+        place = None
+        if kind == "geographic":  # degrees: projected to the metres the planners plan in (armait.geo)
+            try:
+                item, place = geographic_item(item, where, MAX_DEVICES)
+            except ValueError as error:
+                raise InputError(str(error)) from error
         unknown = sorted(set(item) - set(INSTANCE_KEYS) - set(OPTIONAL_KEYS))
         missing = [key for key in INSTANCE_KEYS if key not in item]
         if unknown or missing:
@@ -130,7 +145,7 @@ def read_instances(path: Path) -> list[dict[str, Any]]:
                 raise InputError(f"{where}.{key} must be a positive number, got {value!r}")
         if "n_uavs" in options and (int(options["n_uavs"]) != options["n_uavs"] or options["n_uavs"] > MAX_UAVS):
             raise InputError(f"{where}.n_uavs must be an integer in [1, {MAX_UAVS}], got {options['n_uavs']!r}")
-        instances.append({"arrays": arrays, "options": options})
+        instances.append({"arrays": arrays, "options": options, "place": place})
     return instances
 
 
@@ -141,9 +156,12 @@ def make_env(instance: dict[str, Any], where: str):
     arrays, options = instance["arrays"], instance["options"]
     kwargs: dict[str, Any] = {"n_devices": len(arrays["data_mb"]), "n_uavs": int(options.get("n_uavs", 4))}
     kwargs.update({key: float(options[key]) for key in ("storage_mb", "battery_mah", "area_m") if key in options})
+    from envs.solvers import model_bounds
+
     try:
         env = UavDataCollectionEnv(**kwargs)
-        env.validate_instance(arrays)
+        # before any planner: energies beyond the solvers' integer model would overflow inside PyVRP and OR-Tools
+        model_bounds(env.validate_instance(arrays), env)
     except ValueError as error:
         raise InputError(f"{where}: {error}") from error
     return env
@@ -171,7 +189,7 @@ def make_planners(names: list[str], args: argparse.Namespace, max_n: int) -> dic
         if base_name(name) in ("learned", "learned+pyvrp"):
             from armait.checkpoints import checkpoint_for, load_planner
 
-            path = Path(args.checkpoint) if args.checkpoint else checkpoint_for(max_n)
+            path = Path(args.checkpoint) if args.checkpoint is not None else checkpoint_for(max_n)
             planners[name] = load_planner(
                 path,
                 args.search,
@@ -179,7 +197,7 @@ def make_planners(names: list[str], args: argparse.Namespace, max_n: int) -> dic
                 polish=name.endswith(POLISH_SUFFIX) or base_name(name) == "learned+pyvrp",
                 distance_bias=args.distance_bias,
                 device=args.device,
-                sectors=args.sector_checkpoint,
+                sectors=sector_choice(args.sector_checkpoint),
             )
             if base_name(name) == "learned+pyvrp":  # the anytime planner: PyVRP from the learned plan, T in all
                 planners[name] = WarmStartPyVrp([planners[name]], args.time_limit, name="learned+pyvrp")
@@ -191,8 +209,71 @@ def make_planners(names: list[str], args: argparse.Namespace, max_n: int) -> dic
     return planners
 
 
+#: ``--sector-checkpoint own``: the learned planner's own policy builds the sectors' tours.
+OWN_SECTORS = "own"
+
+
+def sector_choice(option: str | None) -> str | None:
+    """``load_planner``'s ``sectors`` for a ``--sector-checkpoint`` value: the shipped default when it is absent,
+    none for :data:`OWN_SECTORS`, else the file it names."""
+    from armait.checkpoints import SHIPPED_SECTORS
+
+    if option is None:
+        return SHIPPED_SECTORS
+    return None if option == OWN_SECTORS else option
+
+
+def check_learned_options(args: argparse.Namespace, learned: bool) -> None:
+    """Refuse the learned planners' options when no learned planner runs (they would be ignored without a word), and
+    a ``--checkpoint`` or ``--sector-checkpoint`` that names no file, before anything is read or planned.
+
+    :param args: the command's options
+    :param learned: whether ``--planners`` names a learned planner
+    :raises InputError: naming the option and its value
+    """
+    from armait.planner import checkpoint_path
+
+    given = {
+        "--checkpoint": args.checkpoint,
+        "--sector-checkpoint": args.sector_checkpoint,
+        "--distance-bias": args.distance_bias,
+    }
+    for option, value in given.items():
+        if value is not None and not learned:
+            raise InputError(
+                f"{option} {value!r} serves the learned planners (learned, learned+ls, learned+pyvrp); --planners "
+                f"{args.planners!r} names none, so it would be ignored"
+            )
+    for option in ("--checkpoint", "--sector-checkpoint"):
+        if given[option] is not None and not (option == "--sector-checkpoint" and given[option] == OWN_SECTORS):
+            try:
+                checkpoint_path(given[option], option)
+            except ValueError as error:
+                raise InputError(str(error)) from error
+
+
+def checkpoint_records(planners: dict[str, Any]) -> dict[str, dict[str, str]]:
+    """Which checkpoint each learned planner flew: planner name -> ``path`` and ``sha256`` of the file read (and
+    ``sector_path``, ``sector_sha256`` of a ``--sector-checkpoint``), for the ``--json`` file.
+
+    :param planners: the planners by name (a warm start's starters are looked into)
+    """
+    records = {}
+    for name, planner in planners.items():
+        for part in getattr(planner, "starters", [planner]):
+            metadata = getattr(part, "metadata", None)
+            if isinstance(metadata, dict) and "checkpoint_sha256" in metadata:
+                record = {"path": metadata["checkpoint_path"], "sha256": metadata["checkpoint_sha256"]}
+                if "sector_checkpoint_sha256" in metadata:
+                    record["sector_path"] = metadata["sector_checkpoint_path"]
+                    record["sector_sha256"] = metadata["sector_checkpoint_sha256"]
+                records[name] = record
+    return records
+
+
 def solve_instances(args: argparse.Namespace) -> int:
     from armait.evaluation import plan_figures, plan_routes
+    from armait.outputs import check_output_target
 
     names = [name.strip() for name in args.planners.split(",") if name.strip()]
     for name in names:
@@ -210,18 +291,32 @@ def solve_instances(args: argparse.Namespace) -> int:
         )
     if args.sector_checkpoint is not None and not any(base_name(n) in ("learned", "learned+pyvrp") for n in names):
         raise InputError("--sector-checkpoint serves the learned planners; --planners names none")
+    check_learned_options(args, any(base_name(n) in ("learned", "learned+pyvrp") for n in names))
     instances = read_instances(Path(args.instances))
     envs = [make_env(instance, f"instances[{k}]") for k, instance in enumerate(instances)]
     out = Path(args.json)
     if out.exists() and out.is_dir():
         raise InputError(f"--json {str(out)!r} is a folder, not a file")
-    if out.resolve() == Path(args.instances).resolve():
-        raise InputError(f"--json {str(out)!r} is the --instances file: writing it would destroy the input")
+    inputs = {
+        "--instances": args.instances,
+        "--checkpoint": args.checkpoint,
+        "--sector-checkpoint": args.sector_checkpoint,
+    }
+    try:  # neither a shipped file nor an input of this command: refused before anything is planned
+        check_output_target(out, "--json", inputs)
+    except ValueError as error:
+        raise InputError(str(error)) from error
     # The writer creates missing folders, so only an existing file on the way can stop it: say so before solving.
     blocker = next((folder for folder in out.resolve().parents if folder.exists()), None)
     if blocker is not None and not blocker.is_dir():
         raise InputError(f"--json {str(out)!r} lies under the file {str(blocker)!r}, not a folder")
     planners = make_planners(names, args, max(len(inst["arrays"]["data_mb"]) for inst in instances))
+    from armait.missions import SolveMissions
+
+    try:  # --missions and --anchor-latlon: checked, and the folder too, before anything is planned
+        missions = SolveMissions.for_routes(args, instances, planners)
+    except ValueError as error:
+        raise InputError(str(error)) from error
     for planner in planners.values():
         for learned in [part for part in getattr(planner, "starters", [planner]) if hasattr(part, "decomposition")]:
             for k, (instance, env) in enumerate(zip(instances, envs, strict=True)):
@@ -240,12 +335,27 @@ def solve_instances(args: argparse.Namespace) -> int:
             progress.set_postfix_str(f"instance {k}, {name}")
             info = planner.evaluate(env, instance["arrays"], seed=args.seed)
             row[name] = {**plan_figures(info), "routes": plan_routes(info)}
+            if missions is not None:
+                missions.plans.append((k, name, info))
             progress.update()
         results.append(row)
         progress.write(f"instance {k}: " + ", ".join(plan_line(name, row[name], row["n_devices"]) for name in planners))
     progress.close()
     payload = {"planners": names, "search": args.search, "time_limit_s": args.time_limit, "results": results}
-    return write_results(out, payload)
+    payload["checkpoints"] = checkpoint_records(planners)
+    status = write_results(out, payload)
+    if missions is not None:
+        write_missions(lambda: missions.write_routes(envs, instances), args.missions)
+    return status
+
+
+def write_missions(write: Any, folder: str) -> None:
+    """Run a ``--missions`` writer; a failure is an input error that names the folder."""
+    try:
+        written = write()
+    except (OSError, ValueError) as error:
+        raise InputError(f"--missions {folder!r}: {getattr(error, 'strerror', None) or error}") from error
+    print(f"wrote {len(written)} mission files into {folder}")
 
 
 def write_results(out: Path, payload: dict[str, Any]) -> int:
@@ -299,8 +409,13 @@ def run_solve(args: argparse.Namespace) -> int:
             raise InputError(str(error)) from error
         if args.search not in SEARCHES:
             raise InputError(f"--search must be one of {list(SEARCHES)}, got {args.search!r}")
-        if not args.time_limit > 0:
-            raise InputError(f"--time-limit must be > 0, got {args.time_limit}")
+        from armait.bounds import check_seconds, check_seed
+
+        try:  # inf or 1e308 let PyVRP search for ever; a negative seed failed deep in numpy
+            check_seconds(args.time_limit, "--time-limit")
+            check_seed(args.seed, "--seed")
+        except ValueError as error:
+            raise InputError(str(error)) from error
         if args.distance_bias is not None:
             try:
                 check_distance_bias(args.distance_bias, "--distance-bias")
@@ -309,6 +424,8 @@ def run_solve(args: argparse.Namespace) -> int:
         if args.scenario == "mec":
             if args.sector_checkpoint is not None:
                 raise InputError("--sector-checkpoint is for data collection; --scenario mec plans no sectors")
+            if args.distance_bias is not None:  # the Case 1 planners have no pointer head: it would be ignored
+                raise InputError(f"--distance-bias {args.distance_bias!r} is for data collection's learned planner")
             if args.instances is not None:
                 raise InputError("--scenario mec draws its instances from --seeds; --instances is for data collection")
             from armait.solve_mec import solve_mec
@@ -318,12 +435,26 @@ def run_solve(args: argparse.Namespace) -> int:
             raise InputError("--seeds is for --scenario mec; data-collection instances come from --instances or --seed")
         if args.instances is None:
             # The random mode runs every classical solver into --out; silently ignoring these would lose a result.
-            for option, value in (("--planners", args.planners), ("--json", args.json)):
+            options = (("--planners", args.planners), ("--json", args.json), ("--missions", args.missions))
+            for option, value in (*options, ("--anchor-latlon", args.anchor_latlon)):
                 if value is not None:
                     raise InputError(
                         f"{option} needs --instances; without it, solve plans one random instance into --out"
                     )
 
+            for option in ("--checkpoint", "--sector-checkpoint", "--distance-bias"):
+                value = getattr(args, option[2:].replace("-", "_"))
+                if value is not None:  # the random mode flies the classical solvers alone
+                    raise InputError(
+                        f"{option} {value!r} serves the learned planners; without --instances, solve runs the "
+                        "classical solvers alone, so it would be ignored"
+                    )
+            from armait.outputs import check_output_target
+
+            try:
+                check_output_target(args.out, "--out")
+            except ValueError as error:
+                raise InputError(str(error)) from error
             # Bounded before anything is allocated: the solvers build dense (N + 1)^2 matrices (at 100,000 devices
             # they would need about 150 GB).
             if not 1 <= args.n_devices <= MAX_DEVICES:
@@ -374,7 +505,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--sector-checkpoint",
         default=None,
         help="a checkpoint trained on sweep sectors (recipe dcsec-l6) whose policy builds the sectors' tours of "
-        "instances above the learned planner's trained N; default: the learned planner's own policy",
+        "instances above the learned planner's trained N, or 'own' for the learned planner's own policy; default: the "
+        "shipped dcsec.pt with a shipped checkpoint, the checkpoint's own policy with another",
     )
     solve.add_argument(
         "--distance-bias",
@@ -383,6 +515,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="alpha of the learned planner's distance prior (logits - alpha log d); default: the checkpoint's own",
     )
     solve.add_argument("--json", default=None, help="output JSON file (with --instances or --scenario mec)")
+    solve.add_argument(
+        "--missions",
+        default=None,
+        metavar="DIR",
+        help="also write each plan as mission files (QGroundControl .plan, QGC WPL 110 .waypoints, GeoJSON) into "
+        "DIR/<planner>/ (docs/usage.md, 'From a map to a flight'); the instances must lie on the map",
+    )
+    solve.add_argument(
+        "--anchor-latlon",
+        default=None,
+        metavar="LAT,LON",
+        help="with --missions: where metric instances lie, their depot's latitude and longitude (with --scenario "
+        "mec, the area's centre)",
+    )
     solve.add_argument("--n-devices", type=int, default=500, help="random instance size (without --instances)")
     solve.add_argument("--n-uavs", type=int, default=4)
     solve.add_argument("--seed", type=int, default=0)

@@ -1,6 +1,6 @@
 """``armait solve --scenario mec``: compare Case 1 planners on seeded MEC instances, one JSON row per (seed, planner).
 
-    armait solve --scenario mec --seeds 1,2,3 --planners continuous,moves,greedy_move,kmeans_hover,hover,random \
+    armait solve --scenario mec --seeds 1,2,3 --planners continuous,moves,grid-priced,greedy_move,hover \
         --json OUT.json [--n-ues 100] [--n-uavs 4] [--n-slots 60]
 
 - ``continuous``: the shipped continuous planner (:data:`armait.checkpoints.MEC_CONTINUOUS_SHIPPED`, or
@@ -9,11 +9,17 @@
   :mod:`armait.mec_continuous`);
 - ``continuous-mean``: the same policy's mean moves alone, the search's ablation;
 - ``moves``: the shipped move-choice planner (:data:`armait.checkpoints.MEC_SHIPPED`);
+- ``grid-priced``: the continuous planner's priced search over a fixed grid of 33 moves instead of learned
+  proposals (hover and 16 headings x {d_max / 2, d_max}, in-area end points; :class:`envs.mec_search.GridPriced`),
+  and ``one_step_pricing``: each UAV's best-priced end point among the same 33 (:class:`envs.mec_moves.OneStepPricing`):
+  the strongest non-learned rows, no learning and no randomness;
 - ``greedy_move``, ``kmeans_hover``, ``hover``, ``random`` (uniform random moves): the classical baselines.
 
 The learned planners run on ``--device`` (resolved by ``armait solve``'s handler). Instance ``s`` is
 ``UavMecEnv(...).sample_instance(seed=s)``. Every plan is flown and scored by the env; a row holds
-``energy_j`` (episode UE energy), ``boundary_violations`` and ``solve_time_s``.
+``energy_j`` (episode UE energy), ``boundary_violations`` and ``solve_time_s``. With ``--missions DIR
+--anchor-latlon LAT,LON`` (the area's centre on the map), each UAV's per-slot positions are also written as a timed
+GeoJSON track and a waypoint file (:mod:`armait.missions`).
 """
 
 from __future__ import annotations
@@ -25,11 +31,22 @@ from typing import Any
 from armait.solve import InputError, write_results
 from envs.params import MAX_SLOTS, MAX_UAVS, MAX_UES
 
-MEC_PLANNERS = ("continuous", "continuous-mean", "moves", "greedy_move", "kmeans_hover", "hover", "random")
+MEC_PLANNERS = (
+    "continuous",
+    "continuous-mean",
+    "moves",
+    "grid-priced",
+    "one_step_pricing",
+    "greedy_move",
+    "kmeans_hover",
+    "hover",
+    "random",
+)
 DEFAULT_MEC_PLANNERS = ",".join(MEC_PLANNERS)
 #: Seeds one command accepts (each is a full episode of every planner).
 MAX_SEEDS = 1000
-#: The baselines' names in :data:`envs.mec_baselines.MEC_BASELINES` where the command's differ.
+#: The baselines' names in :data:`envs.mec_baselines.MEC_BASELINES` (or :data:`envs.mec_search.PRICED_BASELINES`)
+#: where the command's differ.
 BASELINE_NAMES = {"random": "random_moves"}
 
 
@@ -68,6 +85,7 @@ def make_mec_planners(names: list[str], args: argparse.Namespace, config: dict[s
     """
     from armait.checkpoints import load_mec_continuous_planner, load_mec_planner
     from envs.mec_baselines import MEC_BASELINES
+    from envs.mec_search import PRICED_BASELINES
 
     planners: dict[str, Any] = {}
     for name in names:
@@ -78,7 +96,7 @@ def make_mec_planners(names: list[str], args: argparse.Namespace, config: dict[s
             elif name == "moves":
                 planner = load_mec_planner(device=args.device)
             else:
-                planner = MEC_BASELINES[BASELINE_NAMES.get(name, name)]()
+                planner = {**MEC_BASELINES, **PRICED_BASELINES}[BASELINE_NAMES.get(name, name)]()
         except ValueError as error:
             raise InputError(f"--planners {name}: {error}") from error
         problems = planner.mismatches(config) if hasattr(planner, "mismatches") else []
@@ -86,6 +104,38 @@ def make_mec_planners(names: list[str], args: argparse.Namespace, config: dict[s
             raise InputError(f"--planners {name} cannot fly this mission: {'; '.join(problems)}")
         planners[name] = planner
     return planners
+
+
+#: The planners ``--checkpoint`` serves (``moves`` always flies the shipped move-choice checkpoint).
+CHECKPOINT_PLANNERS = ("continuous", "continuous-mean")
+
+
+def check_checkpoint_option(args: argparse.Namespace, names: list[str], out: Path) -> None:
+    """Refuse a ``--checkpoint`` no named planner flies (it would be ignored), one that names no file, and a
+    ``--json`` that is a shipped file or the checkpoint itself, before any planner is built.
+
+    :param args: the command's options
+    :param names: the ``--planners`` names
+    :param out: the ``--json`` file
+    :raises InputError: naming the option and its value
+    """
+    from armait.outputs import check_output_target
+    from armait.planner import checkpoint_path
+
+    if args.checkpoint is not None:
+        if not any(name in CHECKPOINT_PLANNERS for name in names):
+            raise InputError(
+                f"--checkpoint {args.checkpoint!r} serves the continuous planners ({', '.join(CHECKPOINT_PLANNERS)});"
+                f" --planners {args.planners!r} names none, so it would be ignored"
+            )
+        try:
+            checkpoint_path(args.checkpoint, "--checkpoint")
+        except ValueError as error:
+            raise InputError(str(error)) from error
+    try:
+        check_output_target(out, "--json", {"--checkpoint": args.checkpoint})
+    except ValueError as error:
+        raise InputError(str(error)) from error
 
 
 def solve_mec(args: argparse.Namespace) -> int:
@@ -110,18 +160,32 @@ def solve_mec(args: argparse.Namespace) -> int:
     blocker = next((folder for folder in out.resolve().parents if folder.exists()), None)
     if blocker is not None and not blocker.is_dir():
         raise InputError(f"--json {str(out)!r} lies under the file {str(blocker)!r}, not a folder")
+    check_checkpoint_option(args, names, out)
     kwargs = env_kwargs(args)
     env = UavMecEnv(**kwargs)
     planners = make_mec_planners(names, args, env.config)
+    from armait.missions import SolveMissions
+
+    try:  # --missions and --anchor-latlon: checked, and the folder too, before any planner flies
+        missions = SolveMissions.for_tracks(args, planners)
+    except ValueError as error:
+        raise InputError(str(error)) from error
+    # Each UAV's positions slot by slot, for the tracks: planners fly through the wrapper, which records every step.
+    from armait.run import PathRecorder
+
+    flown = env if missions is None else PathRecorder(env)
+    instances = {}
     from tqdm import tqdm
 
     rows = []
     progress = tqdm(total=len(seeds) * len(planners), desc="armait solve", unit="plan", disable=None, leave=False)
     for seed in seeds:
-        instance = env.sample_instance(seed=seed)
+        instance = instances[seed] = env.sample_instance(seed=seed)
         line = []
         for name, planner in planners.items():
-            info = planner.evaluate(env, instance, seed=seed)
+            info = planner.evaluate(flown, instance, seed=seed)
+            if missions is not None:
+                missions.plans.append((seed, name, info, flown.take(instance)))
             row = {
                 "seed": seed,
                 "planner": name,
@@ -138,4 +202,14 @@ def solve_mec(args: argparse.Namespace) -> int:
         progress.write(f"seed {seed}: " + ", ".join(line))
     progress.close()
     payload = {"scenario": "mec", **kwargs, "seeds": seeds, "planners": names, "results": rows}
-    return write_results(out, payload)
+    payload["checkpoints"] = {
+        name: {"path": planner.metadata["checkpoint_path"], "sha256": planner.metadata["checkpoint_sha256"]}
+        for name, planner in planners.items()
+        if "checkpoint_sha256" in getattr(planner, "metadata", {})
+    }
+    status = write_results(out, payload)
+    if missions is not None:
+        from armait.solve import write_missions
+
+        write_missions(lambda: missions.write_tracks(env, instances, seeds), args.missions)
+    return status

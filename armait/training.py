@@ -1,10 +1,13 @@
 """Resumable training runs of the learned planners: ``armait train-planner --recipe dc50-l6 --out runs/dc50-l6``.
 
 A run trains T-GRPO + MAIT with a :mod:`armait.recipes` recipe in chunks. After each chunk it prices the greedy plans
-of held-out validation instances against PyVRP, appends a point to the learning curve, and writes its state
-atomically: ``model.zip`` (the SB3 model, to resume), ``planner.pt`` (weights only, to ship), ``best.pt`` (the
-planner of the chunk with the lowest validation gap so far) and ``state.json`` (timesteps, wall time, curve).
-Killed and restarted with the same command, it resumes from the last chunk. A run carried to another machine
+of held-out validation instances against PyVRP, appends a point to the learning curve, and writes its record
+atomically: ``model.zip`` (the SB3 model with the run's state, curve and generator states: the one file a resume
+reads, :mod:`armait.resumable`); then ``planner.pt`` (weights only, to ship), ``best.pt`` (the planner of the chunk
+with the lowest validation gap so far), ``curve.png`` and ``state.json`` (a readable copy of the state: timesteps,
+wall time, curve). Stopped at any moment and restarted with the same command, it resumes from the last chunk's
+record with the same draws as a run never stopped, and writes the other files again from it; a finished run says
+so. A record of another recipe, seed or architecture is refused by name. A run carried to another machine
 needs only ``state.json`` and ``planner.pt`` (under 10 MB, where ``model.zip`` adds the optimiser's moments): it
 resumes at the recorded step from those weights with a fresh optimiser and fresh training draws. The validation
 instances are drawn with seeds from 2^31 on, which the training rounds (seeds below 2^31 - 1) never use.
@@ -18,6 +21,7 @@ from __future__ import annotations
 import abc
 import argparse
 import json
+import math
 import re
 import time
 from collections.abc import Callable
@@ -29,12 +33,24 @@ import torch as th
 
 from armait import evaluation
 from armait.devices import add_device_argument, resolve_device
+from armait.locks import add_wait_argument
 from armait.mec_continuous import MecContinuousPlanner
 from armait.mec_planner import MecLearnedPlanner
 from armait.outputs import atomic_write_bytes, write_json
 from armait.planner import LearnedPlanner, read_checkpoint
 from armait.recipes import Recipe, get_recipe
-from armait.resumable import learn_in_chunks
+from armait.resumable import (
+    RECORD_FILE,
+    STATE_FILE,
+    canonical,
+    check_identity,
+    check_model,
+    check_state,
+    first_difference,
+    learn_in_chunks,
+    read_record,
+    read_state,
+)
 from envs.contract import EPISODE_ENERGY_KEY
 from envs.data_collection import UavDataCollectionEnv
 from envs.mec import UavMecEnv
@@ -361,32 +377,83 @@ def start_checkpoint(recipe: Recipe) -> Path | None:
     return path
 
 
+def planner_identity(recipe: Recipe, seed: int) -> dict[str, Any]:
+    """What a train-planner run is, kept in its record and checked on resume (:func:`armait.resumable.check_identity`):
+    a record of a reproduce unit or of another recipe's run is refused by name."""
+    return {"command": "train-planner", "recipe": recipe.name, "case": recipe.case, "seed": seed}
+
+
+def carried_timesteps(weights: Path, recipe: Recipe, seed: int, timesteps: int) -> int:
+    """Check that a run's carried ``planner.pt`` is this run's weights (its recipe, seed and architecture) and
+    return the step it was written at: ``timesteps`` (its ``state.json``'s) or later, where the run was stopped
+    between writing the weights and the state.
+
+    :raises ValueError: naming the file and what differs
+    """
+    payload = read_checkpoint(weights)
+    metadata = payload["metadata"]
+    for key, expected in (("recipe", recipe.name), ("seed", seed)):
+        if key in metadata and metadata[key] != expected:
+            raise ValueError(
+                f"{weights} holds the weights of another run ({key} {metadata[key]!r}, this run's is {expected!r}); "
+                "carry the planner.pt of this run, or use another --out"
+            )
+    found = first_difference(canonical(payload["policy_kwargs"]), canonical(recipe.policy_kwargs))
+    if found is not None:
+        key, here, there = found
+        raise ValueError(
+            f"{weights} holds a planner of another architecture than recipe {recipe.name!r}: its policy_kwargs {key} "
+            f"is {here!r}, the recipe's is {there!r}; carry the planner.pt of this run, or use another --out"
+        )
+    steps = metadata.get("timesteps")
+    if not isinstance(steps, int) or isinstance(steps, bool):
+        return timesteps
+    if steps < timesteps:
+        raise ValueError(
+            f"{weights} holds the weights of step {steps:,}, but {weights.parent / STATE_FILE} records {timesteps:,}: "
+            "carry the two files of one chunk"
+        )
+    return steps
+
+
 def make_model(recipe: Recipe, seed: int, out: Path, device: str = "cpu", timesteps: int = 0) -> Any:
-    """The run's T-GRPO model on ``device``: resumed from ``out/model.zip``; or, where only the weights survive
-    (``out/planner.pt`` beside a state of ``timesteps`` > 0, as a run carried between machines keeps them), those
-    weights with a fresh optimiser at step ``timesteps``; or fresh (warm-started).
+    """The run's T-GRPO model on ``device``: resumed from its record ``out/model.zip`` (or a ``model.zip`` of the
+    earlier layout), with the record's generator states; or, where only the weights survive (``out/planner.pt``
+    beside a state of ``timesteps`` > 0, as a run carried between machines keeps them), those weights with a fresh
+    optimiser at step ``timesteps``; or fresh (warm-started).
 
     :param recipe: the run's recipe
     :param seed: the training seed
     :param out: the run folder
     :param device: a torch device (:func:`armait.devices.resolve_device`)
     :param timesteps: the env steps the run's state records
+    :raises ValueError: naming a model file or ``planner.pt`` of another recipe, architecture or env
     """
     from sb3_tgrpo import TGRPO
 
     case = CASES[recipe.case]
     venv = case.make_venv(recipe)
     venv.seed(seed)
-    saved = out / "model.zip"
+    saved = out / RECORD_FILE
+    what = f"recipe {recipe.name!r}"
     if saved.is_file():
-        return TGRPO.load(saved, env=venv, device=device)
+        record = read_record(saved)
+        if record is not None:
+            check_identity(record, planner_identity(recipe, seed), what)
+        # before SB3's load, which would build the saved architecture whatever the recipe says
+        check_model(saved, what, recipe.policy_kwargs, venv.observation_space, venv.action_space)
+        model = TGRPO.load(saved, env=venv, device=device)
+        if record is not None:
+            record.restore(model)
+        return model
     model = TGRPO(
         "MaitPolicy", venv, seed=seed, device=device, policy_kwargs=recipe.policy_kwargs, **recipe.tgrpo_arguments()
     )
     weights = out / "planner.pt"
     if timesteps > 0 and weights.is_file():
+        steps = carried_timesteps(weights, recipe, seed, timesteps)
         initial_weights(model.policy, weights)
-        model.num_timesteps = timesteps
+        model.num_timesteps = steps
         return model
     start = start_checkpoint(recipe)
     if start is not None:
@@ -394,6 +461,41 @@ def make_model(recipe: Recipe, seed: int, out: Path, device: str = "cpu", timest
     else:
         case.warm_start(model, recipe, seed)
     return model
+
+
+def check_run_state(state: dict[str, Any], source: str) -> dict[str, Any]:
+    """Check what a train-planner state holds besides the loop's entries (:func:`armait.resumable.check_state`):
+    its recipe, seed and reference energies (each finite and positive).
+
+    :param state: the state
+    :param source: where it was read, for the message
+    :raises ValueError: naming ``source`` and the entry
+    """
+    check_state(state, source)
+    if not isinstance(state.get("recipe"), dict) or not isinstance(state["recipe"].get("name"), str):
+        raise ValueError(f"{source} is not a train-planner run state: its 'recipe' is no recipe")
+    if not isinstance(state.get("seed"), int) or isinstance(state.get("seed"), bool):
+        raise ValueError(f"{source} is not a train-planner run state: its 'seed' is {state.get('seed')!r}")
+    reference = state.get("reference_energy_j")
+    if not isinstance(state.get("reference"), str) or not isinstance(reference, list):
+        raise ValueError(f"{source} is not a train-planner run state: it has no reference energies")
+    for value in reference:
+        if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0):
+            raise ValueError(f"{source}: its reference_energy_j holds {value!r}, which is no energy (finite and > 0)")
+    return state
+
+
+def same_configuration(state: dict[str, Any], recipe: Recipe, seed: int, source: str) -> bool:
+    """Whether a saved state is of ``recipe`` (recipe fields added since the run started take their defaults) and
+    ``seed``.
+
+    :raises ValueError: naming ``source`` when its recipe cannot be read
+    """
+    try:
+        saved = Recipe(**state["recipe"])
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{source} holds a recipe this armait cannot read: {error}") from None
+    return saved.to_dict() == json.loads(json.dumps(recipe.to_dict())) and state["seed"] == seed
 
 
 def train_planner(
@@ -407,6 +509,11 @@ def train_planner(
 ) -> dict[str, Any]:
     """Train (or resume) the run in ``out`` until ``total_timesteps``, evaluating and saving after every chunk.
 
+    A run folder resumes from its record ``model.zip`` alone (:mod:`armait.resumable`); one of the earlier layout
+    from ``model.zip`` and ``state.json``; a carried one from ``state.json`` and ``planner.pt``. A ``state.json`` of
+    0 steps with nothing trained beside it (a run stopped before its first chunk) is replaced when the configuration
+    changed.
+
     :param recipe: the run's recipe
     :param out: the run folder
     :param total_timesteps: env steps of the whole run
@@ -415,39 +522,57 @@ def train_planner(
     :param pyvrp_s: PyVRP seconds per validation reference
     :param device: the torch device the model trains on (:func:`armait.devices.resolve_device`)
     :return: the run's state (``state.json``)
+    :raises ValueError: naming the file, for a run folder of another run, recipe or architecture, or a damaged file
     """
-    if not (out / "model.zip").is_file() and not (out / "planner.pt").is_file():
+    record_path, state_path, weights = out / RECORD_FILE, out / STATE_FILE, out / "planner.pt"
+    trained = record_path.is_file() or weights.is_file()
+    if not trained:
         start_checkpoint(recipe)  # a missing start fails before the run folder is made
     out.mkdir(parents=True, exist_ok=True)
     case = CASES[recipe.case]
-    state_path = out / "state.json"
     instances = validation_instances(recipe)
-    if state_path.is_file():
-        state = json.loads(state_path.read_text())
-        saved = Recipe(**state["recipe"])  # fields added since the run started take their defaults
-        if saved.to_dict() != json.loads(json.dumps(recipe.to_dict())) or state["seed"] != seed:
+    record = read_record(record_path) if record_path.is_file() else None
+    state, source = None, ""
+    if record is not None:  # the record alone: state.json is only its readable copy
+        state, source = record.state, str(record_path)
+    elif state_path.is_file():
+        state, source = read_state(state_path), str(state_path)
+    if state is not None:
+        check_run_state(state, source)
+        if not same_configuration(state, recipe, seed, source):
+            if trained or state["timesteps"] > 0:
+                raise ValueError(
+                    f"{source} holds a run of another configuration (recipe {state['recipe']['name']!r}, seed "
+                    f"{state['seed']}); use another --out or the same --recipe, --set and --seed"
+                )
+            print(f"{recipe.name}: {state_path} held no trained step of another configuration; starting afresh")
+            state = None
+        elif len(state["reference_energy_j"]) != len(instances):
             raise ValueError(
-                f"{out} holds a run of another configuration (recipe {state['recipe']['name']!r}, seed "
-                f"{state['seed']}); use another --out or the same --recipe, --set and --seed"
+                f"{source}: it holds {len(state['reference_energy_j'])} reference energies for the recipe's "
+                f"{len(instances)} validation instances; move it away to start the run over"
             )
-    else:
+    if record_path.is_file():  # before the reference solves (make_model checks the spaces too)
+        check_model(record_path, f"recipe {recipe.name!r}", recipe.policy_kwargs, None, None)
+    if state is None:
         state = {"recipe": recipe.to_dict(), "seed": seed, "timesteps": 0, "wall_s": 0.0, "curve": []}
         state["reference"], state["reference_energy_j"] = case.reference(recipe, instances, pyvrp_s)
         write_json(state_path, state)
-    fresh = state["timesteps"] == 0 and not (out / "model.zip").is_file()
+    fresh = state["timesteps"] == 0 and not record_path.is_file()
     start = time.perf_counter()
     model = make_model(recipe, seed, out, device, state["timesteps"])
     if fresh:  # the warm start (Case 1's behaviour cloning) is training time too
         state["warm_start_s"] = round(time.perf_counter() - start, 1)
         state["wall_s"] += state["warm_start_s"]
     reference = np.array(state["reference_energy_j"])
-    latest: dict[str, Any] = {}  # the chunk's planner, saved once the model is
+    begun_at = max(state["timesteps"], int(model.num_timesteps))
+    evaluated: list[int] = []  # the chunks scored by this process
 
     def schedule_step_size(model: Any, timesteps: int) -> None:
         model.learning_rate = recipe.learning_rate_at(timesteps, chunk_timesteps)
         model._setup_lr_schedule()
 
-    def evaluate(model: Any, state: dict[str, Any]) -> dict[str, Any]:
+    def planner_of(model: Any, state: dict[str, Any]) -> Any:
         metadata = {
             "recipe": recipe.name,
             "seed": seed,
@@ -455,34 +580,54 @@ def train_planner(
             "wall_s": state["wall_s"],
             "policy_kwargs": recipe.policy_kwargs,
         }
-        planner = case.planner(model.policy, recipe, metadata)
-        scores = case.score(planner, recipe, instances)
+        return case.planner(model.policy, recipe, metadata)
+
+    def evaluate(model: Any, state: dict[str, Any]) -> dict[str, Any]:
+        scores = case.score(planner_of(model, state), recipe, instances)
         gap = float(np.mean(np.array(scores["energy_j"]) / reference - 1.0))
-        planner.metadata["energy_gap_greedy"] = gap
-        latest["planner"], latest["scores"] = planner, scores
+        evaluated.append(state["timesteps"])
         return {"learning_rate": model.learning_rate, "energy_gap": gap, **scores}
 
     def save_planner(model: Any, state: dict[str, Any]) -> None:
-        latest["planner"].save(out / "planner.pt")
-        if state["curve"][-1]["energy_gap"] <= min(point["energy_gap"] for point in state["curve"]):
-            latest["planner"].save(out / "best.pt")  # the chunk of the lowest validation gap so far
+        # from the record's model and curve alone, so that a resume writes the same files again
+        point = state["curve"][-1]
+        planner = planner_of(model, state)
+        planner.metadata["energy_gap_greedy"] = point["energy_gap"]
+        planner.save(out / "planner.pt")
+        if point["energy_gap"] <= min(p["energy_gap"] for p in state["curve"]):
+            planner.save(out / "best.pt")  # the chunk of the lowest validation gap so far
         plot_curve(state, out / "curve.png")
-        validity = ", ".join(f"{key} {latest['scores'][key]:.2f}" for key in case.validity_keys)
-        gap = state["curve"][-1]["energy_gap"]
+        validity = ", ".join(f"{key} {point[key]:.2f}" for key in case.validity_keys)
+        resumed = "" if evaluated else "resuming at "
         print(
-            f"{recipe.name}: {state['timesteps']} steps, {state['wall_s']:.0f} s, greedy energy gap {100 * gap:+.2f} % "
-            f"to {state['reference']}, {validity}",
+            f"{recipe.name}: {resumed}{state['timesteps']} steps, {state['wall_s']:.0f} s, greedy energy gap "
+            f"{100 * point['energy_gap']:+.2f} % to {state['reference']}, {validity}",
             flush=True,
         )
 
-    return learn_in_chunks(
-        model, state, out, total_timesteps, chunk_timesteps, evaluate, schedule_step_size, save_planner
+    state = learn_in_chunks(
+        model,
+        state,
+        out,
+        total_timesteps,
+        chunk_timesteps,
+        evaluate,
+        schedule_step_size,
+        save_planner,
+        planner_identity(recipe, seed),
     )
+    if state["timesteps"] == begun_at:
+        print(
+            f"{recipe.name}: {out} holds a finished run ({state['timesteps']:,} steps of --timesteps "
+            f"{total_timesteps:,}); nothing to train: a larger --timesteps trains on",
+            flush=True,
+        )
+    return state
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--recipe", required=True, help="a recipe of armait.recipes (dc50-l6, dc100-l6, ...)")
-    parser.add_argument("--out", type=Path, required=True, help="run folder (resumed when it holds a run)")
+    parser.add_argument("--out", required=True, help="run folder (resumed when it holds a run)")
     parser.add_argument("--timesteps", type=int, default=5_000_000, help="total env steps of the run")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--chunk", type=int, default=200_000, help="env steps between evaluations and saves")
@@ -490,29 +635,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a recipe entry")
     add_device_argument(parser)
+    add_wait_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     """Handler of ``armait train-planner``."""
     import sys
 
+    from armait.bounds import MAX_THREADS, MAX_TIMESTEPS, check_integer, check_seconds, check_seed
+    from armait.locks import folder_lock
     from armait.outputs import check_output_folder
 
     try:
         device = resolve_device(args.device)  # first: a device this machine lacks fails before anything is written
+        # the recipe's settings, their products and the model's memory estimate (Recipe.check_budget)
         recipe = get_recipe(args.recipe).with_overrides(args.set)
-        check_output_folder(args.out, "--out")  # before the reference solves and the model are built
-        for name in ("timesteps", "chunk", "threads"):
+        # before the reference solves and the model are built; an empty --out would mean the current folder
+        out = check_output_folder(args.out, "--out")
+        for name, high in (("timesteps", MAX_TIMESTEPS), ("chunk", MAX_TIMESTEPS), ("threads", MAX_THREADS)):
             if getattr(args, name) < 1:
                 raise ValueError(f"--{name} must be >= 1, got {getattr(args, name)}")
-        if not args.pyvrp_s > 0:
-            raise ValueError(f"--pyvrp-s must be > 0, got {args.pyvrp_s}")
+            check_integer(getattr(args, name), f"--{name}", 1, high)
+        check_seconds(args.pyvrp_s, "--pyvrp-s")
+        check_seed(args.seed, "--seed")
     except ValueError as error:
         print(f"armait train-planner: error: {error}", file=sys.stderr)
         return 2
     th.set_num_threads(args.threads)
     try:
-        train_planner(recipe, args.out, args.timesteps, args.seed, args.chunk, args.pyvrp_s, device)
+        # one writer per run folder: two trainings interleaved in one folder record a budget neither ran
+        with folder_lock(out, "--out", wait=getattr(args, "wait_lock", False)):
+            train_planner(recipe, out, args.timesteps, args.seed, args.chunk, args.pyvrp_s, device)
     except ValueError as error:
         print(f"armait train-planner: error: {error}", file=sys.stderr)
         return 2

@@ -146,7 +146,9 @@ rules:
       Mamba-heavier 2-attention mix; after the whole dc50-l6 schedule (31.2M steps) it stayed 4 to 8 points
       (greedy) and 2 to 4 points (augment) ahead; its encoder over a whole N = 2,000 instance took 0.35 s against
       0.75 s. The shipped planner above N = 500 is still the attention-only dc200.pt, which had the N = 100 and
-      N = 200 stages too
+      N = 200 stages too. Through the whole curriculum and the sector fine-tune (dc50, dc100, dc200, dcsec; seed 0
+      each), the hybrid's sector tours were 0.82 % above the attention-only dcsec.pt's on 60 validation sectors
+      (greedy; results/dcsec-hybrid-select.json): one seed per arm, so no verdict yet
   # These rules are for the continuous MEC env that `armait plan` and rl-zoo train; no policy has been trained to
   # convergence there, so the paper's rule stands. (The shipped Case 1 planner, mait-mec-moves, acts in the
   # move-choice wrapper envs.mec_moves.MecMoveChoice instead.) mait-cpu does not fit the continuous env: its decoder

@@ -29,14 +29,14 @@ CHILD = """
 import json, re, sys, time
 import torch as th
 th.set_num_threads(1)
-from armait.checkpoints import checkpoint_for, load_planner
+from armait.checkpoints import SHIPPED_SECTORS, checkpoint_for, load_planner
 from armait.evaluation import held_out_instances, plan_figures
 from envs.data_collection import UavDataCollectionEnv
 n, m, k = (int(value) for value in sys.argv[1:4])
 search, polish, sectors = sys.argv[4], sys.argv[5] == "1", sys.argv[6]
 env = UavDataCollectionEnv(n_devices=n, n_uavs=m)
 instance = held_out_instances(env, k + 1)[k]
-planner = load_planner(checkpoint_for(n), search, n_devices=n, polish=polish, sectors=sectors or None)
+planner = load_planner(checkpoint_for(n), search, n_devices=n, polish=polish, sectors=sectors or SHIPPED_SECTORS)
 figures = plan_figures(planner.evaluate(env, instance, seed=0))
 peak = int(re.search(r"VmHWM:\\s+(\\d+) kB", open("/proc/self/status").read()).group(1))
 print(json.dumps({**figures, "peak_rss_gb": peak / 2**20}))
@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--instances", type=int, default=3)
     parser.add_argument("--search", default="greedy")
     parser.add_argument("--no-polish", action="store_true", help="the raw plan, without local search")
-    parser.add_argument("--sectors", type=Path, default=None, help="a sector checkpoint for the sectors' tours")
+    parser.add_argument("--sectors", type=Path, default=None, help="a sector checkpoint (default: the shipped one)")
     parser.add_argument("--out", type=Path, default=RESULTS / "largest.json")
     args = parser.parse_args(argv)
     rows = []

@@ -5,18 +5,21 @@
     python benchmarks/mec_planner.py --n-ues 200          # the paper's Case 1 text: 200 UEs (trained at 100)
     python benchmarks/mec_planner.py --continuous rl=runs/mec-rl/planner.pt --continuous bc=runs/mec-bc/planner.pt
 
-Rows: ``learned`` (the move-choice planner ``--checkpoint``, default ``mec100.pt``), its one-step pricing expert, the
-baselines, and per continuous checkpoint (``--continuous LABEL=PATH``, default the shipped
-``mec100-continuous.pt``) its ``"priced"`` search and its mean moves alone. ``priced, untrained`` is the same search
-over a freshly initialised policy of the first continuous checkpoint's architecture (torch seed 0): what the search
-does without learning. A planner that cannot fly the env (more UAVs than it was trained with, say) is a row with
-its refusal.
+Rows: ``learned`` (the move-choice planner ``--checkpoint``, default ``mec100.pt``), the priced non-learned rows
+(its one-step pricing expert and ``grid-priced``, the continuous planner's priced search over a fixed grid of 33
+moves, :mod:`envs.mec_search`), the baselines, and per continuous checkpoint (``--continuous LABEL=PATH``, default
+the shipped ``mec100-continuous.pt``) its ``"priced"`` search and its mean moves alone. ``priced, untrained`` is the
+same search over a freshly initialised policy of the first continuous checkpoint's architecture (torch seed 0): what
+the search does without learning. A planner that cannot fly the env (more UAVs than it was trained with, say) is a
+row with its refusal.
 
 Held-out instances are ``UavMecEnv().sample_instance(seed)`` with seeds from 2^31 + 1000 on (training rounds draw
 seeds below 2^31 - 1, the run's validation set 2^31 .. 2^31 + 99). Every episode is scored by the env. Reported per
-planner: mean episode UE energy, its mean per-instance gap to ``greedy_move`` (negative: less energy), boundary
-violations per episode and the decision time per episode. The figures go to stdout (a markdown table) and to
-``benchmarks/results/mec_planner_N<n_ues>.json`` (``..._M<n_uavs>.json`` when M is not 4).
+planner: mean episode UE energy, its mean per-instance gap to ``greedy_move`` (negative: less energy), the same gap
+to the strongest non-learned row (the lowest mean energy among the priced and classical rows, named in the header)
+and the instances below it, boundary violations per episode and the decision time per episode. The figures go to
+stdout (a markdown table) and to ``benchmarks/results/mec_planner_N<n_ues>.json`` (``..._M<n_uavs>.json`` when M is
+not 4).
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ from armait.mec_planner import MecLearnedPlanner
 from armait.outputs import write_json
 from envs.mec import UavMecEnv
 from envs.mec_baselines import MEC_BASELINES
-from envs.mec_moves import OneStepPricing
+from envs.mec_search import PRICED_BASELINES
 
 RESULTS = Path(__file__).resolve().parent / "results"
 CHECKPOINTS = Path(__file__).resolve().parents[1] / "armait" / "checkpoints"
@@ -75,8 +78,9 @@ def main() -> None:
     sizes = {"n_ues": args.n_ues, "n_uavs": args.n_uavs}
     env = UavMecEnv(**{**learned.env_kwargs, **{key: value for key, value in sizes.items() if value is not None}})
     instances = held_out_instances(env, args.instances)
-    planners = {"learned": learned, "one_step_pricing": OneStepPricing()}
-    planners.update({name: factory() for name, factory in MEC_BASELINES.items()})
+    planners = {"learned": learned}
+    non_learned = {name: factory() for name, factory in {**PRICED_BASELINES, **MEC_BASELINES}.items()}
+    planners.update(non_learned)
     planners.update(continuous_planners(args.continuous))
     table: dict[str, dict] = {}
     runs = {}
@@ -91,28 +95,36 @@ def main() -> None:
         return np.array([info["episode_energy_j"] for info in runs[name]])
 
     reference, static = energies("greedy_move"), np.minimum(energies("hover"), energies("kmeans_hover"))
+    # Every claim is stated against the strongest row that learns nothing (issue 36).
+    strongest = min(non_learned, key=lambda name: energies(name).mean())
+    best = energies(strongest)
     for name, infos in runs.items():
         energy = np.array([info["episode_energy_j"] for info in infos])
         table[name] = {
             "energy_j": float(energy.mean()),
             "gap_to_greedy_move": float(np.mean(energy / reference - 1.0)),
             "instances_below_greedy_move": int((energy < reference).sum()),
+            "gap_to_strongest_non_learned": float(np.mean(energy / best - 1.0)),
+            "instances_below_strongest_non_learned": int((energy < best).sum()),
             "instances_below_hover_and_kmeans_hover": int((energy < static).sum()),
             "boundary_violations": statistics.mean(info["episode_boundary_violations"] for info in infos),
             "time_s": statistics.median(info["solve_time_s"] for info in infos),
         }
     print(f"{args.instances} held-out instances of {env.n_ues} UEs and {env.n_uavs} UAVs\n")
     print(
-        "| planner | energy (J) | vs greedy_move | below greedy_move | below both hovers | boundary viol. | time (s) |"
+        f"| planner | energy (J) | vs greedy_move | below greedy_move | vs {strongest} | below {strongest} | "
+        "below both hovers | boundary viol. | time (s) |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for name, row in table.items():
         if "refused" in row:
-            print(f"| {name} | refused: {row['refused']} | | | | | |")
+            print(f"| {name} | refused: {row['refused']} | | | | | | | |")
             continue
         print(
             f"| {name} | {row['energy_j']:,.0f} | {100 * row['gap_to_greedy_move']:+.2f} % | "
             f"{row['instances_below_greedy_move']}/{args.instances} | "
+            f"{100 * row['gap_to_strongest_non_learned']:+.2f} % | "
+            f"{row['instances_below_strongest_non_learned']}/{args.instances} | "
             f"{row['instances_below_hover_and_kmeans_hover']}/{args.instances} | {row['boundary_violations']:.2f} | "
             f"{row['time_s']:.2f} |"
         )
@@ -123,6 +135,7 @@ def main() -> None:
         "instances": args.instances,
         "n_ues": env.n_ues,
         "n_uavs": env.n_uavs,
+        "strongest_non_learned": strongest,
         "rows": table,
     }
     suffix = "" if env.n_uavs == 4 else f"_M{env.n_uavs}"

@@ -1,6 +1,6 @@
 """Time to quality at scale: the learned planner against PyVRP given a ladder of time limits, on held-out instances.
 
-    python benchmarks/scale.py                  # N = 500, 1,000, 2,000, 5,000 (M = 4, 10, 20, 50); resumable
+    python benchmarks/scale.py                  # N = 100, 500, 1,000, 2,000, 5,000 (M = 4, 4, 10, 20, 50); resumable
     python benchmarks/scale.py --quick          # one instance per size, a short ladder: a smoke run
 
 Per instance (seeds from 2^31 + 1000, never seen in training) it runs:
@@ -37,7 +37,7 @@ from envs.data_collection import UavDataCollectionEnv
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 #: N -> (M, held-out instances) of the full run.
-SIZES = {500: (4, 4), 1000: (10, 4), 2000: (20, 3), 5000: (50, 2)}
+SIZES = {100: (4, 3), 500: (4, 4), 1000: (10, 4), 2000: (20, 3), 5000: (50, 2)}
 LADDER = (1.0, 2.0, 5.0, 10.0, 30.0, 60.0, 120.0)
 #: Budgets T of the anytime planner learned+pyvrp and of pyvrp-warm, each run beside cold PyVRP at T and at 3T.
 ANYTIME = (5.0, 10.0, 20.0)
@@ -50,17 +50,17 @@ def methods(n: int, args: argparse.Namespace) -> dict[str, Any]:
 
     path = checkpoint_for(n)
     out: dict[str, Any] = {}
-    for search in args.searches:
-        out[f"learned:{search}"] = load_planner(path, search, n_devices=n)
-        out[f"learned:{search}+ls"] = load_planner(path, search, n_devices=n, polish=True)
+    for search in args.searches:  # the N = 200 planner's own policy in the sectors too (sectors=None)
+        out[f"learned:{search}"] = load_planner(path, search, n_devices=n, sectors=None)
+        out[f"learned:{search}+ls"] = load_planner(path, search, n_devices=n, polish=True, sectors=None)
     if args.sectors is not None:  # the same planner with a sector-trained policy building the sectors' tours
         for search in args.searches:
             for polish in (False, True):
                 name = f"learned-sectors:{search}" + ("+ls" if polish else "")
                 out[name] = load_planner(path, search, n_devices=n, polish=polish, sectors=args.sectors)
     if n <= args.whole_up_to:
-        out["learned-whole:greedy"] = load_planner(path, "greedy", n_devices=n, serve=n)
-        out["learned-whole:greedy+ls"] = load_planner(path, "greedy", n_devices=n, serve=n, polish=True)
+        out["learned-whole:greedy"] = load_planner(path, "greedy", n_devices=n, serve=n, sectors=None)
+        out["learned-whole:greedy+ls"] = load_planner(path, "greedy", n_devices=n, serve=n, polish=True, sectors=None)
     out["sweep-tours"] = SweepSolver(per_tour=True)
     out["sweep-tours+ls"] = LocalSearchPolish(SweepSolver(per_tour=True))
     out["sweep+ls"] = LocalSearchPolish(SweepSolver())
@@ -125,6 +125,8 @@ def reuse_references(state: dict[str, Any], earlier: dict[str, Any], reference: 
     """Copy ``earlier``'s reference runs into ``state`` for the held-out instances both hold (the same seeds), each
     marked with where it came from; a reference only anchors the gaps, so the machine it ran on does not matter."""
     for n_text, runs in earlier["runs"].items():
+        if n_text not in state["config"]["counts"]:  # a size this run does not plan
+            continue
         mine = state["runs"].setdefault(n_text, [])
         for k, run in enumerate(runs):
             if reference in run:
@@ -152,7 +154,7 @@ def summary(state: dict[str, Any]) -> tuple[list[dict[str, Any]], list[dict[str,
     reference = f"pyvrp@{max(state['config']['ladder']):g}s"
     rows, equal, anytime = [], [], []
     for n_text, runs in state["runs"].items():
-        complete = [run for run in runs if reference in run]
+        complete = [run for run in runs if reference in run] if n_text in state["config"]["counts"] else []
         if not complete:
             continue
         names = list(dict.fromkeys(name for run in complete for name in run if "@same:" not in name))

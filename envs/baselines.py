@@ -17,6 +17,24 @@ import gymnasium as gym
 import numpy as np
 
 
+def check_route_env(name: str, env: Any) -> None:
+    """Refuse an env whose plans are not routes before a route solver reads it (the MEC env's instance has no
+    ``data_mb``, which used to surface as a bare ``KeyError`` deep in the solver).
+
+    :param name: the solver's name, for the message
+    :param env: the env (or a wrapper of one) handed to ``evaluate`` or ``solve``
+    :raises ValueError: naming the solver and the env's class
+    """
+    base = getattr(env, "unwrapped", env)
+    kind = getattr(base, "PLAN_KIND", None)
+    if kind != "routes":
+        flies = f"plans {kind}" if kind else "is no armait env"
+        raise ValueError(
+            f"{name} plans routes for the data-collection env (armait/UavDataCollection-v0); env "
+            f"{type(base).__name__} {flies}"
+        )
+
+
 class Baseline(abc.ABC):
     """A classical planner scored by rolling it out in an environment.
 
@@ -43,6 +61,7 @@ class RouteSolver(Baseline):
         """
 
     def evaluate(self, env: gym.Env, instance: dict[str, np.ndarray], seed: int | None = None) -> dict[str, Any]:
+        check_route_env(self.name, env)
         start = time.perf_counter()
         routes = self.solve(instance, env.unwrapped, seed=seed)
         solve_time = time.perf_counter() - start

@@ -35,6 +35,19 @@ def move_toward(uav_xy: np.ndarray, targets: np.ndarray, d_max: float) -> np.nda
     return action.astype(np.float32)
 
 
+def heading_offsets(n_headings: int, distance_fractions: tuple[float, ...], scale: float) -> np.ndarray:
+    """Hovering, then ``n_headings`` evenly spaced headings from -pi at each distance: (1 + n_headings x
+    len(distance_fractions), 2) offsets of length ``fraction x scale``, the candidate moves of the per-slot searches.
+
+    :param n_headings: headings per distance
+    :param distance_fractions: move lengths as fractions of ``scale``
+    :param scale: the length of a fraction of 1 (d^max in metres; 1 for displacement actions, envs.mec_actions)
+    """
+    headings = np.linspace(-np.pi, np.pi, n_headings, endpoint=False)
+    unit = np.stack([np.cos(headings), np.sin(headings)], axis=1)
+    return np.concatenate([np.zeros((1, 2))] + [fraction * scale * unit for fraction in distance_fractions])
+
+
 def slot_local_energy(env: gym.Env, cycles: np.ndarray) -> np.ndarray:
     """E^L of the given task demands under the env's constants (eqs. 19, 28)."""
     return local_energy(cycles, env.kappa, env.t_max, env.cpu_exponent)
@@ -147,11 +160,7 @@ class GreedyMove(PolicyBaseline):
         self._ue_xy = instance["ue_xy"]
         self._cycles = instance["task_cycles"]
         self._ue_discs = cdist(self._ue_xy, self._ue_xy) <= env.coverage_radius
-        headings = np.linspace(-np.pi, np.pi, self.n_headings, endpoint=False)
-        unit = np.stack([np.cos(headings), np.sin(headings)], axis=1)
-        self._offsets = np.concatenate(
-            [np.zeros((1, 2))] + [fraction * env.d_max * unit for fraction in self.distance_fractions]
-        )
+        self._offsets = heading_offsets(self.n_headings, self.distance_fractions, env.d_max)
 
     def act(self, obs: dict[str, np.ndarray], env: gym.Env) -> np.ndarray:
         return move_toward(env.uav_xy, self.targets(env), env.d_max)

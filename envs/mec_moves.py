@@ -45,7 +45,7 @@ from scipy.spatial.distance import cdist
 
 from envs.baselines import Baseline
 from envs.mec import UavMecEnv
-from envs.mec_baselines import GreedyMove, move_toward, slot_local_energy
+from envs.mec_baselines import GreedyMove, heading_offsets, move_toward, slot_local_energy
 
 N_CANDIDATE_FEATURES = 10
 DISTANCE_CAP = 2.0
@@ -93,9 +93,7 @@ class MecMoveChoice(gym.Wrapper):
         self.passes = passes
         self.turns = passes * base.n_uavs
         self.n_headings, self.distance_fractions = n_headings, fractions
-        headings = np.linspace(-np.pi, np.pi, n_headings, endpoint=False)
-        unit = np.stack([np.cos(headings), np.sin(headings)], axis=1)
-        self.offsets = np.concatenate([np.zeros((1, 2))] + [f * base.d_max * unit for f in fractions])
+        self.offsets = heading_offsets(n_headings, fractions, base.d_max)
         self.n_candidates = len(self.offsets)
         self.n_decisions = base.n_slots * self.turns
         self.action_space = spaces.Discrete(self.n_candidates)

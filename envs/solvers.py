@@ -26,6 +26,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -38,6 +39,14 @@ ENERGY_UNIT_J = 1e-3
 DATA_UNIT_MB = 1e-3
 #: Rows of the flight-energy matrix computed at once by :func:`integer_model`.
 MODEL_ROW_BLOCK = 512
+#: The most energy units (:data:`ENERGY_UNIT_J`) a plan of an integer model may fly, and data units
+#: (:data:`DATA_UNIT_MB`) its devices may hold: 1e10 J and 1e10 MB. PyVRP and OR-Tools add these in int64 (at most
+#: 9.2e18) and PyVRP multiplies an excess over a limit by a penalty of up to 1e5, so 1e13 keeps every sum exact.
+MAX_MODEL_UNITS = 10**13
+#: PyVRP's granular neighbourhood: each client's nearest clients by proximity (PyVRP's own default).
+NEIGHBOURS = 50
+#: The most neighbours a client is given (:func:`neighbourhood`): the local search evaluates N times as many moves.
+MAX_NEIGHBOURS = 500
 
 
 def tours_needed(instance: dict[str, np.ndarray], env: UavDataCollectionEnv) -> int:
@@ -68,8 +77,57 @@ class IntegerModel:
     prize: int
 
 
+def model_bounds(instance: dict[str, np.ndarray], env: UavDataCollectionEnv) -> tuple[float, float]:
+    """The most energy and data units (:data:`ENERGY_UNIT_J`, :data:`DATA_UNIT_MB`) any plan of ``instance`` holds in
+    its integer model, checked against :data:`MAX_MODEL_UNITS` before anything is scaled to integers.
+
+    A plan flies at most N + M edges (each device once, each UAV's take-off and landing), each no longer than the
+    diagonal of the instance's bounding box, and hovers at most once at every device.
+
+    :param instance: a validated instance
+    :param env: the env whose constants price it
+    :return: (energy units, data units) of those upper bounds, each rounded up unit by unit as the model rounds
+    :raises ValueError: naming the constants and values that put a plan beyond the bound (finite but absurd values,
+        1e300 among them, used to overflow inside PyVRP and OR-Tools)
+    """
+    config, model = env.config, env.model
+    xy = np.vstack([instance["depot_xy"], instance["devices_xy"]])
+    span = float(np.linalg.norm(xy.max(axis=0) - xy.min(axis=0)))
+    edge_j = float(model.flight_j(span)) + model.climb_j
+    hover_j = model.hover_j(instance["data_mb"])
+    n_devices = len(instance["data_mb"])
+    energy = (n_devices + env.n_uavs) * (edge_j / ENERGY_UNIT_J + 1.0) + float(np.sum(hover_j / ENERGY_UNIT_J + 1.0))
+    data = float(np.sum(instance["data_mb"] / DATA_UNIT_MB + 1.0))
+    limit_j, limit_mb = MAX_MODEL_UNITS * ENERGY_UNIT_J, MAX_MODEL_UNITS * DATA_UNIT_MB
+    if not energy <= MAX_MODEL_UNITS:  # also NaN
+        constants = ", ".join(
+            f"{name}={config[name]!r}"
+            for name in ("speed_mps", "flight_power_w", "height_m", "hover_power_w", "upload_rate_kbps")
+        )
+        raise ValueError(
+            f"a plan of this instance may need {energy * ENERGY_UNIT_J:.3g} J, beyond the {limit_j:.3g} J the "
+            f"solvers' integer model holds: lower the constants (area span {span:.6g} m, largest data_mb "
+            f"{float(np.max(instance['data_mb'])):.6g}, n_devices={n_devices}, {constants})"
+        )
+    if not data <= MAX_MODEL_UNITS:
+        raise ValueError(
+            f"the devices hold {data * DATA_UNIT_MB:.3g} MB in all, beyond the {limit_mb:.3g} MB the solvers' integer "
+            f"model holds: lower data_mb (largest {float(np.max(instance['data_mb'])):.6g})"
+        )
+    return energy, data
+
+
 def integer_model(instance: dict[str, np.ndarray], env: UavDataCollectionEnv) -> IntegerModel:
-    """The env's energy model of ``instance`` in integer units."""
+    """The env's energy model of ``instance`` in integer units.
+
+    A limit or prize beyond the model's range is capped where it can no longer bind (:func:`model_bounds`), which
+    changes neither which plans are feasible nor which is best: a battery above the energy of every plan never runs
+    out, a storage above all the data never fills, and a prize above that energy still makes every device that can
+    be collected worth collecting. Values within the range are used as they are.
+
+    :raises ValueError: from :func:`model_bounds`, naming the constants of an instance beyond the model's range
+    """
+    energy_bound, data_bound = model_bounds(instance, env)
     model = env.model
     xy = np.vstack([instance["depot_xy"], instance["devices_xy"]])
     flight = np.empty((len(xy), len(xy)), dtype=np.int64)
@@ -85,10 +143,48 @@ def integer_model(instance: dict[str, np.ndarray], env: UavDataCollectionEnv) ->
         flight=flight,
         hover=np.ceil(model.hover_j(instance["data_mb"]) / ENERGY_UNIT_J).astype(np.int64),
         demand=np.ceil(instance["data_mb"] / DATA_UNIT_MB).astype(np.int64),
-        storage=int(math.floor(float(env.config["storage_mb"]) / DATA_UNIT_MB)),
-        battery=int(math.floor(env.battery_j / ENERGY_UNIT_J)),
-        prize=int(math.ceil(env.uncollected_penalty_j / ENERGY_UNIT_J)),
+        storage=_capped(float(env.config["storage_mb"]) / DATA_UNIT_MB, math.floor, MAX_MODEL_UNITS, data_bound),
+        battery=_capped(env.battery_j / ENERGY_UNIT_J, math.floor, MAX_MODEL_UNITS, energy_bound),
+        # every uncollected device's prize is summed: N of them must stay in range too. Capped at the most the model
+        # holds, not just above the plan bound: PyVRP's search balances its penalties against the prizes, and a
+        # prize barely above every plan's energy found fewer devices in a short search than a huge one
+        prize=_capped(
+            env.uncollected_penalty_j / ENERGY_UNIT_J,
+            math.ceil,
+            MAX_MODEL_UNITS // len(xy),
+            max(MAX_MODEL_UNITS // len(xy), energy_bound + 1),
+        ),
     )
+
+
+def _capped(units: float, rounding: Callable[[float], int], limit: int, cap: float) -> int:
+    """``units`` rounded, or, beyond ``limit``, the smaller ``ceil(cap)``, where ``cap`` is at least what any plan
+    uses: a limit capped there binds no plan and a prize capped there still outweighs any plan's energy.
+
+    :param units: the value in model units
+    :param rounding: ``math.floor`` for a limit, ``math.ceil`` for a cost
+    :param limit: the largest value kept as it is
+    :param cap: the value beyond ``limit``, at least the most any plan uses (:func:`model_bounds`)
+    """
+    return int(rounding(units)) if units <= limit else int(min(math.ceil(cap), rounding(units)))
+
+
+def neighbourhood(instance: dict[str, np.ndarray]) -> object:
+    """PyVRP's granular neighbourhood for ``instance``: each client's :data:`NEIGHBOURS` nearest, and, where devices
+    share one point, room for every twin of the largest such group as well (at most :data:`MAX_NEIGHBOURS`).
+
+    Twins are all at proximity 0 of each other, so the nearest 50 of 99 twins are an arbitrary half: the one move
+    that merges two tours at the point (the last twin of one tour next to a twin ending the other) was then never
+    tried, and on 100 devices at one point PyVRP kept two tours where one suffices (47 % more energy).
+
+    :param instance: a validated instance
+    :return: a ``pyvrp.search.NeighbourhoodParams``
+    """
+    from pyvrp.search import NeighbourhoodParams
+
+    _, counts = np.unique(instance["devices_xy"], axis=0, return_counts=True)
+    twins = int(counts.max()) - 1
+    return NeighbourhoodParams(num_neighbours=min(MAX_NEIGHBOURS, NEIGHBOURS + twins) if twins else NEIGHBOURS)
 
 
 def _private_env(env: UavDataCollectionEnv) -> UavDataCollectionEnv:
@@ -287,10 +383,12 @@ class PyVrpSolver(RouteSolver):
         stop: Callable[[float], bool],
         seed: int | None = None,
         initial_routes: list[list[int]] | None = None,
+        data: Any = None,
     ) -> list[list[int]]:
         """PyVRP's search on a validated instance until ``stop`` (a PyVRP stopping criterion), from a random start
         or, warm, from ``initial_routes`` (device indices per UAV; a plan that leaves devices out is a valid start).
 
+        :param data: the instance's :meth:`problem_data`, when the caller built it already
         :return: the best plan found, device indices per UAV
         """
         import pyvrp
@@ -298,11 +396,12 @@ class PyVrpSolver(RouteSolver):
 
         if self.no_improvement is not None:
             stop = MultipleCriteria([stop, NoImprovement(self.no_improvement)])
-        data = self.problem_data(instance, env)
+        data = self.problem_data(instance, env) if data is None else data
         initial = None
         if initial_routes is not None:
             initial = pyvrp.Solution(data, [[int(device) for device in route] for route in initial_routes if route])
-        result = pyvrp.solve(data, stop, seed=0 if seed is None else int(seed), initial_solution=initial)
+        params = pyvrp.SolveParams(neighbourhood=neighbourhood(instance))
+        result = pyvrp.solve(data, stop, seed=0 if seed is None else int(seed), initial_solution=initial, params=params)
         routes = [[activity.idx for activity in route if activity.is_client()] for route in result.best.routes()]
         self.last_energy_j = sum(route.duration() for route in result.best.routes()) * ENERGY_UNIT_J
         return routes
@@ -320,6 +419,10 @@ class Deadline:
         return time.perf_counter() >= self.deadline
 
 
+#: The least share of a warm start's budget left after construction for which PyVRP's search is started.
+SEARCH_MIN_SHARE = 0.1
+
+
 class WarmStartPyVrp(RouteSolver):
     """PyVRP's search started from the cheapest plan of some starter solvers, all within one time budget.
 
@@ -327,6 +430,11 @@ class WarmStartPyVrp(RouteSolver):
     the search stops at the deadline (:class:`Deadline`): the whole call, construction included, takes
     ``time_limit_s`` plus at most one search iteration. The env prices PyVRP's result too, and the cheaper plan of
     the two is returned, so the warm start never makes its starting plan worse.
+
+    PyVRP's set-up inside its solve (its neighbourhoods and the first descent from the start) takes about as long as
+    building its model of the instance, seconds at N = 2,000. So the search is skipped, and the starting plan
+    returned, when less than :data:`SEARCH_MIN_SHARE` of the budget is left after construction, or less than the
+    model took to build once it is built: such a search could only run past the budget.
 
     :param starters: the solvers whose best plan starts the search (``pyvrp-warm``: savings and sweep-tours; the
         anytime ``learned+pyvrp``: the learned planner with its local search)
@@ -357,11 +465,15 @@ class WarmStartPyVrp(RouteSolver):
         best = int(np.argmin(costs))
         routes, cost = plans[best], costs[best]
         built = time.perf_counter()
-        if built < deadline:
-            searched = PyVrpSolver(self.time_limit_s).search(instance, env, Deadline(deadline), seed, routes)
-            searched_cost = plan_cost_j(env, instance, searched)
-            if searched_cost < cost:
-                routes = searched
+        if deadline - built >= SEARCH_MIN_SHARE * self.time_limit_s:
+            solver = PyVrpSolver(self.time_limit_s)
+            data = solver.problem_data(instance, env)
+            modelled = time.perf_counter()
+            if deadline - modelled >= modelled - built:
+                searched = solver.search(instance, env, Deadline(deadline), seed, routes, data=data)
+                searched_cost = plan_cost_j(env, instance, searched)
+                if searched_cost < cost:
+                    routes = searched
         self.last_split_s = {"construction_s": built - start, "pyvrp_s": max(0.0, time.perf_counter() - built)}
         return routes
 
@@ -394,7 +506,7 @@ class RoutePolisher:
 
         self.instance, self.env, self.seed = instance, env, int(seed)
         self._data = PyVrpSolver().problem_data(instance, env)
-        self._neighbours = compute_neighbours(self._data)
+        self._neighbours = compute_neighbours(self._data, neighbourhood(instance))
         penalties = PenaltyParams()
         self._evaluator = PenaltyManager(penalties.midpoint_penalties(self._data), penalties).max_cost_evaluator()
 

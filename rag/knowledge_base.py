@@ -20,8 +20,10 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
+import json
 import os
 import re
+import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,9 +56,56 @@ RULES_BLOCK = re.compile(r"```rules\n(.*?)```", re.DOTALL)
 ARCHITECTURE_RULES_MARKER = "<!-- architecture rules: armait_policies/architectures.yml -->"
 
 
+#: The environment variable that names the local Qdrant folder every command uses by default.
+ENV_QDRANT_PATH = "ARMAIT_QDRANT_PATH"
+#: The file in a local Qdrant folder that says which armait process holds it (pid, command, since when).
+HOLDER_FILE = ".armait-holder.json"
+
+
+class KnowledgeBaseBusy(BlockingIOError):
+    """The local Qdrant folder is held by another process (Qdrant's local mode serves one client at a time). An
+    ``OSError``, so the command line reports it as one line; the message names the holder and the way around it."""
+
+
 def default_qdrant_path() -> Path:
-    """The local Qdrant folder under the user's cache directory."""
-    return Path(platformdirs.user_cache_dir("armait")) / "qdrant"
+    """The local Qdrant folder: ``$ARMAIT_QDRANT_PATH`` when set, else one under the user's cache directory."""
+    configured = os.environ.get(ENV_QDRANT_PATH, "").strip()
+    return Path(configured) if configured else Path(platformdirs.user_cache_dir("armait")) / "qdrant"
+
+
+def _process_alive(pid: int) -> bool:
+    """Whether a process ``pid`` exists (signal 0 only checks)."""
+    if pid <= 0:  # 0 and negative numbers name process groups
+        return False
+    try:
+        os.kill(pid, 0)
+    except PermissionError:  # another user's process
+        return True
+    except (ProcessLookupError, OverflowError):
+        return False
+    return True
+
+
+def folder_holder(path: Path) -> str:
+    """Who holds the local Qdrant folder ``path``, in words, from its :data:`HOLDER_FILE`."""
+    try:
+        record = json.loads((path / HOLDER_FILE).read_text(encoding="utf-8"))
+        pid = int(record["pid"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return "another process (one that recorded no armait holder: a Qdrant client of its own?)"
+    if not _process_alive(pid):
+        return f"another process (the armait process {pid} that last recorded itself has ended)"
+    return f"armait process {pid} ({record.get('command', '?')}, since {record.get('since', '?')})"
+
+
+def busy_message(path: Path) -> str:
+    """What to say when the local Qdrant folder ``path`` is already held (Qdrant's ``already accessed``)."""
+    return (
+        f"the knowledge-base folder {str(path)!r} is in use by {folder_holder(path)}; a local Qdrant folder serves "
+        f"one process at a time. Wait for that command to end, or give this one another folder with --qdrant-path "
+        f"DIR or {ENV_QDRANT_PATH}=DIR (the knowledge base is built there on first use), or use a Qdrant server "
+        "with --qdrant-url (armait plan, armait ingest)"
+    )
 
 
 def parse_rules(text: str) -> list[dict[str, Any]]:
@@ -300,6 +349,7 @@ class KnowledgeBase:
         self.collection = collection
         self._embedders = embedders
         self._store = None
+        self._holder_recorded = False
         self._rules: list[tuple[str, dict[str, Any]]] | None = None
 
     @property
@@ -316,7 +366,7 @@ class KnowledgeBase:
             location: dict[str, Any] = {"url": self.url} if self.url else {"path": str(self.path)}
             if self.path is not None:
                 self.path.mkdir(parents=True, exist_ok=True)
-            self._store = QdrantDocumentStore(
+            store = QdrantDocumentStore(
                 **location,
                 index=self.collection,
                 embedding_dim=EMBEDDING_DIM,
@@ -325,11 +375,40 @@ class KnowledgeBase:
                 sparse_idf=True,
                 progress_bar=False,
             )
+            if self.path is not None:
+                try:  # the client opens (and locks the folder) on first use: here, so a held folder is said plainly
+                    store.count_documents()
+                except RuntimeError as error:
+                    if "already accessed" not in str(error):
+                        raise
+                    raise KnowledgeBaseBusy(busy_message(self.path)) from None
+                self._record_holder()
+            self._store = store
         return self._store
 
+    def _record_holder(self) -> None:
+        """Write :data:`HOLDER_FILE` into the local folder this process now holds (best effort: the record only
+        helps another command's message)."""
+        from rag.redact import redacted_command
+
+        record = {"pid": os.getpid(), "command": redacted_command(), "since": time.strftime("%Y-%m-%d %H:%M:%S")}
+        try:
+            (self.path / HOLDER_FILE).write_text(json.dumps(record) + "\n", encoding="utf-8")
+            self._holder_recorded = True
+        except OSError:
+            pass
+
     def close(self) -> None:
-        """Release the client (and the local folder's lock)."""
+        """Release the client (and the local folder's lock), removing this process's holder record first."""
         if self._store is not None:
+            if self._holder_recorded:
+                holder = self.path / HOLDER_FILE
+                try:
+                    if json.loads(holder.read_text(encoding="utf-8")).get("pid") == os.getpid():
+                        holder.unlink()
+                except (OSError, ValueError, AttributeError):
+                    pass
+                self._holder_recorded = False
             self._store.close()
             self._store = None
 

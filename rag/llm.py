@@ -25,7 +25,7 @@ from typing import Any
 
 from rag.offline import quiet_haystack
 from rag.planner import OfflinePlanner
-from rag.redact import redact_text, redact_url
+from rag.redact import redact_text, redact_url, register_secret
 from rag.session import Session
 
 quiet_haystack()  # before Haystack's first import, which reads the telemetry switch
@@ -36,6 +36,8 @@ from haystack.dataclasses import ChatMessage, ToolCall  # noqa: E402
 from haystack.utils import Secret  # noqa: E402
 
 ENV_URL, ENV_MODEL, ENV_API_KEY = "ARMAIT_LLM_URL", "ARMAIT_LLM_MODEL", "ARMAIT_LLM_API_KEY"
+#: The token sent when no key is set (local servers accept any): no secret, so it is not masked.
+DEFAULT_API_KEY = "sk-local"
 
 
 class LLMReplyError(RuntimeError):
@@ -60,7 +62,7 @@ class LLMConfig:
 
     url: str
     model: str
-    api_key: str = "sk-local"
+    api_key: str = DEFAULT_API_KEY
     timeout_s: float = 60.0
     seed: int = 0
 
@@ -71,6 +73,10 @@ class LLMConfig:
             raise ValueError("llm model must be a non-empty name")
         if not (self.timeout_s > 0 and math.isfinite(self.timeout_s)):
             raise ValueError(f"llm timeout_s must be a finite number of seconds > 0, got {self.timeout_s!r}")
+        if self.api_key != DEFAULT_API_KEY:
+            # An endpoint may quote the key back (a 401's "Incorrect API key provided: ..."): masked from then on in
+            # every message, the console, trace.json and the report (rag.redact.redact_text).
+            register_secret(self.api_key)
 
     @classmethod
     def from_env(cls, url: str | None = None, model: str | None = None, **kwargs: Any) -> LLMConfig | None:
@@ -81,7 +87,7 @@ class LLMConfig:
         model = model or os.environ.get(ENV_MODEL)
         if not model:
             raise ValueError(f"an LLM url needs a model name (--llm-model or {ENV_MODEL})")
-        api_key = os.environ.get(ENV_API_KEY) or "sk-local"
+        api_key = os.environ.get(ENV_API_KEY) or DEFAULT_API_KEY
         return cls(url=url, model=model, api_key=api_key, **kwargs)
 
 
@@ -138,6 +144,7 @@ class GuardedChatGenerator:
         )
 
     def _fail(self, reason: str) -> LLMReplyError:
+        reason = redact_text(reason)  # a reply or an error may quote the key or a password back
         self.failure = reason
         fallback = "the offline planner"
         self.session.record("llm_failure", generator=f"llm:{self.config.model}", error=reason, fallback=fallback)
@@ -199,14 +206,15 @@ class GuardedChatGenerator:
         except LLMDeadlineError as error:
             raise self._fail(str(error)) from error
         except Exception as error:  # noqa: BLE001 - any transport or server error means: fall back
-            # transport errors may quote the endpoint URL, password included; the reason goes into trace.json
-            raise self._fail(redact_text(f"{type(error).__name__}: {error}")) from error
+            # Transport errors may quote the endpoint URL, password included, and a 401 the API key itself; the
+            # reason goes into trace.json redacted. Not chained: a traceback would print the original text.
+            raise self._fail(f"{type(error).__name__}: {error}") from None
         if not replies:
             raise self._fail("the endpoint returned no choices")
         try:
             reply = usable_reply(replies[0], {tool.name for tool in tools or []})
-        except LLMReplyError as error:
-            raise self._fail(str(error)) from error
+        except LLMReplyError as error:  # quotes the reply, which may echo a secret: not chained
+            raise self._fail(str(error)) from None
         self.session.record(
             "generate", generator=f"llm:{self.config.model}", tools=[call.tool_name for call in reply.tool_calls]
         )

@@ -117,6 +117,10 @@ _POW = r"(?<![\d.])10\s*(?:\^|\*\*)\s*\{?[-+]?\d+\}?"
 #: Characters that group the digits of a number in threes: a space, a thin space (U+2009), a narrow no-break space
 #: (U+202F, the SI's separator) and an apostrophe (Swiss usage; the reader turns a right quote into one).
 _GROUP_SEP = "[ '\u2009\u202f]"
+#: The digits and the mark just before a three-digit group, where the mark is none the reader knows between digits
+#: (a separator, a decimal point, a range, an operator, a unit's slash): that group is likely a number's last three
+#: digits, not a number of its own.
+_GLUED_GROUP = re.compile(r"(?<![\d.,])\d{1,3}(?P<mark>[^\w\s.,'+\-*/:=<>()\[\]%~^|&;!?\"])$")
 #: What each way of writing a number is called in the note that says how it was read.
 _SEPARATOR_NAMES = {" ": "a space", "'": "an apostrophe", "\u2009": "a thin space", "\u202f": "a narrow no-break space"}
 _NUMBER = re.compile(
@@ -348,7 +352,15 @@ def _normalise(text: str) -> str:
     an apostrophe), one character for one so that positions in it are positions in ``text``."""
     for before, after in (("×", "x"), ("−", "-"), ("–", "-"), ("—", "-"), ("²", "2"), ("\u00a0", " "), ("’", "'")):
         text = text.replace(before, after)
-    return text
+    # Other marks people (and word processors) put between groups of digits: a left quote, a modifier-letter
+    # apostrophe, a prime, an acute accent, a figure space. Left as they were, "2‘000" read as a lone "000" ("is
+    # zero") and "2′550 mAh" silently as 550 mAh.
+    return re.sub(r"(?<=\d)[\u2018\u02bc\u2032\u00b4\u2007](?=\d{3}(?!\d))", _digit_group_mark, text)
+
+
+def _digit_group_mark(match: re.Match[str]) -> str:
+    """The separator a look-alike between digit groups stands for (one character, so positions stay)."""
+    return " " if match.group() == "\u2007" else "'"
 
 
 def to_number(text: str) -> float:
@@ -433,6 +445,16 @@ def validate_mission(text: Any) -> str:
         )
     if len(text) > MAX_MISSION_CHARS:
         raise MissionError(f"mission is {len(text)} characters long; at most {MAX_MISSION_CHARS} are accepted")
+    undecodable = re.search(r"[\ud800-\udfff]", text)
+    if undecodable:
+        # Python keeps bytes that are not UTF-8 (a Latin-1 file, a binary one) as lone surrogates; they reached the
+        # spec's schema, which refused every round, and writing the trace failed after
+        char = ord(undecodable.group())
+        byte = f"byte 0x{char - 0xDC00:02x}" if 0xDC80 <= char <= 0xDCFF else f"code point U+{char:04X}"
+        raise MissionError(
+            f"mission is not UTF-8 text: {byte} at character {undecodable.start() + 1} cannot be decoded; save the "
+            "mission as UTF-8 (e.g. iconv -f latin1 -t utf-8) and run again"
+        )
     if re.search(r"[\x00-\x08\x0b\x0c\x0e-\x1f\x7f]", text):
         raise MissionError("mission contains control characters; give plain text")
     visible = [char for char in text if not char.isspace()]
@@ -541,6 +563,16 @@ class _Reader:
 
     def problem_of(self, number: _Number, name: str, count: bool) -> str | None:
         """Why ``number`` cannot be used for ``name`` as written, or ``None``."""
+        glued = _GLUED_GROUP.search(self.text[: number.start])
+        if glued and re.fullmatch(r"\d{3}", number.text.strip()):
+            # "2`000": the last group of a number whose separator the reader does not know; alone it read as
+            # zero ("'000' is zero") or as the wrong number ("2`550 mAh" as 550)
+            written = glued.group() + number.text.strip()
+            digits = int(re.sub(r"\D", "", written))
+            return (
+                f"{written!r} groups its digits with {glued.group('mark')!r}, which the reader does not take as a "
+                f"thousands separator: write {digits} (or {digits:,})"
+            )
         if number.negative or number.value < 0:
             return f"{number.text.strip()!r} is negative"
         if number.value == 0 and not name.endswith("_low"):

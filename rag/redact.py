@@ -7,16 +7,22 @@ report still says where the study lives. URLs are split by SQLAlchemy's own pars
 ``http(s)://`` URLs. Where the two could disagree (several ``@`` before the path) the whole user info after the user
 name is hidden rather than guessed at.
 
+A secret handed to the process itself (an LLM endpoint's API key) is registered with :func:`register_secret` and
+masked by :func:`redact_text` wherever it appears, as an endpoint's error that quotes it back would otherwise put it
+on the console and in ``trace.json``.
+
 Importing this module is cheap (standard library only; SQLAlchemy is imported on first use).
 """
 
 from __future__ import annotations
 
+import json
 import re
 import sys
 from collections.abc import Sequence
 from importlib.util import find_spec
-from urllib.parse import parse_qsl, urlencode, urlsplit, urlunsplit
+from typing import Any
+from urllib.parse import parse_qsl, quote, urlencode, urlsplit, urlunsplit
 
 MASK = "***"
 #: query parameters whose values are hidden (compared in lower case): libpq's ``password``/``sslpassword``, and the
@@ -28,17 +34,21 @@ _SCHEME = re.compile(r"[A-Za-z][A-Za-z0-9+.\-]*://")
 # only locates URL candidates in free text; each one is then split by a real parser (redact_url)
 _URL_IN_TEXT = re.compile(r"[A-Za-z][A-Za-z0-9+.\-]*://[^\s'\"`<>]+")
 _HTTP_SCHEMES = ("http", "https", "ws", "wss")
+#: a secret of a libpq key=value connection string (``host=db password=s3cret``, or ``password='a b'``): libpq's
+#: password keywords only, so that ``key=3`` or ``token=`` in ordinary text stays as it is
+_DSN_SECRET = re.compile(r"(?i)\b((?:ssl)?password|passwd|pwd)(\s*=\s*)('(?:[^'\\]|\\.)*'|[^\s'\"]+)")
 
 
 def redact_url(url: str) -> str:
     """``url`` with its password and secret query values replaced by ``***``.
 
-    :param url: any string; one without ``scheme://`` (a journal path, a host name) comes back unchanged.
+    :param url: any string; one without ``scheme://`` (a journal path, a host name) comes back unchanged, but for
+        the passwords of a libpq key=value connection string (``host=db password=***``).
     :return: the URL with no secret in it.
     """
     match = _SCHEME.match(url)
     if match is None:
-        return url
+        return redact_dsn(url)
     scheme = match.group()[:-3].lower()
     authority_and_path = url[match.end() :].split("?", 1)[0].split("#", 1)[0]
     if authority_and_path.count("@") > 1:
@@ -55,17 +65,66 @@ def redact_url(url: str) -> str:
     return _mask_query(redacted)
 
 
+def redact_dsn(text: str) -> str:
+    """``text`` with the password of every libpq ``key=value`` connection string in it replaced by ``***``."""
+    return _DSN_SECRET.sub(lambda match: f"{match.group(1)}{match.group(2)}{MASK}", text)
+
+
 def redact_text(text: str) -> str:
-    """Every URL inside ``text`` (a message, a command line) redacted with :func:`redact_url`.
+    """Every URL inside ``text`` (a message, a command line) redacted with :func:`redact_url`, and every libpq
+    ``password=...`` with :func:`redact_dsn`.
 
     URLs end at white space or a quote here; redact an argument list with :func:`redact_argv` instead, which keeps
     each argument whole.
     """
-    return _URL_IN_TEXT.sub(lambda match: redact_url(match.group()), text)
+    return redact_secrets(redact_dsn(_URL_IN_TEXT.sub(lambda match: redact_url(match.group()), text)))
+
+
+#: Secrets this process was handed (an LLM endpoint's API key, :func:`register_secret`): each is masked wherever
+#: it appears in text armait prints or writes (an endpoint's 401 error may quote the key it was sent).
+_SECRETS: set[str] = set()
+#: Values shorter than this are not registered: masking a token of two or three characters everywhere would garble
+#: every message, and a key that short protects nothing.
+MIN_SECRET_CHARS = 4
+
+
+def register_secret(value: str | None) -> None:
+    """Mask ``value`` from now on in everything :func:`redact_text` and :func:`redact_secrets` see: as written, and
+    as a URL query or a JSON string would quote it.
+
+    :param value: the secret; ``None`` or one shorter than :data:`MIN_SECRET_CHARS` is ignored.
+    """
+    if not isinstance(value, str) or len(value) < MIN_SECRET_CHARS:
+        return
+    _SECRETS.update({value, quote(value, safe=""), json.dumps(value)[1:-1]})
+
+
+def redact_secrets(text: str) -> str:
+    """``text`` with every registered secret (:func:`register_secret`) replaced by ``***``, longest first (so a
+    secret inside another is not left half-masked)."""
+    for secret in sorted(_SECRETS, key=len, reverse=True):
+        if secret in text:
+            text = text.replace(secret, MASK)
+    return text
+
+
+def redact_data(value: Any) -> Any:
+    """``value`` (a trace: nested dicts, lists and strings) with :func:`redact_text` applied to every string in it,
+    keys included; other values are returned as they are."""
+    if isinstance(value, str):
+        return redact_text(value)
+    if isinstance(value, dict):
+        return {redact_data(key): redact_data(item) for key, item in value.items()}
+    if isinstance(value, list):
+        return [redact_data(item) for item in value]
+    if isinstance(value, tuple):
+        return tuple(redact_data(item) for item in value)
+    return value
 
 
 def redact_argv(argv: Sequence[str]) -> list[str]:
-    """Each argument of a command line with the URL it holds (``URL``, ``--storage=URL``) redacted.
+    """Each argument of a command line with the URL it holds (``URL``, ``--storage=URL``), or a libpq connection
+    string's password, redacted.
 
     :param argv: the arguments (``sys.orig_argv``, ``sys.argv`` ...).
     :return: a new list; arguments without a URL are unchanged.
@@ -74,7 +133,7 @@ def redact_argv(argv: Sequence[str]) -> list[str]:
     for argument in argv:
         match = _SCHEME.search(argument)
         redacted.append(
-            argument if match is None else argument[: match.start()] + redact_url(argument[match.start() :])
+            redact_dsn(argument) if match is None else argument[: match.start()] + redact_url(argument[match.start() :])
         )
     return redacted
 

@@ -12,6 +12,7 @@ from typing import Any
 
 from rag.mission import StructuredQuery
 from rag.offline import quiet_haystack
+from rag.redact import redact_data
 from rag.spec import Finding, TaskSpec
 
 quiet_haystack()  # before Haystack's first import, which reads the telemetry switch
@@ -90,8 +91,9 @@ class Session:
         return self.accepted is not None or len(self.submissions) >= self.max_rounds
 
     def record(self, step: str, **details: Any) -> None:
-        """Append one step to the trace, stamped with the current round."""
-        self.trace.append({"step": step, "round": self.round, **details})
+        """Append one step to the trace, stamped with the current round; a registered secret or a URL's password in
+        it is masked (:func:`rag.redact.redact_data`), since the trace is written to ``trace.json`` and the report."""
+        self.trace.append({"step": step, "round": self.round, **redact_data(details)})
 
     def add_search(self, query: str, library: str, documents: list[Document]) -> None:
         ids = [document.id for document in documents]
@@ -113,19 +115,22 @@ class Session:
             self.round += 1
 
     def summary(self) -> dict[str, Any]:
-        """The trace with its roll-up: rounds, rewritten queries, retrieved ids and findings."""
-        return {
-            "mission": self.query.mission,
-            "structured_query": self.query.to_dict(),
-            "scenario": self.scenario,
-            "env_id": self.env_id,
-            "paper_defaults": dict(self.paper_defaults),
-            "rounds": len(self.submissions),
-            "accepted": self.accepted is not None,
-            "rewritten_queries": self.queries,
-            "retrieved_ids": [
-                {"round": s.round, "library": s.library, "query": s.query, "ids": s.ids} for s in self.searches
-            ],
-            "findings": [[finding.to_dict() for finding in findings] for findings in self.submissions],
-            "steps": self.trace,
-        }
+        """The trace with its roll-up: rounds, rewritten queries, retrieved ids and findings, what ``trace.json`` holds,
+        with every registered secret and URL password masked (:func:`rag.redact.redact_data`)."""
+        return redact_data(
+            {
+                "mission": self.query.mission,
+                "structured_query": self.query.to_dict(),
+                "scenario": self.scenario,
+                "env_id": self.env_id,
+                "paper_defaults": dict(self.paper_defaults),
+                "rounds": len(self.submissions),
+                "accepted": self.accepted is not None,
+                "rewritten_queries": self.queries,
+                "retrieved_ids": [
+                    {"round": s.round, "library": s.library, "query": s.query, "ids": s.ids} for s in self.searches
+                ],
+                "findings": [[finding.to_dict() for finding in findings] for findings in self.submissions],
+                "steps": self.trace,
+            }
+        )

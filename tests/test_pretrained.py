@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import hashlib
 import shutil
+from pathlib import Path
 
 import pytest
 
 from armait.checkpoints import (
     MEC_CONTINUOUS_SHIPPED,
     MEC_SHIPPED,
+    SECTOR_SHIPPED,
     SHIPPED,
     checkpoint_for,
     load_mec_continuous_planner,
@@ -111,10 +113,26 @@ def test_the_n200_checkpoint_serves_the_papers_scale_in_sectors():
 
 def test_shipped_checkpoints_match_their_recorded_sha256():
     digests = shipped_digests()
-    names = [*SHIPPED, MEC_SHIPPED, MEC_CONTINUOUS_SHIPPED]
+    names = [*SHIPPED, SECTOR_SHIPPED, MEC_SHIPPED, MEC_CONTINUOUS_SHIPPED]
     assert sorted(digests) == sorted(f"{name}.pt" for name in names)
     for name in names:
         assert hashlib.sha256(shipped_path(name).read_bytes()).hexdigest() == digests[f"{name}.pt"]
+
+
+def test_a_shipped_planner_builds_its_sectors_with_the_shipped_sector_policy(tmp_path):
+    """By default a shipped Case 2 planner's sectors are planned by dcsec.pt; a copy of the same file elsewhere (not
+    shipped) and ``sectors=None`` use the file's own policy, and a decomposed plan differs between the two."""
+    shipped = load_planner(shipped_path("dc200"), "greedy", n_devices=600)
+    assert shipped.metadata["sector_checkpoint"] == f"{SECTOR_SHIPPED}.pt"
+    assert "sector_checkpoint" not in load_planner(shipped_path("dc200"), "greedy", sectors=None).metadata
+    copy = tmp_path / "dc200.pt"
+    shutil.copyfile(shipped_path("dc200"), copy)
+    assert "sector_checkpoint" not in load_planner(copy, "greedy").metadata
+    env = UavDataCollectionEnv(n_devices=600, n_uavs=8)
+    instance = env.sample_instance(seed=3)
+    own = load_planner(copy, "greedy", n_devices=600).evaluate(env, instance, seed=0)
+    sectors = shipped.evaluate(env, instance, seed=0)
+    assert own["uncollected"] == sectors["uncollected"] == 0 and own["energy_j"] != sectors["energy_j"]
 
 
 def test_an_altered_shipped_checkpoint_is_refused_before_it_is_read(tmp_path, monkeypatch):
@@ -137,12 +155,16 @@ def test_an_altered_shipped_checkpoint_is_refused_before_it_is_read(tmp_path, mo
 @pytest.mark.parametrize("name", sorted(name for name, recipe in RECIPES.items() if recipe.init_from is not None))
 def test_a_recipe_that_starts_from_another_names_its_run_and_model(name):
     """A later stage starts from an earlier recipe's output (``runs/<recipe>/planner.pt``, where that recipe's recorded
-    command writes it; no snapshot is kept in git), with the stage's architecture or one the stage grows deeper. The
-    distance prior has no weights, so a stage may set another one."""
+    command writes it; no snapshot is kept in git) or from a shipped checkpoint, with the stage's architecture or one
+    the stage grows deeper. The distance prior has no weights, so a stage may set another one."""
     recipe = RECIPES[name]
-    folder, _, file = recipe.init_from.removeprefix("runs/").partition("/")
-    assert recipe.init_from.startswith("runs/") and file == "planner.pt" and folder in RECIPES and folder != name
-    saved, wanted = dict(RECIPES[folder].policy_kwargs), dict(recipe.policy_kwargs)
+    if recipe.init_from.startswith("armait/checkpoints/"):
+        saved = dict(read_checkpoint(Path(__file__).resolve().parents[1] / recipe.init_from)["policy_kwargs"])
+    else:
+        folder, _, file = recipe.init_from.removeprefix("runs/").partition("/")
+        assert recipe.init_from.startswith("runs/") and file == "planner.pt" and folder in RECIPES and folder != name
+        saved = dict(RECIPES[folder].policy_kwargs)
+    wanted = dict(recipe.policy_kwargs)
     for kwargs in (saved, wanted):
         kwargs.pop("distance_bias", None)
     assert saved.pop("n_layers") <= wanted.pop("n_layers")

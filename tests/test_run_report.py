@@ -309,7 +309,10 @@ def test_mec_comparison_records_trajectories_and_summarises_in_joules() -> None:
     result = compare(RandomMoves(), spec, args, lambda message: None)  # a stand-in for the learned planner
     assert not result["routing"]
     paths, results = result["paths"], result["results"]
-    assert list(paths) == [LEARNED, "all_local", "hover", "random_moves", "kmeans_hover", "greedy_move"]
+    assert list(paths) == [
+        *(LEARNED, "all_local", "hover", "random_moves", "kmeans_hover", "greedy_move"),
+        *("one_step_pricing", "grid-priced"),  # the priced non-learned rows (issue 36)
+    ]
     start = result["instances"][0]["uav_xy"]
     for name, path in paths.items():
         if name == "all_local":  # flies its own env copy: only the start
@@ -328,7 +331,12 @@ def test_mec_comparison_records_trajectories_and_summarises_in_joules() -> None:
     change = percent_change(energy, greedy)
     assert f"spends {cells[0][1]} J of episode UE energy" in sentence
     assert f"{abs(change):.1f} % {'below' if change < 0 else 'above'} greedy_move ({greedy:.0f} J)" in sentence
-    assert all(name in sentence for name in ("all_local", "random_moves", "kmeans_hover"))
+    assert all(name in sentence for name in ("all_local", "random_moves", "kmeans_hover", "grid-priced"))
+    # The claim against the strongest non-learned row, here the priced search over the grid.
+    best = min(cells[1:], key=lambda row: float(row[1]))
+    assert best[0] == "grid-priced"
+    change = percent_change(energy, float(best[1]))
+    assert f"{abs(change):.1f} % {'below' if change < 0 else 'above'} the best baseline, grid-priced" in sentence
     env = result["env"]
     png = trajectory_plot(result["instances"][0], paths[LEARNED], env.coverage_radius, env.area, LEARNED, energy)
     assert png.startswith(PNG_MAGIC)

@@ -210,7 +210,7 @@ def test_symmetric_groups_give_each_member_its_symmetry_and_train(tmp_path):
     assert recipe.member_symmetries() == [0, 1, 2, 3, 4, 5, 6, 7, 0, 1] * 2
     assert recipe.tgrpo_arguments()["check_shared_start"] is False
     assert get_recipe("dc50-base").tgrpo_arguments()["check_shared_start"] is True
-    with pytest.raises(ValueError, match="symmetries must be in \\[1, 8\\]"):
+    with pytest.raises(ValueError, match="symmetries must be an integer in \\[1, 8\\], got '9'"):
         recipe.with_overrides(["symmetries=9"])
     run = tmp_path / "run"
     sets = ["env.n_devices=6", "env.n_uavs=2", "group_size=6", "n_groups=2", "n_validation=1", "policy.d_model=32"]

@@ -181,6 +181,28 @@ def test_warm_start_keeps_its_budget_and_never_worsens_its_start():
         WarmStartPyVrp([], 1.0)
 
 
+def test_a_warm_start_left_too_little_of_its_budget_returns_its_start_without_searching(monkeypatch):
+    """A starter that spends 95 % of the budget leaves PyVRP no time for its set-up: the search is skipped (it could
+    only run past the budget) and the starter's plan comes back."""
+    import time
+
+    from envs.solvers import PyVrpSolver, SavingsSolver, WarmStartPyVrp
+
+    class SlowSavings(SavingsSolver):
+        def solve(self, instance, env, seed=None):
+            time.sleep(0.95)
+            return super().solve(instance, env, seed=seed)
+
+    def no_search(*args, **kwargs):
+        raise AssertionError("PyVRP's search started with 5 % of the budget left")
+
+    monkeypatch.setattr(PyVrpSolver, "search", no_search)
+    env = UavDataCollectionEnv(n_devices=30, n_uavs=4)
+    instance = env.sample_instance(seed=2)
+    solver = WarmStartPyVrp([SlowSavings()], 1.0)
+    assert solver.solve(instance, env, seed=0) == SavingsSolver().solve(instance, env, seed=0)
+
+
 def test_a_warm_search_starts_from_the_given_plan():
     """PyVRP stopped before its first iteration returns its initial solution: the given plan, not a random one."""
     from envs.solvers import PyVrpSolver, SavingsSolver

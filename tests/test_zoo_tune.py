@@ -195,7 +195,8 @@ def test_sigkilled_worker_loses_no_completed_trial(tmp_path: Path, backend: str)
     }[backend]
     name = f"killed-{uuid.uuid4().hex[:12]}"
     try:
-        victim = subprocess.Popen(_worker(tmp_path, storage, name, 100, seed=1, steps=3000), cwd=REPO)
+        # the survivor's budget too: a study refuses a worker whose trials would train another number of steps
+        victim = subprocess.Popen(_worker(tmp_path, storage, name, 100, seed=1), cwd=REPO)
         try:
             _wait_for_running_trial(storage, name, victim)
         finally:

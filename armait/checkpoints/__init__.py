@@ -13,12 +13,15 @@ a checkpoint holds no device and one written on either loads on both.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from armait.devices import torch_device
+from armait.mec_continuous import SEARCHES as CONTINUOUS_SEARCHES
 from armait.mec_continuous import MecContinuousPlanner
 from armait.mec_planner import MecLearnedPlanner
-from armait.planner import LearnedPlanner, read_checkpoint, trained_max_devices
+from armait.planner import LearnedPlanner, checkpoint_path, read_checkpoint_file, trained_max_devices
 
 FOLDER = Path(__file__).resolve().parent
 
@@ -26,6 +29,12 @@ FOLDER = Path(__file__).resolve().parent
 #: planner decomposes the instance into sectors of one tour each (:mod:`armait.decomposition`), so the N = 200
 #: checkpoint also plans every N above 500 (docs/scale.md gives its measured gaps).
 SHIPPED: dict[str, int] = {"dc50": 50, "dc100": 100, "dc200": 500}
+#: The shipped sector checkpoint: dc200's policy fine-tuned on the sweep sectors it plans above N = 200 (recipe
+#: ``dcsec-l6``, one UAV per sector). A shipped Case 2 planner builds its sectors' tours with it (:func:`load_planner`).
+SECTOR_SHIPPED = "dcsec"
+#: ``load_planner(sectors=SHIPPED_SECTORS)``, the default: the shipped sector checkpoint for a shipped Case 2
+#: checkpoint (when installed), and the checkpoint's own policy for any other file.
+SHIPPED_SECTORS = "shipped"
 #: The shipped Case 1 checkpoint (N = 100 UEs, M = 4, 60 slots). Its candidate features are relative (savings in
 #: mean task energies, counts per mean disc), so it plans any MEC instance with the same M and number of slots.
 MEC_SHIPPED = "mec100"
@@ -107,6 +116,21 @@ def is_shipped(path: str | Path) -> bool:
     return Path(path).resolve().parent == FOLDER
 
 
+def record_source(metadata: dict[str, Any], path: Path, digest: str, prefix: str = "checkpoint") -> None:
+    """Record in a planner's ``metadata`` which file it was loaded from: ``<prefix>`` (the file name, as before),
+    ``<prefix>_path`` (absolute) and ``<prefix>_sha256`` (of the bytes read), so a result can say which checkpoint
+    flew.
+
+    :param metadata: the planner's metadata, updated in place
+    :param path: the checkpoint file
+    :param digest: the SHA-256 (hex) of its bytes (:func:`armait.planner.read_checkpoint_file`)
+    :param prefix: ``checkpoint`` or ``sector_checkpoint``
+    """
+    metadata[prefix] = path.name
+    metadata[f"{prefix}_path"] = str(path.resolve())
+    metadata[f"{prefix}_sha256"] = digest
+
+
 def checkpoint_for(n_devices: int) -> Path:
     """The shipped checkpoint with the smallest ``max_devices >= n_devices``; above every serving size, the one with
     the largest, whose planner decomposes the instance into sectors it serves (:mod:`armait.decomposition`).
@@ -129,11 +153,14 @@ def load_mec_planner(path: str | Path | None = None, device: str = "cpu") -> Mec
 
     :param path: the checkpoint (default: the shipped one)
     :param device: the torch device the planner runs on (:func:`armait.devices.resolve_device`)
-    :raises ValueError: when a shipped file fails its check, or the file is not a Case 1 planner checkpoint
+    :raises ValueError: when a shipped file fails its check, the path names no file, the file is not a Case 1
+        planner checkpoint, or ``device`` is not a device of this machine (each naming the argument)
     """
-    path = shipped_path(MEC_SHIPPED) if path is None else Path(path)
-    planner = MecLearnedPlanner.load(path).to(device)
-    planner.metadata["checkpoint"] = path.name
+    device = torch_device(device)  # a bad device fails before the file is read
+    path = shipped_path(MEC_SHIPPED) if path is None else checkpoint_path(path, "path")
+    payload, digest = read_checkpoint_file(path)
+    planner = MecLearnedPlanner.from_payload(payload, str(path)).to(device)
+    record_source(planner.metadata, path, digest)
     return planner
 
 
@@ -146,11 +173,16 @@ def load_mec_continuous_planner(
     :param path: the checkpoint (default: the shipped one)
     :param search: ``"priced"`` or ``"mean"``
     :param device: the torch device the planner runs on (:func:`armait.devices.resolve_device`)
-    :raises ValueError: when a shipped file fails its check, or the file is not a continuous Case 1 checkpoint
+    :raises ValueError: when a shipped file fails its check, the path names no file, the file is not a continuous
+        Case 1 checkpoint, or ``device`` is not a device of this machine (each naming the argument)
     """
-    path = shipped_path(MEC_CONTINUOUS_SHIPPED) if path is None else Path(path)
-    planner = MecContinuousPlanner.load(path, search).to(device)
-    planner.metadata["checkpoint"] = path.name
+    if search not in CONTINUOUS_SEARCHES:  # before the file is read
+        raise ValueError(f"search must be one of {list(CONTINUOUS_SEARCHES)}, got {search!r}")
+    device = torch_device(device)
+    path = shipped_path(MEC_CONTINUOUS_SHIPPED) if path is None else checkpoint_path(path, "path")
+    payload, digest = read_checkpoint_file(path)
+    planner = MecContinuousPlanner.from_payload(payload, str(path), search).to(device)
+    record_source(planner.metadata, path, digest)
     return planner
 
 
@@ -162,7 +194,7 @@ def load_planner(
     serve: int | None = None,
     distance_bias: float | None = None,
     device: str = "cpu",
-    sectors: str | Path | None = None,
+    sectors: str | Path | None = SHIPPED_SECTORS,
 ) -> LearnedPlanner:
     """Load a checkpoint with a search preset of :data:`SEARCH_PRESETS`.
 
@@ -177,17 +209,26 @@ def load_planner(
         was trained on
     :param distance_bias: alpha of the pointer's distance prior instead of the file's own (``None``: the file's)
     :param device: the torch device the planner runs on (:func:`armait.devices.resolve_device`)
-    :param sectors: a checkpoint whose policy builds the tours of the sweep sectors (one trained on sector instances);
-        ``None``: this checkpoint's policy builds them too (a sector checkpoint keeps its own distance prior)
-    :raises ValueError: when a shipped checkpoint fails its SHA-256 check, or the file is not a planner checkpoint
+    :param sectors: a checkpoint whose policy builds the tours of the sweep sectors (one trained on sector instances;
+        it keeps its own distance prior); ``None``: this checkpoint's policy builds them too; :data:`SHIPPED_SECTORS`:
+        the shipped :data:`SECTOR_SHIPPED` when ``path`` is a shipped Case 2 checkpoint, else ``None``
+    :raises ValueError: when a shipped checkpoint fails its SHA-256 check, ``path`` or ``sectors`` names no file
+        (a folder, an empty name), the file is not a planner checkpoint, or ``device`` is not a device of this
+        machine (each naming the argument and the value)
     """
     search_preset(search, 1)  # a bad name fails before the file is read
     if serve is not None and (isinstance(serve, bool) or not isinstance(serve, int) or serve < 1):
         raise ValueError(f"serve must be None or a positive integer, got {serve!r}")
     if n_devices is not None and (isinstance(n_devices, bool) or not isinstance(n_devices, int) or n_devices < 1):
         raise ValueError(f"n_devices must be None or a positive integer, got {n_devices!r}")
-    path = Path(path)
-    payload = read_checkpoint(path)
+    device = torch_device(device)
+    path = checkpoint_path(path, "path")
+    if isinstance(sectors, str) and sectors == SHIPPED_SECTORS:
+        shipped = {shipped_path(name).resolve() for name in SHIPPED}
+        default = shipped_path(SECTOR_SHIPPED)
+        sectors = default if path.resolve() in shipped and default.is_file() else None
+    sector_path = None if sectors is None else checkpoint_path(sectors, "sectors")
+    payload, digest = read_checkpoint_file(path)
     trained = trained_max_devices(payload, str(path))
     direct = max(trained, serve or 0)
     slots = None
@@ -207,12 +248,11 @@ def load_planner(
         direct_devices=direct,
         source=str(path),
     ).to(device)
-    planner.metadata["checkpoint"] = path.name
-    if sectors is not None:
-        sector_path = Path(sectors)
-        sector_payload = read_checkpoint(sector_path)
+    record_source(planner.metadata, path, digest)
+    if sector_path is not None:
+        sector_payload, sector_digest = read_checkpoint_file(sector_path)
         planner.sector_planner = LearnedPlanner.from_payload(sector_payload, "greedy", source=str(sector_path)).to(
             device
         )
-        planner.metadata["sector_checkpoint"] = sector_path.name
+        record_source(planner.metadata, sector_path, sector_digest, "sector_checkpoint")
     return planner

@@ -14,22 +14,24 @@ and the resumption, whose numbers mean nothing), ``--quick`` (<= 10 minutes), th
 ``results``), ``--workers`` (units run at once; 2 for highway, whose default budget takes over 3 hours one unit at a
 time, and 1 for the others), ``--engine fork|ray`` and ``--ray-address`` (where the units run:
 :mod:`armait.experiments.engines`, docs/cluster.md), ``--device`` (the training units' torch device) and
-``--dry-run`` (list the units and the estimated time). Results: ``<out>/<name>.{json,md,png}`` for the default
-budget, ``<out>/<name>-<mode>.*`` for the others (``smoke``, ``quick``, ``paper``); the units of work under
-``<out>/units/`` (one small JSON file each, and a Case 2 training unit's final weights beside it), training runs
-under ``<out>/runs/``.
+``--dry-run`` (list the units and the estimated time). One command writes an ``--out`` folder at a time: a second
+is refused, naming the first one's pid, or waits for it with ``--wait-lock`` (:mod:`armait.locks`). Results:
+``<out>/<name>.{json,md,png}`` for the default budget, ``<out>/<name>-<mode>.*`` for the others (``smoke``,
+``quick``, ``paper``); the units of work under ``<out>/units/`` (one small JSON file each, and a Case 2 training
+unit's final weights beside it), training runs under ``<out>/runs/``.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import shlex
 import sys
-from pathlib import Path
 
 from armait.devices import add_device_argument
 from armait.experiments.engines import ENGINES
 from armait.experiments.framework import Experiment
+from armait.locks import add_wait_argument
 
 
 def experiments() -> dict[str, Experiment]:
@@ -84,17 +86,26 @@ def run(args: argparse.Namespace) -> int:
     """
     import torch as th
 
+    from armait.bounds import MAX_REPRODUCE_SEEDS, check_workers
     from armait.devices import resolve_device
-    from armait.experiments.engines import import_ray
+    from armait.experiments.engines import import_ray, probe_ray_address, ray_address
     from armait.experiments.framework import reproduce
+    from armait.locks import folder_lock
+    from armait.outputs import check_output_folder
 
     try:
         mode = mode_of(args)
         device = resolve_device(args.device)
         if args.engine == "ray":
             import_ray()
+            address, source = ray_address(args.ray_address)
+            if address is not None:  # before anything is made: Ray itself retries a dead address for ever
+                probe_ray_address(address, source)
         elif args.ray_address is not None:
             raise ValueError(f"--ray-address {args.ray_address!r} needs --engine ray")
+        # bounded before the units are listed: 100,000 seeds took 2.1 GB for a dry run
+        if len(args.seeds) > MAX_REPRODUCE_SEEDS:
+            raise ValueError(f"--seeds holds {len(args.seeds):,} seeds, above its upper bound {MAX_REPRODUCE_SEEDS:,}")
         # numpy's and torch's generators take a seed below 2^32: a larger one fails only once the run starts
         if (
             not args.seeds
@@ -102,10 +113,11 @@ def run(args: argparse.Namespace) -> int:
             or not 0 <= min(args.seeds) <= max(args.seeds) < 2**32
         ):
             raise ValueError(f"--seeds must be distinct integers in [0, 2^32 - 1], got {args.seeds}")
-        if args.workers is not None and args.workers < 1:
-            raise ValueError(f"--workers must be >= 1, got {args.workers}")
-        if args.out.exists() and not args.out.is_dir():
-            raise ValueError(f"--out {str(args.out)!r} is a file, not a folder")
+        if args.workers is not None:  # a cluster's workers are not this machine's cores
+            joins = args.engine == "ray" and ray_address(args.ray_address)[0] is not None
+            check_workers(args.workers, "--workers", local=not joins)
+        # an empty --out would mean the current folder
+        args.out = check_output_folder(args.out, "--out")
     except ValueError as error:
         print(f"armait reproduce: error: {error}", file=sys.stderr)
         return 2
@@ -113,18 +125,21 @@ def run(args: argparse.Namespace) -> int:
     th.set_num_threads(1)
     command = shlex.join(["armait", "reproduce", *command_arguments(args)])
     experiment = experiments()[args.name]
-    reproduce(
-        experiment,
-        mode,
-        list(args.seeds),
-        args.out,
-        command,
-        dry_run=args.dry_run,
-        workers=args.workers,
-        engine=args.engine,
-        ray_address=args.ray_address,
-        device=device,
-    )
+    with contextlib.ExitStack() as held:
+        if not args.dry_run:  # one writer per results folder (a dry run writes nothing, so it takes no lock)
+            held.enter_context(folder_lock(args.out, "--out", wait=args.wait_lock))
+        reproduce(
+            experiment,
+            mode,
+            list(args.seeds),
+            args.out,
+            command,
+            dry_run=args.dry_run,
+            workers=args.workers,
+            engine=args.engine,
+            ray_address=args.ray_address,
+            device=device,
+        )
     return 0
 
 
@@ -141,7 +156,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--quick", action="store_true", help="the <= 10 min budget")
     parser.add_argument("--paper-scale", action="store_true", help="the paper's scale (its time estimate first)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds (default: 0 1 2)")
-    parser.add_argument("--out", type=Path, default=Path("results"), help="results folder (default: results)")
+    parser.add_argument("--out", default="results", help="results folder (default: results)")
     parser.add_argument(
         "--workers",
         type=int,
@@ -157,8 +172,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--ray-address",
         default=None,
-        help="with --engine ray, the cluster to join (ray start --head prints it); default: a local Ray of --workers",
+        help="with --engine ray, the cluster to join (ray start --head prints it); default: $RAY_ADDRESS when set "
+        "(said on stderr), else a local Ray of --workers CPUs",
     )
     add_device_argument(parser)
+    add_wait_argument(parser)
     parser.add_argument("--dry-run", action="store_true", help="list the units and the estimated time, run nothing")
     parser.set_defaults(handler=run)

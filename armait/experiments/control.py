@@ -19,7 +19,6 @@ unit resumes from its last chunk; held-out episodes start from seeds 2^31 + 1000
 from __future__ import annotations
 
 import inspect
-import json
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
@@ -38,7 +37,15 @@ from armait.experiments.framework import (
     mean_std,
     report_header,
 )
-from armait.resumable import learn_in_chunks, save_atomically
+from armait.resumable import (
+    RECORD_FILE,
+    STATE_FILE,
+    check_identity,
+    check_model,
+    learn_in_chunks,
+    read_record,
+    read_state,
+)
 from armait_policies.architectures import ARCHITECTURE_KEYS
 
 MEC_ENV = "armait/UavMec-v0"
@@ -286,6 +293,21 @@ def algorithm_class(algo: str) -> type:
     return {"A2C": sb3.A2C, "DDPG": sb3.DDPG, "SAC": sb3.SAC, "PPO": sb3.PPO, "T-GRPO": TGRPO}[algo]
 
 
+def model_policy_kwargs(spec: dict[str, Any]) -> dict[str, Any]:
+    """The ``policy_kwargs`` a spec's model is built with (its ``features_extractor`` entry as SB3's class and
+    keyword arguments), which a resumed model file must hold too.
+
+    :param spec: the method (:func:`spec_for`)
+    """
+    policy_kwargs = dict(spec["policy_kwargs"])
+    if "features_extractor" in policy_kwargs:
+        from armait_policies.extractor import MaitExtractor
+
+        policy_kwargs["features_extractor_class"] = MaitExtractor
+        policy_kwargs["features_extractor_kwargs"] = policy_kwargs.pop("features_extractor")
+    return policy_kwargs
+
+
 def make_model(spec: dict[str, Any], seed: int, venv: Any, device: str = "cpu") -> Any:
     """A fresh model of the spec (the spec's literal values turned into the objects SB3 takes).
 
@@ -294,12 +316,7 @@ def make_model(spec: dict[str, Any], seed: int, venv: Any, device: str = "cpu") 
     :param venv: its training VecEnv
     :param device: the torch device it trains on
     """
-    policy_kwargs = dict(spec["policy_kwargs"])
-    if "features_extractor" in policy_kwargs:
-        from armait_policies.extractor import MaitExtractor
-
-        policy_kwargs["features_extractor_class"] = MaitExtractor
-        policy_kwargs["features_extractor_kwargs"] = policy_kwargs.pop("features_extractor")
+    policy_kwargs = model_policy_kwargs(spec)
     policy: Any = spec["policy"]
     if policy == "armait_policies.policies.MaitPolicy":
         from armait_policies.policies import MaitPolicy
@@ -325,34 +342,44 @@ def train_sb3(
     score: Callable[[Any], dict],
     device: str = "cpu",
 ) -> dict[str, Any]:
-    """Train in chunks of ``chunk`` env steps, scoring the held-out episodes after each; resumable by chunk.
+    """Train in chunks of ``chunk`` env steps, scoring the held-out episodes after each; resumable by chunk from the
+    run's record (:mod:`armait.resumable`: model, replay buffer, generators and state in one ``model.zip``), or once
+    from the earlier layout's ``model.zip``, ``state.json`` and ``replay_buffer.pkl``.
 
     :param spec: the method (:func:`spec_for`)
     :param seed: the training seed
     :param timesteps: the budget in env steps
     :param chunk: env steps between evaluations and saves
-    :param run_dir: where ``model.zip``, the replay buffer and ``state.json`` live
+    :param run_dir: where the record (and ``state.json``, its readable copy) live
     :param score: ``score(model) -> dict`` of the held-out episodes (the curve's points)
     :param device: the torch device it trains on (the saved model loads on any)
     :return: the final state: timesteps, training wall time and the curve
+    :raises ValueError: naming the file, for a record of another method or seed, a model of another architecture or
+        env, or a damaged file
     """
     run_dir.mkdir(parents=True, exist_ok=True)
-    state_path, model_path, buffer_path = run_dir / "state.json", run_dir / "model.zip", run_dir / "replay_buffer.pkl"
+    state_path, model_path, buffer_path = run_dir / STATE_FILE, run_dir / RECORD_FILE, run_dir / "replay_buffer.pkl"
     venv = make_venv(spec, seed)
-    state = {"timesteps": 0, "wall_s": 0.0, "curve": []}
-    if state_path.is_file() and model_path.is_file():
-        state = json.loads(state_path.read_text())
+    identity = {"command": "reproduce", "algo": spec["algo"], "spec": spec, "seed": seed}
+    what = f"the {spec['algo']} unit of seed {seed}"
+    record = read_record(model_path) if model_path.is_file() else None
+    state: dict[str, Any] = {"timesteps": 0, "wall_s": 0.0, "curve": []}
+    if record is not None or (model_path.is_file() and state_path.is_file()):
+        if record is not None:
+            check_identity(record, identity, what)
+            state = record.state
+        else:
+            state = read_state(state_path)
+        # SB3's load builds the saved architecture whatever the spec says; its algorithms add their own entries
+        check_model(model_path, what, model_policy_kwargs(spec), venv.observation_space, venv.action_space, False)
         model = algorithm_class(spec["algo"]).load(model_path, env=venv, device=device)
-        if spec["algo"] in OFF_POLICY and buffer_path.is_file():
+        if record is not None:
+            record.restore(model)
+        elif spec["algo"] in OFF_POLICY and buffer_path.is_file():
             model.load_replay_buffer(buffer_path)
     else:
         model = make_model(spec, seed, venv, device)
-
-    def save_replay_buffer(model: Any, state: dict[str, Any]) -> None:
-        if spec["algo"] in OFF_POLICY:
-            save_atomically(model.save_replay_buffer, buffer_path)
-
-    state = learn_in_chunks(model, state, run_dir, timesteps, chunk, lambda m, _: score(m), None, save_replay_buffer)
+    state = learn_in_chunks(model, state, run_dir, timesteps, chunk, lambda m, _: score(m), identity=identity)
     venv.close()
     return state
 
@@ -445,7 +472,8 @@ def train_unit(spec: dict, seed: int, budget: dict, run_dir: Path, scorer: str, 
 
 
 def anchor_unit(name: str, env_kwargs: dict[str, Any], count: int) -> dict[str, Any]:
-    """A classical MEC baseline (:data:`envs.mec_baselines.MEC_BASELINES`) on the held-out instances.
+    """A non-learned MEC baseline (:data:`envs.mec_baselines.MEC_BASELINES`, :data:`envs.mec_search.PRICED_BASELINES`)
+    on the held-out instances.
 
     :param name: the baseline's name
     :param env_kwargs: the MEC env's arguments
@@ -454,15 +482,18 @@ def anchor_unit(name: str, env_kwargs: dict[str, Any], count: int) -> dict[str, 
     from envs.contract import evaluate
     from envs.mec import UavMecEnv
     from envs.mec_baselines import MEC_BASELINES
+    from envs.mec_search import PRICED_BASELINES
 
     env = UavMecEnv(**env_kwargs)
     cases = held_out_instances(env, count)
-    row, _ = evaluate(MEC_BASELINES[name](), env, cases, name, seed=0)
+    row, _ = evaluate({**MEC_BASELINES, **PRICED_BASELINES}[name](), env, cases, name, seed=0)
     return {"energy_j": row["episode_energy_j"], "inference_s": row["solve_time_s"]}
 
 
 # ---------------------------------------------------------------------------------------------------- experiments
-MEC_ANCHORS = ("greedy_move", "kmeans_hover", "hover", "random_moves", "all_local")
+#: The strongest non-learned rows first (issue 36): the priced search over a fixed grid, and the one-step pricing
+#: expert.
+MEC_ANCHORS = ("grid-priced", "one_step_pricing", "greedy_move", "kmeans_hover", "hover", "random_moves", "all_local")
 #: The anchor a learned row must beat to count as having learned (issue 24): every UAV hovers where it starts.
 NO_LEARNING_ANCHOR = "hover"
 
@@ -689,7 +720,8 @@ def convergence_plot(metric: str, label: str) -> Callable[[dict[str, Any]], byte
             }
             steps.plot(points["timesteps"], points[metric], marker=".", label=row["method"])
             wall.plot(points["wall_s"] / 60, points[metric], marker=".", label=row["method"])
-        for row, style in zip(summary["anchors"], (":", "--", "-.", (0, (1, 4))), strict=False):
+        styles = ((0, (5, 1)), (0, (3, 1, 1, 1)), ":", "--", "-.", (0, (1, 4)))  # all_local, far above, is left out
+        for row, style in zip(summary["anchors"], styles, strict=False):
             steps.axhline(row[metric], linestyle=style, color="grey", label=row["method"])
             wall.axhline(row[metric], linestyle=style, color="grey")
         steps.set_xlabel("env steps")

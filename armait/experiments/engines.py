@@ -3,8 +3,11 @@
 - ``fork`` (the default): forked processes on this machine, ``--workers`` at a time (or the calling process itself
   for one worker).
 - ``ray``: one Ray task per unit, with its resource needs (one CPU; a GPU for a training unit set to run on CUDA), on
-  a local Ray started on demand or an existing cluster (``--ray-address``). Ray is the optional extra
-  ``armait[cluster]``.
+  a local Ray started on demand or an existing cluster (``--ray-address``, else ``$RAY_ADDRESS``, which Ray's own
+  ``ray job submit`` sets; the console says which). Ray is the optional extra ``armait[cluster]``.
+
+A cluster's address is probed (a TCP connection, :data:`RAY_PROBE_TIMEOUT_S`) before Ray is asked to join it: Ray
+itself retries an address where nothing listens for ever. Ray's errors are translated into armait's flag names.
 
 Both run the same loop (:func:`schedule`): start a unit once the units it needs are done and a worker is free, wait
 for one to end, check it. The unit files decide what is left to run (:mod:`armait.experiments.framework`), so a
@@ -19,7 +22,9 @@ import json
 import multiprocessing
 import multiprocessing.connection
 import os
+import re
 import socket
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -35,6 +40,10 @@ if TYPE_CHECKING:
 ENGINES = ("fork", "ray")
 #: How to install the Ray engine, named by its error.
 CLUSTER_EXTRA = 'pip install "armait[cluster]"'
+#: The environment variable that names a Ray cluster to join when ``--ray-address`` is absent (Ray's own).
+RAY_ADDRESS_ENV = "RAY_ADDRESS"
+#: Seconds the probe of a cluster's address waits for a TCP connection.
+RAY_PROBE_TIMEOUT_S = 5.0
 
 
 def run_unit(unit: Unit, config: Any, folder: Path) -> float:
@@ -179,9 +188,17 @@ def exit_with(driver: int) -> None:
 
 
 def work_in_child(unit: Unit, config: Any, folder: Path, parent: int) -> None:
-    """A forked worker's body: :func:`run_unit`, ending with its parent."""
+    """A forked worker's body: :func:`run_unit`, ending with its parent. A worker stopped by Ctrl-C or by the parent
+    (:meth:`ForkLauncher.stop` sends SIGTERM, which the forked handler of :func:`armait.resumable.stop_signals`
+    raises as :class:`armait.resumable.Terminated`) has cleaned up its temporary files by the time the stop reaches
+    this frame; it exits with the signal's status, without the traceback multiprocessing would print."""
+    from armait.resumable import stop_status
+
     exit_with(parent)
-    run_unit(unit, config, folder)
+    try:
+        run_unit(unit, config, folder)
+    except KeyboardInterrupt as stop:
+        raise SystemExit(stop_status(stop)) from None
 
 
 class ForkLauncher:
@@ -249,29 +266,112 @@ def ray_unit(unit: Unit, config: Any, folder: str, driver: tuple[str, int, str],
     return run_unit(unit, config, Path(folder))
 
 
+def ray_address(flag: str | None) -> tuple[str | None, str]:
+    """The Ray cluster to join and what named it: ``--ray-address``, else ``$RAY_ADDRESS`` when set and not empty.
+
+    :param flag: the ``--ray-address`` value, or ``None``
+    :return: the address (``None``: a local Ray of this command) and its source (``--ray-address``, ``RAY_ADDRESS``
+        or ``""``)
+    """
+    if flag is not None:
+        return flag, "--ray-address"
+    value = os.environ.get(RAY_ADDRESS_ENV, "").strip()
+    return (value, RAY_ADDRESS_ENV) if value else (None, "")
+
+
+def _without_source(source: str) -> str:
+    return "unset RAY_ADDRESS" if source == RAY_ADDRESS_ENV else "leave --ray-address out"
+
+
+def armait_advice(message: str) -> str:
+    """Ray's message with its advice in armait's terms: Ray's ``--address`` flag is armait's ``--ray-address``."""
+    return re.sub(r"(?:the )?`?--address`? flag", "armait's `--ray-address` flag", message)
+
+
+def probe_ray_address(address: str, source: str = "--ray-address", timeout_s: float = RAY_PROBE_TIMEOUT_S) -> None:
+    """Refuse, within ``timeout_s``, a cluster address where nothing answers a TCP connection.
+
+    ``auto`` is resolved first (the cluster ``ray start`` recorded on this machine); ``local`` and an ``auto`` that
+    finds nothing are left to Ray, which answers them at once.
+
+    :param address: ``host:port``, ``ray://host:port`` (Ray Client), ``auto`` or ``local``
+    :param source: what named the address, for the message
+    :param timeout_s: seconds to wait for the connection
+    :raises ValueError: naming the source, the address and what to do
+    """
+    target = address
+    if address == "auto":
+        try:  # Ray's own lookup (private, hence guarded): the address `ray start` recorded, or a running GCS
+            from ray._private.services import canonicalize_bootstrap_address
+
+            target = canonicalize_bootstrap_address("auto") or ""
+        except Exception:  # noqa: BLE001 - nothing found (or another Ray): ray.init says so itself, at once
+            return
+    if target in ("", "local"):
+        return
+    host_port = (target.split("://", 1)[1] if "://" in target else target).split("/", 1)[0]
+    if target.startswith("ray://") and not host_port.rpartition(":")[2].isdigit():
+        host_port += ":10001"  # Ray Client's default port
+    host, colon, port = host_port.rpartition(":")
+    host = host.strip("[]")  # an IPv6 literal
+    if not colon or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(
+            f"{source} {address!r} is not a Ray cluster's address: give host:port, as `ray start --head` prints it"
+        )
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as error:
+        reason = f"no answer in {timeout_s:g} s" if isinstance(error, TimeoutError) else (error.strerror or str(error))
+        start = "ray start --head" + ("" if target.startswith("ray://") else f" --port {port}")
+        raise ValueError(
+            f"{source} {address!r}: no Ray cluster answers at {host}:{port} ({reason}). Start one there (`{start}`), "
+            f"or {_without_source(source)} for a local Ray of --workers CPUs"
+        ) from None
+
+
 class RayLauncher:
-    """Each unit a Ray task. Ray is started here (local, ``workers`` CPUs) unless ``address`` names a cluster to join
-    or this process already runs one; :meth:`close` stops only a Ray this launcher started.
+    """Each unit a Ray task. Ray is started here (local, ``workers`` CPUs) unless ``address`` (or ``$RAY_ADDRESS``,
+    announced on stderr) names a cluster to join or this process already runs one; :meth:`close` stops only a Ray
+    this launcher started. A local Ray is always a new one, never a cluster ``ray start`` left running here.
 
     :param address: a running cluster's address (``ray start --head`` prints it; ``auto`` finds a local one), or
-        ``None`` for a local Ray of this process
+        ``None`` for ``$RAY_ADDRESS``, else a local Ray of this process
     :param workers: the CPUs of a local Ray, so that as many units run at once as the fork engine would run
+    :raises ValueError: naming the address and its source when no cluster answers there, or Ray cannot join it
     """
 
     def __init__(self, address: str | None, workers: int) -> None:
         ray = self.ray = import_ray()
+        self.address, self.source = ray_address(address)
         self.started = not ray.is_initialized()
         if self.started:
             options: dict[str, Any] = {"include_dashboard": False, "logging_level": "WARNING"}
-            if address is None:
-                ray.init(num_cpus=workers, **options)
+            if self.address is None:
+                # "local": Ray would otherwise join a cluster that `ray start` recorded on this machine
+                ray.init(address="local", num_cpus=workers, **options)
             else:
-                ray.init(address=address, **options)
+                self._join(self.address, options)
         import torch as th
 
         self.threads = th.get_num_threads()
         # A task whose worker dies is not retried: the command reports the unit, and a rerun resumes it.
         self.task = ray.remote(max_retries=0)(ray_unit)
+
+    def _join(self, address: str, options: dict[str, Any]) -> None:
+        if self.source == RAY_ADDRESS_ENV:
+            print(
+                f"--engine ray: joining the Ray cluster at {address} that {RAY_ADDRESS_ENV} names (unset it for a "
+                "local Ray of --workers CPUs)",
+                file=sys.stderr,
+            )
+        probe_ray_address(address, self.source)
+        try:
+            self.ray.init(address=address, **options)
+        except Exception as error:  # noqa: BLE001 - whatever Ray raises, the address could not be joined
+            message = " ".join(str(error).split()) or type(error).__name__
+            raise ValueError(
+                f"{self.source} {address!r}: cannot join the Ray cluster: {armait_advice(message)}"
+            ) from None
 
     def start(self, unit: Unit, config: Any, folder: Path) -> Any:
         options = {"num_cpus": 1, "num_gpus": unit.gpus, "name": unit.path}
@@ -302,6 +402,7 @@ class RayLauncher:
         resources = self.ray.cluster_resources()
         return {
             "name": "ray",
+            "address": self.address or "local",
             "ray_version": self.ray.__version__,
             "nodes": len(self.ray.nodes()),
             "cpus": resources.get("CPU", 0.0),

@@ -87,6 +87,86 @@ class Experiment:
     workers: int = 1
 
 
+#: Result entries no run can make negative: energies, times, distances, counts and shares of a limit (any entry whose
+#: name ends in one of :data:`NON_NEGATIVE_SUFFIXES` too). A unit file is checked before it enters a table.
+NON_NEGATIVE = frozenset(
+    {
+        "timesteps",
+        "uncollected",
+        "invalid_actions",
+        "n_routes",
+        "storage_use",
+        "battery_use",
+        "boundary_violations",
+        "crash_rate",
+        "length",
+        "learning_rate",
+    }
+)
+#: The unit suffixes of non-negative entries: J, Wh, s, m, MB.
+NON_NEGATIVE_SUFFIXES = ("_j", "_wh", "_s", "_m", "_mb")
+#: Entries that are shares: in [0, 1].
+SHARES = frozenset({"crash_rate"})
+#: Entries that are relative gaps of an energy to a positive reference: never below -1 (-100 %).
+GAPS = frozenset({"energy_gap", "gap_to_pyvrp", "energy_gap_greedy"})
+
+
+def check_numbers(value: Any, source: str, where: str = "result", key: str = "") -> None:
+    """Refuse numbers of a unit's result that no run can give: any non-finite number, a negative energy, time,
+    distance or count (:data:`NON_NEGATIVE`), a share above 1, a gap below -100 %.
+
+    :param value: the result, or a part of it
+    :param source: the unit file, for the message
+    :param where: the dotted path of ``value`` in the result
+    :param key: the entry's name (an item of a list takes its list's)
+    :raises ValueError: naming the file, the entry and its value
+    """
+    if isinstance(value, dict):
+        for name, item in value.items():
+            check_numbers(item, source, f"{where}.{name}", str(name))
+        return
+    if isinstance(value, list):
+        for k, item in enumerate(value):
+            check_numbers(item, source, f"{where}[{k}]", key)
+        return
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        return
+    why = ""
+    if not math.isfinite(value):
+        why = "not a finite number"
+    elif value < 0 and (key in NON_NEGATIVE or key.endswith(NON_NEGATIVE_SUFFIXES)):
+        why = "negative, which an energy, a time, a distance or a count never is"
+    elif key in SHARES and value > 1:
+        why = "a share above 1"
+    elif key in GAPS and value < -1:
+        why = "a gap below -100 %, which a positive energy never has"
+    if why:
+        raise ValueError(
+            f"{source}: {where} is {value!r}, {why} (a damaged or edited unit file?); remove it to compute the unit "
+            "again"
+        )
+
+
+def read_unit(path: Path) -> dict[str, Any]:
+    """A unit file (``config``, ``result``, ``wall_s``), checked: its shape and its numbers (:func:`check_numbers`).
+
+    :param path: the unit file
+    :raises ValueError: naming the file and what is wrong with it
+    """
+    remedy = "remove it to compute the unit again"
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, ValueError) as error:
+        raise ValueError(f"{path} is not a unit file (not JSON: {error}); {remedy}") from None
+    if not isinstance(record, dict) or "config" not in record or not isinstance(record.get("result"), dict):
+        raise ValueError(f"{path} is not a unit file: it holds no object with a config and a result; {remedy}")
+    wall = record.get("wall_s")
+    if not isinstance(wall, (int, float)) or isinstance(wall, bool) or not math.isfinite(wall) or wall < 0:
+        raise ValueError(f"{path} is not a unit file: its wall_s is {wall!r}, not a time in seconds; {remedy}")
+    check_numbers(record["result"], str(path))
+    return record
+
+
 def gpus_for(device: str) -> float:
     """The GPUs a training unit on ``device`` holds while it runs (:attr:`Unit.gpus`): a whole one on CUDA, since
     the units' models are small but their memory peaks are not known in advance."""
@@ -142,8 +222,8 @@ def unit_records(
         if not unit.done(folder):
             todo.append(k)
             continue
-        saved = json.loads(path.read_text())
-        if saved.get("config") != config:
+        saved = read_unit(path)
+        if saved["config"] != config:
             raise ValueError(
                 f"{path} holds a result of another configuration; remove it or use another --out "
                 f"(saved {saved.get('config')}, now {config})"
@@ -156,7 +236,7 @@ def unit_records(
         launcher = open_launcher("fork", workers) if launcher is None else launcher
         schedule([units[k] for k in todo], [canonical[k] for k in todo], folder, workers, launcher, log)
     for k in todo:
-        records[units[k].path] = json.loads((folder / units[k].path).read_text())
+        records[units[k].path] = read_unit(folder / units[k].path)
     return {unit.path: records[unit.path] for unit in units}
 
 

@@ -267,21 +267,79 @@ def train(
         budget["validation_pyvrp_s"],
         device=device,
     )
+    from armait.planner import read_checkpoint
+
     atomic_write_bytes(weights, (run_dir / "planner.pt").read_bytes())
     curve = [{key: point[key] for key in ("timesteps", "wall_s", "energy_gap")} for point in state["curve"]]
-    return {"timesteps": state["timesteps"], "train_wall_s": state["wall_s"], "curve": curve}
+    # the evaluations check that the .pt beside the unit holds these weights, not another checkpoint copied there
+    sha256 = read_checkpoint(weights)["weights_sha256"]
+    return {"timesteps": state["timesteps"], "train_wall_s": state["wall_s"], "curve": curve, "weights_sha256": sha256}
 
 
-def evaluate_learned(weights: Path, env_kwargs: dict[str, Any], count: int) -> dict[str, Any]:
+def check_unit_weights(
+    weights: Path, payload: dict[str, Any], trained: Path | None, recipe: dict[str, Any] | None, seed: int | None
+) -> None:
+    """Refuse a training unit's ``.pt`` that holds other weights than the unit trained: its recipe, seed and
+    architecture must be the unit's, and its weights those whose SHA-256 the unit's file records (units written
+    before they recorded one are checked by recipe, seed and architecture only).
+
+    :param weights: the ``.pt`` file
+    :param payload: its contents (:func:`armait.planner.read_checkpoint`)
+    :param trained: the training unit's JSON file, or ``None``
+    :param recipe: the unit's recipe (:meth:`armait.recipes.Recipe.to_dict`), or ``None``
+    :param seed: the unit's training seed, or ``None``
+    :raises ValueError: naming the file and what differs
+    """
+    from armait.experiments.framework import read_unit
+    from armait.resumable import canonical, first_difference
+
+    remedy = f"remove it (and {trained.name if trained else 'its training unit'}) to train the unit again"
+    metadata = payload["metadata"]
+    expected = {}
+    if recipe is not None:
+        expected["recipe"] = recipe["name"]
+    if seed is not None:
+        expected["seed"] = seed
+    for key, value in expected.items():
+        if metadata.get(key) != value:
+            raise ValueError(
+                f"{weights} holds the weights of another checkpoint ({key} {metadata.get(key)!r}, the unit's is "
+                f"{value!r}); {remedy}"
+            )
+    if recipe is not None:
+        found = first_difference(canonical(payload["policy_kwargs"]), canonical(recipe["policy_kwargs"]))
+        if found is not None:
+            raise ValueError(
+                f"{weights} holds a planner of another architecture than its unit (policy_kwargs {found[0]} is "
+                f"{found[1]!r}, the unit's is {found[2]!r}); {remedy}"
+            )
+    recorded = read_unit(trained)["result"].get("weights_sha256") if trained is not None else None
+    if recorded is not None and payload.get("weights_sha256") != recorded:
+        raise ValueError(f"{weights} holds other weights than its training unit {trained} recorded; {remedy}")
+
+
+def evaluate_learned(
+    weights: Path,
+    env_kwargs: dict[str, Any],
+    count: int,
+    trained: Path | None = None,
+    recipe: dict[str, Any] | None = None,
+    seed: int | None = None,
+) -> dict[str, Any]:
     """Greedy plans of a training unit's final weights, rebuilt with the target N's token slots.
 
     :param weights: the training unit's ``.pt`` file
     :param env_kwargs: the scoring env's arguments
     :param count: held-out instances
+    :param trained: the training unit's JSON file (the SHA-256 of its weights), checked by :func:`check_unit_weights`
+    :param recipe: the training unit's recipe, checked likewise
+    :param seed: its training seed, checked likewise
+    :raises ValueError: naming ``weights`` when it holds another checkpoint's weights
     """
     from armait.planner import LearnedPlanner, read_checkpoint, trained_max_devices
 
     payload = read_checkpoint(weights)
+    check_unit_weights(weights, payload, trained, recipe, seed)
     n = int(env_kwargs["n_devices"])
     slots = n if n > trained_max_devices(payload) else None
     planner = LearnedPlanner.from_payload(payload, "greedy", max_devices=slots)
@@ -375,7 +433,16 @@ def evaluation_units(
     for method in METHODS:
         for seed in seeds:
             trained = training_unit(mode, method, seed)
-            run = partial(evaluate_learned, units_folder(settings) / f"{trained}.pt", env_kwargs, count)
+            folder = units_folder(settings)
+            run = partial(
+                evaluate_learned,
+                folder / f"{trained}.pt",
+                env_kwargs,
+                count,
+                trained=folder / f"{trained}.json",
+                recipe=settings["recipes"][method],
+                seed=seed,
+            )
             config = {**base, "method": method, "seed": seed, "trained": trained}
             units.append(Unit(where.format(name=f"{method}-s{seed}"), config, run, decode, needs=(f"{trained}.json",)))
     for name in ANCHORS:

@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 
+from armait.devices import add_device_argument
+from armait.locks import add_wait_argument
 from armait.zoo.registry import DEFAULT_ALGO, DEFAULT_ENV
 
 #: the environment variable of the study storage (as in :mod:`armait.zoo.tune`, which is heavy to import here)
@@ -32,7 +34,13 @@ def _add_tune_arguments(parser: argparse.ArgumentParser) -> None:
         "Use an RDB storage for studies shared by workers that may die: its heartbeats fail and retry a dead "
         "worker's trial. Passwords are redacted from everything tune writes or prints",
     )
-    parser.add_argument("--study-name", default=None, help="study name (default: <algo>-<env>); workers share it")
+    parser.add_argument(
+        "--study-name",
+        default=None,
+        help="study name (default: <algo>-<env>); workers share it. A name, not a path: letters, digits, '.', '_', "
+        "'-'. The study records its env id, env kwargs and budget (-n, --n-evaluations, --eval-episodes); a worker "
+        "with others is refused",
+    )
     parser.add_argument("--sampler", default="tpe", choices=["random", "tpe"])
     parser.add_argument("--pruner", default="median", choices=["halving", "median", "none"])
     parser.add_argument("--n-startup-trials", type=int, default=10, help="random trials before TPE takes over")
@@ -50,11 +58,16 @@ def _add_tune_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("-f", "--log-folder", default="logs", help="log folder")
     parser.add_argument("-conf", "--conf-file", default=None, help="hyperparameter file (default: zoo_configs)")
-    parser.add_argument("-params", "--hyperparams", nargs="+", default=None, help="overrides, e.g. n_envs:8")
-    parser.add_argument("--env-kwargs", nargs="+", default=None, help="env constructor overrides, e.g. n_ues:50")
-    parser.add_argument("--device", default="auto", help="torch device")
+    parser.add_argument(
+        "-params", "--hyperparams", nargs="+", default=None, help="overrides, e.g. n_envs:8 (values: Python literals)"
+    )
+    parser.add_argument(
+        "--env-kwargs", nargs="+", default=None, help="env constructor overrides, e.g. n_ues:50 (Python literals)"
+    )
+    add_device_argument(parser)
     parser.add_argument("--num-threads", type=int, default=-1, help="torch threads (1 is fastest on busy CPUs)")
     parser.add_argument("--verbose", type=int, default=1)
+    add_wait_argument(parser)
 
 
 def tune_argv(args: argparse.Namespace) -> list[str]:
@@ -84,13 +97,18 @@ def tune_handler(args: argparse.Namespace) -> int:
     """Run (or join) an Optuna study over the layer ratio and write its report; 2 on a bad storage or option."""
     import sys
 
-    from armait.zoo.experiment import run_train
-    from armait.zoo.tune import StudyOptions, check_storage, resolve_storage
+    from armait.devices import resolve_device
+    from armait.zoo.experiment import parse_store_dict, run_train
+    from armait.zoo.tune import StudyOptions, check_storage, check_study_arguments, check_study_name, resolve_storage
 
     storage = resolve_storage(args.storage)
     try:
-        if args.n_trials < 1:
-            raise ValueError(f"--n-trials must be >= 1, got {args.n_trials}")
+        check_study_arguments(args.n_trials, args.max_total_trials, args.n_jobs, args.eval_episodes, args.n_evaluations)
+        if args.study_name is not None:
+            check_study_name(args.study_name)
+        for flag, values in (("-params", args.hyperparams), ("--env-kwargs", args.env_kwargs)):
+            parse_store_dict(values or [], flag)
+        resolve_device(args.device)
         if storage is not None:
             try:
                 check_storage(storage)
@@ -106,7 +124,13 @@ def tune_handler(args: argparse.Namespace) -> int:
     except ValueError as error:
         print(f"armait tune: error: {error}", file=sys.stderr)
         return 2
-    return run_train(tune_argv(args), study_options=options)
+    from armait.locks import folder_lock
+    from armait.outputs import check_output_folder
+
+    # one writer per log folder: two studies writing one folder race for rl-zoo's run numbers and the report
+    log_folder = check_output_folder(args.log_folder, "-f/--log-folder")
+    with folder_lock(log_folder, "-f/--log-folder", wait=getattr(args, "wait_lock", False)):
+        return run_train(tune_argv(args), study_options=options)
 
 
 def _add_enjoy_arguments(parser: argparse.ArgumentParser) -> None:

@@ -6,6 +6,11 @@ What gets drawn depends on the env:
   over the instance that ``reset(seed)`` drew, from ``sample_instance(seed)``);
 - ``armait/UavMec-v0``: the UEs and each UAV's flown path (``info["uav_xy"]`` of every slot);
 - any env whose ``unwrapped.vehicle`` has a ``position`` (highway-env): the ego vehicle's path.
+
+The env is built with the run's env kwargs as rl-zoo resolved them: ``config.yml``'s ``env_kwargs`` (the YAML's, or
+``--env-kwargs`` when the YAML had some), else ``args.yml``'s (``--env-kwargs`` alone). Both files are read with
+bounded aliases and without constructing Python objects; a file that is not YAML, not a mapping, or whose
+``env_kwargs`` is not a mapping or does not build the env, is refused by name, as is a model file that does not load.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import yaml
 from huggingface_sb3 import EnvironmentName
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 
+from armait.zoo.hyperparams import BoundedSafeLoader, load_yaml
 from armait.zoo.registry import register_zoo
 
 
@@ -66,9 +72,10 @@ def find_run(log_folder: str | Path, algo: str, env_id: str, exp_id: int = 0) ->
     return run
 
 
-class _TagsAsTextLoader(yaml.SafeLoader):
-    """A safe loader that turns any python tag (an optimizer class the algorithm added to ``policy_kwargs``,
-    ...) into the text of the tag instead of constructing the object."""
+class _TagsAsTextLoader(BoundedSafeLoader):
+    """A bounded safe loader that turns any python tag (an optimizer class the algorithm added to ``policy_kwargs``,
+    ...) into the text of the tag instead of constructing the object, but for the two plain containers rl-zoo's
+    ``yaml.dump`` writes: ``args.yml``'s ``OrderedDict`` (a list of pairs) and a tuple."""
 
 
 def _tag_as_text(loader: yaml.SafeLoader, suffix: str, node: yaml.Node) -> str:
@@ -76,22 +83,78 @@ def _tag_as_text(loader: yaml.SafeLoader, suffix: str, node: yaml.Node) -> str:
     return f"!{suffix}{' ' + value if value else ''}"
 
 
+def _ordered_dict_as_dict(loader: yaml.SafeLoader, node: yaml.Node) -> dict[str, Any]:
+    """``OrderedDict([[key, value], ...])`` as rl-zoo's ``args.yml`` holds it: the apply's one argument, the pairs."""
+    arguments = loader.construct_sequence(node, deep=True) if isinstance(node, yaml.SequenceNode) else None
+    pairs = arguments[0] if arguments and len(arguments) == 1 and isinstance(arguments[0], list) else None
+    if pairs is None or not all(
+        isinstance(pair, list) and len(pair) == 2 and isinstance(pair[0], str) for pair in pairs
+    ):
+        raise yaml.constructor.ConstructorError(
+            None, None, "holds an OrderedDict that is not a list of [name, value] pairs", node.start_mark
+        )
+    return dict(pairs)
+
+
+def _tuple(loader: yaml.SafeLoader, node: yaml.Node) -> tuple[Any, ...]:
+    if not isinstance(node, yaml.SequenceNode):
+        raise yaml.constructor.ConstructorError(None, None, "holds a python/tuple that is not a list", node.start_mark)
+    return tuple(loader.construct_sequence(node, deep=True))
+
+
 _TagsAsTextLoader.add_multi_constructor("tag:yaml.org,2002:python/", _tag_as_text)
+# exact tags win over the multi constructor
+_TagsAsTextLoader.add_constructor(
+    "tag:yaml.org,2002:python/object/apply:collections.OrderedDict", _ordered_dict_as_dict
+)
+_TagsAsTextLoader.add_constructor("tag:yaml.org,2002:python/tuple", _tuple)
 
 
 def read_run_config(path: str | Path) -> dict[str, Any]:
-    """A run's ``config.yml`` (the hyperparameters rl-zoo saved), read without constructing Python objects.
+    """A run's ``config.yml`` or ``args.yml`` (what rl-zoo saved), read without constructing Python objects.
 
     :param path: the file.
-    :return: the mapping; python-tagged values come back as their tag text.
+    :return: the mapping; python-tagged values come back as their tag text (an ``OrderedDict`` as a dict).
+    :raises ValueError: naming the file when it is not YAML within the bounds of
+        :func:`~armait.zoo.hyperparams.load_yaml`, or not a mapping.
     """
     with Path(path).open() as stream:
-        return dict(yaml.load(stream, Loader=_TagsAsTextLoader) or {})  # a SafeLoader subclass: constructs nothing
+        config = load_yaml(stream, str(path), loader=_TagsAsTextLoader)
+    if config is None:
+        return {}
+    if not isinstance(config, dict):
+        raise ValueError(f"{path}: expected a mapping, got {type(config).__name__} (is it rl-zoo's file?)")
+    return config
 
 
-def _run_env_kwargs(run: Path, env_id: str) -> dict[str, Any]:
-    config = run / str(EnvironmentName(env_id)) / "config.yml"
-    return dict(read_run_config(config).get("env_kwargs") or {}) if config.is_file() else {}
+def run_env_kwargs(run: Path, env_id: str) -> tuple[dict[str, Any], Path | None]:
+    """The env kwargs of a run as rl-zoo resolved them, and the file they came from.
+
+    rl-zoo saves the YAML's ``env_kwargs`` in ``config.yml``, replaced by ``--env-kwargs`` when both are given;
+    ``--env-kwargs`` alone is in ``args.yml`` only.
+
+    :param run: the run folder.
+    :param env_id: its env id.
+    :return: the kwargs and their file (``None``: the env's defaults).
+    :raises ValueError: naming the file whose content is not a mapping, or whose ``env_kwargs`` is not one.
+    """
+    params = run / str(EnvironmentName(env_id))
+    found: dict[str, Any] = {}
+    for name in ("config.yml", "args.yml"):
+        path = params / name
+        if path.is_file():
+            found[name] = read_run_config(path)  # both read, so that a broken one is named whichever is used
+    for name, config in found.items():
+        env_kwargs = config.get("env_kwargs")
+        if env_kwargs is None:
+            continue
+        if not isinstance(env_kwargs, dict) or not all(isinstance(key, str) for key in env_kwargs):
+            raise ValueError(
+                f"{params / name}: env_kwargs must be a mapping of names, got {type(env_kwargs).__name__} "
+                f"{str(env_kwargs)[:80]!r}"
+            )
+        return dict(env_kwargs), params / name
+    return {}, None
 
 
 def _positions(env: gym.Env, info: dict[str, Any], done: bool) -> np.ndarray | None:
@@ -182,6 +245,13 @@ def plot_episode(episode: Episode, out: str | Path) -> Path:
     return out
 
 
+def _shapes(space: gym.Space) -> Any:
+    """A space's shapes (a ``Dict`` space's by key): what a model and an env must agree on."""
+    if isinstance(space, gym.spaces.Dict):
+        return {key: _shapes(sub) for key, sub in space.spaces.items()}
+    return tuple(space.shape) if space.shape is not None else type(space).__name__
+
+
 def enjoy(
     algo: str,
     env_id: str,
@@ -213,11 +283,32 @@ def enjoy(
     model_path = run / ("best_model.zip" if load_best else f"{EnvironmentName(env_id)}.zip")
     if not model_path.is_file():
         raise ValueError(f"no model at {model_path}")
-    model = ALGOS[algo].load(str(model_path), device="cpu")
+    if out is not None:  # the plot is written in place: never over the model, its config or a shipped file
+        from armait.outputs import check_output_target
+
+        saved = run / str(EnvironmentName(env_id))
+        inputs = {"model": model_path, "config.yml": saved / "config.yml", "args.yml": saved / "args.yml"}
+        check_output_target(out, "--out", {**inputs, "vecnormalize.pkl": saved / "vecnormalize.pkl"})
+    env_kwargs, source = run_env_kwargs(run, env_id)
+    try:
+        env = gym.make(env_id, **env_kwargs)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{source or env_id}: env_kwargs {env_kwargs} do not build {env_id}: {error}") from None
+    observation_space = env.observation_space
+    env.close()
+    try:
+        model = ALGOS[algo].load(str(model_path), device="cpu")
+    except Exception as error:  # noqa: BLE001 - a zip, pickles and tensors can each fail in their own way
+        raise ValueError(f"cannot load the model {model_path}: {type(error).__name__}: {error}") from None
+    if _shapes(model.observation_space) != _shapes(observation_space):
+        raise ValueError(
+            f"the model {model_path} observes {_shapes(model.observation_space)}, but {env_id} with the env_kwargs "
+            f"of {source or 'its defaults'} ({env_kwargs}) gives {_shapes(observation_space)}"
+        )
     episode = replay(
         model,
         env_id,
-        _run_env_kwargs(run, env_id),
+        env_kwargs,
         seed=seed,
         deterministic=deterministic,
         vec_normalize_path=run / str(EnvironmentName(env_id)) / "vecnormalize.pkl",

@@ -4,7 +4,13 @@
 
 - the hyperparameter section a run uses is checked with :func:`~armait.zoo.hyperparams.check_literal` before
   rl-zoo eval()s its strings, and resolved with :func:`~armait.zoo.hyperparams.resolve_section` (``architecture:``
-  from ``architectures.yml``, the env's static node features);
+  from ``architectures.yml``, the env's static node features); the YAML file is read with bounded aliases
+  (:func:`~armait.zoo.hyperparams.load_yaml`) before rl-zoo reads it, and its ``n_envs`` (or ``-params n_envs``) is
+  bounded before any env is built;
+- ``-params``, ``--env-kwargs`` and ``--eval-env-kwargs`` values are parsed as literals
+  (:func:`parse_store_dict`), where rl-zoo's ``StoreDict`` would eval() them;
+- a study records the problem it ranks trials on (env id, env kwargs, budget) and refuses a worker with another one
+  (:func:`~armait.zoo.tune.check_study_problem`); a T-GRPO study whose ``-n`` is below one round is refused;
 - ``--trial-id`` loads every trial id, 0 included (rl-zoo tests ``if self.trial_id:`` and so skips trial 0), and
   takes the default storage and study name when they are not given;
 - the YAML's ``env_kwargs`` also build the evaluation env (rl-zoo gives it the env's defaults);
@@ -21,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import inspect
 import sys
 from collections import OrderedDict
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -30,16 +37,20 @@ from typing import Any
 
 import numpy as np
 import optuna
-import yaml
 from gymnasium import spaces
 from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
+from rl_zoo3.utils import StoreDict
 from stable_baselines3.common.vec_env import VecEnv
 
-from armait.zoo.hyperparams import check_literal, parse_literal, resolve_section
+from armait.zoo.hyperparams import check_literal, load_yaml, parse_literal, resolve_section
 from armait.zoo.registry import DEFAULT_ALGO, DEFAULT_ENV, register_zoo, zoo_config_dir
 from armait.zoo.tune import (
     StudyOptions,
+    check_storage,
+    check_study_arguments,
+    check_study_name,
+    check_study_problem,
     default_journal_path,
     default_study_name,
     fail_running_trials,
@@ -47,9 +58,54 @@ from armait.zoo.tune import (
     make_storage,
     resolve_storage,
     run_study,
+    study_problem,
     write_report,
 )
 from rag.redact import redact_argv, redact_url, redacted_command
+from sb3_tgrpo.tgrpo import EPISODE_LENGTH_ATTR, MAX_N_ENVS, TGRPO
+
+
+def parse_store_dict(values: Sequence[str], flag: str) -> dict[str, Any]:
+    """rl-zoo's ``key:value`` arguments (``-params``, ``--env-kwargs``) as rl-zoo reads them, without eval().
+
+    rl-zoo's ``StoreDict`` splits at the first ``:`` and eval()s the rest; here the rest must be a Python literal or a
+    ``dict(key=literal, ...)`` call (:func:`~armait.zoo.hyperparams.parse_literal`), which gives the same value.
+
+    :param values: the arguments after the flag.
+    :param flag: the flag, for the error message.
+    :return: the mapping.
+    :raises ValueError: naming the flag and key of an argument without ``:`` or whose value is not a literal.
+    """
+    parsed: dict[str, Any] = {}
+    for argument in values:
+        key, colon, text = argument.partition(":")
+        if not colon or not key:
+            raise ValueError(f"{flag} {argument!r}: expected key:value")
+        try:
+            parsed[key] = parse_literal(text, f"{flag} {key}")
+        except ValueError as error:
+            raise ValueError(
+                f"{error}; values are Python literals (quote a string: {key}:\"'text'\"), never code"
+            ) from None
+    return parsed
+
+
+class LiteralStoreDict(StoreDict):
+    """rl-zoo's ``StoreDict`` with :func:`parse_store_dict` in place of its eval(); ``-params`` also gets the
+    literal-only check of a YAML section (its class paths, its eval()'d keys), since it overrides one."""
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: Any,
+        option_string: str | None = None,
+    ) -> None:
+        flag = option_string or "/".join(self.option_strings)
+        parsed = parse_store_dict(values, flag)
+        if self.dest == "hyperparams":
+            check_literal(parsed, where=flag)
+        setattr(namespace, self.dest, parsed)
 
 
 def merge_policy_kwargs(base: Mapping[str, Any] | str | None, update: dict[str, Any]) -> dict[str, Any]:
@@ -81,6 +137,17 @@ class ArmaitExperimentManager(ExperimentManager):
         self.study_options = study_options or StudyOptions()
         if storage_url is not None:
             self.storage = storage_url
+        # refused here, before rl-zoo creates the run's folders; a name goes into the journal's file name
+        if self.study_name is not None:
+            check_study_name(self.study_name)
+        if self.optimize_hyperparameters:
+            check_study_arguments(
+                n_trials=self.n_trials,
+                max_total_trials=self.max_total_trials,
+                n_jobs=self.n_jobs,
+                eval_episodes=self.n_eval_episodes,
+                n_evaluations=self.n_evaluations,
+            )
 
     @property
     def resolved_study_name(self) -> str:
@@ -94,7 +161,9 @@ class ArmaitExperimentManager(ExperimentManager):
 
     def _config_section(self) -> tuple[str, Any]:
         with open(self.config) as stream:
-            config = yaml.safe_load(stream) or {}
+            config = load_yaml(stream, Path(self.config).name) or {}
+        if not isinstance(config, Mapping):
+            raise ValueError(f"{Path(self.config).name}: expected a mapping of env ids, got {type(config).__name__}")
         for key in (self.env_name.gym_id, "atari" if self._is_atari else None, "default"):
             if key is not None and key in config:
                 return key, config[key]
@@ -112,6 +181,7 @@ class ArmaitExperimentManager(ExperimentManager):
             self.trial_id = trial_id
         where = f"{Path(str(self.config)).name}:{self.env_name.gym_id}"
         hyperparams = resolve_section(hyperparams, self.env_name.gym_id, where)
+        self._check_n_envs(hyperparams, where)
         if trial_id is None:
             return hyperparams, OrderedDict((key, hyperparams[key]) for key in sorted(hyperparams))
         print(
@@ -121,7 +191,16 @@ class ArmaitExperimentManager(ExperimentManager):
         hyperparams.update(merge_policy_kwargs(hyperparams.get("policy_kwargs"), trial_hyperparams))
         # the command line still has the last word, as in rl-zoo
         hyperparams.update(self.custom_hyperparams or {})
+        self._check_n_envs(hyperparams, where)
         return hyperparams, OrderedDict((key, hyperparams[key]) for key in sorted(hyperparams))
+
+    def _check_n_envs(self, hyperparams: Mapping[str, Any], where: str) -> None:
+        """Refuse an ``n_envs`` beyond :data:`~sb3_tgrpo.tgrpo.MAX_N_ENVS` before rl-zoo builds that many envs (the
+        algorithm's own bound comes only after the vector env exists)."""
+        n_envs = hyperparams.get("n_envs", 1)
+        if isinstance(n_envs, bool) or not isinstance(n_envs, int) or not 1 <= n_envs <= MAX_N_ENVS:
+            source = "-params n_envs" if "n_envs" in (self.custom_hyperparams or {}) else f"{where}.n_envs"
+            raise ValueError(f"{source} must be an integer in [1, {MAX_N_ENVS:,}], got {n_envs!r}")
 
     def _preprocess_hyperparams(self, hyperparams: dict[str, Any]) -> tuple[dict[str, Any], Any, Any, Any]:
         """rl-zoo's preprocessing, then the YAML's ``env_kwargs`` for the evaluation env too.
@@ -164,6 +243,7 @@ class ArmaitExperimentManager(ExperimentManager):
         self, storage: str, study_name: str, trial_id: int | None = None, convert: bool = True
     ) -> dict[str, Any]:
         """The hyperparameters of trial ``trial_id`` (by trial number; ``None``: the best trial)."""
+        check_storage(storage)  # a missing driver or an unreachable server, named (with its password redacted)
         study = optuna.load_study(storage=make_storage(storage, self.study_options), study_name=study_name)
         if trial_id is None:
             trial = study.best_trial
@@ -188,9 +268,40 @@ class ArmaitExperimentManager(ExperimentManager):
         finally:
             HYPERPARAMS_SAMPLER[self.algo] = sampler
 
+    def _tgrpo_round_steps(self) -> int:
+        """The env steps of one T-GRPO round: ``n_envs`` x the horizon (``n_steps``, or the env's longest episode when
+        shorter, as :class:`~sb3_tgrpo.tgrpo.TGRPO` sizes it). Every trial trains at least one round."""
+        n_steps = int(self._hyperparams.get("n_steps", inspect.signature(TGRPO).parameters["n_steps"].default))
+        env = self.create_envs(1, no_log=True)
+        try:
+            limits = [getattr(env.get_attr("spec", indices=[0])[0], "max_episode_steps", None)]
+            if env.has_attr(EPISODE_LENGTH_ATTR):
+                limits.append(env.get_attr(EPISODE_LENGTH_ATTR, indices=[0])[0])
+        finally:
+            env.close()
+        horizon = min([n_steps, *(int(limit) for limit in limits if isinstance(limit, int) and limit >= 1)])
+        return self.n_envs * horizon
+
+    def _check_trial_budget(self) -> None:
+        """Refuse a T-GRPO study whose ``-n`` is below one round: each of its trials would train a whole round
+        anyway (rl-zoo cannot stop one early), many times the budget asked for, without a word."""
+        if self.algo != "tgrpo":
+            return
+        smallest = self._tgrpo_round_steps()
+        if self.n_timesteps < smallest:
+            raise ValueError(
+                f"-n {self.n_timesteps}: one T-GRPO round of {self.env_name.gym_id} is n_envs {self.n_envs} x "
+                f"{smallest // self.n_envs} steps = {smallest:,} env steps, and every trial trains at least one "
+                f"round; pass -n {smallest} or more, or fewer envs (-params n_envs:K; group_size is drawn among "
+                "K's divisors)"
+            )
+
     def hyperparameters_optimization(self) -> None:
-        """Join (or create) the study, run this worker's trials and write the report."""
+        """Check the trial budget and the storage, join (or create) the study and check that it was made for this
+        problem, run this worker's trials and write the report."""
+        self._check_trial_budget()
         storage_url = self.resolved_storage
+        check_storage(storage_url)
         study = join_study(
             storage_url,
             self.resolved_study_name,
@@ -199,6 +310,10 @@ class ArmaitExperimentManager(ExperimentManager):
             pruner=self._create_pruner(self.pruner),
             direction="maximize",
         )
+        problem = study_problem(
+            self.algo, self.env_name.gym_id, self.env_kwargs, self.n_timesteps, self.n_evaluations, self.n_eval_episodes
+        )
+        check_study_problem(study, problem)
         if "command" not in study.user_attrs:
             study.set_user_attr("command", redacted_command())
             for key in sorted(self._hyperparams):
@@ -250,8 +365,9 @@ def with_defaults(argv: Sequence[str]) -> list[str]:
 
 
 def check_conf_file(argv: Sequence[str]) -> None:
-    """Refuse a YAML ``--conf-file`` that does not exist, before rl-zoo creates the run's folders and then fails on
-    it with a bare ``FileNotFoundError`` (a Python module path, which rl-zoo also takes, is left to rl-zoo).
+    """Refuse a YAML ``--conf-file`` that does not exist, or is not YAML within
+    :func:`~armait.zoo.hyperparams.load_yaml`'s bounds (an alias bomb), before rl-zoo creates the run's folders and
+    reads it (a Python module path, which rl-zoo also takes, is left to rl-zoo).
 
     :param argv: ``train.py`` arguments.
     :raises ValueError: naming the file.
@@ -259,8 +375,13 @@ def check_conf_file(argv: Sequence[str]) -> None:
     parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
     parser.add_argument("-conf", "--conf-file")
     conf_file = parser.parse_known_args(argv)[0].conf_file
-    if conf_file is not None and conf_file.endswith((".yml", ".yaml")) and not Path(conf_file).is_file():
+    if conf_file is None or not conf_file.endswith((".yml", ".yaml")):
+        return
+    if not Path(conf_file).is_file():
         raise ValueError(f"--conf-file {conf_file!r} is not a file")
+    # the bounded read, before rl-zoo (whose own yaml.safe_load has no alias bound) sees the file
+    with open(conf_file) as stream:
+        load_yaml(stream, Path(conf_file).name)
 
 
 #: ``--storage`` and the abbreviations of it that rl-zoo's parser (``allow_abbrev``) accepts
@@ -312,8 +433,10 @@ def run_train(
         ArmaitExperimentManager, study_options=study_options, storage_url=storage_url
     )
     saved_manager, saved_argv = rl_zoo3.train.ExperimentManager, sys.argv
+    saved_store_dict = rl_zoo3.train.StoreDict
     saved_orig_argv = getattr(sys, "orig_argv", None)
     rl_zoo3.train.ExperimentManager = manager  # train() builds its manager through this module global
+    rl_zoo3.train.StoreDict = LiteralStoreDict  # and its parser's key:value action, which would eval() the values
     if prog is None:
         prog = saved_argv[0] if saved_argv else "train.py"
     sys.argv = [prog, *argv]  # train() parses sys.argv
@@ -323,6 +446,7 @@ def run_train(
         rl_zoo3.train.train()
     finally:
         rl_zoo3.train.ExperimentManager, sys.argv = saved_manager, saved_argv
+        rl_zoo3.train.StoreDict = saved_store_dict
         if saved_orig_argv is not None:
             sys.orig_argv = saved_orig_argv
     return 0

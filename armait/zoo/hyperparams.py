@@ -14,6 +14,11 @@ What passes:
   access, any other call and any operator except a leading sign are refused;
 - in a class-path key, an SB3 policy alias (no dot) or a dotted path to a CamelCase name inside one of
   :data:`TRUSTED_PACKAGES`.
+
+Every YAML file of the rl-zoo layer is read with :func:`load_yaml`, whose loader bounds aliases (count, expanded
+size, depth) while it composes the document, before anything walks or prints the tree: a kilobyte of nested
+aliases (a "billion laughs" file) would otherwise expand to billions of nodes in the literal check and in rl-zoo's
+print of the hyperparameters.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import ast
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import yaml
 
@@ -42,6 +47,102 @@ TRUSTED_PACKAGES = frozenset(
 )
 
 _SCALAR_TYPES = (str, int, float, bool, type(None))
+
+#: Most alias uses (``*name``) in one YAML file: a hand-written config merges a default section a few times.
+MAX_YAML_ALIASES = 1_000
+#: Most nodes of a YAML document with every alias expanded (a zoo config has a few hundred).
+MAX_YAML_NODES = 100_000
+#: Deepest nesting of a YAML document, aliases expanded (PyYAML's composer recurses once per level).
+MAX_YAML_DEPTH = 64
+
+
+class YamlBoundError(yaml.YAMLError, ValueError):
+    """A YAML document beyond :data:`MAX_YAML_ALIASES`, :data:`MAX_YAML_NODES` or :data:`MAX_YAML_DEPTH`."""
+
+
+class BoundedSafeLoader(yaml.SafeLoader):
+    """PyYAML's safe loader with aliases and nesting bounded while the document is composed.
+
+    Composing shares an aliased node instead of copying it, so an alias bomb costs nothing until something walks the
+    tree; the expanded size is therefore counted on the composed graph (each node once, memoised) before a single
+    value is constructed, and a recursive alias (``&a [*a]``) is refused as well.
+    """
+
+    def __init__(self, stream: str | bytes | IO) -> None:
+        super().__init__(stream)
+        self._aliases = 0
+        self._depth = 0
+
+    def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node:
+        if self.check_event(yaml.AliasEvent):
+            self._aliases += 1
+            if self._aliases > MAX_YAML_ALIASES:
+                raise YamlBoundError(f"more than {MAX_YAML_ALIASES:,} aliases (*name); write the values out")
+            return super().compose_node(parent, index)
+        self._depth += 1
+        try:
+            if self._depth > MAX_YAML_DEPTH:
+                raise YamlBoundError(f"nested deeper than {MAX_YAML_DEPTH} levels")
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def construct_document(self, node: yaml.Node) -> Any:
+        _check_expansion(node)
+        return super().construct_document(node)
+
+
+def _check_expansion(root: yaml.Node) -> None:
+    """Refuse a composed document whose aliases expand beyond :data:`MAX_YAML_NODES` nodes or :data:`MAX_YAML_DEPTH`
+    levels, or that holds a recursive alias; O(distinct nodes), whatever the expansion."""
+    expanded: dict[int, tuple[int, int]] = {}  # id(node) -> (nodes, height) of its expansion
+    on_path: set[int] = set()
+
+    def visit(node: yaml.Node, depth: int) -> tuple[int, int]:
+        key = id(node)
+        if key in on_path:
+            raise YamlBoundError("holds a recursive alias (a node that contains itself)")
+        if key not in expanded:
+            on_path.add(key)
+            if isinstance(node, yaml.MappingNode):
+                children = [child for pair in node.value for child in pair]
+            elif isinstance(node, yaml.SequenceNode):
+                children = list(node.value)
+            else:
+                children = []
+            nodes, height = 1, 0
+            for child in children:
+                child_nodes, child_height = visit(child, depth + 1)
+                nodes, height = nodes + child_nodes, max(height, child_height + 1)
+                if nodes > MAX_YAML_NODES:
+                    raise YamlBoundError(
+                        f"expands to more than {MAX_YAML_NODES:,} values through its aliases (*name); write a "
+                        "smaller file"
+                    )
+            on_path.discard(key)
+            expanded[key] = (nodes, height)
+        nodes, height = expanded[key]
+        if depth + height > MAX_YAML_DEPTH:
+            raise YamlBoundError(f"nests deeper than {MAX_YAML_DEPTH} levels through its aliases (*name)")
+        return nodes, height
+
+    visit(root, 0)
+
+
+def load_yaml(source: str | bytes | IO, where: str, loader: type[BoundedSafeLoader] = BoundedSafeLoader) -> Any:
+    """One YAML document, read with bounded aliases and nesting, constructing no Python object.
+
+    :param source: the text, or an open file.
+    :param where: the file's name, for the error message.
+    :param loader: :class:`BoundedSafeLoader` or a subclass of it.
+    :return: the document (``None`` for an empty one).
+    :raises ValueError: naming ``where`` for invalid YAML or a document beyond the bounds.
+    """
+    try:
+        return yaml.load(source, Loader=loader)  # noqa: S506 - a SafeLoader subclass: constructs no Python object
+    except yaml.YAMLError as error:
+        reason = " ".join(str(error).split())  # PyYAML's marks span several lines
+        raise ValueError(f"{where}: {reason}") from None
 
 
 def _literal_value(node: ast.expr, where: str) -> Any:
@@ -210,11 +311,12 @@ def load_hyperparams(path: str | os.PathLike) -> dict[str, Any]:
 
     :param path: the YAML file.
     :return: the mapping of env id (or ``default``/``atari``) to its section.
-    :raises ValueError: when the file is not a mapping or holds a non-literal value.
+    :raises ValueError: when the file is not valid YAML within :func:`load_yaml`'s bounds, not a mapping, or holds a
+        non-literal value.
     """
     path = Path(path)
     with path.open() as stream:
-        config = yaml.safe_load(stream)
+        config = load_yaml(stream, path.name)
     if config is None:
         config = {}
     check_literal(config, where=path.name)

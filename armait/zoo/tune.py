@@ -5,7 +5,9 @@ Storages (Optuna's documented routes, no home-made scheduler):
 - a path ending in ``.log`` (the default, ``logs/optuna/<study>.log``): ``JournalStorage`` on a journal file, for
   one machine or several sharing an NFS folder; no server. Optuna's journal has no heartbeat, so a trial of a
   killed worker stays ``RUNNING``; the completed trials are never affected.
-- ``postgresql://...``, ``mysql+pymysql://...``, ``sqlite:///...``: ``RDBStorage`` with heartbeats. A worker
+- ``postgresql://...`` (armait ships its driver, psycopg2), ``sqlite:///...``, and the other SQLAlchemy URLs
+  (``mysql+pymysql://...`` once its driver is installed: ``pip install pymysql``): ``RDBStorage`` with heartbeats. A
+  worker
   records a heartbeat every ``heartbeat_interval`` seconds; when one stops (killed, machine lost) for longer than
   ``grace_period``, the next worker to start a trial marks that trial ``FAIL`` and re-queues its parameters as a
   ``WAITING`` trial (``RetryHeartbeatStaleTrialCallback``), which the next free worker runs. This is the storage
@@ -13,7 +15,12 @@ Storages (Optuna's documented routes, no home-made scheduler):
 
 The storage comes from ``--storage``, else from the ``ARMAIT_STORAGE`` environment variable (which keeps a database
 password off the command line), else the default journal. Every URL this module writes or prints has its password
-redacted (:mod:`rag.redact`).
+redacted (:mod:`rag.redact`). A value with ``scheme://`` is always an RDB URL, even one ending in ``.log``.
+
+A study knows its problem: the first worker records the env id, the env kwargs and the budget in the study's user
+attribute ``armait_problem`` (:func:`study_problem`), and a worker with another problem is refused, naming the study
+and each difference (:func:`check_study_problem`), so that a study never ranks trials of two problems. Study names are
+names (:func:`check_study_name`), never paths: the default journal is ``<log folder>/optuna/<name>.log``.
 
 Workers started together on one new study all join it (:func:`join_study` retries the duplicate-study and
 unique-constraint errors of concurrent creation). With a journal, :func:`fail_running_trials` (``armait tune
@@ -22,8 +29,11 @@ unique-constraint errors of concurrent creation). With a journal, :func:`fail_ru
 
 from __future__ import annotations
 
+import json
 import os
 import random
+import re
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -77,9 +87,136 @@ class StudyOptions:
             raise ValueError(f"max_retry must be >= 0 or None, got {self.max_retry}")
 
 
+#: a study name: what a file name may safely hold (the default journal is ``<name>.log``), starting with a letter or a
+#: digit, so that neither ``..`` nor a ``/`` nor a leading ``-`` or ``.`` makes it a path or an option
+STUDY_NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
+
+
+def check_study_name(name: str, flag: str = "--study-name") -> str:
+    """Refuse a study name that is not a plain name (:data:`STUDY_NAME_PATTERN`, no ``..``).
+
+    :param name: the name.
+    :param flag: the option that gave it, for the message.
+    :return: ``name``.
+    :raises ValueError: naming the option and the value.
+    """
+    if not STUDY_NAME_PATTERN.fullmatch(name) or ".." in name:
+        raise ValueError(
+            f"{flag} must be a name, not a path: 1 to 100 letters, digits, '.', '_' or '-', starting with a letter or "
+            f"digit, without '..'; got {name!r}"
+        )
+    return name
+
+
 def default_study_name(algo: str, env_name: str) -> str:
-    """``<algo>-<env>`` with the env's ``/`` made file-safe, so re-running the same command resumes the study."""
-    return f"{algo}-{env_name.replace('/', '-')}"
+    """``<algo>-<env>`` made a plain name (the env's ``/`` and any other character a name may not hold become ``-``),
+    so re-running the same command resumes the study."""
+    return re.sub(r"[^A-Za-z0-9._-]", "-", f"{algo}-{env_name}").replace("..", "-")[:100]
+
+
+def check_study_arguments(
+    n_trials: int, max_total_trials: int | None, n_jobs: int, eval_episodes: int, n_evaluations: int | None
+) -> None:
+    """Refuse, before anything runs, the study options that would make an empty, hung or meaningless study.
+
+    :param n_trials: ``--n-trials``, this worker's trials.
+    :param max_total_trials: ``--max-total-trials``, the study's budget, or ``None``.
+    :param n_jobs: ``--n-jobs``, threads in this worker.
+    :param eval_episodes: ``--eval-episodes``, episodes per evaluation (the objective's mean).
+    :param n_evaluations: ``--n-evaluations``, evaluations per trial, or ``None`` (rl-zoo's default).
+    :raises ValueError: naming the first option below 1.
+    """
+    for flag, value in (
+        ("--n-trials", n_trials),
+        ("--max-total-trials", max_total_trials),
+        ("--n-jobs", n_jobs),
+        ("--eval-episodes", eval_episodes),
+        ("--n-evaluations", n_evaluations),
+    ):
+        if value is not None and value < 1:
+            raise ValueError(f"{flag} must be >= 1, got {value}")
+
+
+#: the study's user attribute that records its problem (:func:`study_problem`)
+PROBLEM_ATTR = "armait_problem"
+
+
+def study_problem(
+    algo: str,
+    env_id: str,
+    env_kwargs: dict[str, Any] | None,
+    n_timesteps: int,
+    n_evaluations: int | None,
+    eval_episodes: int,
+) -> dict[str, Any]:
+    """What a study's trials are ranked on, as JSON stores it: two workers with different problems would make its
+    "best" trial meaningless.
+
+    :param algo: the algorithm.
+    :param env_id: the env id.
+    :param env_kwargs: the env's constructor arguments (the YAML's, or ``--env-kwargs``, as rl-zoo resolved them).
+    :param n_timesteps: the training steps of each trial (``-n``, or the YAML's).
+    :param n_evaluations: the evaluations of each trial.
+    :param eval_episodes: the episodes of each evaluation.
+    :return: a JSON-safe mapping.
+    """
+    problem = {
+        "algo": algo,
+        "env_id": env_id,
+        "env_kwargs": dict(env_kwargs or {}),
+        "n_timesteps": int(n_timesteps),
+        "n_evaluations": None if n_evaluations is None else int(n_evaluations),
+        "eval_episodes": int(eval_episodes),
+    }
+    return json.loads(json.dumps(problem, sort_keys=True, default=repr))  # tuples as lists, as the storage gives back
+
+
+def problem_differences(recorded: dict[str, Any], problem: dict[str, Any]) -> list[str]:
+    """Each setting in which ``problem`` differs from a study's ``recorded`` one, as ``key: A in the study, B here``
+    (env kwargs key by key)."""
+    differences = []
+    missing = "(not set)"
+    for key in sorted(set(recorded) | set(problem)):
+        there, here = recorded.get(key, missing), problem.get(key, missing)
+        if key == "env_kwargs" and isinstance(there, dict) and isinstance(here, dict):
+            differences += [
+                f"env_kwargs.{name}: {there.get(name, missing)!r} in the study, {here.get(name, missing)!r} here"
+                for name in sorted(set(there) | set(here))
+                if there.get(name, missing) != here.get(name, missing)
+            ]
+        elif there != here:
+            differences.append(f"{key}: {there!r} in the study, {here!r} here")
+    return differences
+
+
+def check_study_problem(study: optuna.Study, problem: dict[str, Any]) -> None:
+    """Record ``problem`` in a study that has none, or refuse a study made for another problem.
+
+    A study made before armait recorded problems gets this worker's, with a warning that its earlier trials were not
+    checked. Two workers recording different problems at the same moment: the storage keeps one, and the other
+    worker, reading it back, is refused.
+
+    :param study: the joined study.
+    :param problem: this worker's :func:`study_problem`.
+    :raises ValueError: naming the study and each difference.
+    """
+    recorded = study.user_attrs.get(PROBLEM_ATTR)
+    if recorded is None:
+        done = len(study.get_trials(deepcopy=False))
+        if done:
+            print(
+                f"warning: study {study.study_name!r} has {done} trial(s) from before armait recorded a "
+                "study's problem; they are taken to be this command's problem, unchecked",
+                file=sys.stderr,
+            )
+        study.set_user_attr(PROBLEM_ATTR, problem)
+        recorded = study.user_attrs.get(PROBLEM_ATTR)  # the one the storage kept, if another worker raced this one
+    differences = problem_differences(recorded if isinstance(recorded, dict) else {}, problem)
+    if differences:
+        raise ValueError(
+            f"study {study.study_name!r} was made for another problem ({'; '.join(differences)}): its trials would be "
+            "ranked against this command's. Give this problem its own --study-name, or run with the study's settings"
+        )
 
 
 def default_journal_path(log_folder: str | Path, study_name: str) -> Path:
@@ -103,14 +240,20 @@ def storage_kind(url: str | Path) -> str:
     :raises ValueError: naming ``url`` (its password redacted) when it is neither.
     """
     text = str(url)
-    if text.endswith(".log"):
+    if "://" in text:
+        # a URL, whatever it ends in: "postgresql://u:pw@host/db.log" is no journal path (that "path" would create a
+        # folder named after the password)
+        scheme = text.split(":", 1)[0].split("+", 1)[0]
+        if scheme in _RDB_SCHEMES:
+            return "rdb"
+    elif text.endswith(".log"):
         return "journal"
-    scheme = text.split(":", 1)[0].split("+", 1)[0]
-    if "://" in text and scheme in _RDB_SCHEMES:
-        return "rdb"
+    hint = ""
+    if "://" not in text and "=" in text:
+        hint = " (a libpq key=value string is no URL: write postgresql://user:password@host:port/db)"
     raise ValueError(
         f"storage must be a journal file ending in '.log' or an RDB URL ({', '.join(_RDB_SCHEMES)}), "
-        f"got {redact_url(text)!r}"
+        f"got {redact_url(text)!r}{hint}"
     )
 
 
@@ -158,18 +301,27 @@ def check_storage(url: str) -> None:
         check_output_folder(Path(url).parent, "the journal's folder")
         return
     scheme = url.split(":", 1)[0].split("+", 1)[0]
-    # a server that drops packets would otherwise hold the worker for minutes
-    engine = create_engine(
-        _with_postgres_driver(url), connect_args={"connect_timeout": 10} if scheme == "postgresql" else {}
-    )
+    engine = None
     try:
+        # a server that drops packets would otherwise hold the worker for minutes
+        engine = create_engine(
+            _with_postgres_driver(url), connect_args={"connect_timeout": 10} if scheme == "postgresql" else {}
+        )
         with engine.connect():
             pass
+    except ImportError as error:
+        # SQLAlchemy imports a URL's driver as it builds the engine; armait ships only PostgreSQL's (psycopg2)
+        raise ValueError(
+            f"cannot use the study storage {redact_url(url)}: its database driver {error.name or ''!r} is not "
+            "installed (armait ships psycopg2 for postgresql:// only; for MySQL, pip install pymysql and use "
+            "mysql+pymysql://)"
+        ) from None
     except SQLAlchemyError as error:
         reason = str(getattr(error, "orig", None) or error).strip().splitlines()[0]
         raise ValueError(f"cannot reach the study storage {redact_url(url)}: {redact_text(reason)}") from None
     finally:
-        engine.dispose()
+        if engine is not None:
+            engine.dispose()
 
 
 def _with_postgres_driver(url: str) -> str:
