@@ -48,6 +48,18 @@ def wrap_longitude(lon: np.ndarray | float) -> np.ndarray:
     return (np.asarray(lon) + 180.0) % 360.0 - 180.0
 
 
+def freeze_view(axes: Axes) -> tuple[tuple[float, float], tuple[float, float]]:
+    """Fix the axes' current limits (so what is drawn next never widens the view) and return them.
+
+    :param axes: the axes
+    :return: ``(x0, x1), (y0, y1)``
+    """
+    (x0, x1), (y0, y1) = axes.get_xlim(), axes.get_ylim()
+    axes.set_xlim(x0, x1)
+    axes.set_ylim(y0, y1)
+    return (x0, x1), (y0, y1)
+
+
 def add_graticule(axes: Axes, frame: LocalFrame, shift: Any = (0.0, 0.0)) -> None:
     """Light lines of constant latitude and longitude over the axes' current view, labelled at its edge.
 
@@ -57,9 +69,7 @@ def add_graticule(axes: Axes, frame: LocalFrame, shift: Any = (0.0, 0.0)) -> Non
     :param shift: what the axes' coordinates subtract from env metres
     """
     shift = np.asarray(shift, dtype=np.float64)
-    (x0, x1), (y0, y1) = axes.get_xlim(), axes.get_ylim()
-    axes.set_xlim(x0, x1)
-    axes.set_ylim(y0, y1)
+    (x0, x1), (y0, y1) = freeze_view(axes)
     edge = np.linspace(0.0, 1.0, 25)
     border = np.concatenate(
         [
@@ -110,9 +120,7 @@ def add_map_furniture(axes: Axes, frame: LocalFrame, shift: Any = (0.0, 0.0)) ->
     :param shift: what the axes' coordinates subtract from env metres
     """
     shift = np.asarray(shift, dtype=np.float64)
-    (x0, x1), (y0, y1) = axes.get_xlim(), axes.get_ylim()
-    axes.set_xlim(x0, x1)
-    axes.set_ylim(y0, y1)
+    (x0, x1), (y0, y1) = freeze_view(axes)
     width, height = x1 - x0, y1 - y0
     length = nice_length(width / 4)
     bx, by = x0 + 0.05 * width, y0 + 0.05 * height

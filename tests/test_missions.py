@@ -584,7 +584,12 @@ def test_run_names_the_checkpoint_behind_its_learned_planner(tmp_path: Path) -> 
 
     planner = load_planner(shipped_path("dc50"), "greedy")
     shipped = SimpleNamespace(run_folder=None, planner=planner, metadata=planner.metadata)
-    assert run_checkpoint(shipped) == {"file": "dc50.pt", "sha256": shipped_digests()["dc50.pt"]}
+    digests = shipped_digests()
+    assert run_checkpoint(shipped) == {  # a shipped planner builds decomposed instances' tours with dcsec.pt
+        "file": "dc50.pt",
+        "sha256": digests["dc50.pt"],
+        "sector_checkpoint": {"file": "dcsec.pt", "sha256": digests["dcsec.pt"]},
+    }
     (tmp_path / "model.zip").write_bytes(b"trained here")  # a model the run trained: the file's own digest
     trained = SimpleNamespace(run_folder=tmp_path, planner=None, metadata={})
     assert run_checkpoint(trained) == {"file": "model.zip", "sha256": hashlib.sha256(b"trained here").hexdigest()}

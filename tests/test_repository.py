@@ -1,5 +1,7 @@
-"""What git tracks: git keeps every blob for good, so the only binaries are the shipped checkpoints, and no file is
-over 10 MB. Training snapshots and units' weights are remade by their recorded commands (docs/pretrained.md)."""
+"""What git tracks: git keeps every blob for good, so the only binaries are the shipped checkpoints and at most one
+weights-only resume file of a run that spans sessions (``training_state/*.pt``, removed once the run ships or is
+dropped), and no file is over 10 MB. Training snapshots and units' weights are remade by their recorded commands
+(docs/pretrained.md)."""
 
 from __future__ import annotations
 
@@ -12,6 +14,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 LIMIT_BYTES = 10 * 2**20
 CHECKPOINTS = PurePosixPath("armait/checkpoints")
+#: Where the one resume file of a run spanning sessions is kept.
+RESUME = PurePosixPath("training_state")
 
 
 def tracked_files() -> list[PurePosixPath]:
@@ -27,7 +31,13 @@ def test_no_tracked_file_is_over_10_mb() -> None:
     assert [name for name, size in sizes.items() if size > LIMIT_BYTES] == []
 
 
-def test_the_only_tracked_weights_are_the_shipped_checkpoints() -> None:
+def test_the_only_tracked_weights_are_the_shipped_checkpoints_and_one_resume_file() -> None:
+    from armait.planner import read_checkpoint
+
     weights = [name for name in tracked_files() if name.suffix in (".pt", ".pth", ".zip", ".safetensors")]
     assert weights, "no shipped checkpoint is tracked"
-    assert [str(name) for name in weights if name.parent != CHECKPOINTS] == []
+    carried = [name for name in weights if name.parent != CHECKPOINTS]
+    assert all(name.parent == RESUME and name.suffix == ".pt" for name in carried), carried
+    assert len(carried) <= 1, carried
+    for name in carried:  # weights only: a planner checkpoint, not a pickled SB3 model with its optimiser
+        assert "state_dict" in read_checkpoint(ROOT / name)

@@ -375,12 +375,16 @@ def test_a_stop_during_a_write_removes_the_temporary_file_and_exits_with_the_sig
         raise NoHandler
 
     previous = signal.signal(signal.SIGTERM, no_handler)
+    # Python's own Ctrl-C handler, which a process started in the background (SIGINT ignored, as `cmd &` leaves it)
+    # never installs
+    interrupt = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         with pytest.MonkeyPatch.context() as patch:
             patch.setattr(outputs.os, "fsync", fsync_then_stop)
             assert main(planner_argv(run, 400)) == status
     finally:
         signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGINT, interrupt)
     assert capsys.readouterr().err.splitlines() == [f"armait train-planner: {line}"]
     assert not temporary_files(run)
     assert not (run / "model.zip").exists()  # the stopped write left no record either

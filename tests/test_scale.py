@@ -82,13 +82,14 @@ def test_a_decomposed_plan_is_the_union_of_its_sectors_plans():
     info = planner.evaluate(env, instance)
     assert info["invalid_actions"] == 0 and info["uncollected"] == 0 and served_once(info["routes"], 600)
     sector = sweep_sectors(instance, tours_needed(instance, env))
+    assert planner.sector_planner is not None  # a shipped planner's sectors are planned by dcsec.pt
     joined = []
     for k in range(int(sector.max()) + 1):
         part = np.flatnonzero(sector == k)
         sub = UavDataCollectionEnv(n_devices=len(part), n_uavs=1)
         sub_instance = {"depot_xy": instance["depot_xy"], "devices_xy": instance["devices_xy"][part]}
         sub_instance["data_mb"] = instance["data_mb"][part]
-        joined += [[int(part[d]) for d in route] for route in planner.solve(sub_instance, sub) if route]
+        joined += [[int(part[d]) for d in route] for route in planner.sector_planner.solve(sub_instance, sub) if route]
     assert [route for route in info["routes"] if route] == joined
     total = sum(env.replay_routes([route], instance=instance)["energy_j"] for route in joined)
     assert info["energy_j"] == pytest.approx(total, rel=1e-9)
