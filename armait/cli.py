@@ -1,6 +1,6 @@
 """The ``armait`` command line, one program for the whole toolkit.
 
-- ``run``: the main job (plan, learned planner, comparison, report); ``demo``: the same without the report;
+- ``run``: the main job (plan, learned planner, comparison, report); ``demo``: ``run`` on the default mission;
 - ``plan``: the agentic planner's spec and rl-zoo YAML; ``ingest``: (re)build its knowledge base;
 - ``train``, ``tune``, ``enjoy``: rl-zoo training (``train.py``'s options), Optuna studies, replay plots;
 - ``solve``: plan data-collection missions; ``train-planner``: train a learned planner from a recipe;
@@ -21,13 +21,17 @@ import warnings
 from collections.abc import Sequence
 from typing import Any, NoReturn
 
+import yaml
+
+from armait.resumable import stop_signals, stop_status
+from rag.redact import redact_text
+
 #: Modules that contribute subcommands through ``register(subparsers)``; heavy imports happen in the handlers.
 COMMAND_MODULES = (
     "armait.run",
-    "armait.pipeline",
     "armait.plan_cli",
     "armait.zoo.cli",
-    "armait.solve",
+    "armait.solve_cli",
     "armait.prior",
     "armait.training",
     "armait.experiments",
@@ -78,8 +82,6 @@ def build_parser() -> ArmaitArgumentParser:
 
 
 def _fail(command: str, message: str, status: int) -> int:
-    from rag.redact import redact_text
-
     # an error of a storage or LLM client may quote its URL, password included
     print(f"armait {command}: error: {redact_text(message)}", file=sys.stderr)
     return status
@@ -88,8 +90,6 @@ def _fail(command: str, message: str, status: int) -> int:
 def _interrupted(prog: str, stop: BaseException | None = None) -> int:
     """Say ``<prog>: interrupted`` (Ctrl-C) or ``<prog>: terminated`` (SIGTERM), no traceback, and return the shell's
     status of that signal's death: 130 or 143."""
-    from armait.resumable import stop_status
-
     status = 130 if stop is None else stop_status(stop)
     print(f"{prog}: {'terminated (SIGTERM)' if status == 143 else 'interrupted'}", file=sys.stderr)
     return status
@@ -120,8 +120,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     :param argv: the arguments without the program name (default: ``sys.argv[1:]``).
     :return: the exit status: 0, 2 for a bad argument or input, 1 for an unexpected error, 130 / 143 when stopped.
     """
-    from armait.resumable import stop_signals
-
     with stop_signals():
         return run_command(argv)
 
@@ -149,8 +147,6 @@ def run_command(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError) as error:  # bad input: a value, a missing or unreadable file
         return _fail(command, str(error) or type(error).__name__, USAGE_ERROR)
     except Exception as error:
-        import yaml
-
         if isinstance(error, yaml.YAMLError):  # a file that is not YAML is bad input too
             return _fail(command, f"not valid YAML: {error}", USAGE_ERROR)
         if os.environ.get("ARMAIT_DEBUG"):

@@ -25,7 +25,7 @@ def resolve_device(name: str) -> str:
     """
     if name not in DEVICES:
         raise ValueError(f"--device must be one of {', '.join(DEVICES)}, got {name!r}")
-    import torch as th
+    import torch as th  # here, not above: torch takes seconds and every command's parser imports this module
 
     available = th.cuda.is_available()
     if name == "auto":
@@ -49,7 +49,7 @@ def torch_device(device: Any, name: str = "device") -> th.device:
     :raises ValueError: naming ``name`` and the value, for another kind of value or device, or a CUDA device this
         machine lacks
     """
-    import torch as th
+    import torch as th  # here, not above: torch takes seconds and every command's parser imports this module
 
     if isinstance(device, str) and device == "auto":
         return th.device(resolve_device("auto"))

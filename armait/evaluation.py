@@ -16,6 +16,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
+import numpy as np
+
+from armait.outputs import write_json
+from envs.data_collection import UavDataCollectionEnv
+from envs.solvers import PyVrpSolver
+
 VALIDATION_SEED = 2**31
 HELD_OUT_SEED = 2**31 + 1000
 
@@ -92,10 +99,6 @@ def pyvrp_references(
     :param folder: where the cache files live
     :param log: receives a line per instance computed
     """
-    from armait.outputs import write_json
-    from envs.data_collection import UavDataCollectionEnv
-    from envs.solvers import PyVrpSolver
-
     path = folder / f"pyvrp_N{n_devices}_{pyvrp_s:g}s.json"
     cached = json.loads(path.read_text()) if path.is_file() else []
     env = UavDataCollectionEnv(n_devices=n_devices, n_uavs=4)
@@ -106,3 +109,30 @@ def pyvrp_references(
         write_json(path, cached)
         log(f"  pyvrp N={n_devices} instance {k}: {cached[-1]['energy_wh']:.2f} Wh")
     return cached[:count]
+
+
+class PathRecorder(gym.Wrapper):
+    """Keeps the UAV positions of the MEC episode being flown (``info["uav_xy"]`` after reset and every step), for
+    the trajectory plots; the baselines see the wrapped env through ``unwrapped`` as before."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.path: list[np.ndarray] | None = None
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(**kwargs)
+        self.path = [np.array(info["uav_xy"], dtype=np.float64)]
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if self.path is not None:
+            self.path.append(np.array(info["uav_xy"], dtype=np.float64))
+        return obs, reward, terminated, truncated, info
+
+    def take(self, instance: dict[str, np.ndarray]) -> np.ndarray:
+        """The recorded path of the episode just flown, (T + 1, M, 2). A baseline that flew its own copy of the env
+        (all_local, whose UAVs hover) recorded nothing here, so it gets the start positions."""
+        path = np.stack(self.path) if self.path else np.asarray(instance["uav_xy"], dtype=np.float64)[None]
+        self.path = None
+        return path

@@ -150,7 +150,7 @@ def route_map(instance: dict[str, np.ndarray], info: dict[str, Any], name: str, 
     :param name: the planner
     :param place: where the instance lies
     """
-    from envs.plotting import plot_routes
+    from envs.plotting import plot_routes  # lazy: keeps gymnasium (imported by envs) out of the CLI's start
 
     shift = np.asarray(place.frame.origin_xy, dtype=np.float64)
     local = {**instance, "depot_xy": instance["depot_xy"] - shift, "devices_xy": instance["devices_xy"] - shift}

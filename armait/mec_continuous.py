@@ -14,7 +14,7 @@ MAIT's weights depend on neither N nor M: the UE tokens are a set, and the actio
 move. The one M-sized table is the UAV index embedding, so a checkpoint trained with M
 UAVs serves any N and any M up to its own (the first rows of the table); more UAVs are refused with a message.
 
-Checkpoints share the Case 2 planner's weights-only format (:func:`armait.planner.write_checkpoint`), with
+Checkpoints share the Case 2 planner's weights-only format (:func:`armait.checkpoint_io.write_checkpoint`), with
 ``planner: "mec-continuous"``.
 """
 
@@ -28,11 +28,13 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
-from armait.planner import read_checkpoint, write_checkpoint
+from armait.checkpoint_io import read_checkpoint, write_checkpoint
+from armait.devices import torch_device
 from envs.baselines import Baseline
 from envs.mec import UavMecEnv
 from envs.mec_actions import DisplacementActions
 from envs.mec_search import priced_search
+from sb3_tgrpo.policies import MaitPolicy
 
 PLANNER_KIND = "mec-continuous"
 #: How the planner turns its policy into moves (see the module docstring).
@@ -46,8 +48,6 @@ UAV_INDEX_SUFFIX = "features_extractor.embedding.uav_index.weight"
 
 def make_continuous_policy(env_kwargs: dict[str, Any], policy_kwargs: dict[str, Any]) -> Any:
     """An untrained critic-free ``MaitPolicy`` for the displacement-action MEC env of these arguments."""
-    from sb3_tgrpo.policies import MaitPolicy
-
     env = DisplacementActions(UavMecEnv(**env_kwargs))
     return MaitPolicy(env.observation_space, env.action_space, lambda _: 0.0, **policy_kwargs)
 
@@ -137,8 +137,6 @@ class MecContinuousPlanner(Baseline):
         :return: this planner
         :raises ValueError: naming the value, for a device name torch does not know or a device this machine lacks
         """
-        from armait.devices import torch_device
-
         device = torch_device(device)
         for policy in self._policies.values():
             policy.to(device)
@@ -206,7 +204,7 @@ class MecContinuousPlanner(Baseline):
     def from_payload(
         cls, payload: dict[str, Any], source: str = "checkpoint", search: str = "priced"
     ) -> MecContinuousPlanner:
-        """The planner of a checkpoint already read by :func:`armait.planner.read_checkpoint`, with ``search``."""
+        """The planner of a checkpoint already read by :func:`armait.checkpoint_io.read_checkpoint`, with ``search``."""
         if payload.get("planner") != PLANNER_KIND:
             raise ValueError(f"{source!r} is not a continuous Case 1 ({PLANNER_KIND}) planner checkpoint")
         env_kwargs = dict(payload["env_kwargs"])

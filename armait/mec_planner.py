@@ -5,7 +5,7 @@ The policy acts in :class:`envs.mec_moves.MecMoveChoice` (one pointer choice per
 :class:`MecLearnedPlanner` flies it greedily (the most probable candidate at every decision) on the MEC env that
 scores it, so its results are the env's episode figures, as for every other baseline.
 
-Checkpoints share the Case 2 planner's weights-only format (:func:`armait.planner.write_checkpoint`), with
+Checkpoints share the Case 2 planner's weights-only format (:func:`armait.checkpoint_io.write_checkpoint`), with
 ``planner: "mec-moves"`` and the ``move_kwargs`` of the candidate set.
 """
 
@@ -18,10 +18,12 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
-from armait.planner import load_weights, read_checkpoint, write_checkpoint
+from armait.checkpoint_io import load_weights, read_checkpoint, write_checkpoint
+from armait.devices import torch_device
 from envs.baselines import Baseline
 from envs.mec import UavMecEnv
 from envs.mec_moves import MecMoveChoice, fly_choices
+from sb3_tgrpo.policies import MaitPolicy
 
 PLANNER_KIND = "mec-moves"
 #: Settings of the env that change what the policy sees and must match the checkpoint's.
@@ -30,8 +32,6 @@ MATCHED_SETTINGS = ("n_uavs", "n_slots")
 
 def make_mec_policy(env_kwargs: dict[str, Any], move_kwargs: dict[str, Any], policy_kwargs: dict[str, Any]) -> Any:
     """An untrained critic-free ``MaitPolicy`` for the move-choice env of these arguments."""
-    from sb3_tgrpo.policies import MaitPolicy
-
     env = MecMoveChoice(UavMecEnv(**env_kwargs), **move_kwargs)
     return MaitPolicy(env.observation_space, env.action_space, lambda _: 0.0, **policy_kwargs)
 
@@ -77,8 +77,6 @@ class MecLearnedPlanner(Baseline):
         :return: this planner
         :raises ValueError: naming the value, for a device name torch does not know or a device this machine lacks
         """
-        from armait.devices import torch_device
-
         device = torch_device(device)
         self.policy.to(device)
         return self
@@ -130,7 +128,7 @@ class MecLearnedPlanner(Baseline):
 
     @classmethod
     def from_payload(cls, payload: dict[str, Any], source: str = "checkpoint") -> MecLearnedPlanner:
-        """The planner of a checkpoint already read by :func:`armait.planner.read_checkpoint`.
+        """The planner of a checkpoint already read by :func:`armait.checkpoint_io.read_checkpoint`.
 
         :param source: how errors name the checkpoint (its path)
         :raises ValueError: when it is not a complete move-choice planner checkpoint or its weights do not fit

@@ -28,9 +28,27 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+import geojson
 import numpy as np
 
-from armait.geo import GeoPlace, LocalFrame
+from armait.geo import (
+    MAX_RADIUS_M,
+    MAX_RELATIVE_LENGTH_ERROR,
+    GeoPlace,
+    LocalFrame,
+    anchored_frame,
+    anchored_place,
+    parse_latlon,
+)
+from armait.outputs import (
+    atomic_write_bytes,
+    check_output_folder,
+    current_umask,
+    refuse_foreign,
+    replace_folder,
+    write_json,
+    write_manifest,
+)
 
 #: Decimal places of GeoJSON coordinates: 1e-8 degrees is about 1 mm (the geojson package rounds to 6, 11 cm).
 COORDINATE_PRECISION = 8
@@ -112,10 +130,6 @@ def uav_figures(env: Any, instance: dict[str, np.ndarray], routes: list[list[int
 
 def save_geojson(path: Path, collection: Any) -> None:
     """Write a GeoJSON object with the geojson package's encoder (no NaN: RFC 7946 JSON), atomically."""
-    import geojson
-
-    from armait.outputs import atomic_write_bytes
-
     atomic_write_bytes(path, (geojson.dumps(collection, indent=1) + "\n").encode())
 
 
@@ -129,7 +143,7 @@ def route_items(
 ) -> list[dict[str, Any]]:
     """Take-off over the depot, the cruise speed, one waypoint per stop (latitude, longitude, hold seconds), return
     to launch, at ``height_m`` above the take-off point."""
-    from pymavlink import mavutil
+    from pymavlink import mavutil  # lazy: keeps pymavlink out of the CLI's start
 
     mav = mavutil.mavlink
     lat, lon = (float(v) for v in depot_latlon)
@@ -159,7 +173,7 @@ def qgc_plan(items: list[dict[str, Any]], home_latlon: np.ndarray, speed_mps: fl
     :param speed_mps: cruise and hover speed
     :param meta: what the file says of its plan
     """
-    from pymavlink import mavutil
+    from pymavlink import mavutil  # lazy: keeps pymavlink out of the CLI's start
 
     mav = mavutil.mavlink
     simple = []
@@ -203,7 +217,7 @@ def save_waypoints(
 
     :param comments: per mission index (0: the home line), a one-line comment written before that item
     """
-    from pymavlink import mavutil, mavwp
+    from pymavlink import mavutil, mavwp  # lazy: keeps pymavlink out of the CLI's start
 
     mav = mavutil.mavlink
     loader = mavwp.MAVWPLoader()
@@ -257,10 +271,6 @@ def write_route_missions(
     :param planner: the planner's name
     :param checkpoint: its checkpoint (:func:`planner_checkpoints`; ``None``: a classical planner)
     """
-    import geojson
-
-    from armait.outputs import write_json
-
     model = env.unwrapped.model
     routes = [[int(device) for device in route] for route in info["routes"]]
     figures = uav_figures(env, instance, routes)
@@ -367,8 +377,6 @@ def write_track_missions(
     :param planner: the planner's name
     :param checkpoint: its checkpoint (:func:`planner_checkpoints`; ``None``: a classical planner)
     """
-    import geojson
-
     base = env.unwrapped
     altitude, slot_s = float(base.config["altitude"]), float(base.t_max)
     latlon = frame.to_latlon(path)
@@ -421,8 +429,6 @@ def write_track_missions(
 
 def mec_frame(anchor: tuple[float, float], env: Any) -> LocalFrame:
     """The frame that puts the centre of an MEC env's area at ``anchor``."""
-    from armait.geo import anchored_frame
-
     return anchored_frame(anchor, np.asarray(env.unwrapped.area, dtype=np.float64) / 2.0)
 
 
@@ -440,8 +446,6 @@ class MissionsFolder:
     """
 
     def __init__(self, folder: str, option: str = "--missions") -> None:
-        from armait.outputs import check_output_folder
-
         self.option = option
         self.out = check_output_folder(folder, option)
         self.refuse_foreign()
@@ -449,16 +453,12 @@ class MissionsFolder:
 
     def refuse_foreign(self) -> None:
         """Refuse an ``out`` holding anything no armait command wrote (checked again before publishing)."""
-        from armait.outputs import refuse_foreign
-
         if self.out.is_dir():
             rule = "armait writes missions into an empty folder or over its own earlier missions only"
             refuse_foreign(self.out, self.option, rule=rule)
 
     def create(self) -> Path:
         """The hidden folder the files are written into (in the nearest existing folder above ``out``)."""
-        from armait.outputs import current_umask
-
         existing = self.out.absolute().parent
         while not existing.exists():
             existing = existing.parent
@@ -472,8 +472,6 @@ class MissionsFolder:
         :param written: the files written under :attr:`work`
         :raises ValueError: when ``out`` came to hold a file no armait command wrote
         """
-        from armait.outputs import replace_folder, write_manifest
-
         assert self.work is not None, "create() first"
         write_manifest(self.work, MISSIONS_COMMAND, [os.path.relpath(path, self.work) for path in written])
         self.refuse_foreign()
@@ -534,8 +532,6 @@ class SolveMissions:
         :param instances: as :func:`armait.solve.read_instances` returns them (each with its ``place``)
         :param planners: the planners by name
         """
-        from armait.geo import anchored_place, parse_latlon
-
         if args.missions is None:
             if args.anchor_latlon is not None:
                 raise ValueError("--anchor-latlon places the files --missions writes: pass --missions DIR")
@@ -567,8 +563,6 @@ class SolveMissions:
 
         :param planners: the planners by name
         """
-        from armait.geo import parse_latlon
-
         if args.missions is None:
             if args.anchor_latlon is not None:
                 raise ValueError("--anchor-latlon places the files --missions writes: pass --missions DIR")
@@ -655,8 +649,6 @@ def check_run_anchor(env: Any) -> None:
 
     :raises ValueError: naming the area and the limit
     """
-    from armait.geo import MAX_RADIUS_M, MAX_RELATIVE_LENGTH_ERROR
-
     reach = anchor_reach(env)
     if reach > MAX_RADIUS_M:
         raise ValueError(
@@ -692,8 +684,6 @@ def write_run_missions(
     :param learned: the learned planner's name in the comparison
     :param checkpoint: its checkpoint (:func:`run_checkpoint`)
     """
-    from armait.geo import anchored_place
-
     env, instances, results = comparison["env"], comparison["instances"], comparison["results"]
     written = []
     for k, instance in enumerate(instances):

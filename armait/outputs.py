@@ -10,6 +10,7 @@ import importlib.util
 import io
 import json
 import os
+import shutil
 import sys
 import tempfile
 from collections.abc import Callable, Iterable, Mapping
@@ -109,11 +110,12 @@ def package_folders() -> tuple[Path, ...]:
 
 def protected_folders() -> list[Path]:
     """The folders no output may lie in: :func:`package_folders`, and the shipped checkpoint folder wherever
-    :mod:`armait.checkpoints` says it is (tests point it elsewhere)."""
+    :data:`armait.checkpoint_io.SHIPPED_FOLDER` says it is (tests point it elsewhere; looked up, not imported, since
+    that module writes through this one)."""
     folders = list(package_folders())
-    checkpoints = sys.modules.get("armait.checkpoints")
-    if checkpoints is not None and getattr(checkpoints, "FOLDER", None) is not None:
-        folders.append(Path(checkpoints.FOLDER).resolve())
+    checkpoint_io = sys.modules.get("armait.checkpoint_io")
+    if checkpoint_io is not None:
+        folders.append(Path(checkpoint_io.SHIPPED_FOLDER).resolve())
     return folders
 
 
@@ -234,8 +236,6 @@ def replace_folder(work: Path, out: Path) -> None:
     :param work: the folder built in full
     :param out: where it goes
     """
-    import shutil
-
     out.parent.mkdir(parents=True, exist_ok=True)
     if not out.exists():
         os.rename(work, out)
@@ -278,7 +278,7 @@ def current_umask() -> int:
 
 def save_route_plot(path: Path, instance: dict[str, Any], info: dict[str, Any], name: str) -> None:
     """Save the routes of a final ``info`` as a PNG titled with the planner's name and energy."""
-    from envs.plotting import plot_routes
+    from envs.plotting import plot_routes  # lazy: every command imports this module, and matplotlib takes seconds
 
     title = f"{name}: {info['energy_wh']:.1f} Wh, {info['uncollected']} uncollected"
     figure = plot_routes(instance, info["routes"], title=title)
@@ -300,7 +300,7 @@ ROUTE_COLUMNS = (
 def route_row(name: str, infos: list[dict[str, Any]], label: str = "solver") -> dict[str, Any]:
     """Mean figures of a data-collection planner over episodes (final ``info`` dicts): the env's result row
     (``envs.contract.ArmaitEnv.result_row``), which holds the :data:`ROUTE_COLUMNS` and more."""
-    from envs.data_collection import UavDataCollectionEnv
+    from envs.data_collection import UavDataCollectionEnv  # lazy: every command imports this module, numpy-free
 
     return UavDataCollectionEnv.result_row(name, infos, label=label)
 

@@ -26,11 +26,13 @@ from typing import Any
 
 import yaml
 
+from armait.locks import add_wait_argument, folder_lock
 from armait.outputs import check_output_folder, check_output_target, current_umask, refuse_foreign, write_manifest
 from armait.zoo.hyperparams import check_literal
 from rag.mission import MissionError, to_number, validate_mission
 from rag.redact import redact_text, redact_url
 from rag.session import Question
+from rag.spec import check_counts, hyperparams
 
 OUTPUT_FILES = ("spec.yaml", "hyperparams.yml", "trace.json")
 MAX_ATTEMPTS = 3
@@ -41,8 +43,6 @@ def parse_sets(items: list[str]) -> dict[str, Any]:
 
     :raises ValueError: naming the item on a malformed one, a non-number, or a count above its bound.
     """
-    from rag.spec import check_counts
-
     values: dict[str, Any] = {}
     for item in items:
         name, sep, raw = item.partition("=")
@@ -105,6 +105,8 @@ def prompt_user(questions: list[Question]) -> dict[str, str]:
             try:
                 raw = input(f"{question.name} - {question.prompt}\n> ")
             except EOFError:
+                # here, not above: rag.agent loads the LLM client and the knowledge base (seconds), and armait
+                # --help imports this module
                 from rag.agent import MissingParameters
 
                 raise MissingParameters(questions, reason=f"input ended before {question.name} was answered") from None
@@ -164,6 +166,7 @@ def plan_with_kb(
         ``max_rounds``, ``paper_defaults``).
     :return: the :class:`rag.agent.PlanResult`.
     """
+    # here, not above: the agent and the knowledge base take seconds, and armait --help imports this module
     from rag.agent import plan_mission
     from rag.knowledge_base import KnowledgeBase
 
@@ -215,8 +218,6 @@ def write_outputs(folder: Path, texts: dict[str, str]) -> None:
 
 def render_outputs(result: Any) -> dict[str, str]:
     """The three files' text; the hyperparameter file is checked to hold literals and to round-trip through YAML."""
-    from rag.spec import hyperparams
-
     config = hyperparams(result.spec)
     check_literal(config, where="hyperparams.yml")
     text = yaml.safe_dump(config, sort_keys=False, default_flow_style=False)
@@ -277,8 +278,6 @@ def run_plan(args: argparse.Namespace) -> int:
 
 def _plan(args: argparse.Namespace, held: contextlib.ExitStack) -> int:
     """:func:`run_plan`, the output folder's lock entered into ``held``."""
-    from armait.locks import folder_lock
-
     mission = read_stdin() if args.mission == "-" else args.mission
     try:
         validate_mission(mission)
@@ -293,6 +292,8 @@ def _plan(args: argparse.Namespace, held: contextlib.ExitStack) -> int:
         wait = getattr(args, "wait_lock", False)
         held.enter_context(folder_lock(check_output_folder(args.output, option), option, wait=wait))
         output = _check_output(args.output, args.force)
+        # here, not above: the LLM client, the agent and the knowledge base take seconds, and armait --help imports
+        # this module
         from rag.llm import LLMConfig
 
         llm = LLMConfig.from_env(args.llm_url, args.llm_model, timeout_s=args.llm_timeout, seed=args.seed)
@@ -353,6 +354,7 @@ def run_ingest(args: argparse.Namespace) -> int:
         check_qdrant_path(args.qdrant_path)
     except ValueError as error:
         return _fail(2, str(error), command="ingest")
+    # here, not above: the knowledge base takes seconds, and armait --help imports this module
     from rag.knowledge_base import KnowledgeBase, KnowledgeBaseBusy
 
     try:
@@ -394,8 +396,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     :param subparsers: the object ``ArgumentParser.add_subparsers()`` returned.
     """
-    from armait.locks import add_wait_argument
-
     ingest = subparsers.add_parser(
         "ingest", help="(re)build the planner's knowledge base; only changed documents are embedded"
     )

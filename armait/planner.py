@@ -22,19 +22,13 @@ search then runs per part, and the r-th candidate plan of the instance joins eve
 Devices a first pass leaves uncollected (a battery too small for a sector's tour) are planned again with the UAVs it
 left on the ground.
 
-Checkpoints are one ``.pt`` file of tensors and plain values, loaded with ``torch.load(weights_only=True)``, so a
-checkpoint cannot run code (SB3's ``.zip`` models unpickle Python objects: load only trusted ones). Each records the
-SHA-256 of its weights (:func:`weights_sha256`), checked on every read; a shipped file is checked against the
-package's ``SHA256SUMS`` first (:func:`armait.checkpoints.verify_shipped`).
+Checkpoints are weights-only ``.pt`` files (:mod:`armait.checkpoint_io`).
 """
 
 from __future__ import annotations
 
-import hashlib
-import io
-import os
+import math
 import time
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -43,21 +37,36 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.utils import obs_as_tensor
 
+from armait.checkpoint_io import load_weights, read_checkpoint, write_checkpoint
 from armait.decomposition import Decomposition, decompose
-from armait.outputs import atomic_write_bytes
+from armait.devices import torch_device
 from envs.baselines import RouteSolver, check_route_env
+from envs.batched import DataCollectionVecEnv
 from envs.data_collection import UavDataCollectionEnv, dihedral_instance
 from envs.solvers import RoutePolisher, plan_cost_j
+from sb3_tgrpo.policies import MaitPolicy
 
 SEARCHES = ("greedy", "sample", "augment", "augment-sample")
-CHECKPOINT_FORMAT = "armait-planner-1"
-#: The mappings every checkpoint holds (a kind of planner may add its own fields).
-CHECKPOINT_FIELDS = ("env_kwargs", "policy_kwargs", "metadata", "state_dict")
+#: The largest alpha of the pointer's distance prior accepted. The pointer's logits are clipped to |u| <= 10 and
+#: distances to >= 1e-6, so at 1,000 the prior already decides every step (greedy decoding is nearest-neighbour);
+#: far larger ones overflow the float32 logits into inf and nan (1e308 did).
+MAX_DISTANCE_BIAS = 1000.0
 
 
-class UncheckedCheckpointWarning(UserWarning):
-    """A checkpoint written before checkpoints recorded the SHA-256 of their weights, which is not a shipped file or
-    an exact copy of one: an alteration of its weights cannot be detected."""
+def check_distance_bias(alpha: Any, name: str = "distance_bias") -> float:
+    """``alpha`` as a float, when it is a number in [0, :data:`MAX_DISTANCE_BIAS`].
+
+    :param alpha: the prior's exponent
+    :param name: the argument's name in the error (``--distance-bias`` for a command line)
+    :raises ValueError: naming ``name`` and the value otherwise
+    """
+    if isinstance(alpha, bool) or not isinstance(alpha, int | float) or not (math.isfinite(alpha) and alpha >= 0):
+        raise ValueError(f"{name} must be a finite number >= 0, got {alpha!r}")
+    if alpha > MAX_DISTANCE_BIAS:
+        raise ValueError(
+            f"{name} must be at most {MAX_DISTANCE_BIAS:g} (there the prior already decides every step), got {alpha!r}"
+        )
+    return float(alpha)
 
 
 @dataclass(frozen=True)
@@ -104,8 +113,6 @@ def build_plans(
     :param seed: seed of the sampled rollouts
     :return: per candidate, its cost in joules (energy + uncollected penalty) and its routes
     """
-    from envs.batched import DataCollectionVecEnv
-
     envs = DataCollectionVecEnv(len(plan), **env_kwargs)
     area = envs.template.area_m
     envs.set_options([{"instance": dihedral_instance(instances[c.part], area, c.symmetry)} for c in plan])
@@ -220,8 +227,6 @@ class LearnedPlanner(RouteSolver):
         :return: this planner
         :raises ValueError: naming the value, for a device name torch does not know or a device this machine lacks
         """
-        from armait.devices import torch_device
-
         device = torch_device(device)
         for policy in self._policies.values():
             policy.to(device)
@@ -346,7 +351,7 @@ class LearnedPlanner(RouteSolver):
         direct_devices: int | None = None,
         source: str = "checkpoint",
     ) -> LearnedPlanner:
-        """The planner of a checkpoint already read by :func:`read_checkpoint`.
+        """The planner of a checkpoint already read by :func:`armait.checkpoint_io.read_checkpoint`.
 
         :param search: ``greedy``, ``sample``, ``augment`` or ``augment-sample``
         :param n_samples: sampled rollouts per symmetry and start
@@ -362,8 +367,6 @@ class LearnedPlanner(RouteSolver):
         :raises ValueError: when the payload is not a Case 2 planner checkpoint, or its weights do not fit the policy
             its arguments build
         """
-        from armait.prior import check_distance_bias
-
         trained_max_devices(payload, source)  # a Case 2 checkpoint, before anything is built
         env_kwargs, policy_kwargs = dict(payload["env_kwargs"]), dict(payload["policy_kwargs"])
         if distance_bias is not None:
@@ -385,127 +388,6 @@ class LearnedPlanner(RouteSolver):
         )
 
 
-def write_checkpoint(
-    path: str | Path, policy: Any, env_kwargs: dict[str, Any], metadata: dict[str, Any], **fields: Any
-) -> Path:
-    """Write a policy's weights and plain values as a checkpoint (atomically: a temporary file renamed into place).
-
-    :param path: the ``.pt`` file
-    :param policy: the policy whose ``state_dict`` is saved
-    :param env_kwargs: the training env's arguments
-    :param metadata: what the checkpoint records about its training (``policy_kwargs`` rebuilds the policy)
-    :param fields: further plain values of the payload (a kind of planner's own settings)
-    """
-    path = Path(path)
-    state_dict = {key: value.detach().cpu() for key, value in policy.state_dict().items()}
-    payload = {
-        "format": CHECKPOINT_FORMAT,
-        "env_kwargs": env_kwargs,
-        "policy_kwargs": metadata.get("policy_kwargs", {}),
-        "metadata": metadata,
-        "state_dict": state_dict,
-        "weights_sha256": weights_sha256(state_dict),
-        **fields,
-    }
-    buffer = io.BytesIO()
-    th.save(payload, buffer)
-    atomic_write_bytes(path, buffer.getvalue())
-    return path
-
-
-def weights_sha256(state_dict: dict[str, th.Tensor]) -> str:
-    """SHA-256 (hex) of a state dict: every tensor's name, dtype, shape and bytes, in name order.
-
-    :param state_dict: the weights
-    """
-    digest = hashlib.sha256()
-    for key in sorted(state_dict):
-        tensor = state_dict[key].detach().cpu().contiguous()
-        digest.update(f"{key}|{tensor.dtype}|{tuple(tensor.shape)}|".encode())
-        digest.update(tensor.reshape(-1).view(th.uint8).numpy().tobytes())
-    return digest.hexdigest()
-
-
-def read_checkpoint(path: str | Path) -> dict[str, Any]:
-    """The contents of a planner checkpoint, read weights only (no code runs), with its weights checked.
-
-    A file of the shipped folder must match the package's ``SHA256SUMS``; a checkpoint that records the SHA-256 of
-    its weights must match it. One that records none (written before checkpoints did) and is no exact copy of a
-    shipped file loads with an :class:`UncheckedCheckpointWarning`.
-
-    :raises ValueError: when the file is missing, altered, or not a complete armait planner checkpoint
-    """
-    return read_checkpoint_file(path)[0]
-
-
-def read_checkpoint_file(path: str | Path) -> tuple[dict[str, Any], str]:
-    """:func:`read_checkpoint`, with the SHA-256 (hex) of the very bytes it read: what a result records of the
-    checkpoint that flew (hashing the file again could hash another file that replaced it meanwhile).
-
-    :raises ValueError: as :func:`read_checkpoint`
-    """
-    from armait.checkpoints import verify_shipped  # the package imports this module
-
-    path = checkpoint_path(path)
-    data = path.read_bytes()
-    if not data:
-        raise ValueError(f"checkpoint {str(path)!r} is an empty file, not a planner checkpoint")
-    digest = hashlib.sha256(data).hexdigest()
-    shipped = verify_shipped(path, digest)
-    try:
-        with warnings.catch_warnings():  # torch warns of a pickle protocol in text that suggests weights_only=False
-            warnings.simplefilter("ignore")
-            payload = th.load(io.BytesIO(data), map_location="cpu", weights_only=True)
-    except Exception as error:
-        # A corrupt or foreign file. torch's own text suggests weights_only=False, which would run the file's code.
-        message = f"checkpoint {str(path)!r} is not a planner checkpoint (not a weights-only armait file)"
-        raise ValueError(message) from error
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"checkpoint {str(path)!r} is not a planner checkpoint (no {CHECKPOINT_FORMAT!r} format)")
-    absent = [key for key in CHECKPOINT_FIELDS if not isinstance(payload.get(key), dict)]
-    if absent:
-        raise ValueError(f"checkpoint {str(path)!r} is incomplete: it has no {', '.join(absent)}")
-    if not all(isinstance(value, th.Tensor) for value in payload["state_dict"].values()):
-        raise ValueError(f"checkpoint {str(path)!r} is incomplete: its state_dict holds values that are not tensors")
-    recorded = payload.get("weights_sha256")
-    if recorded is not None and recorded != weights_sha256(payload["state_dict"]):
-        raise ValueError(f"checkpoint {str(path)!r} is altered: its weights differ from their recorded SHA-256")
-    if recorded is None and not shipped:
-        warnings.warn(
-            f"checkpoint {str(path)!r} records no SHA-256 of its weights (written before armait recorded one) and "
-            "is no copy of a shipped file, so an alteration cannot be detected; resave a file you trust with "
-            "`armait set-prior` to record one",
-            UncheckedCheckpointWarning,
-            stacklevel=3,
-        )
-    return payload, digest
-
-
-def checkpoint_path(path: Any, name: str = "checkpoint") -> Path:
-    """``path`` as the path of an existing checkpoint file.
-
-    ``Path("")`` is the current folder, and a folder is no file either, so both used to read as a checkpoint that
-    "does not exist".
-
-    :param path: a ``str`` or ``os.PathLike``
-    :param name: how the error names the argument (``checkpoint``, ``sectors``)
-    :raises ValueError: naming ``name`` and the value, for another type, an empty name, a folder or a missing file
-    """
-    if not isinstance(path, (str, os.PathLike)):
-        raise ValueError(f"{name} must be a path (str or os.PathLike), got {path!r} ({type(path).__name__})")
-    if not str(os.fspath(path)).strip():
-        raise ValueError(f"{name} is empty ({path!r}): name a planner checkpoint (.pt) file")
-    path = Path(path)
-    if path.is_dir():
-        inside = sorted(child.name for child in path.glob("*.pt"))[:3]
-        hint = f" (it holds {', '.join(inside)})" if inside else ""
-        raise ValueError(f"{name} {str(path)!r} is a folder, not a checkpoint file: name the .pt file in it{hint}")
-    if not path.is_file():
-        what = "is not a regular file" if path.exists() else "does not exist"
-        raise ValueError(f"{name} {str(path)!r} {what}")
-    return path
-
-
 def trained_max_devices(payload: dict[str, Any], source: str = "checkpoint") -> int:
     """The token slots a Case 2 checkpoint's policy was trained with.
 
@@ -521,25 +403,7 @@ def trained_max_devices(payload: dict[str, Any], source: str = "checkpoint") -> 
         raise ValueError(f"{source!r} records no device count (n_devices) of a Case 2 planner") from error
 
 
-def load_weights(policy: th.nn.Module, state_dict: dict[str, th.Tensor], source: str = "checkpoint") -> None:
-    """Load a checkpoint's weights into the policy its arguments built.
-
-    :param source: how errors name the checkpoint (its path)
-    :raises ValueError: naming the first missing, unexpected or misshapen weights (torch's error spans many lines)
-    """
-    try:
-        result = policy.load_state_dict(state_dict, strict=False)
-    except RuntimeError as error:  # a weight of another shape
-        detail = " ".join(str(error).split("\n\t")[1:2]) or str(error).splitlines()[0]
-        raise ValueError(f"{source!r} does not fit its policy: {detail.strip()}") from error
-    for kind, keys in (("lacks", result.missing_keys), ("has unexpected", result.unexpected_keys)):
-        if keys:
-            raise ValueError(f"{source!r} {kind} weights {keys[:3]}{' ...' if len(keys) > 3 else ''}")
-
-
 def make_policy(env_kwargs: dict[str, Any], policy_kwargs: dict[str, Any]) -> Any:
     """A critic-free MAIT policy for the sequential env with these arguments (untrained)."""
-    from sb3_tgrpo.policies import MaitPolicy
-
     env = UavDataCollectionEnv(construction="sequential", **env_kwargs)
     return MaitPolicy(env.observation_space, env.action_space, lambda _: 0.0, **policy_kwargs)

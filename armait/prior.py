@@ -13,50 +13,27 @@ file there and updating ``SHA256SUMS`` (docs/pretrained.md).
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 from typing import Any
 
-from armait.planner import LearnedPlanner, read_checkpoint, write_checkpoint
-
-#: The largest alpha accepted. The pointer's logits are clipped to |u| <= 10 and distances to >= 1e-6, so at 1,000
-#: the prior already decides every step (greedy decoding is nearest-neighbour); far larger ones overflow the float32
-#: logits into inf and nan (1e308 did).
-MAX_DISTANCE_BIAS = 1000.0
-
-
-def check_distance_bias(alpha: Any, name: str = "distance_bias") -> float:
-    """``alpha`` as a float, when it is a number in [0, :data:`MAX_DISTANCE_BIAS`].
-
-    :param alpha: the prior's exponent
-    :param name: the argument's name in the error (``--distance-bias`` for a command line)
-    :raises ValueError: naming ``name`` and the value otherwise
-    """
-    if isinstance(alpha, bool) or not isinstance(alpha, int | float) or not (math.isfinite(alpha) and alpha >= 0):
-        raise ValueError(f"{name} must be a finite number >= 0, got {alpha!r}")
-    if alpha > MAX_DISTANCE_BIAS:
-        raise ValueError(
-            f"{name} must be at most {MAX_DISTANCE_BIAS:g} (there the prior already decides every step), got {alpha!r}"
-        )
-    return float(alpha)
+from armait.checkpoint_io import is_shipped, read_checkpoint, write_checkpoint
+from armait.outputs import check_output_target
+from armait.planner import LearnedPlanner, check_distance_bias
 
 
 def set_distance_bias(source: str | Path, alpha: float, out: str | Path) -> Path:
     """Write a copy of a Case 2 planner checkpoint whose pointer head has the distance prior ``alpha``.
 
     :param source: the checkpoint to copy
-    :param alpha: the prior's exponent, a finite number >= 0 (0 removes it)
+    :param alpha: the prior's exponent, a finite number >= 0 (0 removes it; :func:`armait.planner.check_distance_bias`)
     :param out: the ``.pt`` file to write: never ``source`` itself (the copy without the prior would be lost), a
         shipped file or a file in an installed package
     :return: ``out``
-    :raises ValueError: naming the argument, when alpha is not a number in [0, :data:`MAX_DISTANCE_BIAS`], the source
-        is not a planner checkpoint or fails its SHA-256 check, or ``out`` is a folder, ``source`` or in the shipped
-        checkpoint folder
+    :raises ValueError: naming the argument, when alpha is not a number in [0,
+        :data:`armait.planner.MAX_DISTANCE_BIAS`], the source is not a planner checkpoint or fails its SHA-256 check,
+        or ``out`` is a folder, ``source`` or in the shipped checkpoint folder
     """
-    from armait.checkpoints import is_shipped
-    from armait.outputs import check_output_target
-
     alpha = check_distance_bias(alpha)
     out = Path(out)
     if out.is_dir():

@@ -1,9 +1,11 @@
 """Named training recipes for the learned planners: env, T-GRPO and MAIT settings in one place.
 
 A recipe is the whole configuration of one shipped checkpoint, so ``armait train-planner --recipe NAME`` reproduces it
-from its seed. The CPU-sized model (:data:`CPU_POLICY`, an attention-only encoder with one AM-style decoder layer and
-per-instance keys) is the default; the paper's stacks are the named encoder configs :data:`PAPER_ENCODERS`. Both come
-from ``armait_policies/architectures.yml``, the one source of the recommended architecture.
+from its seed. The recipes, and the T-GRPO arguments each case trains with, are data: the ``recipes`` and ``tgrpo``
+sections of ``armait/configuration.yml`` (:mod:`armait.configuration`), which name their models in
+``armait_policies/architectures.yml``, the one source of the recommended architecture. The CPU-sized model
+(:data:`CPU_POLICY`, an attention-only encoder with one AM-style decoder layer and per-instance keys) is the default;
+the paper's stacks are the named encoder configs :data:`PAPER_ENCODERS`.
 """
 
 from __future__ import annotations
@@ -11,60 +13,56 @@ from __future__ import annotations
 import ast
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
+from armait.configuration import Configuration, load_configuration, typed
+from armait.scenarios import TRAINING_CASES
 from armait_policies.architectures import load_architecture_rules
 from envs.data_collection import UavDataCollectionEnv
-from envs.mec_moves import N_CANDIDATE_FEATURES
 
 #: The named architectures and the rule that recommends one: ``armait_policies/architectures.yml``, which the planner
 #: (``armait plan``) and the rl-zoo configs follow too.
 ARCHITECTURE_RULES = load_architecture_rules()
+#: The recipes and the T-GRPO arguments of each case: ``armait/configuration.yml``.
+CONFIGURATION = load_configuration()
 
 #: The paper's encoder stacks (Sec. IV-B and V-B), for ``policy_kwargs`` overrides of :data:`CPU_POLICY`.
 PAPER_ENCODERS: dict[str, dict[str, Any]] = {
     name: ARCHITECTURE_RULES.policy_kwargs(name) for name in ("mait-15-0.3", "mait-10-0.7")
 }
 
+#: The case studies a recipe trains for: every registered scenario's training cases (:mod:`armait.scenarios`).
+CASES = TRAINING_CASES
+
+
+def case_policy(case: str, architecture: str, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """``MaitPolicy`` arguments of a named architecture on a case's env, with the static node features the case's env
+    gives (:attr:`armait.scenarios.TrainingCase.static_node_features`).
+
+    :param case: one of :data:`CASES`.
+    :param architecture: a name of ``armait_policies/architectures.yml``.
+    :param extra: arguments over the architecture's; an ``extractor_kwargs`` mapping is merged into the
+        architecture's.
+    :raises ValueError: naming the known architectures.
+    """
+    policy = ARCHITECTURE_RULES.policy_kwargs(architecture)
+    for key, value in (extra or {}).items():
+        policy[key] = {**policy.get(key, {}), **value} if key == "extractor_kwargs" else value
+    features = CASES[case].static_node_features
+    return policy if features is None else {**policy, "static_node_features": features}
+
 
 def data_collection_policy(architecture: str) -> dict[str, Any]:
     """``MaitPolicy`` arguments of a named architecture on the data-collection env's static node features."""
-    return {
-        **ARCHITECTURE_RULES.policy_kwargs(architecture),
-        "static_node_features": UavDataCollectionEnv.N_STATIC_NODE_FEATURES,
-    }
+    return case_policy("data_collection", architecture)
 
 
 #: The 3-layer CPU model (the rule's ``mait-cpu``) of the planners the 6-layer ones replaced.
 CPU_POLICY: dict[str, Any] = data_collection_policy("mait-cpu")
 #: The shipped planners' model: the rule's ``mait-cpu-6``.
 DEEP_CPU_POLICY: dict[str, Any] = data_collection_policy("mait-cpu-6")
-
-#: The training instances of the sector planners: one sweep sector of a uniform instance of 500 to 5,000 devices,
-#: flown by one UAV as :mod:`armait.decomposition` flies it; 192 token slots hold every sector (120 to 185 devices).
-SECTOR_ENV: dict[str, Any] = {"n_devices": 192, "n_uavs": 1, "layout": "sectors"}
-
-#: The case studies a recipe trains for.
-CASES = ("data_collection", "mec", "mec-continuous")
-
-#: The Case 1 move-choice policy: the rule's ``mait-mec-moves``; candidate tokens change at every decision, so every
-#: feature is encoded at every step (``per_step``).
-MEC_POLICY: dict[str, Any] = {
-    **ARCHITECTURE_RULES.policy_kwargs("mait-mec-moves"),
-    "encoding": "per_step",
-    "static_node_features": N_CANDIDATE_FEATURES,
-}
-
-#: The continuous Case 1 policy: the rule's ``mait-mec-continuous`` (per-instance UE encodings, the slot's tasks as
-#: pair features), exploring with a pre-tanh std of e^-1 around a mean that starts at hovering. Its decoder layers
-#: train through ``torch.compile`` (the recipe's minibatches are balanced, so they hold equal instance blocks).
-_MEC_CONTINUOUS = ARCHITECTURE_RULES.policy_kwargs("mait-mec-continuous")
-MEC_CONTINUOUS_POLICY: dict[str, Any] = {
-    **_MEC_CONTINUOUS,
-    "extractor_kwargs": {**_MEC_CONTINUOUS["extractor_kwargs"], "compile_decoder": True},
-    "log_std_init": -1.0,
-}
 
 #: The recipe fields ``--set`` may change, with their types.
 NUMERIC_FIELDS: dict[str, type] = {
@@ -151,13 +149,8 @@ class Recipe:
 
     @property
     def horizon(self) -> int:
-        """The most decisions one episode takes (T-GRPO's ``n_steps``)."""
-        if self.case == "mec-continuous":
-            return int(self.env_kwargs.get("n_slots", 60))
-        if self.case == "mec":
-            turns = int(self.env_kwargs.get("n_uavs", 4)) * int(self.move_kwargs.get("passes", 1))
-            return int(self.env_kwargs.get("n_slots", 60)) * turns + 1
-        return self.n_devices + int(self.env_kwargs.get("n_uavs", 4)) + 1
+        """The most decisions one episode takes (T-GRPO's ``n_steps``), as the recipe's training case counts them."""
+        return CASES[self.case].horizon(self)
 
     def learning_rate_at(self, timesteps: int, chunk_timesteps: int) -> float:
         """The step size of the chunk that starts after ``timesteps`` env steps: the linear decay evaluated at the
@@ -169,23 +162,14 @@ class Recipe:
 
     def tgrpo_arguments(self) -> dict[str, Any]:
         """Keyword arguments of ``TGRPO`` (besides policy, env and seed)."""
-        arguments: dict[str, Any] = dict(
-            group_size=self.group_size,
-            n_steps=self.horizon,
-            batch_size=None,
-            n_epochs=1,
-            learning_rate=self.learning_rate,
-            gamma=1.0,
-            # POMO's distinct first stops for routes; a slot's energy is known at every step of a trajectory, so
-            # Case 1 takes process supervision instead (one first move is not a different start).
-            distinct_first_actions=self.case == "data_collection",
-            process="reward_to_go" if self.case.startswith("mec") else False,
-            loss_aggregation="token",
-            max_grad_norm=1.0,
-            kl_coef=0.0,
+        arguments: dict[str, Any] = {
+            "group_size": self.group_size,
+            "n_steps": self.horizon,
+            "learning_rate": self.learning_rate,
+            **CONFIGURATION.tgrpo[CASES[self.case].tgrpo_profile],
             # the members of a symmetric group see one instance in different coordinates
-            check_shared_start=self.symmetries == 1,
-        )
+            "check_shared_start": self.symmetries == 1,
+        }
         arguments.update(self.tgrpo_kwargs)
         return arguments
 
@@ -194,7 +178,7 @@ class Recipe:
 
     def with_overrides(self, assignments: list[str]) -> Recipe:
         """A copy with ``KEY=VALUE`` assignments applied: a field of :data:`NUMERIC_FIELDS`, ``env.NAME``,
-        ``policy.NAME`` or ``tgrpo.NAME``; VALUE is a Python literal.
+        ``policy.NAME`` or ``tgrpo.NAME``, whose VALUE is a Python literal, or ``init_from``, whose VALUE is a path.
 
         :raises ValueError: naming the assignment that is malformed or names no field
         """
@@ -214,13 +198,19 @@ class Recipe:
                 table = dict(getattr(recipe, tables[section]))
                 table[name] = value
                 recipe = replace(recipe, **{tables[section]: table})
+            elif not dot and key == "init_from":
+                # a path, never a literal: another seed's or folder's run starts the next stage of a curriculum
+                if not text.strip():
+                    raise ValueError("--set init_from must name a planner checkpoint (.pt), got ''")
+                recipe = replace(recipe, init_from=text)
             elif not dot and key in NUMERIC_FIELDS:
                 if isinstance(value, bool) or not isinstance(value, (int, float)) or value <= 0:
                     raise ValueError(f"--set {key} must be a positive number, got {text!r}")
                 recipe = replace(recipe, **{key: check_field(key, value, text)})
             else:
                 raise ValueError(
-                    f"--set {key!r}: not a recipe field ({', '.join(NUMERIC_FIELDS)}, env.*, policy.*, tgrpo.*)"
+                    f"--set {key!r}: not a recipe field ({', '.join(NUMERIC_FIELDS)}, init_from, env.*, policy.*, "
+                    "tgrpo.*)"
                 )
         # the products, once every assignment is in: their order must not matter
         recipe.check_budget(where="--set " if assignments else "")
@@ -345,7 +335,7 @@ REAL_BOUNDS: dict[str, tuple[float, float, bool]] = {
     "tgrpo.std_delta": (0.0, math.inf, False),
     "policy.attention_ratio": (0.0, 1.0, True),
     "policy.tanh_clipping": (0.0, math.inf, False),
-    "policy.distance_bias": (0.0, 1000.0, True),  # armait.prior.MAX_DISTANCE_BIAS
+    "policy.distance_bias": (0.0, 1000.0, True),  # armait.planner.MAX_DISTANCE_BIAS
 }
 
 #: What one training run may hold by :meth:`Recipe.memory_estimate`, unless :data:`MEMORY_LIMIT_ENV` says otherwise:
@@ -443,7 +433,7 @@ def _settable(section: str, case: str) -> dict[str, Any]:
     if section == "policy":
         from armait_policies.policies import MaitPolicy
 
-        target, fixed = MaitPolicy.__init__, {"observation_space", "action_space", "lr_schedule"}
+        return MaitPolicy.flat_parameters()
     else:
         from sb3_tgrpo import TGRPO
 
@@ -481,167 +471,44 @@ def check_assignment(section: str, name: str, value: Any, case: str, text: str |
     check_counts({name: value}, where=f"--set {section}.")
 
 
-def annealed(
-    name: str, n_devices: int, init_from: str, decay_timesteps: int, learning_rate: float = 2e-4, **fields: Any
-) -> Recipe:
-    """A fine-tune stage (M = 4) from a snapshot whose step size falls linearly from ``learning_rate`` to 1e-5."""
-    return Recipe(
-        name,
-        {"n_devices": n_devices, "n_uavs": 4},
-        learning_rate=learning_rate,
-        final_learning_rate=1e-5,
-        decay_timesteps=decay_timesteps,
-        init_from=init_from,
-        **fields,
-    )
+def recipes_of(configuration: Configuration) -> dict[str, Recipe]:
+    """The recipes of a configuration's ``recipes`` section: each entry's fields, its model named by
+    ``architecture`` with its ``policy_kwargs`` over it.
+
+    :param configuration: the read file (:func:`armait.configuration.load_configuration`).
+    :raises ValueError: naming the file, the recipe and the field that is unknown, missing or malformed, or the
+        training case whose T-GRPO profile the file lacks.
+    """
+    profiles = {name: case.tgrpo_profile for name, case in CASES.items()}
+    missing = {name: profile for name, profile in profiles.items() if profile not in configuration.tgrpo}
+    if missing:
+        raise ValueError(f"{configuration.source}: tgrpo lacks the profiles of the training cases {missing}")
+    recipes = {}
+    for name, entry in configuration.recipes.items():
+        where = f"{configuration.source}: recipes.{name}"
+        fields = dict(entry)
+        if fields["case"] not in CASES:
+            raise ValueError(f"{where}.case must be one of {sorted(CASES)}, got {fields['case']!r}")
+        architecture, extra = fields.pop("architecture"), fields.pop("policy_kwargs", {})
+        if not isinstance(extra, dict):
+            raise ValueError(f"{where}.policy_kwargs must be a mapping of MaitPolicy arguments, got {extra!r}")
+        try:
+            policy = case_policy(fields["case"], architecture, extra)
+        except ValueError as error:
+            raise ValueError(f"{where}.architecture: {error}") from None
+        recipes[name] = typed(Recipe, fields, where, name=name, policy_kwargs=policy)
+    return recipes
 
 
-#: Every recipe here is shipped or recorded: a shipped checkpoint's, or one whose run's state is kept in
-#: training_state/<name>_state.json (or whose next run docs/scale.md records), with its command in docs/pretrained.md,
-#: docs/benchmarks.md (docs/log/benchmarks.md) or docs/scale.md. What each run found is in docs/log/recipes.md.
-RECIPES: dict[str, Recipe] = {
-    # Shipped: dc50.pt, and with dc100-l6 and dc200-l6, dc100.pt and dc200.pt (the 6-layer curriculum over N).
-    "dc50-l6": Recipe(
-        "dc50-l6",
-        {"n_devices": 50, "n_uavs": 4},
-        final_learning_rate=1e-5,
-        decay_timesteps=30_000_000,
-        policy_kwargs=dict(DEEP_CPU_POLICY),
-    ),
-    "dc100-l6": annealed("dc100-l6", 100, "runs/dc50-l6/planner.pt", 14_000_000, policy_kwargs=dict(DEEP_CPU_POLICY)),
-    "dc200-l6": annealed("dc200-l6", 200, "runs/dc100-l6/planner.pt", 2_000_000, policy_kwargs=dict(DEEP_CPU_POLICY)),
-    # Recorded, not shipped: the MAIT hybrid mait-cpu-6-h67 on the same curriculum (stage 1 run; stages 2 and 3
-    # are the next runs docs/scale.md records).
-    "dc50-h67": Recipe(
-        "dc50-h67",
-        {"n_devices": 50, "n_uavs": 4},
-        final_learning_rate=1e-5,
-        decay_timesteps=30_000_000,
-        policy_kwargs=data_collection_policy("mait-cpu-6-h67"),
-    ),
-    "dc100-h67": annealed(
-        "dc100-h67",
-        100,
-        "runs/dc50-h67/planner.pt",
-        14_000_000,
-        policy_kwargs=data_collection_policy("mait-cpu-6-h67"),
-    ),
-    "dc200-h67": annealed(
-        "dc200-h67", 200, "runs/dc100-h67/planner.pt", 2_000_000, policy_kwargs=data_collection_policy("mait-cpu-6-h67")
-    ),
-    # The sector planners: the N = 200 planners fine-tuned on the sweep sectors they plan above N = 200 (one UAV per
-    # sector, envs.sectors.SectorSampler), the distance prior of dc200.pt kept in.
-    "dcsec-l6": Recipe(
-        "dcsec-l6",
-        SECTOR_ENV,
-        learning_rate=2e-4,
-        final_learning_rate=1e-5,
-        decay_timesteps=8_000_000,
-        init_from="armait/checkpoints/dc200.pt",
-        policy_kwargs=dict(DEEP_CPU_POLICY, distance_bias=3.0),
-    ),
-    "dcsec-h67": Recipe(
-        "dcsec-h67",
-        SECTOR_ENV,
-        learning_rate=2e-4,
-        final_learning_rate=1e-5,
-        decay_timesteps=8_000_000,
-        init_from="runs/dc200-h67/planner.pt",
-        policy_kwargs=dict(data_collection_policy("mait-cpu-6-h67"), distance_bias=3.0),
-    ),
-    # Recorded, not shipped: the 6-layer planners fine-tuned with the distance prior trained in.
-    "dc50-dar": annealed(
-        "dc50-dar",
-        50,
-        "runs/dc50-l6/planner.pt",
-        12_000_000,
-        learning_rate=1e-4,
-        policy_kwargs=dict(DEEP_CPU_POLICY, distance_bias=1.0),
-    ),
-    "dc100-dar": annealed(
-        "dc100-dar",
-        100,
-        "runs/dc100-l6/planner.pt",
-        5_000_000,
-        learning_rate=1e-4,
-        policy_kwargs=dict(DEEP_CPU_POLICY, distance_bias=1.0),
-    ),
-    # Recorded, not shipped: the 6-layer planners grown to 8 layers.
-    "dc50-l8": annealed(
-        "dc50-l8",
-        50,
-        "runs/dc50-l6/planner.pt",
-        8_000_000,
-        policy_kwargs=data_collection_policy("mait-cpu-8"),
-    ),
-    "dc100-l8": annealed(
-        "dc100-l8",
-        100,
-        "runs/dc100-l6/planner.pt",
-        4_000_000,
-        policy_kwargs=data_collection_policy("mait-cpu-8"),
-    ),
-    # Recorded, not shipped: 10 layers from scratch.
-    "dc50-l10": Recipe(
-        "dc50-l10",
-        {"n_devices": 50, "n_uavs": 4},
-        learning_rate=5e-4,
-        final_learning_rate=1e-5,
-        decay_timesteps=26_000_000,
-        policy_kwargs=data_collection_policy("mait-cpu-10"),
-    ),
-    # Recorded, not shipped: dc50-l6 annealed again with twice the instances per round.
-    "dc50-l6-anneal": annealed(
-        "dc50-l6-anneal",
-        50,
-        "runs/dc50-l6/planner.pt",
-        8_000_000,
-        learning_rate=1e-4,
-        n_groups=8,
-        policy_kwargs=dict(DEEP_CPU_POLICY),
-    ),
-    # Recorded: the replaced 3-layer planners (mait-cpu), stage 1 at N = 50 from scratch.
-    "dc50-base": Recipe("dc50-base", {"n_devices": 50, "n_uavs": 4}),
-    # Stage 2 of the 3-layer planners at N = 50.
-    "dc50": Recipe("dc50", {"n_devices": 50, "n_uavs": 4}, learning_rate=2e-4, init_from="runs/dc50-base/planner.pt"),
-    # Stage 2 at N = 100, from stage 1 (a curriculum over N).
-    "dc100": Recipe(
-        "dc100", {"n_devices": 100, "n_uavs": 4}, learning_rate=2e-4, init_from="runs/dc50-base/planner.pt"
-    ),
-    # Stage 3: each stage-2 planner annealed with twice the instances per round.
-    "dc50-anneal": annealed("dc50-anneal", 50, "runs/dc50/planner.pt", 6_000_000, n_groups=8),
-    "dc100-anneal": annealed("dc100-anneal", 100, "runs/dc100/planner.pt", 9_000_000, n_groups=8),
-    # Recorded, not shipped: a longer stage 4 with more instances per update.
-    "dc50-long": annealed("dc50-long", 50, "runs/dc50-anneal/planner.pt", 36_000_000, learning_rate=1e-4, n_groups=16),
-    # N = 200 from the 3-layer N = 100 planner: the smallest N whose best plans fly two tours.
-    "dc200": annealed("dc200", 200, "runs/dc100/planner.pt", 2_000_000),
-    # N = 500 (three tours), from the N = 200 planner.
-    "dc500": annealed("dc500", 500, "runs/dc200/planner.pt", 4_000_000, n_groups=2, learning_rate=1e-4),
-    # Shipped: mec100.pt, Case 1 move choice (the pricing expert cloned, then T-GRPO).
-    "mec100": Recipe(
-        "mec100",
-        {"n_ues": 100, "n_uavs": 4, "n_slots": 60},
-        group_size=8,
-        n_groups=4,
-        learning_rate=1e-4,
-        policy_kwargs=dict(MEC_POLICY),
-        n_validation=10,
-        case="mec",
-        imitation_episodes=40,
-    ),
-    # Shipped: mec100-continuous.pt, Case 1 in the paper's action space (T-GRPO from scratch).
-    "mec100-continuous": Recipe(
-        "mec100-continuous",
-        {"n_ues": 100, "n_uavs": 4, "n_slots": 60},
-        group_size=16,
-        n_groups=16,
-        learning_rate=1e-3,
-        policy_kwargs=dict(MEC_CONTINUOUS_POLICY),
-        tgrpo_kwargs={"batch_size": 2048, "n_epochs": 2, "gamma": 0.7, "balanced_batches": True},
-        n_validation=10,
-        case="mec-continuous",
-    ),
-}
+#: Every recipe of ``armait/configuration.yml``, shipped or recorded (the file says which, and where its run is).
+RECIPES: dict[str, Recipe] = recipes_of(CONFIGURATION)
+
+#: The Case 1 move-choice policy (recipe ``mec100``): the rule's ``mait-mec-moves``, every feature encoded at every
+#: step (``per_step``), since candidate tokens change at every decision.
+MEC_POLICY: dict[str, Any] = dict(RECIPES["mec100"].policy_kwargs)
+#: The continuous Case 1 policy (recipe ``mec100-continuous``): the rule's ``mait-mec-continuous``, exploring with a
+#: pre-tanh std of e^-1, its decoder layers trained through ``torch.compile``.
+MEC_CONTINUOUS_POLICY: dict[str, Any] = dict(RECIPES["mec100-continuous"].policy_kwargs)
 
 
 def get_recipe(name: str) -> Recipe:

@@ -124,6 +124,7 @@ def summary_sentence(
 
 def _pyplot() -> Any:
     """pyplot on the Agg backend: the report renders files, never windows, and must work without a display."""
+    # here, not above: matplotlib takes seconds, and importing a module must choose no backend
     import matplotlib
 
     matplotlib.use("Agg")
@@ -162,7 +163,7 @@ def energy_bar_chart(names: Sequence[str], energies: Sequence[float], unit: str)
 
 def route_plot(instance: dict[str, np.ndarray], info: dict[str, Any], name: str) -> bytes:
     """A planner's routes on one instance (``envs.plotting.plot_routes``), titled with its energy."""
-    from envs.plotting import plot_routes
+    from envs.plotting import plot_routes  # lazy: keeps matplotlib out of the CLI's start
 
     title = f"{name}: {info['energy_wh']:.2f} Wh, {info['uncollected']} uncollected"
     return _png(plot_routes(instance, info["routes"], title=title), dpi=80)
@@ -171,7 +172,7 @@ def route_plot(instance: dict[str, np.ndarray], info: dict[str, Any], name: str)
 def geo_route_plot(instance: dict[str, np.ndarray], info: dict[str, Any], name: str, place: Any) -> bytes:
     """A planner's routes on a geographic instance, on its map (:func:`armait.geomap.route_map`: true scale, north
     arrow, graticule, no basemap)."""
-    from armait.geomap import route_map
+    from armait.geomap import route_map  # lazy: keeps matplotlib out of the CLI's start
 
     return _png(route_map(instance, info, name, place), dpi=80)
 
@@ -193,7 +194,7 @@ def trajectory_plot(
     :param frame: the :class:`armait.geo.LocalFrame` that places the area on the map (adds the scale bar, north arrow
         and graticule); ``None``: a metric map.
     """
-    from envs.plotting import plot_coverage
+    from envs.plotting import plot_coverage  # lazy: keeps matplotlib out of the CLI's start
 
     figure = plot_coverage(
         instance["ue_xy"], path[-1], radius, area, title=f"{name}: {energy_j:.0f} J episode UE energy (o start, ^ end)"

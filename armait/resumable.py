@@ -44,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium
+import numpy as np
 
 from armait.outputs import atomic_write_bytes, write_json
 
@@ -129,8 +130,6 @@ def first_difference(saved: Any, expected: Any, where: str = "") -> tuple[str, A
 
 def _array_to_json(value: Any) -> Any:
     """A generator state (dicts, tuples, ints, numpy arrays) as JSON values; arrays become ``{"ndarray": ...}``."""
-    import numpy as np
-
     if isinstance(value, np.ndarray):
         return {"ndarray": value.tolist(), "dtype": str(value.dtype)}
     if isinstance(value, Mapping):
@@ -143,8 +142,6 @@ def _array_to_json(value: Any) -> Any:
 
 
 def _json_to_array(value: Any) -> Any:
-    import numpy as np
-
     if isinstance(value, dict):
         if set(value) == {"ndarray", "dtype"}:
             return np.asarray(value["ndarray"], dtype=value["dtype"])
@@ -190,8 +187,6 @@ def _generator_state(generator: Any) -> Any:
 
 
 def _generator_from(state: Any, current: Any) -> Any:
-    import numpy as np
-
     if state is None:
         return None
     state = _json_to_array(state)
@@ -206,8 +201,7 @@ def capture_generators(model: Any) -> tuple[dict[str, Any], bytes]:
 
     :param model: an SB3 model (its ``action_space`` and ``env`` are read where it has them)
     """
-    import numpy as np
-    import torch as th
+    import torch as th  # here, not above: torch takes seconds and the CLI's start imports this module
 
     version, internal, gauss = random.getstate()
     states: dict[str, Any] = {
@@ -243,8 +237,7 @@ def restore_generators(model: Any, states: dict[str, Any], torch_states: bytes |
     :param states: the JSON part
     :param torch_states: the torch part, or ``None``
     """
-    import numpy as np
-    import torch as th
+    import torch as th  # here, not above: torch takes seconds and the CLI's start imports this module
 
     version, internal, gauss = states["python"]
     random.setstate((version, tuple(internal), gauss))
@@ -381,6 +374,7 @@ def read_model_data(path: Path) -> dict[str, Any]:
 
     :raises ValueError: naming the file, when it is not an SB3 model archive
     """
+    # here, not above: SB3 loads torch, which takes seconds, and the CLI's start imports this module
     from stable_baselines3.common.save_util import json_to_data
 
     try:

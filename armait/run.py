@@ -13,7 +13,8 @@
    hold the table, ``DIR/plan.json`` (routing missions) every planner's routes on every instance, and
    ``DIR/run.log`` a plain log of the run.
 
-The steps are ``armait demo``'s (:mod:`armait.pipeline`); this command adds the report, progress and the log.
+The steps are :mod:`armait.pipeline`'s; ``armait demo`` is this command on the default mission
+(:data:`armait.pipeline.DEFAULT_MISSION`), and both take the options :func:`run_options` declares once.
 ``--device`` is where the learned planner plans and, with ``--train``, where T-GRPO trains (``auto``: CUDA when torch
 sees one); the classical baselines run on the CPU.
 ``DIR`` must be empty or absent unless ``--force``, which replaces an earlier run's folder and nothing else: every run
@@ -37,9 +38,62 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import yaml
+from tqdm import tqdm
 
+from armait import pipeline
+from armait.bounds import (
+    MAX_RUN_INSTANCES,
+    MAX_THREADS,
+    MAX_TIMESTEPS,
+    check_integer,
+    check_seconds,
+    check_seed,
+)
+from armait.checkpoints import SEARCH_PRESETS
+from armait.devices import add_device_argument, resolve_device
+from armait.evaluation import mission_instances
+from armait.geo import parse_latlon
+from armait.locks import LOCK_NAME, add_wait_argument, folder_lock
+from armait.missions import check_run_anchor, run_checkpoint, write_run_missions
+from armait.outputs import (
+    check_output_folder,
+    current_umask,
+    files_under,
+    foreign_entries,
+    refuse_foreign,
+    replace_folder,
+    write_json,
+    write_manifest,
+    write_tables,
+)
+from armait.pipeline import DEFAULT_MISSION, TrainedPlanner, comparison_planners, fly, shipped_planner, train
+from armait.plan_cli import (
+    add_paper_defaults_argument,
+    check_qdrant_path,
+    missing_message,
+    mission_notes,
+    parse_sets,
+    plan_with_kb,
+    prompt_user,
+    render_outputs,
+    write_outputs,
+)
+from armait.report import (
+    Block,
+    Image,
+    energy_bar_chart,
+    format_cells,
+    learning_curve_plot,
+    markdown_table,
+    read_monitor_episodes,
+    trace_lines,
+    write_report,
+)
+from armait.scenarios import get_scenario
 from envs.baselines import Baseline
-from envs.contract import unwrapped_armait_env
+from rag.mission import MissionError, validate_mission
+from sb3_tgrpo import TGRPO
 
 #: Default T-GRPO training steps when ``--train`` is given without ``--timesteps``.
 DEFAULT_TIMESTEPS = 30_000
@@ -67,8 +121,6 @@ class RunLog:
         self.pending = []
 
     def __call__(self, message: str) -> None:
-        from tqdm import tqdm
-
         tqdm.write(message)  # keeps an active progress bar intact
         sys.stdout.flush()
         line = f"[{time.perf_counter() - self.start:7.1f} s] {message}\n"
@@ -88,9 +140,6 @@ def check_out(out: str, force: bool) -> Path:
     :return: the folder.
     :raises RunError: naming the folder and what is wrong, and a file that is not an earlier run's.
     """
-    from armait.locks import LOCK_NAME
-    from armait.outputs import check_output_folder, foreign_entries, refuse_foreign
-
     try:
         folder = check_output_folder(out, "--out")
         # the lock file is this run's own (execute takes the folder's lock first)
@@ -124,8 +173,6 @@ class RunFolder:
     @classmethod
     def create(cls, out: Path) -> RunFolder:
         """A new temporary folder for a run into ``out`` (which :func:`check_out` checked)."""
-        from armait.outputs import current_umask
-
         existing = out.absolute().parent
         while not existing.exists():
             existing = existing.parent
@@ -145,8 +192,6 @@ class RunFolder:
 
         :raises RunError: naming a file in ``out`` that no armait run wrote.
         """
-        from armait.outputs import files_under, refuse_foreign, replace_folder, write_manifest
-
         write_manifest(self.work, "run", files_under(self.work))
         if self.out.is_dir():
             try:
@@ -161,23 +206,12 @@ def validate_args(args: argparse.Namespace) -> None:
 
     :raises RunError: naming the bad option
     """
-    from armait.checkpoints import SEARCH_PRESETS
-    from armait.devices import resolve_device
-
     try:  # first: a device this machine lacks fails before anything is planned or written
         args.device = resolve_device(args.device)
     except ValueError as error:
         raise RunError(str(error)) from error
     if args.search not in SEARCH_PRESETS:
         raise RunError(f"--search must be one of {list(SEARCH_PRESETS)}, got {args.search!r}")
-    from armait.bounds import (
-        MAX_RUN_INSTANCES,
-        MAX_THREADS,
-        MAX_TIMESTEPS,
-        check_integer,
-        check_seconds,
-        check_seed,
-    )
 
     try:  # every budget bounded before anything is planned or allocated
         if args.timesteps is not None:
@@ -189,45 +223,16 @@ def validate_args(args: argparse.Namespace) -> None:
             check_integer(args.threads, "--threads", 1, MAX_THREADS)
     except ValueError as error:
         raise RunError(str(error)) from error
-    from armait.plan_cli import parse_sets
 
     try:
         args.overrides = parse_sets(args.set or [])
     except ValueError as error:
         raise RunError(str(error)) from error
-    from armait.geo import parse_latlon
 
     try:  # where the mission lies on the map: mission files and map plots (armait.missions, armait.geomap)
         args.anchor = None if args.anchor_latlon is None else parse_latlon(args.anchor_latlon, "--anchor-latlon")
     except ValueError as error:
         raise RunError(str(error)) from error
-
-
-class PathRecorder(gym.Wrapper):
-    """Keeps the UAV positions of the MEC episode being flown (``info["uav_xy"]`` after reset and every step), for
-    the trajectory plots; the baselines see the wrapped env through ``unwrapped`` as before."""
-
-    def __init__(self, env: gym.Env) -> None:
-        super().__init__(env)
-        self.path: list[np.ndarray] | None = None
-
-    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
-        obs, info = self.env.reset(**kwargs)
-        self.path = [np.array(info["uav_xy"], dtype=np.float64)]
-        return obs, info
-
-    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        if self.path is not None:
-            self.path.append(np.array(info["uav_xy"], dtype=np.float64))
-        return obs, reward, terminated, truncated, info
-
-    def take(self, instance: dict[str, np.ndarray]) -> np.ndarray:
-        """The recorded path of the episode just flown, (T + 1, M, 2). A baseline that flew its own copy of the env
-        (all_local, whose UAVs hover) recorded nothing here, so it gets the start positions."""
-        path = np.stack(self.path) if self.path else np.asarray(instance["uav_xy"], dtype=np.float64)[None]
-        self.path = None
-        return path
 
 
 @dataclass
@@ -248,15 +253,11 @@ class Learned:
 
 def architecture(policy: Any) -> str:
     """The policy's encoder in plain words: "MAIT in its attention-only configuration (6 attention layers, ...)"."""
-    from armait_policies.encoders import describe_layout
-
-    return f"MAIT in its {describe_layout(policy.n_layers, policy.attention_ratio)}"
+    return f"MAIT in its {policy.features_extractor.encoder.describe()}"
 
 
 def learned_planner(spec: Any, hyperparams: Path, args: argparse.Namespace, folder: RunFolder, log: RunLog) -> Learned:
     """The shipped checkpoint's planner that serves ``spec``, or a T-GRPO model trained here (into ``folder``)."""
-    from armait.pipeline import TrainedPlanner, shipped_planner, train
-
     train_here = args.train or args.timesteps is not None
     try:
         learned = None if train_here else shipped_planner(spec, args.search, args.device)
@@ -264,18 +265,14 @@ def learned_planner(spec: Any, hyperparams: Path, args: argparse.Namespace, fold
         raise RunError(str(error)) from error
     if learned is not None:
         meta = learned.metadata
-        # --search is for the route planners; each MEC planner says how it decodes.
-        decoding = f"{args.search} search + local search" if spec.scenario == "data_collection" else learned.decoding
+        decoding, prefix = get_scenario(spec.scenario).shipped_words(learned, args.search)
         log(
             f"[2/4] learned planner: shipped checkpoint {meta.get('checkpoint')} (recipe {meta.get('recipe')}, "
             f"{meta.get('timesteps')} training "
             f"steps, seed {meta.get('seed')}), {decoding}; --train trains from scratch instead"
         )
-        label = f"shipped checkpoint {meta.get('checkpoint')}, {architecture(learned.policy)}, {decoding}"
-        if spec.scenario == "mec":
-            label = f"{learned.description}: {label}"
+        label = f"{prefix}shipped checkpoint {meta.get('checkpoint')}, {architecture(learned.policy)}, {decoding}"
         return Learned(learned, label, metadata=meta)
-    from sb3_tgrpo import TGRPO
 
     timesteps = args.timesteps or DEFAULT_TIMESTEPS
     why = "as asked" if train_here else "no shipped checkpoint serves this mission"
@@ -293,21 +290,16 @@ def learned_planner(spec: Any, hyperparams: Path, args: argparse.Namespace, fold
 
 
 def compare(learned: Baseline, spec: Any, args: argparse.Namespace, log: Callable[[str], None]) -> dict[str, Any]:
-    """Fly every planner on the held-out instances with a progress bar; return the env, instances, final infos
-    per planner and (MEC) the first instance's UAV paths per planner."""
-    from tqdm import tqdm
-
-    from armait.evaluation import mission_instances
-    from armait.pipeline import comparison_planners, fly
-
+    """Fly every planner on the held-out instances with a progress bar; return the scenario, the env, instances,
+    final infos per planner and (where the scenario records them, MEC) each episode's UAV paths per planner."""
+    scenario = get_scenario(spec.scenario)
     try:
-        env = unwrapped_armait_env(gym.make(spec.env_id, **spec.env_kwargs))
+        env = scenario.make_env(spec.env_kwargs)
     except ValueError as error:
         raise RunError(f"the planned env {spec.env_id} {spec.env_kwargs} cannot be built: {error}") from error
-    routing = env.PLAN_KIND == "routes"
     instances = mission_instances(env, args.instances, args.seed)
-    planners = comparison_planners(learned, env, args.time_limit)
-    recorder = None if routing else PathRecorder(env)
+    planners = comparison_planners(learned, scenario, args.time_limit)
+    recorder = scenario.recorder(env)
     paths: dict[str, np.ndarray] = {}
     tracks: dict[str, list[np.ndarray]] = {}  # MEC: every episode's path, for the mission files
     plural = "s" if len(instances) != 1 else ""
@@ -326,8 +318,9 @@ def compare(learned: Baseline, spec: Any, args: argparse.Namespace, log: Callabl
 
         results = fly(planners, env if recorder is None else recorder, instances, args.seed, on_episode)
     return {
+        "scenario": scenario,
         "env": env,
-        "routing": routing,
+        "routing": scenario.routing,
         "instances": instances,
         "results": results,
         "paths": paths,
@@ -339,28 +332,12 @@ def build_blocks(
     args: argparse.Namespace, folder: RunFolder, comparison: dict[str, Any], learned: Learned, wall_s: float
 ) -> tuple[list[Any], str, list[dict[str, Any]], list[list[str]]]:
     """The report's blocks, its summary sentence, the table's rows (unformatted) and its cells (header first)."""
-    import yaml
-
-    from armait.missions import mec_frame
-    from armait.report import (
-        Block,
-        Image,
-        energy_bar_chart,
-        format_cells,
-        learning_curve_plot,
-        read_monitor_episodes,
-        route_plot,
-        summary_sentence,
-        trace_lines,
-        trajectory_plot,
-    )
-
-    routing, env, instances, results = (comparison[key] for key in ("routing", "env", "instances", "results"))
-    columns = env.ROW_COLUMNS
+    scenario, env, instances, results = (comparison[key] for key in ("scenario", "env", "instances", "results"))
+    columns = scenario.columns
     rows = [env.result_row(name, infos) for name, infos in results.items()]
     header = ["planner", *(title for _, title, _ in columns)]
     cells = format_cells(rows, columns)
-    summary = summary_sentence(header, cells, routing, len(instances), learned.label)
+    summary = scenario.summary(header, cells, len(instances), learned.label)
 
     plan = folder.work / "plan"
     spec = yaml.safe_load((plan / "spec.yaml").read_text())
@@ -371,7 +348,6 @@ def build_blocks(
 
     blocks = [Block("p", summary), Block("h2", "Plan")]
     blocks.append(Block("p", f"Mission: {spec.get('mission', args.mission)}"))
-    from armait.plan_cli import mission_notes
 
     for note in mission_notes(trace):  # what was read otherwise than written, or taken by --paper-defaults
         blocks.append(Block("p", f"Note: {note}"))
@@ -414,7 +390,7 @@ def build_blocks(
     blocks.append(Block("h2", f"Comparison on {len(instances)} held-out instances (seeds {seeds})"))
     blocks.append(Block("table", rows=[header, *cells]))
     key, unit = env.ENERGY_COLUMN
-    budget = f" PyVRP searched {args.time_limit:g} s per instance." if routing else ""
+    budget = scenario.budget_note(args.time_limit)
     blocks.append(Block("p", f"Means over the instances, scored by the env.{budget} The run took {wall_s:.0f} s."))
 
     blocks.append(Block("h2", "Plots"))
@@ -422,53 +398,17 @@ def build_blocks(
     bar = energy_bar_chart(names, [float(row[key]) for row in rows], unit)
     blocks.append(Block("images", images=[Image("energy.png", f"mean energy per planner ({unit})", bar)]))
     anchor = getattr(args, "anchor", None)
-    if routing and anchor is not None:  # on the map: true scale, north arrow, no basemap (armait.geomap)
-        from armait.geo import anchored_place
-        from armait.report import geo_route_plot
-
-        place = anchored_place(anchor, instances[0]["depot_xy"], instances[0]["devices_xy"], "devices_xy")
-        maps = [
-            Image(
-                f"routes_{name}.png",
-                f"{name}: routes on held-out instance 0, its depot at {anchor[0]:g}, {anchor[1]:g}",
-                geo_route_plot(instances[0], infos[0], name, place),
-            )
-            for name, infos in results.items()
-        ]
-    elif routing:
-        maps = [
-            Image(
-                f"routes_{name}.png", f"{name}: routes on held-out instance 0", route_plot(instances[0], infos[0], name)
-            )
-            for name, infos in results.items()
-        ]
-    else:
-        maps = [
-            Image(
-                f"trajectories_{name}.png",
-                f"{name}: UAV trajectories over the UE map, instance 0",
-                trajectory_plot(
-                    instances[0],
-                    comparison["paths"][name],
-                    env.coverage_radius,
-                    env.area,
-                    name,
-                    infos[0]["episode_energy_j"],
-                    frame=None if anchor is None else mec_frame(anchor, env),
-                ),
-            )
-            for name, infos in results.items()
-        ]
-    blocks.append(Block("images", images=maps))
+    maps = scenario.plan_images(comparison, anchor)
+    if maps:
+        blocks.append(Block("images", images=maps))
     if anchor is not None:
-        where = "depot" if routing else "area's centre"
         blocks.append(
             Block(
                 "p",
-                f"On the map: the {where} at {anchor[0]:g}, {anchor[1]:g} (WGS84; azimuthal equidistant projection "
-                "centred there). missions/ holds every planner's plan of every instance as mission files for a "
-                'ground station: QGroundControl .plan, QGC WPL 110 .waypoints and GeoJSON (docs/usage.md, "From a '
-                'map to a flight").',
+                f"On the map: the {scenario.anchor_point} at {anchor[0]:g}, {anchor[1]:g} (WGS84; azimuthal "
+                "equidistant projection centred there). missions/ holds every planner's plan of every instance as "
+                "mission files for a ground station: QGroundControl .plan, QGC WPL 110 .waypoints and GeoJSON "
+                '(docs/usage.md, "From a map to a flight").',
             )
         )
     if learned.run_folder is not None:
@@ -489,14 +429,11 @@ def execute(args: argparse.Namespace) -> int:
     """
     validate_args(args)
     # rag's modules switch Haystack's telemetry off before they import it (rag.offline)
-    from rag.mission import MissionError, validate_mission
 
     try:
         mission = validate_mission(args.mission)
     except MissionError as error:
         raise RunError(str(error)) from error
-    from armait.locks import folder_lock
-    from armait.outputs import check_output_folder
 
     try:
         out = check_output_folder(args.out, "--out")
@@ -534,16 +471,6 @@ def plan_step(args: argparse.Namespace, mission: str, folder: Path) -> tuple[Any
     :return: the spec, the path of the hyperparameter file and the reader's notes.
     :raises MissingParameters: when parameters are missing or unclear and nobody can be asked.
     """
-    from armait import pipeline
-    from armait.plan_cli import (
-        check_qdrant_path,
-        mission_notes,
-        plan_with_kb,
-        prompt_user,
-        render_outputs,
-        write_outputs,
-    )
-
     ask = prompt_user if _on_terminal() else None
     if ask is None and not args.overrides and not args.paper_defaults:
         return pipeline.plan(mission, folder, args.qdrant_path)  # the mission alone: armait demo's plan step
@@ -557,12 +484,7 @@ def plan_step(args: argparse.Namespace, mission: str, folder: Path) -> tuple[Any
 
 def write_run(args: argparse.Namespace, mission: str, folder: RunFolder) -> None:
     """Plan, get the learned planner, compare and write the report, all into ``folder.work``."""
-    from armait.evaluation import plan_record
-    from armait.outputs import write_json, write_tables
-    from armait.plan_cli import missing_message
-    from armait.report import markdown_table, write_report
-    from rag.agent import MissingParameters, PlanningError
-    from rag.mission import MissionError
+    from rag.agent import MissingParameters, PlanningError  # Haystack: loaded by a run, not by armait --help
 
     out, work = folder.out, folder.work
     log = RunLog()
@@ -585,8 +507,6 @@ def write_run(args: argparse.Namespace, mission: str, folder: RunFolder) -> None
         log(f"      note: {note}")
     anchor = getattr(args, "anchor", None)  # validate_args parsed --anchor-latlon
     if anchor is not None:  # an area the projection cannot hold is refused before anything is trained
-        from armait.missions import check_run_anchor
-
         try:
             check_run_anchor(gym.make(spec.env_id, **spec.env_kwargs))
         except ValueError as error:
@@ -597,12 +517,11 @@ def write_run(args: argparse.Namespace, mission: str, folder: RunFolder) -> None
     blocks, summary, rows, table = build_blocks(args, folder, comparison, learned, wall_s)
     log("[4/4] report")
     log(markdown_table(table))
-    write_tables(work, rows, comparison["env"].ROW_COLUMNS, label="planner")
-    if comparison["routing"]:  # the routes themselves, for a user to fly (docs/usage.md gives the schema)
-        write_json(work / "plan.json", plan_record(comparison["instances"], comparison["results"]))
+    write_tables(work, rows, comparison["scenario"].columns, label="planner")
+    record = comparison["scenario"].plan_record(comparison)
+    if record is not None:  # the routes themselves, for a user to fly (docs/usage.md gives the schema)
+        write_json(work / "plan.json", record)
     if anchor is not None:  # the plans as files a ground station flies (docs/usage.md, "From a map to a flight")
-        from armait.missions import run_checkpoint, write_run_missions
-
         missions = write_run_missions(work / "missions", comparison, anchor, "mait+tgrpo", run_checkpoint(learned))
         log(f"      {len(missions)} mission files in {out / 'missions'}")
     written = write_report(work, "armait run report", blocks)
@@ -612,23 +531,63 @@ def write_run(args: argparse.Namespace, mission: str, folder: RunFolder) -> None
 
 
 def run_command(args: argparse.Namespace) -> int:
-    """Handler of ``armait run``."""
+    """Handler of ``armait run`` and ``armait demo``."""
     try:
         return execute(args)
     except RunError as error:
-        print(f"armait run: error: {error}", file=sys.stderr)
+        print(f"armait {args.command}: error: {error}", file=sys.stderr)
         return 2
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``armait run``."""
-    from armait.devices import add_device_argument
-    from armait.locks import add_wait_argument
-    from armait.pipeline import DEFAULT_MISSION
-    from armait.plan_cli import add_paper_defaults_argument
+def run_options() -> argparse.ArgumentParser:
+    """The options of ``armait run`` and ``armait demo``, declared once: the parent parser of both."""
+    options = argparse.ArgumentParser(add_help=False)
+    options.add_argument("--out", default="demo_out", help="output folder (default: demo_out)")
+    options.add_argument(
+        "--force", action="store_true", help="replace an --out folder holding an earlier armait run (never other files)"
+    )
+    options.add_argument(
+        "--train", action="store_true", help="train from scratch even when a shipped checkpoint serves"
+    )
+    options.add_argument(
+        "--timesteps",
+        type=int,
+        default=None,
+        help=f"train for this many steps (implies --train, which defaults to {DEFAULT_TIMESTEPS})",
+    )
+    options.add_argument("--seed", type=int, default=0, help="training seed; held-out instances use seed + 10000 on")
+    options.add_argument(
+        "--search", default="augment", help="the shipped planner's search: greedy, sample, augment, ..."
+    )
+    options.add_argument("--instances", type=int, default=5, help="held-out instances for the comparison")
+    options.add_argument("--time-limit", type=float, default=2.0, help="PyVRP search seconds per instance")
+    options.add_argument("--threads", type=int, default=-1, help="torch threads while training (-1: torch default)")
+    options.add_argument("--qdrant-path", default=None, help="knowledge-base folder (default: the user cache dir)")
+    options.add_argument(
+        "--set",
+        action="append",
+        metavar="NAME=VALUE",
+        help="an env parameter (or scenario/objective) the mission does not state, as in armait plan; repeatable",
+    )
+    options.add_argument(
+        "--anchor-latlon",
+        default=None,
+        metavar="LAT,LON",
+        help="place the mission on the map: the depot (data collection) or the area's centre (MEC) at this "
+        "latitude and longitude; adds mission files under OUT/missions/ and maps to the report",
+    )
+    add_paper_defaults_argument(options)
+    add_device_argument(options)
+    add_wait_argument(options)
+    return options
 
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``armait run`` and ``armait demo``, which is ``armait run`` on the default mission."""
+    options = run_options()
     run = subparsers.add_parser(
         "run",
+        parents=[options],
         help="the main job: plan a mission, get a learned planner, compare with classical baselines, write a report",
         description="Plan a mission with the agentic planner, use the shipped checkpoint that serves it (or train "
         "with --train/--timesteps), compare it with the classical baselines on held-out instances, and write "
@@ -636,37 +595,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "plans, and trains, on --device.",
     )
     run.add_argument("mission", nargs="?", default=DEFAULT_MISSION, help="the mission in plain language")
-    run.add_argument("--out", default="demo_out", help="output folder (default: demo_out)")
-    run.add_argument(
-        "--force", action="store_true", help="replace an --out folder holding an earlier armait run (never other files)"
-    )
-    run.add_argument("--train", action="store_true", help="train from scratch even when a shipped checkpoint serves")
-    run.add_argument(
-        "--timesteps",
-        type=int,
-        default=None,
-        help=f"train for this many steps (implies --train, which defaults to {DEFAULT_TIMESTEPS})",
-    )
-    run.add_argument("--seed", type=int, default=0, help="training seed; held-out instances use seed + 10000 on")
-    run.add_argument("--search", default="augment", help="the shipped planner's search: greedy, sample, augment, ...")
-    run.add_argument("--instances", type=int, default=5, help="held-out instances for the comparison")
-    run.add_argument("--time-limit", type=float, default=2.0, help="PyVRP search seconds per instance")
-    run.add_argument("--threads", type=int, default=-1, help="torch threads while training (-1: torch default)")
-    run.add_argument("--qdrant-path", default=None, help="knowledge-base folder (default: the user cache dir)")
-    run.add_argument(
-        "--set",
-        action="append",
-        metavar="NAME=VALUE",
-        help="an env parameter (or scenario/objective) the mission does not state, as in armait plan; repeatable",
-    )
-    run.add_argument(
-        "--anchor-latlon",
-        default=None,
-        metavar="LAT,LON",
-        help="place the mission on the map: the depot (data collection) or the area's centre (MEC) at this "
-        "latitude and longitude; adds mission files under OUT/missions/ and maps to the report",
-    )
-    add_paper_defaults_argument(run)
-    add_device_argument(run)
-    add_wait_argument(run)
     run.set_defaults(handler=run_command)
+    demo = subparsers.add_parser(
+        "demo",
+        parents=[options],
+        help="armait run on the default mission",
+        description=f"armait run on the default mission: {DEFAULT_MISSION!r}.",
+    )
+    demo.set_defaults(handler=run_command, mission=DEFAULT_MISSION)

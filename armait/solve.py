@@ -36,6 +36,20 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
+from tqdm import tqdm
+
+from armait.checkpoint_io import checkpoint_path
+from armait.checkpoints import SHIPPED_SECTORS, checkpoint_for, load_planner
+from armait.evaluation import plan_figures, plan_routes
+from armait.geo import geographic_item, instance_kind
+from armait.missions import SolveMissions
+from armait.outputs import ROUTE_COLUMNS, check_output_target, save_route_plot, write_json, write_tables
+from envs.contract import evaluate
+from envs.data_collection import UavDataCollectionEnv
+from envs.params import real_array
+from envs.solvers import LocalSearchPolish, WarmStartPyVrp, make_solvers, model_bounds, warm_pyvrp
+
 PLANNERS = ("learned", "pyvrp", "savings", "nearest", "greedy4", "sweep", "sweep-tours", "pyvrp-warm", "learned+pyvrp")
 #: The planners ``armait solve`` runs when ``--planners`` is not given: the learned one and the classical solvers.
 DEFAULT_PLANNERS = PLANNERS[:7]
@@ -90,8 +104,6 @@ def read_instances(path: Path) -> list[dict[str, Any]]:
 
     :raises InputError: on a missing, unreadable or too large file, bad JSON, or a bad instance
     """
-    from envs.params import real_array
-
     try:
         with path.open("rb") as file:
             text = file.read(MAX_INSTANCES_BYTES + 1)
@@ -109,7 +121,6 @@ def read_instances(path: Path) -> list[dict[str, Any]]:
         raise InputError(f"--instances {str(path)!r} must hold a non-empty JSON list of instance objects")
     if len(data) > MAX_INSTANCES:
         raise InputError(f"--instances {str(path)!r} lists {len(data)} instances, more than {MAX_INSTANCES}")
-    from armait.geo import geographic_item, instance_kind
 
     instances = []
     for k, item in enumerate(data):
@@ -151,12 +162,9 @@ def read_instances(path: Path) -> list[dict[str, Any]]:
 
 def make_env(instance: dict[str, Any], where: str):
     """The env that prices ``instance`` (its optional constants applied)."""
-    from envs.data_collection import UavDataCollectionEnv
-
     arrays, options = instance["arrays"], instance["options"]
     kwargs: dict[str, Any] = {"n_devices": len(arrays["data_mb"]), "n_uavs": int(options.get("n_uavs", 4))}
     kwargs.update({key: float(options[key]) for key in ("storage_mb", "battery_mah", "area_m") if key in options})
-    from envs.solvers import model_bounds
 
     try:
         env = UavDataCollectionEnv(**kwargs)
@@ -181,14 +189,10 @@ def base_name(name: str) -> str:
 
 
 def make_planners(names: list[str], args: argparse.Namespace, max_n: int) -> dict[str, Any]:
-    from envs.solvers import LocalSearchPolish, WarmStartPyVrp, make_solvers, warm_pyvrp
-
     solvers: dict[str, Any] = make_solvers(args.time_limit)
     planners = {}
     for name in names:
         if base_name(name) in ("learned", "learned+pyvrp"):
-            from armait.checkpoints import checkpoint_for, load_planner
-
             path = Path(args.checkpoint) if args.checkpoint is not None else checkpoint_for(max_n)
             planners[name] = load_planner(
                 path,
@@ -216,8 +220,6 @@ OWN_SECTORS = "own"
 def sector_choice(option: str | None) -> str | None:
     """``load_planner``'s ``sectors`` for a ``--sector-checkpoint`` value: the shipped default when it is absent,
     none for :data:`OWN_SECTORS`, else the file it names."""
-    from armait.checkpoints import SHIPPED_SECTORS
-
     if option is None:
         return SHIPPED_SECTORS
     return None if option == OWN_SECTORS else option
@@ -231,8 +233,6 @@ def check_learned_options(args: argparse.Namespace, learned: bool) -> None:
     :param learned: whether ``--planners`` names a learned planner
     :raises InputError: naming the option and its value
     """
-    from armait.planner import checkpoint_path
-
     given = {
         "--checkpoint": args.checkpoint,
         "--sector-checkpoint": args.sector_checkpoint,
@@ -272,9 +272,6 @@ def checkpoint_records(planners: dict[str, Any]) -> dict[str, dict[str, str]]:
 
 
 def solve_instances(args: argparse.Namespace) -> int:
-    from armait.evaluation import plan_figures, plan_routes
-    from armait.outputs import check_output_target
-
     names = [name.strip() for name in args.planners.split(",") if name.strip()]
     for name in names:
         if base_name(name) in RENAMED:
@@ -311,7 +308,6 @@ def solve_instances(args: argparse.Namespace) -> int:
     if blocker is not None and not blocker.is_dir():
         raise InputError(f"--json {str(out)!r} lies under the file {str(blocker)!r}, not a folder")
     planners = make_planners(names, args, max(len(inst["arrays"]["data_mb"]) for inst in instances))
-    from armait.missions import SolveMissions
 
     try:  # --missions and --anchor-latlon: checked, and the folder too, before anything is planned
         missions = SolveMissions.for_routes(args, instances, planners)
@@ -324,7 +320,6 @@ def solve_instances(args: argparse.Namespace) -> int:
                     learned.decomposition(env.validate_instance(instance["arrays"]), env)
                 except ValueError as error:
                     raise InputError(f"instances[{k}]: {error}") from error
-    from tqdm import tqdm
 
     results = []
     # On a terminal, a bar over every (instance, planner) plan: an instance of thousands of devices takes seconds.
@@ -360,8 +355,6 @@ def write_missions(write: Any, folder: str) -> None:
 
 def write_results(out: Path, payload: dict[str, Any]) -> int:
     """Write the ``--json`` file (atomically); a failure is an input error that names the file."""
-    from armait.outputs import write_json
-
     try:
         write_json(out, payload)
     except OSError as error:
@@ -372,13 +365,6 @@ def write_results(out: Path, payload: dict[str, Any]) -> int:
 
 def run_random_instance(args: argparse.Namespace) -> int:
     """``armait solve`` without ``--instances``: one random instance, every classical solver, plots and a table."""
-    import gymnasium as gym
-
-    import envs  # noqa: F401
-    from armait.outputs import ROUTE_COLUMNS, save_route_plot, write_tables
-    from envs.contract import evaluate
-    from envs.solvers import make_solvers
-
     try:
         env = gym.make("armait/UavDataCollection-v0", n_devices=args.n_devices, n_uavs=args.n_uavs)
     except ValueError as error:
@@ -396,148 +382,43 @@ def run_random_instance(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_solve(args: argparse.Namespace) -> int:
-    """Handler of ``armait solve``."""
-    from armait.devices import resolve_device
-    from armait.planner import SEARCHES
-    from armait.prior import check_distance_bias
+def solve_routes(args: argparse.Namespace) -> int:
+    """The body of ``armait solve`` for data collection: ``--instances`` into ``--json``, or one random instance into
+    ``--out``.
 
-    try:
-        try:  # first: a device this machine lacks fails before anything is read or written
-            args.device = resolve_device(args.device)
+    :raises InputError: naming the option that is wrong, before anything is planned
+    """
+    if args.seeds is not None:
+        raise InputError("--seeds is for --scenario mec; data-collection instances come from --instances or --seed")
+    if args.instances is None:
+        # The random mode runs every classical solver into --out; silently ignoring these would lose a result.
+        options = (("--planners", args.planners), ("--json", args.json), ("--missions", args.missions))
+        for option, value in (*options, ("--anchor-latlon", args.anchor_latlon)):
+            if value is not None:
+                raise InputError(f"{option} needs --instances; without it, solve plans one random instance into --out")
+
+        for option in ("--checkpoint", "--sector-checkpoint", "--distance-bias"):
+            value = getattr(args, option[2:].replace("-", "_"))
+            if value is not None:  # the random mode flies the classical solvers alone
+                raise InputError(
+                    f"{option} {value!r} serves the learned planners; without --instances, solve runs the "
+                    "classical solvers alone, so it would be ignored"
+                )
+
+        try:
+            check_output_target(args.out, "--out")
         except ValueError as error:
             raise InputError(str(error)) from error
-        if args.search not in SEARCHES:
-            raise InputError(f"--search must be one of {list(SEARCHES)}, got {args.search!r}")
-        from armait.bounds import check_seconds, check_seed
+        # Bounded before anything is allocated: the solvers build dense (N + 1)^2 matrices (at 100,000 devices
+        # they would need about 150 GB).
+        if not 1 <= args.n_devices <= MAX_DEVICES:
+            raise InputError(f"--n-devices must be in [1, {MAX_DEVICES}], got {args.n_devices}")
+        if not 1 <= args.n_uavs <= MAX_UAVS:
+            raise InputError(f"--n-uavs must be in [1, {MAX_UAVS}], got {args.n_uavs}")
 
-        try:  # inf or 1e308 let PyVRP search for ever; a negative seed failed deep in numpy
-            check_seconds(args.time_limit, "--time-limit")
-            check_seed(args.seed, "--seed")
-        except ValueError as error:
-            raise InputError(str(error)) from error
-        if args.distance_bias is not None:
-            try:
-                check_distance_bias(args.distance_bias, "--distance-bias")
-            except ValueError as error:
-                raise InputError(str(error)) from error
-        if args.scenario == "mec":
-            if args.sector_checkpoint is not None:
-                raise InputError("--sector-checkpoint is for data collection; --scenario mec plans no sectors")
-            if args.distance_bias is not None:  # the Case 1 planners have no pointer head: it would be ignored
-                raise InputError(f"--distance-bias {args.distance_bias!r} is for data collection's learned planner")
-            if args.instances is not None:
-                raise InputError("--scenario mec draws its instances from --seeds; --instances is for data collection")
-            from armait.solve_mec import solve_mec
-
-            return solve_mec(args)
-        if args.seeds is not None:
-            raise InputError("--seeds is for --scenario mec; data-collection instances come from --instances or --seed")
-        if args.instances is None:
-            # The random mode runs every classical solver into --out; silently ignoring these would lose a result.
-            options = (("--planners", args.planners), ("--json", args.json), ("--missions", args.missions))
-            for option, value in (*options, ("--anchor-latlon", args.anchor_latlon)):
-                if value is not None:
-                    raise InputError(
-                        f"{option} needs --instances; without it, solve plans one random instance into --out"
-                    )
-
-            for option in ("--checkpoint", "--sector-checkpoint", "--distance-bias"):
-                value = getattr(args, option[2:].replace("-", "_"))
-                if value is not None:  # the random mode flies the classical solvers alone
-                    raise InputError(
-                        f"{option} {value!r} serves the learned planners; without --instances, solve runs the "
-                        "classical solvers alone, so it would be ignored"
-                    )
-            from armait.outputs import check_output_target
-
-            try:
-                check_output_target(args.out, "--out")
-            except ValueError as error:
-                raise InputError(str(error)) from error
-            # Bounded before anything is allocated: the solvers build dense (N + 1)^2 matrices (at 100,000 devices
-            # they would need about 150 GB).
-            if not 1 <= args.n_devices <= MAX_DEVICES:
-                raise InputError(f"--n-devices must be in [1, {MAX_DEVICES}], got {args.n_devices}")
-            if not 1 <= args.n_uavs <= MAX_UAVS:
-                raise InputError(f"--n-uavs must be in [1, {MAX_UAVS}], got {args.n_uavs}")
-
-            return run_random_instance(args)
-        if args.planners is None:
-            args.planners = ",".join(DEFAULT_PLANNERS)
-        if args.json is None:
-            raise InputError("--instances needs --json OUT.json")
-        return solve_instances(args)
-    except InputError as error:
-        print(f"armait solve: error: {error}", file=sys.stderr)
-        return 2
-
-
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``armait solve``."""
-    from armait.devices import add_device_argument
-    from armait.solve_mec import DEFAULT_MEC_PLANNERS
-
-    solve = subparsers.add_parser("solve", help="plan missions with the learned and classical planners")
-    solve.add_argument(
-        "--scenario",
-        choices=("data_collection", "mec"),
-        default="data_collection",
-        help="data_collection (Case 2, routes) or mec (Case 1, trajectories; see armait.solve_mec)",
-    )
-    solve.add_argument("--instances", default=None, help="JSON list of instances (see the module docstring)")
-    solve.add_argument(
-        "--planners",
-        default=None,
-        help=f"comma-separated subset of {','.join(PLANNERS)} (a {POLISH_SUFFIX} suffix adds local-search "
-        f"polishing); with --scenario mec, of {DEFAULT_MEC_PLANNERS} (the default lists)",
-    )
-    solve.add_argument("--seeds", default=None, help="--scenario mec: comma-separated instance seeds")
-    solve.add_argument("--n-ues", type=int, default=100, help="--scenario mec: UEs N")
-    solve.add_argument("--n-slots", type=int, default=60, help="--scenario mec: slots T")
-    solve.add_argument("--search", default="augment", help="learned planner's search: greedy, sample, augment, ...")
-    solve.add_argument(
-        "--checkpoint",
-        default=None,
-        help="learned (or, with --scenario mec, continuous) planner checkpoint (.pt); default: the shipped one",
-    )
-    solve.add_argument(
-        "--sector-checkpoint",
-        default=None,
-        help="a checkpoint trained on sweep sectors (recipe dcsec-l6) whose policy builds the sectors' tours of "
-        "instances above the learned planner's trained N, or 'own' for the learned planner's own policy; default: the "
-        "shipped dcsec.pt with a shipped checkpoint, the checkpoint's own policy with another",
-    )
-    solve.add_argument(
-        "--distance-bias",
-        type=float,
-        default=None,
-        help="alpha of the learned planner's distance prior (logits - alpha log d); default: the checkpoint's own",
-    )
-    solve.add_argument("--json", default=None, help="output JSON file (with --instances or --scenario mec)")
-    solve.add_argument(
-        "--missions",
-        default=None,
-        metavar="DIR",
-        help="also write each plan as mission files (QGroundControl .plan, QGC WPL 110 .waypoints, GeoJSON) into "
-        "DIR/<planner>/ (docs/usage.md, 'From a map to a flight'); the instances must lie on the map",
-    )
-    solve.add_argument(
-        "--anchor-latlon",
-        default=None,
-        metavar="LAT,LON",
-        help="with --missions: where metric instances lie, their depot's latitude and longitude (with --scenario "
-        "mec, the area's centre)",
-    )
-    solve.add_argument("--n-devices", type=int, default=500, help="random instance size (without --instances)")
-    solve.add_argument("--n-uavs", type=int, default=4)
-    solve.add_argument("--seed", type=int, default=0)
-    solve.add_argument(
-        "--time-limit",
-        type=float,
-        default=10.0,
-        help="PyVRP search time in seconds; the whole wall time of pyvrp-warm and learned+pyvrp",
-    )
-    solve.add_argument("--out", default="solve_out", help="folder for routes_*.png, energy.md and energy.csv")
-    add_device_argument(solve)
-    solve.set_defaults(handler=run_solve)
+        return run_random_instance(args)
+    if args.planners is None:
+        args.planners = ",".join(DEFAULT_PLANNERS)
+    if args.json is None:
+        raise InputError("--instances needs --json OUT.json")
+    return solve_instances(args)

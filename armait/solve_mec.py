@@ -28,7 +28,17 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from armait.solve import InputError, write_results
+from tqdm import tqdm
+
+from armait.checkpoint_io import checkpoint_path
+from armait.checkpoints import load_mec_continuous_planner, load_mec_planner
+from armait.evaluation import PathRecorder
+from armait.missions import SolveMissions
+from armait.outputs import check_output_target
+from armait.solve import InputError, write_missions, write_results
+from envs.mec import UavMecEnv
+from envs.mec_baselines import MEC_BASELINES
+from envs.mec_search import PRICED_BASELINES
 from envs.params import MAX_SLOTS, MAX_UAVS, MAX_UES
 
 MEC_PLANNERS = (
@@ -83,10 +93,6 @@ def make_mec_planners(names: list[str], args: argparse.Namespace, config: dict[s
 
     :raises InputError: naming a planner that cannot fly this env, or a checkpoint that cannot be read
     """
-    from armait.checkpoints import load_mec_continuous_planner, load_mec_planner
-    from envs.mec_baselines import MEC_BASELINES
-    from envs.mec_search import PRICED_BASELINES
-
     planners: dict[str, Any] = {}
     for name in names:
         try:
@@ -119,9 +125,6 @@ def check_checkpoint_option(args: argparse.Namespace, names: list[str], out: Pat
     :param out: the ``--json`` file
     :raises InputError: naming the option and its value
     """
-    from armait.outputs import check_output_target
-    from armait.planner import checkpoint_path
-
     if args.checkpoint is not None:
         if not any(name in CHECKPOINT_PLANNERS for name in names):
             raise InputError(
@@ -143,8 +146,12 @@ def solve_mec(args: argparse.Namespace) -> int:
 
     :raises InputError: on a bad argument, before any planner flies
     """
-    from envs.mec import UavMecEnv
-
+    if args.sector_checkpoint is not None:
+        raise InputError("--sector-checkpoint is for data collection; --scenario mec plans no sectors")
+    if args.distance_bias is not None:  # the Case 1 planners have no pointer head: it would be ignored
+        raise InputError(f"--distance-bias {args.distance_bias!r} is for data collection's learned planner")
+    if args.instances is not None:
+        raise InputError("--scenario mec draws its instances from --seeds; --instances is for data collection")
     names = [name.strip() for name in (args.planners or DEFAULT_MEC_PLANNERS).split(",") if name.strip()]
     bad = [name for name in names if name not in MEC_PLANNERS]
     if bad or not names or len(set(names)) != len(names):
@@ -164,18 +171,14 @@ def solve_mec(args: argparse.Namespace) -> int:
     kwargs = env_kwargs(args)
     env = UavMecEnv(**kwargs)
     planners = make_mec_planners(names, args, env.config)
-    from armait.missions import SolveMissions
 
     try:  # --missions and --anchor-latlon: checked, and the folder too, before any planner flies
         missions = SolveMissions.for_tracks(args, planners)
     except ValueError as error:
         raise InputError(str(error)) from error
     # Each UAV's positions slot by slot, for the tracks: planners fly through the wrapper, which records every step.
-    from armait.run import PathRecorder
-
     flown = env if missions is None else PathRecorder(env)
     instances = {}
-    from tqdm import tqdm
 
     rows = []
     progress = tqdm(total=len(seeds) * len(planners), desc="armait solve", unit="plan", disable=None, leave=False)
@@ -209,7 +212,5 @@ def solve_mec(args: argparse.Namespace) -> int:
     }
     status = write_results(out, payload)
     if missions is not None:
-        from armait.solve import write_missions
-
         write_missions(lambda: missions.write_tracks(env, instances, seeds), args.missions)
     return status

@@ -18,13 +18,13 @@ instances are drawn with seeds from 2^31 on, which the training rounds (seeds be
 
 from __future__ import annotations
 
-import abc
 import argparse
+import io
 import json
 import math
 import re
+import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -32,12 +32,11 @@ import numpy as np
 import torch as th
 
 from armait import evaluation
+from armait.bounds import MAX_THREADS, MAX_TIMESTEPS, check_integer, check_seconds, check_seed
+from armait.checkpoint_io import read_checkpoint
 from armait.devices import add_device_argument, resolve_device
-from armait.locks import add_wait_argument
-from armait.mec_continuous import MecContinuousPlanner
-from armait.mec_planner import MecLearnedPlanner
-from armait.outputs import atomic_write_bytes, write_json
-from armait.planner import LearnedPlanner, read_checkpoint
+from armait.locks import add_wait_argument, folder_lock
+from armait.outputs import atomic_write_bytes, check_output_folder, write_json
 from armait.recipes import Recipe, get_recipe
 from armait.resumable import (
     RECORD_FILE,
@@ -51,237 +50,12 @@ from armait.resumable import (
     read_record,
     read_state,
 )
-from envs.contract import EPISODE_ENERGY_KEY
-from envs.data_collection import UavDataCollectionEnv
-from envs.mec import UavMecEnv
-from envs.mec_moves import MecMoveChoice, best_saving_choice
+from armait.scenarios import TRAINING_CASES
+from armait_policies.attention import ResidualBlock
+from sb3_tgrpo import TGRPO
 
-
-class TrainingCase(abc.ABC):
-    """What a run needs to know of its case study: the validation env, the training VecEnv, the reference the curve
-    compares with, how a trained policy becomes a planner and how that planner is scored."""
-
-    #: Final ``info`` counts whose means the curve records beside the energy (what a valid plan keeps at zero).
-    validity_keys: tuple[str, ...] = ()
-
-    @abc.abstractmethod
-    def validation_env(self, recipe: Recipe) -> Any:
-        """The env that scores validation plans."""
-
-    @abc.abstractmethod
-    def make_venv(self, recipe: Recipe) -> Any:
-        """The training VecEnv (``group_size x n_groups`` envs)."""
-
-    @abc.abstractmethod
-    def reference(self, recipe: Recipe, instances: list[dict[str, np.ndarray]], pyvrp_s: float) -> tuple[str, list]:
-        """(name, energy in J of each instance) of the curve's reference."""
-
-    @abc.abstractmethod
-    def planner(self, policy: Any, recipe: Recipe, metadata: dict[str, Any]) -> Any:
-        """The planner (greedy decoding) of the policy being trained, as the curve scores and the run ships it."""
-
-    def score(self, planner: Any, recipe: Recipe, instances: list[dict[str, np.ndarray]]) -> dict[str, Any]:
-        """``energy_j`` of every instance and the mean of the case's validity counts."""
-        env = self.validation_env(recipe)
-        infos = [planner.evaluate(env, inst, seed=0) for inst in instances]
-        scores: dict[str, Any] = {"energy_j": [float(info[EPISODE_ENERGY_KEY]) for info in infos]}
-        scores.update({key: float(np.mean([info[key] for info in infos])) for key in self.validity_keys})
-        return scores
-
-    def warm_start(self, model: Any, recipe: Recipe, seed: int) -> None:  # noqa: B027 - optional hook
-        """Prepare a fresh model before its first chunk (nothing by default)."""
-
-
-class DataCollectionCase(TrainingCase):
-    """Case 2: sequential construction in the batched env, compared with PyVRP."""
-
-    validity_keys = ("uncollected", "invalid_actions")
-
-    def validation_env(self, recipe: Recipe) -> UavDataCollectionEnv:
-        return UavDataCollectionEnv(**recipe.env_kwargs)
-
-    def make_venv(self, recipe: Recipe) -> Any:
-        from envs.batched import DataCollectionVecEnv
-
-        return DataCollectionVecEnv(
-            recipe.group_size * recipe.n_groups, symmetries=recipe.member_symmetries(), **recipe.env_kwargs
-        )
-
-    def reference(self, recipe: Recipe, instances: list[dict[str, np.ndarray]], pyvrp_s: float) -> tuple[str, list]:
-        return f"pyvrp {pyvrp_s:g} s", reference_energies(recipe, instances, pyvrp_s)
-
-    def planner(self, policy: Any, recipe: Recipe, metadata: dict[str, Any]) -> LearnedPlanner:
-        return LearnedPlanner(policy, recipe.env_kwargs, metadata=metadata)
-
-
-class MecCase(TrainingCase):
-    """Case 1: one candidate move per UAV and slot (:class:`envs.mec_moves.MecMoveChoice`), compared with
-    ``greedy_move``; fresh runs start by cloning the one-step pricing expert."""
-
-    validity_keys = ("episode_boundary_violations",)
-
-    def validation_env(self, recipe: Recipe) -> UavMecEnv:
-        return UavMecEnv(**recipe.env_kwargs)
-
-    def moves(self, recipe: Recipe) -> MecMoveChoice:
-        return MecMoveChoice(UavMecEnv(**recipe.env_kwargs), **recipe.move_kwargs)
-
-    def make_venv(self, recipe: Recipe) -> Any:
-        from stable_baselines3.common.vec_env import DummyVecEnv
-
-        return DummyVecEnv([lambda: self.moves(recipe)] * (recipe.group_size * recipe.n_groups))
-
-    def reference(self, recipe: Recipe, instances: list[dict[str, np.ndarray]], pyvrp_s: float) -> tuple[str, list]:
-        from envs.mec_baselines import GreedyMove
-
-        env = self.validation_env(recipe)
-        return "greedy_move", [
-            float(GreedyMove().evaluate(env, inst, seed=0)[EPISODE_ENERGY_KEY]) for inst in instances
-        ]
-
-    def planner(self, policy: Any, recipe: Recipe, metadata: dict[str, Any]) -> MecLearnedPlanner:
-        return MecLearnedPlanner(policy, recipe.env_kwargs, recipe.move_kwargs, metadata=metadata)
-
-    def warm_start(self, model: Any, recipe: Recipe, seed: int) -> None:
-        """Behaviour cloning of :func:`envs.mec_moves.best_saving_choice` on ``imitation_episodes`` episodes drawn
-        from ``seed`` (cross-entropy, Adam at 1e-3, minibatches of 512 decisions)."""
-        if recipe.imitation_episodes <= 0:
-            return
-        observations, actions = expert_episodes(
-            self.moves(recipe), recipe.imitation_episodes, seed, lambda env, obs: best_saving_choice(obs)
-        )
-        behaviour_clone(
-            model.policy,
-            observations,
-            th.as_tensor(actions),
-            recipe.imitation_steps,
-            seed,
-            lambda distribution, target: -distribution.log_prob(target),
-        )
-
-
-class MecContinuousCase(TrainingCase):
-    """Case 1 in the paper's action space: a heading and a distance per UAV and slot, as geofenced displacements
-    (:mod:`envs.mec_actions`), stepped in the batched :class:`envs.mec_batched.MecVecEnv` and compared with
-    ``greedy_move``. With ``imitation_episodes`` a fresh run first clones ``greedy_move``'s moves."""
-
-    validity_keys = ("episode_boundary_violations", "episode_boundary_stops")
-
-    def validation_env(self, recipe: Recipe) -> UavMecEnv:
-        return UavMecEnv(**recipe.env_kwargs)
-
-    def make_venv(self, recipe: Recipe) -> Any:
-        from envs.mec_batched import MecVecEnv
-
-        shared = recipe.group_size if recipe.shared_state else None
-        return MecVecEnv(recipe.group_size * recipe.n_groups, shared_state_group=shared, **recipe.env_kwargs)
-
-    reference = MecCase.reference
-
-    def planner(self, policy: Any, recipe: Recipe, metadata: dict[str, Any]) -> MecContinuousPlanner:
-        # The policy's own mean moves: the curve measures what training learned, without the search.
-        return MecContinuousPlanner(policy, recipe.env_kwargs, metadata=metadata, search="mean")
-
-    def warm_start(self, model: Any, recipe: Recipe, seed: int) -> None:
-        """Behaviour cloning of ``greedy_move`` on ``imitation_episodes`` episodes drawn from ``seed``: the mean
-        action (``tanh`` of the Gaussian's mean) regressed on the expert's displacement, squared error, Adam at
-        1e-3, minibatches of 512 slots; the exploration noise is left as initialised."""
-        if recipe.imitation_episodes <= 0:
-            return
-        from envs.mec_actions import DisplacementActions, displacement_toward
-        from envs.mec_baselines import GreedyMove
-
-        env = DisplacementActions(UavMecEnv(**recipe.env_kwargs))
-        expert = GreedyMove()
-
-        def act(env: Any, obs: dict[str, np.ndarray]) -> np.ndarray:
-            base = env.unwrapped
-            return displacement_toward(base.uav_xy, expert.targets(base), base.d_max)
-
-        observations, actions = expert_episodes(
-            env, recipe.imitation_episodes, seed, act, lambda env: expert.reset(env.unwrapped)
-        )
-        behaviour_clone(
-            model.policy,
-            observations,
-            th.as_tensor(np.stack(actions)).flatten(1),
-            recipe.imitation_steps,
-            seed,
-            lambda distribution, target: ((distribution.mode() - target) ** 2).sum(dim=1),
-        )
-
-
-def expert_episodes(
-    env: Any,
-    episodes: int,
-    seed: int,
-    act: Callable[[Any, dict[str, np.ndarray]], Any],
-    on_reset: Callable[[Any], None] | None = None,
-) -> tuple[list[dict[str, np.ndarray]], list[Any]]:
-    """An expert's (observation, action) pairs over ``episodes`` episodes of ``env``, episode ``k`` from seed
-    ``seed * 100_003 + k``.
-
-    :param act: ``act(env, obs)``: the expert's action
-    :param on_reset: ``on_reset(env)`` after each reset (an expert that plans per episode)
-    """
-    observations: list[dict[str, np.ndarray]] = []
-    actions: list[Any] = []
-    for episode in range(episodes):
-        obs, _ = env.reset(seed=seed * 100_003 + episode)
-        if on_reset is not None:
-            on_reset(env)
-        done = False
-        while not done:
-            action = act(env, obs)
-            observations.append(obs)
-            actions.append(action)
-            obs, _, terminated, truncated, _ = env.step(action)
-            done = terminated or truncated
-    return observations, actions
-
-
-def behaviour_clone(
-    policy: Any,
-    observations: list[dict[str, np.ndarray]],
-    targets: th.Tensor,
-    steps: int,
-    seed: int,
-    loss: Callable[[Any, th.Tensor], th.Tensor],
-) -> None:
-    """Fit ``policy`` to an expert's actions: Adam at 1e-3 on ``steps`` minibatches of 512 decisions, drawn by a CPU
-    generator seeded with ``seed`` (the same minibatches on every device).
-
-    :param targets: the expert's action per observation
-    :param loss: ``loss(distribution, targets)``: the loss per decision, averaged over the minibatch
-    """
-    batch = observation_batch(observations, policy.device)
-    targets = targets.to(policy.device)
-    optimizer = th.optim.Adam(policy.parameters(), lr=1e-3)
-    generator = th.Generator().manual_seed(seed)
-    policy.set_training_mode(True)
-    for _ in range(steps):
-        rows = th.randint(0, len(targets), (512,), generator=generator).to(policy.device)
-        value = loss(policy.get_distribution({key: value[rows] for key, value in batch.items()}), targets[rows])
-        optimizer.zero_grad()
-        value.mean().backward()
-        optimizer.step()
-    policy.set_training_mode(False)
-
-
-def observation_batch(observations: list[dict[str, np.ndarray]], device: th.device) -> dict[str, th.Tensor]:
-    """Observations stacked key by key into one batch of tensors on ``device`` (the policy's).
-
-    :param observations: one observation dict per decision
-    :param device: where the policy is
-    """
-    return {key: th.as_tensor(np.stack([o[key] for o in observations]), device=device) for key in observations[0]}
-
-
-CASES: dict[str, TrainingCase] = {
-    "data_collection": DataCollectionCase(),
-    "mec": MecCase(),
-    "mec-continuous": MecContinuousCase(),
-}
+#: The training case of each ``Recipe.case``, from the scenario registry (:class:`armait.scenarios.TrainingCase`).
+CASES = TRAINING_CASES
 
 
 def validation_instances(recipe: Recipe) -> list[dict[str, np.ndarray]]:
@@ -289,16 +63,9 @@ def validation_instances(recipe: Recipe) -> list[dict[str, np.ndarray]]:
     return evaluation.validation_instances(env, recipe.n_validation)
 
 
-def reference_energies(recipe: Recipe, instances: list[dict[str, np.ndarray]], time_limit_s: float) -> list[float]:
-    from envs.solvers import PyVrpSolver
-
-    env = UavDataCollectionEnv(**recipe.env_kwargs)
-    return [float(PyVrpSolver(time_limit_s).evaluate(env, inst, seed=0)["energy_j"]) for inst in instances]
-
-
 def plot_curve(state: dict[str, Any], path: Path) -> None:
     """The run's learning curve (greedy energy gap to the PyVRP reference against training wall time) as a PNG."""
-    import matplotlib
+    import matplotlib  # the backend is chosen before pyplot loads, and armait --help loads neither
 
     matplotlib.use("Agg")
     from matplotlib import pyplot as plt
@@ -311,7 +78,6 @@ def plot_curve(state: dict[str, Any], path: Path) -> None:
     axis.set_title(f"{state['recipe']['name']}, seed {state['seed']}, {len(state['reference_energy_j'])} held-out")
     axis.grid(alpha=0.3)
     figure.tight_layout()
-    import io
 
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=110)
@@ -334,8 +100,6 @@ def initial_weights(policy: Any, path: Path) -> None:
 
     :raises ValueError: naming a weight the two models do not share
     """
-    from armait_policies.attention import ResidualBlock
-
     state = dict(read_checkpoint(path)["state_dict"])
     targets = policy.state_dict()
     for key in [key for key in state if key.endswith("embedding.temporal.weight")]:
@@ -429,8 +193,6 @@ def make_model(recipe: Recipe, seed: int, out: Path, device: str = "cpu", timest
     :param timesteps: the env steps the run's state records
     :raises ValueError: naming a model file or ``planner.pt`` of another recipe, architecture or env
     """
-    from sb3_tgrpo import TGRPO
-
     case = CASES[recipe.case]
     venv = case.make_venv(recipe)
     venv.seed(seed)
@@ -640,12 +402,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Handler of ``armait train-planner``."""
-    import sys
-
-    from armait.bounds import MAX_THREADS, MAX_TIMESTEPS, check_integer, check_seconds, check_seed
-    from armait.locks import folder_lock
-    from armait.outputs import check_output_folder
-
     try:
         device = resolve_device(args.device)  # first: a device this machine lacks fails before anything is written
         # the recipe's settings, their products and the model's memory estimate (Recipe.check_budget)

@@ -127,3 +127,14 @@ def attention_layer(d_model: int, n_heads: int, mlp_ratio: int = 4) -> ResidualB
 def masked_fill_padding(x: Tensor, mask: Tensor) -> Tensor:
     """Zero the rows of ``x`` (B, L, ...) at padded tokens."""
     return x.masked_fill(~mask.view(*mask.shape, *([1] * (x.dim() - 2))), 0.0)
+
+
+def masked_mean(tokens: Tensor, mask: Tensor) -> Tensor:
+    """Mean over the real tokens of each row.
+
+    :param tokens: (B, L, d)
+    :param mask: (B, L) bool, True for real tokens
+    :return: (B, d); zeros for a row without real tokens
+    """
+    weights = mask.to(tokens.dtype).unsqueeze(-1)
+    return (tokens * weights).sum(1) / weights.sum(1).clamp_min(1.0)

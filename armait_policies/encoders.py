@@ -4,11 +4,19 @@
 runs its layers on the sorted sequence with padded tokens last, and returns the outputs in the original token
 order with zeros on padded tokens. Attention, MLP and graph layers are permutation-equivariant, so sorting once
 for the whole stack is the same as sorting around every Mamba layer.
+
+The encoders are a registry keyed by name (:func:`register_encoder`): each builder declares the dataclass of the
+``encoder_kwargs`` it takes (:class:`MaitOptions`, :class:`GraphOptions`, ...), so an option that does not apply to
+the chosen encoder is refused by name rather than ignored. ``MaitPolicy``'s ``encoder`` and rag's design spec accept
+every registered name (docs/extending.md walks through adding one).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields, is_dataclass
+from typing import Any
 
 import torch
 from torch import Tensor, nn
@@ -19,24 +27,6 @@ from armait_policies.graph_encoders import PointerLSTMEncoder, gnn_layer, knn_gr
 from armait_policies.graph_transformer import atom_layer
 from armait_policies.mamba2 import mamba_layer
 from armait_policies.ordering import ORDERS, scan_order
-
-ENCODERS = ("mait", "transformer", "linformer", "performer", "gnn", "pointer", "atom")
-
-# Keyword arguments accepted by build_encoder for every encoder (each is used by the encoders named in the comment).
-ENCODER_KWARGS: dict[str, int | bool | None] = {
-    "mlp_ratio": 4,  # all but "pointer": MLP hidden width / d_model
-    "seed": 0,  # Hilbert tie-break projection, "random" order, Performer feature draw
-    "d_state": 32,  # "mait": SSM state size per head
-    "d_conv": 4,  # "mait": causal conv kernel width
-    "expand": 2,  # "mait": d_inner / d_model
-    "mamba_headdim": 64,  # "mait": channels per SSM head (expand * d_model must be divisible by it)
-    "chunk_size": 32,  # "mait": SSD chunk length
-    "use_cuda_kernel": None,  # "mait": mamba_ssm's Triton scan for CUDA tensors (None: when it imports)
-    "linformer_k": 64,  # "linformer": projected length k
-    "max_tokens": 2048,  # "linformer": longest sequence the projection covers
-    "performer_features": None,  # "performer": random features m per head (None: int(d_head * ln d_head))
-    "knn": 8,  # "gnn", "atom": neighbours per token
-}
 
 
 def layer_layout(n_layers: int, attention_ratio: float) -> list[str]:
@@ -69,7 +59,10 @@ def describe_layout(n_layers: int, attention_ratio: float) -> str:
     >>> describe_layout(6, 0.33)
     'hybrid configuration (2 attention and 4 Mamba layers)'
     """
-    layout = layer_layout(n_layers, attention_ratio)
+    return _describe(layer_layout(n_layers, attention_ratio))
+
+
+def _describe(layout: list[str]) -> str:
     n_attention = layout.count("attention")
     if n_attention == len(layout):
         return f"attention-only configuration ({n_attention} attention layers, no Mamba layer)"
@@ -106,6 +99,12 @@ class TokenEncoder(nn.Module):
         tie = torch.randn(d_model, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
         self.register_buffer("tie_projection", tie.float(), persistent=False)
         self._random_calls = 0  # "random" order: call k draws from a generator seeded by (seed, k)
+
+    def describe(self) -> str:
+        """The layer mix in plain words (:func:`describe_layout`'s); for a stack of other layers, their kind."""
+        if set(self.layout) <= {"attention", "mamba"}:
+            return _describe(self.layout)
+        return f"{self.layout[0]} configuration ({len(self.layout)} {self.layout[0]} layers)"
 
     def _random_generator(self) -> torch.Generator:
         self._random_calls += 1
@@ -147,30 +146,276 @@ def _check_int(name: str, value: object, minimum: int = 1) -> None:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
 
 
-def _encoder_options(encoder_kwargs: dict) -> dict:
-    unknown = sorted(set(encoder_kwargs) - set(ENCODER_KWARGS))
-    if unknown:
-        raise ValueError(f"unknown encoder_kwargs {unknown}; accepted: {sorted(ENCODER_KWARGS)}")
-    options = {**ENCODER_KWARGS, **encoder_kwargs}
-    ints = (
-        "mlp_ratio",
-        "d_state",
-        "d_conv",
-        "expand",
-        "mamba_headdim",
-        "chunk_size",
-        "linformer_k",
-        "max_tokens",
-        "knn",
-    )
-    for name in ints:
-        _check_int(name, options[name])
-    _check_int("seed", options["seed"], minimum=0)
-    if options["performer_features"] is not None:
-        _check_int("performer_features", options["performer_features"])
-    if options["use_cuda_kernel"] is not None and not isinstance(options["use_cuda_kernel"], bool):
-        raise ValueError(f"use_cuda_kernel must be None or a bool, got {options['use_cuda_kernel']!r}")
-    return options
+#: Field metadata keys: an integer option's least value; an option that is None or a bool.
+_LEAST, _FLAG = "least", "flag"
+
+
+def count_option(default: int | None, least: int = 1) -> Any:
+    """A dataclass field for an integer option, checked by :class:`EncoderOptions`.
+
+    :param default: its default (``None`` is then also allowed)
+    :param least: its least value
+    """
+    return field(default=default, metadata={_LEAST: least})
+
+
+def flag_option() -> Any:
+    """An option that is ``None`` (the default, decided at build time) or a bool."""
+    return field(default=None, metadata={_FLAG: True})
+
+
+@dataclass(frozen=True)
+class EncoderOptions:
+    """The ``encoder_kwargs`` every encoder takes; each encoder's builder declares its own subclass. Fields made by
+    :func:`count_option` and :func:`flag_option` are checked here; a subclass checks its other fields in its own
+    ``__post_init__``.
+
+    :param seed: seeds the Hilbert tie-break projection and the ``"random"`` order draws (and the Performer's
+        random features)
+    """
+
+    seed: int = count_option(0, least=0)
+
+    def __post_init__(self) -> None:
+        for option in fields(self):
+            value = getattr(self, option.name)
+            if _LEAST in option.metadata:
+                if value is None and option.default is None:
+                    continue
+                _check_int(option.name, value, option.metadata[_LEAST])
+            elif _FLAG in option.metadata and value is not None and not isinstance(value, bool):
+                raise ValueError(f"{option.name} must be None or a bool, got {value!r}")
+
+
+@dataclass(frozen=True)
+class LayerOptions(EncoderOptions):
+    """Options of the encoders built of token layers with an MLP.
+
+    :param mlp_ratio: MLP hidden width / d_model
+    """
+
+    mlp_ratio: int = count_option(4)
+
+
+@dataclass(frozen=True)
+class MaitOptions(LayerOptions):
+    """Options of ``"mait"``'s Mamba-2 layers.
+
+    :param d_state: SSM state size per head
+    :param d_conv: causal conv kernel width
+    :param expand: d_inner / d_model
+    :param mamba_headdim: channels per SSM head (expand * d_model must be divisible by it)
+    :param chunk_size: SSD chunk length
+    :param use_cuda_kernel: mamba_ssm's Triton scan for CUDA tensors (None: when it imports)
+    """
+
+    d_state: int = count_option(32)
+    d_conv: int = count_option(4)
+    expand: int = count_option(2)
+    mamba_headdim: int = count_option(64)
+    chunk_size: int = count_option(32)
+    use_cuda_kernel: bool | None = flag_option()
+
+
+@dataclass(frozen=True)
+class LinformerOptions(LayerOptions):
+    """Options of ``"linformer"``.
+
+    :param linformer_k: projected length k
+    :param max_tokens: longest sequence the projection covers
+    """
+
+    linformer_k: int = count_option(64)
+    max_tokens: int = count_option(2048)
+
+
+@dataclass(frozen=True)
+class PerformerOptions(LayerOptions):
+    """Options of ``"performer"``.
+
+    :param performer_features: random features m per head (None: int(d_head * ln d_head))
+    """
+
+    performer_features: int | None = count_option(None)
+
+
+@dataclass(frozen=True)
+class GraphOptions(LayerOptions):
+    """Options of the encoders over a k-nearest-neighbour graph (``"gnn"``, ``"atom"``).
+
+    :param knn: neighbours per token
+    """
+
+    knn: int = count_option(8)
+
+
+@dataclass(frozen=True)
+class EncoderShape:
+    """The size and scan of a token encoder, shared by every encoder (the arguments of :func:`build_encoder`).
+
+    :param d_model: token width
+    :param n_heads: attention heads
+    :param n_layers: number of layers
+    :param attention_ratio: ``"mait"``'s fraction of attention layers
+    :param order: scan order of the tokens
+    :param bidirectional: ``"mait"``: Mamba layers also scan the reversed sequence; ``"pointer"``: bidirectional LSTM
+    """
+
+    d_model: int
+    n_heads: int
+    n_layers: int
+    attention_ratio: float
+    order: str
+    bidirectional: bool
+
+
+Builder = Callable[[EncoderShape, Any], TokenEncoder]
+
+
+@dataclass(frozen=True)
+class EncoderEntry:
+    """A registered encoder: its options class and its builder.
+
+    :param options: the dataclass of the ``encoder_kwargs`` it takes
+    :param build: makes the encoder from the shape and the options
+    """
+
+    options: type[EncoderOptions]
+    build: Builder
+
+
+_REGISTRY: dict[str, EncoderEntry] = {}
+
+
+def register_encoder(name: str, options: type[EncoderOptions]) -> Callable[[Builder], Builder]:
+    """Register a builder under ``name`` (a decorator): ``build_encoder(name, ...)``, ``MaitPolicy``'s ``encoder``
+    and rag's design spec then accept it.
+
+    :param name: the encoder's name
+    :param options: the dataclass (a subclass of :class:`EncoderOptions`) of the ``encoder_kwargs`` it takes
+    :raises ValueError: for a name already registered or options that are not an :class:`EncoderOptions` subclass
+    """
+    if name in _REGISTRY:
+        raise ValueError(f"encoder {name!r} is already registered")
+    if not (isinstance(options, type) and issubclass(options, EncoderOptions) and is_dataclass(options)):
+        raise ValueError(f"options of encoder {name!r} must be an EncoderOptions dataclass, got {options!r}")
+
+    def register(build: Builder) -> Builder:
+        _REGISTRY[name] = EncoderEntry(options, build)
+        return build
+
+    return register
+
+
+def encoder_names() -> tuple[str, ...]:
+    """The registered encoders, in registration order (the built-ins first)."""
+    return tuple(_REGISTRY)
+
+
+def _entry(encoder: str) -> EncoderEntry:
+    if encoder not in _REGISTRY:
+        raise ValueError(f"encoder must be one of {encoder_names()}, got {encoder!r}")
+    return _REGISTRY[encoder]
+
+
+def encoder_options(encoder: str, encoder_kwargs: Mapping[str, Any]) -> EncoderOptions:
+    """The validated options of ``encoder``.
+
+    :param encoder: a registered encoder
+    :param encoder_kwargs: its options by name
+    :raises ValueError: naming the encoder and every option it does not take, or the option whose value is wrong
+    """
+    entry = _entry(encoder)
+    accepted = {option.name for option in fields(entry.options)}
+    wrong = sorted(set(encoder_kwargs) - accepted)
+    if wrong:
+        raise ValueError(
+            f"encoder_kwargs {wrong} do not apply to encoder {encoder!r} (its {entry.options.__name__} takes "
+            f"{sorted(accepted)})"
+        )
+    return entry.options(**encoder_kwargs)
+
+
+def applicable_options(encoder: str, encoder_kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """The options of ``encoder_kwargs`` that ``encoder`` takes, for settings shared by encoders of several kinds
+    (the smoke budget's small Mamba layers, given to every method of a comparison).
+
+    :param encoder: a registered encoder
+    :param encoder_kwargs: options by name
+    """
+    accepted = {option.name for option in fields(_entry(encoder).options)}
+    return {name: value for name, value in encoder_kwargs.items() if name in accepted}
+
+
+@register_encoder("mait", MaitOptions)
+def _mait(shape: EncoderShape, options: MaitOptions) -> TokenEncoder:
+    layout = layer_layout(shape.n_layers, shape.attention_ratio)
+
+    def make(kind: str) -> nn.Module:
+        if kind == "attention":
+            return attention_layer(shape.d_model, shape.n_heads, options.mlp_ratio)
+        return mamba_layer(
+            shape.d_model,
+            bidirectional=shape.bidirectional,
+            mlp_ratio=options.mlp_ratio,
+            d_state=options.d_state,
+            d_conv=options.d_conv,
+            expand=options.expand,
+            headdim=options.mamba_headdim,
+            chunk_size=options.chunk_size,
+            use_cuda_kernel=options.use_cuda_kernel,
+        )
+
+    return TokenEncoder([make(kind) for kind in layout], layout, shape.d_model, shape.order, options.seed)
+
+
+@register_encoder("transformer", LayerOptions)
+def _transformer(shape: EncoderShape, options: LayerOptions) -> TokenEncoder:
+    layers = [attention_layer(shape.d_model, shape.n_heads, options.mlp_ratio) for _ in range(shape.n_layers)]
+    return TokenEncoder(layers, ["attention"] * shape.n_layers, shape.d_model, shape.order, options.seed)
+
+
+@register_encoder("linformer", LinformerOptions)
+def _linformer(shape: EncoderShape, options: LinformerOptions) -> TokenEncoder:
+    layers = [
+        linformer_layer(shape.d_model, shape.n_heads, options.linformer_k, options.max_tokens, options.mlp_ratio)
+        for _ in range(shape.n_layers)
+    ]
+    return TokenEncoder(layers, ["linformer"] * shape.n_layers, shape.d_model, shape.order, options.seed)
+
+
+@register_encoder("performer", PerformerOptions)
+def _performer(shape: EncoderShape, options: PerformerOptions) -> TokenEncoder:
+    generator = torch.Generator().manual_seed(options.seed)  # one seeded draw of random features per layer
+    layers = [
+        performer_layer(shape.d_model, shape.n_heads, options.performer_features, generator, options.mlp_ratio)
+        for _ in range(shape.n_layers)
+    ]
+    return TokenEncoder(layers, ["performer"] * shape.n_layers, shape.d_model, shape.order, options.seed)
+
+
+@register_encoder("gnn", GraphOptions)
+def _gnn(shape: EncoderShape, options: GraphOptions) -> TokenEncoder:
+    layers = [gnn_layer(shape.d_model, options.mlp_ratio) for _ in range(shape.n_layers)]
+    return TokenEncoder(layers, ["gnn"] * shape.n_layers, shape.d_model, shape.order, options.seed, knn=options.knn)
+
+
+@register_encoder("pointer", EncoderOptions)
+def _pointer(shape: EncoderShape, options: EncoderOptions) -> TokenEncoder:
+    if shape.bidirectional and shape.d_model % 2:
+        raise ValueError(f"a bidirectional pointer encoder needs an even d_model, got {shape.d_model}")
+    layers: list[nn.Module] = [PointerLSTMEncoder(shape.d_model, shape.n_layers, shape.bidirectional)]
+    return TokenEncoder(layers, ["lstm"] * shape.n_layers, shape.d_model, shape.order, options.seed)
+
+
+@register_encoder("atom", GraphOptions)
+def _atom(shape: EncoderShape, options: GraphOptions) -> TokenEncoder:
+    layers = [atom_layer(shape.d_model, shape.n_heads, options.mlp_ratio) for _ in range(shape.n_layers)]
+    return TokenEncoder(layers, ["atom"] * shape.n_layers, shape.d_model, shape.order, options.seed, knn=options.knn)
+
+
+#: The built-in encoders (:func:`encoder_names` also lists those registered later).
+ENCODERS = encoder_names()
 
 
 def build_encoder(
@@ -182,75 +427,33 @@ def build_encoder(
     attention_ratio: float = 0.5,
     order: str = "hilbert",
     bidirectional: bool = False,
-    **encoder_kwargs: int | bool | None,
+    **encoder_kwargs: Any,
 ) -> TokenEncoder:
-    """Build a token encoder.
+    """Build a registered token encoder.
 
-    :param encoder: one of ``ENCODERS``
+    :param encoder: one of :func:`encoder_names`
     :param d_model: token width (divisible by ``n_heads``)
     :param n_heads: attention heads (the Mamba layers have ``expand * d_model / mamba_headdim`` SSM heads)
     :param n_layers: number of layers (for ``"pointer"``: stacked LSTM layers)
     :param attention_ratio: ``"mait"`` only: fraction of attention layers (``layer_layout``); 0 is pure Mamba,
-        1 is a pure Transformer
+        1 is a pure Transformer; validated for every encoder
     :param order: scan order of the tokens, one of ``"hilbert"``, ``"none"``, ``"random"``
     :param bidirectional: ``"mait"``: each Mamba layer also scans the reversed sequence (outputs summed);
-        ``"pointer"``: bidirectional LSTM; ignored by the other encoders
-    :param encoder_kwargs: options from ``ENCODER_KWARGS`` (any encoder accepts them all; each uses its own)
+        ``"pointer"``: bidirectional LSTM; the other encoders have no scan direction
+    :param encoder_kwargs: the encoder's options, the fields of its options class (:class:`MaitOptions`,
+        :class:`LinformerOptions`, ...); one it does not take is refused
     :return: the encoder
+    :raises ValueError: naming the argument or option that is wrong, or the options the encoder does not take
     """
-    if encoder not in ENCODERS:
-        raise ValueError(f"encoder must be one of {ENCODERS}, got {encoder!r}")
+    entry = _entry(encoder)
     _check_int("d_model", d_model)
     _check_int("n_heads", n_heads)
     if d_model % n_heads:
         raise ValueError(f"d_model ({d_model}) must be divisible by n_heads ({n_heads})")
-    layout = layer_layout(n_layers, attention_ratio if encoder == "mait" else 1.0)
-    if encoder != "mait":
-        layer_layout(n_layers, attention_ratio)  # ignored by the other encoders, but still validated
+    layer_layout(n_layers, attention_ratio)
     if order not in ORDERS:
         raise ValueError(f"order must be one of {ORDERS}, got {order!r}")
     if not isinstance(bidirectional, bool):
         raise ValueError(f"bidirectional must be a bool, got {bidirectional!r}")
-    opts = _encoder_options(encoder_kwargs)
-    mlp_ratio = opts["mlp_ratio"]
-
-    if encoder == "pointer":
-        if bidirectional and d_model % 2:
-            raise ValueError(f"a bidirectional pointer encoder needs an even d_model, got {d_model}")
-        layers: list[nn.Module] = [PointerLSTMEncoder(d_model, n_layers, bidirectional)]
-        return TokenEncoder(layers, ["lstm"] * n_layers, d_model, order, opts["seed"])
-    if encoder == "gnn":
-        layers = [gnn_layer(d_model, mlp_ratio) for _ in range(n_layers)]
-        return TokenEncoder(layers, ["gnn"] * n_layers, d_model, order, opts["seed"], knn=opts["knn"])
-    if encoder == "atom":
-        layers = [atom_layer(d_model, n_heads, mlp_ratio) for _ in range(n_layers)]
-        return TokenEncoder(layers, ["atom"] * n_layers, d_model, order, opts["seed"], knn=opts["knn"])
-    if encoder == "linformer":
-        layers = [
-            linformer_layer(d_model, n_heads, opts["linformer_k"], opts["max_tokens"], mlp_ratio)
-            for _ in range(n_layers)
-        ]
-        return TokenEncoder(layers, ["linformer"] * n_layers, d_model, order, opts["seed"])
-    if encoder == "performer":
-        generator = torch.Generator().manual_seed(opts["seed"])  # one seeded draw of random features per layer
-        layers = [
-            performer_layer(d_model, n_heads, opts["performer_features"], generator, mlp_ratio) for _ in range(n_layers)
-        ]
-        return TokenEncoder(layers, ["performer"] * n_layers, d_model, order, opts["seed"])
-
-    def make(kind: str) -> nn.Module:
-        if kind == "attention":
-            return attention_layer(d_model, n_heads, mlp_ratio)
-        return mamba_layer(
-            d_model,
-            bidirectional=bidirectional,
-            mlp_ratio=mlp_ratio,
-            d_state=opts["d_state"],
-            d_conv=opts["d_conv"],
-            expand=opts["expand"],
-            headdim=opts["mamba_headdim"],
-            chunk_size=opts["chunk_size"],
-            use_cuda_kernel=opts["use_cuda_kernel"],
-        )
-
-    return TokenEncoder([make(kind) for kind in layout], layout, d_model, order, opts["seed"])
+    options = encoder_options(encoder, encoder_kwargs)
+    return entry.build(EncoderShape(d_model, n_heads, n_layers, attention_ratio, order, bidirectional), options)

@@ -38,14 +38,15 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 from torch.nn import functional as F
 
-from armait_policies.attention import MLP, RMS_EPS
+from armait_policies.attention import MLP, RMS_EPS, masked_mean
 from armait_policies.embedding import MaitEmbedding
 from armait_policies.encoders import build_encoder
 from armait_policies.grouped import InstanceGroups, InstanceMemo, head_matmul, transposed_product
-from armait_policies.heads import masked_mean
 
 ENCODINGS = ("per_step", "uncached", "cached")
 NODE_STATES = ("features", "mask", "pairs")
+#: The node states whose stop tokens are encoded once per instance (they need ``encoding="cached"``).
+PER_INSTANCE_NODE_STATES = ("mask", "pairs")
 #: What ``MaitExtractor.forward`` returns (see its ``features`` parameter).
 FEATURES = ("pooled", "agents")
 #: Floor of the dynamic node features before their log enters the pair features (``node_state="pairs"``).
@@ -301,7 +302,7 @@ class MaitExtractor(BaseFeaturesExtractor):
             raise ValueError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
         if node_state not in NODE_STATES:
             raise ValueError(f"node_state must be one of {NODE_STATES}, got {node_state!r}")
-        if node_state in ("mask", "pairs") and encoding != "cached":
+        if node_state in PER_INSTANCE_NODE_STATES and encoding != "cached":
             raise ValueError(f"node_state={node_state!r} needs encoding='cached', got encoding={encoding!r}")
         if d_model % n_heads != 0:
             raise ValueError(f"d_model={d_model} must be divisible by n_heads={n_heads}")
@@ -486,7 +487,7 @@ class MaitExtractor(BaseFeaturesExtractor):
                 th.cat([stop_positions, obs.agent_positions], dim=1),
             )
             stops, agents = encoded[:, :n_stops], encoded[:, n_stops:]
-        elif self.node_state in ("mask", "pairs"):
+        elif self.node_state in PER_INSTANCE_NODE_STATES:
             assert isinstance(observations, dict)
             return self._decode_per_instance(observations, obs, stop_mask, stop_positions, distances, agents)
         else:

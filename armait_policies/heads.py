@@ -11,17 +11,16 @@ tokens; the policy builds it (see :class:`armait_policies.policies.MaitPolicy`).
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, TypeVar
+from typing import TypeVar
 
 import torch as th
 from stable_baselines3.common.distributions import Distribution
 from torch import nn
 from torch.nn import functional as F
 
+from armait_policies.attention import masked_mean
+from armait_policies.extractor import PairFeatures
 from armait_policies.grouped import InstanceGroups, keys_product, transposed_product
-
-if TYPE_CHECKING:  # the extractor imports this module
-    from armait_policies.extractor import PairFeatures
 
 #: Logit given to masked stops: finite, so entropies stay free of ``0 * inf``; its probability underflows to 0.
 MASKED_LOGIT = -1e8
@@ -33,17 +32,6 @@ MIN_DISTANCE = 1e-6
 SelfConflictMaskedPointerDistribution = TypeVar(
     "SelfConflictMaskedPointerDistribution", bound="ConflictMaskedPointerDistribution"
 )
-
-
-def masked_mean(tokens: th.Tensor, mask: th.Tensor) -> th.Tensor:
-    """Mean over the real tokens of each row.
-
-    :param tokens: (B, L, d)
-    :param mask: (B, L) bool, True for real tokens
-    :return: (B, d); zeros for a row without real tokens
-    """
-    weights = mask.to(tokens.dtype).unsqueeze(-1)
-    return (tokens * weights).sum(1) / weights.sum(1).clamp_min(1.0)
 
 
 class PointerHead(nn.Module):

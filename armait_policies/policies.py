@@ -18,6 +18,8 @@ The action head is chosen from the action space:
 
 from __future__ import annotations
 
+import inspect
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -40,6 +42,47 @@ from armait_policies.heads import ConflictMaskedPointerDistribution, OffsetHead
 CONTINUOUS_HEADS = ("linear", "offset")
 
 
+#: The key of the flat form that holds further ``MaitExtractor`` arguments (architectures.yml's ``locate_agents`` and
+#: ``node_state``, say).
+EXTRA_EXTRACTOR_KEY = "extractor_kwargs"
+
+
+def extractor_parameters() -> dict[str, inspect.Parameter]:
+    """``MaitExtractor``'s keyword arguments (all but the observation space): the keys ``features_extractor_kwargs``
+    and the flat form may hold, with their defaults and annotations (``--set policy.NAME`` reads them)."""
+    parameters = inspect.signature(MaitExtractor.__init__).parameters
+    return {name: parameter for name, parameter in parameters.items() if name not in ("self", "observation_space")}
+
+
+def nest_extractor_arguments(
+    features_extractor_kwargs: Mapping[str, Any] | None, flat: Mapping[str, Any]
+) -> dict[str, Any]:
+    """``MaitExtractor``'s arguments from the two forms ``MaitPolicy`` takes: SB3's ``features_extractor_kwargs``,
+    and the flat form, in which they sit beside the policy's own arguments with more of them under
+    ``extractor_kwargs``. The flat form is what architectures.yml, the recipes, the rl-zoo configs and every
+    checkpoint and model file saved before ``features_extractor_kwargs`` write; this is the one place it is read.
+
+    :param features_extractor_kwargs: the nested form, or None
+    :param flat: the flat form (the policy's keyword arguments that are not its own)
+    :return: the extractor's arguments; where both forms give one, the flat one (an override of one argument of a
+        policy rebuilt from ``_get_constructor_parameters()``)
+    :raises ValueError: naming every key that is not a ``MaitExtractor`` argument, and a key the flat form gives
+        twice
+    """
+    flat = dict(flat)
+    extra = dict(flat.pop(EXTRA_EXTRACTOR_KEY, None) or {})
+    known = extractor_parameters()
+    forms = (("features_extractor_kwargs", features_extractor_kwargs or {}), ("MaitPolicy", flat))
+    for where, arguments in (*forms, (EXTRA_EXTRACTOR_KEY, extra)):
+        unknown = sorted(set(arguments) - set(known))
+        if unknown:
+            raise ValueError(f"{where}: {unknown} are not MaitExtractor arguments (it takes {sorted(known)})")
+    twice = sorted(set(flat) & set(extra))
+    if twice:
+        raise ValueError(f"MaitPolicy: {twice} given both flat and in {EXTRA_EXTRACTOR_KEY}")
+    return {**(features_extractor_kwargs or {}), **flat, **extra}
+
+
 class MaitPolicy(ActorCriticPolicy):
     """MAIT policy (paper Sec. III-B): MAIT extractor, a pointer / squashed-Gaussian / categorical head and an
     optional value MLP on the pooled features.
@@ -47,38 +90,28 @@ class MaitPolicy(ActorCriticPolicy):
     :param observation_space: a ``Dict`` following docs/conventions.md, or a ``Box`` (tokens, features)
     :param action_space: ``MultiDiscrete``, ``Box`` or ``Discrete`` (see the module docstring)
     :param lr_schedule: learning-rate schedule
-    :param d_model: token width d
-    :param n_heads: attention heads
-    :param n_layers: encoder layers
-    :param attention_ratio: share of attention layers (0: pure Mamba-2, 1: pure Transformer)
-    :param encoder: "mait", "transformer", "linformer", "performer", "gnn", "pointer" or "atom"
-    :param order: scan order for the Mamba layers: "hilbert", "none" or "random"
-    :param bidirectional: bidirectional Mamba scan
-    :param encoding: "cached", "uncached", "per_step" or "auto" ("cached" for Dict observations, "per_step" for Box
-        ones); see :mod:`armait_policies.extractor`
-    :param static_node_features: leading static node features (the envs' ``N_STATIC_NODE_FEATURES``; default: 2 for
-        Dict observations, all features for Box ones)
-    :param n_decoder_layers: decoder layers over the agent tokens
-    :param max_steps: rows of the temporal table (default: from the ``step`` space)
+    :param features_extractor_kwargs: :class:`~armait_policies.extractor.MaitExtractor`'s arguments (``d_model``,
+        ``n_layers``, ``encoder``, ``encoder_kwargs``, ...), as SB3 takes them. Two defaults differ from the
+        extractor's: ``encoding`` is ``"auto"`` (``"cached"`` for Dict observations, ``"per_step"`` for Box ones) and
+        ``agent_distances`` is on when ``distance_bias > 0``
     :param tanh_clipping: C of the pointer logits (eq. 14)
     :param distance_bias: alpha of the pointer head's distance prior, ``u - alpha log d`` (0: none; see
         :class:`~armait_policies.heads.PointerHead`); it has no weights, so it can be set on a trained policy
-    :param encoder_kwargs: extra options for ``build_encoder``
-    :param extractor_kwargs: extra options for :class:`MaitExtractor` (``box_position_range``, ``cache_size``,
-        ``locate_agents``, ``node_state``)
+    :param continuous_head: the Box head's mean: ``"linear"``, eq. 16's ``W h`` per agent token; ``"offset"``, a
+        pointer over the stops whose attended offset is the displacement (:class:`armait_policies.heads.OffsetHead`;
+        displacement actions with ``node_state="pairs"``)
+    :param offset_scale: ``C`` of the offset head (position units to action units)
     :param with_critic: build a value network; False (T-GRPO) builds none and every value output is zero
     :param net_arch: hidden sizes of the value MLP (a list, or a dict whose ``vf`` entry is used)
     :param activation_fn: activation of the value MLP
     :param ortho_init: orthogonal init of the value MLP (gain sqrt 2, output 1) and the action output layer (0.01)
     :param use_sde: accepted because SB3 always passes it; True raises ``ValueError``
-    :param continuous_head: the Box head's mean: ``"linear"``, eq. 16's ``W h`` per agent token; ``"offset"``, a
-        pointer over the stops whose attended offset is the displacement (:class:`armait_policies.heads.OffsetHead`;
-        displacement actions with ``node_state="pairs"``)
-    :param offset_scale: ``C`` of the offset head (position units to action units)
     :param log_std_init: initial log-std of the continuous head
     :param normalize_images: unused (no image keys); kept for SB3
     :param optimizer_class: optimizer
     :param optimizer_kwargs: optimizer keyword arguments (default for Adam: ``eps=1e-5``)
+    :param flat_extractor_arguments: the flat form of the extractor's arguments (:func:`nest_extractor_arguments`):
+        ``MaitExtractor``'s keywords beside the policy's, and ``extractor_kwargs``, a mapping of more
     """
 
     def __init__(
@@ -86,23 +119,11 @@ class MaitPolicy(ActorCriticPolicy):
         observation_space: spaces.Space,
         action_space: spaces.Space,
         lr_schedule: Schedule,
-        d_model: int = 128,
-        n_heads: int = 8,
-        n_layers: int = 6,
-        attention_ratio: float = 0.5,
-        encoder: str = "mait",
-        order: str = "hilbert",
-        bidirectional: bool = False,
-        encoding: str = "auto",
-        static_node_features: int | None = None,
-        n_decoder_layers: int = 2,
-        max_steps: int | None = None,
+        features_extractor_kwargs: dict[str, Any] | None = None,
         tanh_clipping: float = 10.0,
         distance_bias: float = 0.0,
         continuous_head: str = "linear",
         offset_scale: float = 10.0,
-        encoder_kwargs: dict[str, Any] | None = None,
-        extractor_kwargs: dict[str, Any] | None = None,
         with_critic: bool = True,
         net_arch: list[int] | dict[str, list[int]] | None = None,
         activation_fn: type[nn.Module] = nn.Tanh,
@@ -112,33 +133,20 @@ class MaitPolicy(ActorCriticPolicy):
         normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
+        **flat_extractor_arguments: Any,
     ) -> None:
         if use_sde:
             raise ValueError("use_sde must be False for MaitPolicy (no gSDE head), got use_sde=True")
         if continuous_head not in CONTINUOUS_HEADS:
             raise ValueError(f"continuous_head must be one of {CONTINUOUS_HEADS}, got {continuous_head!r}")
+        arguments = nest_extractor_arguments(features_extractor_kwargs, flat_extractor_arguments)
+        encoding = arguments.get("encoding", "auto")
         if encoding != "auto" and encoding not in ENCODINGS:
             raise ValueError(f"encoding must be 'auto' or one of {ENCODINGS}, got {encoding!r}")
+        if encoding == "auto":
+            encoding = "per_step" if isinstance(observation_space, spaces.Box) else "cached"
         if optimizer_kwargs is None:
             optimizer_kwargs = {"eps": 1e-5} if optimizer_class == th.optim.Adam else {}
-        resolved_encoding = encoding
-        if encoding == "auto":
-            resolved_encoding = "per_step" if isinstance(observation_space, spaces.Box) else "cached"
-        features_extractor_kwargs = dict(
-            d_model=d_model,
-            n_heads=n_heads,
-            n_layers=n_layers,
-            attention_ratio=attention_ratio,
-            encoder=encoder,
-            order=order,
-            bidirectional=bidirectional,
-            encoding=resolved_encoding,
-            static_node_features=static_node_features,
-            n_decoder_layers=n_decoder_layers,
-            max_steps=max_steps,
-            encoder_kwargs=encoder_kwargs,
-            **{"agent_distances": distance_bias > 0, **(extractor_kwargs or {})},
-        )
         # ActorCriticPolicy.__init__ would build an MLP extractor and SB3's own heads (and forbids squash_output
         # without gSDE), so the base policy is initialised directly and the MAIT parts are built here.
         BasePolicy.__init__(
@@ -146,29 +154,18 @@ class MaitPolicy(ActorCriticPolicy):
             observation_space,
             action_space,
             features_extractor_class=MaitExtractor,
-            features_extractor_kwargs=features_extractor_kwargs,
+            features_extractor_kwargs={"agent_distances": distance_bias > 0, **arguments, "encoding": encoding},
             optimizer_class=optimizer_class,
             optimizer_kwargs=optimizer_kwargs,
             squash_output=isinstance(action_space, spaces.Box),
             normalize_images=normalize_images,
         )
-        self.d_model = d_model
-        self.n_heads = n_heads
-        self.n_layers = n_layers
-        self.attention_ratio = attention_ratio
-        self.encoder = encoder
-        self.order = order
-        self.bidirectional = bidirectional
-        self.encoding = encoding
-        self.static_node_features = static_node_features
-        self.n_decoder_layers = n_decoder_layers
-        self.max_steps = max_steps
+        # as given (``encoding`` possibly "auto"), so a rebuilt policy resolves its defaults again
+        self._extractor_arguments = arguments
         self.tanh_clipping = tanh_clipping
         self.distance_bias = distance_bias
         self.continuous_head = continuous_head
         self.offset_scale = offset_scale
-        self.encoder_kwargs = encoder_kwargs
-        self.extractor_kwargs = extractor_kwargs
         self.with_critic = with_critic
         self.net_arch = net_arch
         self.activation_fn = activation_fn
@@ -189,6 +186,21 @@ class MaitPolicy(ActorCriticPolicy):
                 f"Discrete action space), got a {type(self.action_dist).__name__} head"
             )
         self._build(lr_schedule)
+
+    @classmethod
+    def flat_parameters(cls) -> dict[str, inspect.Parameter]:
+        """Every keyword of the flat form: the policy's own arguments, ``MaitExtractor``'s and ``extractor_kwargs``
+        (what a recipe's ``policy_kwargs`` and ``--set policy.NAME`` may name)."""
+        skip = {"self", "observation_space", "action_space", "lr_schedule", "features_extractor_kwargs"}
+        own = {
+            name: parameter
+            for name, parameter in inspect.signature(cls.__init__).parameters.items()
+            if name not in skip and parameter.kind is not inspect.Parameter.VAR_KEYWORD
+        }
+        extra = inspect.Parameter(
+            EXTRA_EXTRACTOR_KEY, inspect.Parameter.KEYWORD_ONLY, default=None, annotation="dict[str, Any] | None"
+        )
+        return {**own, **extractor_parameters(), EXTRA_EXTRACTOR_KEY: extra}
 
     # ------------------------------------------------------------------ construction
     def _make_action_dist(self) -> Distribution:
@@ -288,23 +300,11 @@ class MaitPolicy(ActorCriticPolicy):
         data.update(
             dict(
                 lr_schedule=self._dummy_schedule,
-                d_model=self.d_model,
-                n_heads=self.n_heads,
-                n_layers=self.n_layers,
-                attention_ratio=self.attention_ratio,
-                encoder=self.encoder,
-                order=self.order,
-                bidirectional=self.bidirectional,
-                encoding=self.encoding,
-                static_node_features=self.static_node_features,
-                n_decoder_layers=self.n_decoder_layers,
-                max_steps=self.max_steps,
+                features_extractor_kwargs=dict(self._extractor_arguments),
                 tanh_clipping=self.tanh_clipping,
                 distance_bias=self.distance_bias,
                 continuous_head=self.continuous_head,
                 offset_scale=self.offset_scale,
-                encoder_kwargs=self.encoder_kwargs,
-                extractor_kwargs=self.extractor_kwargs,
                 with_critic=self.with_critic,
                 net_arch=self.net_arch,
                 activation_fn=self.activation_fn,

@@ -52,7 +52,8 @@ def main() -> None:
     from stable_baselines3.common.env_util import make_vec_env
 
     from armait.recipes import get_recipe
-    from armait.training import reference_energies, validation_instances
+    from armait.scenarios.data_collection import reference_energies
+    from armait.training import validation_instances
     from envs.batched import DataCollectionVecEnv
     from envs.data_collection import UavDataCollectionEnv
     from sb3_tgrpo import TGRPO

@@ -57,14 +57,15 @@ def worker(name: str, scope: str, args: dict, n_tokens: int, batch: int, d_model
     import torch
 
     from armait_policies.attention import TokenContext
-    from armait_policies.encoders import build_encoder
+    from armait_policies.encoders import applicable_options, build_encoder
 
     torch.set_num_threads(threads)
     torch.manual_seed(0)
     args = dict(args)
+    kind = args.pop("encoder")
+    reach = applicable_options(kind, {"max_tokens": max(n_tokens, 64)})  # the Linformer projection covers every N
     encoder = build_encoder(
-        args.pop("encoder"), d_model=d_model, n_heads=8, n_layers=1 if scope == "layer" else 10,
-        max_tokens=max(n_tokens, 64), **args,
+        kind, d_model=d_model, n_heads=8, n_layers=1 if scope == "layer" else 10, **reach, **args
     ).eval()  # fmt: skip
 
     def inputs(n: int):

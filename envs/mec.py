@@ -19,6 +19,7 @@ from envs.contract import ArmaitEnv
 from envs.mec_matching import MATCHINGS
 from envs.mec_model import (
     BITS_PER_KB,
+    PROPULSION_KEYS,
     channel_gain_to_noise,
     check_finite_model,
     dbm_to_watt,
@@ -96,11 +97,14 @@ class UavMecEnv(ArmaitEnv):
     (``sample_instance``, ``reset`` options, these energy keys, ``render``, result rows) is
     :class:`envs.contract.ArmaitEnv`'s.
 
-    The scalar constructor arguments are declared, with units, ranges and sources, in :attr:`PARAMS`
-    (the table in ``docs/mec.md``); defaults are the paper's values.
+    The scalar constructor arguments are declared once, with units, ranges and sources, in :attr:`PARAMS` (the
+    table in ``docs/mec.md``), and taken as keywords; defaults are the paper's values.
 
     :param matching: association solver, a key of :data:`envs.mec_matching.MATCHINGS`: ``"greedy"`` (Algorithm 3,
         default), ``"min_cost"`` (exact MILP) or ``"local"`` (no offloading).
+    :param render_mode: ``None``, ``"human"`` or ``"rgb_array"``
+    :param params: the scalar parameters by name (:attr:`PARAMS`); an unknown name, or a value outside its range,
+        raises ``ValueError`` naming it
     """
 
     N_STATIC_NODE_FEATURES = 2
@@ -161,56 +165,14 @@ class UavMecEnv(ArmaitEnv):
         Param("max_ues", None, "", "UE token rows (padding); None = n_ues", 1, MAX_UES, integer=True, optional=True),
     )
 
-    def __init__(
-        self,
-        n_ues: int = 100,
-        n_uavs: int = 4,
-        n_slots: int = 60,
-        area_width: float = 400.0,
-        area_height: float = 400.0,
-        v_max: int = 30,
-        d_max: float = 30.0,
-        t_max: float = 1.0,
-        theta_max: float = math.pi / 4,
-        altitude: float = 75.0,
-        g0: float = 1.42e-4,
-        antenna_gain: float = 2.2846,
-        tx_power: float = 0.1,
-        bandwidth: float = 10e6,
-        noise_dbm: float = -90.0,
-        kappa: float = 1e-28,
-        cpu_exponent: float = 3.0,
-        f_max: float = 100e9,
-        task_kb_low: float = 10.0,
-        task_kb_high: float = 50.0,
-        task_cycles_low: float = 2e9,
-        task_cycles_high: float = 2e10,
-        boundary_penalty: float = 100.0,
-        reward_scale: float | None = None,
-        uav_energy_max: float = 1e6,
-        blade_profile_power: float = 79.86,
-        induced_power: float = 88.63,
-        tip_speed: float = 120.0,
-        mean_rotor_velocity: float = 4.03,
-        fuselage_drag_ratio: float = 0.6,
-        air_density: float = 1.25,
-        rotor_solidity: float = 0.05,
-        rotor_radius: float = 0.4,
-        max_ues: int | None = None,
-        matching: str = "greedy",
-        render_mode: str | None = None,
-    ) -> None:
+    def __init__(self, *, matching: str = "greedy", render_mode: str | None = None, **params: Any) -> None:
         self._check_render_mode(render_mode)
         self.render_mode = render_mode
-        # The explicit arguments stay for rl-zoo's env_kwargs and IDEs; the checks are the PARAMS ones, as in the
-        # data-collection env.
-        arguments = {name: value for name, value in locals().items() if name not in ("self", "__class__")}
-        config = resolve_params(
-            type(self).__name__, self.PARAMS, {k: v for k, v in arguments.items() if k != "render_mode"}, ("matching",)
-        )
+        config = resolve_params(type(self).__name__, self.PARAMS, {**params, "matching": matching}, ("matching",))
         for low, high in (("task_kb_low", "task_kb_high"), ("task_cycles_low", "task_cycles_high")):
             if config[low] > config[high]:
                 raise ValueError(f"{low} must be <= {high} ({config[high]!r}), got {config[low]!r}")
+        n_ues, max_ues = config["n_ues"], config["max_ues"]
         if max_ues is not None and max_ues < n_ues:
             raise ValueError(f"max_ues must be >= n_ues ({n_ues}), got {max_ues!r}")
         if matching not in MATCHINGS:
@@ -218,32 +180,29 @@ class UavMecEnv(ArmaitEnv):
         check_finite_model(config, int(n_ues if max_ues is None else max_ues))
         self._config = config
 
-        self.n_ues, self.n_uavs, self.n_slots = int(n_ues), int(n_uavs), int(n_slots)
+        self.n_ues, self.n_uavs, self.n_slots = int(n_ues), int(config["n_uavs"]), int(config["n_slots"])
         self.max_ues = self.n_ues if max_ues is None else int(max_ues)
-        self.area = np.array([area_width, area_height], dtype=np.float64)
-        self.v_max, self.d_max, self.t_max = int(v_max), float(d_max), float(t_max)
-        self.altitude = float(altitude)
-        self.coverage_radius = self.altitude * math.tan(theta_max)  # R^max = Z tan(theta^max), eq. (11)
-        self.tx_power, self.bandwidth = float(tx_power), float(bandwidth)
-        self.alpha = channel_gain_to_noise(g0, antenna_gain, dbm_to_watt(noise_dbm))  # eq. (13)
-        self.kappa, self.cpu_exponent, self.f_max = float(kappa), float(cpu_exponent), float(f_max)
-        self.task_kb_range = (float(task_kb_low), float(task_kb_high))
-        self.task_cycles_range = (float(task_cycles_low), float(task_cycles_high))
-        self.boundary_penalty = float(boundary_penalty)
-        self.mean_local_energy = expected_local_energy(task_cycles_low, task_cycles_high, kappa, t_max, cpu_exponent)
-        self._reward_scale = reward_scale
+        self.area = np.array([config["area_width"], config["area_height"]], dtype=np.float64)
+        self.v_max, self.d_max, self.t_max = int(config["v_max"]), float(config["d_max"]), float(config["t_max"])
+        self.altitude = float(config["altitude"])
+        self.coverage_radius = self.altitude * math.tan(config["theta_max"])  # R^max = Z tan(theta^max), eq. (11)
+        self.tx_power, self.bandwidth = float(config["tx_power"]), float(config["bandwidth"])
+        self.alpha = channel_gain_to_noise(
+            config["g0"], config["antenna_gain"], dbm_to_watt(config["noise_dbm"])
+        )  # eq. (13)
+        self.kappa, self.cpu_exponent = float(config["kappa"]), float(config["cpu_exponent"])
+        self.f_max = float(config["f_max"])
+        task_kb_high, task_cycles_high = config["task_kb_high"], config["task_cycles_high"]
+        self.task_kb_range = (float(config["task_kb_low"]), float(task_kb_high))
+        self.task_cycles_range = (float(config["task_cycles_low"]), float(task_cycles_high))
+        self.boundary_penalty = float(config["boundary_penalty"])
+        self.mean_local_energy = expected_local_energy(
+            config["task_cycles_low"], task_cycles_high, config["kappa"], config["t_max"], config["cpu_exponent"]
+        )
+        self._reward_scale = config["reward_scale"]
         self.reward_scale = self._episode_reward_scale()
-        self.uav_energy_max = float(uav_energy_max)
-        self._propulsion = {
-            "blade_profile_power": blade_profile_power,
-            "induced_power": induced_power,
-            "tip_speed": tip_speed,
-            "mean_rotor_velocity": mean_rotor_velocity,
-            "fuselage_drag_ratio": fuselage_drag_ratio,
-            "air_density": air_density,
-            "rotor_solidity": rotor_solidity,
-            "rotor_radius": rotor_radius,
-        }
+        self.uav_energy_max = float(config["uav_energy_max"])
+        self._propulsion = {name: config[name] for name in PROPULSION_KEYS}
         self.matching = matching
         self._match = MATCHINGS[matching]
         self._kb_norm = task_kb_high if task_kb_high > 0 else 1.0

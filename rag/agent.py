@@ -24,8 +24,9 @@ from typing import Any
 from rag import cards
 from rag.knowledge_base import LIBRARIES, KnowledgeBase
 from rag.llm import LLMConfig, build_chat_generator
-from rag.mission import SCENARIOS, MissionError, mission_words, parse_mission, rewrite, to_number
+from rag.mission import MissionError, mission_words, parse_mission, rewrite, to_number
 from rag.offline import quiet_haystack
+from rag.scenarios import scenario_names
 from rag.session import AskFn, Question, Session
 from rag.spec import TaskSpec, check_counts, rules_of, verify_spec
 
@@ -128,14 +129,14 @@ def _resolve_choices(query: Any, overrides: dict[str, Any], ask: AskFn | None) -
             )
     questions = []
     if choices["scenario"] is None:
-        questions.append(_choice_question("scenario", SCENARIOS, "Which scenario is this mission"))
+        questions.append(_choice_question("scenario", scenario_names(), "Which scenario is this mission"))
     if choices["objective"] is None:
         issue = query.issue_for("objective")
         prompt = f"{issue.message}; what should the UAVs optimise" if issue else "What should the UAVs optimise"
         questions.append(_choice_question("objective", ("energy",), prompt))
     choices.update(_answer(questions, ask))
-    if choices["scenario"] not in SCENARIOS:
-        raise MissionError(f"scenario must be one of {list(SCENARIOS)}, got {choices['scenario']!r}")
+    if choices["scenario"] not in scenario_names():
+        raise MissionError(f"scenario must be one of {list(scenario_names())}, got {choices['scenario']!r}")
     if choices["objective"] != "energy":
         raise MissionError(
             f"objective {choices['objective']!r} is not supported: the registered environments minimise energy"

@@ -128,7 +128,7 @@ TRAINERS: tuple[tuple[str, str, tuple[str, ...], str], ...] = (
         ("discrete", "continuous"),
         "T-GRPO, the paper's critic-free grouped on-policy method (Sec. III-C): G rollouts from one start, advantage "
         "= group-normalised return, PPO clipping plus a KL penalty. The recommended trainer for MAIT in both case "
-        "studies (G = 4 continuous, G = 8 discrete).",
+        "studies (its group size per action type: the knowledge base's training rules).",
     ),
     (
         "ppo",

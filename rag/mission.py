@@ -32,6 +32,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
+from rag.scenarios import mission_scenario, mission_scenarios
 from rag.spec import COUNT_BOUNDS, MISSION_BOUNDS
 
 #: Longest mission accepted: a few paragraphs. Longer input is refused rather than truncated.
@@ -60,7 +61,6 @@ FIELDS = {
     "max_tasks_per_uav": "",
 }
 INTEGER_FIELDS = frozenset({"n_uavs", "n_nodes", "n_slots", "max_tasks_per_uav"})
-SCENARIOS = ("data_collection", "mec")
 OBJECTIVE_PHRASES = {
     "energy": "minimizing energy consumption",
     "latency": "minimizing task completion time",
@@ -185,13 +185,6 @@ _NOT_COUNTED = re.compile(
     r"iterations?|runs?|trials?|seeds?|db|dbm|ghz|mhz|hz|w|kw|watts?|degrees?|deg|x|by)\b"
 )
 
-_SCENARIO_CUES = {
-    "data_collection": r"\b(?:collect\w*\s+(?:the\s+|their\s+|sensor\s+|iot\s+)?data|data\s+collection|gather\w*\s+"
-    r"(?:the\s+)?data|data\s+gathering|harvest\w*\s+data|read\w*\s+(?:the\s+)?sensors|iot|iotds?|wireless\s+power|"
-    r"wpt|wireless(?:ly)?\s+charg\w*|sensors?|sensor\s+nodes?|smart\s+meters?)\b",
-    "mec": r"\b(?:edge\s+comput\w*|mec|offload\w*|user\s+equipments?|ues?|cpu\s+cycles|comput\w*\s+tasks?|"
-    r"computing\s+(?:tasks?|services?)|mobile\s+users?|smartphones?|handsets?|edge\s+servers?|cycles)\b",
-}
 _OBJECTIVE_TERMS = {
     "energy": r"energy|power\s+consumption|power\s+usage|power\s+use|battery\s+(?:use|usage|drain)|joules",
     "latency": r"latency|delay|completion\s+time|makespan|response\s+time|mission\s+time|flight\s+time|time",
@@ -475,11 +468,6 @@ COUNT_KINDS: dict[str, tuple[str, ...]] = {
     "ue": ("user equipments", "mobile users", "smartphones", "mobile phones", "people with phones"),
     "slot": ("time slots", "time steps"),
     "other": ("buildings", "hours", "minutes", "kilograms", "depots", "charging stations", "obstacles", "antennas"),
-}
-#: Descriptions of the two case studies, for missions whose words do not tell them apart.
-SCENARIO_DESCRIPTIONS = {
-    "data_collection": "UAVs fly to ground IoT sensors, charge them wirelessly and collect their data",
-    "mec": "UAVs act as mobile edge computing servers for user equipments that offload computation tasks",
 }
 #: A semantic match is used only above this cosine similarity and this margin over the runner-up.
 SEMANTIC_MIN_SIMILARITY = 0.55
@@ -894,14 +882,14 @@ def _objectives(low: str) -> list[tuple[str, str]]:
 
 
 def _scenario(low: str, node_kinds: list[str], embedder: Embedder | None) -> tuple[str | None, str]:
-    scores = {name: len(re.findall(cue, low)) for name, cue in _SCENARIO_CUES.items()}
-    cues = {name: [m.group(0) for m in re.finditer(cue, low)] for name, cue in _SCENARIO_CUES.items()}
+    cues = {item.name: [m.group(0) for m in re.finditer(item.cue, low)] for item in mission_scenarios()}
+    scores = {name: len(found) for name, found in cues.items()}
     best = max(scores.values())
     leaders = [name for name, score in scores.items() if score == best]
     if best > 0 and len(leaders) == 1:
         return leaders[0], ", ".join(dict.fromkeys(cues[leaders[0]]))
     if best == 0 and embedder is not None:
-        labels = {name: (text,) for name, text in SCENARIO_DESCRIPTIONS.items()}
+        labels = {item.name: (item.description,) for item in mission_scenarios()}
         name, score = _best_match(embedder, low, labels)
         if name is not None:
             return name, f"by meaning ({score:.2f})"
@@ -1013,7 +1001,6 @@ _PHRASES = {
     "height_m": "flying at an altitude of {value} m",
     "n_slots": "{value} time slots",
 }
-_NODE_NOUNS = {"data_collection": "IoT devices", "mec": "users"}
 _OTHER_SIDE = {"area_width_m": "area_height_m", "area_height_m": "area_width_m"}
 
 
@@ -1029,7 +1016,7 @@ def mission_words(name: str, values: Mapping[str, float], scenario: str) -> str:
     if template is None or values.get(name) is None:
         return ""
     other = values.get(_OTHER_SIDE.get(name, name), values[name])
-    return template.format(value=_plain(values[name]), other=_plain(other), nodes=_NODE_NOUNS.get(scenario, "nodes"))
+    return template.format(value=_plain(values[name]), other=_plain(other), nodes=mission_scenario(scenario).node_noun)
 
 
 def rewrite(query: StructuredQuery) -> str:
@@ -1038,12 +1025,10 @@ def rewrite(query: StructuredQuery) -> str:
     objective = OBJECTIVE_PHRASES.get(query.objective or "", "the stated objective")
     fleet = f"{values['n_uavs']} UAVs" if "n_uavs" in values else "multiple UAVs"
     nodes = values.get("n_nodes", "the")
-    if query.scenario == "data_collection":
-        task = f"for efficient data collection from {nodes} IoT devices"
-    elif query.scenario == "mec":
-        task = f"providing mobile edge computing with task offloading to {nodes} user equipments"
-    else:
+    if query.scenario is None:
         task = f"serving {nodes} ground nodes"
+    else:
+        task = mission_scenario(query.scenario).task.format(nodes=nodes)
     if "area_width_m" in values:
         area = f"a {values['area_width_m']:g} x {values['area_height_m']:g} m target area"
     else:

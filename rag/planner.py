@@ -22,6 +22,7 @@ from typing import Any
 from rag import cards
 from rag.knowledge_base import parse_rules
 from rag.offline import quiet_haystack
+from rag.scenarios import mission_scenario
 from rag.session import Session
 from rag.spec import pick_architecture, pick_by_action, rules_of
 
@@ -31,7 +32,6 @@ from haystack import component  # noqa: E402
 from haystack.dataclasses import ChatMessage, ToolCall  # noqa: E402
 
 PLANNER_NAME = "armait-offline-planner"
-SCENARIO_WORDS = {"data_collection": "IoT data collection", "mec": "mobile edge computing MEC"}
 #: Rule kinds a complete design needs, with the query that targets each (``scenario``-specific kinds are marked).
 RULE_KINDS: dict[str, tuple[str, bool]] = {
     "scenario": ("{scenario} system model scenario", True),
@@ -68,7 +68,9 @@ def _targeted_query(session: Session, kind: str) -> str:
     card = cards.env_card(session.env_id)
     template, _ = RULE_KINDS[kind]
     return template.format(
-        scenario=SCENARIO_WORDS[session.scenario], n_nodes=_n_nodes(session), action_type=card.action_type
+        scenario=mission_scenario(session.scenario).search_words,
+        n_nodes=_n_nodes(session),
+        action_type=card.action_type,
     )
 
 
@@ -85,7 +87,7 @@ def round_queries(session: Session) -> list[tuple[str, str]]:
     for finding in session.submissions[-1]:
         if finding.blocking and finding.hint and finding.hint not in hints:
             hints.append(finding.hint)
-    words = SCENARIO_WORDS[session.scenario]
+    words = mission_scenario(session.scenario).search_words
     return [(f"{hint} for {words}", "knowledge") for hint in hints] or [(session.rewritten, "knowledge")]
 
 

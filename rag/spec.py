@@ -10,11 +10,22 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    StrictBool,
+    StrictFloat,
+    StrictInt,
+    StrictStr,
+    model_validator,
+)
 
 from rag import cards
+from rag.scenarios import mission_scenario
 
 Number = StrictInt | StrictFloat
 
@@ -128,11 +139,47 @@ class Constraint(_Strict):
     value: Number | None = None
 
 
+def policy_names(kind: str) -> tuple[str, ...]:
+    """The values the policy declares for one of its named choices, read from its modules, never copied here.
+
+    :param kind: ``"encoder"`` (every registered encoder), ``"order"``, ``"encoding"`` or ``"node_state"``
+    :return: the names
+    """
+    # imported here: the policy's modules bring torch and SB3, which reading a spec module does not need
+    from armait_policies.encoders import encoder_names
+    from armait_policies.extractor import ENCODINGS, NODE_STATES
+    from armait_policies.ordering import ORDERS
+
+    return {"encoder": encoder_names(), "order": ORDERS, "encoding": ENCODINGS, "node_state": NODE_STATES}[kind]
+
+
+def _policy_name(kind: str) -> Any:
+    """A string field that takes :func:`policy_names` of ``kind``, checked when a spec is validated and listed as the
+    field's ``enum`` when its JSON schema is made."""
+
+    def check(value: str) -> str:
+        names = policy_names(kind)
+        if value not in names:
+            raise ValueError(f"{kind} must be one of {list(names)}, got {value!r}")
+        return value
+
+    def enum(schema: dict[str, Any]) -> None:
+        schema["enum"] = list(policy_names(kind))
+
+    return Annotated[StrictStr, AfterValidator(check), Field(json_schema_extra=enum)]
+
+
+EncoderName = _policy_name("encoder")
+OrderName = _policy_name("order")
+EncodingName = _policy_name("encoding")
+NodeStateName = _policy_name("node_state")
+
+
 class ExtractorSpec(_Strict):
     """``MaitPolicy``'s ``extractor_kwargs`` that an architecture fixes; an unset one takes the policy's default."""
 
     locate_agents: StrictBool | None = None
-    node_state: Literal["features", "mask"] | None = None
+    node_state: NodeStateName | None = None
 
 
 class ModelSpec(_Strict):
@@ -149,9 +196,11 @@ class ModelSpec(_Strict):
     n_heads: StrictInt = Field(ge=1, le=COUNT_BOUNDS["n_heads"])
     n_decoder_layers: StrictInt | None = Field(default=None, ge=0, le=COUNT_BOUNDS["n_decoder_layers"])
     extractor_kwargs: ExtractorSpec | None = None
-    encoder: Literal["mait"] = "mait"
-    order: Literal["hilbert", "none", "random"] = "hilbert"
-    encoding: Literal["per_step", "uncached", "cached"] = "cached"
+    #: any registered encoder (:func:`armait_policies.encoders.register_encoder`), where the knowledge base's
+    #: policy defaults or architecture name it
+    encoder: EncoderName = "mait"
+    order: OrderName = "hilbert"
+    encoding: EncodingName = "cached"
     static_node_features: StrictInt | None = Field(default=None, ge=0)
 
     @model_validator(mode="after")
@@ -163,12 +212,11 @@ class ModelSpec(_Strict):
     @model_validator(mode="after")
     def _mask_state_needs_cached_encoding(self) -> ModelSpec:
         # The policy refuses the pair only when it is built, after rl-zoo has started; say it at verification.
-        if (
-            self.extractor_kwargs is not None
-            and self.extractor_kwargs.node_state == "mask"
-            and self.encoding != "cached"
-        ):
-            raise ValueError(f"extractor_kwargs.node_state='mask' needs encoding='cached', got {self.encoding!r}")
+        from armait_policies.extractor import PER_INSTANCE_NODE_STATES  # imported here, as in policy_names
+
+        state = None if self.extractor_kwargs is None else self.extractor_kwargs.node_state
+        if state in PER_INSTANCE_NODE_STATES and self.encoding != "cached":
+            raise ValueError(f"extractor_kwargs.node_state={state!r} needs encoding='cached', got {self.encoding!r}")
         return self
 
 
@@ -193,8 +241,10 @@ class TrainingSpec(_Strict):
 
     @model_validator(mode="after")
     def _whole_groups(self) -> TrainingSpec:
-        if self.n_envs % self.group_size:
-            raise ValueError(f"n_envs={self.n_envs} must be a multiple of group_size={self.group_size}")
+        # imported here: the algorithm brings torch and SB3, which reading a spec module needs no more than its rules
+        from sb3_tgrpo.buffers import check_whole_groups
+
+        check_whole_groups(self.n_envs, self.group_size)
         return self
 
 
@@ -203,7 +253,8 @@ class TaskSpec(_Strict):
 
     mission: str = Field(min_length=1)
     query: str = Field(min_length=1)
-    scenario: Literal["data_collection", "mec"]
+    #: a scenario of :mod:`rag.scenarios` (the two case studies, and any one registered since)
+    scenario: str
     objective: Literal["energy"]
     env_id: str
     env_kwargs: dict[str, Number]
@@ -218,6 +269,11 @@ class TaskSpec(_Strict):
     #: env parameters the mission does not state that ``--paper-defaults`` filled with the paper's values; the
     #: planner sets it from its clarification step after acceptance, whatever a generator submits
     paper_defaults: dict[str, Number] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _registered_scenario(self) -> TaskSpec:
+        mission_scenario(self.scenario)  # a ValueError naming it and the registered ones
+        return self
 
     @model_validator(mode="after")
     def _bounded_counts(self) -> TaskSpec:

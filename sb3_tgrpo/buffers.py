@@ -62,6 +62,32 @@ def _compactable(key: str, space: spaces.Space) -> bool:
     return key in COMPACT_KEYS and isinstance(space, spaces.Box) and space.dtype != np.bool_
 
 
+def splits_into_groups(n_envs: int, group_size: int) -> bool:
+    """Whether ``n_envs`` parallel envs split into whole groups of ``group_size``: every group of consecutive envs
+    shares one start, so ``n_envs`` must be ``n_groups * group_size``. The one place this rule is written: the
+    algorithm, its buffer, the agentic planner's spec and the rl-zoo study's sampler call it or
+    :func:`check_whole_groups`.
+
+    :param n_envs: the parallel envs.
+    :param group_size: G, the rollouts that share a start.
+    """
+    return n_envs % group_size == 0
+
+
+def check_whole_groups(n_envs: int, group_size: int) -> None:
+    """Refuse parallel envs that do not split into whole groups (:func:`splits_into_groups`).
+
+    :param n_envs: the parallel envs.
+    :param group_size: G, the rollouts that share a start.
+    :raises ValueError: naming both settings and their values.
+    """
+    if not splits_into_groups(n_envs, group_size):
+        raise ValueError(
+            f"n_envs={n_envs} is not a multiple of group_size={group_size}: T-GRPO needs n_envs = n_groups * "
+            "group_size parallel envs"
+        )
+
+
 class GroupRolloutBufferSamples(NamedTuple):
     """A minibatch of valid steps.
 
@@ -217,8 +243,9 @@ class GroupRolloutBuffer(BaseBuffer):
         if isinstance(buffer_size, bool) or not isinstance(buffer_size, (int, np.integer)) or buffer_size < 1:
             raise ValueError(f"buffer_size={buffer_size!r} must be an integer >= 1 (the horizon n_steps)")
         super().__init__(buffer_size, observation_space, action_space, device, n_envs=n_envs)
-        if group_size < 2 or n_envs % group_size != 0:
-            raise ValueError(f"group_size={group_size} must be >= 2 and divide n_envs={n_envs}")
+        if group_size < 2:
+            raise ValueError(f"group_size={group_size} must be >= 2 (a group compares its rollouts)")
+        check_whole_groups(n_envs, group_size)
         self.group_size = group_size
         self.gamma = gamma
         self.process = process

@@ -17,7 +17,13 @@ from stable_baselines3.common.utils import FloatSchedule, obs_as_tensor
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_tgrpo import policies
-from sb3_tgrpo.buffers import PROCESS_MODES, GroupRolloutBuffer, GroupRolloutBufferSamples, bytes_per_step
+from sb3_tgrpo.buffers import (
+    PROCESS_MODES,
+    GroupRolloutBuffer,
+    GroupRolloutBufferSamples,
+    bytes_per_step,
+    check_whole_groups,
+)
 from sb3_tgrpo.kl import analytic_kl, distribution_params, has_analytic_kl, k3_kl
 
 SelfTGRPO = TypeVar("SelfTGRPO", bound="TGRPO")
@@ -224,11 +230,7 @@ class TGRPO(OnPolicyAlgorithm):
                 continue
             if not _is_int(value) or not 1 <= value <= high:
                 raise ValueError(f"{name}={value!r} is invalid for TGRPO: it must be an integer in [1, {high}]")
-        if self.n_envs % self.group_size != 0:
-            raise ValueError(
-                f"n_envs={self.n_envs} is not a multiple of group_size={self.group_size}: "
-                "T-GRPO needs n_envs = n_groups * group_size parallel envs"
-            )
+        check_whole_groups(self.n_envs, self.group_size)
         checks = [
             ("gamma", self.gamma, 0.0 <= self.gamma <= 1.0),
             ("kl_coef", self.kl_coef, self.kl_coef >= 0.0),

@@ -13,12 +13,12 @@ from pathlib import Path
 import pytest
 import torch as th
 
-import armait.checkpoints as checkpoints
+import armait.checkpoint_io as checkpoint_io
+from armait.checkpoint_io import UncheckedCheckpointWarning, read_checkpoint
 from armait.checkpoints import load_planner, shipped_path
 from armait.cli import main
 from armait.mec_planner import MecLearnedPlanner
-from armait.planner import LearnedPlanner, UncheckedCheckpointWarning, make_policy, read_checkpoint
-from armait.prior import MAX_DISTANCE_BIAS, check_distance_bias
+from armait.planner import MAX_DISTANCE_BIAS, LearnedPlanner, check_distance_bias, make_policy
 from armait.recipes import CPU_POLICY
 
 TINY_POLICY = {**CPU_POLICY, "d_model": 32, "n_heads": 4, "n_layers": 1}
@@ -46,8 +46,8 @@ def shipped_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     folder = tmp_path / "checkpoints"
     folder.mkdir()
     flip_weight_byte(shipped_path("dc50"), folder / "dc50.pt")
-    shutil.copyfile(checkpoints.FOLDER / "SHA256SUMS", folder / "SHA256SUMS")
-    monkeypatch.setattr(checkpoints, "FOLDER", folder)
+    shutil.copyfile(checkpoint_io.SHIPPED_FOLDER / "SHA256SUMS", folder / "SHA256SUMS")
+    monkeypatch.setattr(checkpoint_io, "SHIPPED_FOLDER", folder)
     return folder
 
 

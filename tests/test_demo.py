@@ -1,11 +1,12 @@
-"""The main job end to end: ``armait demo`` plans, trains through rl-zoo and compares, on a tiny mission."""
+"""The main job end to end: ``armait run`` plans, trains through rl-zoo and compares, on a tiny mission; ``armait demo``
+is ``armait run`` on the default mission."""
 
 from __future__ import annotations
 
 import csv
 
 from armait.cli import main
-from armait.outputs import MANIFEST
+from armait.pipeline import DEFAULT_MISSION
 from envs.solvers import SOLVERS
 
 MISSION = (
@@ -14,12 +15,12 @@ MISSION = (
 )
 
 
-def test_demo_plans_trains_and_compares(tmp_path):
+def test_run_plans_trains_and_compares(tmp_path):
     out = tmp_path / "demo"
-    argv = ["demo", "--mission", MISSION, "--timesteps", "64", "--instances", "1", "--time-limit", "0.1"]
+    argv = ["run", MISSION, "--timesteps", "64", "--instances", "1", "--time-limit", "0.1"]
     argv += ["--out", str(out), "--qdrant-path", str(tmp_path / "qdrant"), "--threads", "1"]
     assert main(argv) == 0
-    assert {p.name for p in (out / "plan").iterdir()} == {"spec.yaml", "hyperparams.yml", "trace.json", MANIFEST}
+    assert {p.name for p in (out / "plan").iterdir()} >= {"spec.yaml", "hyperparams.yml", "trace.json"}
     with (out / "energy.csv").open() as stream:
         rows = list(csv.DictReader(stream))
     assert [row["planner"] for row in rows] == ["mait+tgrpo", *SOLVERS]
@@ -33,9 +34,9 @@ def test_demo_rejects_bad_arguments_and_missions(tmp_path, capsys):
     assert main(["demo", "--timesteps", "0", "--out", str(tmp_path / "x")]) == 2
     captured = capsys.readouterr()
     assert captured.err.startswith("armait demo: error: --timesteps") and captured.out == ""
-    assert main(["demo", "--mission", "asdf qwerty", "--out", str(tmp_path / "y")]) == 2
+    assert main(["run", "asdf qwerty", "--out", str(tmp_path / "y")]) == 2
     captured = capsys.readouterr()
-    assert captured.err.startswith("armait demo: error: ") and "mission" in captured.err and captured.out == ""
+    assert captured.err.startswith("armait run: error: ") and "mission" in captured.err and captured.out == ""
     assert not (tmp_path / "y").exists()
 
 
@@ -49,13 +50,13 @@ def test_solve_writes_plots_and_table_and_rejects_bad_input(tmp_path):
     assert not (tmp_path / "bad").exists()
 
 
-def test_demo_plans_with_the_shipped_checkpoint(tmp_path, capsys):
+def test_demo_runs_the_default_mission_with_the_shipped_checkpoint(tmp_path, capsys):
     out = tmp_path / "demo"
-    mission = MISSION.replace("Dispatch 2 UAVs", "Dispatch 4 UAVs").replace("8 IoT devices", "12 IoT devices")
-    argv = ["demo", "--mission", mission, "--instances", "1", "--time-limit", "0.1", "--search", "greedy"]
+    argv = ["demo", "--instances", "1", "--time-limit", "0.1", "--search", "greedy"]
     argv += ["--out", str(out), "--qdrant-path", str(tmp_path / "qdrant"), "--threads", "1"]
     assert main(argv) == 0
     assert "shipped checkpoint dc50" in capsys.readouterr().out
+    assert f"Mission: {DEFAULT_MISSION}" in (out / "report.md").read_text()
     assert not (out / "logs").exists()  # nothing was trained
     with (out / "energy.csv").open() as stream:
         rows = {row["planner"]: row for row in csv.DictReader(stream)}

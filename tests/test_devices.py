@@ -11,12 +11,13 @@ import pytest
 import torch as th
 
 from armait import training
+from armait.checkpoint_io import read_checkpoint
 from armait.checkpoints import load_planner, shipped_path
 from armait.cli import main
 from armait.devices import resolve_device
 from armait.mec_continuous import MecContinuousPlanner, make_continuous_policy
 from armait.mec_planner import MecLearnedPlanner, make_mec_policy
-from armait.planner import LearnedPlanner, make_policy, read_checkpoint
+from armait.planner import LearnedPlanner, make_policy
 from armait.recipes import CPU_POLICY
 from envs.data_collection import UavDataCollectionEnv
 from envs.mec import UavMecEnv

@@ -8,15 +8,28 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from armait_policies import mamba2
+from armait_policies import encoders, mamba2
 from armait_policies.attention import RMS_EPS, TokenContext, attention_layer
 from armait_policies.efficient_attention import LinformerSelfAttention, PerformerSelfAttention
-from armait_policies.encoders import ENCODERS, build_encoder, layer_layout
+from armait_policies.encoders import (
+    ENCODERS,
+    EncoderOptions,
+    EncoderShape,
+    LayerOptions,
+    TokenEncoder,
+    applicable_options,
+    build_encoder,
+    describe_layout,
+    encoder_names,
+    layer_layout,
+    register_encoder,
+)
 from armait_policies.graph_encoders import knn_graph
 from armait_policies.mamba2 import Mamba2Mixer
 from armait_policies.ordering import hilbert_index, scan_order
 
 D_MODEL = 32
+# Small options, each given to the encoders that take it.
 SMALL = {"mamba_headdim": 16, "chunk_size": 8, "d_state": 8, "mlp_ratio": 2, "knn": 4, "max_tokens": 64}
 # (name, build_encoder arguments): every encoder, plus the bidirectional variants that scan the reversed sequence.
 ENCODER_CASES = [(name, {"encoder": name}) for name in ENCODERS] + [
@@ -28,8 +41,9 @@ ENCODER_CASES = [(name, {"encoder": name}) for name in ENCODERS] + [
 
 def make_encoder(args: dict, **extra) -> torch.nn.Module:
     torch.manual_seed(0)
-    kwargs = {"d_model": D_MODEL, "n_heads": 4, "n_layers": 3, **SMALL, **args, **extra}
-    return build_encoder(kwargs.pop("encoder"), **kwargs).eval()
+    kwargs = {"d_model": D_MODEL, "n_heads": 4, "n_layers": 3, **args, **extra}
+    name = kwargs.pop("encoder")
+    return build_encoder(name, **{**applicable_options(name, SMALL), **kwargs}).eval()
 
 
 def token_batch(batch: int = 3, length: int = 19, seed: int = 0):
@@ -85,6 +99,63 @@ def test_build_encoder_bad_arguments(kwargs, field):
     kwargs = {"d_model": D_MODEL, "n_heads": 4, **kwargs}
     with pytest.raises(ValueError, match=field):
         build_encoder(kwargs.pop("encoder", "mait"), **kwargs)
+
+
+@pytest.mark.parametrize(
+    ("encoder", "options", "refused"),
+    [
+        ("mait", {"knn": 4}, r"\['knn'\] do not apply to encoder 'mait'"),
+        (
+            "transformer",
+            {"mamba_headdim": 16, "mlp_ratio": 2},
+            r"\['mamba_headdim'\] do not apply to encoder 'transformer'",
+        ),
+        ("pointer", {"mlp_ratio": 2}, r"\['mlp_ratio'\] do not apply to encoder 'pointer'"),
+        ("gnn", {"linformer_k": 8, "d_state": 8}, r"\['d_state', 'linformer_k'\] do not apply to encoder 'gnn'"),
+    ],
+)
+def test_an_option_another_encoder_takes_is_refused_by_name(encoder, options, refused):
+    with pytest.raises(ValueError, match=refused):
+        build_encoder(encoder, d_model=D_MODEL, n_heads=4, **options)
+
+
+def test_every_encoder_takes_its_own_options_and_the_filter_keeps_only_those():
+    assert encoder_names()[: len(ENCODERS)] == ENCODERS
+    assert applicable_options("pointer", SMALL) == {}
+    assert applicable_options("gnn", SMALL) == {"mlp_ratio": 2, "knn": 4}
+    assert set(applicable_options("mait", SMALL)) == {"mamba_headdim", "chunk_size", "d_state", "mlp_ratio"}
+    with pytest.raises(ValueError, match="performer_features must be an integer >= 1"):
+        build_encoder("performer", d_model=D_MODEL, n_heads=4, performer_features=0)
+
+
+def test_a_registered_encoder_is_built_by_name_and_a_second_registration_is_refused(monkeypatch):
+    from dataclasses import dataclass
+
+    monkeypatch.setattr(encoders, "_REGISTRY", dict(encoders._REGISTRY))
+
+    @dataclass(frozen=True)
+    class IdentityOptions(EncoderOptions):
+        scale: int = 1
+
+    @register_encoder("identity", IdentityOptions)
+    def identity(shape: EncoderShape, options: IdentityOptions) -> TokenEncoder:
+        return TokenEncoder([], [], shape.d_model, shape.order, options.seed)
+
+    assert "identity" in encoder_names()
+    encoder = build_encoder("identity", d_model=D_MODEL, n_heads=4, scale=2)
+    assert isinstance(encoder, TokenEncoder) and encoder.layout == []
+    with pytest.raises(ValueError, match=r"\['knn'\] do not apply to encoder 'identity'"):
+        build_encoder("identity", d_model=D_MODEL, n_heads=4, knn=3)
+    with pytest.raises(ValueError, match="'identity' is already registered"):
+        register_encoder("identity", LayerOptions)
+    with pytest.raises(ValueError, match="must be an EncoderOptions dataclass"):
+        register_encoder("other", dict)  # type: ignore[arg-type]
+
+
+def test_an_encoder_describes_its_layer_mix():
+    assert make_encoder({"encoder": "mait"}, n_layers=6, attention_ratio=0.67).describe() == describe_layout(6, 0.67)
+    assert make_encoder({"encoder": "transformer"}).describe() == describe_layout(3, 1.0)
+    assert make_encoder({"encoder": "gnn"}, n_layers=2).describe() == "gnn configuration (2 gnn layers)"
 
 
 def test_cuda_kernel_request_without_mamba_ssm():

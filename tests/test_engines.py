@@ -13,8 +13,7 @@ from typing import Any
 import pytest
 
 from armait.cli import main
-from armait.experiments.engines import is_running, open_launcher, schedule
-from armait.experiments.framework import Unit
+from armait.experiments.engines import Unit, is_running, open_launcher, schedule
 
 #: The timing fields of a unit's result, which differ from run to run.
 TIMINGS = ("wall_s", "train_wall_s", "solve_time_s")
@@ -53,8 +52,8 @@ def test_ray_runs_table5_smoke_with_the_numbers_of_the_fork_engine(tmp_path: Pat
 #: A command with three units: ``a`` and ``b`` sleep until killed (or 10 minutes), ``c`` returns at once.
 KILLED_RUN = """
 import os, pathlib, sys, time
-from armait.experiments.engines import open_launcher
-from armait.experiments.framework import Unit, unit_records
+from armait.experiments.engines import Unit, open_launcher
+from armait.experiments.framework import unit_records
 folder = pathlib.Path(sys.argv[1])
 def work(name):
     (folder / (name + ".pid")).write_text(str(os.getpid()))

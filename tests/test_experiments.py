@@ -14,7 +14,8 @@ import torch
 
 from armait.cli import main
 from armait.experiments import NAMES, experiments
-from armait.experiments.framework import Unit, makespan, mean_std, output_stem, run_units
+from armait.experiments.engines import Unit
+from armait.experiments.framework import makespan, mean_std, output_stem, run_units
 from armait_policies.attention import TokenContext
 from armait_policies.graph_encoders import knn_graph
 from armait_policies.graph_transformer import EdgeAwareGraphAttention
@@ -272,7 +273,8 @@ def test_workers_end_when_their_command_is_killed(tmp_path: Path) -> None:
     """A killed ``armait reproduce`` leaves no unit running that a restarted one would start a second time."""
     script = f"""
 import os, pathlib, time
-from armait.experiments.framework import Unit, run_units
+from armait.experiments.engines import Unit
+from armait.experiments.framework import run_units
 folder = pathlib.Path({str(tmp_path)!r})
 def work(name):
     (folder / (name + ".pid")).write_text(str(os.getpid()))

@@ -8,7 +8,8 @@ import math
 import pytest
 import torch as th
 
-from armait_policies.heads import ConflictMaskedPointerDistribution, PointerHead, masked_mean
+from armait_policies.attention import masked_mean
+from armait_policies.heads import ConflictMaskedPointerDistribution, PointerHead
 
 
 def random_case(batch: int, agents: int, stops: int, seed: int, p_allowed: float = 0.6):

@@ -1,9 +1,9 @@
 """The layering rules: ``envs``, ``rag``, ``armait_policies`` and ``sb3_tgrpo`` sit below the application (none
-imports ``armait``), ``sb3_tgrpo`` is only the algorithm, and the shipped rl-zoo configs resolve without the working
-directory.
+imports ``armait``), ``sb3_tgrpo`` is only the algorithm, no two modules of the project import each other (directly
+or through others), and the shipped rl-zoo configs resolve without the working directory.
 
-Imports are read from the source with :mod:`ast`, every ``import`` statement included (those inside functions too),
-so a lazy import cannot hide a dependency.
+Imports are read from the source with :mod:`ast`, every ``import`` statement included (those inside functions and
+under ``if TYPE_CHECKING:`` too), so a lazy import cannot hide a dependency.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ import ast
 import os
 import subprocess
 import sys
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 import pytest
@@ -27,10 +28,41 @@ LOWER_PACKAGES = ("envs", "rag", "armait_policies", "sb3_tgrpo")
 PROJECT_PACKAGES = {"armait", "armait_policies", "envs", "rag", "sb3_tgrpo"}
 
 
-def is_project_module(name: str) -> bool:
-    """Whether ``name`` is a module or package of the repository."""
-    path = ROOT.joinpath(*name.split("."))
+def is_project_module(name: str, root: Path = ROOT) -> bool:
+    """Whether ``name`` is a module or package of the repository at ``root``."""
+    path = root.joinpath(*name.split("."))
     return path.with_suffix(".py").is_file() or (path / "__init__.py").is_file()
+
+
+def module_name(path: Path, root: Path = ROOT) -> str:
+    """The dotted name of the module at ``path`` (a package's ``__init__.py`` is the package)."""
+    parts = path.relative_to(root).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def import_statements(path: Path, root: Path = ROOT) -> Iterator[tuple[str, list[str], list[str]]]:
+    """Every import statement of ``path``, at module level or inside a function, relative ones made absolute.
+
+    :param path: a Python source file of the repository at ``root``.
+    :param root: the repository.
+    :return: per statement, the module it names, the names it imports from that module, and which of those are
+        themselves modules of the repository: ``import a.b`` gives ``("a.b", [], [])``, ``from a import b, c`` with
+        ``a/b.py`` a file gives ``("a", ["b", "c"], ["a.b"])``.
+    """
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    package = ".".join(path.relative_to(root).with_suffix("").parts[:-1])
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                yield alias.name, [], []
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                module = ".".join([*base, node.module] if node.module else base)
+            else:
+                module = node.module or ""
+            names = [alias.name for alias in node.names]
+            yield module, names, [f"{module}.{name}" for name in names if is_project_module(f"{module}.{name}", root)]
 
 
 def imported_modules(path: Path) -> set[str]:
@@ -39,24 +71,79 @@ def imported_modules(path: Path) -> set[str]:
     :param path: a Python source file of the repository.
     :return: the imported module names (``from a.b import c`` gives ``a.b`` and ``a.b.c``).
     """
-    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
-    package = ".".join(path.relative_to(ROOT).with_suffix("").parts[:-1])
     names: set[str] = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            names.update(alias.name for alias in node.names)
-        elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.split(".")[: len(package.split(".")) - node.level + 1]
-                module = ".".join([*base, node.module] if node.module else base)
-            else:
-                module = node.module or ""
-            names.add(module)
-            # "from armait import cli" imports the module armait.cli; "from rag.redact import redact_url" does not
-            names.update(
-                f"{module}.{alias.name}" for alias in node.names if is_project_module(f"{module}.{alias.name}")
-            )
+    for module, _, submodules in import_statements(path):
+        # "from armait import cli" imports the module armait.cli; "from rag.redact import redact_url" does not
+        names.update([module, *submodules])
     return names
+
+
+def import_graph(packages: set[str] | tuple[str, ...], root: Path = ROOT) -> dict[str, set[str]]:
+    """Module -> the modules of ``packages`` it imports (every statement: module level, in a function, under
+    ``TYPE_CHECKING``).
+
+    ``from a import b`` with ``b`` a module is an edge to ``a.b`` alone: the package ``a`` runs first, but that is
+    the parent package's import every submodule shares, not a dependency of this module on ``a``'s own code.
+
+    :param packages: the top-level packages whose modules are the graph's nodes.
+    :param root: the repository that holds them.
+    """
+    modules = {module_name(path, root): path for package in packages for path in sorted((root / package).rglob("*.py"))}
+    graph = {}
+    for name, path in modules.items():
+        targets = set()
+        for module, names, submodules in import_statements(path, root):
+            targets.update(submodules)
+            if len(submodules) < len(names) or not names:  # a name defined in ``module`` itself, or ``import module``
+                targets.add(module)
+        graph[name] = {target for target in targets if target in modules and target != name}
+    return graph
+
+
+def import_circles(graph: Mapping[str, set[str]]) -> list[list[str]]:
+    """The import circles of ``graph``: its strongly connected components of more than one module (Tarjan's
+    algorithm, iterative), each sorted, in sorted order.
+
+    :param graph: module -> the modules it imports.
+    """
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    circles = []
+    for start in sorted(graph):
+        if start in index:
+            continue
+        work = [(start, iter(sorted(graph[start])))]
+        index[start] = low[start] = len(index)
+        stack.append(start)
+        on_stack.add(start)
+        while work:
+            node, targets = work[-1]
+            target = next((target for target in targets if target not in index or target in on_stack), None)
+            if target is not None and target not in index:
+                index[target] = low[target] = len(index)
+                stack.append(target)
+                on_stack.add(target)
+                work.append((target, iter(sorted(graph.get(target, ())))))
+                continue
+            if target is not None:  # on the stack: an edge back into the component being built
+                low[node] = min(low[node], index[target])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[node])
+            if low[node] == index[node]:
+                component = []
+                while True:
+                    member = stack.pop()
+                    on_stack.discard(member)
+                    component.append(member)
+                    if member == node:
+                        break
+                if len(component) > 1:
+                    circles.append(sorted(component))
+    return sorted(circles)
 
 
 def top_level(names: set[str]) -> set[str]:
@@ -90,6 +177,39 @@ def test_a_lower_package_imports_nothing_of_the_application(package: str) -> Non
         for path in sources(package)
     }
     assert {where: names for where, names in reached.items() if names} == {}
+
+
+def test_no_two_modules_import_each_other() -> None:
+    """No import circle between the project's modules, counting every import statement: a circle means neither
+    module can be read (or tested, or moved) without the other, and a lazy import inside a function that closes one
+    only hides it."""
+    graph = import_graph(PROJECT_PACKAGES)
+    circles = {
+        " <-> ".join(circle): {module: sorted(graph[module] & set(circle)) for module in circle}
+        for circle in import_circles(graph)
+    }
+    assert circles == {}
+
+
+def test_the_circle_check_finds_a_circle_through_any_import(tmp_path: Path) -> None:
+    """The check above can fail: a circle closed by a function-level relative import, one under ``TYPE_CHECKING``,
+    and a longer one are found; a package importing its submodules, which import each other one way, is none."""
+    assert import_circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}, "e": set()}) == [["a", "b", "c"]]
+    assert import_circles({"a": {"b"}, "b": {"c"}, "c": set()}) == []
+    package = tmp_path / "pkg"
+    package.mkdir()
+    sources = {
+        "__init__.py": "from pkg import eager, lazy, typed\n",
+        "eager.py": "from pkg import lazy\nfrom pkg.typed import NAME\n",
+        "lazy.py": "def load():\n    from . import eager\n",
+        "typed.py": "from typing import TYPE_CHECKING\nNAME = 1\nif TYPE_CHECKING:\n    from pkg.eager import lazy\n",
+        "free.py": "import pkg\nfrom pkg import typed\n",
+    }
+    for name, text in sources.items():
+        (package / name).write_text(text)
+    graph = import_graph(("pkg",), tmp_path)
+    assert graph["pkg.free"] == {"pkg", "pkg.typed"} and graph["pkg"] == {"pkg.eager", "pkg.lazy", "pkg.typed"}
+    assert import_circles(graph) == [["pkg.eager", "pkg.lazy", "pkg.typed"]]
 
 
 def test_importing_rag_loads_no_application_module() -> None:

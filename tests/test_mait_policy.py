@@ -288,7 +288,9 @@ def test_without_critic_there_are_no_value_parameters_and_values_are_zero():
 
 def test_policy_save_load_gives_identical_deterministic_actions(tmp_path):
     obs_space, action_space = discrete_space(max_nodes=7)
-    policy = make_policy(obs_space, action_space, encoding="uncached", encoder="transformer", with_critic=False)
+    policy = make_policy(
+        obs_space, action_space, encoding="uncached", encoder="transformer", encoder_kwargs=None, with_critic=False
+    )
     path = tmp_path / "policy.pt"
     policy.save(path)
     loaded = MaitPolicy.load(path)
@@ -297,7 +299,41 @@ def test_policy_save_load_gives_identical_deterministic_actions(tmp_path):
     np.testing.assert_array_equal(
         loaded.predict(obs, deterministic=True)[0], policy.predict(obs, deterministic=True)[0]
     )
-    assert loaded.encoding == "uncached" and loaded.value_net is None
+    assert loaded.features_extractor.encoding == "uncached" and loaded.value_net is None
+    assert loaded._get_constructor_parameters()["features_extractor_kwargs"]["encoder"] == "transformer"
+
+
+def test_the_flat_and_the_nested_extractor_arguments_build_the_same_policy():
+    """SB3's ``features_extractor_kwargs`` and the flat form (architectures.yml, recipes, saved checkpoints) are one
+    policy; a flat argument overrides a nested one, so a policy can be rebuilt from its constructor parameters with
+    one of them changed."""
+    obs_space, action_space = discrete_space(max_nodes=6)
+    flat = make_policy(obs_space, action_space, extractor_kwargs={"locate_agents": True})
+    th.manual_seed(0)
+    nested = MaitPolicy(obs_space, action_space, lr, features_extractor_kwargs={**SMALL, "locate_agents": True})
+    assert flat.features_extractor_kwargs == nested.features_extractor_kwargs
+    assert flat.features_extractor.locate_agents and flat.features_extractor.encoding == "cached"
+    obs = discrete_obs(n_real=5, max_nodes=6)
+    np.testing.assert_array_equal(flat.predict(obs, deterministic=True)[0], nested.predict(obs, deterministic=True)[0])
+    rebuilt = MaitPolicy(**{**nested._get_constructor_parameters(), "max_steps": 80})
+    assert rebuilt.features_extractor.embedding.temporal.weight.shape[0] == 80
+    assert "d_model" not in nested._get_constructor_parameters()  # the extractor's arguments are declared once
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"depth": 3}, r"MaitPolicy: \['depth'\] are not MaitExtractor arguments"),
+        ({"features_extractor_kwargs": {"width": 8}}, r"features_extractor_kwargs: \['width'\] are not MaitExtractor"),
+        ({"extractor_kwargs": {"cache": 3}}, r"extractor_kwargs: \['cache'\] are not MaitExtractor arguments"),
+        ({"extractor_kwargs": {"n_layers": 3}}, r"\['n_layers'\] given both flat and in extractor_kwargs"),
+        ({"encoder": "gnn"}, r"\['mamba_headdim'\] do not apply to encoder 'gnn'"),
+    ],
+)
+def test_an_argument_the_extractor_does_not_take_is_refused_by_name(kwargs, message):
+    obs_space, action_space = discrete_space(max_nodes=5)
+    with pytest.raises(ValueError, match=message):
+        make_policy(obs_space, action_space, **kwargs)
 
 
 def test_bad_arguments_raise_value_errors():

@@ -61,7 +61,7 @@ def test_checkpoint_round_trip_flies_the_same_plan(planner, tmp_path):
     with pytest.raises(ValueError, match="not a Case 1 \\(mec-moves\\)"):
         MecLearnedPlanner.load(path)
     moves = tmp_path / "moves.pt"
-    from armait.planner import write_checkpoint
+    from armait.checkpoint_io import write_checkpoint
 
     write_checkpoint(moves, planner.policy_for(UavMecEnv(**SMALL)), SMALL, {}, planner="mec-moves", move_kwargs={})
     with pytest.raises(ValueError, match="not a continuous"):

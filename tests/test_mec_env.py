@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import inspect
 import math
 from pathlib import Path
 
@@ -294,14 +293,20 @@ def test_instances_with_fewer_ues_pad_up_to_max_ues():
     assert env.n_ues == 10 and obs["node_mask"].sum() == 10
 
 
-def test_params_match_the_constructor_and_the_docs():
-    signature = inspect.signature(UavMecEnv.__init__).parameters
-    assert [p.name for p in UavMecEnv.PARAMS] == [
-        name for name in signature if name not in ("self", "matching", "render_mode")
-    ]
+def test_params_are_the_constructors_one_declaration_and_match_the_docs():
+    env = UavMecEnv()
+    assert env.config == {**{param.name: param.default for param in UavMecEnv.PARAMS}, "matching": "greedy"}
+    assert UavMecEnv(n_ues=7, matching="local").config["n_ues"] == 7
+    with pytest.raises(ValueError, match=r"unknown UavMecEnv parameter\(s\) \['n_users'\]"):
+        UavMecEnv(n_users=7)
+    with pytest.raises(ValueError, match="theta_max must be <= 1.5708, got 2.0"):
+        UavMecEnv(theta_max=2.0)
+    with pytest.raises(TypeError):
+        UavMecEnv(100)  # type: ignore[misc]  # keywords only: a positional number would be no parameter's
+    made = gym.make("armait/UavMec-v0", n_ues=5, n_slots=3).unwrapped
+    assert (made.n_ues, made.n_slots) == (5, 3)
     table = (Path(__file__).resolve().parents[1] / "docs" / "mec.md").read_text()
     for param in UavMecEnv.PARAMS:
-        assert signature[param.name].default == param.default
         default = "None" if param.default is None else f"{param.default:g}"
         assert f"| `{param.name}` | {default} |" in table, param.name
 

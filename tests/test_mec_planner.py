@@ -122,7 +122,7 @@ def test_train_planner_runs_and_resumes_a_mec_recipe(tmp_path) -> None:
 
 
 def test_the_report_records_the_learned_flight() -> None:
-    from armait.run import PathRecorder
+    from armait.evaluation import PathRecorder
 
     recorder = PathRecorder(UavMecEnv(**SMALL))
     instance = recorder.unwrapped.sample_instance(seed=3)

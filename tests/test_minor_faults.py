@@ -22,11 +22,12 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import torch as th  # noqa: E402
 
-import armait.checkpoints as checkpoints  # noqa: E402
+import armait.checkpoint_io as checkpoint_io  # noqa: E402
+from armait.checkpoint_io import read_checkpoint  # noqa: E402
 from armait.checkpoints import load_planner  # noqa: E402
 from armait.cli import main  # noqa: E402
 from armait.outputs import check_output_folder, check_output_target  # noqa: E402
-from armait.planner import LearnedPlanner, make_policy, read_checkpoint  # noqa: E402
+from armait.planner import LearnedPlanner, make_policy  # noqa: E402
 from armait.recipes import CPU_POLICY  # noqa: E402
 from envs.data_collection import UavDataCollectionEnv  # noqa: E402
 from envs.mec import UavMecEnv  # noqa: E402
@@ -168,8 +169,8 @@ def shipped_copy(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     folder = tmp_path / "shipped"
     folder.mkdir()
     for name in ("dc50.pt", "SHA256SUMS"):
-        shutil.copyfile(checkpoints.FOLDER / name, folder / name)
-    monkeypatch.setattr(checkpoints, "FOLDER", folder)
+        shutil.copyfile(checkpoint_io.SHIPPED_FOLDER / name, folder / name)
+    monkeypatch.setattr(checkpoint_io, "SHIPPED_FOLDER", folder)
     return folder
 
 
@@ -208,7 +209,7 @@ def test_set_prior_never_writes_its_own_input(tiny: Path, capsys: pytest.Capture
 
 
 def test_no_output_lies_in_an_installed_package(tmp_path: Path) -> None:
-    package = Path(checkpoints.__file__).resolve().parent.parent  # armait/
+    package = Path(checkpoint_io.__file__).resolve().parent  # armait/
     for target in (package / "checkpoints" / "dc50.pt", package / "new-output.json", package):
         with pytest.raises(ValueError, match=r"--json .* lies in the installed package folder"):
             check_output_target(target, "--json")

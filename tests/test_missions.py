@@ -528,12 +528,18 @@ def test_run_writes_missions_and_a_map_for_every_planner() -> None:
     anchor = (-22.95, -43.21)
     for spec, learned, files in (
         (
-            SimpleNamespace(env_id="armait/UavDataCollection-v0", env_kwargs={"n_devices": 9, "n_uavs": 2}),
+            SimpleNamespace(
+                scenario="data_collection",
+                env_id="armait/UavDataCollection-v0",
+                env_kwargs={"n_devices": 9, "n_uavs": 2},
+            ),
             NearestSolver(),
             "plan.geojson",
         ),
         (
-            SimpleNamespace(env_id="armait/UavMec-v0", env_kwargs={"n_ues": 8, "n_uavs": 2, "n_slots": 3}),
+            SimpleNamespace(
+                scenario="mec", env_id="armait/UavMec-v0", env_kwargs={"n_ues": 8, "n_uavs": 2, "n_slots": 3}
+            ),
             RandomMoves(),
             "track.geojson",
         ),
@@ -579,7 +585,8 @@ def test_map_furniture_scale_and_north() -> None:
 
 
 def test_run_names_the_checkpoint_behind_its_learned_planner(tmp_path: Path) -> None:
-    from armait.checkpoints import load_planner, shipped_digests, shipped_path
+    from armait.checkpoint_io import shipped_digests
+    from armait.checkpoints import load_planner, shipped_path
     from armait.missions import run_checkpoint
 
     planner = load_planner(shipped_path("dc50"), "greedy")

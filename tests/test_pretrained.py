@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from armait.checkpoint_io import read_checkpoint, shipped_digests
 from armait.checkpoints import (
     MEC_CONTINUOUS_SHIPPED,
     MEC_SHIPPED,
@@ -18,10 +19,8 @@ from armait.checkpoints import (
     load_mec_continuous_planner,
     load_mec_planner,
     load_planner,
-    shipped_digests,
     shipped_path,
 )
-from armait.planner import read_checkpoint
 from armait.recipes import RECIPES
 from envs.data_collection import UavDataCollectionEnv
 from envs.mec import UavMecEnv
@@ -136,16 +135,16 @@ def test_a_shipped_planner_builds_its_sectors_with_the_shipped_sector_policy(tmp
 
 
 def test_an_altered_shipped_checkpoint_is_refused_before_it_is_read(tmp_path, monkeypatch):
-    import armait.checkpoints as checkpoints
+    import armait.checkpoint_io as checkpoint_io
 
     folder = tmp_path / "checkpoints"
     folder.mkdir()
     data = bytearray(shipped_path("dc50").read_bytes())
     data[-100] ^= 0xFF  # one flipped byte inside the weights
     (folder / "dc50.pt").write_bytes(bytes(data))
-    (folder / "SHA256SUMS").write_text((checkpoints.FOLDER / "SHA256SUMS").read_text())
+    (folder / "SHA256SUMS").write_text((checkpoint_io.SHIPPED_FOLDER / "SHA256SUMS").read_text())
     (folder / "extra.pt").write_bytes(shipped_path("dc50").read_bytes())
-    monkeypatch.setattr(checkpoints, "FOLDER", folder)
+    monkeypatch.setattr(checkpoint_io, "SHIPPED_FOLDER", folder)
     with pytest.raises(ValueError, match="dc50.pt' is altered: SHA-256"):
         load_planner(folder / "dc50.pt")
     with pytest.raises(ValueError, match="not listed in its SHA256SUMS"):

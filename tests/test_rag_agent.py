@@ -113,7 +113,7 @@ def test_case_study_1_yields_the_papers_continuous_spec(kb):
     spec = result.spec
     assert spec.env_id == "armait/UavMec-v0" and spec.scenario == "mec"
     assert spec.action_space.type == "continuous" and spec.model.head == "continuous_tanh"
-    assert (spec.model.n_layers, spec.model.attention_ratio, spec.training.group_size) == (10, 0.7, 4)
+    assert (spec.model.n_layers, spec.model.attention_ratio, spec.training.group_size) == (10, 0.7, 16)
     assert planned_architecture(spec) == architecture("mait-10-0.7")  # MEC at 200 UEs: the paper's Case 1 stack
     assert spec.env_kwargs["n_ues"] == 200 and spec.env_kwargs["n_uavs"] == 4 and spec.env_kwargs["n_slots"] == 60
     assert spec.env_kwargs["area_width"] == spec.env_kwargs["area_height"] == 400.0
@@ -135,7 +135,7 @@ def test_case_study_2_yields_the_papers_discrete_masked_spec(kb):
     assert spec.env_id == "armait/UavDataCollection-v0"
     assert spec.action_space.type == "discrete" and spec.action_space.masked and spec.model.head == "discrete_masked"
     # Data collection at N = 500: the measured CPU-sized model, not the paper's 15 layers at 0.3 attention.
-    assert (spec.model.n_layers, spec.model.attention_ratio, spec.training.group_size) == (6, 1.0, 8)
+    assert (spec.model.n_layers, spec.model.attention_ratio, spec.training.group_size) == (6, 1.0, 50)
     assert planned_architecture(spec) == architecture("mait-cpu-6")
     assert (spec.model.n_decoder_layers, spec.model.extractor_kwargs.node_state) == (1, "mask")
     assert spec.model.encoding == "cached" and spec.model.static_node_features == 3
@@ -169,8 +169,8 @@ def test_paper_example_asks_for_missing_parameters(kb):
     spec = plan_mission(PAPER_EXAMPLE, kb, ask=ask).spec
     assert asked == ["area_m", "storage_mb", "battery_mah"]
     assert spec.env_kwargs["n_uavs"] == 10 and spec.env_kwargs["n_devices"] == 100
-    # Data collection at 100 devices: the measured 6-layer CPU-sized model; discrete routing: G = 8.
-    assert (spec.model.n_layers, spec.model.attention_ratio, spec.training.group_size) == (6, 1.0, 8)
+    # Data collection at 100 devices: the measured 6-layer CPU-sized model; discrete routing: G = 50.
+    assert (spec.model.n_layers, spec.model.attention_ratio, spec.training.group_size) == (6, 1.0, 50)
     assert planned_architecture(spec) == architecture("mait-cpu-6")
 
 
@@ -244,7 +244,7 @@ def test_hyperparams_are_literal_and_round_trip(kb, tmp_path):
     path.write_text(yaml.safe_dump(config, sort_keys=False))
     assert load_hyperparams(path) == config == yaml.safe_load(path.read_text())
     section = config["armait/UavMec-v0"]
-    assert section["policy"] == "MaitPolicy" and section["group_size"] == 4
+    assert section["policy"] == "MaitPolicy" and section["group_size"] == 16
     assert isinstance(section["learning_rate"], float) and isinstance(section["env_kwargs"]["task_cycles_high"], float)
     assert section["policy_kwargs"]["n_layers"] == 10 and section["policy_kwargs"]["attention_ratio"] == 0.7
 
@@ -347,7 +347,7 @@ def test_malformed_tool_arguments_fall_back_to_the_offline_planner(kb):
     failures = [s for s in result.trace["steps"] if s["step"] == "llm_failure"]
     assert len(failures) == 1 and "not valid JSON" in failures[0]["error"]
     assert len(server.requests) == 1  # not retried within the run
-    assert (result.spec.model.n_layers, result.spec.training.group_size) == (10, 4)
+    assert (result.spec.model.n_layers, result.spec.training.group_size) == (10, 16)
 
 
 def test_dead_endpoint_falls_back_to_the_offline_planner(kb):

@@ -22,9 +22,10 @@ import numpy as np
 import pytest
 import torch as th
 
-from armait import resumable, training
+from armait import resumable
+from armait.checkpoint_io import read_checkpoint
 from armait.cli import main
-from armait.planner import read_checkpoint
+from armait.planner import LearnedPlanner
 from armait.resumable import (
     RECORD_MEMBER,
     capture_generators,
@@ -261,7 +262,7 @@ def test_a_resumed_run_equals_an_uninterrupted_one(tmp_path: Path, capsys: pytes
     assert main(planner_argv(tmp_path / "whole", 120)) == 0
     run = tmp_path / "run"
     saves = []
-    original = training.LearnedPlanner.save
+    original = LearnedPlanner.save
 
     def stop_on_the_second_chunk(planner: Any, path: Path) -> Path:
         saves.append(path.name)
@@ -270,7 +271,7 @@ def test_a_resumed_run_equals_an_uninterrupted_one(tmp_path: Path, capsys: pytes
         return original(planner, path)
 
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(training.LearnedPlanner, "save", stop_on_the_second_chunk)
+        patch.setattr(LearnedPlanner, "save", stop_on_the_second_chunk)
         assert main(planner_argv(run, 120)) == 130
     assert "armait train-planner: interrupted" in capsys.readouterr().err
     assert read_record(run / "model.zip").state["timesteps"] == 112

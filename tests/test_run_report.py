@@ -304,7 +304,9 @@ def test_mec_comparison_records_trajectories_and_summarises_in_joules() -> None:
     from armait.run import compare
     from envs.mec_baselines import RandomMoves
 
-    spec = SimpleNamespace(env_id="armait/UavMec-v0", env_kwargs={"n_ues": 12, "n_uavs": 2, "n_slots": 4})
+    spec = SimpleNamespace(
+        scenario="mec", env_id="armait/UavMec-v0", env_kwargs={"n_ues": 12, "n_uavs": 2, "n_slots": 4}
+    )
     args = SimpleNamespace(instances=2, seed=3, time_limit=0.1)
     result = compare(RandomMoves(), spec, args, lambda message: None)  # a stand-in for the learned planner
     assert not result["routing"]

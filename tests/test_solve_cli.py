@@ -202,6 +202,29 @@ def test_train_planner_applies_the_decay_to_each_chunk(tmp_path):
     assert rates[0] < 1e-3 and rates == sorted(rates, reverse=True) and rates[-1] == pytest.approx(1e-5)
 
 
+def test_init_from_override_starts_a_stage_from_another_run(tmp_path, capsys):
+    """``--set init_from=PATH`` (another seed's curriculum, benchmarks/curriculum.sh): the run starts from PATH."""
+    from armait.recipes import get_recipe
+    from armait.training import start_checkpoint
+
+    sets = ["env.n_devices=6", "env.n_uavs=2", "group_size=4", "n_groups=2", "n_validation=1", "policy.d_model=32"]
+    sets += ["policy.n_heads=4", "policy.n_layers=1"]
+    options = [item for s in sets for item in ("--set", s)]
+    argv = ["train-planner", "--chunk", "40", "--pyvrp-s", "0.05", "--timesteps", "40", *options]
+    assert main([*argv, "--recipe", "dc50-base", "--out", str(tmp_path / "a")]) == 0
+    start = tmp_path / "a" / "planner.pt"
+    recipe = get_recipe("dc100").with_overrides([f"init_from={start}"])
+    assert recipe.init_from == str(start) and start_checkpoint(recipe) == start
+    assert main([*argv, "--recipe", "dc100", "--out", str(tmp_path / "b"), "--set", f"init_from={start}"]) == 0
+    assert json.loads((tmp_path / "b" / "state.json").read_text())["recipe"]["init_from"] == str(start)
+    missing = tmp_path / "none.pt"
+    assert main([*argv, "--recipe", "dc100", "--out", str(tmp_path / "c"), "--set", f"init_from={missing}"]) == 2
+    assert f"init_from {str(missing)!r} is not a file" in capsys.readouterr().err
+    assert not (tmp_path / "c").exists()  # refused before the run folder is made
+    with pytest.raises(ValueError, match="--set init_from must name a planner checkpoint"):
+        recipe.with_overrides(["init_from= "])
+
+
 def test_symmetric_groups_give_each_member_its_symmetry_and_train(tmp_path):
     """``--set symmetries=8``: member g of every group sees symmetry g % 8; a short run trains and its planner loads."""
     from armait.recipes import get_recipe

@@ -11,9 +11,11 @@ from typing import Any
 import pytest
 import torch as th
 
+from armait.checkpoint_io import read_checkpoint
 from armait.experiments import routing
-from armait.experiments.framework import Unit, run_units
-from armait.planner import LearnedPlanner, make_policy, read_checkpoint
+from armait.experiments.engines import Unit
+from armait.experiments.framework import run_units
+from armait.planner import LearnedPlanner, make_policy
 
 
 def finished_unit(folder: Path, result: dict[str, Any]) -> Unit:

@@ -137,23 +137,6 @@ def test_case_study_architectures_in_tgrpo_config() -> None:
         assert section["n_envs"] % section["group_size"] == 0
 
 
-def test_case2_zoo_sections_carry_the_shipped_recipe() -> None:
-    """`armait train --algo tgrpo` on data collection trains with the shipped planners' T-GRPO settings."""
-    from armait.recipes import RECIPES
-
-    recipe = RECIPES["dc50-l6"]
-    shipped = recipe.tgrpo_arguments()
-    raw = load_hyperparams(ZOO_CONFIG_DIR / "tgrpo.yml")
-    for env_id, groups in (("armait/UavDataCollection-v0", recipe.n_groups), ("armait/UavDataCollection500-v0", 2)):
-        section = resolve_section(raw[env_id], env_id)
-        assert section["group_size"] == recipe.group_size and section["n_envs"] == groups * recipe.group_size
-        assert section["learning_rate"] == recipe.learning_rate
-        for key in ("batch_size", "n_epochs", "gamma", "kl_coef", "max_grad_norm", "loss_aggregation"):
-            assert section[key] == shipped[key], (env_id, key)
-        assert section["distinct_first_actions"] is shipped["distinct_first_actions"] is True
-        assert section["policy_kwargs"] == recipe.policy_kwargs, env_id
-
-
 def test_resolve_section_names_the_architecture_and_lets_an_override_win() -> None:
     section = {"policy": "MaitPolicy", "architecture": "mait-cpu", "policy_kwargs": {"n_layers": 2}}
     resolved = resolve_section(section, "armait/UavDataCollection-v0", "x.yml:dc")

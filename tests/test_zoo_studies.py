@@ -9,11 +9,13 @@ from __future__ import annotations
 
 from importlib.util import find_spec
 from pathlib import Path
+from types import SimpleNamespace
 
 import optuna
 import pytest
 
 from armait.cli import main
+from armait.zoo.experiment import ArmaitExperimentManager
 from armait.zoo.hyperparams import dump_hyperparams
 from armait.zoo.tune import (
     PROBLEM_ATTR,
@@ -203,3 +205,43 @@ def test_a_tgrpo_study_below_one_round_is_refused_naming_the_smallest_budget(
     assert "-n 8: one T-GRPO round of armait/UavMec-v0 is n_envs 4 x 10 steps = 40 env steps" in err
     assert "pass -n 40 or more" in err
     assert not (tmp_path / "logs" / "optuna").exists()  # no study was made
+
+
+def _fitted(n_timesteps: int, n_envs: int, horizon: int, fixed: bool = False, algo: str = "tgrpo") -> SimpleNamespace:
+    """What :meth:`ArmaitExperimentManager._fit_trial_budget` leaves of a study's trial settings (no env is built)."""
+    manager = SimpleNamespace(
+        algo=algo,
+        n_timesteps=n_timesteps,
+        n_envs=n_envs,
+        env_name=SimpleNamespace(gym_id="armait/UavMec-v0"),
+        custom_hyperparams={"n_envs": n_envs} if fixed else {},
+        _tgrpo_horizon=lambda: horizon,
+    )
+    ArmaitExperimentManager._fit_trial_budget(manager)  # type: ignore[arg-type]
+    return manager
+
+
+@pytest.mark.parametrize(
+    ("n_timesteps", "n_envs", "fitted_envs", "fitted_steps"),
+    [
+        (512, 256, 8, 480),  # the MEC smoke study: before, each trial trained 2 rounds of 256 x 60 = 30,720 steps
+        (20_000, 256, 256, 15_360),  # one whole round, not the second that SB3 would start at 15,360 < 20,000
+        (30_720, 256, 256, 30_720),  # whole rounds already
+        (125, 256, 2, 120),  # the smallest study: one group of 2 envs
+    ],
+)
+def test_a_tgrpo_trial_trains_whole_rounds_within_its_budget(
+    n_timesteps: int, n_envs: int, fitted_envs: int, fitted_steps: int
+) -> None:
+    manager = _fitted(n_timesteps, n_envs, horizon=60)
+    assert (manager.n_envs, manager.n_timesteps) == (fitted_envs, fitted_steps)
+    assert manager.n_timesteps <= n_timesteps and manager.n_timesteps % (manager.n_envs * 60) == 0
+
+
+def test_a_tgrpo_study_below_two_envs_or_a_fixed_round_is_refused() -> None:
+    with pytest.raises(ValueError, match=r"-n 100: .* pass -n 120 or more: the smallest round is one group of 2 envs"):
+        _fitted(100, 256, horizon=60)
+    with pytest.raises(ValueError, match=r"pass -n 2560 or more, or fewer envs \(-params n_envs:K, 2 <= K <= 51\)"):
+        _fitted(512, 256, horizon=10, fixed=True)
+    # another algorithm's study is rl-zoo's business
+    assert _fitted(512, 256, horizon=60, algo="ppo").n_envs == 256

@@ -3,8 +3,8 @@
 Each checkpoint was trained by one recorded command (docs/pretrained.md). :func:`checkpoint_for` picks the one that
 serves an instance size: the smallest ``max_devices`` that holds it. Every shipped file's SHA-256 is listed in
 ``SHA256SUMS`` (the format of ``sha256sum -c``) and checked whenever the file is read
-(:func:`armait.planner.read_checkpoint`); the package's files are written by no command (``armait set-prior`` refuses
-an ``--out`` here).
+(:func:`armait.checkpoint_io.read_checkpoint`, which names this folder :data:`armait.checkpoint_io.SHIPPED_FOLDER`);
+the package's files are written by no command (``armait set-prior`` refuses an ``--out`` here).
 
 The loaders read every file onto the CPU (``map_location="cpu"``) and then move the planner to their ``device``, so
 a checkpoint holds no device and one written on either loads on both.
@@ -17,13 +17,13 @@ from typing import Any
 
 import numpy as np
 
+from armait import checkpoint_io
+from armait.checkpoint_io import checkpoint_path, read_checkpoint_file
 from armait.devices import torch_device
 from armait.mec_continuous import SEARCHES as CONTINUOUS_SEARCHES
 from armait.mec_continuous import MecContinuousPlanner
 from armait.mec_planner import MecLearnedPlanner
-from armait.planner import LearnedPlanner, checkpoint_path, read_checkpoint_file, trained_max_devices
-
-FOLDER = Path(__file__).resolve().parent
+from armait.planner import LearnedPlanner, trained_max_devices
 
 #: name -> the largest N each shipped Case 2 checkpoint is picked for by :func:`checkpoint_for`. Above its trained N a
 #: planner decomposes the instance into sectors of one tour each (:mod:`armait.decomposition`), so the N = 200
@@ -77,43 +77,8 @@ def search_preset(search: str, n_devices: int) -> tuple[str, int, int]:
 
 
 def shipped_path(name: str) -> Path:
-    return FOLDER / f"{name}.pt"
-
-
-def shipped_digests() -> dict[str, str]:
-    """File name -> SHA-256 (hex) of every shipped checkpoint, from ``SHA256SUMS``."""
-    digests = {}
-    for line in (FOLDER / "SHA256SUMS").read_text().splitlines():
-        if line.strip():
-            digest, name = line.split(maxsplit=1)
-            digests[name.lstrip("*")] = digest
-    return digests
-
-
-def verify_shipped(path: Path, digest: str) -> bool:
-    """Check a checkpoint file against ``SHA256SUMS`` (every read does: :func:`armait.planner.read_checkpoint`).
-
-    :param path: the file (a link is followed: a link to a shipped file is checked as that file)
-    :param digest: the SHA-256 (hex) of its content
-    :return: whether it is a shipped file or an exact copy of one
-    :raises ValueError: naming the file when it lies in this folder and is not listed or its content differs from
-        the recorded digest
-    """
-    digests = shipped_digests()
-    resolved = Path(path).resolve()
-    if resolved.parent != FOLDER:
-        return digest in digests.values()
-    expected = digests.get(resolved.name)
-    if expected is None:
-        raise ValueError(f"{str(path)!r} is in the shipped checkpoint folder but not listed in its SHA256SUMS")
-    if digest != expected:
-        raise ValueError(f"shipped checkpoint {str(path)!r} is altered: SHA-256 {digest}, expected {expected}")
-    return True
-
-
-def is_shipped(path: str | Path) -> bool:
-    """Whether ``path`` (links followed) lies in the shipped checkpoint folder, where only the package writes."""
-    return Path(path).resolve().parent == FOLDER
+    """The shipped checkpoint ``name``, in :data:`armait.checkpoint_io.SHIPPED_FOLDER`."""
+    return checkpoint_io.SHIPPED_FOLDER / f"{name}.pt"
 
 
 def record_source(metadata: dict[str, Any], path: Path, digest: str, prefix: str = "checkpoint") -> None:
@@ -123,7 +88,7 @@ def record_source(metadata: dict[str, Any], path: Path, digest: str, prefix: str
 
     :param metadata: the planner's metadata, updated in place
     :param path: the checkpoint file
-    :param digest: the SHA-256 (hex) of its bytes (:func:`armait.planner.read_checkpoint_file`)
+    :param digest: the SHA-256 (hex) of its bytes (:func:`armait.checkpoint_io.read_checkpoint_file`)
     :param prefix: ``checkpoint`` or ``sector_checkpoint``
     """
     metadata[prefix] = path.name

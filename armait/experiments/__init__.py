@@ -28,14 +28,17 @@ import contextlib
 import shlex
 import sys
 
-from armait.devices import add_device_argument
-from armait.experiments.engines import ENGINES
-from armait.experiments.framework import Experiment
-from armait.locks import add_wait_argument
+from armait.bounds import MAX_REPRODUCE_SEEDS, check_workers
+from armait.devices import add_device_argument, resolve_device
+from armait.experiments.engines import ENGINES, import_ray, probe_ray_address, ray_address
+from armait.experiments.framework import Experiment, reproduce
+from armait.locks import add_wait_argument, folder_lock
+from armait.outputs import check_output_folder
 
 
 def experiments() -> dict[str, Experiment]:
-    """Every experiment by name (imported on use, so ``armait --help`` loads none of them)."""
+    """Every experiment by name."""
+    # here, not above: the experiments load torch, SB3 and highway-env, and armait --help imports this module
     from armait.experiments.control import HIGHWAY, TABLE2, TABLE3
     from armait.experiments.routing import STORAGE, TABLE5
 
@@ -84,14 +87,7 @@ def run(args: argparse.Namespace) -> int:
     :param args: the parsed arguments
     :return: the exit status (2 for a bad argument)
     """
-    import torch as th
-
-    from armait.bounds import MAX_REPRODUCE_SEEDS, check_workers
-    from armait.devices import resolve_device
-    from armait.experiments.engines import import_ray, probe_ray_address, ray_address
-    from armait.experiments.framework import reproduce
-    from armait.locks import folder_lock
-    from armait.outputs import check_output_folder
+    import torch as th  # here, not above: torch takes seconds, and armait --help imports this module
 
     try:
         mode = mode_of(args)

@@ -1,5 +1,6 @@
 """The budgets of ``armait reproduce``, one frozen dataclass per kind of experiment, naming their MAIT architecture
-(``armait_policies/architectures.yml``) instead of copying its keys.
+(``armait_policies/architectures.yml``) instead of copying its keys. Their values are data: the ``budgets`` section of
+``armait/configuration.yml``, one entry per experiment and scale, read by :func:`budgets_of`.
 
 An experiment records its budget in its settings as :meth:`as_dict` (plain JSON), which is what its units and result
 files read; the time-estimate speeds (``steps_per_s``, ``decode_s``) are rough measurements on the 2-core reference
@@ -11,10 +12,13 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
+from armait.configuration import Configuration, load_configuration, typed
 from armait.outputs import plain
 from armait_policies.architectures import load_architecture_rules
+
+B = TypeVar("B")
 
 
 @dataclass(frozen=True)
@@ -127,3 +131,21 @@ class HighwayBudget:
     def as_dict(self) -> dict[str, Any]:
         """The budget as the settings record it."""
         return plain(dataclasses.asdict(self))
+
+
+def budgets_of(experiment: str, cls: type[B], configuration: Configuration | None = None) -> dict[str, B]:
+    """One experiment's budgets at every scale, from the configuration file.
+
+    :param experiment: a key of the file's ``budgets`` section (``routing``, ``control``, ``highway``).
+    :param cls: the experiment's budget dataclass.
+    :param configuration: the read file (default: the shipped one).
+    :return: scale (``smoke``, ``quick``, ``default``, ``paper``) -> budget.
+    :raises ValueError: naming the experiment, the scale and the field that is missing or malformed.
+    """
+    configuration = configuration or load_configuration()
+    if experiment not in configuration.budgets:
+        raise ValueError(f"{configuration.source}: budgets.{experiment} is missing")
+    return {
+        scale: typed(cls, entry, f"{configuration.source}: budgets.{experiment}.{scale}")
+        for scale, entry in configuration.budgets[experiment].items()
+    }

@@ -24,19 +24,24 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
+import stable_baselines3 as sb3
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.noise import NormalActionNoise
 
 from armait.evaluation import HELD_OUT_SEED, held_out_instances
-from armait.experiments.budgets import ControlBudget, HighwayBudget
+from armait.experiments.budgets import ControlBudget, HighwayBudget, budgets_of
+from armait.experiments.engines import Unit
 from armait.experiments.framework import (
     Experiment,
-    Unit,
     figure_png,
     format_mean_std,
     gpus_for,
     mean_std,
     report_header,
 )
+from armait.pipeline import TrainedPlanner
 from armait.resumable import (
     RECORD_FILE,
     STATE_FILE,
@@ -46,7 +51,19 @@ from armait.resumable import (
     read_record,
     read_state,
 )
+from armait.zoo.hyperparams import load_hyperparams, resolve_section
+from armait.zoo.registry import zoo_config_dir
 from armait_policies.architectures import ARCHITECTURE_KEYS
+from armait_policies.encoders import applicable_options
+from armait_policies.extractor import MaitExtractor
+from armait_policies.policies import MaitPolicy, extractor_parameters
+from envs.contract import evaluate
+from envs.mec import UavMecEnv
+from envs.mec_actions import DisplacementActions
+from envs.mec_baselines import MEC_BASELINES
+from envs.mec_batched import MecVecEnv
+from envs.mec_search import PRICED_BASELINES
+from sb3_tgrpo import TGRPO
 
 MEC_ENV = "armait/UavMec-v0"
 HIGHWAY_ENV = "highway-fast-v0"
@@ -87,70 +104,10 @@ ZOO_ONLY_KEYS = (
 #: hovers. Its vectorised equal, stepped in one numpy call, is :class:`envs.mec_batched.MecVecEnv`.
 DISPLACEMENT_WRAPPER = "envs.mec_actions.DisplacementActions"
 
-#: Case 1 budgets, one for both tables: Table III's T-GRPO run is Table II's MAIT-1 run. Every method shares the
-#: budget's MAIT (the paper's is mait-10-0.7: 10 layers, d = 128); the default's, mait-mec-continuous-4, is the
-#: shipped continuous planner's model with four encoder layers. Methods take ``timesteps`` (multiples of one round of
-#: the rl-zoo configs, 256 episodes x 60 slots = 15,360 steps); ``on_policy`` and ``off_policy`` replace settings of
-#: the configs (``n_envs`` included) where the budget is smaller than a config's round. ``timesteps_of`` gives fewer
-#: steps to the algorithms whose steps cost far more on this CPU, so that a run takes 10 to 20 min as T-GRPO's and
-#: A2C's do: one gradient step of DDPG or SAC runs the MAIT extractors of actor, critic and targets six times (about
-#: 0.9 s on 64 samples with two runs sharing the cores; 640 steps in 10,240 env steps), and PPO took about 15 min per
-#: 261,120 steps against T-GRPO's 3.5 min and A2C's 7 min (measured, not profiled).
-MEC_BUDGETS: dict[str, ControlBudget] = {
-    "smoke": ControlBudget(
-        env={"n_ues": 8, "n_uavs": 2, "n_slots": 4},
-        architecture="mait-32-2",
-        encoder_kwargs={"mamba_headdim": 16, "chunk_size": 8, "d_state": 8},
-        timesteps=64,
-        chunk=32,
-        n_instances=1,
-        learning_starts=8,
-        on_policy={"n_envs": 8, "n_steps": 4, "batch_size": 32, "group_size": 4},
-        off_policy={"n_envs": 2, "batch_size": 16, "train_freq": 4},
-        steps_per_s={"on_policy": 100.0, "off_policy": 20.0},
-    ),
-    "quick": ControlBudget(
-        env={"n_ues": 100, "n_uavs": 4, "n_slots": 60},
-        architecture="mait-64-3-0.7",
-        timesteps=7_680,
-        chunk=3_840,
-        n_instances=2,
-        learning_starts=480,
-        on_policy={"n_envs": 64, "batch_size": 960},
-        off_policy={"batch_size": 64, "train_freq": 2},
-        timesteps_of={"DDPG": 1_920, "SAC": 1_920},
-        steps_per_s={"on_policy": 800.0, "off_policy": 40.0},
-    ),
-    "default": ControlBudget(
-        env={"n_ues": 100, "n_uavs": 4, "n_slots": 60},
-        architecture="mait-mec-continuous-4",
-        timesteps=783_360,
-        chunk=261_120,
-        n_instances=5,
-        learning_starts=1_000,
-        off_policy={"batch_size": 64},
-        timesteps_of={"DDPG": 10_240, "SAC": 10_240, "PPO": 261_120},
-        steps_per_s={"on_policy": 1_300.0, "off_policy": 18.0},
-    ),
-    "paper": ControlBudget(
-        env={"n_ues": 100, "n_uavs": 4, "n_slots": 60},
-        architecture="mait-10-0.7",
-        timesteps=998_400,
-        chunk=76_800,
-        n_instances=10,
-        learning_starts=1_000,
-        steps_per_s={"on_policy": 40.0, "off_policy": 1.5},
-    ),
-}
-
-#: highway budgets. The env runs at about 33 steps/s here (two units at a time), so the default budget is far below
-#: the rl-zoo config's 200k steps (``--paper-scale``).
-HIGHWAY_BUDGETS: dict[str, HighwayBudget] = {
-    "smoke": HighwayBudget(timesteps=64, chunk=32, n_episodes=1, steps_per_s=30.0),
-    "quick": HighwayBudget(timesteps=2_048, chunk=1_024, n_episodes=5, steps_per_s=40.0),
-    "default": HighwayBudget(timesteps=40_960, chunk=10_240, n_episodes=20, steps_per_s=33.0),
-    "paper": HighwayBudget(timesteps=200_000, chunk=20_000, n_episodes=50, steps_per_s=40.0),
-}
+#: Case 1 budgets, one for both tables (Table III's T-GRPO run is Table II's MAIT-1 run), and the highway budgets:
+#: ``budgets.control`` and ``budgets.highway`` of ``armait/configuration.yml``, which say why each is as it is.
+MEC_BUDGETS: dict[str, ControlBudget] = budgets_of("control", ControlBudget)
+HIGHWAY_BUDGETS: dict[str, HighwayBudget] = budgets_of("highway", HighwayBudget)
 
 
 # ---------------------------------------------------------------------------------------------------- models
@@ -161,17 +118,12 @@ def zoo_section(algo: str, env_id: str) -> dict[str, Any]:
     :param algo: a key of :data:`ZOO_NAMES`
     :param env_id: the section's env id
     """
-    from armait.zoo.hyperparams import load_hyperparams, resolve_section
-    from armait.zoo.registry import zoo_config_dir
-
     name = f"{ZOO_NAMES[algo]}.yml"
     return resolve_section(load_hyperparams(zoo_config_dir() / name)[env_id], env_id, f"{name}:{env_id}")
 
 
 def episode_length(env_id: str, env_kwargs: dict[str, Any]) -> int:
     """The longest episode of an armait env with these arguments (its ``max_episode_length``)."""
-    import gymnasium as gym
-
     env = gym.make(env_id, **env_kwargs)
     try:
         return int(env.unwrapped.max_episode_length)
@@ -262,13 +214,9 @@ def make_venv(spec: dict[str, Any], seed: int) -> Any:
     :param spec: the method (:func:`spec_for`)
     :param seed: seeds the envs
     """
-    from stable_baselines3.common.env_util import make_vec_env
-
     register_envs()
     wrapper = spec.get("env_wrapper")
     if wrapper == DISPLACEMENT_WRAPPER and spec["env_id"] == MEC_ENV:
-        from envs.mec_batched import MecVecEnv
-
         venv = MecVecEnv(spec["n_envs"], **spec["env_kwargs"])
         venv.seed(seed)
         return venv
@@ -278,18 +226,13 @@ def make_venv(spec: dict[str, Any], seed: int) -> Any:
 
 
 def register_envs() -> None:
-    """Register the armait envs and highway-env with gymnasium."""
+    """Register highway-env's envs with gymnasium (the armait envs registered when :mod:`envs` was imported)."""
+    # here, not above: highway-env takes seconds, and every `armait reproduce` imports this module
     import highway_env  # noqa: F401 - registers highway-fast-v0
-
-    import envs  # noqa: F401 - registers the armait envs
 
 
 def algorithm_class(algo: str) -> type:
     """The SB3 (or sb3_tgrpo) class of an algorithm name of :data:`ZOO_NAMES`."""
-    import stable_baselines3 as sb3
-
-    from sb3_tgrpo import TGRPO
-
     return {"A2C": sb3.A2C, "DDPG": sb3.DDPG, "SAC": sb3.SAC, "PPO": sb3.PPO, "T-GRPO": TGRPO}[algo]
 
 
@@ -301,8 +244,6 @@ def model_policy_kwargs(spec: dict[str, Any]) -> dict[str, Any]:
     """
     policy_kwargs = dict(spec["policy_kwargs"])
     if "features_extractor" in policy_kwargs:
-        from armait_policies.extractor import MaitExtractor
-
         policy_kwargs["features_extractor_class"] = MaitExtractor
         policy_kwargs["features_extractor_kwargs"] = policy_kwargs.pop("features_extractor")
     return policy_kwargs
@@ -319,13 +260,9 @@ def make_model(spec: dict[str, Any], seed: int, venv: Any, device: str = "cpu") 
     policy_kwargs = model_policy_kwargs(spec)
     policy: Any = spec["policy"]
     if policy == "armait_policies.policies.MaitPolicy":
-        from armait_policies.policies import MaitPolicy
-
         policy = MaitPolicy
     hyper = dict(spec["hyperparameters"])
     if spec["noise"].get("noise_type") == "normal":
-        from stable_baselines3.common.noise import NormalActionNoise
-
         # shaped like the whole (n_uavs, 2) action, as armait's rl-zoo layer does
         shape = venv.action_space.shape
         hyper["action_noise"] = NormalActionNoise(np.zeros(shape), spec["noise"]["noise_std"] * np.ones(shape))
@@ -392,11 +329,6 @@ def mec_score(model: Any, env_kwargs: dict[str, Any], count: int, env_wrapper: s
     :param count: held-out instances
     :param env_wrapper: the spec's env wrapper (:data:`DISPLACEMENT_WRAPPER` or ``None``)
     """
-    from armait.pipeline import TrainedPlanner
-    from envs.contract import evaluate
-    from envs.mec import UavMecEnv
-    from envs.mec_actions import DisplacementActions
-
     base = UavMecEnv(**env_kwargs)
     env = DisplacementActions(base) if env_wrapper == DISPLACEMENT_WRAPPER else base
     cases = held_out_instances(base, count)
@@ -415,8 +347,6 @@ def highway_score(model: Any, env_kwargs: dict[str, Any], count: int) -> dict[st
     :param env_kwargs: highway-env's arguments (its ``config``)
     :param count: episodes
     """
-    import gymnasium as gym
-
     register_envs()
     env = gym.make(HIGHWAY_ENV, **env_kwargs)
     returns, crashes, lengths = [], [], []
@@ -479,11 +409,6 @@ def anchor_unit(name: str, env_kwargs: dict[str, Any], count: int) -> dict[str, 
     :param env_kwargs: the MEC env's arguments
     :param count: held-out instances
     """
-    from envs.contract import evaluate
-    from envs.mec import UavMecEnv
-    from envs.mec_baselines import MEC_BASELINES
-    from envs.mec_search import PRICED_BASELINES
-
     env = UavMecEnv(**env_kwargs)
     cases = held_out_instances(env, count)
     row, _ = evaluate({**MEC_BASELINES, **PRICED_BASELINES}[name](), env, cases, name, seed=0)
@@ -531,7 +456,11 @@ def table2_settings(mode: str) -> dict[str, Any]:
     budget = MEC_BUDGETS[mode].as_dict()
     methods = {}
     for name, encoder in ENCODER_METHODS.items():
-        methods[name] = spec_for("T-GRPO", MEC_ENV, budget["env"], {**budget["policy"], **encoder}, budget)
+        policy = {**budget["policy"], **encoder}
+        if "encoder_kwargs" in policy:  # the budget's options are the MAIT's: each encoder takes those that apply
+            chosen = policy.get("encoder", extractor_parameters()["encoder"].default)
+            policy["encoder_kwargs"] = applicable_options(chosen, policy["encoder_kwargs"])
+        methods[name] = spec_for("T-GRPO", MEC_ENV, budget["env"], policy, budget)
     return {"mode": mode, "budget": budget, "methods": methods}
 
 
@@ -706,7 +635,7 @@ def convergence_plot(metric: str, label: str) -> Callable[[dict[str, Any]], byte
     """
 
     def plot(summary: dict[str, Any]) -> bytes:
-        import matplotlib
+        import matplotlib  # here, not above: importing a module must choose no backend
 
         matplotlib.use("Agg")
         from matplotlib import pyplot as plt

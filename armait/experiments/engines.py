@@ -28,13 +28,11 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 from armait.outputs import write_json
-
-if TYPE_CHECKING:
-    from armait.experiments.framework import Unit
 
 #: The values of ``--engine``.
 ENGINES = ("fork", "ray")
@@ -44,6 +42,34 @@ CLUSTER_EXTRA = 'pip install "armait[cluster]"'
 RAY_ADDRESS_ENV = "RAY_ADDRESS"
 #: Seconds the probe of a cluster's address waits for a TCP connection.
 RAY_PROBE_TIMEOUT_S = 5.0
+
+
+@dataclass(frozen=True)
+class Unit:
+    """One resumable piece of work.
+
+    :param path: the unit's JSON file, relative to the units folder (``train/mait-s0.json``)
+    :param config: what the unit computes (JSON-able); a file holding another config is refused on resume
+    :param run: computes the unit's result (JSON-able)
+    :param estimate_s: rough wall time on the 2-core reference machine, for ``--dry-run`` and ``--paper-scale``
+    :param outputs: further files the unit writes (relative to the units folder) before it returns; the unit counts as
+        done only when they exist too
+    :param needs: the paths of the units whose files this one reads (an evaluation needs its training unit); with
+        several workers it starts only once they are done
+    :param gpus: the GPUs the unit holds while it runs (Ray's ``num_gpus``; a training unit set to run on CUDA)
+    """
+
+    path: str
+    config: dict[str, Any]
+    run: Callable[[], dict[str, Any]]
+    estimate_s: float
+    outputs: tuple[str, ...] = ()
+    needs: tuple[str, ...] = ()
+    gpus: float = 0.0
+
+    def done(self, folder: Path) -> bool:
+        """Whether the unit's result file and every output are in ``folder``."""
+        return all((folder / name).is_file() for name in (self.path, *self.outputs))
 
 
 def run_unit(unit: Unit, config: Any, folder: Path) -> float:
@@ -192,7 +218,7 @@ def work_in_child(unit: Unit, config: Any, folder: Path, parent: int) -> None:
     (:meth:`ForkLauncher.stop` sends SIGTERM, which the forked handler of :func:`armait.resumable.stop_signals`
     raises as :class:`armait.resumable.Terminated`) has cleaned up its temporary files by the time the stop reaches
     this frame; it exits with the signal's status, without the traceback multiprocessing would print."""
-    from armait.resumable import stop_status
+    from armait.resumable import stop_status  # lazy: keeps gymnasium (imported there) out of armait --help
 
     exit_with(parent)
     try:
@@ -241,7 +267,7 @@ def import_ray() -> Any:
 
     :raises ValueError: naming the extra that installs it, when it is not installed
     """
-    try:
+    try:  # here, not above: Ray is the optional extra armait[cluster]
         import ray
     except ImportError as error:
         raise ValueError(f"--engine ray needs Ray, which is not installed: {CLUSTER_EXTRA}") from error
@@ -256,7 +282,7 @@ def ray_unit(unit: Unit, config: Any, folder: str, driver: tuple[str, int, str],
         ends with the driver: Ray ends a dead driver's tasks too, but only about ten seconds later, long enough for
         a restarted command to start the same unit again.
     """
-    import torch as th
+    import torch as th  # here, not above: torch takes seconds, and armait --help imports this module
 
     host, pid, cwd = driver
     if host == socket.gethostname():
@@ -301,7 +327,8 @@ def probe_ray_address(address: str, source: str = "--ray-address", timeout_s: fl
     """
     target = address
     if address == "auto":
-        try:  # Ray's own lookup (private, hence guarded): the address `ray start` recorded, or a running GCS
+        # Ray's own lookup (private, hence guarded; Ray is optional): the address `ray start` recorded, or a running GCS
+        try:
             from ray._private.services import canonicalize_bootstrap_address
 
             target = canonicalize_bootstrap_address("auto") or ""
@@ -351,7 +378,7 @@ class RayLauncher:
                 ray.init(address="local", num_cpus=workers, **options)
             else:
                 self._join(self.address, options)
-        import torch as th
+        import torch as th  # here, not above: torch takes seconds, and armait --help imports this module
 
         self.threads = th.get_num_threads()
         # A task whose worker dies is not retried: the command reports the unit, and a rerun resumes it.

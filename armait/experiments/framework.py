@@ -26,40 +26,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from armait.experiments.engines import Launcher, open_launcher, schedule
+from armait.experiments.engines import Launcher, Unit, open_launcher, schedule
 from armait.outputs import atomic_write_bytes, write_json
 
 #: The budgets every experiment offers: ``smoke`` runs every unit and code path on tiny sizes (<= 2 min on 2 cores),
 #: to check an engine, a machine or resumption end to end; its numbers mean nothing.
 MODES = ("smoke", "quick", "default", "paper")
-
-
-@dataclass(frozen=True)
-class Unit:
-    """One resumable piece of work.
-
-    :param path: the unit's JSON file, relative to the units folder (``train/mait-s0.json``)
-    :param config: what the unit computes (JSON-able); a file holding another config is refused on resume
-    :param run: computes the unit's result (JSON-able)
-    :param estimate_s: rough wall time on the 2-core reference machine, for ``--dry-run`` and ``--paper-scale``
-    :param outputs: further files the unit writes (relative to the units folder) before it returns; the unit counts as
-        done only when they exist too
-    :param needs: the paths of the units whose files this one reads (an evaluation needs its training unit); with
-        several workers it starts only once they are done
-    :param gpus: the GPUs the unit holds while it runs (Ray's ``num_gpus``; a training unit set to run on CUDA)
-    """
-
-    path: str
-    config: dict[str, Any]
-    run: Callable[[], dict[str, Any]]
-    estimate_s: float
-    outputs: tuple[str, ...] = ()
-    needs: tuple[str, ...] = ()
-    gpus: float = 0.0
-
-    def done(self, folder: Path) -> bool:
-        """Whether the unit's result file and every output are in ``folder``."""
-        return all((folder / name).is_file() for name in (self.path, *self.outputs))
 
 
 @dataclass(frozen=True)
@@ -282,7 +254,7 @@ def cpu_model() -> str:
 
 def machine() -> dict[str, Any]:
     """What the numbers were measured on (wall times depend on it and on the machine's load)."""
-    import torch as th
+    import torch as th  # here, not above: torch takes seconds, and armait --help imports this module
 
     return {
         "cpu": cpu_model(),
@@ -303,7 +275,7 @@ def output_stem(name: str, mode: str) -> str:
 
 def figure_png(figure: Any) -> bytes:
     """A matplotlib figure as PNG bytes (the figure is closed)."""
-    from matplotlib import pyplot as plt
+    from matplotlib import pyplot as plt  # lazy: matplotlib takes seconds, and armait --help imports this module
 
     buffer = io.BytesIO()
     figure.tight_layout()

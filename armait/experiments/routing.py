@@ -30,25 +30,32 @@ from __future__ import annotations
 
 from functools import partial
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-from armait.evaluation import HELD_OUT_SEED, held_out_instances, held_out_seeds
-from armait.experiments.budgets import RoutingBudget
+from armait.checkpoint_io import read_checkpoint, shipped_digests
+from armait.checkpoints import checkpoint_for, load_planner
+from armait.evaluation import HELD_OUT_SEED, held_out_instances, held_out_seeds, plan_figures
+from armait.experiments.budgets import RoutingBudget, budgets_of
+from armait.experiments.engines import Unit
 from armait.experiments.framework import (
     Experiment,
-    Unit,
     figure_png,
     format_mean_std,
     gpus_for,
     mean_std,
+    read_unit,
     report_header,
 )
 from armait.outputs import atomic_write_bytes
-
-if TYPE_CHECKING:
-    from armait.recipes import Recipe
+from armait.planner import LearnedPlanner, trained_max_devices
+from armait.recipes import Recipe, data_collection_policy
+from armait.resumable import canonical, first_difference
+from armait.training import train_planner
+from envs.contract import evaluate
+from envs.data_collection import WH_PER_J, UavDataCollectionEnv
+from envs.solvers import make_solvers
 
 #: Paper Table V (N = 500, M = 4, 150 MB, 2550 mAh): energy (Wh) and inference time (s) per method.
 PAPER_TABLE5: dict[str, tuple[float, float]] = {
@@ -73,86 +80,8 @@ FLAT = 0.01
 BINDING = 0.95
 
 #: Per mode: the training size and budget, the evaluation size and instances, the anchors' search time, and the
-#: rough costs the time estimate uses (training env steps/s and seconds per greedy decode at ``eval_n``, measured on
-#: the 2-core machine while it was shared; ``paper`` is extrapolated).
-BUDGETS: dict[str, RoutingBudget] = {
-    "smoke": RoutingBudget(
-        train_n=6,
-        group_size=6,
-        n_groups=2,
-        n_layers=1,
-        timesteps=240,
-        chunk=120,
-        n_validation=1,
-        validation_pyvrp_s=0.05,
-        eval_n=12,
-        n_instances=1,
-        pyvrp_s=0.1,
-        storage_paper_mb=(340.0,),
-        storage_binding_mb=(4.0,),
-        storage_instances=1,
-        storage_pyvrp_s=0.1,
-        steps_per_s=1000.0,
-        decode_s=0.1,
-    ),
-    "quick": RoutingBudget(
-        train_n=20,
-        group_size=20,
-        n_groups=4,
-        n_layers=3,
-        timesteps=100_000,
-        chunk=50_000,
-        n_validation=2,
-        validation_pyvrp_s=0.5,
-        eval_n=500,
-        n_instances=5,
-        pyvrp_s=5.0,
-        storage_paper_mb=(340.0, 512.0),
-        storage_binding_mb=(110.0, 150.0, 200.0),
-        storage_instances=2,
-        storage_pyvrp_s=2.0,
-        steps_per_s=4000.0,
-        decode_s=0.8,
-    ),
-    "default": RoutingBudget(
-        train_n=200,
-        group_size=50,
-        n_groups=4,
-        n_layers=3,
-        timesteps=1_200_000,
-        chunk=200_000,
-        n_validation=5,
-        validation_pyvrp_s=2.0,
-        eval_n=500,
-        n_instances=20,
-        pyvrp_s=30.0,
-        storage_paper_mb=(340.0, 383.0, 426.0, 469.0, 512.0),
-        storage_binding_mb=(110.0, 125.0, 150.0, 175.0, 200.0),
-        storage_instances=5,
-        storage_pyvrp_s=10.0,
-        steps_per_s=2500.0,
-        decode_s=0.8,
-    ),
-    "paper": RoutingBudget(
-        train_n=500,
-        group_size=8,
-        n_groups=8,
-        n_layers=15,
-        timesteps=4_000_000,
-        chunk=200_000,
-        n_validation=5,
-        validation_pyvrp_s=5.0,
-        eval_n=500,
-        n_instances=20,
-        pyvrp_s=30.0,
-        storage_paper_mb=(340.0, 383.0, 426.0, 469.0, 512.0),
-        storage_binding_mb=(110.0, 125.0, 150.0, 175.0, 200.0),
-        storage_instances=20,
-        storage_pyvrp_s=30.0,
-        steps_per_s=100.0,
-        decode_s=8.0,
-    ),
-}
+#: rough costs the time estimate uses (``budgets.routing`` of ``armait/configuration.yml``).
+BUDGETS: dict[str, RoutingBudget] = budgets_of("routing", RoutingBudget)
 
 
 # ---------------------------------------------------------------------------------------------------- settings
@@ -163,8 +92,6 @@ def recipe_for(method: str, budget: dict[str, Any]) -> Recipe:
     :param method: a key of :data:`METHODS`
     :param budget: the mode's budget
     """
-    from armait.recipes import Recipe, data_collection_policy
-
     policy = {**data_collection_policy(budget["architecture"]), "n_layers": budget["n_layers"], **METHODS[method]}
     return Recipe(
         f"table5-{method}",
@@ -207,8 +134,6 @@ def instances(n_devices: int, count: int) -> list[dict[str, np.ndarray]]:
     :param n_devices: N
     :param count: how many
     """
-    from envs.data_collection import UavDataCollectionEnv
-
     env = UavDataCollectionEnv(n_devices=n_devices, n_uavs=N_UAVS)
     return held_out_instances(env, count)
 
@@ -221,10 +146,6 @@ def scores(planner: Any, env_kwargs: dict[str, Any], count: int) -> list[dict[st
     :param env_kwargs: the scoring env's arguments
     :param count: held-out instances
     """
-    from armait.evaluation import plan_figures
-    from envs.contract import evaluate
-    from envs.data_collection import WH_PER_J, UavDataCollectionEnv
-
     env = UavDataCollectionEnv(**env_kwargs)
     _, infos = evaluate(planner, env, instances(int(env_kwargs["n_devices"]), count), "planner", seed=0)
     rows = []
@@ -255,9 +176,6 @@ def train(
     :param weights: where the final weights go
     :param device: the torch device it trains on
     """
-    from armait.recipes import Recipe
-    from armait.training import train_planner
-
     state = train_planner(
         Recipe(**recipe_dict),
         run_dir,
@@ -267,8 +185,6 @@ def train(
         budget["validation_pyvrp_s"],
         device=device,
     )
-    from armait.planner import read_checkpoint
-
     atomic_write_bytes(weights, (run_dir / "planner.pt").read_bytes())
     curve = [{key: point[key] for key in ("timesteps", "wall_s", "energy_gap")} for point in state["curve"]]
     # the evaluations check that the .pt beside the unit holds these weights, not another checkpoint copied there
@@ -284,15 +200,12 @@ def check_unit_weights(
     before they recorded one are checked by recipe, seed and architecture only).
 
     :param weights: the ``.pt`` file
-    :param payload: its contents (:func:`armait.planner.read_checkpoint`)
+    :param payload: its contents (:func:`armait.checkpoint_io.read_checkpoint`)
     :param trained: the training unit's JSON file, or ``None``
     :param recipe: the unit's recipe (:meth:`armait.recipes.Recipe.to_dict`), or ``None``
     :param seed: the unit's training seed, or ``None``
     :raises ValueError: naming the file and what differs
     """
-    from armait.experiments.framework import read_unit
-    from armait.resumable import canonical, first_difference
-
     remedy = f"remove it (and {trained.name if trained else 'its training unit'}) to train the unit again"
     metadata = payload["metadata"]
     expected = {}
@@ -336,8 +249,6 @@ def evaluate_learned(
     :param seed: its training seed, checked likewise
     :raises ValueError: naming ``weights`` when it holds another checkpoint's weights
     """
-    from armait.planner import LearnedPlanner, read_checkpoint, trained_max_devices
-
     payload = read_checkpoint(weights)
     check_unit_weights(weights, payload, trained, recipe, seed)
     n = int(env_kwargs["n_devices"])
@@ -349,8 +260,6 @@ def evaluate_learned(
 def shipped_file(n_devices: int) -> dict[str, str]:
     """Name and SHA-256 of the shipped checkpoint that serves ``n_devices``: a reference unit's config, so a unit
     written with another checkpoint is refused on resume instead of standing as the new one's result."""
-    from armait.checkpoints import checkpoint_for, shipped_digests
-
     name = checkpoint_for(n_devices).name
     return {"checkpoint": name, "sha256": shipped_digests()[name]}
 
@@ -361,8 +270,6 @@ def evaluate_shipped(env_kwargs: dict[str, Any], count: int) -> dict[str, Any]:
     :param env_kwargs: the scoring env's arguments
     :param count: held-out instances
     """
-    from armait.checkpoints import checkpoint_for, load_planner
-
     n = int(env_kwargs["n_devices"])
     path = checkpoint_for(n)
     return {"checkpoint": path.name, "plans": scores(load_planner(path, "greedy", n_devices=n), env_kwargs, count)}
@@ -376,8 +283,6 @@ def evaluate_anchor(name: str, pyvrp_s: float, env_kwargs: dict[str, Any], count
     :param env_kwargs: the scoring env's arguments
     :param count: held-out instances
     """
-    from envs.solvers import make_solvers
-
     return {"plans": scores(make_solvers(pyvrp_s)[name], env_kwargs, count)}
 
 
@@ -638,7 +543,7 @@ def markdown_table5(summary: dict[str, Any]) -> str:
 
 
 def plot_table5(summary: dict[str, Any]) -> bytes:
-    import matplotlib
+    import matplotlib  # here, not above: importing a module must choose no backend
 
     matplotlib.use("Agg")
     from matplotlib import pyplot as plt
@@ -737,7 +642,7 @@ def markdown_storage(summary: dict[str, Any]) -> str:
 
 
 def plot_storage(summary: dict[str, Any]) -> bytes:
-    import matplotlib
+    import matplotlib  # here, not above: importing a module must choose no backend
 
     matplotlib.use("Agg")
     from matplotlib import pyplot as plt

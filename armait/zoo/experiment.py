@@ -268,9 +268,9 @@ class ArmaitExperimentManager(ExperimentManager):
         finally:
             HYPERPARAMS_SAMPLER[self.algo] = sampler
 
-    def _tgrpo_round_steps(self) -> int:
-        """The env steps of one T-GRPO round: ``n_envs`` x the horizon (``n_steps``, or the env's longest episode when
-        shorter, as :class:`~sb3_tgrpo.tgrpo.TGRPO` sizes it). Every trial trains at least one round."""
+    def _tgrpo_horizon(self) -> int:
+        """The env steps one T-GRPO rollout of a round takes: ``n_steps``, or the env's longest episode when shorter,
+        as :class:`~sb3_tgrpo.tgrpo.TGRPO` sizes it."""
         n_steps = int(self._hyperparams.get("n_steps", inspect.signature(TGRPO).parameters["n_steps"].default))
         env = self.create_envs(1, no_log=True)
         try:
@@ -279,27 +279,52 @@ class ArmaitExperimentManager(ExperimentManager):
                 limits.append(env.get_attr(EPISODE_LENGTH_ATTR, indices=[0])[0])
         finally:
             env.close()
-        horizon = min([n_steps, *(int(limit) for limit in limits if isinstance(limit, int) and limit >= 1)])
-        return self.n_envs * horizon
+        return min([n_steps, *(int(limit) for limit in limits if isinstance(limit, int) and limit >= 1)])
 
-    def _check_trial_budget(self) -> None:
-        """Refuse a T-GRPO study whose ``-n`` is below one round: each of its trials would train a whole round
-        anyway (rl-zoo cannot stop one early), many times the budget asked for, without a word."""
+    def _fit_trial_budget(self) -> None:
+        """Fit a T-GRPO study's trials to its ``-n``: a trial trains whole rounds of ``n_envs`` rollouts of the
+        horizon (rl-zoo cannot stop one early, and SB3 finishes the round that crosses ``-n``), so at the YAML's
+        ``n_envs`` one trial could train many times ``-n`` (256 x 60 = 15,360 steps on MEC for a ``-n 512`` smoke
+        study). Below one round the trials run the most envs whose round fits ``-n`` (``group_size`` is drawn among
+        their divisors, so every group still holds two rollouts or more); every trial then trains the most whole
+        rounds within ``-n``. Below a round of two envs, or below one round when ``-params n_envs`` fixed the count,
+        the study is refused before it is made, naming the smallest budget.
+
+        :raises ValueError: naming ``-n``, the round and the smallest budget.
+        """
         if self.algo != "tgrpo":
             return
-        smallest = self._tgrpo_round_steps()
-        if self.n_timesteps < smallest:
+        horizon = self._tgrpo_horizon()
+        asked = (
+            f"-n {self.n_timesteps}: one T-GRPO round of {self.env_name.gym_id} is n_envs {self.n_envs} x {horizon} "
+            f"steps = {self.n_envs * horizon:,} env steps"
+        )
+        fitted = self.n_timesteps // horizon
+        fits = self.n_timesteps >= self.n_envs * horizon
+        if not fits and "n_envs" in (self.custom_hyperparams or {}):
+            fewer = f"2 <= K <= {fitted}" if fitted >= 2 else f"K = 2 with -n {2 * horizon}"
             raise ValueError(
-                f"-n {self.n_timesteps}: one T-GRPO round of {self.env_name.gym_id} is n_envs {self.n_envs} x "
-                f"{smallest // self.n_envs} steps = {smallest:,} env steps, and every trial trains at least one "
-                f"round; pass -n {smallest} or more, or fewer envs (-params n_envs:K; group_size is drawn among "
-                "K's divisors)"
+                f"{asked}, and every trial trains at least one round; pass -n {self.n_envs * horizon} or more, or "
+                f"fewer envs (-params n_envs:K, {fewer})"
             )
+        if not fits and fitted < 2:
+            raise ValueError(
+                f"{asked}, and every trial trains at least one round; pass -n {2 * horizon} or more: the smallest "
+                "round is one group of 2 envs"
+            )
+        if not fits:
+            asked += f"; the trials run {fitted} envs (group_size is drawn among {fitted}'s divisors)"
+            self.n_envs = fitted
+        round_steps = self.n_envs * horizon
+        whole = self.n_timesteps // round_steps * round_steps
+        if not fits or whole != self.n_timesteps:
+            print(f"{asked}; each trial trains {whole // round_steps} round(s) of {round_steps:,}: {whole:,} env steps")
+            self.n_timesteps = whole
 
     def hyperparameters_optimization(self) -> None:
-        """Check the trial budget and the storage, join (or create) the study and check that it was made for this
-        problem, run this worker's trials and write the report."""
-        self._check_trial_budget()
+        """Fit the trials to the budget, check the storage, join (or create) the study and check that it was made for
+        this problem, run this worker's trials and write the report."""
+        self._fit_trial_budget()
         storage_url = self.resolved_storage
         check_storage(storage_url)
         study = join_study(

@@ -13,6 +13,8 @@ from typing import Any
 
 import optuna
 
+from sb3_tgrpo.buffers import splits_into_groups
+
 #: attention_ratio grid: 0.0, 0.1, ..., 1.0 (the share of attention layers among the encoder layers).
 ATTENTION_RATIO_STEP = 0.1
 #: encoder depths, spanning the paper's recommendations (10 layers for Case 1, 15 for Case 2).
@@ -33,7 +35,7 @@ def group_size_choices(n_envs: int) -> list[int]:
     """
     if n_envs < 2:
         raise ValueError(f"n_envs must be >= 2 for T-GRPO (a group needs two rollouts), got {n_envs}")
-    return [size for size in range(2, n_envs + 1) if n_envs % size == 0]
+    return [size for size in range(2, n_envs + 1) if splits_into_groups(n_envs, size)]
 
 
 def sample_tgrpo_params(

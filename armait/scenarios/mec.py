@@ -1,0 +1,195 @@
+"""Case 1, mobile edge computing (``armait/UavMec-v0``): UAVs hover over user equipments and serve their offloaded
+tasks, slot by slot. Two learned planners fly it: the continuous one (the paper's heading-and-distance actions, with
+its priced search) and the move-choice one (one of 33 candidate moves per UAV and slot); the classical baselines and
+the priced grid are its baselines; a plan is each UAV's path, slot by slot."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from armait import checkpoints
+from armait.evaluation import PathRecorder
+from armait.imitation import behaviour_clone, expert_episodes
+from armait.mec_continuous import MecContinuousPlanner
+from armait.mec_planner import MecLearnedPlanner
+from armait.missions import mec_frame
+from armait.report import Image, summary_sentence, trajectory_plot
+from armait.scenarios.registry import Recipe, Scenario, TrainingCase, register_scenario
+from armait.solve_mec import solve_mec
+from envs.baselines import Baseline
+from envs.contract import EPISODE_ENERGY_KEY, ArmaitEnv
+from envs.mec import UavMecEnv
+from envs.mec_actions import DisplacementActions, displacement_toward
+from envs.mec_baselines import MEC_BASELINES, GreedyMove
+from envs.mec_batched import MecVecEnv
+from envs.mec_moves import N_CANDIDATE_FEATURES, MecMoveChoice, best_saving_choice
+from envs.mec_search import PRICED_BASELINES
+from rag.scenarios import MEC
+
+
+class MecCase(TrainingCase):
+    """Case 1: one candidate move per UAV and slot (:class:`envs.mec_moves.MecMoveChoice`), compared with
+    ``greedy_move``; fresh runs start by cloning the one-step pricing expert."""
+
+    validity_keys = ("episode_boundary_violations",)
+    tgrpo_profile = "process-supervision"
+    static_node_features = N_CANDIDATE_FEATURES
+
+    def horizon(self, recipe: Recipe) -> int:
+        # each UAV moves in turn, ``passes`` times a slot, and one step ends the episode
+        turns = int(recipe.env_kwargs.get("n_uavs", 4)) * int(recipe.move_kwargs.get("passes", 1))
+        return int(recipe.env_kwargs.get("n_slots", 60)) * turns + 1
+
+    def validation_env(self, recipe: Recipe) -> UavMecEnv:
+        return UavMecEnv(**recipe.env_kwargs)
+
+    def moves(self, recipe: Recipe) -> MecMoveChoice:
+        return MecMoveChoice(UavMecEnv(**recipe.env_kwargs), **recipe.move_kwargs)
+
+    def make_venv(self, recipe: Recipe) -> DummyVecEnv:
+        return DummyVecEnv([lambda: self.moves(recipe)] * (recipe.group_size * recipe.n_groups))
+
+    def reference(self, recipe: Recipe, instances: list[dict[str, np.ndarray]], pyvrp_s: float) -> tuple[str, list]:
+        env = self.validation_env(recipe)
+        return "greedy_move", [
+            float(GreedyMove().evaluate(env, inst, seed=0)[EPISODE_ENERGY_KEY]) for inst in instances
+        ]
+
+    def planner(self, policy: Any, recipe: Recipe, metadata: dict[str, Any]) -> MecLearnedPlanner:
+        return MecLearnedPlanner(policy, recipe.env_kwargs, recipe.move_kwargs, metadata=metadata)
+
+    def warm_start(self, model: Any, recipe: Recipe, seed: int) -> None:
+        """Behaviour cloning of :func:`envs.mec_moves.best_saving_choice` on ``imitation_episodes`` episodes drawn
+        from ``seed`` (cross-entropy, Adam at 1e-3, minibatches of 512 decisions)."""
+        if recipe.imitation_episodes <= 0:
+            return
+        observations, actions = expert_episodes(
+            self.moves(recipe), recipe.imitation_episodes, seed, lambda env, obs: best_saving_choice(obs)
+        )
+        behaviour_clone(
+            model.policy,
+            observations,
+            th.as_tensor(actions),
+            recipe.imitation_steps,
+            seed,
+            lambda distribution, target: -distribution.log_prob(target),
+        )
+
+
+class MecContinuousCase(TrainingCase):
+    """Case 1 in the paper's action space: a heading and a distance per UAV and slot, as geofenced displacements
+    (:mod:`envs.mec_actions`), stepped in the batched :class:`envs.mec_batched.MecVecEnv` and compared with
+    ``greedy_move``. With ``imitation_episodes`` a fresh run first clones ``greedy_move``'s moves."""
+
+    validity_keys = ("episode_boundary_violations", "episode_boundary_stops")
+    tgrpo_profile = "process-supervision"
+
+    def horizon(self, recipe: Recipe) -> int:
+        return int(recipe.env_kwargs.get("n_slots", 60))
+
+    def validation_env(self, recipe: Recipe) -> UavMecEnv:
+        return UavMecEnv(**recipe.env_kwargs)
+
+    def make_venv(self, recipe: Recipe) -> MecVecEnv:
+        shared = recipe.group_size if recipe.shared_state else None
+        return MecVecEnv(recipe.group_size * recipe.n_groups, shared_state_group=shared, **recipe.env_kwargs)
+
+    reference = MecCase.reference
+
+    def planner(self, policy: Any, recipe: Recipe, metadata: dict[str, Any]) -> MecContinuousPlanner:
+        # The policy's own mean moves: the curve measures what training learned, without the search.
+        return MecContinuousPlanner(policy, recipe.env_kwargs, metadata=metadata, search="mean")
+
+    def warm_start(self, model: Any, recipe: Recipe, seed: int) -> None:
+        """Behaviour cloning of ``greedy_move`` on ``imitation_episodes`` episodes drawn from ``seed``: the mean
+        action (``tanh`` of the Gaussian's mean) regressed on the expert's displacement, squared error, Adam at
+        1e-3, minibatches of 512 slots; the exploration noise is left as initialised."""
+        if recipe.imitation_episodes <= 0:
+            return
+        env = DisplacementActions(UavMecEnv(**recipe.env_kwargs))
+        expert = GreedyMove()
+
+        def act(env: Any, obs: dict[str, np.ndarray]) -> np.ndarray:
+            base = env.unwrapped
+            return displacement_toward(base.uav_xy, expert.targets(base), base.d_max)
+
+        observations, actions = expert_episodes(
+            env, recipe.imitation_episodes, seed, act, lambda env: expert.reset(env.unwrapped)
+        )
+        behaviour_clone(
+            model.policy,
+            observations,
+            th.as_tensor(np.stack(actions)).flatten(1),
+            recipe.imitation_steps,
+            seed,
+            lambda distribution, target: ((distribution.mode() - target) ** 2).sum(dim=1),
+        )
+
+
+class MecScenario(Scenario):
+    """Case 1: UAVs as edge servers (the module docstring)."""
+
+    mission = MEC
+    env_id = "armait/UavMec-v0"
+    env_class = UavMecEnv
+    training_cases = {"mec": MecCase(), "mec-continuous": MecContinuousCase()}
+
+    def baselines(self, time_limit: float) -> dict[str, Baseline]:
+        # with the strongest non-learned ones, which price their moves on the coming slot
+        return {name: factory() for name, factory in {**MEC_BASELINES, **PRICED_BASELINES}.items()}
+
+    def shipped_planner(self, env_kwargs: Mapping[str, Any], search: str, device: str) -> Baseline | None:
+        # The continuous planner (the paper's actions) first, then the move-choice one, whichever serves the mission.
+        config = UavMecEnv(**env_kwargs).config
+        # read from the module at each call: which files ship is the checkpoints package's to say
+        shipped = (
+            (checkpoints.MEC_CONTINUOUS_SHIPPED, checkpoints.load_mec_continuous_planner),
+            (checkpoints.MEC_SHIPPED, checkpoints.load_mec_planner),
+        )
+        for name, load in shipped:
+            if checkpoints.shipped_path(name).is_file():
+                planner = load(device=device)
+                if not planner.mismatches(config):
+                    return planner
+        return None
+
+    def shipped_words(self, planner: Any, search: str) -> tuple[str, str]:
+        # --search is for the route planners; each MEC planner says how it decodes
+        return planner.decoding, f"{planner.description}: "
+
+    def recorder(self, env: ArmaitEnv) -> PathRecorder:
+        return PathRecorder(env)
+
+    def summary(self, header: list[str], cells: list[list[str]], n_instances: int, learned_label: str) -> str:
+        return summary_sentence(header, cells, False, n_instances, learned_label)
+
+    def plan_images(self, comparison: dict[str, Any], anchor: tuple[float, float] | None) -> list[Image]:
+        env, first = comparison["env"], comparison["instances"][0]
+        return [
+            Image(
+                f"trajectories_{name}.png",
+                f"{name}: UAV trajectories over the UE map, instance 0",
+                trajectory_plot(
+                    first,
+                    comparison["paths"][name],
+                    env.coverage_radius,
+                    env.area,
+                    name,
+                    infos[0]["episode_energy_j"],
+                    frame=None if anchor is None else mec_frame(anchor, env),
+                ),
+            )
+            for name, infos in comparison["results"].items()
+        ]
+
+    def solve(self, args: argparse.Namespace) -> int:
+        return solve_mec(args)
+
+
+SCENARIO = register_scenario(MecScenario())
