@@ -635,21 +635,14 @@ def planner_checkpoints(planners: dict[str, Any]) -> dict[str, dict[str, Any] | 
 # -- armait run ----------------------------------------------------------------------------------------------------
 
 
-def anchor_reach(env: Any) -> float:
-    """How far from its anchored point (the depot at the area's centre, or an MEC area's centre) an env's plan can
-    reach: half the area's diagonal."""
-    base = env.unwrapped
-    sides = np.asarray(base.area if base.PLAN_KIND == "trajectories" else [base.area_m, base.area_m], dtype=float)
-    return float(np.hypot(*(sides / 2.0)))
-
-
-def check_run_anchor(env: Any) -> None:
+def check_run_anchor(sides: tuple[float, float]) -> None:
     """Refuse ``armait run --anchor-latlon`` for a mission whose area reaches beyond :data:`armait.geo.MAX_RADIUS_M`
-    of its centre, before anything is trained or flown.
+    of its centre (half the area's diagonal), before anything is trained or flown.
 
+    :param sides: the area's width and height in metres (the scenario's ``area_sides``)
     :raises ValueError: naming the area and the limit
     """
-    reach = anchor_reach(env)
+    reach = float(np.hypot(*(np.asarray(sides, dtype=float) / 2.0)))
     if reach > MAX_RADIUS_M:
         raise ValueError(
             f"--anchor-latlon: the mission's area reaches {reach / 1000:.1f} km from its centre, beyond the "

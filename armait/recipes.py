@@ -20,7 +20,6 @@ from typing import Any
 from armait.configuration import Configuration, load_configuration, typed
 from armait.scenarios import TRAINING_CASES
 from armait_policies.architectures import load_architecture_rules
-from envs.data_collection import UavDataCollectionEnv
 
 #: The named architectures and the rule that recommends one: ``armait_policies/architectures.yml``, which the planner
 #: (``armait plan``) and the rl-zoo configs follow too.
@@ -134,10 +133,13 @@ class Recipe:
     def __post_init__(self) -> None:
         if self.case not in CASES:
             raise ValueError(f"case must be one of {list(CASES)}, got {self.case!r}")
-        if not 1 <= self.symmetries <= 8 or (self.symmetries > 1 and self.case != "data_collection"):
-            raise ValueError(f"symmetries must be in [1, 8] (above 1 for data collection only), got {self.symmetries}")
-        if self.shared_state and self.case != "mec-continuous":
-            raise ValueError(f"shared_state is for case='mec-continuous' only, got case={self.case!r}")
+        case = CASES[self.case]
+        if not 1 <= self.symmetries <= 8 or (self.symmetries > 1 and not case.symmetric):
+            symmetric = [name for name, other in CASES.items() if other.symmetric]
+            raise ValueError(f"symmetries must be in [1, 8] (above 1 for case {symmetric} only), got {self.symmetries}")
+        if self.shared_state and not case.shares_state:
+            sharing = [name for name, other in CASES.items() if other.shares_state]
+            raise ValueError(f"shared_state is for case {sharing} only, got case={self.case!r}")
 
     def member_symmetries(self) -> list[int]:
         """The symmetry each env of the training VecEnv sees (groups are consecutive blocks of ``group_size``)."""
@@ -217,14 +219,9 @@ class Recipe:
         return recipe
 
     def n_tokens(self) -> int:
-        """The tokens one observation holds, which the encoder attends over: the devices, the depot and the UAV
-        (data collection), the candidate moves (``mec``) or the UEs and UAVs (``mec-continuous``)."""
-        if self.case == "mec":
-            fractions = self.move_kwargs.get("distance_fractions", (0.5, 1.0))
-            return int(self.move_kwargs.get("n_headings", 16)) * len(fractions) + 1
-        if self.case == "mec-continuous":
-            return int(self.env_kwargs.get("n_ues", 100)) + int(self.env_kwargs.get("n_uavs", 4))
-        return self.n_devices + 2
+        """The tokens one observation holds, which the encoder attends over (the case's
+        :meth:`~armait.scenarios.TrainingCase.n_tokens`)."""
+        return CASES[self.case].n_tokens(self)
 
     def memory_estimate(self) -> dict[str, int]:
         """An estimate, in bytes, of what training this recipe holds at once, made from its settings alone (nothing is
@@ -261,7 +258,9 @@ class Recipe:
             "parameters": 16 * parameters,
             "activations": 4 * (encoded * tokens * layers + batch * decoder) * per_token + 8 * batch * tokens,
             "rollout": 4 * n_envs * self.horizon * tokens * 12,
-            "imitation": 4 * self.imitation_episodes * self.horizon * tokens * 12 if self.case.startswith("mec") else 0,
+            "imitation": 4 * self.imitation_episodes * self.horizon * tokens * 12
+            if CASES[self.case].clones_expert
+            else 0,
         }
         estimate["total"] = sum(value for key, value in estimate.items() if key != "parameter_count")
         return estimate
@@ -274,17 +273,13 @@ class Recipe:
         :param where: prefix of the settings' names in the envs' messages (``"--set "``).
         :raises ValueError: naming the settings, their values and the bound.
         """
-        from envs.params import MAX_VEC_CELLS, MAX_VEC_ENVS
+        from envs.params import MAX_VEC_ENVS
 
         n_envs = self.group_size * self.n_groups
         sizes = f"{where}group_size={self.group_size} x n_groups={self.n_groups}"
         if n_envs > MAX_VEC_ENVS:
             raise ValueError(f"{sizes} = {n_envs:,} training envs, above the bound {MAX_VEC_ENVS:,}")
-        if self.case == "data_collection" and n_envs * self.n_devices > MAX_VEC_CELLS:
-            raise ValueError(
-                f"{sizes} envs of env.n_devices={self.n_devices} = {n_envs * self.n_devices:,} device slots, above "
-                f"the bound {MAX_VEC_CELLS:,}"
-            )
+        CASES[self.case].check_vec_size(self, n_envs, sizes)
         estimate = self.memory_estimate()
         limit = training_memory_limit()
         if estimate["total"] > limit:
@@ -425,11 +420,7 @@ def _settable(section: str, case: str) -> dict[str, Any]:
     import inspect
 
     if section == "env":
-        if case == "data_collection":
-            return {param.name: param for param in UavDataCollectionEnv.PARAMS}
-        from envs.mec import UavMecEnv
-
-        return {param.name: param for param in UavMecEnv.PARAMS}
+        return CASES[case].env_params()
     if section == "policy":
         from armait_policies.policies import MaitPolicy
 

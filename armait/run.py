@@ -508,7 +508,8 @@ def write_run(args: argparse.Namespace, mission: str, folder: RunFolder) -> None
     anchor = getattr(args, "anchor", None)  # validate_args parsed --anchor-latlon
     if anchor is not None:  # an area the projection cannot hold is refused before anything is trained
         try:
-            check_run_anchor(gym.make(spec.env_id, **spec.env_kwargs))
+            env = gym.make(spec.env_id, **spec.env_kwargs)
+            check_run_anchor(get_scenario(spec.scenario).area_sides(env))
         except ValueError as error:
             raise RunError(str(error)) from error
     learned = learned_planner(spec, hyperparams, args, folder, log)

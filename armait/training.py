@@ -52,6 +52,7 @@ from armait.resumable import (
 )
 from armait.scenarios import TRAINING_CASES
 from armait_policies.attention import ResidualBlock
+from armait_policies.heads import pointer_saturation
 from sb3_tgrpo import TGRPO
 
 #: The training case of each ``Recipe.case``, from the scenario registry (:class:`armait.scenarios.TrainingCase`).
@@ -260,6 +261,20 @@ def same_configuration(state: dict[str, Any], recipe: Recipe, seed: int, source:
     return saved.to_dict() == json.loads(json.dumps(recipe.to_dict())) and state["seed"] == seed
 
 
+#: The share of a chunk's validation logits at the pointer's tanh clipping from which train-planner warns that the
+#: run has stalled (seed 1 of the attention-only dc50-l6 sat at 100 % from its first chunk on; docs/scale.md).
+STALLED_SATURATION = 0.95
+
+
+def stalled_warning(name: str, saturation: float) -> str:
+    """The line train-planner prints when a chunk's pointer logits sit at the tanh clipping (no gradient passes)."""
+    return (
+        f"{name}: warning: {100 * saturation:.1f} % of the pointer's validation logits sit at its tanh clipping, "
+        "where they pass almost no gradient: the run has likely stalled (docs/scale.md); restart it in a new --out "
+        "with another --seed or a lower --set learning_rate"
+    )
+
+
 def train_planner(
     recipe: Recipe,
     out: Path,
@@ -345,7 +360,10 @@ def train_planner(
         return case.planner(model.policy, recipe, metadata)
 
     def evaluate(model: Any, state: dict[str, Any]) -> dict[str, Any]:
-        scores = case.score(planner_of(model, state), recipe, instances)
+        with pointer_saturation(model.policy) as counts:
+            scores = case.score(planner_of(model, state), recipe, instances)
+        if counts:  # a pointer policy: the share of its validation logits at the tanh clipping
+            scores["pointer_saturation"] = sum(c for c, _ in counts) / max(1, sum(t for _, t in counts))
         gap = float(np.mean(np.array(scores["energy_j"]) / reference - 1.0))
         evaluated.append(state["timesteps"])
         return {"learning_rate": model.learning_rate, "energy_gap": gap, **scores}
@@ -366,6 +384,8 @@ def train_planner(
             f"{100 * point['energy_gap']:+.2f} % to {state['reference']}, {validity}",
             flush=True,
         )
+        if point.get("pointer_saturation", 0.0) >= STALLED_SATURATION:
+            print(stalled_warning(recipe.name, point["pointer_saturation"]), file=sys.stderr, flush=True)
 
     state = learn_in_chunks(
         model,

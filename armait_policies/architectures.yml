@@ -148,7 +148,9 @@ rules:
       0.75 s. The shipped planner above N = 500 is still the attention-only dc200.pt, which had the N = 100 and
       N = 200 stages too. Through the whole curriculum and the sector fine-tune (dc50, dc100, dc200, dcsec; seed 0
       each), the hybrid's sector tours were 0.82 % above the attention-only dcsec.pt's on 60 validation sectors
-      (greedy; results/dcsec-hybrid-select.json): one seed per arm, so no verdict yet
+      (greedy; results/dcsec-hybrid-select.json): one seed per arm, so no verdict yet. Of the second seeds (training,
+      docs/scale.md), attention-only seed 1 stalled in its first million steps with every pointer logit at the tanh
+      clipping (as seed 0 did when rerun on today's code), while the hybrid's seeds 0 and 1 trained
   # These rules are for the continuous MEC env that `armait plan` and rl-zoo train; no policy has been trained to
   # convergence there, so the paper's rule stands. (The shipped Case 1 planner, mait-mec-moves, acts in the
   # move-choice wrapper envs.mec_moves.MecMoveChoice instead.) mait-cpu does not fit the continuous env: its decoder

@@ -11,6 +11,8 @@ tokens; the policy builds it (see :class:`armait_policies.policies.MaitPolicy`).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import TypeVar
 
 import torch as th
@@ -28,6 +30,8 @@ MASKED_LOGIT = -1e8
 DEPOT_STOP = 0
 #: Floor of the distances in the distance prior, so a stop under the agent gets a large finite bonus, not log(0).
 MIN_DISTANCE = 1e-6
+#: A clipped logit at or beyond this share of the clipping C counts as saturated (tanh' = 1 - 0.99^2 ~ 0.02 there).
+SATURATED_SHARE = 0.99
 
 SelfConflictMaskedPointerDistribution = TypeVar(
     "SelfConflictMaskedPointerDistribution", bound="ConflictMaskedPointerDistribution"
@@ -62,6 +66,9 @@ class PointerHead(nn.Module):
         self.distance_bias = float(distance_bias)
         self.query = nn.Linear(2 * d_model, d_model, bias=False)
         self.key = nn.Linear(d_model, d_model, bias=False)
+        #: While a list (:func:`pointer_saturation`), each forward appends (clipped, total): how many of its clipped
+        #: logits sit at the clipping, ``|u| >= SATURATED_SHARE * C``, where ``tanh`` passes almost no gradient.
+        self.saturation: list[tuple[int, int]] | None = None
 
     def forward(
         self,
@@ -92,12 +99,34 @@ class PointerHead(nn.Module):
         scores = scores / math.sqrt(query.shape[-1])  # scaled dot product
         if self.tanh_clipping > 0:
             scores = self.tanh_clipping * th.tanh(scores)
+            if self.saturation is not None:
+                clipped = scores.detach().abs() >= SATURATED_SHARE * self.tanh_clipping
+                self.saturation.append((int(clipped.sum()), clipped.numel()))
         if self.distance_bias > 0:
             if distances is None or distances.shape != scores.shape:
                 shape = None if distances is None else tuple(distances.shape)
                 raise ValueError(f"distance_bias > 0 needs distances of shape {tuple(scores.shape)}, got {shape}")
             scores = scores - self.distance_bias * th.log(distances.clamp_min(MIN_DISTANCE))
         return scores
+
+
+@contextmanager
+def pointer_saturation(module: nn.Module) -> Iterator[list[tuple[int, int]]]:
+    """Count, while the block runs, the clipped logits of every :class:`PointerHead` in ``module`` that sit at the
+    clipping (:data:`SATURATED_SHARE`). A policy whose logits all sit there has stalled: the tanh passes no gradient,
+    and a greedy decoding breaks the ties of equal logits by index (docs/scale.md, seed 1 of attention-only).
+
+    :return: the (clipped, total) counts of each forward, filled as the block runs
+    """
+    heads = [head for head in module.modules() if isinstance(head, PointerHead)]
+    counts: list[tuple[int, int]] = []
+    for head in heads:
+        head.saturation = counts
+    try:
+        yield counts
+    finally:
+        for head in heads:
+            head.saturation = None
 
 
 class OffsetHead(nn.Module):

@@ -32,6 +32,7 @@ def unit_results(units: Path) -> dict[str, Any]:
     return {str(path.relative_to(units)): json.loads(path.read_text())["result"] for path in units.rglob("*.json")}
 
 
+@pytest.mark.slow  # 25 s; the default run keeps Ray's resume and failure tests, which run Ray units too
 def test_ray_runs_table5_smoke_with_the_numbers_of_the_fork_engine(tmp_path: Path) -> None:
     pytest.importorskip("ray", reason="the Ray engine is the extra armait[cluster]")
     runs = {}

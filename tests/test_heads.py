@@ -149,3 +149,25 @@ def test_pointer_head_matches_hand_computation():
 def test_masked_mean_ignores_padding():
     tokens = th.tensor([[[1.0], [3.0], [100.0]]])
     assert masked_mean(tokens, th.tensor([[True, True, False]])).item() == 2.0
+
+
+def test_pointer_saturation_counts_the_logits_at_the_tanh_clipping():
+    """The stall diagnostic of train-planner: the share of clipped logits at ``|u| >= 0.99 C``, per forward."""
+    from armait_policies.heads import PointerHead, pointer_saturation
+
+    th.manual_seed(0)
+    head = PointerHead(8, tanh_clipping=10.0)
+    agents, stops, mask = th.randn(2, 3, 8), th.randn(2, 5, 8), th.ones(2, 5, dtype=th.bool)
+    seen = []
+    for scale in (1.0, 1e4):  # as initialised (none at the clipping), then the logits driven into it
+        with th.no_grad():
+            head.query.weight.mul_(scale)
+        with pointer_saturation(head) as counts:
+            logits = head(agents, stops, mask)
+        expected = int((logits.abs() >= 9.9).sum())
+        assert counts == [(expected, 30)]
+        seen.append(expected)
+    assert seen[0] == 0 and seen[1] >= 27
+    assert head.saturation is None
+    head(agents, stops, mask)  # outside the block nothing is counted
+    assert len(counts) == 1

@@ -612,6 +612,12 @@ def test_run_refuses_a_bad_anchor_before_anything_else(tmp_path: Path, capsys: p
         capsys.readouterr().err
     )
     assert not out.exists()
-    check_run_anchor(UavDataCollectionEnv(n_devices=5, area_m=70_000.0))  # 49.5 km to a corner: served
-    with pytest.raises(ValueError, match="reaches 70.7 km from its centre, beyond the 50 km"):
-        check_run_anchor(UavMecEnv(n_ues=5, area_width=100_000.0, area_height=100_000.0))
+    from armait.scenarios import scenario_of
+
+    square = UavDataCollectionEnv(n_devices=5, area_m=70_000.0)
+    wide = UavMecEnv(n_ues=5, area_width=100_000.0, area_height=60_000.0)
+    assert scenario_of(square).area_sides(square) == (70_000.0, 70_000.0)
+    assert scenario_of(wide).area_sides(wide) == (100_000.0, 60_000.0)
+    check_run_anchor((70_000.0, 70_000.0))  # 49.5 km to a corner: served
+    with pytest.raises(ValueError, match="reaches 58.3 km from its centre, beyond the 50 km"):
+        check_run_anchor((100_000.0, 60_000.0))

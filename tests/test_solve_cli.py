@@ -216,7 +216,9 @@ def test_init_from_override_starts_a_stage_from_another_run(tmp_path, capsys):
     recipe = get_recipe("dc100").with_overrides([f"init_from={start}"])
     assert recipe.init_from == str(start) and start_checkpoint(recipe) == start
     assert main([*argv, "--recipe", "dc100", "--out", str(tmp_path / "b"), "--set", f"init_from={start}"]) == 0
-    assert json.loads((tmp_path / "b" / "state.json").read_text())["recipe"]["init_from"] == str(start)
+    state = json.loads((tmp_path / "b" / "state.json").read_text())
+    assert state["recipe"]["init_from"] == str(start)
+    assert all(0.0 <= point["pointer_saturation"] <= 1.0 for point in state["curve"])  # the stall diagnostic
     missing = tmp_path / "none.pt"
     assert main([*argv, "--recipe", "dc100", "--out", str(tmp_path / "c"), "--set", f"init_from={missing}"]) == 2
     assert f"init_from {str(missing)!r} is not a file" in capsys.readouterr().err

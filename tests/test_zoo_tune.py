@@ -309,6 +309,7 @@ def _fresh_postgres_schema() -> Iterator[str]:
 
 
 @pytest.mark.service
+@pytest.mark.slow  # about 60 s of racing workers; the default run keeps the two-worker PostgreSQL and journal tests
 def test_four_workers_started_together_all_join_one_new_postgres_study(tmp_path: Path) -> None:
     reason = _postgres_reason()
     if reason:

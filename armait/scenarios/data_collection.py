@@ -20,6 +20,7 @@ from armait.solve import solve_routes
 from envs.baselines import Baseline
 from envs.batched import DataCollectionVecEnv
 from envs.data_collection import UavDataCollectionEnv
+from envs.params import MAX_VEC_CELLS
 from envs.solvers import PyVrpSolver, make_solvers
 from rag.scenarios import DATA_COLLECTION
 
@@ -36,6 +37,20 @@ class DataCollectionCase(TrainingCase):
     validity_keys = ("uncollected", "invalid_actions")
     tgrpo_profile = "distinct-starts"
     static_node_features = UavDataCollectionEnv.N_STATIC_NODE_FEATURES
+    symmetric = True
+
+    def env_params(self) -> dict[str, Any]:
+        return {param.name: param for param in UavDataCollectionEnv.PARAMS}
+
+    def n_tokens(self, recipe: Recipe) -> int:
+        return recipe.n_devices + 2  # the devices, the depot and the UAV
+
+    def check_vec_size(self, recipe: Recipe, n_envs: int, sizes: str) -> None:
+        if n_envs * recipe.n_devices > MAX_VEC_CELLS:
+            raise ValueError(
+                f"{sizes} envs of env.n_devices={recipe.n_devices} = {n_envs * recipe.n_devices:,} device slots, "
+                f"above the bound {MAX_VEC_CELLS:,}"
+            )
 
     def horizon(self, recipe: Recipe) -> int:
         # every device once, each UAV's return to the depot, and the step that ends the episode
@@ -68,6 +83,10 @@ class DataCollectionScenario(Scenario):
 
     def baselines(self, time_limit: float) -> dict[str, Baseline]:
         return dict(make_solvers(time_limit))
+
+    def area_sides(self, env: Any) -> tuple[float, float]:
+        side = float(env.unwrapped.area_m)
+        return side, side
 
     def shipped_planner(self, env_kwargs: Mapping[str, Any], search: str, device: str) -> Baseline | None:
         if not SHIPPED:

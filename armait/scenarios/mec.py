@@ -40,6 +40,14 @@ class MecCase(TrainingCase):
     validity_keys = ("episode_boundary_violations",)
     tgrpo_profile = "process-supervision"
     static_node_features = N_CANDIDATE_FEATURES
+    clones_expert = True
+
+    def env_params(self) -> dict[str, Any]:
+        return {param.name: param for param in UavMecEnv.PARAMS}
+
+    def n_tokens(self, recipe: Recipe) -> int:
+        fractions = recipe.move_kwargs.get("distance_fractions", (0.5, 1.0))
+        return int(recipe.move_kwargs.get("n_headings", 16)) * len(fractions) + 1  # the candidate moves
 
     def horizon(self, recipe: Recipe) -> int:
         # each UAV moves in turn, ``passes`` times a slot, and one step ends the episode
@@ -89,6 +97,13 @@ class MecContinuousCase(TrainingCase):
 
     validity_keys = ("episode_boundary_violations", "episode_boundary_stops")
     tgrpo_profile = "process-supervision"
+    shares_state = True
+    clones_expert = True
+
+    env_params = MecCase.env_params
+
+    def n_tokens(self, recipe: Recipe) -> int:
+        return int(recipe.env_kwargs.get("n_ues", 100)) + int(recipe.env_kwargs.get("n_uavs", 4))  # UEs and UAVs
 
     def horizon(self, recipe: Recipe) -> int:
         return int(recipe.env_kwargs.get("n_slots", 60))
@@ -139,6 +154,10 @@ class MecScenario(Scenario):
     env_id = "armait/UavMec-v0"
     env_class = UavMecEnv
     training_cases = {"mec": MecCase(), "mec-continuous": MecContinuousCase()}
+
+    def area_sides(self, env: Any) -> tuple[float, float]:
+        width, height = env.unwrapped.area
+        return float(width), float(height)
 
     def baselines(self, time_limit: float) -> dict[str, Baseline]:
         # with the strongest non-learned ones, which price their moves on the coming slot

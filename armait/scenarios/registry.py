@@ -57,6 +57,27 @@ class TrainingCase(abc.ABC):
     #: The static features of the case's node tokens, which its policy reads and no architecture fixes (``None``: the
     #: policy reads its tokens' own features).
     static_node_features: int | None = None
+    #: Whether a recipe may give each group member its own symmetry of the instance (``Recipe.symmetries``).
+    symmetric: bool = False
+    #: Whether a recipe may make a group's members share one state at every slot (``Recipe.shared_state``).
+    shares_state: bool = False
+    #: Whether :meth:`warm_start` clones an expert on ``Recipe.imitation_episodes`` episodes (which it then holds).
+    clones_expert: bool = False
+
+    @abc.abstractmethod
+    def env_params(self) -> dict[str, Any]:
+        """The parameters ``--set env.NAME`` may name, by name (the env's ``PARAMS``)."""
+
+    @abc.abstractmethod
+    def n_tokens(self, recipe: Recipe) -> int:
+        """The tokens one observation holds, which the encoder attends over."""
+
+    def check_vec_size(self, recipe: Recipe, n_envs: int, sizes: str) -> None:  # noqa: B027 - optional hook
+        """Refuse a training VecEnv of ``n_envs`` envs that this case cannot hold (nothing by default).
+
+        :param sizes: the settings that made ``n_envs``, for the message
+        :raises ValueError: naming the settings and the bound
+        """
 
     @abc.abstractmethod
     def horizon(self, recipe: Recipe) -> int:
@@ -109,6 +130,14 @@ class Scenario(abc.ABC):
     routing: ClassVar[bool] = False
     #: Where ``--anchor-latlon`` puts the mission on the map, in the report's words.
     anchor_point: ClassVar[str] = "area's centre"
+
+    def area_sides(self, env: gym.Env) -> tuple[float, float]:
+        """The width and height in metres of the area ``env`` (or the env it wraps) plans in, whose centre
+        ``--anchor-latlon`` places.
+
+        :raises ValueError: for a scenario that does not say (``--anchor-latlon`` is then refused)
+        """
+        raise ValueError(f"--anchor-latlon: scenario {self.name!r} does not say the size of its area")
 
     @property
     def name(self) -> str:
