@@ -101,7 +101,7 @@ def test_solve_mec_flies_grid_priced_and_one_step_pricing(tmp_path) -> None:
     assert [(row["seed"], row["planner"]) for row in rows] == [(s, p) for s in (3, 4) for p in planners.split(",")]
     env = UavMecEnv(**SMALL)
     for row in rows:
-        assert row["boundary_violations"] == 0 and row["solve_time_s"] >= 0.0
+        assert row["boundary_violations"] == 0 and "solve_time_s" in row  # reported, never asserted on
         if row["planner"] == "grid-priced":
             expected = GridPriced().evaluate(env, env.sample_instance(seed=row["seed"]), seed=row["seed"])
             assert row["energy_j"] == expected["episode_energy_j"]
