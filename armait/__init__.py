@@ -8,7 +8,7 @@
 - trained planners: recipes, training runs, checkpoints and their inference search.
 
 ``sb3_tgrpo`` stays a pure SB3 algorithm package and ``armait_policies`` a pure policy package; this package puts them
-to work on the case-study envs. None of ``envs``, ``rag``, ``armait_policies`` and ``sb3_tgrpo`` imports this package
-(tests/test_layers.py); the command-line plumbing of the lower packages (output files, ``armait plan``/``ingest``)
-lives here: :mod:`armait.outputs`, :mod:`armait.plan_cli`.
+to work on the case-study envs. None of ``armait_envs``, ``armait_rag``, ``armait_policies`` and ``sb3_tgrpo`` imports
+this package (tests/test_layers.py); the command-line plumbing of the lower packages (output files, ``armait
+plan``/``ingest``) lives here: :mod:`armait.outputs`, :mod:`armait.plan_cli`.
 """

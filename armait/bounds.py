@@ -16,7 +16,7 @@ MAX_SEED = 2**32 - 1
 #: The longest search a ``--time-limit`` (or ``--pyvrp-s``) gives one instance: a day. Beyond it a deadline is as
 #: good as none, and ``inf`` or 1e308 would let PyVRP search for ever.
 MAX_TIME_LIMIT_S = 86_400.0
-#: The most env steps of one training run (``--timesteps``, ``--chunk``): rag.spec's bound of ``n_timesteps``.
+#: The most env steps of one training run (``--timesteps``, ``--chunk``): armait_rag.spec's bound of ``n_timesteps``.
 MAX_TIMESTEPS = 10**10
 #: The most held-out instances ``armait run --instances`` flies (each is flown by every planner, PyVRP included).
 MAX_RUN_INSTANCES = 1000

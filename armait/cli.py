@@ -24,7 +24,7 @@ from typing import Any, NoReturn
 import yaml
 
 from armait.resumable import stop_signals, stop_status
-from rag.redact import redact_text
+from armait_rag.redact import redact_text
 
 #: Modules that contribute subcommands through ``register(subparsers)``; heavy imports happen in the handlers.
 COMMAND_MODULES = (

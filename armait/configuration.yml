@@ -104,7 +104,7 @@ recipes:
     init_from: runs/dc100-h67/planner.pt
     architecture: mait-cpu-6-h67
   # The sector planners: the N = 200 planners fine-tuned on the sweep sectors they plan above N = 200 (one UAV per
-  # sector, envs.sectors.SectorSampler), the distance prior of dc200.pt kept in.
+  # sector, armait_envs.sectors.SectorSampler), the distance prior of dc200.pt kept in.
   dcsec-l6:
     <<: *sectors
     init_from: armait/checkpoints/dc200.pt

@@ -8,9 +8,10 @@ about 170 steps: the decoding time no longer grows with N, and every sub-instanc
 - **Whole** (one part): an instance of at most ``direct_devices`` devices. It flies ``min(n_uavs, trained_fleet)``
   UAVs when that many can carry its data (extra UAVs stay on the depot, so any fleet is served in the fleet size the
   policy was trained with), else the whole fleet.
-- **Sectors** (otherwise): the sweep partition of :func:`envs.sectors.sweep_sectors`, one sector per tour the data
-  needs (:func:`envs.solvers.tours_needed`; more when a tour's share would exceed ``direct_devices`` devices; at most
-  one per UAV), each flown by one UAV. The policy builds each
+- **Sectors** (otherwise): the sweep partition of :func:`armait_envs.sectors.sweep_sectors`, one sector per tour the
+data
+  needs (:func:`armait_envs.solvers.tours_needed`; more when a tour's share would exceed ``direct_devices`` devices; at
+  most one per UAV), each flown by one UAV. The policy builds each
   sector's tour (the order of its devices); local search (``polish``) can then move devices between tours.
 
 The parts are independent (every tour starts and ends at the depot), so a plan of the instance is the union of one
@@ -23,9 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from envs.data_collection import UavDataCollectionEnv
-from envs.sectors import sector_count, sweep_sectors
-from envs.solvers import tours_needed
+from armait_envs.data_collection import UavDataCollectionEnv
+from armait_envs.sectors import sector_count, sweep_sectors
+from armait_envs.solvers import tours_needed
 
 #: The most devices of one sector. A fleet too small for the data gets larger sectors (each UAV collects what it
 #: can); beyond this size the policy's per-step cost and its distance from the trained sizes make it refuse instead.

@@ -20,8 +20,8 @@ import gymnasium as gym
 import numpy as np
 
 from armait.outputs import write_json
-from envs.data_collection import UavDataCollectionEnv
-from envs.solvers import PyVrpSolver
+from armait_envs.data_collection import UavDataCollectionEnv
+from armait_envs.solvers import PyVrpSolver
 
 VALIDATION_SEED = 2**31
 HELD_OUT_SEED = 2**31 + 1000

@@ -195,7 +195,7 @@ def geographic_item(item: dict[str, Any], where: str, max_devices: int) -> tuple
     :raises ValueError: naming the field: a key of both kinds, a missing key, a coordinate out of range, a device
         beyond :data:`MAX_RADIUS_M`, an ``area_m`` too small to hold the devices around the depot
     """
-    from envs.params import real_array  # lazy: keeps gymnasium (imported by envs) out of the CLI's start
+    from armait_envs.params import real_array  # lazy: keeps gymnasium (imported by envs) out of the CLI's start
 
     mixed = sorted(key for key in METRIC_KEYS if key in item)
     if mixed:

@@ -2,7 +2,7 @@
 equidistant frame, a scale bar), a north arrow and a light graticule of latitude and longitude. Nothing is downloaded:
 a report renders offline, and the plan's GeoJSON file opens on any web map for the streets beneath it.
 
-The figures are plain :class:`matplotlib.figure.Figure` objects (:mod:`envs.plotting`'s), rendered by the caller.
+The figures are plain :class:`matplotlib.figure.Figure` objects (:mod:`armait_envs.plotting`'s), rendered by the caller.
 """
 
 from __future__ import annotations
@@ -142,15 +142,15 @@ def add_map_furniture(axes: Axes, frame: LocalFrame, shift: Any = (0.0, 0.0)) ->
 
 
 def route_map(instance: dict[str, np.ndarray], info: dict[str, Any], name: str, place: GeoPlace) -> Figure:
-    """A data-collection plan on its map: :func:`envs.plotting.plot_routes` in metres east and north of the depot,
-    with the graticule, scale bar and north arrow.
+    """A data-collection plan on its map: :func:`armait_envs.plotting.plot_routes` in metres east and north of the
+    depot, with the graticule, scale bar and north arrow.
 
     :param instance: the instance in env metres
     :param info: the episode's final ``info`` (``routes``, ``energy_wh``, ``uncollected``)
     :param name: the planner
     :param place: where the instance lies
     """
-    from envs.plotting import plot_routes  # lazy: keeps gymnasium (imported by envs) out of the CLI's start
+    from armait_envs.plotting import plot_routes  # lazy: keeps gymnasium (imported by envs) out of the CLI's start
 
     shift = np.asarray(place.frame.origin_xy, dtype=np.float64)
     local = {**instance, "depot_xy": instance["depot_xy"] - shift, "devices_xy": instance["devices_xy"] - shift}

@@ -1,14 +1,14 @@
 """The continuous Case 1 planner: a MAIT policy with the tanh-Gaussian head, trained by T-GRPO in the paper's action
-space (a heading and a distance per UAV and slot, parametrised as a displacement, :mod:`envs.mec_actions`).
+space (a heading and a distance per UAV and slot, parametrised as a displacement, :mod:`armait_envs.mec_actions`).
 
-:class:`MecContinuousPlanner` flies through :class:`envs.mec_actions.DisplacementActions` on the env that scores it,
-so its figures are the env's episode figures, as for every other baseline. Its search is one of :data:`SEARCHES`:
+:class:`MecContinuousPlanner` flies through :class:`armait_envs.mec_actions.DisplacementActions` on the env that scores
+it, so its figures are the env's episode figures, as for every other baseline. Its search is one of :data:`SEARCHES`:
 ``"mean"`` flies the policy's mean action (``deterministic=True``); ``"priced"`` is learned proposals plus search: at
 every slot, one UAV after the other, it prices the policy's mean move and ``n_samples - 1`` moves drawn from the
 policy on the coming slot with the env's own costs and matching (eqs. (10)-(19),
-:meth:`envs.mec_batched.MecVecEnv.price`, the other UAVs at their choice so far), keeps the cheapest, then replays the
-chosen moves on the scoring env. The search is :func:`envs.mec_search.priced_search`, which the non-learned
-``grid-priced`` shares with a fixed grid of proposals in place of the policy's.
+:meth:`armait_envs.mec_batched.MecVecEnv.price`, the other UAVs at their choice so far), keeps the cheapest, then
+replays the chosen moves on the scoring env. The search is :func:`armait_envs.mec_search.priced_search`, which the
+non-learned ``grid-priced`` shares with a fixed grid of proposals in place of the policy's.
 
 MAIT's weights depend on neither N nor M: the UE tokens are a set, and the action head maps each UAV token to its own
 move. The one M-sized table is the UAV index embedding, so a checkpoint trained with M
@@ -30,10 +30,10 @@ import torch as th
 
 from armait.checkpoint_io import read_checkpoint, write_checkpoint
 from armait.devices import torch_device
-from envs.baselines import Baseline
-from envs.mec import UavMecEnv
-from envs.mec_actions import DisplacementActions
-from envs.mec_search import priced_search
+from armait_envs.baselines import Baseline
+from armait_envs.mec import UavMecEnv
+from armait_envs.mec_actions import DisplacementActions
+from armait_envs.mec_search import priced_search
 from sb3_tgrpo.policies import MaitPolicy
 
 PLANNER_KIND = "mec-continuous"
@@ -53,7 +53,7 @@ def make_continuous_policy(env_kwargs: dict[str, Any], policy_kwargs: dict[str, 
 
 
 class MecContinuousPlanner(Baseline):
-    """A trained continuous policy behind the :class:`~envs.baselines.Baseline` interface (scored by the env).
+    """A trained continuous policy behind the :class:`~armait_envs.baselines.Baseline` interface (scored by the env).
 
     :param policy: the trained ``MaitPolicy`` of the displacement-action env of ``env_kwargs``
     :param env_kwargs: the training env's arguments
@@ -170,7 +170,7 @@ class MecContinuousPlanner(Baseline):
 
     def _priced_moves(self, policy: Any, base: UavMecEnv, seed: int | None) -> np.ndarray:
         """The displacement actions (T, M, 2) of the ``"priced"`` search on the episode ``base`` was just reset to:
-        :func:`envs.mec_search.priced_search` with the policy's mean move and ``n_samples - 1`` draws from it."""
+        :func:`armait_envs.mec_search.priced_search` with the policy's mean move and ``n_samples - 1`` draws from it."""
 
         def propose(obs: dict[str, np.ndarray], uav_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             distribution = policy.get_distribution(policy.obs_to_tensor(obs)[0])

@@ -1,6 +1,6 @@
 """The learned Case 1 planner: a trained MAIT policy that picks each UAV's move among candidate end points.
 
-The policy acts in :class:`envs.mec_moves.MecMoveChoice` (one pointer choice per UAV and slot over hovering and
+The policy acts in :class:`armait_envs.mec_moves.MecMoveChoice` (one pointer choice per UAV and slot over hovering and
 ``n_headings`` x ``distance_fractions`` end points, each token carrying what the env's own model says the move saves).
 :class:`MecLearnedPlanner` flies it greedily (the most probable candidate at every decision) on the MEC env that
 scores it, so its results are the env's episode figures, as for every other baseline.
@@ -20,9 +20,9 @@ import torch as th
 
 from armait.checkpoint_io import load_weights, read_checkpoint, write_checkpoint
 from armait.devices import torch_device
-from envs.baselines import Baseline
-from envs.mec import UavMecEnv
-from envs.mec_moves import MecMoveChoice, fly_choices
+from armait_envs.baselines import Baseline
+from armait_envs.mec import UavMecEnv
+from armait_envs.mec_moves import MecMoveChoice, fly_choices
 from sb3_tgrpo.policies import MaitPolicy
 
 PLANNER_KIND = "mec-moves"
@@ -37,9 +37,9 @@ def make_mec_policy(env_kwargs: dict[str, Any], move_kwargs: dict[str, Any], pol
 
 
 class MecLearnedPlanner(Baseline):
-    """A trained move-choice policy behind the :class:`~envs.baselines.Baseline` interface (scored by the env).
+    """A trained move-choice policy behind the :class:`~armait_envs.baselines.Baseline` interface (scored by the env).
 
-    :param policy: the trained ``MaitPolicy`` of a :class:`~envs.mec_moves.MecMoveChoice` env
+    :param policy: the trained ``MaitPolicy`` of a :class:`~armait_envs.mec_moves.MecMoveChoice` env
     :param env_kwargs: the training env's arguments
     :param move_kwargs: the candidate set (``MecMoveChoice`` arguments)
     :param metadata: what the checkpoint records about its training

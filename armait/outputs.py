@@ -94,7 +94,7 @@ def check_output_folder(folder: str | os.PathLike[str], option: str) -> Path:
 
 #: The packages this project installs: no command writes into them (their files are the program, its shipped
 #: checkpoints and its hyperparameter files), whatever an output option names.
-PACKAGES = ("armait", "envs", "rag", "sb3_tgrpo", "armait_policies", "zoo_configs")
+PACKAGES = ("armait", "armait_envs", "armait_rag", "sb3_tgrpo", "armait_policies", "zoo_configs")
 
 
 @functools.lru_cache(maxsize=1)
@@ -278,7 +278,9 @@ def current_umask() -> int:
 
 def save_route_plot(path: Path, instance: dict[str, Any], info: dict[str, Any], name: str) -> None:
     """Save the routes of a final ``info`` as a PNG titled with the planner's name and energy."""
-    from envs.plotting import plot_routes  # lazy: every command imports this module, and matplotlib takes seconds
+    from armait_envs.plotting import (
+        plot_routes,  # lazy: every command imports this module, and matplotlib takes seconds
+    )
 
     title = f"{name}: {info['energy_wh']:.1f} Wh, {info['uncollected']} uncollected"
     figure = plot_routes(instance, info["routes"], title=title)
@@ -299,8 +301,8 @@ ROUTE_COLUMNS = (
 
 def route_row(name: str, infos: list[dict[str, Any]], label: str = "solver") -> dict[str, Any]:
     """Mean figures of a data-collection planner over episodes (final ``info`` dicts): the env's result row
-    (``envs.contract.ArmaitEnv.result_row``), which holds the :data:`ROUTE_COLUMNS` and more."""
-    from envs.data_collection import UavDataCollectionEnv  # lazy: every command imports this module, numpy-free
+    (``armait_envs.contract.ArmaitEnv.result_row``), which holds the :data:`ROUTE_COLUMNS` and more."""
+    from armait_envs.data_collection import UavDataCollectionEnv  # lazy: every command imports this module, numpy-free
 
     return UavDataCollectionEnv.result_row(name, infos, label=label)
 
@@ -310,7 +312,7 @@ def write_tables(
 ) -> str:
     """Write ``energy.md`` (Markdown) and ``energy.csv`` into ``out``; return the Markdown table.
 
-    Only ``columns`` are written: a result row also holds the keys every env's row shares (``envs.contract``).
+    Only ``columns`` are written: a result row also holds the keys every env's row shares (``armait_envs.contract``).
     """
     lines = [
         "| " + " | ".join([label, *(header for _, header, _ in columns)]) + " |",

@@ -19,10 +19,10 @@ from typing import Any
 
 from armait.plan_cli import check_qdrant_path, mission_notes, render_outputs, write_outputs
 from armait.scenarios import LEARNED, Scenario, get_scenario
-from envs.baselines import Baseline, PolicyBaseline
-from envs.contract import evaluate
-from envs.mec import UavMecEnv
-from rag.mission import validate_mission
+from armait_envs.baselines import Baseline, PolicyBaseline
+from armait_envs.contract import evaluate
+from armait_envs.mec import UavMecEnv
+from armait_rag.mission import validate_mission
 
 DEFAULT_MISSION = (
     "Dispatch 4 UAVs to collect data from 50 IoT devices in a 1000 x 1000 m area, 150 MB storage per UAV, "
@@ -41,8 +41,8 @@ def plan(mission: str, out: Path, qdrant_path: str | None = None) -> tuple[Any, 
     :raises ValueError: naming the mission or the folder that is wrong (a ``MissionError`` for the mission).
     """
     # Haystack and Qdrant: loaded by a run that plans, not by armait --help
-    from rag.agent import plan_mission
-    from rag.knowledge_base import KnowledgeBase
+    from armait_rag.agent import plan_mission
+    from armait_rag.knowledge_base import KnowledgeBase
 
     validate_mission(mission)
     check_qdrant_path(qdrant_path)
@@ -98,7 +98,7 @@ class TrainedPlanner(PolicyBaseline):
 
 def mec_row(name: str, infos: list[dict[str, Any]]) -> dict[str, Any]:
     """Mean figures of an MEC planner over episodes (final ``info`` dicts): the env's result row
-    (``envs.contract.ArmaitEnv.result_row``)."""
+    (``armait_envs.contract.ArmaitEnv.result_row``)."""
     return UavMecEnv.result_row(name, infos)
 
 

@@ -29,17 +29,18 @@ import yaml
 from armait.locks import add_wait_argument, folder_lock
 from armait.outputs import check_output_folder, check_output_target, current_umask, refuse_foreign, write_manifest
 from armait.zoo.hyperparams import check_literal
-from rag.mission import MissionError, to_number, validate_mission
-from rag.redact import redact_text, redact_url
-from rag.session import Question
-from rag.spec import check_counts, hyperparams
+from armait_rag.mission import MissionError, to_number, validate_mission
+from armait_rag.redact import redact_text, redact_url
+from armait_rag.session import Question
+from armait_rag.spec import check_counts, hyperparams
 
 OUTPUT_FILES = ("spec.yaml", "hyperparams.yml", "trace.json")
 MAX_ATTEMPTS = 3
 
 
 def parse_sets(items: list[str]) -> dict[str, Any]:
-    """``--set NAME=VALUE`` items as a mapping, each count checked against its bound (:data:`rag.spec.COUNT_BOUNDS`).
+    """``--set NAME=VALUE`` items as a mapping, each count checked against its bound
+    (:data:`armait_rag.spec.COUNT_BOUNDS`).
 
     :raises ValueError: naming the item on a malformed one, a non-number, or a count above its bound.
     """
@@ -105,9 +106,9 @@ def prompt_user(questions: list[Question]) -> dict[str, str]:
             try:
                 raw = input(f"{question.name} - {question.prompt}\n> ")
             except EOFError:
-                # here, not above: rag.agent loads the LLM client and the knowledge base (seconds), and armait
+                # here, not above: armait_rag.agent loads the LLM client and the knowledge base (seconds), and armait
                 # --help imports this module
-                from rag.agent import MissingParameters
+                from armait_rag.agent import MissingParameters
 
                 raise MissingParameters(questions, reason=f"input ended before {question.name} was answered") from None
             try:
@@ -126,7 +127,7 @@ def missing_message(questions: list[Question], why: str) -> str:
     """The refusal of parameters nobody could be asked for, with each way forward: the words that state the missing
     ones in the mission, the ``--set`` options, and ``--paper-defaults`` for those the paper gives a value.
 
-    :param questions: the unanswered questions (:attr:`rag.agent.MissingParameters.questions`).
+    :param questions: the unanswered questions (:attr:`armait_rag.agent.MissingParameters.questions`).
     :param why: why nobody answered them, e.g. ``"--non-interactive"``.
     :return: the message, one line per question and per way forward.
     """
@@ -162,13 +163,13 @@ def plan_with_kb(
     :param qdrant_path: the local Qdrant folder (default: the user cache dir).
     :param qdrant_url: a Qdrant server instead of local mode.
     :param collection: the collection name (default: the knowledge base's).
-    :param planning: :func:`rag.agent.plan_mission`'s keyword arguments (``overrides``, ``ask``, ``llm``,
+    :param planning: :func:`armait_rag.agent.plan_mission`'s keyword arguments (``overrides``, ``ask``, ``llm``,
         ``max_rounds``, ``paper_defaults``).
-    :return: the :class:`rag.agent.PlanResult`.
+    :return: the :class:`armait_rag.agent.PlanResult`.
     """
     # here, not above: the agent and the knowledge base take seconds, and armait --help imports this module
-    from rag.agent import plan_mission
-    from rag.knowledge_base import KnowledgeBase
+    from armait_rag.agent import plan_mission
+    from armait_rag.knowledge_base import KnowledgeBase
 
     store = {"collection": collection} if collection else {}
     with KnowledgeBase(path=qdrant_path, url=qdrant_url, **store) as kb:
@@ -258,7 +259,7 @@ def _check_store(qdrant_url: str | None, collection: str | None) -> None:
 
 def read_stdin() -> str:
     """The mission on stdin, its bytes that are not UTF-8 kept as Python keeps them in ``argv`` (lone surrogates), so
-    that :func:`rag.mission.validate_mission` refuses both the same way, naming the byte (a strict decode raised
+    that :func:`armait_rag.mission.validate_mission` refuses both the same way, naming the byte (a strict decode raised
     its own error in a UTF-8 locale; another locale's stdin let them through to the planner)."""
     stream = getattr(sys.stdin, "buffer", None)
     if stream is None:  # a replaced stdin (a StringIO) holds text already
@@ -294,13 +295,13 @@ def _plan(args: argparse.Namespace, held: contextlib.ExitStack) -> int:
         output = _check_output(args.output, args.force)
         # here, not above: the LLM client, the agent and the knowledge base take seconds, and armait --help imports
         # this module
-        from rag.llm import LLMConfig
+        from armait_rag.llm import LLMConfig
 
         llm = LLMConfig.from_env(args.llm_url, args.llm_model, timeout_s=args.llm_timeout, seed=args.seed)
     except ValueError as error:
         return _fail(2, str(error))
-    from rag.agent import MissingParameters, PlanningError
-    from rag.knowledge_base import KnowledgeBaseBusy
+    from armait_rag.agent import MissingParameters, PlanningError
+    from armait_rag.knowledge_base import KnowledgeBaseBusy
 
     try:
         result = plan_with_kb(
@@ -355,7 +356,7 @@ def run_ingest(args: argparse.Namespace) -> int:
     except ValueError as error:
         return _fail(2, str(error), command="ingest")
     # here, not above: the knowledge base takes seconds, and armait --help imports this module
-    from rag.knowledge_base import KnowledgeBase, KnowledgeBaseBusy
+    from armait_rag.knowledge_base import KnowledgeBase, KnowledgeBaseBusy
 
     try:
         with KnowledgeBase(path=args.qdrant_path, url=args.qdrant_url, collection=args.collection) as kb:

@@ -13,7 +13,7 @@ and priced by the env (energy plus the uncollected penalty); the best candidate'
 the depot first), then follows the policy.
 
 ``polish = k > 0`` then improves the k cheapest distinct candidates with one descent of PyVRP's local search each
-(:class:`envs.solvers.RoutePolisher`) and returns the cheapest result: different starts fall into different local
+(:class:`armait_envs.solvers.RoutePolisher`) and returns the cheapest result: different starts fall into different local
 optima, so polishing several beats polishing only the best.
 
 Any fleet and any N: :func:`armait.decomposition.decompose` plans an instance as a whole when the policy serves it,
@@ -40,10 +40,10 @@ from stable_baselines3.common.utils import obs_as_tensor
 from armait.checkpoint_io import load_weights, read_checkpoint, write_checkpoint
 from armait.decomposition import Decomposition, decompose
 from armait.devices import torch_device
-from envs.baselines import RouteSolver, check_route_env
-from envs.batched import DataCollectionVecEnv
-from envs.data_collection import UavDataCollectionEnv, dihedral_instance
-from envs.solvers import RoutePolisher, plan_cost_j
+from armait_envs.baselines import RouteSolver, check_route_env
+from armait_envs.batched import DataCollectionVecEnv
+from armait_envs.data_collection import UavDataCollectionEnv, dihedral_instance
+from armait_envs.solvers import RoutePolisher, plan_cost_j
 from sb3_tgrpo.policies import MaitPolicy
 
 SEARCHES = ("greedy", "sample", "augment", "augment-sample")
@@ -146,7 +146,7 @@ def build_plans(
 
 
 class LearnedPlanner(RouteSolver):
-    """A trained MAIT construction policy behind the :class:`~envs.baselines.RouteSolver` interface.
+    """A trained MAIT construction policy behind the :class:`~armait_envs.baselines.RouteSolver` interface.
 
     :param policy: the trained policy (sequential-construction ``MaitPolicy``)
     :param env_kwargs: the training env's arguments; its physical constants must match the env it plans for

@@ -63,6 +63,9 @@ CPU_POLICY: dict[str, Any] = data_collection_policy("mait-cpu")
 #: The shipped planners' model: the rule's ``mait-cpu-6``.
 DEEP_CPU_POLICY: dict[str, Any] = data_collection_policy("mait-cpu-6")
 
+#: Recipe fields written by :meth:`Recipe.to_dict` only where set (not ``None``).
+UNSET_OMITTED = ("imitation_expert",)
+
 #: The recipe fields ``--set`` may change, with their types.
 NUMERIC_FIELDS: dict[str, type] = {
     "group_size": int,
@@ -94,17 +97,21 @@ class Recipe:
     :param tgrpo_kwargs: further ``TGRPO`` arguments
     :param n_validation: held-out validation instances for the learning curve
     :param case: ``"data_collection"`` (Case 2, ``UavDataCollectionEnv`` arguments), ``"mec"`` (Case 1, the
-        ``UavMecEnv`` arguments, trained in :class:`envs.mec_moves.MecMoveChoice`) or ``"mec-continuous"`` (Case 1 in
-        the paper's action space, geofenced displacements stepped in :class:`envs.mec_batched.MecVecEnv`)
+        ``UavMecEnv`` arguments, trained in :class:`armait_envs.mec_moves.MecMoveChoice`) or ``"mec-continuous"`` (Case
+        1 in the paper's action space, geofenced displacements stepped in :class:`armait_envs.mec_batched.MecVecEnv`)
     :param move_kwargs: Case 1: the ``MecMoveChoice`` candidate set
-    :param imitation_episodes: Case 1: episodes of the one-step pricing expert
-        (:func:`envs.mec_moves.best_saving_choice`) that warm-start the policy by behaviour cloning before T-GRPO
+    :param imitation_episodes: Case 1: episodes of an expert that warm-start the policy by behaviour cloning before
+        T-GRPO
     :param imitation_steps: Adam steps of that behaviour cloning
+    :param imitation_expert: the expert cloned, one of the training case's ``experts`` (``None``: its first, the
+        one-step pricing expert :func:`armait_envs.mec_moves.best_saving_choice` for ``"mec"``, ``greedy_move`` for
+        ``"mec-continuous"``)
     :param symmetries: Case 2: member ``g`` of every group sees the group's instance under symmetry ``g % symmetries``
-        of the square (:func:`envs.data_collection.dihedral`; 1: none, 8: all eight), so a group's rollouts differ in
-        their first stop and in the coordinates they see, and its mean return is still a baseline of one instance
+        of the square (:func:`armait_envs.data_collection.dihedral`; 1: none, 8: all eight), so a group's rollouts
+        differ in their first stop and in the coordinates they see, and its mean return is still a baseline of one
+        instance
     :param shared_state: ``"mec-continuous"`` only: the members of a group share one state at every slot
-        (:class:`envs.mec_batched.MecVecEnv`'s ``shared_state_group``), so the per-slot group baseline compares G
+        (:class:`armait_envs.mec_batched.MecVecEnv`'s ``shared_state_group``), so the per-slot group baseline compares G
         actions in one state
     :param init_from: a planner checkpoint (``.pt``) whose weights start the run, relative to the working directory:
         an earlier recipe's output, ``runs/<recipe>/planner.pt``, where its recorded command writes it
@@ -127,6 +134,7 @@ class Recipe:
     move_kwargs: dict[str, Any] = field(default_factory=dict)
     imitation_episodes: int = 0
     imitation_steps: int = 300
+    imitation_expert: str | None = None
     symmetries: int = 1
     shared_state: bool = False
 
@@ -140,6 +148,11 @@ class Recipe:
         if self.shared_state and not case.shares_state:
             sharing = [name for name, other in CASES.items() if other.shares_state]
             raise ValueError(f"shared_state is for case {sharing} only, got case={self.case!r}")
+        if self.imitation_expert is not None and self.imitation_expert not in case.experts:
+            raise ValueError(
+                f"imitation_expert must be one of {list(case.experts)} for case {self.case!r}, "
+                f"got {self.imitation_expert!r}"
+            )
 
     def member_symmetries(self) -> list[int]:
         """The symmetry each env of the training VecEnv sees (groups are consecutive blocks of ``group_size``)."""
@@ -176,11 +189,15 @@ class Recipe:
         return arguments
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """The recipe's fields, those of :data:`UNSET_OMITTED` only where set: a field added after runs were recorded
+        leaves their recorded settings (state.json, experiment units, the recipe digests) as they were."""
+        fields = asdict(self)
+        return {key: value for key, value in fields.items() if value is not None or key not in UNSET_OMITTED}
 
     def with_overrides(self, assignments: list[str]) -> Recipe:
         """A copy with ``KEY=VALUE`` assignments applied: a field of :data:`NUMERIC_FIELDS`, ``env.NAME``,
-        ``policy.NAME`` or ``tgrpo.NAME``, whose VALUE is a Python literal, or ``init_from``, whose VALUE is a path.
+        ``policy.NAME`` or ``tgrpo.NAME``, whose VALUE is a Python literal, ``init_from``, whose VALUE is a path, or
+        ``imitation_expert``, whose VALUE is an expert's name.
 
         :raises ValueError: naming the assignment that is malformed or names no field
         """
@@ -205,14 +222,16 @@ class Recipe:
                 if not text.strip():
                     raise ValueError("--set init_from must name a planner checkpoint (.pt), got ''")
                 recipe = replace(recipe, init_from=text)
+            elif not dot and key == "imitation_expert":
+                recipe = replace(recipe, imitation_expert=text)  # __post_init__ names the case's experts
             elif not dot and key in NUMERIC_FIELDS:
                 if isinstance(value, bool) or not isinstance(value, (int, float)) or value <= 0:
                     raise ValueError(f"--set {key} must be a positive number, got {text!r}")
                 recipe = replace(recipe, **{key: check_field(key, value, text)})
             else:
                 raise ValueError(
-                    f"--set {key!r}: not a recipe field ({', '.join(NUMERIC_FIELDS)}, init_from, env.*, policy.*, "
-                    "tgrpo.*)"
+                    f"--set {key!r}: not a recipe field ({', '.join(NUMERIC_FIELDS)}, init_from, imitation_expert, "
+                    "env.*, policy.*, tgrpo.*)"
                 )
         # the products, once every assignment is in: their order must not matter
         recipe.check_budget(where="--set " if assignments else "")
@@ -258,9 +277,7 @@ class Recipe:
             "parameters": 16 * parameters,
             "activations": 4 * (encoded * tokens * layers + batch * decoder) * per_token + 8 * batch * tokens,
             "rollout": 4 * n_envs * self.horizon * tokens * 12,
-            "imitation": 4 * self.imitation_episodes * self.horizon * tokens * 12
-            if CASES[self.case].clones_expert
-            else 0,
+            "imitation": 4 * self.imitation_episodes * self.horizon * tokens * 12 if CASES[self.case].experts else 0,
         }
         estimate["total"] = sum(value for key, value in estimate.items() if key != "parameter_count")
         return estimate
@@ -273,7 +290,7 @@ class Recipe:
         :param where: prefix of the settings' names in the envs' messages (``"--set "``).
         :raises ValueError: naming the settings, their values and the bound.
         """
-        from envs.params import MAX_VEC_ENVS
+        from armait_envs.params import MAX_VEC_ENVS
 
         n_envs = self.group_size * self.n_groups
         sizes = f"{where}group_size={self.group_size} x n_groups={self.n_groups}"
@@ -306,8 +323,8 @@ class Recipe:
 #: multiplies: :meth:`Recipe.check_budget` bounds the products). ``n_validation``: each instance is priced by PyVRP
 #: and scored after every chunk; ``imitation_episodes``: the expert's episodes are held in memory.
 INTEGER_BOUNDS: dict[str, tuple[int, int]] = {
-    "group_size": (2, 1024),  # T-GRPO compares at least two rollouts; rag.spec.COUNT_BOUNDS' group_size
-    "n_groups": (1, 65_536),  # envs.params.MAX_VEC_ENVS
+    "group_size": (2, 1024),  # T-GRPO compares at least two rollouts; armait_rag.spec.COUNT_BOUNDS' group_size
+    "n_groups": (1, 65_536),  # armait_envs.params.MAX_VEC_ENVS
     "decay_timesteps": (1, 10**10),  # armait.bounds.MAX_TIMESTEPS
     "n_validation": (1, 1000),
     "imitation_episodes": (1, 10_000),
@@ -400,7 +417,8 @@ def check_real(key: str, value: Any, text: str) -> None:
 
 
 #: The smallest value of each size a ``--set policy.*`` or ``tgrpo.*`` may give; the largest are
-#: :data:`rag.spec.COUNT_BOUNDS`' (checked before anything is built: 100,000 layers took 15 GB and minutes to fail).
+#: :data:`armait_rag.spec.COUNT_BOUNDS`' (checked before anything is built: 100,000 layers took 15 GB and minutes to
+#: fail).
 SIZE_MINIMA: dict[str, int] = {
     "d_model": 8,
     "n_heads": 1,
@@ -444,7 +462,7 @@ def check_assignment(section: str, name: str, value: Any, case: str, text: str |
     :param text: the value as given, for the messages (default: the value's ``repr``).
     :raises ValueError: naming the key, and the value and its bound where it is out of bounds.
     """
-    from rag.spec import check_counts
+    from armait_rag.spec import check_counts
 
     key = f"{section}.{name}"
     settable = _settable(section, case)

@@ -25,14 +25,14 @@ from typing import Any
 import numpy as np
 
 from armait.outputs import atomic_write_bytes
-from envs.data_collection import UavDataCollectionEnv
-from envs.mec import UavMecEnv
+from armait_envs.data_collection import UavDataCollectionEnv
+from armait_envs.mec import UavMecEnv
 
 #: The learned planner's row name in every table (the name ``armait.pipeline`` gives it).
 LEARNED = "mait+tgrpo"
 
 #: Columns of the data-collection table: (row key, header, format), those of the env's result rows
-#: (``envs.contract.ArmaitEnv.result_row``): ``armait demo``'s columns plus invalid actions.
+#: (``armait_envs.contract.ArmaitEnv.result_row``): ``armait demo``'s columns plus invalid actions.
 ROUTE_REPORT_COLUMNS = UavDataCollectionEnv.ROW_COLUMNS
 
 #: Columns of the MEC table, those of the env's result rows.
@@ -162,8 +162,8 @@ def energy_bar_chart(names: Sequence[str], energies: Sequence[float], unit: str)
 
 
 def route_plot(instance: dict[str, np.ndarray], info: dict[str, Any], name: str) -> bytes:
-    """A planner's routes on one instance (``envs.plotting.plot_routes``), titled with its energy."""
-    from envs.plotting import plot_routes  # lazy: keeps matplotlib out of the CLI's start
+    """A planner's routes on one instance (``armait_envs.plotting.plot_routes``), titled with its energy."""
+    from armait_envs.plotting import plot_routes  # lazy: keeps matplotlib out of the CLI's start
 
     title = f"{name}: {info['energy_wh']:.2f} Wh, {info['uncollected']} uncollected"
     return _png(plot_routes(instance, info["routes"], title=title), dpi=80)
@@ -194,7 +194,7 @@ def trajectory_plot(
     :param frame: the :class:`armait.geo.LocalFrame` that places the area on the map (adds the scale bar, north arrow
         and graticule); ``None``: a metric map.
     """
-    from envs.plotting import plot_coverage  # lazy: keeps matplotlib out of the CLI's start
+    from armait_envs.plotting import plot_coverage  # lazy: keeps matplotlib out of the CLI's start
 
     figure = plot_coverage(
         instance["ue_xy"], path[-1], radius, area, title=f"{name}: {energy_j:.0f} J episode UE energy (o start, ^ end)"
@@ -253,7 +253,7 @@ def _short(value: Any, limit: int = 160) -> str:
 def trace_lines(trace: dict[str, Any]) -> list[str]:
     """One line per step of the planner's ``trace.json``: the step's name and its fields, each shortened.
 
-    The trace's schema belongs to ``rag``; unknown steps and fields are shown as they are rather than dropped.
+    The trace's schema belongs to ``armait_rag``; unknown steps and fields are shown as they are rather than dropped.
     """
     lines = []
     for step in trace.get("steps", []):

@@ -154,7 +154,8 @@ def _json_to_array(value: Any) -> Any:
 # ---------------------------------------------------------------------------------------------------- generators
 def env_generators(venv: Any) -> dict[str, tuple[Any, Any]]:
     """The generators of a VecEnv that its draws come from, by name: each sub-env's ``np_random`` (SB3's
-    ``DummyVecEnv``) or each slot of a batched env's ``_rngs`` (:mod:`envs.batched`, :mod:`envs.mec_batched`).
+    ``DummyVecEnv``) or each slot of a batched env's ``_rngs`` (:mod:`armait_envs.batched`,
+    :mod:`armait_envs.mec_batched`).
 
     :return: name -> (holder, key): ``holder[key]`` for a list, ``getattr(holder, key)`` for an env
     """

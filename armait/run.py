@@ -91,8 +91,8 @@ from armait.report import (
     write_report,
 )
 from armait.scenarios import get_scenario
-from envs.baselines import Baseline
-from rag.mission import MissionError, validate_mission
+from armait_envs.baselines import Baseline
+from armait_rag.mission import MissionError, validate_mission
 from sb3_tgrpo import TGRPO
 
 #: Default T-GRPO training steps when ``--train`` is given without ``--timesteps``.
@@ -428,7 +428,7 @@ def execute(args: argparse.Namespace) -> int:
     fails or is interrupted leaves ``--out`` as it was (absent, or another run's whole folder).
     """
     validate_args(args)
-    # rag's modules switch Haystack's telemetry off before they import it (rag.offline)
+    # rag's modules switch Haystack's telemetry off before they import it (armait_rag.offline)
 
     try:
         mission = validate_mission(args.mission)
@@ -484,7 +484,7 @@ def plan_step(args: argparse.Namespace, mission: str, folder: Path) -> tuple[Any
 
 def write_run(args: argparse.Namespace, mission: str, folder: RunFolder) -> None:
     """Plan, get the learned planner, compare and write the report, all into ``folder.work``."""
-    from rag.agent import MissingParameters, PlanningError  # Haystack: loaded by a run, not by armait --help
+    from armait_rag.agent import MissingParameters, PlanningError  # Haystack: loaded by a run, not by armait --help
 
     out, work = folder.out, folder.work
     log = RunLog()

@@ -15,7 +15,7 @@
 - ``armait solve --n-devices 500``: one random instance, the classical solvers, route plots and a table in ``--out``.
 
 A planner name with the suffix ``+ls`` (``learned+ls``, ``greedy+ls``, ...) polishes that planner's plan with one
-descent of PyVRP's local search (:class:`envs.solvers.RoutePolisher`); ``learned+ls`` polishes its cheapest few
+descent of PyVRP's local search (:class:`armait_envs.solvers.RoutePolisher`); ``learned+ls`` polishes its cheapest few
 candidates (:func:`armait.checkpoints.polish_count`) and keeps the best. Every plan is scored by the env. The learned
 planner uses the shipped checkpoint that serves the instance's size (:func:`armait.checkpoints.checkpoint_for`) unless
 ``--checkpoint`` names one.
@@ -45,10 +45,10 @@ from armait.evaluation import plan_figures, plan_routes
 from armait.geo import geographic_item, instance_kind
 from armait.missions import SolveMissions
 from armait.outputs import ROUTE_COLUMNS, check_output_target, save_route_plot, write_json, write_tables
-from envs.contract import evaluate
-from envs.data_collection import UavDataCollectionEnv
-from envs.params import real_array
-from envs.solvers import LocalSearchPolish, WarmStartPyVrp, make_solvers, model_bounds, warm_pyvrp
+from armait_envs.contract import evaluate
+from armait_envs.data_collection import UavDataCollectionEnv
+from armait_envs.params import real_array
+from armait_envs.solvers import LocalSearchPolish, WarmStartPyVrp, make_solvers, model_bounds, warm_pyvrp
 
 PLANNERS = ("learned", "pyvrp", "savings", "nearest", "greedy4", "sweep", "sweep-tours", "pyvrp-warm", "learned+pyvrp")
 #: The planners ``armait solve`` runs when ``--planners`` is not given: the learned one and the classical solvers.

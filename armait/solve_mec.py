@@ -5,14 +5,14 @@
 
 - ``continuous``: the shipped continuous planner (:data:`armait.checkpoints.MEC_CONTINUOUS_SHIPPED`, or
   ``--checkpoint``), the paper's heading-and-distance actions through the geofenced displacement of
-  :mod:`envs.mec_actions`, with its ``"priced"`` search (learned proposals priced on each coming slot,
+  :mod:`armait_envs.mec_actions`, with its ``"priced"`` search (learned proposals priced on each coming slot,
   :mod:`armait.mec_continuous`);
 - ``continuous-mean``: the same policy's mean moves alone, the search's ablation;
 - ``moves``: the shipped move-choice planner (:data:`armait.checkpoints.MEC_SHIPPED`);
 - ``grid-priced``: the continuous planner's priced search over a fixed grid of 33 moves instead of learned
-  proposals (hover and 16 headings x {d_max / 2, d_max}, in-area end points; :class:`envs.mec_search.GridPriced`),
-  and ``one_step_pricing``: each UAV's best-priced end point among the same 33 (:class:`envs.mec_moves.OneStepPricing`):
-  the strongest non-learned rows, no learning and no randomness;
+  proposals (hover and 16 headings x {d_max / 2, d_max}, in-area end points;
+  :class:`armait_envs.mec_search.GridPriced`), and ``one_step_pricing``: each UAV's best-priced end point among the same
+  33 (:class:`armait_envs.mec_moves.OneStepPricing`): the strongest non-learned rows, no learning and no randomness;
 - ``greedy_move``, ``kmeans_hover``, ``hover``, ``random`` (uniform random moves): the classical baselines.
 
 The learned planners run on ``--device`` (resolved by ``armait solve``'s handler). Instance ``s`` is
@@ -36,10 +36,10 @@ from armait.evaluation import PathRecorder
 from armait.missions import SolveMissions
 from armait.outputs import check_output_target
 from armait.solve import InputError, write_missions, write_results
-from envs.mec import UavMecEnv
-from envs.mec_baselines import MEC_BASELINES
-from envs.mec_search import PRICED_BASELINES
-from envs.params import MAX_SLOTS, MAX_UAVS, MAX_UES
+from armait_envs.mec import UavMecEnv
+from armait_envs.mec_baselines import MEC_BASELINES
+from armait_envs.mec_search import PRICED_BASELINES
+from armait_envs.params import MAX_SLOTS, MAX_UAVS, MAX_UES
 
 MEC_PLANNERS = (
     "continuous",
@@ -55,8 +55,8 @@ MEC_PLANNERS = (
 DEFAULT_MEC_PLANNERS = ",".join(MEC_PLANNERS)
 #: Seeds one command accepts (each is a full episode of every planner).
 MAX_SEEDS = 1000
-#: The baselines' names in :data:`envs.mec_baselines.MEC_BASELINES` (or :data:`envs.mec_search.PRICED_BASELINES`)
-#: where the command's differ.
+#: The baselines' names in :data:`armait_envs.mec_baselines.MEC_BASELINES` (or
+#: :data:`armait_envs.mec_search.PRICED_BASELINES`) where the command's differ.
 BASELINE_NAMES = {"random": "random_moves"}
 
 

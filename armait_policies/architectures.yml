@@ -153,8 +153,8 @@ rules:
       clipping (as seed 0 did when rerun on today's code), while the hybrid's seeds 0 and 1 trained
   # These rules are for the continuous MEC env that `armait plan` and rl-zoo train; no policy has been trained to
   # convergence there, so the paper's rule stands. (The shipped Case 1 planner, mait-mec-moves, acts in the
-  # move-choice wrapper envs.mec_moves.MecMoveChoice instead.) mait-cpu does not fit the continuous env: its decoder
-  # reads the node state from the action mask, which that env does not have.
+  # move-choice wrapper armait_envs.mec_moves.MecMoveChoice instead.) mait-cpu does not fit the continuous env: its
+  # decoder reads the node state from the action mask, which that env does not have.
   - scenario: mec
     max_nodes: 300
     architecture: mait-10-0.7

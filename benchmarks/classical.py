@@ -4,8 +4,8 @@
     python benchmarks/classical.py --quick              # 3 instances, small N, short PyVRP budget
     python benchmarks/classical.py --out docs/classical.md
 
-Discrete env: N in {50, 100, 500}, M = 4, 10 instances each, solvers from ``envs.solvers.SOLVERS``.
-Continuous env: 10 instances at the paper's defaults, baselines from ``envs.mec_baselines.MEC_BASELINES``.
+Discrete env: N in {50, 100, 500}, M = 4, 10 instances each, solvers from ``armait_envs.solvers.SOLVERS``.
+Continuous env: 10 instances at the paper's defaults, baselines from ``armait_envs.mec_baselines.MEC_BASELINES``.
 Every plan is scored by replaying it through the env.
 """
 
@@ -17,8 +17,8 @@ from pathlib import Path
 
 import gymnasium as gym
 
-import envs  # noqa: F401
-from envs.solvers import make_solvers
+import armait_envs  # noqa: F401
+from armait_envs.solvers import make_solvers
 
 
 def summarise(values: list[float]) -> str:
@@ -53,7 +53,7 @@ def discrete_table(sizes: list[int], n_instances: int, quick: bool) -> list[str]
 
 
 def continuous_table(n_instances: int) -> list[str]:
-    from envs.mec_baselines import MEC_BASELINES
+    from armait_envs.mec_baselines import MEC_BASELINES
 
     lines = [
         "### armait/UavMec-v0 (paper defaults: N = 100 UEs, M = 4, 60 slots)",

@@ -32,7 +32,7 @@ class WallClock(BaseCallback):
 
 
 def greedy_energy(model, env_kwargs, instance, construction: str) -> float:
-    from envs.data_collection import UavDataCollectionEnv
+    from armait_envs.data_collection import UavDataCollectionEnv
 
     env = UavDataCollectionEnv(construction=construction, **env_kwargs)
     obs, _ = env.reset(options={"instance": instance})
@@ -54,8 +54,8 @@ def main() -> None:
     from armait.recipes import get_recipe
     from armait.scenarios.data_collection import reference_energies
     from armait.training import validation_instances
-    from envs.batched import DataCollectionVecEnv
-    from envs.data_collection import UavDataCollectionEnv
+    from armait_envs.batched import DataCollectionVecEnv
+    from armait_envs.data_collection import UavDataCollectionEnv
     from sb3_tgrpo import TGRPO
 
     recipe = get_recipe("dc50")

@@ -19,7 +19,7 @@ from pathlib import Path
 import torch as th
 
 from armait.evaluation import validation_instances
-from envs.data_collection import UavDataCollectionEnv
+from armait_envs.data_collection import UavDataCollectionEnv
 
 
 def main() -> None:
@@ -33,7 +33,7 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     from armait.checkpoints import checkpoint_for, load_planner
-    from envs.solvers import SweepSolver
+    from armait_envs.solvers import SweepSolver
 
     alphas = sorted(set(args.alphas) | {0.0})
     for n in args.sizes:

@@ -17,7 +17,7 @@ from collections.abc import Callable
 import gymnasium as gym
 import numpy as np
 
-import envs  # noqa: F401
+import armait_envs  # noqa: F401
 
 
 def masked_choice(rng: np.random.Generator) -> Callable[[dict, gym.Env], np.ndarray]:

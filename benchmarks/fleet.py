@@ -18,14 +18,14 @@ from pathlib import Path
 import torch as th
 
 from armait.evaluation import held_out_instances
-from envs.data_collection import UavDataCollectionEnv
+from armait_envs.data_collection import UavDataCollectionEnv
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 
 
 def main(argv: list[str] | None = None) -> int:
     from armait.checkpoints import checkpoint_for, load_planner
-    from envs.solvers import LocalSearchPolish, PyVrpSolver, SweepSolver
+    from armait_envs.solvers import LocalSearchPolish, PyVrpSolver, SweepSolver
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", type=int, nargs="+", default=[100, 500, 1000])

@@ -40,7 +40,7 @@ import torch as th
 
 from armait.evaluation import held_out_instances
 from armait.outputs import write_json
-from envs.data_collection import UavDataCollectionEnv
+from armait_envs.data_collection import UavDataCollectionEnv
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 FLEETS = {200: 4, 500: 4, 1000: 10, 2000: 20}
@@ -55,7 +55,7 @@ import json, re, sys, torch as th
 th.set_num_threads(1)
 from armait.checkpoints import load_planner
 from stable_baselines3.common.utils import obs_as_tensor
-from envs.data_collection import UavDataCollectionEnv
+from armait_envs.data_collection import UavDataCollectionEnv
 path, n = sys.argv[1], int(sys.argv[2])
 planner = load_planner(path, "greedy")
 policy = planner.policy_for(n)

@@ -31,7 +31,7 @@ import torch as th
 th.set_num_threads(1)
 from armait.checkpoints import SHIPPED_SECTORS, checkpoint_for, load_planner
 from armait.evaluation import held_out_instances, plan_figures
-from envs.data_collection import UavDataCollectionEnv
+from armait_envs.data_collection import UavDataCollectionEnv
 n, m, k = (int(value) for value in sys.argv[1:4])
 search, polish, sectors = sys.argv[4], sys.argv[5] == "1", sys.argv[6]
 env = UavDataCollectionEnv(n_devices=n, n_uavs=m)

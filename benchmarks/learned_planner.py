@@ -26,7 +26,7 @@ import numpy as np
 import torch as th
 
 from armait.evaluation import held_out_instances, plan_figures, pyvrp_references
-from envs.data_collection import UavDataCollectionEnv
+from armait_envs.data_collection import UavDataCollectionEnv
 
 RESULTS = Path(__file__).resolve().parent / "results"
 SEARCHES = ("greedy", "sample", "augment", "augment-sample")
@@ -67,7 +67,7 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     from armait.checkpoints import checkpoint_for, load_planner
-    from envs.solvers import GreedySolver, LocalSearchPolish, NearestSolver, SavingsSolver, SweepSolver
+    from armait_envs.solvers import GreedySolver, LocalSearchPolish, NearestSolver, SavingsSolver, SweepSolver
 
     for n in args.sizes:
         refs = pyvrp_references(n, args.instances, args.pyvrp_s, RESULTS)

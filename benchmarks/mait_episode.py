@@ -28,9 +28,9 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
+from armait_envs.data_collection import UavDataCollectionEnv
+from armait_envs.mec import UavMecEnv
 from armait_policies import MaitPolicy
-from envs.data_collection import UavDataCollectionEnv
-from envs.mec import UavMecEnv
 
 MODES = ("cached", "uncached", "per_step")
 Observation = dict[str, np.ndarray]

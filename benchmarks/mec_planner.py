@@ -7,9 +7,9 @@
 
 Rows: ``learned`` (the move-choice planner ``--checkpoint``, default ``mec100.pt``), the priced non-learned rows
 (its one-step pricing expert and ``grid-priced``, the continuous planner's priced search over a fixed grid of 33
-moves, :mod:`envs.mec_search`), the baselines, and per continuous checkpoint (``--continuous LABEL=PATH``, default
-the shipped ``mec100-continuous.pt``) its ``"priced"`` search and its mean moves alone. ``priced, untrained`` is the
-same search over a freshly initialised policy of the first continuous checkpoint's architecture (torch seed 0): what
+moves, :mod:`armait_envs.mec_search`), the baselines, and per continuous checkpoint (``--continuous LABEL=PATH``,
+default the shipped ``mec100-continuous.pt``) its ``"priced"`` search and its mean moves alone. ``priced, untrained`` is
+the same search over a freshly initialised policy of the first continuous checkpoint's architecture (torch seed 0): what
 the search does without learning. A planner that cannot fly the env (more UAVs than it was trained with, say) is a
 row with its refusal.
 
@@ -35,9 +35,9 @@ from armait.evaluation import held_out_instances
 from armait.mec_continuous import MecContinuousPlanner, make_continuous_policy
 from armait.mec_planner import MecLearnedPlanner
 from armait.outputs import write_json
-from envs.mec import UavMecEnv
-from envs.mec_baselines import MEC_BASELINES
-from envs.mec_search import PRICED_BASELINES
+from armait_envs.mec import UavMecEnv
+from armait_envs.mec_baselines import MEC_BASELINES
+from armait_envs.mec_search import PRICED_BASELINES
 
 RESULTS = Path(__file__).resolve().parent / "results"
 CHECKPOINTS = Path(__file__).resolve().parents[1] / "armait" / "checkpoints"

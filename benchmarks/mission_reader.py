@@ -15,7 +15,7 @@ import time
 
 os.environ.setdefault("HAYSTACK_TELEMETRY_ENABLED", "False")
 
-from rag.reader_eval import DEFAULT_SET, load_cases, score, table  # noqa: E402
+from armait_rag.reader_eval import DEFAULT_SET, load_cases, score, table  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -18,9 +18,9 @@ os.environ.setdefault("HAYSTACK_TELEMETRY_ENABLED", "False")
 
 import torch
 
-from rag.agent import plan_mission
-from rag.examples import CASE_1_MEC, CASE_2_DATA_COLLECTION, PAPER_EXAMPLE
-from rag.knowledge_base import KnowledgeBase
+from armait_rag.agent import plan_mission
+from armait_rag.examples import CASE_1_MEC, CASE_2_DATA_COLLECTION, PAPER_EXAMPLE
+from armait_rag.knowledge_base import KnowledgeBase
 
 DC = "case_data_collection#"
 MEC = "case_mec#"

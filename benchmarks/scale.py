@@ -33,7 +33,7 @@ from typing import Any
 import torch as th
 
 from armait.evaluation import HELD_OUT_SEED, plan_figures
-from envs.data_collection import UavDataCollectionEnv
+from armait_envs.data_collection import UavDataCollectionEnv
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 #: N -> (M, held-out instances) of the full run.
@@ -46,7 +46,7 @@ ANYTIME = (5.0, 10.0, 20.0)
 def methods(n: int, args: argparse.Namespace) -> dict[str, Any]:
     """The planners of one size, by name (PyVRP's ladder and the equal-time runs are added per instance)."""
     from armait.checkpoints import checkpoint_for, load_planner
-    from envs.solvers import LocalSearchPolish, SweepSolver
+    from armait_envs.solvers import LocalSearchPolish, SweepSolver
 
     path = checkpoint_for(n)
     out: dict[str, Any] = {}
@@ -71,7 +71,7 @@ def run_instance(
     n: int, m: int, k: int, done: dict[str, Any], planners: dict[str, Any], args: argparse.Namespace, save
 ) -> None:
     """Fill ``done`` (method -> figures) for held-out instance ``k`` of size ``n``, saving after each method."""
-    from envs.solvers import PyVrpSolver, WarmStartPyVrp, warm_pyvrp
+    from armait_envs.solvers import PyVrpSolver, WarmStartPyVrp, warm_pyvrp
 
     env = UavDataCollectionEnv(n_devices=n, n_uavs=m)
     instance = env.sample_instance(seed=HELD_OUT_SEED + k)
@@ -102,7 +102,7 @@ def run_instance(
             done[f"pyvrp-warm@same:{name}"] = {**plan_figures(warm_pyvrp(limit).evaluate(env, instance, seed=0))}
             done[f"pyvrp-warm@same:{name}"]["limit_s"] = limit
             save()
-    anytime = planners[anytime_base(planners)]
+    anytime = planners[anytime_base(planners, args.anytime_search)]
     for limit in args.anytime if n in args.anytime_sizes else ():
         for name, solver in (
             (f"learned+pyvrp@{limit:g}s", WarmStartPyVrp([anytime], limit, name="learned+pyvrp")),
@@ -115,10 +115,11 @@ def run_instance(
                 save()
 
 
-def anytime_base(planners: dict[str, Any]) -> str:
-    """The learned planner the anytime ``learned+pyvrp`` runs start from: greedy with polish, sector-trained when
+def anytime_base(planners: dict[str, Any], search: str = "greedy") -> str:
+    """The learned planner the anytime ``learned+pyvrp`` runs start from: ``search`` with polish, sector-trained when
     there is one."""
-    return "learned-sectors:greedy+ls" if "learned-sectors:greedy+ls" in planners else "learned:greedy+ls"
+    sectors = f"learned-sectors:{search}+ls"
+    return sectors if sectors in planners else f"learned:{search}+ls"
 
 
 def reuse_references(state: dict[str, Any], earlier: dict[str, Any], reference: str) -> None:
@@ -341,6 +342,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--anytime-sizes", type=int, nargs="*", default=[1000, 2000], help="N of the anytime runs")
     parser.add_argument(
+        "--anytime-search",
+        default="greedy",
+        help="the search of the polished learned plan the anytime runs start from (one of --searches)",
+    )
+    parser.add_argument(
         "--reference-from",
         type=Path,
         default=None,
@@ -348,6 +354,8 @@ def main(argv: list[str] | None = None) -> int:
         "held-out instances instead of being computed again",
     )
     args = parser.parse_args(argv)
+    if args.anytime_search not in args.searches:
+        parser.error(f"--anytime-search must be one of --searches {args.searches}, got {args.anytime_search!r}")
     if args.quick:
         args.ladder = [1.0, 2.0, 5.0]
         args.out = args.out.with_name(args.out.name + "-quick")
@@ -359,6 +367,8 @@ def main(argv: list[str] | None = None) -> int:
         "fleets": {str(n): SIZES[n][0] for n in args.sizes},
         "whole_up_to": args.whole_up_to,
     }
+    if args.anytime_search != "greedy":  # recorded where it is not the start every earlier run used
+        config["anytime_search"] = args.anytime_search
     json_path = args.out.with_suffix(".json")
     state = json.loads(json_path.read_text()) if json_path.is_file() else {"config": config, "runs": {}}
     if state["config"] != config:

@@ -19,7 +19,7 @@ import torch as th
 
 from armait.evaluation import VALIDATION_SEED
 from armait.outputs import write_json
-from envs.contract import EPISODE_ENERGY_KEY
+from armait_envs.contract import EPISODE_ENERGY_KEY
 
 #: The first seed of these instances: after the curve's ``n_validation`` (at most 1,000) instances' seeds.
 FIRST_SEED = VALIDATION_SEED + 100

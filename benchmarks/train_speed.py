@@ -50,7 +50,7 @@ MEC_VARIANTS: dict[str, tuple[str, ...]] = {
 def old_model(n_devices: int, seed: int) -> Any:
     from stable_baselines3.common.env_util import make_vec_env
 
-    from envs.data_collection import UavDataCollectionEnv
+    from armait_envs.data_collection import UavDataCollectionEnv
     from sb3_tgrpo import TGRPO
 
     env = make_vec_env(
@@ -78,7 +78,7 @@ def old_model(n_devices: int, seed: int) -> Any:
 
 def default_model(n_devices: int, seed: int) -> Any:
     from armait.recipes import Recipe
-    from envs.batched import DataCollectionVecEnv
+    from armait_envs.batched import DataCollectionVecEnv
     from sb3_tgrpo import TGRPO
 
     recipe = Recipe("bench", {"n_devices": n_devices, "n_uavs": 4})
@@ -94,7 +94,7 @@ def old_mec_model(seed: int) -> Any:
     since the experiments no longer build it."""
     from stable_baselines3.common.env_util import make_vec_env
 
-    import envs  # noqa: F401 - registers armait/UavMec-v0
+    import armait_envs  # noqa: F401 - registers armait/UavMec-v0
     from armait_policies.architectures import load_architecture_rules
     from sb3_tgrpo import TGRPO
 

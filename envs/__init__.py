@@ -11,8 +11,8 @@ from __future__ import annotations
 from gymnasium.envs.registration import register, registry
 
 ENV_IDS = {
-    "armait/UavDataCollection-v0": "envs.data_collection:UavDataCollectionEnv",
-    "armait/UavMec-v0": "envs.mec:UavMecEnv",
+    "armait/UavDataCollection-v0": "armait_envs.data_collection:UavDataCollectionEnv",
+    "armait/UavMec-v0": "armait_envs.mec:UavMecEnv",
 }
 
 #: Extra ids: (canonical id, default kwargs).

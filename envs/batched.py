@@ -19,11 +19,11 @@ import numpy as np
 from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
-from envs.contract import OPTION_KEYS
-from envs.data_collection import WH_PER_J, UavDataCollectionEnv, dihedral_instance
-from envs.params import MAX_VEC_CELLS, MAX_VEC_ENVS, check_keys
+from armait_envs.contract import OPTION_KEYS
+from armait_envs.data_collection import WH_PER_J, UavDataCollectionEnv, dihedral_instance
+from armait_envs.params import MAX_VEC_CELLS, MAX_VEC_ENVS, check_keys
 
-#: Most sub-envs one batch holds (its arrays are n_envs x max_devices); the bound lives in :mod:`envs.params`.
+#: Most sub-envs one batch holds (its arrays are n_envs x max_devices); the bound lives in :mod:`armait_envs.params`.
 MAX_ENVS = MAX_VEC_ENVS
 
 
@@ -73,7 +73,7 @@ class DataCollectionVecEnv(SharedConfigVecEnv):
     """``n_envs`` sequential data-collection envs with one configuration, as arrays of shape (n_envs, ...).
 
     :param n_envs: number of sub-envs
-    :param symmetries: per sub-env, the symmetry of the square (:func:`envs.data_collection.dihedral`, 0-7) under
+    :param symmetries: per sub-env, the symmetry of the square (:func:`armait_envs.data_collection.dihedral`, 0-7) under
         which it sees every instance it loads (``None``: none). Sub-envs reset with one seed then hold the same
         instance in different coordinates, with the same distances, devices and energies: T-GRPO groups whose
         members see different symmetries (Sym-NCO's and POMO's augmentation, at training time)

@@ -26,7 +26,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.utils import seeding
 
-from envs.params import Param, check_keys
+from armait_envs.params import Param, check_keys
 
 #: The option keys ``reset`` accepts in both envs.
 OPTION_KEYS = ("instance",)
@@ -40,7 +40,7 @@ ROW_KEYS = ("episode_energy_j", "solve_time_s", "episodes")
 
 class Planner(Protocol):
     """Anything that flies one episode of an env on an instance and returns the final ``info`` with
-    ``solve_time_s``: the classical baselines (:class:`envs.baselines.Baseline`) and the learned planners."""
+    ``solve_time_s``: the classical baselines (:class:`armait_envs.baselines.Baseline`) and the learned planners."""
 
     def evaluate(self, env: gym.Env, instance: dict[str, np.ndarray], seed: int | None = None) -> dict[str, Any]:
         """Run one episode of ``env`` on ``instance`` and return its final ``info`` plus ``solve_time_s``."""
@@ -52,7 +52,8 @@ class ArmaitEnv(gym.Env, abc.ABC):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 4}
 
-    #: The scalar constructor parameters (``envs.params.Param``), validated by ``envs.params.resolve_params``.
+    #: The scalar constructor parameters (``armait_envs.params.Param``), validated by
+    #: ``armait_envs.params.resolve_params``.
     PARAMS: ClassVar[tuple[Param, ...]] = ()
     #: What a plan of this env is: ``"routes"`` (device visits, replayed by ``replay_routes``) or ``"trajectories"``
     #: (per-slot moves). Consumers that draw plans or pick baselines read this, never ``hasattr(env, ...)``.
@@ -107,7 +108,7 @@ class ArmaitEnv(gym.Env, abc.ABC):
         other render mode."""
         if self.render_mode != "rgb_array" or self._instance is None:
             return None
-        from envs.plotting import figure_to_rgb
+        from armait_envs.plotting import figure_to_rgb
 
         return figure_to_rgb(self._render_figure())
 
@@ -150,7 +151,7 @@ def unwrapped_armait_env(env: gym.Env) -> ArmaitEnv:
     """
     base = env.unwrapped
     if not isinstance(base, ArmaitEnv):
-        raise TypeError(f"expected an armait env (envs.contract.ArmaitEnv), got {type(base).__name__}")
+        raise TypeError(f"expected an armait env (armait_envs.contract.ArmaitEnv), got {type(base).__name__}")
     return base
 
 

@@ -10,10 +10,10 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from envs.contract import ArmaitEnv
-from envs.params import MAX_DEVICES, MAX_UAVS, Param, instance_arrays, resolve_params
-from envs.sectors import LAYOUTS, SectorSampler
-from envs.wpt_model import WptEnergyModel
+from armait_envs.contract import ArmaitEnv
+from armait_envs.params import MAX_DEVICES, MAX_UAVS, Param, instance_arrays, resolve_params
+from armait_envs.sectors import LAYOUTS, SectorSampler
+from armait_envs.wpt_model import WptEnergyModel
 
 INSTANCE_KEYS = ("depot_xy", "devices_xy", "data_mb")
 WH_PER_J = 1.0 / 3600.0
@@ -61,7 +61,7 @@ class UavDataCollectionEnv(ArmaitEnv):
     **Instance.** ``layout="uniform"`` (default): ``n_devices`` devices uniform in an ``area_m`` square, data per
     device U[data_mb_low, data_mb_high] MB, the depot at the centre. ``layout="sectors"``: one sweep sector of a
     uniform instance of 500 to 5,000 devices, a wedge with the depot at its apex, as the learned planner plans large
-    instances (:class:`envs.sectors.SectorSampler`; at most ``max_devices`` devices, ``n_devices`` unused).
+    instances (:class:`armait_envs.sectors.SectorSampler`; at most ``max_devices`` devices, ``n_devices`` unused).
     ``reset(options={"instance": {...}})`` takes an explicit instance instead (``depot_xy`` (2,), ``devices_xy``
     (N, 2) in metres, ``data_mb`` (N,), any N <= ``max_devices``).
 
@@ -79,7 +79,8 @@ class UavDataCollectionEnv(ArmaitEnv):
 
     **Assumptions** (the source paper's equations are not public; see docs/envs.md):
 
-    - Energy follows :class:`envs.wpt_model.WptEnergyModel`: flight at P_F and speed v (plus one climb to height H
+    - Energy follows :class:`armait_envs.wpt_model.WptEnergyModel`: flight at P_F and speed v (plus one climb to height
+    H
       after take-off and one descent before landing), hover while charging and collecting, the UAV's WPT transmit
       power counted while it charges the device, the data-collection power while it receives.
     - The mask allows an unvisited device only if its data fits the remaining storage and the battery covers flying
@@ -90,7 +91,8 @@ class UavDataCollectionEnv(ArmaitEnv):
     - An action the mask forbids, out of range, or not an integer stop (1.5, NaN, a string, a bool, a complex
       number, None; an integral float such as 3.0 names its stop) is replaced by "return to depot" and counted in
       ``info["invalid_actions"]``; it is never executed. ``step`` after the episode ended raises ``RuntimeError``.
-    - Counts are bounded (``envs.params.MAX_DEVICES``, ``MAX_UAVS``) before anything is allocated. Instance arrays
+    - Counts are bounded (``armait_envs.params.MAX_DEVICES``, ``MAX_UAVS``) before anything is allocated. Instance
+    arrays
       must be real numbers; a device's data above ``data_mb_high`` is observed as 1 (the feature saturates), so
       every observation lies in ``observation_space``.
     - The episode ends when every device is collected (active UAVs then fly home in the same step) or every UAV is
@@ -102,7 +104,7 @@ class UavDataCollectionEnv(ArmaitEnv):
     - Reward per step: ``-(energy of the step + penalties) / reward_scale_j``.
 
     The shared contract (``sample_instance``, ``reset`` options, ``info`` energy keys, ``render``, result rows) is
-    :class:`envs.contract.ArmaitEnv`'s.
+    :class:`armait_envs.contract.ArmaitEnv`'s.
     """
 
     #: Leading node features that never change within an episode: x, y, data.
@@ -142,7 +144,7 @@ class UavDataCollectionEnv(ArmaitEnv):
         ),
         # The upper bounds are far beyond any UAV (a 1,000 km area, 1,000 m/s, 1 MW, a 10^6 Ah battery) and keep
         # finite but absurd values such as 1e300 out of the solvers' integer arithmetic, where they overflowed
-        # (docs/limits.md); envs.solvers.model_bounds checks what their products give.
+        # (docs/limits.md); armait_envs.solvers.model_bounds checks what their products give.
         Param("area_m", 1000.0, "m", "side of the square area (Sec. V-A)", low=0.0, high=1e6, low_open=True),
         Param("data_mb_low", 0.2, "MB", "smallest data volume per device (Sec. V-A)", low=0.0, high=1e6, low_open=True),
         Param("data_mb_high", 1.5, "MB", "largest data volume per device (Sec. V-A)", low=0.0, high=1e6, low_open=True),
@@ -564,7 +566,7 @@ class UavDataCollectionEnv(ArmaitEnv):
         return info
 
     def _render_figure(self) -> Any:
-        from envs.plotting import plot_routes
+        from armait_envs.plotting import plot_routes
 
         return plot_routes(self._instance, self.routes, title=f"step {self.step_index}", uav_xy=self.uav_xy)
 

@@ -3,7 +3,7 @@
 Case Study 1 of the ARMAIT paper (Sec. IV, Table I), built on the system model of L. Wang et al., "Deep
 Reinforcement Learning Based Dynamic Trajectory Control for UAV-Assisted Mobile Edge Computing", IEEE TMC 21(10),
 2021. Equation numbers below are that paper's (summarised in docs/mec.md); the physics lives
-in :mod:`envs.mec_model`, the association solvers in :mod:`envs.mec_matching`.
+in :mod:`armait_envs.mec_model`, the association solvers in :mod:`armait_envs.mec_matching`.
 """
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from envs.contract import ArmaitEnv
-from envs.mec_matching import MATCHINGS
-from envs.mec_model import (
+from armait_envs.contract import ArmaitEnv
+from armait_envs.mec_matching import MATCHINGS
+from armait_envs.mec_model import (
     BITS_PER_KB,
     PROPULSION_KEYS,
     channel_gain_to_noise,
@@ -29,7 +29,7 @@ from envs.mec_model import (
     propulsion_power,
     slot_costs,
 )
-from envs.params import MAX_SLOTS, MAX_UAVS, MAX_UES, Param, instance_arrays, real_array, resolve_params
+from armait_envs.params import MAX_SLOTS, MAX_UAVS, MAX_UES, Param, instance_arrays, real_array, resolve_params
 
 INSTANCE_KEYS = ("ue_xy", "uav_xy", "task_kb", "task_cycles")
 BOUNDARY_TOLERANCE_M = 1e-3
@@ -65,9 +65,9 @@ class UavMecEnv(ArmaitEnv):
     3. Headings are in [-pi, pi] (the paper writes [0, 2 pi], the same directions). Actions outside the Box are
        clipped to it; a non-finite, complex, boolean or text action raises ``ValueError``. Constants whose
        combination overflows (a local energy, rate, reward or propulsion power that is not finite) raise
-       ``ValueError`` naming them at construction (:func:`envs.mec_model.check_finite_model`), an instance whose
+       ``ValueError`` naming them at construction (:func:`armait_envs.mec_model.check_finite_model`), an instance whose
        tasks overflow at ``reset``, and a slot whose reward is not finite at ``step``. Counts are bounded by
-       ``envs.params.MAX_UES``, ``MAX_UAVS`` and ``MAX_SLOTS``.
+       ``armait_envs.params.MAX_UES``, ``MAX_UAVS`` and ``MAX_SLOTS``.
     4. A move that would leave [0, X^max] x [0, Y^max] (eqs. 7-8) is not applied: the UAV hovers for that slot,
        the violation is counted, and eq. (40)'s penalty p is charged once in any slot with a violation (the
        paper only gives p; rejecting the move follows its TCCN companion paper). Overshoots below 1 mm (float32
@@ -95,12 +95,12 @@ class UavMecEnv(ArmaitEnv):
     ``episode_n_local``, ``episode_boundary_violations``, ``episode_energy_per_ue_slot_j`` and
     ``episode_all_local_energy_j`` (what the same task trace costs with no offloading). The shared contract
     (``sample_instance``, ``reset`` options, these energy keys, ``render``, result rows) is
-    :class:`envs.contract.ArmaitEnv`'s.
+    :class:`armait_envs.contract.ArmaitEnv`'s.
 
     The scalar constructor arguments are declared once, with units, ranges and sources, in :attr:`PARAMS` (the
     table in ``docs/mec.md``), and taken as keywords; defaults are the paper's values.
 
-    :param matching: association solver, a key of :data:`envs.mec_matching.MATCHINGS`: ``"greedy"`` (Algorithm 3,
+    :param matching: association solver, a key of :data:`armait_envs.mec_matching.MATCHINGS`: ``"greedy"`` (Algorithm 3,
         default), ``"min_cost"`` (exact MILP) or ``"local"`` (no offloading).
     :param render_mode: ``None``, ``"human"`` or ``"rgb_array"``
     :param params: the scalar parameters by name (:attr:`PARAMS`); an unknown name, or a value outside its range,
@@ -268,7 +268,7 @@ class UavMecEnv(ArmaitEnv):
 
     def _render_figure(self) -> Any:
         """The UEs (filled when covered), the UAVs and their coverage discs."""
-        from envs.plotting import plot_coverage
+        from armait_envs.plotting import plot_coverage
 
         return plot_coverage(self._ue_xy, self._uav_xy, self.coverage_radius, self.area, title=f"slot {self._t}")
 
@@ -385,7 +385,8 @@ class UavMecEnv(ArmaitEnv):
         return int(self.n_uavs - inside.sum())
 
     def _slot_costs(self, uav_xy: np.ndarray) -> Any:
-        """The coming slot's :class:`~envs.mec_model.SlotCosts` with the UAVs at ``uav_xy`` (eqs. 10-19, 27-28)."""
+        """The coming slot's :class:`~armait_envs.mec_model.SlotCosts` with the UAVs at ``uav_xy`` (eqs. 10-19,
+        27-28)."""
         return slot_costs(
             horizontal_distance(self._ue_xy, uav_xy),
             self._task_bits[self._t],

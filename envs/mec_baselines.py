@@ -1,4 +1,5 @@
-"""Classical baselines for ``armait/UavMec-v0``, each a :class:`~envs.baselines.PolicyBaseline` scored by the env.
+"""Classical baselines for ``armait/UavMec-v0``, each a :class:`~armait_envs.baselines.PolicyBaseline` scored by the
+env.
 
 - :class:`AllLocal`: no offloading at all (the TMC paper's Local Execution): the energy upper bound.
 - :class:`Hover`: every UAV hovers where it took off.
@@ -22,8 +23,8 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 from sklearn.cluster import KMeans
 
-from envs.baselines import PolicyBaseline
-from envs.mec_model import local_energy
+from armait_envs.baselines import PolicyBaseline
+from armait_envs.mec_model import local_energy
 
 
 def move_toward(uav_xy: np.ndarray, targets: np.ndarray, d_max: float) -> np.ndarray:
@@ -41,7 +42,7 @@ def heading_offsets(n_headings: int, distance_fractions: tuple[float, ...], scal
 
     :param n_headings: headings per distance
     :param distance_fractions: move lengths as fractions of ``scale``
-    :param scale: the length of a fraction of 1 (d^max in metres; 1 for displacement actions, envs.mec_actions)
+    :param scale: the length of a fraction of 1 (d^max in metres; 1 for displacement actions, armait_envs.mec_actions)
     """
     headings = np.linspace(-np.pi, np.pi, n_headings, endpoint=False)
     unit = np.stack([np.cos(headings), np.sin(headings)], axis=1)

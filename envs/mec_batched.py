@@ -1,12 +1,12 @@
 """``MecVecEnv``: many UAV-MEC episodes (displacement actions) stepped in one numpy call.
 
 An SB3 :class:`~stable_baselines3.common.vec_env.VecEnv` with the semantics of ``DummyVecEnv`` over
-``DisplacementActions(UavMecEnv(...))`` (:mod:`envs.mec_actions`): the same seeds give the same instances, and the
-same actions give the same observations, rewards and episode figures (tests/test_mec_batched.py compares them step
+``DisplacementActions(UavMecEnv(...))`` (:mod:`armait_envs.mec_actions`): the same seeds give the same instances, and
+the same actions give the same observations, rewards and episode figures (tests/test_mec_batched.py compares them step
 by step). Moves, the slot costs of eqs. (10)-(19), (27)-(28) and the greedy matching (Algorithm 3,
-:func:`envs.mec_matching.greedy_matching_batch`) run on arrays of shape (n_envs, N, M), so T-GRPO rounds of hundreds
-of episodes are cheap to collect. A finished env resets itself and reports ``terminal_observation`` and Monitor's
-``episode`` entry.
+:func:`armait_envs.mec_matching.greedy_matching_batch`) run on arrays of shape (n_envs, N, M), so T-GRPO rounds of
+hundreds of episodes are cheap to collect. A finished env resets itself and reports ``terminal_observation`` and
+Monitor's ``episode`` entry.
 """
 
 from __future__ import annotations
@@ -18,12 +18,12 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
-from envs.batched import MAX_ENVS, SharedConfigVecEnv
-from envs.mec import BOUNDARY_TOLERANCE_M, UavMecEnv
-from envs.mec_actions import displacement_moves
-from envs.mec_matching import greedy_matching_batch
-from envs.mec_model import BITS_PER_KB, horizontal_distance, propulsion_power, slot_costs
-from envs.params import MAX_VEC_CELLS
+from armait_envs.batched import MAX_ENVS, SharedConfigVecEnv
+from armait_envs.mec import BOUNDARY_TOLERANCE_M, UavMecEnv
+from armait_envs.mec_actions import displacement_moves
+from armait_envs.mec_matching import greedy_matching_batch
+from armait_envs.mec_model import BITS_PER_KB, horizontal_distance, propulsion_power, slot_costs
+from armait_envs.params import MAX_VEC_CELLS
 
 
 class MecVecEnv(SharedConfigVecEnv):
@@ -130,7 +130,8 @@ class MecVecEnv(SharedConfigVecEnv):
 
     def _moved(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Where every sub-env's UAVs end after ``actions`` (UavMecEnv._move after the geofenced displacement of
-        :mod:`envs.mec_actions`), the distance each flew, and which moves the geofence stopped; no state changes."""
+        :mod:`armait_envs.mec_actions`), the distance each flew, and which moves the geofence stopped; no state
+        changes."""
         t = self.template
         polar, stopped = displacement_moves(actions, self.uav_xy, t.d_max, t.area)
         heading, distance = np.clip(polar, t._action_low, t._action_high).transpose(2, 0, 1)

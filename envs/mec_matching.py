@@ -1,6 +1,6 @@
 """Per-slot association and CPU allocation for the MEC env: the paper's "tool library" of matching solvers.
 
-Each solver maps the :class:`~envs.mec_model.SlotCosts` of one slot to an assignment array of shape (N,):
+Each solver maps the :class:`~armait_envs.mec_model.SlotCosts` of one slot to an assignment array of shape (N,):
 ``-1`` means UE i computes locally (the paper's j = 0), ``j >= 0`` means it offloads to UAV j with the
 deadline-tight CPU share f^C_ij of eq. (27). Every solver respects, per UAV j (eqs. 3, 12, 22, 23):
 
@@ -29,7 +29,7 @@ from scipy.optimize import Bounds, LinearConstraint, milp
 from scipy.sparse import csr_array, vstack
 from scipy.sparse.csgraph import connected_components
 
-from envs.mec_model import SlotCosts
+from armait_envs.mec_model import SlotCosts
 
 Matching = Callable[[SlotCosts, int, float], np.ndarray]
 MAX_PARETO_ITEMS = 64

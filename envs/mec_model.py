@@ -30,7 +30,8 @@ def channel_gain_to_noise(g0: float, antenna_gain: float, noise_w: float) -> flo
 
 def horizontal_distance(ue_xy: np.ndarray, uav_xy: np.ndarray) -> np.ndarray:
     """R_ij = ||(X_j, Y_j) - (x_i, y_i)||, eq. (10); shape (..., N, M) for ``ue_xy`` (..., N, 2) and ``uav_xy``
-    (..., M, 2), so a batch of episodes (:class:`envs.mec_batched.MecVecEnv`) shares the single env's arithmetic."""
+    (..., M, 2), so a batch of episodes (:class:`armait_envs.mec_batched.MecVecEnv`) shares the single env's
+    arithmetic."""
     delta = ue_xy[..., :, None, :] - uav_xy[..., None, :, :]
     return np.sqrt(np.einsum("...nmk,...nmk->...nm", delta, delta))
 

@@ -18,7 +18,7 @@ Candidate features (``nodes``), all computed by the wrapped env's own model:
 0-1   end point / area size
 2-3   move (dx, dy) / d_max
 4     saving: the coming slot's UE energy with this UAV hovering minus with it at the end point
-      (:meth:`envs.mec.UavMecEnv.price_positions`: the other UAVs at their latest end points this slot, or where
+      (:meth:`armait_envs.mec.UavMecEnv.price_positions`: the other UAVs at their latest end points this slot, or where
       they are if they have not chosen yet), in units of ``energy_unit`` (five mean local task energies)
 5     saving minus the best saving among the valid candidates (0 for the best)
 6     UEs within R^max of the end point / the mean count of a disc
@@ -43,9 +43,9 @@ import numpy as np
 from gymnasium import spaces
 from scipy.spatial.distance import cdist
 
-from envs.baselines import Baseline
-from envs.mec import UavMecEnv
-from envs.mec_baselines import GreedyMove, heading_offsets, move_toward, slot_local_energy
+from armait_envs.baselines import Baseline
+from armait_envs.mec import UavMecEnv
+from armait_envs.mec_baselines import GreedyMove, heading_offsets, move_toward, slot_local_energy
 
 N_CANDIDATE_FEATURES = 10
 DISTANCE_CAP = 2.0
@@ -55,14 +55,14 @@ SAVING_TOLERANCE = 1e-6
 
 
 class MecMoveChoice(gym.Wrapper):
-    """One discrete end-point choice per UAV and slot over a :class:`~envs.mec.UavMecEnv` (module docstring).
+    """One discrete end-point choice per UAV and slot over a :class:`~armait_envs.mec.UavMecEnv` (module docstring).
 
     :param env: the MEC env (or a wrapper of one).
     :param n_headings: headings per distance.
     :param distance_fractions: move lengths as fractions of d_max, each in (0, 1].
     :param passes: rounds of decisions per slot (1: each UAV decides once, in index order).
     :param start: where the UAVs that have not decided yet stand when a choice is priced: ``"hover"`` (where they
-        are) or ``"greedy_move"`` (the end points :class:`~envs.mec_baselines.GreedyMove` would fly them to), so
+        are) or ``"greedy_move"`` (the end points :class:`~armait_envs.mec_baselines.GreedyMove` would fly them to), so
         each decision improves on the greedy plan one UAV at a time.
     """
 

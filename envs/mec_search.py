@@ -3,11 +3,12 @@
 :func:`priced_search` is the search behind the continuous planner's ``search="priced"``
 (:mod:`armait.mec_continuous`) and behind :class:`GridPriced`: at every slot, one UAV after the other, it prices
 that UAV's proposed moves on the coming slot with the env's own costs and greedy matching (eqs. (10)-(19),
-Algorithm 3; :meth:`envs.mec_batched.MecVecEnv.price`, no state changed), the other UAVs at their choice so far,
+Algorithm 3; :meth:`armait_envs.mec_batched.MecVecEnv.price`, no state changed), the other UAVs at their choice so far,
 and keeps the cheapest. Only where the proposals come from differs: the continuous planner draws them from its
 policy, :class:`GridPriced` takes a fixed grid (:func:`grid_moves`).
 
-Moves are displacement actions (:mod:`envs.mec_actions`): a vector in the unit disc, times d^max, whose zero hovers.
+Moves are displacement actions (:mod:`armait_envs.mec_actions`): a vector in the unit disc, times d^max, whose zero
+hovers.
 """
 
 from __future__ import annotations
@@ -19,11 +20,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from envs.baselines import Baseline
-from envs.mec import UavMecEnv
-from envs.mec_actions import DisplacementActions
-from envs.mec_baselines import heading_offsets
-from envs.mec_moves import OneStepPricing
+from armait_envs.baselines import Baseline
+from armait_envs.mec import UavMecEnv
+from armait_envs.mec_actions import DisplacementActions
+from armait_envs.mec_baselines import heading_offsets
+from armait_envs.mec_moves import OneStepPricing
 
 #: ``propose(obs, uav_xy)`` -> (the starting moves (M, 2), the proposals (K, M, 2)): called once per slot with the
 #: observation of the search's K rows (all at one state) and the UAV positions (M, 2) in metres.
@@ -43,7 +44,7 @@ def priced_search(base: UavMecEnv, n_rows: int, propose: Proposer) -> np.ndarray
     :param propose: the proposals of each slot (:data:`Proposer`); row 0 of the proposals is not read
     :raises ValueError: when ``base`` does not use the greedy matching, the one :class:`MecVecEnv` batches
     """
-    from envs.mec_batched import MecVecEnv
+    from armait_envs.mec_batched import MecVecEnv
 
     if base.config.get("matching", "greedy") != "greedy":
         raise ValueError(f"the priced search prices with the greedy matching, got matching={base.config['matching']!r}")
@@ -68,7 +69,7 @@ def priced_search(base: UavMecEnv, n_rows: int, propose: Proposer) -> np.ndarray
 def grid_moves(n_headings: int = 16, distance_fractions: tuple[float, ...] = (0.5, 1.0)) -> np.ndarray:
     """The fixed grid of displacement actions: hovering, then ``n_headings`` headings from -pi at each distance
     (33 moves at the defaults: 16 headings x {d^max / 2, d^max}), the candidates of ``greedy_move`` and of the
-    move-choice planner (:class:`envs.mec_moves.MecMoveChoice`).
+    move-choice planner (:class:`armait_envs.mec_moves.MecMoveChoice`).
 
     :param n_headings: headings per distance
     :param distance_fractions: move lengths as fractions of d^max, each in (0, 1]
@@ -84,8 +85,9 @@ def grid_proposals(moves: np.ndarray, uav_xy: np.ndarray, d_max: float, area: np
     """Every UAV's grid moves (K, M, 2), a move whose end point would leave the area replaced by hovering.
 
     Only in-area end points are proposed, as ``greedy_move`` and the move-choice planner keep them: a move the
-    geofence would shorten (:mod:`envs.mec_actions`) lands where another, shorter grid move may not, so it is left out
-    rather than priced as a point off the grid. A hover in its place changes no choice (ties keep the first row).
+    geofence would shorten (:mod:`armait_envs.mec_actions`) lands where another, shorter grid move may not, so it is
+    left out rather than priced as a point off the grid. A hover in its place changes no choice (ties keep the first
+    row).
 
     :param moves: the grid (K, 2), :func:`grid_moves`
     :param uav_xy: (M, 2) UAV positions in metres
@@ -123,19 +125,24 @@ class GridPriced(Baseline):
         flight = DisplacementActions(env)
         flight.reset(seed=seed, options={"instance": instance})
         start = time.perf_counter()
+        info: dict[str, Any] = {}
+        for action in self.plan(base):
+            info = flight.step(action)[4]
+        return {**info, "solve_time_s": time.perf_counter() - start}
+
+    def plan(self, base: UavMecEnv) -> np.ndarray:
+        """The displacement actions (T, M, 2) of the search on the episode ``base`` was just reset to (read, never
+        stepped): the plan :meth:`evaluate` flies, and the expert a continuous policy may clone."""
         hover = np.zeros((base.n_uavs, 2))
 
         def propose(obs: dict[str, np.ndarray], uav_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             return hover, grid_proposals(self.moves, uav_xy, base.d_max, base.area)
 
-        info: dict[str, Any] = {}
-        for action in priced_search(base, len(self.moves), propose):
-            info = flight.step(action)[4]
-        return {**info, "solve_time_s": time.perf_counter() - start}
+        return priced_search(base, len(self.moves), propose)
 
 
 #: The non-learned Case 1 planners that price their moves on the coming slot with the env's own model, by table
-#: name: with :data:`envs.mec_baselines.MEC_BASELINES`, the rows every Case 1 table holds (issue 36).
+#: name: with :data:`armait_envs.mec_baselines.MEC_BASELINES`, the rows every Case 1 table holds (issue 36).
 PRICED_BASELINES: dict[str, Callable[[], Baseline]] = {
     OneStepPricing.name: OneStepPricing,
     GridPriced.name: GridPriced,

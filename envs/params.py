@@ -27,7 +27,7 @@ MAX_UES = 10_000
 MAX_SLOTS = 1_000
 """Most slots (``n_slots``) of an MEC episode; with :data:`MAX_UES` a task trace has at most 1e7 cells."""
 MAX_VEC_ENVS = 65_536
-"""Most sub-envs of one ``envs.batched.DataCollectionVecEnv``."""
+"""Most sub-envs of one ``armait_envs.batched.DataCollectionVecEnv``."""
 MAX_VEC_CELLS = 2**24
 """Most ``n_envs x max_devices`` cells of one ``DataCollectionVecEnv`` (about 2 GB of state and temporaries)."""
 

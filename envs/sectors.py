@@ -2,7 +2,7 @@
 
 The learned planner cuts an instance above its trained size into sweep sectors of one tour each and plans every
 sector as a sub-instance flown by one UAV (:mod:`armait.decomposition`). Those sub-instances are wedges with the depot
-at their apex, unlike the uniform squares of :class:`envs.data_collection.UavDataCollectionEnv`'s default draw.
+at their apex, unlike the uniform squares of :class:`armait_envs.data_collection.UavDataCollectionEnv`'s default draw.
 :class:`SectorSampler` draws them the way the planner makes them: a uniform parent instance, cut by the same rule
 (:func:`sector_count`, :func:`sweep_sectors`), one of its sectors kept. Training on these (``layout="sectors"``) is
 training on the distribution that is planned (GLOP trains its local policy on its subproblems in the same spirit).
@@ -17,7 +17,7 @@ import numpy as np
 
 #: Share of a UAV's storage a sector of :func:`tours_for_data` may fill, so that a tour's data fits with some slack.
 TOUR_FILL = 0.97
-#: The instance layouts :class:`envs.data_collection.UavDataCollectionEnv` draws.
+#: The instance layouts :class:`armait_envs.data_collection.UavDataCollectionEnv` draws.
 LAYOUTS = ("uniform", "sectors")
 
 

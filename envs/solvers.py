@@ -1,4 +1,5 @@
-"""Classical route solvers for ``armait/UavDataCollection-v0`` behind the :class:`envs.baselines.RouteSolver` interface.
+"""Classical route solvers for ``armait/UavDataCollection-v0`` behind the :class:`armait_envs.baselines.RouteSolver`
+interface.
 
 - :class:`PyVrpSolver`: PyVRP's iterated local search (PyVRP 0.14's ``pyvrp.solve``), the near-optimal anchor.
   Energy is PyVRP's duration: edge
@@ -30,9 +31,9 @@ from typing import Any
 
 import numpy as np
 
-from envs.baselines import RouteSolver
-from envs.data_collection import UavDataCollectionEnv
-from envs.sectors import sweep_sectors, tours_for_data
+from armait_envs.baselines import RouteSolver
+from armait_envs.data_collection import UavDataCollectionEnv
+from armait_envs.sectors import sweep_sectors, tours_for_data
 
 #: PyVRP works in integers: energies in millijoules, data in kilobytes-ish (1e-3 MB) units.
 ENERGY_UNIT_J = 1e-3
@@ -50,8 +51,8 @@ MAX_NEIGHBOURS = 500
 
 
 def tours_needed(instance: dict[str, np.ndarray], env: UavDataCollectionEnv) -> int:
-    """Tours the instance's data needs when each fills at most :data:`envs.sectors.TOUR_FILL` of a UAV's storage (a
-    lower bound on the routes of a complete plan, up to that slack; battery limits can add more)."""
+    """Tours the instance's data needs when each fills at most :data:`armait_envs.sectors.TOUR_FILL` of a UAV's storage
+    (a lower bound on the routes of a complete plan, up to that slack; battery limits can add more)."""
     return tours_for_data(float(np.sum(instance["data_mb"])), float(env.config["storage_mb"]))
 
 

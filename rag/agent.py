@@ -2,16 +2,16 @@
 
 :func:`plan_mission` runs the whole workflow, every step observable in the trace:
 
-1. receive and validate the mission; rewrite it into a structured query (:mod:`rag.mission`);
+1. receive and validate the mission; rewrite it into a structured query (:mod:`armait_rag.mission`);
 2. clarify: read the scenario card, list the missing critical parameters and ask the user for them (or raise
    :class:`MissingParameters` when nobody can answer); range-check every stated value against the env;
 3. run the Agent with the tools ``search_knowledge``, ``list_tools``, ``ask_user`` and ``submit_spec`` (the exit
    tool). ``submit_spec`` is the self-verification: a rejected spec is an error the generator sees, and the next
    round rewrites the query from the findings and retrieves again, for a bounded number of rounds;
-4. return the accepted :class:`rag.spec.TaskSpec` with the trace.
+4. return the accepted :class:`armait_rag.spec.TaskSpec` with the trace.
 
-The generator is the offline planner (:mod:`rag.planner`) or an OpenAI-compatible endpoint that falls back to it
-(:mod:`rag.llm`).
+The generator is the offline planner (:mod:`armait_rag.planner`) or an OpenAI-compatible endpoint that falls back to it
+(:mod:`armait_rag.llm`).
 """
 
 from __future__ import annotations
@@ -21,14 +21,14 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from rag import cards
-from rag.knowledge_base import LIBRARIES, KnowledgeBase
-from rag.llm import LLMConfig, build_chat_generator
-from rag.mission import MissionError, mission_words, parse_mission, rewrite, to_number
-from rag.offline import quiet_haystack
-from rag.scenarios import scenario_names
-from rag.session import AskFn, Question, Session
-from rag.spec import TaskSpec, check_counts, rules_of, verify_spec
+from armait_rag import cards
+from armait_rag.knowledge_base import LIBRARIES, KnowledgeBase
+from armait_rag.llm import LLMConfig, build_chat_generator
+from armait_rag.mission import MissionError, mission_words, parse_mission, rewrite, to_number
+from armait_rag.offline import quiet_haystack
+from armait_rag.scenarios import scenario_names
+from armait_rag.session import AskFn, Question, Session
+from armait_rag.spec import TaskSpec, check_counts, rules_of, verify_spec
 
 quiet_haystack()  # before Haystack's first import, which reads the telemetry switch
 
@@ -51,7 +51,7 @@ schema is:
 class MissingParameters(MissionError):
     """Critical parameters are missing and nobody can be asked (``--non-interactive``).
 
-    :param questions: one :class:`rag.session.Question` per missing parameter.
+    :param questions: one :class:`armait_rag.session.Question` per missing parameter.
     :param reason: why nobody answered them (say, input ended), or ``None`` when nobody could be asked.
     """
 

@@ -1,9 +1,11 @@
 """Tool-library and algorithm-library cards, generated from the code so they can never disagree with it.
 
-- An **env card** per registered environment (``envs.ENV_IDS``): its declared ``PARAMS`` (ranges, units, docs) and the
+- An **env card** per registered environment (``armait_envs.ENV_IDS``): its declared ``PARAMS`` (ranges, units, docs)
+and the
   observation and action spaces of a small instance.
-- An **algorithm card** per trainer (T-GRPO, PPO, MaskablePPO, SAC, ...), per classical solver found in the ``envs``
-  package (every concrete :class:`envs.baselines.Baseline`), and per association solver of a solver registry (the
+- An **algorithm card** per trainer (T-GRPO, PPO, MaskablePPO, SAC, ...), per classical solver found in the
+``armait_envs``
+  package (every concrete :class:`armait_envs.baselines.Baseline`), and per association solver of a solver registry (the
   MEC matchings).
 
 An env or algorithm whose module does not import is left out (and reported by :func:`unavailable`), so the planner
@@ -24,7 +26,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from envs.params import Param
+from armait_envs.params import Param
 
 #: Integer count parameters (``n_*``) are shrunk to this for the probe instance, so probing stays cheap.
 PROBE_COUNT = 3
@@ -171,7 +173,7 @@ TRAINERS: tuple[tuple[str, str, tuple[str, ...], str], ...] = (
 
 #: Module-level registries of named solver functions: ``(module, registry attribute, role, action types)``.
 SOLVER_REGISTRIES: tuple[tuple[str, str, str, tuple[str, ...]], ...] = (
-    ("envs.mec_matching", "MATCHINGS", "association solver", ("continuous",)),
+    ("armait_envs.mec_matching", "MATCHINGS", "association solver", ("continuous",)),
 )
 
 
@@ -262,10 +264,10 @@ def _build_env_card(env_id: str, entry_point: str) -> EnvCard:
 
 @functools.lru_cache(maxsize=1)
 def _env_cards() -> tuple[tuple[EnvCard, ...], tuple[str, ...]]:
-    import envs
+    import armait_envs
 
     cards, missing = [], []
-    for env_id, entry_point in envs.ENV_IDS.items():
+    for env_id, entry_point in armait_envs.ENV_IDS.items():
         try:
             cards.append(_build_env_card(env_id, entry_point))
         except ImportError as error:
@@ -291,13 +293,13 @@ def env_card(env_id: str) -> EnvCard:
 
 
 def _solver_cards() -> list[AlgorithmCard]:
-    import envs
-    from envs.baselines import Baseline, PolicyBaseline, RouteSolver
+    import armait_envs
+    from armait_envs.baselines import Baseline, PolicyBaseline, RouteSolver
 
     found: dict[str, type] = {}
-    for module_info in pkgutil.iter_modules(envs.__path__):
+    for module_info in pkgutil.iter_modules(armait_envs.__path__):
         try:
-            module = importlib.import_module(f"envs.{module_info.name}")
+            module = importlib.import_module(f"armait_envs.{module_info.name}")
         except ImportError:
             continue
         for _, obj in inspect.getmembers(module, inspect.isclass):

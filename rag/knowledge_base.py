@@ -34,8 +34,8 @@ import platformdirs
 import yaml
 from sklearn.feature_extraction.text import HashingVectorizer
 
-from rag import cards
-from rag.offline import offline_hub, quiet_haystack
+from armait_rag import cards
+from armait_rag.offline import offline_hub, quiet_haystack
 
 quiet_haystack()  # before Haystack's first import, which reads the telemetry switch
 
@@ -126,7 +126,7 @@ def architecture_rules() -> dict[str, Any]:
     """The ``kind: architecture`` rules block, made from ``armait_policies/architectures.yml``.
 
     Each rule carries its architecture's ``policy_kwargs``, so a generator reads the whole model from the retrieved
-    document, and :func:`rag.spec.pick_architecture` picks by scenario and node count.
+    document, and :func:`armait_rag.spec.pick_architecture` picks by scenario and node count.
 
     :raises ValueError: naming the field when the architectures file is malformed.
     """
@@ -389,7 +389,7 @@ class KnowledgeBase:
     def _record_holder(self) -> None:
         """Write :data:`HOLDER_FILE` into the local folder this process now holds (best effort: the record only
         helps another command's message)."""
-        from rag.redact import redacted_command
+        from armait_rag.redact import redacted_command
 
         record = {"pid": os.getpid(), "command": redacted_command(), "since": time.strftime("%Y-%m-%d %H:%M:%S")}
         try:

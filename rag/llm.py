@@ -23,10 +23,10 @@ import threading
 from dataclasses import dataclass
 from typing import Any
 
-from rag.offline import quiet_haystack
-from rag.planner import OfflinePlanner
-from rag.redact import redact_text, redact_url, register_secret
-from rag.session import Session
+from armait_rag.offline import quiet_haystack
+from armait_rag.planner import OfflinePlanner
+from armait_rag.redact import redact_text, redact_url, register_secret
+from armait_rag.session import Session
 
 quiet_haystack()  # before Haystack's first import, which reads the telemetry switch
 
@@ -75,7 +75,7 @@ class LLMConfig:
             raise ValueError(f"llm timeout_s must be a finite number of seconds > 0, got {self.timeout_s!r}")
         if self.api_key != DEFAULT_API_KEY:
             # An endpoint may quote the key back (a 401's "Incorrect API key provided: ..."): masked from then on in
-            # every message, the console, trace.json and the report (rag.redact.redact_text).
+            # every message, the console, trace.json and the report (armait_rag.redact.redact_text).
             register_secret(self.api_key)
 
     @classmethod

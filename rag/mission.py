@@ -16,11 +16,11 @@ grouped in threes by a space, a thin space (U+2009), a narrow no-break space (U+
 
 A value the text states but that cannot be planned with is an :class:`Issue`, never rewritten: a negative, zero,
 fractional or exponent-form count, a count given as a range ("between 3 and 5 UAVs"), a value above its bound
-(:data:`rag.spec.COUNT_BOUNDS`, :data:`rag.spec.MISSION_BOUNDS`), a quantity stated twice with different values, an
-area given as one length. The clarification step turns each issue into a question (or, non-interactive, an exit-2
-finding). A mission that contradicts itself (a device holding more data than a UAV can store) is refused. Every value
-taken from the text is kept with the words it came from (:attr:`StructuredQuery.sources`), which the trace lists; what
-the reader saw but did not use is a note (:attr:`StructuredQuery.notes`), which the commands print.
+(:data:`armait_rag.spec.COUNT_BOUNDS`, :data:`armait_rag.spec.MISSION_BOUNDS`), a quantity stated twice with different
+values, an area given as one length. The clarification step turns each issue into a question (or, non-interactive, an
+exit-2 finding). A mission that contradicts itself (a device holding more data than a UAV can store) is refused. Every
+value taken from the text is kept with the words it came from (:attr:`StructuredQuery.sources`), which the trace lists;
+what the reader saw but did not use is a note (:attr:`StructuredQuery.notes`), which the commands print.
 """
 
 from __future__ import annotations
@@ -32,8 +32,8 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
-from rag.scenarios import mission_scenario, mission_scenarios
-from rag.spec import COUNT_BOUNDS, MISSION_BOUNDS
+from armait_rag.scenarios import mission_scenario, mission_scenarios
+from armait_rag.spec import COUNT_BOUNDS, MISSION_BOUNDS
 
 #: Longest mission accepted: a few paragraphs. Longer input is refused rather than truncated.
 MAX_MISSION_CHARS = 4000
@@ -480,12 +480,12 @@ Embedder = Callable[[Sequence[str]], list[list[float]]]
 @functools.lru_cache(maxsize=1)
 def default_embedder() -> Embedder:
     """The knowledge base's offline MiniLM embedder (loaded once per process, shared with retrieval)."""
-    from rag.offline import quiet_haystack
+    from armait_rag.offline import quiet_haystack
 
     quiet_haystack()  # before Haystack's first import, which reads the telemetry switch
     from haystack import Document
 
-    from rag.knowledge_base import default_embedders
+    from armait_rag.knowledge_base import default_embedders
 
     embedder = default_embedders().document_embedder
 

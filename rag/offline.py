@@ -1,9 +1,9 @@
-"""The environment switches rag needs, set where they are needed rather than when ``rag`` is imported.
+"""The environment switches rag needs, set where they are needed rather than when ``armait_rag`` is imported.
 
 - Haystack reads ``HAYSTACK_TELEMETRY_ENABLED`` once, when it is first imported, and with telemetry on it writes a
   user id under ``~/.haystack`` and posts events. Each rag module that imports Haystack therefore calls
-  :func:`quiet_haystack` just before its Haystack imports; importing ``rag`` itself, or a module without Haystack
-  (:mod:`rag.mission`, :mod:`rag.spec`), changes nothing.
+  :func:`quiet_haystack` just before its Haystack imports; importing ``armait_rag`` itself, or a module without Haystack
+  (:mod:`armait_rag.mission`, :mod:`armait_rag.spec`), changes nothing.
 - The Hugging Face libraries read ``HF_HUB_OFFLINE``/``TRANSFORMERS_OFFLINE`` when they load; :func:`offline_hub`
   sets them only while the embedding model is imported and loaded, then restores the process environment, so
   subprocesses and other Hugging Face users of the process see what the user set.

@@ -6,7 +6,7 @@ It drives the same Haystack Agent and the same tools an LLM would, one tool call
 2. for every rule kind the design needs but the retrieved documents do not yet hold (scenario card, spaces,
    constraints, architecture, heads, training, hyperparameters, policy defaults), retrieve again with a query
    targeted at that kind;
-3. draft a :class:`rag.spec.TaskSpec` from the structured query and the ``rules`` blocks of the *retrieved*
+3. draft a :class:`armait_rag.spec.TaskSpec` from the structured query and the ``rules`` blocks of the *retrieved*
    documents only, and submit it;
 4. when self-verification rejects it, rewrite the query from the findings' hints and go back to 1 (next round),
    up to the session's round limit.
@@ -19,12 +19,12 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from rag import cards
-from rag.knowledge_base import parse_rules
-from rag.offline import quiet_haystack
-from rag.scenarios import mission_scenario
-from rag.session import Session
-from rag.spec import pick_architecture, pick_by_action, rules_of
+from armait_rag import cards
+from armait_rag.knowledge_base import parse_rules
+from armait_rag.offline import quiet_haystack
+from armait_rag.scenarios import mission_scenario
+from armait_rag.session import Session
+from armait_rag.spec import pick_architecture, pick_by_action, rules_of
 
 quiet_haystack()  # before Haystack's first import, which reads the telemetry switch
 
@@ -133,7 +133,7 @@ def draft_spec(session: Session) -> dict[str, Any]:
     architecture = pick_architecture(rules_of(rules, "architecture"), session.scenario, n_nodes or 0) or {}
     head = pick_by_action(rules_of(rules, "heads"), card.action_type) or {}
     training = pick_by_action(rules_of(rules, "training"), card.action_type) or {}
-    hyper = next(iter(rules_of(rules, "hyperparameters")), {})
+    hyper = pick_by_action(rules_of(rules, "hyperparameters"), card.action_type) or {}
     policy = next(iter(rules_of(rules, "policy_defaults")), {})
     env = cards.instantiate(card, session.env_kwargs)
     try:

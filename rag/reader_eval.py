@@ -1,9 +1,9 @@
 """Scoring the mission reader against a labelled set of missions (``tests/data/missions.json``).
 
 Each case is ``{"mission": text, "expect": {slot: value}}``. A slot is ``scenario``, ``objective``, a canonical
-field of :data:`rag.mission.FIELDS`, or a pair written as one slot: ``area`` ``[width, height]`` (metres),
+field of :data:`armait_rag.mission.FIELDS`, or a pair written as one slot: ``area`` ``[width, height]`` (metres),
 ``data_mb``, ``task_kb``, ``cycles`` ``[low, high]``. The value ``"?"`` means the reader must ask (raise an
-:class:`rag.mission.Issue`); a slot left out means the text does not state it and the reader must state nothing.
+:class:`armait_rag.mission.Issue`); a slot left out means the text does not state it and the reader must state nothing.
 
 Outcomes per slot: *right* (the expected value, or a question where one is expected); *wrong* (a value stated with
 confidence that is not the expected one: the failure that must never happen); *asked* (a question where a value was
@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from rag.mission import FIELDS, Embedder, StructuredQuery, parse_mission
+from armait_rag.mission import FIELDS, Embedder, StructuredQuery, parse_mission
 
 ASK = "?"
 PAIRS = {

@@ -10,10 +10,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from rag.mission import StructuredQuery
-from rag.offline import quiet_haystack
-from rag.redact import redact_data
-from rag.spec import Finding, TaskSpec
+from armait_rag.mission import StructuredQuery
+from armait_rag.offline import quiet_haystack
+from armait_rag.redact import redact_data
+from armait_rag.spec import Finding, TaskSpec
 
 quiet_haystack()  # before Haystack's first import, which reads the telemetry switch
 
@@ -92,7 +92,8 @@ class Session:
 
     def record(self, step: str, **details: Any) -> None:
         """Append one step to the trace, stamped with the current round; a registered secret or a URL's password in
-        it is masked (:func:`rag.redact.redact_data`), since the trace is written to ``trace.json`` and the report."""
+        it is masked (:func:`armait_rag.redact.redact_data`), since the trace is written to ``trace.json`` and the
+        report."""
         self.trace.append({"step": step, "round": self.round, **redact_data(details)})
 
     def add_search(self, query: str, library: str, documents: list[Document]) -> None:
@@ -116,7 +117,7 @@ class Session:
 
     def summary(self) -> dict[str, Any]:
         """The trace with its roll-up: rounds, rewritten queries, retrieved ids and findings, what ``trace.json`` holds,
-        with every registered secret and URL password masked (:func:`rag.redact.redact_data`)."""
+        with every registered secret and URL password masked (:func:`armait_rag.redact.redact_data`)."""
         return redact_data(
             {
                 "mission": self.query.mission,

@@ -24,14 +24,14 @@ from pydantic import (
     model_validator,
 )
 
-from rag import cards
-from rag.scenarios import mission_scenario
+from armait_rag import cards
+from armait_rag.scenarios import mission_scenario
 
 Number = StrictInt | StrictFloat
 
 #: Upper bounds of every count the planner writes, whoever wrote it (the mission reader, ``--set`` or an LLM),
 #: checked before an env, a rollout buffer or a file is made. The env constructors have their own, looser bounds
-#: (``envs.params``); the tighter of the two applies (:func:`count_bound`). Why each value:
+#: (``armait_envs.params``); the tighter of the two applies (:func:`count_bound`). Why each value:
 #:
 #: - ``n_devices``/``max_devices``/``n_ues``/``max_ues``/``n_nodes`` 5000: T-GRPO's rollout buffer holds an
 #:   ``(n_steps, n_envs, N + 1)`` mask with ``n_steps = N + M``, so memory grows with N^2 (about 12 GiB at 20,000);
@@ -67,8 +67,9 @@ COUNT_BOUNDS: dict[str, int] = {
     "max_steps": 10**6,
 }
 
-#: Plausibility bounds of the physical quantities a mission states (canonical units of :data:`rag.mission.FIELDS`):
-#: a value above one is read as a typo or a unit slip and asked about, never planned with.
+#: Plausibility bounds of the physical quantities a mission states (canonical units of
+#: :data:`armait_rag.mission.FIELDS`): a value above one is read as a typo or a unit slip and asked about, never planned
+#: with.
 MISSION_BOUNDS: dict[str, float] = {
     "area_m": 1e5,
     "area_width_m": 1e5,
@@ -93,7 +94,7 @@ def count_bound(name: str, param: Any = None) -> int | float | None:
     """The upper bound of a count: the tighter of :data:`COUNT_BOUNDS` and the env parameter's own ``high``.
 
     :param name: the count's name (an env parameter, a mission field or a training field).
-    :param param: the env's :class:`envs.params.Param` of that name, if any.
+    :param param: the env's :class:`armait_envs.params.Param` of that name, if any.
     :return: the bound, or ``None`` when neither declares one.
     """
     bounds = [bound for bound in (COUNT_BOUNDS.get(name), getattr(param, "high", None)) if bound is not None]
@@ -233,18 +234,33 @@ class TrainingSpec(_Strict):
     n_timesteps: StrictInt = Field(ge=1, le=COUNT_BOUNDS["n_timesteps"])
     learning_rate: Number = Field(gt=0.0, le=1.0)
     n_epochs: StrictInt = Field(ge=1, le=COUNT_BOUNDS["n_epochs"])
-    batch_size: StrictInt = Field(ge=1, le=COUNT_BOUNDS["batch_size"])
+    #: ``None``: the whole round is one minibatch
+    batch_size: Annotated[StrictInt, Field(ge=1, le=COUNT_BOUNDS["batch_size"])] | None = None
     gamma: Number = Field(ge=0.0, le=1.0)
     clip_range: Number = Field(gt=0.0, le=1.0)
     kl_coef: Number = Field(ge=0.0)
     n_steps: StrictInt = Field(ge=1, le=COUNT_BOUNDS["n_steps"])
+    # TGRPO's own options, where the knowledge base sets them (``None``: TGRPO's default)
+    max_grad_norm: Annotated[Number, Field(gt=0.0)] | None = None
+    distinct_first_actions: StrictBool | None = None
+    process: StrictBool | str | None = None
+    loss_aggregation: str | None = None
 
     @model_validator(mode="after")
     def _whole_groups(self) -> TrainingSpec:
         # imported here: the algorithm brings torch and SB3, which reading a spec module needs no more than its rules
-        from sb3_tgrpo.buffers import check_whole_groups
+        from sb3_tgrpo.buffers import PROCESS_MODES, check_whole_groups
+        from sb3_tgrpo.tgrpo import LOSS_AGGREGATIONS
 
         check_whole_groups(self.n_envs, self.group_size)
+        if self.process is not None and self.process not in PROCESS_MODES:
+            raise ValueError(f"process must be one of {list(PROCESS_MODES)}, got {self.process!r}")
+        if self.loss_aggregation is not None and self.loss_aggregation not in LOSS_AGGREGATIONS:
+            raise ValueError(
+                f"loss_aggregation must be one of {list(LOSS_AGGREGATIONS)}, got {self.loss_aggregation!r}"
+            )
+        if self.distinct_first_actions and self.action_type != "discrete":
+            raise ValueError("distinct_first_actions needs a discrete action type (distinct first stops)")
         return self
 
 
@@ -253,7 +269,7 @@ class TaskSpec(_Strict):
 
     mission: str = Field(min_length=1)
     query: str = Field(min_length=1)
-    #: a scenario of :mod:`rag.scenarios` (the two case studies, and any one registered since)
+    #: a scenario of :mod:`armait_rag.scenarios` (the two case studies, and any one registered since)
     scenario: str
     objective: Literal["energy"]
     env_id: str
@@ -484,7 +500,8 @@ def verify_spec(
     """Validate a candidate spec (a plain mapping, e.g. an LLM's JSON) and check it against the env and the rules.
 
     :param candidate: the spec as data; it is validated, never executed.
-    :param rules: ``(document id, rule)`` pairs of the knowledge base (:meth:`rag.knowledge_base.KnowledgeBase.rules`).
+    :param rules: ``(document id, rule)`` pairs of the knowledge base
+    (:meth:`armait_rag.knowledge_base.KnowledgeBase.rules`).
     :return: the parsed spec (``None`` when the schema fails) and every finding; the spec is accepted when no
         finding is blocking.
     """
@@ -533,4 +550,7 @@ def hyperparams(spec: TaskSpec) -> dict[str, Any]:
         "clip_range": float(training.clip_range),
         "kl_coef": float(training.kl_coef),
     }
-    return {spec.env_id: section}
+    options = training.model_dump(include={"distinct_first_actions", "process", "loss_aggregation"}, exclude_none=True)
+    if training.max_grad_norm is not None:
+        options["max_grad_norm"] = float(training.max_grad_norm)
+    return {spec.env_id: {**section, **options}}

@@ -16,7 +16,7 @@ import pytest
 import yaml
 from gymnasium.envs.registration import load_env_creator
 
-import envs  # noqa: F401 - registers the armait env ids
+import armait_envs  # noqa: F401 - registers the armait env ids
 from armait.recipes import CPU_POLICY, DEEP_CPU_POLICY, PAPER_ENCODERS
 from armait.zoo.hyperparams import load_hyperparams, resolve_section
 from armait.zoo.registry import ZOO_CONFIG_DIR
@@ -26,8 +26,8 @@ from armait_policies.architectures import (
     EXTRACTOR_KEYS,
     load_architecture_rules,
 )
-from rag.knowledge_base import KNOWLEDGE_DIR, architecture_rules, markdown_documents, parse_rules
-from rag.spec import ARCHITECTURE_FIELDS, pick_architecture
+from armait_rag.knowledge_base import KNOWLEDGE_DIR, architecture_rules, markdown_documents, parse_rules
+from armait_rag.spec import ARCHITECTURE_FIELDS, pick_architecture
 
 ROOT = Path(__file__).resolve().parents[1]
 #: MaitPolicy sections of the zoo configs that no rule covers, with the reason: the rules are per UAV scenario.
@@ -96,7 +96,7 @@ def test_the_reproduce_budgets_name_their_architectures() -> None:
 
 
 def test_recipes_take_their_models_from_the_file() -> None:
-    from envs.data_collection import UavDataCollectionEnv
+    from armait_envs.data_collection import UavDataCollectionEnv
 
     rules = load_architecture_rules()
     static = {"static_node_features": UavDataCollectionEnv.N_STATIC_NODE_FEATURES}

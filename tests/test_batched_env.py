@@ -8,8 +8,8 @@ import pytest
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from envs.batched import DataCollectionVecEnv
-from envs.data_collection import UavDataCollectionEnv, dihedral
+from armait_envs.batched import DataCollectionVecEnv
+from armait_envs.data_collection import UavDataCollectionEnv, dihedral
 from sb3_tgrpo.tgrpo import set_reset_seeds
 
 SUMMARY_KEYS = ("energy_j", "energy_flight_j", "energy_hover_j", "uncollected", "penalty_j", "invalid_actions")

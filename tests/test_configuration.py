@@ -23,8 +23,8 @@ from armait.experiments.framework import MODES
 from armait.recipes import CASES, CONFIGURATION, RECIPES, Recipe, recipes_of
 from armait.zoo.hyperparams import load_hyperparams, resolve_section
 from armait.zoo.registry import ZOO_CONFIG_DIR
-from rag.cards import env_card
-from rag.knowledge_base import KNOWLEDGE_DIR, parse_rules
+from armait_rag.cards import env_card
+from armait_rag.knowledge_base import KNOWLEDGE_DIR, parse_rules
 from sb3_tgrpo import TGRPO
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -151,6 +151,34 @@ def test_the_planners_training_rules_are_the_shipped_group_sizes() -> None:
     assert set(recommended) == {"discrete", "continuous"}
 
 
+def test_the_planners_hyperparameters_are_the_shipped_zoo_sections() -> None:
+    """The T-GRPO settings the agentic planner writes for each action type are those of the env's shipped rl-zoo
+    section (zoo_configs/tgrpo.yml, which carries the shipped recipes, above), TGRPO's own default where the section
+    leaves one out; the round and the budget too."""
+    (block,) = [
+        rule
+        for rule in parse_rules((KNOWLEDGE_DIR / "tgrpo_training.md").read_text())
+        if rule["kind"] == "hyperparameters"
+    ]
+    recommended = {rule["action_type"]: rule for rule in block["rules"]}
+    defaults = {name: parameter.default for name, parameter in inspect.signature(TGRPO.__init__).parameters.items()}
+    zoo = load_hyperparams(ZOO_CONFIG_DIR / "tgrpo.yml")
+    for env_id in PLANNED_CASES.values():
+        rule, section = recommended[env_card(env_id).action_type], zoo[env_id]
+        values = {"batch_size": None, **rule["values"]}  # the spec's default: the whole round as one minibatch
+        assert values == {key: section.get(key, defaults[key]) for key in values}, env_id
+        assert rule["n_groups"] * section["group_size"] == section["n_envs"], env_id
+        assert rule["n_timesteps"] == section["n_timesteps"], env_id
+        tuned = {"learning_rate", "n_epochs", "batch_size", "gamma", "kl_coef", "max_grad_norm", "loss_aggregation"}
+        assert tuned <= set(values) and (set(section) & set(defaults)) - {
+            "policy",
+            "env",
+            "group_size",
+            "policy_kwargs",
+        } <= set(values)
+    assert set(recommended) == {"discrete", "continuous"}
+
+
 def test_the_file_is_declared_package_data() -> None:
     tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
 
@@ -201,7 +229,7 @@ def test_a_malformed_file_names_the_field(tmp_path: Path, mutation: tuple[Any, .
 
 def test_the_whole_groups_rule_is_written_once() -> None:
     """The algorithm, the planner's spec and the study's sampler refuse or avoid the same layouts, in the same words."""
-    from rag.spec import TrainingSpec
+    from armait_rag.spec import TrainingSpec
     from sb3_tgrpo.buffers import check_whole_groups, splits_into_groups
 
     with pytest.raises(ValueError, match="n_envs=6 is not a multiple of group_size=4"):

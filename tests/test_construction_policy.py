@@ -9,11 +9,11 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from armait.planner import LearnedPlanner, build_plans, candidates, make_policy
 from armait.recipes import CPU_POLICY
+from armait_envs.batched import DataCollectionVecEnv
+from armait_envs.data_collection import UavDataCollectionEnv, dihedral
 from armait_policies.extractor import DecoderLayer
 from armait_policies.grouped import InstanceGroups, InstanceMemo
 from armait_policies.heads import PointerHead
-from envs.batched import DataCollectionVecEnv
-from envs.data_collection import UavDataCollectionEnv, dihedral
 from sb3_tgrpo import TGRPO
 
 TINY_POLICY = {**CPU_POLICY, "d_model": 32, "n_heads": 4, "n_layers": 1}

@@ -12,8 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from stable_baselines3.common.env_checker import check_env
 
-import envs  # noqa: F401  (registers the ids)
-from envs.data_collection import UavDataCollectionEnv
+import armait_envs  # noqa: F401  (registers the ids)
+from armait_envs.data_collection import UavDataCollectionEnv
 
 ENV_ID = "armait/UavDataCollection-v0"
 PARALLEL = {"construction": "parallel"}

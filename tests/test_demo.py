@@ -7,7 +7,7 @@ import csv
 
 from armait.cli import main
 from armait.pipeline import DEFAULT_MISSION
-from envs.solvers import SOLVERS
+from armait_envs.solvers import SOLVERS
 
 MISSION = (
     "Dispatch 2 UAVs to collect data from 8 IoT devices in a 300 x 300 m area, 20 MB storage per UAV, "

@@ -19,8 +19,8 @@ from armait.mec_continuous import MecContinuousPlanner, make_continuous_policy
 from armait.mec_planner import MecLearnedPlanner, make_mec_policy
 from armait.planner import LearnedPlanner, make_policy
 from armait.recipes import CPU_POLICY
-from envs.data_collection import UavDataCollectionEnv
-from envs.mec import UavMecEnv
+from armait_envs.data_collection import UavDataCollectionEnv
+from armait_envs.mec import UavMecEnv
 
 #: A one-layer policy that trains and plans in well under a second.
 TINY_POLICY = {**CPU_POLICY, "d_model": 32, "n_heads": 4, "n_layers": 1}

@@ -12,9 +12,9 @@ from stable_baselines3.common.utils import obs_as_tensor
 
 from armait.planner import LearnedPlanner, make_policy
 from armait.recipes import CPU_POLICY
+from armait_envs.data_collection import UavDataCollectionEnv
 from armait_policies.heads import MIN_DISTANCE, PointerHead
 from armait_policies.policies import MaitPolicy
-from envs.data_collection import UavDataCollectionEnv
 
 TINY_POLICY = {**CPU_POLICY, "d_model": 32, "n_heads": 4, "n_layers": 1}
 ENV_KWARGS = {"n_devices": 8, "n_uavs": 2}

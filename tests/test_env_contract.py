@@ -1,4 +1,5 @@
-"""The contract both armait envs keep (``envs.contract.ArmaitEnv``), checked by the same tests against each env."""
+"""The contract both armait envs keep (``armait_envs.contract.ArmaitEnv``), checked by the same tests against each
+env."""
 
 from __future__ import annotations
 
@@ -12,12 +13,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from envs.contract import EPISODE_ENERGY_KEY, ROW_KEYS, STEP_ENERGY_KEY, ArmaitEnv, evaluate
-from envs.data_collection import UavDataCollectionEnv
-from envs.mec import UavMecEnv
-from envs.mec_baselines import MEC_BASELINES
-from envs.params import resolve_params
-from envs.solvers import GreedySolver
+from armait_envs.contract import EPISODE_ENERGY_KEY, ROW_KEYS, STEP_ENERGY_KEY, ArmaitEnv, evaluate
+from armait_envs.data_collection import UavDataCollectionEnv
+from armait_envs.mec import UavMecEnv
+from armait_envs.mec_baselines import MEC_BASELINES
+from armait_envs.params import resolve_params
+from armait_envs.solvers import GreedySolver
 
 ROOT = Path(__file__).resolve().parents[1]
 

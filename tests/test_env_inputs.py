@@ -13,10 +13,10 @@ from hypothesis import strategies as st
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from envs.batched import DataCollectionVecEnv
-from envs.data_collection import UavDataCollectionEnv
-from envs.mec import UavMecEnv
-from envs.params import MAX_DEVICES, MAX_SLOTS, MAX_UAVS, MAX_UES, MAX_VEC_CELLS, MAX_VEC_ENVS
+from armait_envs.batched import DataCollectionVecEnv
+from armait_envs.data_collection import UavDataCollectionEnv
+from armait_envs.mec import UavMecEnv
+from armait_envs.params import MAX_DEVICES, MAX_SLOTS, MAX_UAVS, MAX_UES, MAX_VEC_CELLS, MAX_VEC_ENVS
 
 CONSTRUCTIONS = ("sequential", "parallel")
 DOCS = Path(__file__).resolve().parents[1] / "docs"

@@ -24,8 +24,8 @@ from armait.outputs import write_tables  # noqa: E402
 from armait.report import format_cells  # noqa: E402
 from armait.scenarios import LEARNED, get_scenario, register_scenario, scenario_of  # noqa: E402
 from armait_policies.policies import MaitPolicy  # noqa: E402
-from rag.mission import parse_mission, rewrite  # noqa: E402
-from rag.scenarios import scenario_names  # noqa: E402
+from armait_rag.mission import parse_mission, rewrite  # noqa: E402
+from armait_rag.scenarios import scenario_names  # noqa: E402
 from sb3_tgrpo import TGRPO  # noqa: E402
 
 #: The guide's training run: T-GRPO + MAIT through rl-zoo, groups of 8 rollouts of one instance.

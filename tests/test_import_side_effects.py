@@ -32,7 +32,7 @@ def _run_clean(code: str, home: Path) -> dict:
 def test_importing_rag_and_plotting_sets_nothing(tmp_path: Path) -> None:
     code = (
         "import json, os, matplotlib\n"
-        "import rag, rag.spec, rag.mission, envs, envs.plotting\n"
+        "import armait_rag, armait_rag.spec, armait_rag.mission, armait_envs, armait_envs.plotting\n"
         f"print(json.dumps({{'env': {{k: os.environ.get(k) for k in {SWITCHES!r}}}, "
         "'backend': matplotlib.get_backend()}))\n"
     )
@@ -44,7 +44,7 @@ def test_importing_rag_and_plotting_sets_nothing(tmp_path: Path) -> None:
 def test_haystack_modules_switch_telemetry_off_and_leave_the_hub_alone(tmp_path: Path) -> None:
     code = (
         "import json, os\n"
-        "import rag.knowledge_base, rag.agent\n"
+        "import armait_rag.knowledge_base, armait_rag.agent\n"
         "from haystack.telemetry import _telemetry\n"
         f"print(json.dumps({{'env': {{k: os.environ.get(k) for k in {SWITCHES!r}}}, "
         "'telemetry': _telemetry.telemetry is not None}))\n"
@@ -90,7 +90,7 @@ def test_every_haystack_import_follows_quiet_haystack(path: Path) -> None:
 
 
 def test_offline_hub_restores_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
-    from rag.offline import offline_hub
+    from armait_rag.offline import offline_hub
 
     monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
     monkeypatch.setenv("TRANSFORMERS_OFFLINE", "0")  # the user's own choice wins and survives

@@ -1,6 +1,7 @@
-"""The layering rules: ``envs``, ``rag``, ``armait_policies`` and ``sb3_tgrpo`` sit below the application (none
-imports ``armait``), ``sb3_tgrpo`` is only the algorithm, no two modules of the project import each other (directly
-or through others), and the shipped rl-zoo configs resolve without the working directory.
+"""The layering rules: ``armait_envs``, ``armait_rag`` (the folders envs/ and rag/), ``armait_policies`` and
+``sb3_tgrpo`` sit below the application (none imports ``armait``), ``sb3_tgrpo`` is only the algorithm, no two modules
+of the project import each other (directly or through others), and the shipped rl-zoo configs resolve without the
+working directory.
 
 Imports are read from the source with :mod:`ast`, every ``import`` statement included (those inside functions and
 under ``if TYPE_CHECKING:`` too), so a lazy import cannot hide a dependency.
@@ -22,21 +23,30 @@ ROOT = Path(__file__).resolve().parents[1]
 #: What the algorithm package may hold: sb3-contrib's shape (algorithm, buffer, KL, policy aliases).
 ALGORITHM_MODULES = {"__init__.py", "tgrpo.py", "buffers.py", "kl.py", "policies.py"}
 #: Project packages (and rl-zoo) the algorithm package must not import.
-NOT_IN_ALGORITHM = {"envs", "rag", "armait", "armait_cli", "rl_zoo3"}
+NOT_IN_ALGORITHM = {"armait_envs", "armait_rag", "armait", "armait_cli", "rl_zoo3"}
 #: The packages below the application: none may import ``armait``.
-LOWER_PACKAGES = ("envs", "rag", "armait_policies", "sb3_tgrpo")
-PROJECT_PACKAGES = {"armait", "armait_policies", "envs", "rag", "sb3_tgrpo"}
+LOWER_PACKAGES = ("armait_envs", "armait_rag", "armait_policies", "sb3_tgrpo")
+PROJECT_PACKAGES = {"armait", "armait_policies", "armait_envs", "armait_rag", "sb3_tgrpo"}
+#: The packages installed from a folder of another name (pyproject.toml's tool.setuptools.package-dir).
+PACKAGE_FOLDERS = {"armait_envs": "envs", "armait_rag": "rag"}
+
+
+def folder_parts(name: str) -> list[str]:
+    """The folder path, as parts, of the dotted module or package ``name``."""
+    top, *rest = name.split(".")
+    return [PACKAGE_FOLDERS.get(top, top), *rest]
 
 
 def is_project_module(name: str, root: Path = ROOT) -> bool:
     """Whether ``name`` is a module or package of the repository at ``root``."""
-    path = root.joinpath(*name.split("."))
+    path = root.joinpath(*folder_parts(name))
     return path.with_suffix(".py").is_file() or (path / "__init__.py").is_file()
 
 
 def module_name(path: Path, root: Path = ROOT) -> str:
     """The dotted name of the module at ``path`` (a package's ``__init__.py`` is the package)."""
-    parts = path.relative_to(root).with_suffix("").parts
+    top, *rest = path.relative_to(root).with_suffix("").parts
+    parts = [{folder: name for name, folder in PACKAGE_FOLDERS.items()}.get(top, top), *rest]
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
@@ -50,7 +60,7 @@ def import_statements(path: Path, root: Path = ROOT) -> Iterator[tuple[str, list
         ``a/b.py`` a file gives ``("a", ["b", "c"], ["a.b"])``.
     """
     tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
-    package = ".".join(path.relative_to(root).with_suffix("").parts[:-1])
+    package = module_name(path, root) if path.name == "__init__.py" else module_name(path, root).rpartition(".")[0]
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             for alias in node.names:
@@ -73,7 +83,7 @@ def imported_modules(path: Path) -> set[str]:
     """
     names: set[str] = set()
     for module, _, submodules in import_statements(path):
-        # "from armait import cli" imports the module armait.cli; "from rag.redact import redact_url" does not
+        # "from armait import cli" imports the module armait.cli; "from armait_rag.redact import redact_url" does not
         names.update([module, *submodules])
     return names
 
@@ -88,7 +98,11 @@ def import_graph(packages: set[str] | tuple[str, ...], root: Path = ROOT) -> dic
     :param packages: the top-level packages whose modules are the graph's nodes.
     :param root: the repository that holds them.
     """
-    modules = {module_name(path, root): path for package in packages for path in sorted((root / package).rglob("*.py"))}
+    modules = {
+        module_name(path, root): path
+        for package in packages
+        for path in sorted(root.joinpath(*folder_parts(package)).rglob("*.py"))
+    }
     graph = {}
     for name, path in modules.items():
         targets = set()
@@ -151,7 +165,7 @@ def top_level(names: set[str]) -> set[str]:
 
 
 def sources(package: str) -> list[Path]:
-    return sorted((ROOT / package).rglob("*.py"))
+    return sorted(ROOT.joinpath(*folder_parts(package)).rglob("*.py"))
 
 
 def test_algorithm_package_holds_only_the_algorithm() -> None:
@@ -177,6 +191,21 @@ def test_a_lower_package_imports_nothing_of_the_application(package: str) -> Non
         for path in sources(package)
     }
     assert {where: names for where, names in reached.items() if names} == {}
+
+
+def test_nothing_imports_a_folder_by_its_own_name() -> None:
+    """``envs`` and ``rag`` are folders, installed as ``armait_envs`` and ``armait_rag``: an ``import envs`` only
+    works from the repository's root (where it finds the folder, a second copy of the package beside the installed
+    one) and breaks beside PyPI's package of that name. Checked over every Python file of the repository."""
+    paths = sorted(path for path in ROOT.rglob("*.py") if not {".venv", "runs", "build"} & set(path.parts))
+    offenders = {
+        path.relative_to(ROOT).as_posix(): sorted(
+            module for module, _, _ in import_statements(path) if module.split(".")[0] in PACKAGE_FOLDERS.values()
+        )
+        for path in paths
+        if path.name != "test_install.py"  # which imports PyPI's envs on purpose
+    }
+    assert {where: modules for where, modules in offenders.items() if modules} == {}
 
 
 def test_no_two_modules_import_each_other() -> None:
@@ -216,7 +245,8 @@ def test_importing_rag_loads_no_application_module() -> None:
     """The import-time check: rag's modules (and the ``armait plan`` command on top of them) load neither the zoo
     layer's trainer nor the main job."""
     code = (
-        "import sys, armait.plan_cli, rag.agent, rag.spec, rag.mission, rag.cards, rag.redact\n"
+        "import sys, armait.plan_cli, armait_rag.agent, armait_rag.spec, armait_rag.mission, armait_rag.cards\n"
+        "import armait_rag.redact\n"
         "bad = sorted(m for m in sys.modules if m in ('rl_zoo3', 'armait.pipeline', 'armait.run', 'armait.cli')"
         " or m.startswith(('armait.zoo.experiment', 'armait.zoo.tune', 'armait.zoo.enjoy')))\n"
         "print(','.join(bad))\n"
@@ -246,11 +276,9 @@ def test_zoo_configs_are_declared_package_data() -> None:
 
     tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
 
-    patterns = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["zoo_configs"]
-    assert (
-        "zoo_configs"
-        in tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]["include"]
-    )
+    setuptools = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    patterns = setuptools["package-data"]["zoo_configs"]
+    assert "zoo_configs" in setuptools["packages"]
     for path in (ROOT / "zoo_configs").glob("*.yml"):
         relative = path.relative_to(ROOT / "zoo_configs").as_posix()
         assert any(fnmatch.fnmatch(relative, pattern) for pattern in patterns), relative

@@ -1,4 +1,4 @@
-"""Local-search polishing (``envs.solvers.LocalSearchPolish``): hand-worked tours, never worse, CLI names."""
+"""Local-search polishing (``armait_envs.solvers.LocalSearchPolish``): hand-worked tours, never worse, CLI names."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from armait.cli import main
-from envs.baselines import RouteSolver
-from envs.data_collection import UavDataCollectionEnv
-from envs.solvers import GreedySolver, LocalSearchPolish, SweepSolver, plan_cost_j
+from armait_envs.baselines import RouteSolver
+from armait_envs.data_collection import UavDataCollectionEnv
+from armait_envs.solvers import GreedySolver, LocalSearchPolish, SweepSolver, plan_cost_j
 
 
 class FixedRoutes(RouteSolver):

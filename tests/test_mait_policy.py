@@ -12,9 +12,9 @@ from gymnasium import spaces
 from stable_baselines3 import A2C, PPO
 from stable_baselines3.common.distributions import SquashedDiagGaussianDistribution
 
-import envs  # noqa: F401  (registers the armait/ envs)
+import armait_envs  # noqa: F401  (registers the armait/ envs)
+from armait_envs.data_collection import UavDataCollectionEnv
 from armait_policies import MaitExtractor, MaitPolicy
-from envs.data_collection import UavDataCollectionEnv
 
 SMALL = dict(
     d_model=16, n_heads=2, n_layers=2, attention_ratio=0.5, n_decoder_layers=1, encoder_kwargs=dict(mamba_headdim=16)

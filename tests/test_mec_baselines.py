@@ -6,10 +6,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import envs  # noqa: F401 - registers the armait/ ids
-from envs.baselines import PolicyBaseline
-from envs.mec import UavMecEnv
-from envs.mec_baselines import MEC_BASELINES, GreedyMove, KMeansHover, RandomMoves
+import armait_envs  # noqa: F401 - registers the armait/ ids
+from armait_envs.baselines import PolicyBaseline
+from armait_envs.mec import UavMecEnv
+from armait_envs.mec_baselines import MEC_BASELINES, GreedyMove, KMeansHover, RandomMoves
 
 EPISODE_KEYS = ("episode_energy_j", "episode_n_offloaded", "episode_boundary_violations", "solve_time_s")
 

@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from envs.mec import UavMecEnv
-from envs.mec_actions import DisplacementActions, displacement_moves, displacement_toward
-from envs.mec_batched import MecVecEnv
-from envs.mec_matching import greedy_matching, greedy_matching_batch
-from envs.mec_model import SlotCosts, propulsion_power
+from armait_envs.mec import UavMecEnv
+from armait_envs.mec_actions import DisplacementActions, displacement_moves, displacement_toward
+from armait_envs.mec_batched import MecVecEnv
+from armait_envs.mec_matching import greedy_matching, greedy_matching_batch
+from armait_envs.mec_model import SlotCosts, propulsion_power
 from sb3_tgrpo.tgrpo import set_reset_seeds
 
 AREA = np.array([400.0, 400.0])

@@ -12,11 +12,11 @@ import torch as th
 
 from armait.cli import main
 from armait.mec_continuous import MecContinuousPlanner, make_continuous_policy
+from armait_envs.mec import UavMecEnv
+from armait_envs.mec_actions import DisplacementActions
 from armait_policies.extractor import DecoderLayer, PairFeatures
 from armait_policies.grouped import InstanceGroups
 from armait_policies.heads import OffsetHead
-from envs.mec import UavMecEnv
-from envs.mec_actions import DisplacementActions
 
 TINY = {
     "d_model": 16,
@@ -39,7 +39,8 @@ def planner():
 
 
 def test_an_untrained_policy_hovers(planner):
-    """The head's mean starts near 0, which the displacement parametrisation maps to hovering (envs.mec_actions)."""
+    """The head's mean starts near 0, which the displacement parametrisation maps to hovering
+    (armait_envs.mec_actions)."""
     env = UavMecEnv(**SMALL)
     instance = env.sample_instance(seed=4)
     obs, _ = env.reset(options={"instance": instance})
@@ -247,7 +248,7 @@ def test_solve_mec_writes_one_row_per_seed_and_planner(planner, tmp_path):
         assert row["boundary_violations"] == 0 or row["planner"] == "random"  # random moves do cross the edge
     hover = [row["energy_j"] for row in rows if row["planner"] == "hover"]
     env = UavMecEnv(**SMALL)
-    from envs.mec_baselines import Hover
+    from armait_envs.mec_baselines import Hover
 
     assert hover == [Hover().evaluate(env, env.sample_instance(seed=s), seed=s)["episode_energy_j"] for s in (3, 4)]
 
@@ -280,7 +281,7 @@ def test_t_grpo_learns_to_move_below_hovering(tmp_path):
     hovering: too little to learn from, so the check runs at the paper's size.)"""
     from armait.recipes import get_recipe
     from armait.training import train_planner, validation_instances
-    from envs.mec_baselines import Hover
+    from armait_envs.mec_baselines import Hover
 
     recipe = get_recipe("mec100-continuous")
     state = train_planner(recipe, tmp_path, 783_360, seed=0, chunk_timesteps=250_000, pyvrp_s=0.0)
@@ -296,8 +297,8 @@ def _pairs_extractor_and_batch(compile_decoder: bool):
     """A pairs-mode extractor (one decoder layer) and a (2 instances x 3 rows) MecVecEnv observation batch."""
     from stable_baselines3.common.utils import obs_as_tensor
 
+    from armait_envs.mec_batched import MecVecEnv
     from armait_policies.extractor import MaitExtractor
-    from envs.mec_batched import MecVecEnv
     from sb3_tgrpo.tgrpo import set_reset_seeds
 
     env = MecVecEnv(6, **SMALL)
@@ -351,3 +352,44 @@ def test_a_decoder_that_fails_to_compile_warns_and_runs_eagerly(monkeypatch):
         agents = compiled.encode(obs).agents
     assert not compiled.compile_decoder
     th.testing.assert_close(agents, eager.encode(obs).agents)
+
+
+def test_the_grid_priced_expert_flies_grid_priceds_plan():
+    """The expert a recipe clones with ``imitation_expert=grid-priced`` takes, slot by slot, the moves of the
+    non-learned ``grid-priced`` row: its episodes score what that planner scores on the same instances."""
+    from armait.imitation import expert_episodes
+    from armait.scenarios.mec import CONTINUOUS_EXPERTS
+    from armait_envs.mec_search import GridPriced
+
+    env = DisplacementActions(UavMecEnv(**SMALL))
+    act, on_reset = CONTINUOUS_EXPERTS["grid-priced"]()
+    instances = []
+
+    def recording(env, obs):
+        if env.unwrapped.slot == 0:
+            instances.append(env.unwrapped.instance)
+        return act(env, obs)
+
+    observations, actions = expert_episodes(env, 2, 3, recording, on_reset)
+    assert len(observations) == len(actions) == 2 * SMALL["n_slots"]
+    assert all(action.shape == (SMALL["n_uavs"], 2) for action in actions)
+    for k, instance in enumerate(instances):
+        replay = DisplacementActions(UavMecEnv(**SMALL))
+        replay.reset(options={"instance": instance})
+        info = {}
+        for action in actions[k * SMALL["n_slots"] : (k + 1) * SMALL["n_slots"]]:
+            info = replay.step(action)[4]
+        expected = GridPriced().evaluate(UavMecEnv(**SMALL), instance, seed=0)
+        assert info["episode_energy_j"] == pytest.approx(expected["episode_energy_j"], rel=1e-12)
+
+
+def test_a_recipe_names_an_expert_of_its_case():
+    from armait.recipes import RECIPES
+
+    recipe = RECIPES["mec100-continuous"].with_overrides(["imitation_expert=grid-priced", "imitation_episodes=2"])
+    assert recipe.imitation_expert == "grid-priced" and recipe.to_dict()["imitation_expert"] == "grid-priced"
+    assert "imitation_expert" not in RECIPES["mec100-continuous"].to_dict()  # unset: recorded settings unchanged
+    with pytest.raises(ValueError, match=r"imitation_expert must be one of \['greedy_move', 'grid-priced'\].*'nope'"):
+        RECIPES["mec100-continuous"].with_overrides(["imitation_expert=nope"])
+    with pytest.raises(ValueError, match=r"\['one_step_pricing'\] for case 'mec', got 'grid-priced'"):
+        RECIPES["mec100"].with_overrides(["imitation_expert=grid-priced"])

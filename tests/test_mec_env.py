@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from stable_baselines3.common.env_checker import check_env
 
-import envs  # noqa: F401 - registers the armait/ ids
-from envs.mec import UavMecEnv
-from envs.mec_model import slot_costs
+import armait_envs  # noqa: F401 - registers the armait/ ids
+from armait_envs.mec import UavMecEnv
+from armait_envs.mec_model import slot_costs
 
 # The paper's constants (Table I), written out here so the tests do not read them from the env.
 B, P_TR, Z, T_MAX, KAPPA = 10e6, 0.1, 75.0, 1.0, 1e-28

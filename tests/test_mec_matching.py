@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from envs.mec_matching import MATCHINGS, greedy_matching, local_matching, min_cost_matching
-from envs.mec_model import SlotCosts, slot_costs
+from armait_envs.mec_matching import MATCHINGS, greedy_matching, local_matching, min_cost_matching
+from armait_envs.mec_model import SlotCosts, slot_costs
 
 T_MAX, RADIUS = 1.0, 75.0
 

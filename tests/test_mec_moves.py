@@ -7,9 +7,9 @@ import copy
 import numpy as np
 import pytest
 
-from envs.mec import UavMecEnv
-from envs.mec_baselines import move_toward
-from envs.mec_moves import N_CANDIDATE_FEATURES, MecMoveChoice, best_saving_choice
+from armait_envs.mec import UavMecEnv
+from armait_envs.mec_baselines import move_toward
+from armait_envs.mec_moves import N_CANDIDATE_FEATURES, MecMoveChoice, best_saving_choice
 
 SMALL = {"n_ues": 12, "n_uavs": 2, "n_slots": 3}
 
@@ -104,7 +104,7 @@ def test_bad_candidate_sets_are_refused(kwargs: dict, message: str) -> None:
 
 
 def test_only_the_mec_env_is_wrapped() -> None:
-    from envs.data_collection import UavDataCollectionEnv
+    from armait_envs.data_collection import UavDataCollectionEnv
 
     with pytest.raises(ValueError, match="wraps a UavMecEnv, got UavDataCollectionEnv"):
         MecMoveChoice(UavDataCollectionEnv(n_devices=5))
@@ -139,7 +139,7 @@ def test_a_second_pass_revises_each_uav_against_all_the_others() -> None:
 
 
 def test_a_greedy_start_prices_each_choice_against_greedy_moves_plan() -> None:
-    from envs.mec_baselines import GreedyMove
+    from armait_envs.mec_baselines import GreedyMove
 
     moves = MecMoveChoice(UavMecEnv(**{**SMALL, "n_ues": 30}), start="greedy_move")
     obs, _ = moves.reset(seed=13)

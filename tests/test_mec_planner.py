@@ -12,8 +12,8 @@ from armait.cli import main
 from armait.mec_planner import MecLearnedPlanner, make_mec_policy
 from armait.planner import LearnedPlanner, make_policy
 from armait.recipes import MEC_POLICY, get_recipe
-from envs.mec import UavMecEnv
-from envs.mec_moves import MecMoveChoice, best_saving_choice
+from armait_envs.mec import UavMecEnv
+from armait_envs.mec_moves import MecMoveChoice, best_saving_choice
 
 SMALL = {"n_ues": 12, "n_uavs": 2, "n_slots": 3}
 TINY_POLICY = {**MEC_POLICY, "d_model": 16, "n_heads": 2, "n_layers": 1}

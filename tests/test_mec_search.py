@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from armait.cli import main
-from envs.mec import UavMecEnv
-from envs.mec_actions import DisplacementActions
-from envs.mec_baselines import Hover
-from envs.mec_search import GridPriced, grid_moves, grid_proposals, priced_search
+from armait_envs.mec import UavMecEnv
+from armait_envs.mec_actions import DisplacementActions
+from armait_envs.mec_baselines import Hover
+from armait_envs.mec_search import GridPriced, grid_moves, grid_proposals, priced_search
 
 SMALL = {"n_ues": 15, "n_uavs": 3, "n_slots": 6}
 

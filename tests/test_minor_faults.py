@@ -29,9 +29,9 @@ from armait.cli import main  # noqa: E402
 from armait.outputs import check_output_folder, check_output_target  # noqa: E402
 from armait.planner import LearnedPlanner, make_policy  # noqa: E402
 from armait.recipes import CPU_POLICY  # noqa: E402
-from envs.data_collection import UavDataCollectionEnv  # noqa: E402
-from envs.mec import UavMecEnv  # noqa: E402
-from envs.solvers import (  # noqa: E402
+from armait_envs.data_collection import UavDataCollectionEnv  # noqa: E402
+from armait_envs.mec import UavMecEnv  # noqa: E402
+from armait_envs.solvers import (  # noqa: E402
     MAX_MODEL_UNITS,
     GreedySolver,
     NearestSolver,
@@ -324,10 +324,10 @@ class _QuotingServer:
 def test_a_key_the_endpoint_quotes_back_is_redacted_everywhere(capsys: pytest.CaptureFixture[str]) -> None:
     from haystack.dataclasses import ChatMessage
 
-    from rag.llm import GuardedChatGenerator, LLMConfig, LLMReplyError
-    from rag.mission import StructuredQuery
-    from rag.redact import redact_text
-    from rag.session import Session
+    from armait_rag.llm import GuardedChatGenerator, LLMConfig, LLMReplyError
+    from armait_rag.mission import StructuredQuery
+    from armait_rag.redact import redact_text
+    from armait_rag.session import Session
 
     session = Session(StructuredQuery(mission="m"), "m", "mec", "armait/UavMec-v0", {}, [])
     with _QuotingServer() as server:
@@ -351,7 +351,7 @@ MISSION = (
 
 @pytest.mark.parametrize("mark", ["\u2018", "\u02bc", "\u2032", "\u00b4", "\u2007"])
 def test_digit_groups_with_look_alike_separators_are_one_number(mark: str) -> None:
-    from rag.mission import parse_mission
+    from armait_rag.mission import parse_mission
 
     # before: "'000' is zero" for the devices and a silent 550 mAh battery
     query = parse_mission(MISSION.format(n=f"2{mark}000", battery=f"2{mark}550"), embedder=None)
@@ -360,7 +360,7 @@ def test_digit_groups_with_look_alike_separators_are_one_number(mark: str) -> No
 
 
 def test_an_unknown_digit_group_mark_is_asked_about_by_name() -> None:
-    from rag.mission import parse_mission
+    from armait_rag.mission import parse_mission
 
     query = parse_mission(MISSION.format(n="2`000", battery="2`550"), embedder=None)
     messages = {issue.field: issue.message for issue in query.issues}
@@ -371,7 +371,7 @@ def test_an_unknown_digit_group_mark_is_asked_about_by_name() -> None:
 def test_undecodable_mission_bytes_are_one_error(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from rag.mission import MissionError, validate_mission
+    from armait_rag.mission import MissionError, validate_mission
 
     raw = MISSION.format(n=500, battery=2550).encode() + b" caf\xe9"
     mission = raw.decode("utf-8", "surrogateescape")  # what Python makes of a Latin-1 file on stdin or in argv
@@ -408,7 +408,7 @@ def test_report_markdown_neutralises_html_links_and_fences() -> None:
 def test_a_held_knowledge_base_folder_names_its_holder_and_the_way_around(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from rag.knowledge_base import HOLDER_FILE, KnowledgeBase, KnowledgeBaseBusy, default_qdrant_path
+    from armait_rag.knowledge_base import HOLDER_FILE, KnowledgeBase, KnowledgeBaseBusy, default_qdrant_path
 
     monkeypatch.setenv("ARMAIT_QDRANT_PATH", str(tmp_path / "kb"))
     assert default_qdrant_path() == tmp_path / "kb"

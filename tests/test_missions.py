@@ -24,7 +24,7 @@ from armait.cli import main  # noqa: E402
 from armait.geo import MAX_RADIUS_M, MAX_RELATIVE_LENGTH_ERROR, LocalFrame, parse_latlon  # noqa: E402
 from armait.missions import hover_runs, uav_figures  # noqa: E402
 from armait.outputs import MANIFEST, manifest_files  # noqa: E402
-from envs.data_collection import UavDataCollectionEnv  # noqa: E402
+from armait_envs.data_collection import UavDataCollectionEnv  # noqa: E402
 
 GEOD = pyproj.Geod(ellps="WGS84")
 MAV = mavutil.mavlink
@@ -453,7 +453,7 @@ def test_missions_refuse_a_users_folder_and_replace_their_own(tmp_path: Path, ca
 
 
 def test_mec_tracks_are_timed_and_replay_to_the_reported_energy(tmp_path: Path) -> None:
-    from envs.mec import UavMecEnv
+    from armait_envs.mec import UavMecEnv
 
     missions, out = tmp_path / "m", tmp_path / "mec.json"
     argv = ["solve", "--scenario", "mec", "--seeds", "4", "--planners", "greedy_move,hover", "--n-ues", "12"]
@@ -522,8 +522,8 @@ def test_run_writes_missions_and_a_map_for_every_planner() -> None:
     from armait.missions import write_run_missions
     from armait.report import geo_route_plot, trajectory_plot
     from armait.run import compare
-    from envs.mec_baselines import RandomMoves
-    from envs.solvers import NearestSolver
+    from armait_envs.mec_baselines import RandomMoves
+    from armait_envs.solvers import NearestSolver
 
     anchor = (-22.95, -43.21)
     for spec, learned, files in (
@@ -604,7 +604,7 @@ def test_run_names_the_checkpoint_behind_its_learned_planner(tmp_path: Path) -> 
 
 def test_run_refuses_a_bad_anchor_before_anything_else(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     from armait.missions import check_run_anchor
-    from envs.mec import UavMecEnv
+    from armait_envs.mec import UavMecEnv
 
     out = tmp_path / "run"
     assert main(["run", "--out", str(out), "--anchor-latlon", "0,181"]) == 2

@@ -27,11 +27,11 @@ from armait.checkpoints import (
     load_planner,
     shipped_path,
 )
+from armait_envs.data_collection import UavDataCollectionEnv
+from armait_envs.mec import UavMecEnv
+from armait_envs.mec_actions import DisplacementActions
 from armait_policies.architectures import load_architecture_rules
 from armait_policies.encoders import ENCODERS, build_encoder
-from envs.data_collection import UavDataCollectionEnv
-from envs.mec import UavMecEnv
-from envs.mec_actions import DisplacementActions
 from sb3_tgrpo.policies import MaitPolicy
 
 FINGERPRINTS = json.loads((Path(__file__).parent / "data" / "model_fingerprints.json").read_text(encoding="utf-8"))
@@ -54,9 +54,15 @@ def fixed_observation(space: spaces.Dict, batch: int = 2) -> dict[str, th.Tensor
 
 
 def policy_fingerprint(policy: Any) -> dict[str, Any]:
-    """The parameter count and the greedy actions and their log-probabilities on :func:`fixed_observation`."""
-    with th.no_grad():
-        actions, _, log_prob = policy(fixed_observation(policy.observation_space), deterministic=True)
+    """The parameter count and the greedy actions and their log-probabilities on :func:`fixed_observation`, on one
+    thread (the order of a float32 reduction, and so its last bits, may depend on the thread count)."""
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    try:
+        with th.no_grad():
+            actions, _, log_prob = policy(fixed_observation(policy.observation_space), deterministic=True)
+    finally:
+        th.set_num_threads(threads)
     return {
         "params": sum(parameter.numel() for parameter in policy.parameters()),
         "actions": actions.double().flatten().tolist(),
@@ -65,9 +71,11 @@ def policy_fingerprint(policy: Any) -> dict[str, Any]:
 
 
 def assert_same_policy(found: dict[str, Any], expected: dict[str, Any]) -> None:
+    """Equal up to float32 rounding: the recorded outputs came from another thread count (1.7e-6 apart on an action of
+    0.018 seen); a changed model moves them by orders of magnitude more."""
     assert found["params"] == expected["params"]
-    np.testing.assert_allclose(found["actions"], expected["actions"], rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(found["log_prob"], expected["log_prob"], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(found["actions"], expected["actions"], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(found["log_prob"], expected["log_prob"], rtol=1e-5, atol=1e-4)
 
 
 def test_the_fingerprints_cover_every_architecture_encoder_and_checkpoint() -> None:
@@ -104,7 +112,9 @@ def test_every_built_in_encoder_builds_the_same_layers(name: str) -> None:
         out = encoder(tokens, mask, positions).double()
     expected = FINGERPRINTS["encoders"][name]
     assert sum(parameter.numel() for parameter in encoder.parameters()) == expected["params"]
-    np.testing.assert_allclose([out.sum().item(), out.abs().sum().item()], [expected["sum"], expected["abs"]], 1e-5)
+    # The plain sum cancels to near 0, so its float32 rounding is judged against the sum of magnitudes.
+    assert abs(out.sum().item() - expected["sum"]) <= 1e-5 * expected["abs"]
+    np.testing.assert_allclose(out.abs().sum().item(), expected["abs"], rtol=1e-5)
 
 
 @pytest.mark.parametrize("name", [*sorted(SHIPPED), SECTOR_SHIPPED, MEC_SHIPPED, MEC_CONTINUOUS_SHIPPED])

@@ -22,12 +22,12 @@ from armait.checkpoints import (
     shipped_path,
 )
 from armait.recipes import RECIPES
-from envs.data_collection import UavDataCollectionEnv
-from envs.mec import UavMecEnv
-from envs.mec_baselines import GreedyMove, Hover, KMeansHover
-from envs.solvers import GreedySolver, tours_needed
-from rag.knowledge_base import architecture_rules
-from rag.spec import pick_architecture
+from armait_envs.data_collection import UavDataCollectionEnv
+from armait_envs.mec import UavMecEnv
+from armait_envs.mec_baselines import GreedyMove, Hover, KMeansHover
+from armait_envs.solvers import GreedySolver, tours_needed
+from armait_rag.knowledge_base import architecture_rules
+from armait_rag.spec import pick_architecture
 
 #: Fixed instances: seeds outside every training and validation range (training draws seeds below 2^31 - 1).
 SEEDS = (2**31 + 5000, 2**31 + 5001, 2**31 + 5002)

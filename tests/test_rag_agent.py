@@ -24,12 +24,12 @@ from haystack.dataclasses import ChatMessage, ToolCall
 
 from armait.outputs import MANIFEST, manifest_files
 from armait.plan_cli import register
-from rag import planner
-from rag.agent import MissingParameters, PlanningError, plan_mission
-from rag.examples import CASE_1_MEC, CASE_2_DATA_COLLECTION, PAPER_EXAMPLE
-from rag.knowledge_base import KnowledgeBase, default_embedders, parse_rules
-from rag.llm import LLMConfig, LLMReplyError, usable_reply
-from rag.spec import ARCHITECTURE_FIELDS, hyperparams, verify_spec
+from armait_rag import planner
+from armait_rag.agent import MissingParameters, PlanningError, plan_mission
+from armait_rag.examples import CASE_1_MEC, CASE_2_DATA_COLLECTION, PAPER_EXAMPLE
+from armait_rag.knowledge_base import KnowledgeBase, default_embedders, parse_rules
+from armait_rag.llm import LLMConfig, LLMReplyError, usable_reply
+from armait_rag.spec import ARCHITECTURE_FIELDS, hyperparams, verify_spec
 
 
 def architecture(name):
@@ -99,7 +99,7 @@ def test_hybrid_search_finds_the_right_sections(kb):
 
 
 def test_tool_cards_come_from_env_params(kb):
-    from envs.data_collection import UavDataCollectionEnv
+    from armait_envs.data_collection import UavDataCollectionEnv
 
     card = next(d for d in kb.store.filter_documents() if d.id == "tool:armait/UavDataCollection-v0")
     for param in UavDataCollectionEnv.PARAMS:
@@ -471,7 +471,7 @@ def test_plan_command_refuses_out_of_range_values(kb_path, tmp_path, capsys):
 
 
 def test_knowledge_files_cite_sources_and_hold_valid_rules():
-    from rag.knowledge_base import markdown_documents
+    from armait_rag.knowledge_base import markdown_documents
 
     documents = markdown_documents()
     assert all(doc.meta["sources"] for doc in documents)
@@ -799,9 +799,9 @@ class _TrickleServer:
 def test_a_trickling_endpoint_meets_the_deadline(capsys):
     import time
 
-    from rag.llm import GuardedChatGenerator
-    from rag.mission import StructuredQuery
-    from rag.session import Session
+    from armait_rag.llm import GuardedChatGenerator
+    from armait_rag.mission import StructuredQuery
+    from armait_rag.session import Session
 
     session = Session(StructuredQuery(mission="m"), "m", "mec", "armait/UavMec-v0", {}, [])
     with _TrickleServer() as server:

@@ -8,8 +8,8 @@ os.environ.setdefault("HAYSTACK_TELEMETRY_ENABLED", "False")
 
 import pytest
 
-from rag.examples import PAPER_EXAMPLE as EXAMPLE
-from rag.mission import MAX_MISSION_CHARS, MissionError, parse_mission, rewrite, to_number
+from armait_rag.examples import PAPER_EXAMPLE as EXAMPLE
+from armait_rag.mission import MAX_MISSION_CHARS, MissionError, parse_mission, rewrite, to_number
 
 
 @pytest.mark.parametrize(

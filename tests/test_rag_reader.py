@@ -12,8 +12,8 @@ os.environ.setdefault("HAYSTACK_TELEMETRY_ENABLED", "False")
 
 import pytest
 
-from rag.mission import parse_mission, to_number
-from rag.reader_eval import ASK, load_cases, read_slots, score
+from armait_rag.mission import parse_mission, to_number
+from armait_rag.reader_eval import ASK, load_cases, read_slots, score
 
 
 def _read(text: str) -> dict:
@@ -276,9 +276,9 @@ def test_to_number_reads_commas_and_groups(text, value):
 
 
 def test_the_words_a_refusal_offers_read_back_as_the_papers_values():
-    from rag import cards
-    from rag.knowledge_base import markdown_documents, parse_rules
-    from rag.mission import mission_words
+    from armait_rag import cards
+    from armait_rag.knowledge_base import markdown_documents, parse_rules
+    from armait_rag.mission import mission_words
 
     scenarios = [
         rule for doc in markdown_documents() for rule in parse_rules(doc.content) if rule["kind"] == "scenario"

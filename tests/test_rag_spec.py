@@ -10,7 +10,7 @@ from armait_policies import encoders
 from armait_policies.encoders import EncoderOptions, EncoderShape, TokenEncoder, register_encoder
 from armait_policies.extractor import ENCODINGS, NODE_STATES
 from armait_policies.ordering import ORDERS
-from rag.spec import ModelSpec, policy_names
+from armait_rag.spec import ModelSpec, TrainingSpec, policy_names
 
 BASE = {"head": "continuous_tanh", "n_layers": 2, "attention_ratio": 0.5, "d_model": 32, "n_heads": 4}
 
@@ -54,3 +54,30 @@ def test_every_registered_encoder_is_accepted_and_another_name_is_refused(monkey
         ModelSpec.model_validate({**BASE, "encoder": "lstm"})
     with pytest.raises(ValidationError, match=r"node_state must be one of \['features', 'mask', 'pairs'\], got 'x'"):
         ModelSpec.model_validate({**BASE, "extractor_kwargs": {"node_state": "x"}})
+
+
+TRAINING = {
+    "action_type": "continuous",
+    "group_size": 4,
+    "n_envs": 8,
+    "n_timesteps": 1000,
+    "learning_rate": 1e-3,
+    "n_epochs": 2,
+    "gamma": 0.7,
+    "clip_range": 0.2,
+    "kl_coef": 0.0,
+    "n_steps": 10,
+}
+
+
+def test_the_training_spec_takes_tgrpos_own_options_and_names_a_bad_one() -> None:
+    spec = TrainingSpec(**TRAINING, process="reward_to_go", loss_aggregation="token", max_grad_norm=1.0)
+    assert spec.batch_size is None and spec.process == "reward_to_go" and spec.distinct_first_actions is None
+    for key, value, message in [
+        ("process", "rewards", r"process must be one of \[False, True, 'reward_to_go'\], got 'rewards'"),
+        ("loss_aggregation", "mean", r"loss_aggregation must be one of \['trajectory', 'token'\], got 'mean'"),
+        ("distinct_first_actions", True, "distinct_first_actions needs a discrete action type"),
+        ("max_grad_norm", 0.0, "max_grad_norm"),
+    ]:
+        with pytest.raises(ValidationError, match=message):
+            TrainingSpec(**TRAINING, **{key: value})

@@ -173,7 +173,7 @@ def test_the_generators_a_run_draws_from_are_restored() -> None:
     from gymnasium import spaces
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from envs.mec import UavMecEnv
+    from armait_envs.mec import UavMecEnv
 
     class Model:
         action_space = spaces.Dict({"a": spaces.Discrete(5), "b": spaces.Box(-1, 1, (2,))})

@@ -64,7 +64,7 @@ def shipped_run(tmp_path_factory: pytest.TempPathFactory, qdrant: str) -> Path:
 def test_run_writes_every_plan_it_flew(shipped_run: Path) -> None:
     import json
 
-    from envs.data_collection import UavDataCollectionEnv
+    from armait_envs.data_collection import UavDataCollectionEnv
 
     record = json.loads((shipped_run / "plan.json").read_text())
     assert len(record["instances"]) == 2
@@ -302,7 +302,7 @@ def test_an_mec_mission_flies_the_continuous_planner_and_the_report_names_it(tmp
 def test_mec_comparison_records_trajectories_and_summarises_in_joules() -> None:
     from armait.pipeline import mec_row
     from armait.run import compare
-    from envs.mec_baselines import RandomMoves
+    from armait_envs.mec_baselines import RandomMoves
 
     spec = SimpleNamespace(
         scenario="mec", env_id="armait/UavMec-v0", env_kwargs={"n_ues": 12, "n_uavs": 2, "n_slots": 4}

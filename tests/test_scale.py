@@ -11,8 +11,8 @@ import pytest
 
 from armait.checkpoints import load_planner, shipped_path
 from armait.decomposition import MAX_PART_DEVICES, Decomposition, decompose
-from envs.data_collection import UavDataCollectionEnv
-from envs.solvers import sweep_sectors, tours_needed
+from armait_envs.data_collection import UavDataCollectionEnv
+from armait_envs.solvers import sweep_sectors, tours_needed
 
 
 def served_once(routes: list[list[int]], n_devices: int) -> bool:
@@ -112,7 +112,7 @@ def test_devices_a_sector_cannot_reach_are_planned_with_the_spare_uavs():
 MEMORY_PROBE = """
 import json, resource, sys
 from armait.checkpoints import checkpoint_for, load_planner
-from envs.data_collection import UavDataCollectionEnv
+from armait_envs.data_collection import UavDataCollectionEnv
 n, m = int(sys.argv[1]), int(sys.argv[2])
 env = UavDataCollectionEnv(n_devices=n, n_uavs=m)
 instance = env.sample_instance(seed=2**31 + 9)

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from rag.redact import redact_argv, redact_text, redact_url, redacted_command
+from armait_rag.redact import redact_argv, redact_text, redact_url, redacted_command
 
 PASSWORD = "s3cret"
 
@@ -108,7 +108,7 @@ def test_tune_takes_the_storage_from_the_environment(
 
 
 def test_llm_url_errors_are_redacted() -> None:
-    from rag.llm import LLMConfig
+    from armait_rag.llm import LLMConfig
 
     with pytest.raises(ValueError, match="llm url") as raised:
         LLMConfig(url="ftp://user:s3cret@llm.example/v1", model="m")

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from armait.decomposition import decompose
-from envs.batched import DataCollectionVecEnv
-from envs.data_collection import UavDataCollectionEnv
-from envs.sectors import SectorSampler, sector_count
+from armait_envs.batched import DataCollectionVecEnv
+from armait_envs.data_collection import UavDataCollectionEnv
+from armait_envs.sectors import SectorSampler, sector_count
 
 
 def sampler(**overrides) -> SectorSampler:

@@ -10,8 +10,8 @@ import pytest
 from armait.cli import main
 from armait.planner import LearnedPlanner, make_policy
 from armait.recipes import CPU_POLICY
-from envs.data_collection import UavDataCollectionEnv
-from envs.solvers import SOLVERS, GreedySolver
+from armait_envs.data_collection import UavDataCollectionEnv
+from armait_envs.solvers import SOLVERS, GreedySolver
 
 TINY_POLICY = {**CPU_POLICY, "d_model": 32, "n_heads": 4, "n_layers": 1}
 OUTPUT_KEYS = {"energy_wh", "route_length_m", "n_routes", "uncollected", "invalid_actions", "solve_time_s", "routes"}

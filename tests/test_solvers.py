@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from envs.data_collection import UavDataCollectionEnv
-from envs.solvers import (
+from armait_envs.data_collection import UavDataCollectionEnv
+from armait_envs.solvers import (
     SOLVERS,
     GreedySolver,
     NearestSolver,
@@ -164,7 +164,7 @@ def test_savings_splits_the_tours_the_storage_needs():
 def test_warm_start_keeps_its_budget_and_never_worsens_its_start():
     import time
 
-    from envs.solvers import SavingsSolver, WarmStartPyVrp, plan_cost_j, warm_pyvrp
+    from armait_envs.solvers import SavingsSolver, WarmStartPyVrp, plan_cost_j, warm_pyvrp
 
     env = UavDataCollectionEnv(n_devices=60, n_uavs=4)
     instance = env.sample_instance(seed=5)
@@ -186,7 +186,7 @@ def test_a_warm_start_left_too_little_of_its_budget_returns_its_start_without_se
     only run past the budget) and the starter's plan comes back."""
     import time
 
-    from envs.solvers import PyVrpSolver, SavingsSolver, WarmStartPyVrp
+    from armait_envs.solvers import PyVrpSolver, SavingsSolver, WarmStartPyVrp
 
     class SlowSavings(SavingsSolver):
         def solve(self, instance, env, seed=None):
@@ -205,7 +205,7 @@ def test_a_warm_start_left_too_little_of_its_budget_returns_its_start_without_se
 
 def test_a_warm_search_starts_from_the_given_plan():
     """PyVRP stopped before its first iteration returns its initial solution: the given plan, not a random one."""
-    from envs.solvers import PyVrpSolver, SavingsSolver
+    from armait_envs.solvers import PyVrpSolver, SavingsSolver
 
     env = UavDataCollectionEnv(n_devices=30, n_uavs=4)
     instance = env.sample_instance(seed=2)
@@ -215,7 +215,7 @@ def test_a_warm_search_starts_from_the_given_plan():
 
 
 def test_integer_model_in_row_blocks_equals_the_whole_matrix(monkeypatch):
-    import envs.solvers
+    import armait_envs.solvers
 
     env = UavDataCollectionEnv(n_devices=30, n_uavs=4)
     instance = env.sample_instance(seed=3)
@@ -224,6 +224,6 @@ def test_integer_model_in_row_blocks_equals_the_whole_matrix(monkeypatch):
     for i, j in itertools.product(range(31), repeat=2):  # edge by edge: flight, plus the climb at the depot's edges
         if i != j:
             energy = float(model.flight_j(math.dist(xy[i], xy[j]))) + model.climb_j * ((i == 0) + (j == 0))
-            expected[i, j] = math.ceil(energy / envs.solvers.ENERGY_UNIT_J)
-    monkeypatch.setattr(envs.solvers, "MODEL_ROW_BLOCK", 7)  # blocks that do not divide N + 1
-    assert np.array_equal(envs.solvers.integer_model(instance, env).flight, expected)
+            expected[i, j] = math.ceil(energy / armait_envs.solvers.ENERGY_UNIT_J)
+    monkeypatch.setattr(armait_envs.solvers, "MODEL_ROW_BLOCK", 7)  # blocks that do not divide N + 1
+    assert np.array_equal(armait_envs.solvers.integer_model(instance, env).flight, expected)

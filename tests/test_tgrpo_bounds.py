@@ -11,10 +11,10 @@ from gymnasium import spaces
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecEnv
 
-import envs  # noqa: F401  (registers the armait/ ids)
+import armait_envs  # noqa: F401  (registers the armait/ ids)
 import sb3_tgrpo.buffers
 import sb3_tgrpo.tgrpo
-from envs.batched import DataCollectionVecEnv
+from armait_envs.batched import DataCollectionVecEnv
 from sb3_tgrpo import TGRPO
 from sb3_tgrpo.buffers import GroupRolloutBuffer, bytes_per_step
 from sb3_tgrpo.tgrpo import MAX_BATCH_SIZE, MAX_N_ENVS, MAX_N_EPOCHS, MAX_N_STEPS

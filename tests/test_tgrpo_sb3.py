@@ -310,7 +310,7 @@ ARMAIT_ENVS = {
 @pytest.mark.parametrize("env_id", list(ARMAIT_ENVS))
 def test_armait_envs_share_group_starts(env_id: str) -> None:
     env_kwargs = ARMAIT_ENVS[env_id]
-    import envs  # noqa: F401  (registers the armait/ ids)
+    import armait_envs  # noqa: F401  (registers the armait/ ids)
 
     env = make_vec_env(env_id, n_envs=4, seed=0, env_kwargs=env_kwargs)
     model = TGRPO("MultiInputPolicy", env, group_size=2, n_steps=20, seed=0, **SMALL)
@@ -325,7 +325,7 @@ def test_armait_envs_share_group_starts(env_id: str) -> None:
 @pytest.mark.parametrize("env_id", list(ARMAIT_ENVS))
 def test_mait_policy_alias_is_critic_free(tmp_path, env_id: str) -> None:
     env_kwargs = ARMAIT_ENVS[env_id]
-    import envs  # noqa: F401
+    import armait_envs  # noqa: F401
 
     env = make_vec_env(env_id, n_envs=4, seed=0, env_kwargs=env_kwargs)
     mait_kwargs = dict(
@@ -352,7 +352,7 @@ def test_table_iii_baselines_run_with_the_mait_extractor(algo: str) -> None:
     """The paper's Table III baselines on the continuous case-study env, each with MAIT features (docs/tgrpo.md)."""
     import stable_baselines3
 
-    import envs  # noqa: F401
+    import armait_envs  # noqa: F401
     from armait_policies import MaitExtractor, MaitPolicy
 
     env = gym.make("armait/UavMec-v0", n_ues=6, n_uavs=2, n_slots=5)

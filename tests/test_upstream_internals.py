@@ -46,7 +46,7 @@ def test_rl_zoo_experiment_manager_hooks_keep_their_signatures():
 
 
 def test_pyvrp_local_search_api():
-    """``envs.solvers.RoutePolisher`` builds PyVRP's local search by hand, as ``pyvrp.solve`` does."""
+    """``armait_envs.solvers.RoutePolisher`` builds PyVRP's local search by hand, as ``pyvrp.solve`` does."""
     from pyvrp.search import LocalSearch, PerturbationParams
 
     assert list(inspect.signature(LocalSearch.__init__).parameters) == [

@@ -127,7 +127,7 @@ def test_case_study_architectures_in_tgrpo_config() -> None:
         0.7,
         16,
     )
-    assert case1["env_wrapper"] == "envs.mec_actions.DisplacementActions"
+    assert case1["env_wrapper"] == "armait_envs.mec_actions.DisplacementActions"
     assert (case2["policy_kwargs"]["n_layers"], case2["policy_kwargs"]["attention_ratio"]) == (6, 1.0)
     assert case2["policy_kwargs"]["extractor_kwargs"]["node_state"] == "mask"
     assert case2["policy_kwargs"]["static_node_features"] == 3  # from the env, not the file

@@ -26,7 +26,7 @@ from armait.zoo.tune import (
     storage_kind,
     study_problem,
 )
-from rag.redact import redact_argv, redact_text, redact_url
+from armait_rag.redact import redact_argv, redact_text, redact_url
 
 
 def _a2c_config(folder: Path) -> Path:

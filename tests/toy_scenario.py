@@ -17,9 +17,9 @@ from armait.pipeline import TrainedPlanner
 from armait.scenarios import LEARNED, Scenario, register_scenario
 from armait.solve import InputError, write_results
 from armait.solve_mec import parse_seeds
-from envs.baselines import Baseline, PolicyBaseline
-from envs.contract import EPISODE_ENERGY_KEY, STEP_ENERGY_KEY, ArmaitEnv
-from rag.scenarios import MissionScenario
+from armait_envs.baselines import Baseline, PolicyBaseline
+from armait_envs.contract import EPISODE_ENERGY_KEY, STEP_ENERGY_KEY, ArmaitEnv
+from armait_rag.scenarios import MissionScenario
 from sb3_tgrpo import TGRPO
 
 ENV_ID = "armait-toy/Patrol-v0"

@@ -6,7 +6,7 @@ armait/UavMec-v0:
   n_timesteps: !!float 5e6
   policy: armait_policies.policies.MaitPolicy
   architecture: mait-10-0.7
-  env_wrapper: envs.mec_actions.DisplacementActions
+  env_wrapper: armait_envs.mec_actions.DisplacementActions
   n_steps: 10
   learning_rate: !!float 7e-4
   gamma: 0.7

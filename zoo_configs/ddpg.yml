@@ -4,7 +4,7 @@ armait/UavMec-v0:
   n_envs: 16
   n_timesteps: !!float 5e5
   policy: MultiInputPolicy
-  env_wrapper: envs.mec_actions.DisplacementActions
+  env_wrapper: armait_envs.mec_actions.DisplacementActions
   learning_rate: !!float 1e-3
   buffer_size: 300000
   batch_size: 256

@@ -7,19 +7,19 @@
 # the env class, and T-GRPO takes its horizon (n_steps) from the env's longest episode.
 
 # Case 1 (paper Sec. IV, Table I): continuous trajectory control, N = 100 UEs, M = 4 UAVs, T = 60 slots, each UAV's
-# heading and distance given as a displacement in the unit disc whose zero hovers (envs.mec_actions.DisplacementActions,
-# the geofenced parametrisation of eqs. (5)-(9), docs/mec.md). The recipe of the shipped continuous planner
+# heading and distance given as a displacement in the unit disc whose zero hovers
+# (armait_envs.mec_actions.DisplacementActions, the geofenced parametrisation of eqs. (5)-(9), docs/mec.md). The recipe of the shipped continuous planner
 # (armait.recipes mec100-continuous): G = 16 rollouts of 16 instances a round, per-slot group baselines (process
 # supervision on rewards to go, gamma 0.7), 2 epochs of 2,048-slot minibatches, token-mean loss, no KL term.
 # Architecture: mait-10-0.7, the rule for MEC at N <= 300 (the paper's, not measured here); `armait reproduce table2`
 # and `table3` run these settings with their budget's MAIT. What rl-zoo cannot take over: the batched
-# envs.mec_batched.MecVecEnv (rl-zoo steps one env per member).
+# armait_envs.mec_batched.MecVecEnv (rl-zoo steps one env per member).
 armait/UavMec-v0:
   n_envs: 256
   n_timesteps: !!float 5e6
   policy: MaitPolicy
   architecture: mait-10-0.7
-  env_wrapper: envs.mec_actions.DisplacementActions
+  env_wrapper: armait_envs.mec_actions.DisplacementActions
   group_size: 16
   batch_size: 2048
   n_epochs: 2

@@ -53,16 +53,16 @@ from armait.resumable import (
 )
 from armait.zoo.hyperparams import load_hyperparams, resolve_section
 from armait.zoo.registry import zoo_config_dir
+from armait_envs.contract import evaluate
+from armait_envs.mec import UavMecEnv
+from armait_envs.mec_actions import DisplacementActions
+from armait_envs.mec_baselines import MEC_BASELINES
+from armait_envs.mec_batched import MecVecEnv
+from armait_envs.mec_search import PRICED_BASELINES
 from armait_policies.architectures import ARCHITECTURE_KEYS
 from armait_policies.encoders import applicable_options
 from armait_policies.extractor import MaitExtractor
 from armait_policies.policies import MaitPolicy, extractor_parameters
-from envs.contract import evaluate
-from envs.mec import UavMecEnv
-from envs.mec_actions import DisplacementActions
-from envs.mec_baselines import MEC_BASELINES
-from envs.mec_batched import MecVecEnv
-from envs.mec_search import PRICED_BASELINES
 from sb3_tgrpo import TGRPO
 
 MEC_ENV = "armait/UavMec-v0"
@@ -101,8 +101,8 @@ ZOO_ONLY_KEYS = (
     "noise_std",
 )
 #: The env wrapper of the Case 1 sections: the paper's heading and distance as a geofenced displacement whose zero
-#: hovers. Its vectorised equal, stepped in one numpy call, is :class:`envs.mec_batched.MecVecEnv`.
-DISPLACEMENT_WRAPPER = "envs.mec_actions.DisplacementActions"
+#: hovers. Its vectorised equal, stepped in one numpy call, is :class:`armait_envs.mec_batched.MecVecEnv`.
+DISPLACEMENT_WRAPPER = "armait_envs.mec_actions.DisplacementActions"
 
 #: Case 1 budgets, one for both tables (Table III's T-GRPO run is Table II's MAIT-1 run), and the highway budgets:
 #: ``budgets.control`` and ``budgets.highway`` of ``armait/configuration.yml``, which say why each is as it is.
@@ -402,8 +402,8 @@ def train_unit(spec: dict, seed: int, budget: dict, run_dir: Path, scorer: str, 
 
 
 def anchor_unit(name: str, env_kwargs: dict[str, Any], count: int) -> dict[str, Any]:
-    """A non-learned MEC baseline (:data:`envs.mec_baselines.MEC_BASELINES`, :data:`envs.mec_search.PRICED_BASELINES`)
-    on the held-out instances.
+    """A non-learned MEC baseline (:data:`armait_envs.mec_baselines.MEC_BASELINES`,
+    :data:`armait_envs.mec_search.PRICED_BASELINES`) on the held-out instances.
 
     :param name: the baseline's name
     :param env_kwargs: the MEC env's arguments

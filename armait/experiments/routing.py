@@ -53,9 +53,9 @@ from armait.planner import LearnedPlanner, trained_max_devices
 from armait.recipes import Recipe, data_collection_policy
 from armait.resumable import canonical, first_difference
 from armait.training import train_planner
-from envs.contract import evaluate
-from envs.data_collection import WH_PER_J, UavDataCollectionEnv
-from envs.solvers import make_solvers
+from armait_envs.contract import evaluate
+from armait_envs.data_collection import WH_PER_J, UavDataCollectionEnv
+from armait_envs.solvers import make_solvers
 
 #: Paper Table V (N = 500, M = 4, 150 MB, 2550 mAh): energy (Wh) and inference time (s) per method.
 PAPER_TABLE5: dict[str, tuple[float, float]] = {
@@ -276,7 +276,7 @@ def evaluate_shipped(env_kwargs: dict[str, Any], count: int) -> dict[str, Any]:
 
 
 def evaluate_anchor(name: str, pyvrp_s: float, env_kwargs: dict[str, Any], count: int) -> dict[str, Any]:
-    """Plans of one classical solver (:func:`envs.solvers.make_solvers`).
+    """Plans of one classical solver (:func:`armait_envs.solvers.make_solvers`).
 
     :param name: ``pyvrp``, ``sweep`` or ``greedy4``
     :param pyvrp_s: PyVRP's search time per instance

@@ -17,12 +17,12 @@ from armait.planner import LearnedPlanner
 from armait.report import Image, geo_route_plot, route_plot, summary_sentence
 from armait.scenarios.registry import Recipe, Scenario, TrainingCase, register_scenario
 from armait.solve import solve_routes
-from envs.baselines import Baseline
-from envs.batched import DataCollectionVecEnv
-from envs.data_collection import UavDataCollectionEnv
-from envs.params import MAX_VEC_CELLS
-from envs.solvers import PyVrpSolver, make_solvers
-from rag.scenarios import DATA_COLLECTION
+from armait_envs.baselines import Baseline
+from armait_envs.batched import DataCollectionVecEnv
+from armait_envs.data_collection import UavDataCollectionEnv
+from armait_envs.params import MAX_VEC_CELLS
+from armait_envs.solvers import PyVrpSolver, make_solvers
+from armait_rag.scenarios import DATA_COLLECTION
 
 
 def reference_energies(recipe: Recipe, instances: list[dict[str, np.ndarray]], time_limit_s: float) -> list[float]:

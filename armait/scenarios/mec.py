@@ -6,7 +6,7 @@ the priced grid are its baselines; a plan is each UAV's path, slot by slot."""
 from __future__ import annotations
 
 import argparse
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -22,25 +22,25 @@ from armait.missions import mec_frame
 from armait.report import Image, summary_sentence, trajectory_plot
 from armait.scenarios.registry import Recipe, Scenario, TrainingCase, register_scenario
 from armait.solve_mec import solve_mec
-from envs.baselines import Baseline
-from envs.contract import EPISODE_ENERGY_KEY, ArmaitEnv
-from envs.mec import UavMecEnv
-from envs.mec_actions import DisplacementActions, displacement_toward
-from envs.mec_baselines import MEC_BASELINES, GreedyMove
-from envs.mec_batched import MecVecEnv
-from envs.mec_moves import N_CANDIDATE_FEATURES, MecMoveChoice, best_saving_choice
-from envs.mec_search import PRICED_BASELINES
-from rag.scenarios import MEC
+from armait_envs.baselines import Baseline
+from armait_envs.contract import EPISODE_ENERGY_KEY, ArmaitEnv
+from armait_envs.mec import UavMecEnv
+from armait_envs.mec_actions import DisplacementActions, displacement_toward
+from armait_envs.mec_baselines import MEC_BASELINES, GreedyMove
+from armait_envs.mec_batched import MecVecEnv
+from armait_envs.mec_moves import N_CANDIDATE_FEATURES, MecMoveChoice, best_saving_choice
+from armait_envs.mec_search import PRICED_BASELINES, GridPriced
+from armait_rag.scenarios import MEC
 
 
 class MecCase(TrainingCase):
-    """Case 1: one candidate move per UAV and slot (:class:`envs.mec_moves.MecMoveChoice`), compared with
+    """Case 1: one candidate move per UAV and slot (:class:`armait_envs.mec_moves.MecMoveChoice`), compared with
     ``greedy_move``; fresh runs start by cloning the one-step pricing expert."""
 
     validity_keys = ("episode_boundary_violations",)
     tgrpo_profile = "process-supervision"
     static_node_features = N_CANDIDATE_FEATURES
-    clones_expert = True
+    experts = ("one_step_pricing",)
 
     def env_params(self) -> dict[str, Any]:
         return {param.name: param for param in UavMecEnv.PARAMS}
@@ -73,8 +73,8 @@ class MecCase(TrainingCase):
         return MecLearnedPlanner(policy, recipe.env_kwargs, recipe.move_kwargs, metadata=metadata)
 
     def warm_start(self, model: Any, recipe: Recipe, seed: int) -> None:
-        """Behaviour cloning of :func:`envs.mec_moves.best_saving_choice` on ``imitation_episodes`` episodes drawn
-        from ``seed`` (cross-entropy, Adam at 1e-3, minibatches of 512 decisions)."""
+        """Behaviour cloning of :func:`armait_envs.mec_moves.best_saving_choice` on ``imitation_episodes`` episodes
+        drawn from ``seed`` (cross-entropy, Adam at 1e-3, minibatches of 512 decisions)."""
         if recipe.imitation_episodes <= 0:
             return
         observations, actions = expert_episodes(
@@ -90,15 +90,49 @@ class MecCase(TrainingCase):
         )
 
 
+#: An expert's ``(act, on_reset)`` for :func:`armait.imitation.expert_episodes` on the displacement-action env.
+Expert = tuple[Callable[[Any, dict[str, np.ndarray]], np.ndarray], Callable[[Any], None]]
+
+
+def greedy_move_expert() -> Expert:
+    """``greedy_move``'s moves: each UAV toward its target, as a displacement."""
+    expert = GreedyMove()
+
+    def act(env: Any, obs: dict[str, np.ndarray]) -> np.ndarray:
+        base = env.unwrapped
+        return displacement_toward(base.uav_xy, expert.targets(base), base.d_max)
+
+    return act, lambda env: expert.reset(env.unwrapped)
+
+
+def grid_priced_expert() -> Expert:
+    """``grid-priced``'s moves, the strongest non-learned planner: its whole plan is searched at each reset
+    (:meth:`armait_envs.mec_search.GridPriced.plan`; it depends on the instance alone), then flown slot by slot."""
+    grid, plan = GridPriced(), {}
+
+    def on_reset(env: Any) -> None:
+        plan["moves"] = grid.plan(env.unwrapped)
+
+    return lambda env, obs: plan["moves"][env.unwrapped.slot], on_reset
+
+
+#: The experts a ``"mec-continuous"`` recipe may clone (``Recipe.imitation_expert``), the default first.
+CONTINUOUS_EXPERTS: dict[str, Callable[[], Expert]] = {
+    "greedy_move": greedy_move_expert,
+    "grid-priced": grid_priced_expert,
+}
+
+
 class MecContinuousCase(TrainingCase):
     """Case 1 in the paper's action space: a heading and a distance per UAV and slot, as geofenced displacements
-    (:mod:`envs.mec_actions`), stepped in the batched :class:`envs.mec_batched.MecVecEnv` and compared with
-    ``greedy_move``. With ``imitation_episodes`` a fresh run first clones ``greedy_move``'s moves."""
+    (:mod:`armait_envs.mec_actions`), stepped in the batched :class:`armait_envs.mec_batched.MecVecEnv` and compared
+    with ``greedy_move``. With ``imitation_episodes`` a fresh run first clones an expert's moves
+    (:data:`CONTINUOUS_EXPERTS`)."""
 
     validity_keys = ("episode_boundary_violations", "episode_boundary_stops")
     tgrpo_profile = "process-supervision"
     shares_state = True
-    clones_expert = True
+    experts = tuple(CONTINUOUS_EXPERTS)
 
     env_params = MecCase.env_params
 
@@ -122,21 +156,15 @@ class MecContinuousCase(TrainingCase):
         return MecContinuousPlanner(policy, recipe.env_kwargs, metadata=metadata, search="mean")
 
     def warm_start(self, model: Any, recipe: Recipe, seed: int) -> None:
-        """Behaviour cloning of ``greedy_move`` on ``imitation_episodes`` episodes drawn from ``seed``: the mean
-        action (``tanh`` of the Gaussian's mean) regressed on the expert's displacement, squared error, Adam at
-        1e-3, minibatches of 512 slots; the exploration noise is left as initialised."""
+        """Behaviour cloning of the recipe's expert (:data:`CONTINUOUS_EXPERTS`) on ``imitation_episodes`` episodes
+        drawn from ``seed``: the mean action (``tanh`` of the Gaussian's mean) regressed on the expert's
+        displacement, squared error, Adam at 1e-3, minibatches of 512 slots; the exploration noise is left as
+        initialised."""
         if recipe.imitation_episodes <= 0:
             return
         env = DisplacementActions(UavMecEnv(**recipe.env_kwargs))
-        expert = GreedyMove()
-
-        def act(env: Any, obs: dict[str, np.ndarray]) -> np.ndarray:
-            base = env.unwrapped
-            return displacement_toward(base.uav_xy, expert.targets(base), base.d_max)
-
-        observations, actions = expert_episodes(
-            env, recipe.imitation_episodes, seed, act, lambda env: expert.reset(env.unwrapped)
-        )
+        act, on_reset = CONTINUOUS_EXPERTS[recipe.imitation_expert or self.experts[0]]()
+        observations, actions = expert_episodes(env, recipe.imitation_episodes, seed, act, on_reset)
         behaviour_clone(
             model.policy,
             observations,

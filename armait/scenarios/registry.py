@@ -1,8 +1,8 @@
 """The scenario registry: what every command needs to know of a scenario, in one object per scenario, keyed by its
 name (RL4CO keys its registries by ``env.name``).
 
-A :class:`Scenario` bundles its env, the words a mission names it by (:class:`rag.scenarios.MissionScenario`), its
-classical baselines, its shipped learned planner, its training cases (:class:`TrainingCase`, one per
+A :class:`Scenario` bundles its env, the words a mission names it by (:class:`armait_rag.scenarios.MissionScenario`),
+its classical baselines, its shipped learned planner, its training cases (:class:`TrainingCase`, one per
 ``Recipe.case``), its ``armait solve`` body, and the result columns, summary and plots of its report. ``armait run``
 (and ``armait demo``), ``armait solve``, ``armait train-planner`` and the recipes look a scenario up here; none of them
 branches on a scenario's name. docs/extending.md walks through adding one.
@@ -18,9 +18,9 @@ from typing import Any, ClassVar, Protocol
 import gymnasium as gym
 import numpy as np
 
-from envs.baselines import Baseline
-from envs.contract import EPISODE_ENERGY_KEY, ArmaitEnv, unwrapped_armait_env
-from rag.scenarios import MissionScenario, register_mission_scenario
+from armait_envs.baselines import Baseline
+from armait_envs.contract import EPISODE_ENERGY_KEY, ArmaitEnv, unwrapped_armait_env
+from armait_rag.scenarios import MissionScenario, register_mission_scenario
 
 #: The name of the learned planner in every comparison.
 LEARNED = "mait+tgrpo"
@@ -35,6 +35,7 @@ class Recipe(Protocol):
     n_groups: int
     imitation_episodes: int
     imitation_steps: int
+    imitation_expert: str | None
     shared_state: bool
 
     @property
@@ -61,8 +62,9 @@ class TrainingCase(abc.ABC):
     symmetric: bool = False
     #: Whether a recipe may make a group's members share one state at every slot (``Recipe.shared_state``).
     shares_state: bool = False
-    #: Whether :meth:`warm_start` clones an expert on ``Recipe.imitation_episodes`` episodes (which it then holds).
-    clones_expert: bool = False
+    #: The experts :meth:`warm_start` can clone on ``Recipe.imitation_episodes`` episodes (which it then holds), by
+    #: ``Recipe.imitation_expert`` name, the first when none is named; empty: it clones none.
+    experts: tuple[str, ...] = ()
 
     @abc.abstractmethod
     def env_params(self) -> dict[str, Any]:

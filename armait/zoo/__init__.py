@@ -2,7 +2,7 @@
 literal-only hyperparameter files, Optuna studies over MAIT's attention:Mamba layer ratio (``armait tune``) and
 replay plots (``armait enjoy``/``enjoy.py``).
 
-Importing this package is cheap and must stay so: ``rag`` imports :mod:`armait.zoo.hyperparams`, a leaf module.
+Importing this package is cheap and must stay so: ``armait_rag`` imports :mod:`armait.zoo.hyperparams`, a leaf module.
 :func:`~armait.zoo.registry.register_zoo` does the registration.
 """
 

@@ -219,7 +219,7 @@ def plot_episode(episode: Episode, out: str | Path) -> Path:
     """
     import matplotlib
 
-    from envs.plotting import finish_axes, new_map, plot_routes
+    from armait_envs.plotting import finish_axes, new_map, plot_routes
 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -61,7 +61,7 @@ from armait.zoo.tune import (
     study_problem,
     write_report,
 )
-from rag.redact import redact_argv, redact_url, redacted_command
+from armait_rag.redact import redact_argv, redact_url, redacted_command
 from sb3_tgrpo.tgrpo import EPISODE_LENGTH_ATTR, MAX_N_ENVS, TGRPO
 
 

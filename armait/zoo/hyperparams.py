@@ -43,7 +43,16 @@ CLASS_PATH_KEYS = frozenset({"policy", "env_wrapper", "vec_env_wrapper", "callba
 
 #: Top-level packages a class path in a hyperparameter file may point into.
 TRUSTED_PACKAGES = frozenset(
-    {"stable_baselines3", "sb3_contrib", "rl_zoo3", "sb3_tgrpo", "armait_policies", "envs", "gymnasium", "highway_env"}
+    {
+        "stable_baselines3",
+        "sb3_contrib",
+        "rl_zoo3",
+        "sb3_tgrpo",
+        "armait_policies",
+        "armait_envs",
+        "gymnasium",
+        "highway_env",
+    }
 )
 
 _SCALAR_TYPES = (str, int, float, bool, type(None))

@@ -46,7 +46,7 @@ def register_envs() -> None:
     # rl_zoo3.import_envs imports highway_env when it is installed (and patches np.float for it)
     import rl_zoo3.import_envs  # noqa: F401
 
-    import envs  # noqa: F401
+    import armait_envs  # noqa: F401
 
 
 def register_algos() -> None:

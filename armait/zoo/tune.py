@@ -15,7 +15,7 @@ Storages (Optuna's documented routes, no home-made scheduler):
 
 The storage comes from ``--storage``, else from the ``ARMAIT_STORAGE`` environment variable (which keeps a database
 password off the command line), else the default journal. Every URL this module writes or prints has its password
-redacted (:mod:`rag.redact`). A value with ``scheme://`` is always an RDB URL, even one ending in ``.log``.
+redacted (:mod:`armait_rag.redact`). A value with ``scheme://`` is always an RDB URL, even one ending in ``.log``.
 
 A study knows its problem: the first worker records the env id, the env kwargs and the budget in the study's user
 attribute ``armait_problem`` (:func:`study_problem`), and a worker with another problem is refused, naming the study
@@ -49,7 +49,7 @@ from optuna.study import MaxTrialsCallback
 from optuna.trial import TrialState
 
 from armait.outputs import write_json
-from rag.redact import redact_text, redact_url, redacted_command
+from armait_rag.redact import redact_text, redact_url, redacted_command
 
 #: the environment variable that gives the storage when ``--storage`` is absent
 STORAGE_ENV = "ARMAIT_STORAGE"
