@@ -140,17 +140,14 @@ rules:
     min_nodes: 501
     architecture: mait-cpu-6-h67
     why: >-
-      measured (docs/scale.md, "The hybrid, measured"): trained alike (recipe dc50-l6, 12M steps), the hybrid with 4
-      attention and 2 Mamba layers planned N = 500, 1,000 and 2,000 (in sectors of one tour) with greedy gaps 7.4,
-      7.2 and 5.7 points and augment gaps 4.1, 0.9 and 1.0 points below the attention-only mait-cpu-6, and below the
-      Mamba-heavier 2-attention mix; after the whole dc50-l6 schedule (31.2M steps) it stayed 4 to 8 points
-      (greedy) and 2 to 4 points (augment) ahead; its encoder over a whole N = 2,000 instance took 0.35 s against
-      0.75 s. The shipped planner above N = 500 is still the attention-only dc200.pt, which had the N = 100 and
-      N = 200 stages too. Through the whole curriculum and the sector fine-tune (dc50, dc100, dc200, dcsec; seed 0
-      each), the hybrid's sector tours were 0.82 % above the attention-only dcsec.pt's on 60 validation sectors
-      (greedy; results/dcsec-hybrid-select.json): one seed per arm, so no verdict yet. Of the second seeds (training,
-      docs/scale.md), attention-only seed 1 stalled in its first million steps with every pointer logit at the tanh
-      clipping (as seed 0 did when rerun on today's code), while the hybrid's seeds 0 and 1 trained
+      measured (docs/scale.md, "The hybrid, measured"): through the whole Case 2 curriculum and the sector fine-tune
+      (dc50, dc100, dc200, dcsec), two seeds per arm, the hybrid with 4 attention and 2 Mamba layers and the
+      attention-only mait-cpu-6 plan N = 200 to 2,000 within their seed spread of each other (greedy gaps 0.0 to 0.8
+      points apart either way, seeds of one arm up to 1.4 points apart), so the shipped planners stay
+      attention-only. It is the recommendation for a new training run because its recipe trained on both seeds,
+      where the attention-only recipe (learning rate 1e-3 from scratch) saturated its pointer at the tanh clipping
+      on 2 of 3 runs; its encoder over a whole N = 2,000 instance takes 0.29 s against 0.36 s, with about 20 MB more
+      memory
   # These rules are for the continuous MEC env that `armait plan` and rl-zoo train; no policy has been trained to
   # convergence there, so the paper's rule stands. (The shipped Case 1 planner, mait-mec-moves, acts in the
   # move-choice wrapper armait_envs.mec_moves.MecMoveChoice instead.) mait-cpu does not fit the continuous env: its
