@@ -165,7 +165,7 @@ def test_the_knowledge_files_hold_no_numbers_of_their_own() -> None:
 
 
 def test_the_file_is_declared_package_data() -> None:
-    tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
+    tomllib = pytest.importorskip("tomllib", reason="tomllib (reads pyproject.toml) needs Python 3.11")
 
     patterns = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
     assert ARCHITECTURES_FILE.name in patterns["armait_policies"]

@@ -180,7 +180,7 @@ def test_the_planners_hyperparameters_are_the_shipped_zoo_sections() -> None:
 
 
 def test_the_file_is_declared_package_data() -> None:
-    tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
+    tomllib = pytest.importorskip("tomllib", reason="tomllib (reads pyproject.toml) needs Python 3.11")
 
     patterns = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
     assert CONFIGURATION_FILE.name in patterns["armait"]

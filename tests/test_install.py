@@ -13,8 +13,9 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from test_layers import PACKAGE_FOLDERS
 
-tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
+tomllib = pytest.importorskip("tomllib", reason="tomllib (reads pyproject.toml) needs Python 3.11")
 
 ROOT = Path(__file__).resolve().parents[1]
 SETUPTOOLS = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["tool"]["setuptools"]
@@ -36,6 +37,7 @@ def test_every_package_folder_is_installed_under_its_own_name() -> None:
     }
     assert {package_folder(name).relative_to(ROOT).as_posix() for name in SETUPTOOLS["packages"]} == folders
     assert {name.split(".")[0] for name in SETUPTOOLS["packages"]} == OWN_NAMES
+    assert SETUPTOOLS["package-dir"] == PACKAGE_FOLDERS  # the mapping the layering checks read
 
 
 def test_the_wheel_installs_beside_pypis_envs(tmp_path: Path) -> None:

@@ -29,6 +29,7 @@ LOWER_PACKAGES = ("armait_envs", "armait_rag", "armait_policies", "sb3_tgrpo")
 PROJECT_PACKAGES = {"armait", "armait_policies", "armait_envs", "armait_rag", "sb3_tgrpo"}
 #: The packages installed from a folder of another name (pyproject.toml's tool.setuptools.package-dir).
 PACKAGE_FOLDERS = {"armait_envs": "envs", "armait_rag": "rag"}
+FOLDER_PACKAGES = {folder: package for package, folder in PACKAGE_FOLDERS.items()}
 
 
 def folder_parts(name: str) -> list[str]:
@@ -46,7 +47,7 @@ def is_project_module(name: str, root: Path = ROOT) -> bool:
 def module_name(path: Path, root: Path = ROOT) -> str:
     """The dotted name of the module at ``path`` (a package's ``__init__.py`` is the package)."""
     top, *rest = path.relative_to(root).with_suffix("").parts
-    parts = [{folder: name for name, folder in PACKAGE_FOLDERS.items()}.get(top, top), *rest]
+    parts = [FOLDER_PACKAGES.get(top, top), *rest]
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
@@ -60,7 +61,8 @@ def import_statements(path: Path, root: Path = ROOT) -> Iterator[tuple[str, list
         ``a/b.py`` a file gives ``("a", ["b", "c"], ["a.b"])``.
     """
     tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
-    package = module_name(path, root) if path.name == "__init__.py" else module_name(path, root).rpartition(".")[0]
+    name = module_name(path, root)
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             for alias in node.names:
@@ -274,7 +276,7 @@ def test_zoo_configs_are_declared_package_data() -> None:
     """What a wheel ships: the top-level zoo_configs package and its package data cover every shipped config."""
     import fnmatch
 
-    tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
+    tomllib = pytest.importorskip("tomllib", reason="tomllib (reads pyproject.toml) needs Python 3.11")
 
     setuptools = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
     patterns = setuptools["package-data"]["zoo_configs"]

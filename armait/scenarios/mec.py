@@ -118,8 +118,8 @@ def grid_priced_expert() -> Expert:
 
 #: The experts a ``"mec-continuous"`` recipe may clone (``Recipe.imitation_expert``), the default first.
 CONTINUOUS_EXPERTS: dict[str, Callable[[], Expert]] = {
-    "greedy_move": greedy_move_expert,
-    "grid-priced": grid_priced_expert,
+    GreedyMove.name: greedy_move_expert,
+    GridPriced.name: grid_priced_expert,
 }
 
 
