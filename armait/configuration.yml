@@ -103,11 +103,28 @@ recipes:
     decay_timesteps: 2_000_000
     init_from: runs/dc100-h67/planner.pt
     architecture: mait-cpu-6-h67
+  # Recorded, not shipped: the paper's Case 2 layer mix (15 layers, 30 % attention) on the shipped N = 50 stage, at
+  # a quarter of its step size (at 1e-3 and at 5e-4 the pointer's logits sat at the tanh clipping; docs/scale.md).
+  dc50-p15:
+    <<: *data-collection
+    env_kwargs: {n_devices: 50, n_uavs: 4}
+    learning_rate: 2.5e-4
+    final_learning_rate: 1.0e-5
+    decay_timesteps: 30_000_000
+    architecture: mait-cpu-15-0.3
   # The sector planners: the N = 200 planners fine-tuned on the sweep sectors they plan above N = 200 (one UAV per
   # sector, armait_envs.sectors.SectorSampler), the distance prior of dc200.pt kept in.
   dcsec-l6:
     <<: *sectors
     init_from: armait/checkpoints/dc200.pt
+    architecture: mait-cpu-6
+    policy_kwargs: {distance_bias: 3.0}
+  # The shipped dcsec.pt trained on: a second sector fine-tune on other sectors (seed 1), from 1e-4 (docs/scale.md).
+  dcsec2-l6:
+    <<: *sectors
+    learning_rate: 1.0e-4
+    decay_timesteps: 8_000_000
+    init_from: armait/checkpoints/dcsec.pt
     architecture: mait-cpu-6
     policy_kwargs: {distance_bias: 3.0}
   dcsec-h67:
@@ -236,7 +253,7 @@ recipes:
   # Shipped: mec100-continuous.pt, Case 1 in the paper's action space (T-GRPO from scratch): G = 16 rollouts of 16
   # instances a round, exploring with a pre-tanh std of e^-1 around a mean that starts at hovering. Its decoder
   # layers train through torch.compile (the minibatches are balanced, so they hold equal instance blocks).
-  mec100-continuous:
+  mec100-continuous: &mec-continuous
     case: mec-continuous
     env_kwargs: {n_ues: 100, n_uavs: 4, n_slots: 60}
     group_size: 16
@@ -246,6 +263,16 @@ recipes:
     architecture: mait-mec-continuous
     policy_kwargs: {log_std_init: -1.0, extractor_kwargs: {compile_decoder: true}}
     tgrpo_kwargs: {batch_size: 2048, n_epochs: 2, gamma: 0.7, balanced_batches: true}
+  # Recorded, not shipped (issue 36): grid-priced's moves cloned into the continuous policy (300 episodes, 18,000
+  # slots), then T-GRPO from the clone at a tenth of the step size. cloned.pt is the cloning-only ablation row.
+  mec100-continuous-bc:
+    <<: *mec-continuous
+    learning_rate: 1.0e-4
+    imitation_expert: grid-priced
+    imitation_episodes: 300
+    imitation_steps: 4000
+    imitation_learning_rate: 3.0e-3
+    imitation_batch_size: 64
 
 budgets:
   # Table V and the storage figure (Case 2, armait.experiments.routing): the training size and budget, the

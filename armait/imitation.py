@@ -9,6 +9,11 @@ from typing import Any
 import numpy as np
 import torch as th
 
+#: Behaviour cloning's Adam step size and minibatch, where a recipe sets none (``Recipe.imitation_learning_rate``,
+#: ``Recipe.imitation_batch_size``): the settings ``mec100.pt`` was cloned with.
+LEARNING_RATE = 1e-3
+BATCH_SIZE = 512
+
 
 def expert_episodes(
     env: Any,
@@ -46,20 +51,25 @@ def behaviour_clone(
     steps: int,
     seed: int,
     loss: Callable[[Any, th.Tensor], th.Tensor],
+    learning_rate: float | None = None,
+    batch_size: int | None = None,
 ) -> None:
-    """Fit ``policy`` to an expert's actions: Adam at 1e-3 on ``steps`` minibatches of 512 decisions, drawn by a CPU
-    generator seeded with ``seed`` (the same minibatches on every device).
+    """Fit ``policy`` to an expert's actions: Adam on ``steps`` minibatches of decisions drawn by a CPU generator
+    seeded with ``seed`` (the same minibatches on every device).
 
     :param targets: the expert's action per observation
     :param loss: ``loss(distribution, targets)``: the loss per decision, averaged over the minibatch
+    :param learning_rate: Adam's step size (``None``: :data:`LEARNING_RATE`)
+    :param batch_size: decisions per minibatch (``None``: :data:`BATCH_SIZE`)
     """
     batch = observation_batch(observations, policy.device)
     targets = targets.to(policy.device)
-    optimizer = th.optim.Adam(policy.parameters(), lr=1e-3)
+    optimizer = th.optim.Adam(policy.parameters(), lr=LEARNING_RATE if learning_rate is None else learning_rate)
+    size = BATCH_SIZE if batch_size is None else batch_size
     generator = th.Generator().manual_seed(seed)
     policy.set_training_mode(True)
     for _ in range(steps):
-        rows = th.randint(0, len(targets), (512,), generator=generator).to(policy.device)
+        rows = th.randint(0, len(targets), (size,), generator=generator).to(policy.device)
         value = loss(policy.get_distribution({key: value[rows] for key, value in batch.items()}), targets[rows])
         optimizer.zero_grad()
         value.mean().backward()

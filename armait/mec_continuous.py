@@ -8,7 +8,9 @@ every slot, one UAV after the other, it prices the policy's mean move and ``n_sa
 policy on the coming slot with the env's own costs and matching (eqs. (10)-(19),
 :meth:`armait_envs.mec_batched.MecVecEnv.price`, the other UAVs at their choice so far), keeps the cheapest, then
 replays the chosen moves on the scoring env. The search is :func:`armait_envs.mec_search.priced_search`, which the
-non-learned ``grid-priced`` shares with a fixed grid of proposals in place of the policy's.
+non-learned ``grid-priced`` shares with a fixed grid of proposals in place of the policy's. ``"priced+grid"`` prices
+both: the policy's proposals and that grid, starting from the policy's mean moves, so it can only find a cheaper
+coming slot than either set alone.
 
 MAIT's weights depend on neither N nor M: the UE tokens are a set, and the action head maps each UAV token to its own
 move. The one M-sized table is the UAV index embedding, so a checkpoint trained with M
@@ -33,12 +35,12 @@ from armait.devices import torch_device
 from armait_envs.baselines import Baseline
 from armait_envs.mec import UavMecEnv
 from armait_envs.mec_actions import DisplacementActions
-from armait_envs.mec_search import priced_search
+from armait_envs.mec_search import grid_moves, grid_proposals, priced_search
 from sb3_tgrpo.policies import MaitPolicy
 
 PLANNER_KIND = "mec-continuous"
 #: How the planner turns its policy into moves (see the module docstring).
-SEARCHES = ("mean", "priced")
+SEARCHES = ("mean", "priced", "priced+grid")
 #: The most joint moves ``"priced"`` compares per slot.
 MAX_SAMPLES = 1024
 #: The state-dict entries whose rows are the trained UAVs (sliced for a smaller fleet): the UAV index embedding, under
@@ -101,7 +103,8 @@ class MecContinuousPlanner(Baseline):
         """How the planner turns the policy into moves, in plain words (for reports)."""
         if self.search == "mean":
             return "the policy's mean moves"
-        return f"priced search (the mean and {self.n_samples - 1} sampled moves per UAV and slot, the cheapest kept)"
+        grid = f" and the {len(grid_moves())} grid moves" if self.search == "priced+grid" else ""
+        return f"priced search (the mean, {self.n_samples - 1} sampled moves{grid} per UAV and slot, the cheapest kept)"
 
     def mismatches(self, config: dict[str, Any]) -> list[str]:
         """Why this planner cannot fly an env of ``config`` (``UavMecEnv.config``), as messages; empty when it can."""
@@ -158,7 +161,7 @@ class MecContinuousPlanner(Baseline):
             flight = DisplacementActions(env)
             obs, _ = flight.reset(seed=seed, options={"instance": instance})
             start = time.perf_counter()
-            moves = self._priced_moves(policy, base, seed) if self.search == "priced" else None
+            moves = self._priced_moves(policy, base, seed) if self.search != "mean" else None
             done, info = False, {}
             while not done:
                 action = moves[base.slot] if moves is not None else policy.predict(obs, deterministic=True)[0]
@@ -170,20 +173,24 @@ class MecContinuousPlanner(Baseline):
 
     def _priced_moves(self, policy: Any, base: UavMecEnv, seed: int | None) -> np.ndarray:
         """The displacement actions (T, M, 2) of the ``"priced"`` search on the episode ``base`` was just reset to:
-        :func:`armait_envs.mec_search.priced_search` with the policy's mean move and ``n_samples - 1`` draws from it."""
+        :func:`armait_envs.mec_search.priced_search` with the policy's mean move and ``n_samples - 1`` draws from it,
+        and for ``"priced+grid"`` also ``grid-priced``'s grid (:func:`armait_envs.mec_search.grid_moves`)."""
+        grid = grid_moves() if self.search == "priced+grid" else np.zeros((0, 2))
 
         def propose(obs: dict[str, np.ndarray], uav_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            distribution = policy.get_distribution(policy.obs_to_tensor(obs)[0])
+            # the search's rows share one state: the policy's draws come from the first n_samples of them
+            drawn = {key: value[: self.n_samples] for key, value in obs.items()}
+            distribution = policy.get_distribution(policy.obs_to_tensor(drawn)[0])
             shape = (self.n_samples, *uav_xy.shape)
             samples = np.clip(distribution.sample().cpu().numpy(), -1.0, 1.0).reshape(shape)
             mean = np.clip(distribution.mode().cpu().numpy(), -1.0, 1.0).reshape(shape)[0]
-            return mean, samples
+            return mean, np.concatenate([samples, grid_proposals(grid, uav_xy, base.d_max, base.area)])
 
         # The seed reaches the generator of the policy's device, whose state is restored afterwards, as the CPU's.
         forked = [policy.device] if policy.device.type == "cuda" else []
         with th.random.fork_rng(devices=forked), th.no_grad():
             th.manual_seed(0 if seed is None else seed)
-            return priced_search(base, self.n_samples, propose)
+            return priced_search(base, self.n_samples + len(grid), propose)
 
     # ------------------------------------------------------------------ checkpoints
     def save(self, path: str | Path) -> Path:

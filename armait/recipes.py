@@ -64,7 +64,7 @@ CPU_POLICY: dict[str, Any] = data_collection_policy("mait-cpu")
 DEEP_CPU_POLICY: dict[str, Any] = data_collection_policy("mait-cpu-6")
 
 #: Recipe fields written by :meth:`Recipe.to_dict` only where set (not ``None``).
-UNSET_OMITTED = ("imitation_expert",)
+UNSET_OMITTED = ("imitation_expert", "imitation_learning_rate", "imitation_batch_size")
 
 #: The recipe fields ``--set`` may change, with their types.
 NUMERIC_FIELDS: dict[str, type] = {
@@ -76,6 +76,8 @@ NUMERIC_FIELDS: dict[str, type] = {
     "n_validation": int,
     "imitation_episodes": int,
     "imitation_steps": int,
+    "imitation_learning_rate": float,
+    "imitation_batch_size": int,
     "symmetries": int,
 }
 
@@ -103,6 +105,8 @@ class Recipe:
     :param imitation_episodes: Case 1: episodes of an expert that warm-start the policy by behaviour cloning before
         T-GRPO
     :param imitation_steps: Adam steps of that behaviour cloning
+    :param imitation_learning_rate: its Adam step size (``None``: :data:`armait.imitation.LEARNING_RATE`)
+    :param imitation_batch_size: decisions per minibatch of it (``None``: :data:`armait.imitation.BATCH_SIZE`)
     :param imitation_expert: the expert cloned, one of the training case's ``experts`` (``None``: its first, the
         one-step pricing expert :func:`armait_envs.mec_moves.best_saving_choice` for ``"mec"``, ``greedy_move`` for
         ``"mec-continuous"``)
@@ -135,6 +139,8 @@ class Recipe:
     imitation_episodes: int = 0
     imitation_steps: int = 300
     imitation_expert: str | None = None
+    imitation_learning_rate: float | None = None
+    imitation_batch_size: int | None = None
     symmetries: int = 1
     shared_state: bool = False
 
@@ -329,6 +335,7 @@ INTEGER_BOUNDS: dict[str, tuple[int, int]] = {
     "n_validation": (1, 1000),
     "imitation_episodes": (1, 10_000),
     "imitation_steps": (1, 10**6),
+    "imitation_batch_size": (1, 65_536),
     "symmetries": (1, 8),
 }
 
@@ -338,6 +345,7 @@ INTEGER_BOUNDS: dict[str, tuple[int, int]] = {
 REAL_BOUNDS: dict[str, tuple[float, float, bool]] = {
     "learning_rate": (0.0, 1.0, False),
     "final_learning_rate": (0.0, 1.0, False),
+    "imitation_learning_rate": (0.0, 1.0, False),
     "tgrpo.learning_rate": (0.0, 1.0, False),
     "tgrpo.max_grad_norm": (0.0, math.inf, False),
     "tgrpo.gamma": (0.0, 1.0, True),

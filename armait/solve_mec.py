@@ -8,11 +8,16 @@
   :mod:`armait_envs.mec_actions`, with its ``"priced"`` search (learned proposals priced on each coming slot,
   :mod:`armait.mec_continuous`);
 - ``continuous-mean``: the same policy's mean moves alone, the search's ablation;
+- ``continuous+grid``: the same search pricing ``grid-priced``'s 33 grid moves beside the policy's proposals, from the
+  policy's mean moves (``"priced+grid"``);
 - ``moves``: the shipped move-choice planner (:data:`armait.checkpoints.MEC_SHIPPED`);
 - ``grid-priced``: the continuous planner's priced search over a fixed grid of 33 moves instead of learned
   proposals (hover and 16 headings x {d_max / 2, d_max}, in-area end points;
   :class:`armait_envs.mec_search.GridPriced`), and ``one_step_pricing``: each UAV's best-priced end point among the same
   33 (:class:`armait_envs.mec_moves.OneStepPricing`): the strongest non-learned rows, no learning and no randomness;
+- ``uniform-priced``: the same search over hovering and 31 uniform random moves per UAV and slot (seeded by the
+  instance's seed; :class:`armait_envs.mec_search.UniformPriced`), what the search finds with proposals that know
+  nothing;
 - ``greedy_move``, ``kmeans_hover``, ``hover``, ``random`` (uniform random moves): the classical baselines.
 
 The learned planners run on ``--device`` (resolved by ``armait solve``'s handler). Instance ``s`` is
@@ -38,15 +43,17 @@ from armait.outputs import check_output_target
 from armait.solve import InputError, write_missions, write_results
 from armait_envs.mec import UavMecEnv
 from armait_envs.mec_baselines import MEC_BASELINES
-from armait_envs.mec_search import PRICED_BASELINES
+from armait_envs.mec_search import PRICED_BASELINES, UniformPriced
 from armait_envs.params import MAX_SLOTS, MAX_UAVS, MAX_UES
 
 MEC_PLANNERS = (
     "continuous",
     "continuous-mean",
+    "continuous+grid",
     "moves",
     "grid-priced",
     "one_step_pricing",
+    "uniform-priced",
     "greedy_move",
     "kmeans_hover",
     "hover",
@@ -58,6 +65,8 @@ MAX_SEEDS = 1000
 #: The baselines' names in :data:`armait_envs.mec_baselines.MEC_BASELINES` (or
 #: :data:`armait_envs.mec_search.PRICED_BASELINES`) where the command's differ.
 BASELINE_NAMES = {"random": "random_moves"}
+#: The continuous planner's rows and their searches (:data:`armait.mec_continuous.SEARCHES`).
+CONTINUOUS_SEARCH = {"continuous": "priced", "continuous-mean": "mean", "continuous+grid": "priced+grid"}
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -96,13 +105,15 @@ def make_mec_planners(names: list[str], args: argparse.Namespace, config: dict[s
     planners: dict[str, Any] = {}
     for name in names:
         try:
-            if name in ("continuous", "continuous-mean"):
-                search = "mean" if name.endswith("-mean") else "priced"
+            if name in CONTINUOUS_SEARCH:
+                search = CONTINUOUS_SEARCH[name]
                 planner = load_mec_continuous_planner(args.checkpoint, search, args.device)
             elif name == "moves":
                 planner = load_mec_planner(device=args.device)
             else:
-                planner = {**MEC_BASELINES, **PRICED_BASELINES}[BASELINE_NAMES.get(name, name)]()
+                planner = {**MEC_BASELINES, **PRICED_BASELINES, UniformPriced.name: UniformPriced}[
+                    BASELINE_NAMES.get(name, name)
+                ]()
         except ValueError as error:
             raise InputError(f"--planners {name}: {error}") from error
         problems = planner.mismatches(config) if hasattr(planner, "mismatches") else []

@@ -5,11 +5,12 @@ of held-out validation instances against PyVRP, appends a point to the learning 
 atomically: ``model.zip`` (the SB3 model with the run's state, curve and generator states: the one file a resume
 reads, :mod:`armait.resumable`); then ``planner.pt`` (weights only, to ship), ``best.pt`` (the planner of the chunk
 with the lowest validation gap so far), ``curve.png`` and ``state.json`` (a readable copy of the state: timesteps,
-wall time, curve). Stopped at any moment and restarted with the same command, it resumes from the last chunk's
-record with the same draws as a run never stopped, and writes the other files again from it; a finished run says
-so. A record of another recipe, seed or architecture is refused by name. A run carried to another machine
-needs only ``state.json`` and ``planner.pt`` (under 10 MB, where ``model.zip`` adds the optimiser's moments): it
-resumes at the recorded step from those weights with a fresh optimiser and fresh training draws. The validation
+wall time, curve). A fresh run that warm-starts by behaviour cloning first writes ``cloned.pt``, the cloned
+planner. Stopped at any moment and restarted with the same command, it resumes from the last chunk's record with the
+same draws as a run never stopped, and writes the other files again from it; a finished run says so. A record of
+another recipe, seed or architecture is refused by name. A run carried to another machine needs only ``state.json``
+and ``planner.pt`` (under 10 MB, where ``model.zip`` adds the optimiser's moments): it resumes at the recorded step
+from those weights with a fresh optimiser and fresh training draws. The validation
 instances are drawn with seeds from 2^31 on, which the training rounds (seeds below 2^31 - 1) never use.
 
 ``--device`` picks where the model trains (``auto``: CUDA when torch sees one). The saved files hold no device:
@@ -57,6 +58,9 @@ from sb3_tgrpo import TGRPO
 
 #: The training case of each ``Recipe.case``, from the scenario registry (:class:`armait.scenarios.TrainingCase`).
 CASES = TRAINING_CASES
+#: The planner a fresh run writes right after its behaviour cloning, before any T-GRPO step (Case 1 recipes with
+#: ``imitation_episodes``): what cloning alone learned.
+CLONED_FILE = "cloned.pt"
 
 
 def validation_instances(recipe: Recipe) -> list[dict[str, np.ndarray]]:
@@ -387,6 +391,9 @@ def train_planner(
         if point.get("pointer_saturation", 0.0) >= STALLED_SATURATION:
             print(stalled_warning(recipe.name, point["pointer_saturation"]), file=sys.stderr, flush=True)
 
+    if fresh and recipe.imitation_episodes > 0 and recipe.init_from is None:
+        # the cloned policy before any T-GRPO step: the "behaviour cloning only" row of an ablation
+        planner_of(model, state).save(out / CLONED_FILE)
     state = learn_in_chunks(
         model,
         state,

@@ -65,6 +65,18 @@ architectures:
     extractor_kwargs:
       locate_agents: true
       node_state: mask
+  # The paper's Case 2 layer mix (15 layers, 5 attention and 10 Mamba-2) with the shipped planners' decoder and node
+  # state, so that it trains on their recipe family (recipe dc50-p15): 3.65M parameters, a 14.7 MB planner file, over
+  # the 10 MB a shipped checkpoint may take; measured in docs/scale.md ("The paper's stack").
+  mait-cpu-15-0.3:
+    d_model: 128
+    n_heads: 8
+    n_layers: 15
+    attention_ratio: 0.3
+    n_decoder_layers: 1
+    extractor_kwargs:
+      locate_agents: true
+      node_state: mask
   # The paper's Case 2 stack (Sec. V-B, N = 500 IoT devices): Mamba-heavy, 5 attention layers of 15.
   mait-15-0.3:
     d_model: 128
@@ -133,9 +145,10 @@ rules:
     architecture: mait-cpu-6
     why: >-
       measured: the shipped learned planners for N = 50 to 500 (docs/pretrained.md) use it; their greedy plans came
-      1.7 (N = 50), 3.1 (N = 100) and 10.5 (N = 500) points closer to PyVRP than those of the 3-layer mait-cpu; on
-      the 2-core CPU the paper's 15- and 10-layer stacks were not trained to convergence, so no measurement favours
-      them
+      1.7 (N = 50), 3.1 (N = 100) and 10.5 (N = 500) points closer to PyVRP than those of the 3-layer mait-cpu; the
+      paper's 15-layer Mamba-heavy stack (mait-cpu-15-0.3), trained through the same N = 50 stage (at a quarter of
+      the step size, the most it took), planned N = 200 to 2,000 11 to 30 points worse with greedy decoding and took
+      twice the plan time (docs/scale.md, "The paper's stack")
   - scenario: data_collection
     min_nodes: 501
     architecture: mait-cpu-6-h67

@@ -6,12 +6,13 @@
     python benchmarks/mec_planner.py --continuous rl=runs/mec-rl/planner.pt --continuous bc=runs/mec-bc/planner.pt
 
 Rows: ``learned`` (the move-choice planner ``--checkpoint``, default ``mec100.pt``), the priced non-learned rows
-(its one-step pricing expert and ``grid-priced``, the continuous planner's priced search over a fixed grid of 33
-moves, :mod:`armait_envs.mec_search`), the baselines, and per continuous checkpoint (``--continuous LABEL=PATH``,
-default the shipped ``mec100-continuous.pt``) its ``"priced"`` search and its mean moves alone. ``priced, untrained`` is
-the same search over a freshly initialised policy of the first continuous checkpoint's architecture (torch seed 0): what
-the search does without learning. A planner that cannot fly the env (more UAVs than it was trained with, say) is a
-row with its refusal.
+(its one-step pricing expert, ``grid-priced``, the continuous planner's priced search over a fixed grid of 33 moves,
+and ``uniform-priced``, the same search over hovering and 31 uniform random moves; :mod:`armait_envs.mec_search`),
+the baselines, and per continuous checkpoint (``--continuous LABEL=PATH``, default the shipped
+``mec100-continuous.pt``) its ``"priced"`` and ``"priced+grid"`` searches and its mean moves alone.
+``priced, untrained`` is the same search over a freshly initialised policy of the first continuous checkpoint's
+architecture (torch seed 0): what the search does without learning. A planner that cannot fly the env (more UAVs
+than it was trained with, say) is a row with its refusal.
 
 Held-out instances are ``UavMecEnv().sample_instance(seed)`` with seeds from 2^31 + 1000 on (training rounds draw
 seeds below 2^31 - 1, the run's validation set 2^31 .. 2^31 + 99). Every episode is scored by the env. Reported per
@@ -37,7 +38,7 @@ from armait.mec_planner import MecLearnedPlanner
 from armait.outputs import write_json
 from armait_envs.mec import UavMecEnv
 from armait_envs.mec_baselines import MEC_BASELINES
-from armait_envs.mec_search import PRICED_BASELINES
+from armait_envs.mec_search import PRICED_BASELINES, UniformPriced
 
 RESULTS = Path(__file__).resolve().parent / "results"
 CHECKPOINTS = Path(__file__).resolve().parents[1] / "armait" / "checkpoints"
@@ -46,7 +47,8 @@ DEFAULT_CONTINUOUS = CHECKPOINTS / "mec100-continuous.pt"
 
 
 def continuous_planners(entries: list[str]) -> dict[str, MecContinuousPlanner]:
-    """Per ``LABEL=PATH`` entry its priced and mean-only planners, then the priced search over an untrained policy."""
+    """Per ``LABEL=PATH`` entry its priced, priced+grid and mean-only planners, then the priced search over an
+    untrained policy."""
     if not entries:
         entries = [f"continuous={DEFAULT_CONTINUOUS}"] if DEFAULT_CONTINUOUS.is_file() else []
     planners = {}
@@ -55,6 +57,7 @@ def continuous_planners(entries: list[str]) -> dict[str, MecContinuousPlanner]:
         if not sep:
             raise SystemExit(f"--continuous expects LABEL=PATH, got {entry!r}")
         planners[f"{label} (priced)"] = MecContinuousPlanner.load(path)
+        planners[f"{label} (priced+grid)"] = MecContinuousPlanner.load(path, search="priced+grid")
         planners[f"{label}, mean only"] = MecContinuousPlanner.load(path, search="mean")
     if planners:
         first = next(iter(planners.values()))
@@ -80,6 +83,7 @@ def main() -> None:
     instances = held_out_instances(env, args.instances)
     planners = {"learned": learned}
     non_learned = {name: factory() for name, factory in {**PRICED_BASELINES, **MEC_BASELINES}.items()}
+    non_learned[UniformPriced.name] = UniformPriced()  # the ablation row: the search over proposals that know nothing
     planners.update(non_learned)
     planners.update(continuous_planners(args.continuous))
     table: dict[str, dict] = {}

@@ -5,7 +5,7 @@
 that UAV's proposed moves on the coming slot with the env's own costs and greedy matching (eqs. (10)-(19),
 Algorithm 3; :meth:`armait_envs.mec_batched.MecVecEnv.price`, no state changed), the other UAVs at their choice so far,
 and keeps the cheapest. Only where the proposals come from differs: the continuous planner draws them from its
-policy, :class:`GridPriced` takes a fixed grid (:func:`grid_moves`).
+policy, :class:`GridPriced` takes a fixed grid (:func:`grid_moves`) and :class:`UniformPriced` uniform random moves.
 
 Moves are displacement actions (:mod:`armait_envs.mec_actions`): a vector in the unit disc, times d^max, whose zero
 hovers.
@@ -13,6 +13,7 @@ hovers.
 
 from __future__ import annotations
 
+import abc
 import time
 from collections.abc import Callable
 from typing import Any
@@ -94,15 +95,66 @@ def grid_proposals(moves: np.ndarray, uav_xy: np.ndarray, d_max: float, area: np
     :param d_max: d^max, metres per slot
     :param area: (2,) X^max and Y^max
     """
-    ends = uav_xy[None, :, :] + d_max * moves[:, None, :]
+    return in_area_proposals(np.broadcast_to(moves[:, None, :], (len(moves), *uav_xy.shape)), uav_xy, d_max, area)
+
+
+def in_area_proposals(moves: np.ndarray, uav_xy: np.ndarray, d_max: float, area: np.ndarray) -> np.ndarray:
+    """Per-UAV moves (K, M, 2), each whose end point would leave the area replaced by hovering (as in
+    :func:`grid_proposals`).
+
+    :param moves: (K, M, 2) displacement actions
+    :param uav_xy: (M, 2) UAV positions in metres
+    :param d_max: d^max, metres per slot
+    :param area: (2,) X^max and Y^max
+    """
+    ends = uav_xy[None, :, :] + d_max * moves
     inside = np.all((ends >= 0.0) & (ends <= area), axis=2)
-    return np.where(inside[..., None], moves[:, None, :], 0.0)
+    return np.where(inside[..., None], moves, 0.0)
 
 
-class GridPriced(Baseline):
-    """The priced search (:func:`priced_search`) over a fixed grid of moves: each UAV, one after the other, takes the
-    grid move (:func:`grid_moves`, in-area end points only) that costs the least on the coming slot under the env's
-    own model, the UAVs after it hovering. No learning and no randomness: the plan depends on the instance alone.
+class PricedProposals(Baseline):
+    """A priced search (:func:`priced_search`) whose proposals need no policy: each UAV, one after the other, takes
+    the proposal that costs the least on the coming slot under the env's own model, the UAVs after it hovering.
+    Subclasses say where the proposals come from (:meth:`proposals`)."""
+
+    def evaluate(self, env: gym.Env, instance: dict[str, np.ndarray], seed: int | None = None) -> dict[str, Any]:
+        base = env.unwrapped
+        if not isinstance(base, UavMecEnv):
+            raise ValueError(f"{type(self).__name__} plans for UavMecEnv, got {type(base).__name__}")
+        # Through ``env`` itself, not its base: a wrapper that records the flight sees every step.
+        flight = DisplacementActions(env)
+        flight.reset(seed=seed, options={"instance": instance})
+        start = time.perf_counter()
+        info: dict[str, Any] = {}
+        for action in self.plan(base, seed):
+            info = flight.step(action)[4]
+        return {**info, "solve_time_s": time.perf_counter() - start}
+
+    def plan(self, base: UavMecEnv, seed: int | None = None) -> np.ndarray:
+        """The displacement actions (T, M, 2) of the search on the episode ``base`` was just reset to (read, never
+        stepped): the plan :meth:`evaluate` flies, and the expert a continuous policy may clone.
+
+        :param seed: the seed of the proposals' draws, where they are drawn
+        """
+        hover = np.zeros((base.n_uavs, 2))
+        proposals = self.proposals(base, seed)
+
+        def propose(obs: dict[str, np.ndarray], uav_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            return hover, in_area_proposals(proposals(), uav_xy, base.d_max, base.area)
+
+        return priced_search(base, self.n_rows, propose)
+
+    #: K, the joint moves priced per UAV and slot.
+    n_rows: int
+
+    @abc.abstractmethod
+    def proposals(self, base: UavMecEnv, seed: int | None) -> Callable[[], np.ndarray]:
+        """A function giving each slot's proposals (K, M, 2), row 0 unread, for one episode of ``base``."""
+
+
+class GridPriced(PricedProposals):
+    """The priced search over a fixed grid of moves (:func:`grid_moves`, in-area end points only). No learning and no
+    randomness: the plan depends on the instance alone.
 
     It is the continuous planner's search with proposals that need no policy, so it is the bar a learned proposal
     distribution must clear (issue 36).
@@ -116,29 +168,41 @@ class GridPriced(Baseline):
 
     def __init__(self, n_headings: int = 16, distance_fractions: tuple[float, ...] = (0.5, 1.0)) -> None:
         self.moves = grid_moves(n_headings, distance_fractions)
+        self.n_rows = len(self.moves)
 
-    def evaluate(self, env: gym.Env, instance: dict[str, np.ndarray], seed: int | None = None) -> dict[str, Any]:
-        base = env.unwrapped
-        if not isinstance(base, UavMecEnv):
-            raise ValueError(f"GridPriced plans for UavMecEnv, got {type(base).__name__}")
-        # Through ``env`` itself, not its base: a wrapper that records the flight sees every step.
-        flight = DisplacementActions(env)
-        flight.reset(seed=seed, options={"instance": instance})
-        start = time.perf_counter()
-        info: dict[str, Any] = {}
-        for action in self.plan(base):
-            info = flight.step(action)[4]
-        return {**info, "solve_time_s": time.perf_counter() - start}
+    def proposals(self, base: UavMecEnv, seed: int | None) -> Callable[[], np.ndarray]:
+        grid = np.broadcast_to(self.moves[:, None, :], (self.n_rows, base.n_uavs, 2))
+        return lambda: grid
 
-    def plan(self, base: UavMecEnv) -> np.ndarray:
-        """The displacement actions (T, M, 2) of the search on the episode ``base`` was just reset to (read, never
-        stepped): the plan :meth:`evaluate` flies, and the expert a continuous policy may clone."""
-        hover = np.zeros((base.n_uavs, 2))
 
-        def propose(obs: dict[str, np.ndarray], uav_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            return hover, grid_proposals(self.moves, uav_xy, base.d_max, base.area)
+class UniformPriced(PricedProposals):
+    """The priced search over hovering and ``n_rows - 1`` moves per UAV drawn uniformly from the unit disc at every
+    slot (seeded): what the search finds with proposals that know nothing, the ablation row a learned proposal
+    distribution is measured against (issue 36).
 
-        return priced_search(base, len(self.moves), propose)
+    :param n_rows: K, hovering and the draws, as the continuous planner's 32 priced moves
+    """
+
+    name = "uniform-priced"
+    description = "the priced search over hovering and 31 uniform random moves per UAV and slot"
+
+    def __init__(self, n_rows: int = 32) -> None:
+        if isinstance(n_rows, bool) or not isinstance(n_rows, int) or n_rows < 2:
+            raise ValueError(f"n_rows must be an integer >= 2, got {n_rows!r}")
+        self.n_rows = n_rows
+
+    def proposals(self, base: UavMecEnv, seed: int | None) -> Callable[[], np.ndarray]:
+        rng = np.random.default_rng(seed)
+
+        def draw() -> np.ndarray:
+            # uniform over the disc's area: heading uniform, radius the square root of a uniform
+            heading = rng.uniform(-np.pi, np.pi, (self.n_rows, base.n_uavs))
+            radius = np.sqrt(rng.uniform(0.0, 1.0, (self.n_rows, base.n_uavs)))
+            moves = np.stack([radius * np.cos(heading), radius * np.sin(heading)], axis=-1)
+            moves[0] = 0.0
+            return moves
+
+        return draw
 
 
 #: The non-learned Case 1 planners that price their moves on the coming slot with the env's own model, by table

@@ -66,6 +66,7 @@ def test_the_file_names_the_cpu_models_and_the_papers_stacks() -> None:
         "mait-cpu-8",
         "mait-cpu-10",
         "mait-cpu-6-h67",
+        "mait-cpu-15-0.3",
         "mait-mec-moves",
         "mait-mec-continuous",
         "mait-mec-continuous-4",

@@ -44,6 +44,8 @@ RECIPE_DIGESTS = {
     "dc200-h67": "e545d20f78f4ce85",
     "dcsec-l6": "ae1a4d974f366d0e",
     "dcsec-h67": "8ffb110f771b9aa6",
+    "dcsec2-l6": "7bd84e6138a6bc38",
+    "dc50-p15": "c44c3f129a5ac35f",
     "dc50-dar": "9856e2f876d01834",
     "dc100-dar": "4278342e6c3584e5",
     "dc50-l8": "57bf163e067617b3",
@@ -60,6 +62,7 @@ RECIPE_DIGESTS = {
     "dc500": "731b00c07eeeb8b0",
     "mec100": "4253b8500cd6de54",
     "mec100-continuous": "33055b84a119884b",
+    "mec100-continuous-bc": "b8b02e542003fc16",
 }
 #: The same digest of each budget's ``as_dict()`` (what an experiment records in its settings), by experiment and scale.
 BUDGET_DIGESTS = {

@@ -107,6 +107,45 @@ def test_the_priced_search_flies_its_choices_reproducibly_and_beats_the_mean(pla
         assert info["episode_energy_j"] < planner.evaluate(env, instance, seed=seed)["episode_energy_j"]
 
 
+def test_priced_plus_grid_prices_the_policys_draws_and_the_grid_from_the_policys_mean(planner, monkeypatch):
+    """``"priced+grid"`` prices the same draws as ``"priced"`` (same seed) and then every in-area grid move of
+    ``grid-priced``, from the policy's mean moves; its first slot costs no more than the mean's, and it flies what it
+    planned."""
+    import armait.mec_continuous as module
+    from armait_envs.mec_search import grid_moves, grid_proposals, priced_search
+
+    env = UavMecEnv(**SMALL)
+    instance = env.sample_instance(seed=5)
+    seen: dict[str, tuple] = {}
+
+    def recording(base, n_rows, propose):
+        def wrapped(obs, uav_xy):
+            start, proposals = propose(obs, uav_xy)
+            seen.setdefault(search.search, (n_rows, start, proposals, uav_xy))
+            return start, proposals
+
+        return priced_search(base, n_rows, wrapped)
+
+    monkeypatch.setattr(module, "priced_search", recording)
+    results = {}
+    for name in ("priced", "priced+grid"):
+        search = MecContinuousPlanner(planner.policy, SMALL, planner.metadata, search=name, n_samples=8)
+        results[name] = search.evaluate(env, instance, seed=7)
+    (rows, start, proposals, uav_xy), (grid_rows, grid_start, both, _) = seen["priced"], seen["priced+grid"]
+    grid = grid_moves()
+    assert (rows, grid_rows) == (8, 8 + len(grid))
+    np.testing.assert_array_equal(grid_start, start)  # the policy's mean moves
+    np.testing.assert_array_equal(both[:8], proposals)
+    np.testing.assert_array_equal(both[8:], grid_proposals(grid, uav_xy, env.d_max, env.area))
+    obs, _ = env.reset(options={"instance": instance})
+    mean_action = planner.policy_for(env).predict(obs, deterministic=True)[0]
+    search = MecContinuousPlanner(planner.policy, SMALL, planner.metadata, search="priced+grid", n_samples=8)
+    moves = search._priced_moves(search.policy_for(env), env_reset(env, instance), 7)
+    assert first_slot_energy(instance, moves[0]) <= first_slot_energy(instance, mean_action)
+    assert results["priced+grid"]["episode_boundary_violations"] == 0
+    assert "grid moves" in search.decoding
+
+
 def first_slot_energy(instance: dict[str, np.ndarray], action: np.ndarray) -> float:
     flight = DisplacementActions(UavMecEnv(**SMALL))
     flight.reset(options={"instance": instance})
@@ -236,7 +275,7 @@ def test_solve_mec_writes_one_row_per_seed_and_planner(planner, tmp_path):
     checkpoint = planner.save(tmp_path / "c.pt")
     out = tmp_path / "mec.json"
     argv = ["solve", "--scenario", "mec", "--seeds", "3,4", "--n-ues", "15", "--n-uavs", "3", "--n-slots", "6"]
-    planners = "continuous,greedy_move,kmeans_hover,hover,random"
+    planners = "continuous,continuous+grid,greedy_move,kmeans_hover,hover,random"
     assert main([*argv, "--planners", planners, "--checkpoint", str(checkpoint), "--json", str(out)]) == 0
     payload = json.loads(out.read_text())
     assert (payload["n_ues"], payload["n_uavs"], payload["n_slots"]) == (15, 3, 6)
@@ -251,6 +290,10 @@ def test_solve_mec_writes_one_row_per_seed_and_planner(planner, tmp_path):
     from armait_envs.mec_baselines import Hover
 
     assert hover == [Hover().evaluate(env, env.sample_instance(seed=s), seed=s)["episode_energy_j"] for s in (3, 4)]
+    with_grid = MecContinuousPlanner.load(checkpoint, search="priced+grid")
+    assert [row["energy_j"] for row in rows if row["planner"] == "continuous+grid"] == [
+        with_grid.evaluate(env, env.sample_instance(seed=s), seed=s)["episode_energy_j"] for s in (3, 4)
+    ]
 
 
 @pytest.mark.parametrize(
@@ -393,3 +436,44 @@ def test_a_recipe_names_an_expert_of_its_case():
         RECIPES["mec100-continuous"].with_overrides(["imitation_expert=nope"])
     with pytest.raises(ValueError, match=r"\['one_step_pricing'\] for case 'mec', got 'grid-priced'"):
         RECIPES["mec100"].with_overrides(["imitation_expert=grid-priced"])
+
+
+def test_behaviour_cloning_takes_the_recipes_step_size_and_minibatch():
+    """``imitation_learning_rate`` and ``imitation_batch_size`` reach Adam and the minibatches; unset, cloning keeps
+    the settings ``mec100.pt`` was cloned with, and the recorded recipe keeps its old fields."""
+    from armait import imitation
+    from armait.recipes import RECIPES
+
+    class Policy(th.nn.Module):
+        device = th.device("cpu")
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.weight = th.nn.Parameter(th.zeros(1))
+
+        def set_training_mode(self, mode: bool) -> None:
+            self.train(mode)
+
+        def get_distribution(self, batch):
+            return batch["x"] * self.weight
+
+    observations = [{"x": np.array([float(k)])} for k in range(10)]
+    sizes: list[int] = []
+
+    def loss(prediction, target):
+        sizes.append(len(target))
+        return (prediction - target).pow(2).sum(dim=1)
+
+    for rate, size, moved in ((None, None, 1e-3), (0.5, 3, 0.5)):
+        policy, sizes[:] = Policy(), []
+        imitation.behaviour_clone(policy, observations, th.ones(10, 1), 1, 0, loss, rate, size)
+        assert sizes == [imitation.BATCH_SIZE if size is None else size]
+        assert policy.weight.item() == pytest.approx(moved, rel=1e-6)  # Adam's first step is the step size
+    recipe = RECIPES["mec100-continuous"].with_overrides(["imitation_learning_rate=3e-3", "imitation_batch_size=64"])
+    assert (recipe.imitation_learning_rate, recipe.imitation_batch_size) == (3e-3, 64)
+    assert {"imitation_learning_rate": 3e-3, "imitation_batch_size": 64}.items() <= recipe.to_dict().items()
+    assert not {"imitation_learning_rate", "imitation_batch_size"} & set(RECIPES["mec100-continuous"].to_dict())
+    with pytest.raises(ValueError, match=r"imitation_batch_size must be an integer in \[1, 65,536\], got '1e6'"):
+        RECIPES["mec100-continuous"].with_overrides(["imitation_batch_size=1e6"])
+    with pytest.raises(ValueError, match=r"imitation_learning_rate"):
+        RECIPES["mec100-continuous"].with_overrides(["imitation_learning_rate=2"])

@@ -113,7 +113,10 @@ def test_train_planner_runs_and_resumes_a_mec_recipe(tmp_path) -> None:
     first = json.loads((run / "state.json").read_text())
     assert first["reference"] == "greedy_move" and len(first["reference_energy_j"]) == 2
     assert 0.0 < first["warm_start_s"] <= first["wall_s"]  # behaviour cloning counts as training time
+    cloned = (run / "cloned.pt").read_bytes()  # the cloned planner, before T-GRPO: the cloning-only row
+    assert MecLearnedPlanner.load(run / "cloned.pt").metadata["timesteps"] == 0
     assert main([*argv, "--timesteps", "48"]) == 0
+    assert (run / "cloned.pt").read_bytes() == cloned  # a resume clones nothing again
     state = json.loads((run / "state.json").read_text())
     assert state["timesteps"] >= 48 and state["curve"][:1] == first["curve"]
     assert "episode_boundary_violations" in state["curve"][-1]

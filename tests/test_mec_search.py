@@ -13,7 +13,14 @@ from armait.cli import main
 from armait_envs.mec import UavMecEnv
 from armait_envs.mec_actions import DisplacementActions
 from armait_envs.mec_baselines import Hover
-from armait_envs.mec_search import GridPriced, grid_moves, grid_proposals, priced_search
+from armait_envs.mec_search import (
+    GridPriced,
+    UniformPriced,
+    grid_moves,
+    grid_proposals,
+    in_area_proposals,
+    priced_search,
+)
 
 SMALL = {"n_ues": 15, "n_uavs": 3, "n_slots": 6}
 
@@ -93,7 +100,7 @@ def test_the_priced_search_refuses_other_matchings() -> None:
 def test_solve_mec_flies_grid_priced_and_one_step_pricing(tmp_path) -> None:
     out = tmp_path / "mec.json"
     argv = ["solve", "--scenario", "mec", "--seeds", "3,4", "--n-ues", "15", "--n-uavs", "3", "--n-slots", "6"]
-    planners = "grid-priced,one_step_pricing,hover"
+    planners = "grid-priced,one_step_pricing,uniform-priced,hover"
     assert main([*argv, "--planners", planners, "--json", str(out)]) == 0
     payload = json.loads(out.read_text())
     assert payload["planners"] == planners.split(",")
@@ -105,5 +112,32 @@ def test_solve_mec_flies_grid_priced_and_one_step_pricing(tmp_path) -> None:
         if row["planner"] == "grid-priced":
             expected = GridPriced().evaluate(env, env.sample_instance(seed=row["seed"]), seed=row["seed"])
             assert row["energy_j"] == expected["episode_energy_j"]
+        if row["planner"] == "uniform-priced":  # its draws seeded by the instance's seed
+            expected = UniformPriced().evaluate(env, env.sample_instance(seed=row["seed"]), seed=row["seed"])
+            assert row["energy_j"] == expected["episode_energy_j"]
     energy = {(row["seed"], row["planner"]): row["energy_j"] for row in rows}
     assert all(energy[(s, "grid-priced")] <= energy[(s, "hover")] for s in (3, 4))
+
+
+def test_uniform_priced_draws_in_area_moves_from_the_disc_reproducibly() -> None:
+    """The ablation row's proposals: hovering, then moves whose lengths are uniform over the unit disc's area (their
+    squared lengths uniform on [0, 1]: mean 1/2), each ending in the area; the same seed flies the same plan."""
+    env = UavMecEnv(**SMALL)
+    planner = UniformPriced()
+    env.reset(options={"instance": env.sample_instance(seed=4)})
+    draw = planner.proposals(env, seed=3)
+    moves = np.concatenate([draw() for _ in range(200)])
+    assert moves.shape == (200 * 32, SMALL["n_uavs"], 2)
+    squared = (moves**2).sum(axis=-1)
+    assert squared.max() <= 1.0 and abs(squared[squared > 0].mean() - 0.5) < 0.02
+    assert np.all(moves[::32] == 0.0)  # row 0 hovers
+    inside = in_area_proposals(draw(), env.uav_xy, env.d_max, env.area)
+    ends = env.uav_xy[None] + env.d_max * inside
+    assert np.all((ends >= 0.0) & (ends <= env.area))
+    instance = env.sample_instance(seed=5)
+    first = planner.evaluate(env, instance, seed=1)
+    assert first["episode_boundary_violations"] == 0
+    assert planner.evaluate(env, instance, seed=1)["episode_energy_j"] == first["episode_energy_j"]
+    assert first["episode_energy_j"] <= Hover().evaluate(env, instance, seed=1)["episode_energy_j"]
+    with pytest.raises(ValueError, match="n_rows must be an integer >= 2, got 1"):
+        UniformPriced(1)

@@ -64,11 +64,13 @@ def test_mec_checkpoint_beats_greedy_move_on_fixed_instances():
 
 
 def test_continuous_checkpoint_beats_greedy_move_and_both_hovers_on_fixed_instances():
-    """The paper's action space (issue 24's target): the priced search over the shipped continuous policy."""
+    """The paper's action space (issue 24's target): the shipped continuous policy with its default search, the
+    priced search over its proposals and grid-priced's grid."""
     path = shipped_path(MEC_CONTINUOUS_SHIPPED)
     assert path.is_file(), f"shipped checkpoint {path} is missing"
     assert path.stat().st_size <= 10 * 2**20
     planner = load_mec_continuous_planner()
+    assert planner.search == "priced+grid"
     env = UavMecEnv(**planner.env_kwargs)
     for seed in SEEDS:
         instance = env.sample_instance(seed=seed)

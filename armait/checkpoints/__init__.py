@@ -130,13 +130,14 @@ def load_mec_planner(path: str | Path | None = None, device: str = "cpu") -> Mec
 
 
 def load_mec_continuous_planner(
-    path: str | Path | None = None, search: str = "priced", device: str = "cpu"
+    path: str | Path | None = None, search: str = "priced+grid", device: str = "cpu"
 ) -> MecContinuousPlanner:
     """Load a continuous Case 1 checkpoint (default: the shipped :data:`MEC_CONTINUOUS_SHIPPED`), SHA-256 checked
     when it is shipped, planning with ``search`` (:data:`armait.mec_continuous.SEARCHES`).
 
     :param path: the checkpoint (default: the shipped one)
-    :param search: ``"priced"`` or ``"mean"``
+    :param search: ``"priced+grid"`` (what ``armait run`` flies: the lowest energy held out, docs/pretrained.md),
+        ``"priced"`` or ``"mean"``
     :param device: the torch device the planner runs on (:func:`armait.devices.resolve_device`)
     :raises ValueError: when a shipped file fails its check, the path names no file, the file is not a continuous
         Case 1 checkpoint, or ``device`` is not a device of this machine (each naming the argument)

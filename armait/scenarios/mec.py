@@ -74,7 +74,8 @@ class MecCase(TrainingCase):
 
     def warm_start(self, model: Any, recipe: Recipe, seed: int) -> None:
         """Behaviour cloning of :func:`armait_envs.mec_moves.best_saving_choice` on ``imitation_episodes`` episodes
-        drawn from ``seed`` (cross-entropy, Adam at 1e-3, minibatches of 512 decisions)."""
+        drawn from ``seed`` (cross-entropy; Adam and minibatches as the recipe's ``imitation_learning_rate`` and
+        ``imitation_batch_size`` set, by default at 1e-3 on 512 decisions)."""
         if recipe.imitation_episodes <= 0:
             return
         observations, actions = expert_episodes(
@@ -87,6 +88,8 @@ class MecCase(TrainingCase):
             recipe.imitation_steps,
             seed,
             lambda distribution, target: -distribution.log_prob(target),
+            recipe.imitation_learning_rate,
+            recipe.imitation_batch_size,
         )
 
 
@@ -158,7 +161,7 @@ class MecContinuousCase(TrainingCase):
     def warm_start(self, model: Any, recipe: Recipe, seed: int) -> None:
         """Behaviour cloning of the recipe's expert (:data:`CONTINUOUS_EXPERTS`) on ``imitation_episodes`` episodes
         drawn from ``seed``: the mean action (``tanh`` of the Gaussian's mean) regressed on the expert's
-        displacement, squared error, Adam at 1e-3, minibatches of 512 slots; the exploration noise is left as
+        displacement, squared error (Adam and minibatches as for ``"mec"``); the exploration noise is left as
         initialised."""
         if recipe.imitation_episodes <= 0:
             return
@@ -172,6 +175,8 @@ class MecContinuousCase(TrainingCase):
             recipe.imitation_steps,
             seed,
             lambda distribution, target: ((distribution.mode() - target) ** 2).sum(dim=1),
+            recipe.imitation_learning_rate,
+            recipe.imitation_batch_size,
         )
 
 

@@ -36,6 +36,8 @@ class Recipe(Protocol):
     imitation_episodes: int
     imitation_steps: int
     imitation_expert: str | None
+    imitation_learning_rate: float | None
+    imitation_batch_size: int | None
     shared_state: bool
 
     @property
