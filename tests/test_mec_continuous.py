@@ -477,3 +477,36 @@ def test_behaviour_cloning_takes_the_recipes_step_size_and_minibatch():
         RECIPES["mec100-continuous"].with_overrides(["imitation_batch_size=1e6"])
     with pytest.raises(ValueError, match=r"imitation_learning_rate"):
         RECIPES["mec100-continuous"].with_overrides(["imitation_learning_rate=2"])
+
+
+def test_cloning_grid_priced_brings_the_mean_moves_to_the_experts():
+    """The continuous case's warm start with ``imitation_expert=grid-priced``: after cloning, the policy's mean moves
+    on the expert's own states are far closer to the expert's moves than before (squared error per slot), with the
+    recipe's own step size and minibatch."""
+    from armait.imitation import expert_episodes, observation_batch
+    from armait.recipes import RECIPES
+    from armait.scenarios.mec import CONTINUOUS_EXPERTS
+    from armait.training import CASES
+    from sb3_tgrpo import TGRPO
+
+    sets = [f"env.{key}={value}" for key, value in SMALL.items()] + ["group_size=2", "n_groups=1"]
+    sets += ["imitation_expert=grid-priced", "imitation_episodes=6", "imitation_steps=300"]
+    sets += ["imitation_learning_rate=3e-3", "imitation_batch_size=32"]
+    sets += [f"policy.{key}={value}" for key, value in TINY.items()]
+    recipe = RECIPES["mec100-continuous-bc"].with_overrides(sets)
+    case = CASES["mec-continuous"]
+    th.manual_seed(0)
+    model = TGRPO(
+        "MaitPolicy", case.make_venv(recipe), policy_kwargs=recipe.policy_kwargs, seed=0, **recipe.tgrpo_arguments()
+    )
+    act, on_reset = CONTINUOUS_EXPERTS["grid-priced"]()
+    observations, actions = expert_episodes(DisplacementActions(UavMecEnv(**SMALL)), 2, 0, act, on_reset)
+    batch, targets = observation_batch(observations, model.policy.device), th.as_tensor(np.stack(actions)).flatten(1)
+
+    def error() -> float:
+        with th.no_grad():
+            return float(((model.policy.get_distribution(batch).mode() - targets) ** 2).sum(dim=1).mean())
+
+    before = error()
+    case.warm_start(model, recipe, seed=0)  # episodes from seed 0: the two checked here among them
+    assert error() < 0.1 * before  # about 1.3 before, 0.01 after
