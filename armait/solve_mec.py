@@ -43,7 +43,7 @@ from armait.outputs import check_output_target
 from armait.solve import InputError, write_missions, write_results
 from armait_envs.mec import UavMecEnv
 from armait_envs.mec_baselines import MEC_BASELINES
-from armait_envs.mec_search import PRICED_BASELINES, UniformPriced
+from armait_envs.mec_search import ABLATION_BASELINES, PRICED_BASELINES
 from armait_envs.params import MAX_SLOTS, MAX_UAVS, MAX_UES
 
 MEC_PLANNERS = (
@@ -111,9 +111,7 @@ def make_mec_planners(names: list[str], args: argparse.Namespace, config: dict[s
             elif name == "moves":
                 planner = load_mec_planner(device=args.device)
             else:
-                planner = {**MEC_BASELINES, **PRICED_BASELINES, UniformPriced.name: UniformPriced}[
-                    BASELINE_NAMES.get(name, name)
-                ]()
+                planner = {**MEC_BASELINES, **PRICED_BASELINES, **ABLATION_BASELINES}[BASELINE_NAMES.get(name, name)]()
         except ValueError as error:
             raise InputError(f"--planners {name}: {error}") from error
         problems = planner.mismatches(config) if hasattr(planner, "mismatches") else []

@@ -391,7 +391,7 @@ def train_planner(
         if point.get("pointer_saturation", 0.0) >= STALLED_SATURATION:
             print(stalled_warning(recipe.name, point["pointer_saturation"]), file=sys.stderr, flush=True)
 
-    if fresh and recipe.imitation_episodes > 0 and recipe.init_from is None:
+    if fresh and recipe.imitation_episodes > 0 and recipe.init_from is None and CASES[recipe.case].experts:
         # the cloned policy before any T-GRPO step: the "behaviour cloning only" row of an ablation
         planner_of(model, state).save(out / CLONED_FILE)
     state = learn_in_chunks(

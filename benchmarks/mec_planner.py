@@ -38,7 +38,7 @@ from armait.mec_planner import MecLearnedPlanner
 from armait.outputs import write_json
 from armait_envs.mec import UavMecEnv
 from armait_envs.mec_baselines import MEC_BASELINES
-from armait_envs.mec_search import PRICED_BASELINES, UniformPriced
+from armait_envs.mec_search import ABLATION_BASELINES, PRICED_BASELINES
 
 RESULTS = Path(__file__).resolve().parent / "results"
 CHECKPOINTS = Path(__file__).resolve().parents[1] / "armait" / "checkpoints"
@@ -82,8 +82,9 @@ def main() -> None:
     env = UavMecEnv(**{**learned.env_kwargs, **{key: value for key, value in sizes.items() if value is not None}})
     instances = held_out_instances(env, args.instances)
     planners = {"learned": learned}
-    non_learned = {name: factory() for name, factory in {**PRICED_BASELINES, **MEC_BASELINES}.items()}
-    non_learned[UniformPriced.name] = UniformPriced()  # the ablation row: the search over proposals that know nothing
+    non_learned = {
+        name: factory() for name, factory in {**PRICED_BASELINES, **MEC_BASELINES, **ABLATION_BASELINES}.items()
+    }
     planners.update(non_learned)
     planners.update(continuous_planners(args.continuous))
     table: dict[str, dict] = {}

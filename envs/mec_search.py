@@ -211,3 +211,6 @@ PRICED_BASELINES: dict[str, Callable[[], Baseline]] = {
     OneStepPricing.name: OneStepPricing,
     GridPriced.name: GridPriced,
 }
+#: Ablation rows beside :data:`PRICED_BASELINES`, weaker than both and so not in every table: ``armait solve
+#: --planners`` and ``benchmarks/mec_planner.py`` offer them.
+ABLATION_BASELINES: dict[str, Callable[[], Baseline]] = {UniformPriced.name: UniformPriced}
